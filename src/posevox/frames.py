@@ -1,0 +1,179 @@
+"""Frames, rigid transforms and yaw sectors.
+
+Convention (used everywhere in posevox)
+---------------------------------------
+``T_a2b`` is a 4x4 homogeneous matrix: the pose of frame ``a`` expressed in frame ``b``. It maps
+a point written in ``a`` to the same point written in ``b``::
+
+    p_b = T_a2b @ p_a          T_a2c = T_b2c @ T_a2b          T_b2a = inv(T_a2b)
+
+Frames, as in the paper: ``b`` base (the workbench; the MoCap ground plane, z up), ``c`` camera
+(optical frame: x right, y down, z forward), ``r`` robot, ``o`` object, ``g`` gripper.
+
+The paper's planning product ``T_g2r = T_b2r T_o2b T_g2o`` follows this convention. Its teaching
+product is printed in the opposite order; in this convention it reads
+``T_g2o = T_b2o T_r2b T_g2r`` (:func:`grasp_from_teaching`).
+
+Yaw is the rotation about the base z axis in degrees or radians (named in the variable), and the
+paper's 72 sectors of 5 degrees are centred on multiples of 5 degrees: sector ``k`` covers
+``[5k - 2.5, 5k + 2.5)`` degrees, so 355 and 2 degrees fall in sectors 71 and 0, one apart.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from posevox.errors import InputError
+
+__all__ = [
+    "N_SECTORS",
+    "SECTOR_DEG",
+    "T_from_Rt",
+    "T_from_xyz_yaw",
+    "angle_diff_deg",
+    "apply_T",
+    "check_T",
+    "compose",
+    "grasp_from_teaching",
+    "invert",
+    "plan_grasp",
+    "rot_z",
+    "sector_distance",
+    "sector_to_yaw_deg",
+    "wrap_deg",
+    "yaw_deg_from_T",
+    "yaw_to_sector",
+]
+
+N_SECTORS = 72
+SECTOR_DEG = 360.0 / N_SECTORS
+
+Mat4 = NDArray[np.float64]
+
+
+def check_T(T: ArrayLike, name: str = "T") -> Mat4:
+    """Return ``T`` as a float64 4x4 rigid transform, or raise :class:`InputError`.
+
+    Checks the shape, finiteness, the last row and that the rotation block is orthonormal with
+    determinant +1 (to 1e-4).
+    """
+    try:
+        M = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{name}: not a numeric 4x4 matrix ({err})") from err
+    if M.shape != (4, 4):
+        raise InputError(f"{name}: expected a 4x4 matrix, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise InputError(f"{name}: contains NaN or infinity")
+    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+        raise InputError(f"{name}: last row must be [0, 0, 0, 1], got {M[3].tolist()}")
+    R = M[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        raise InputError(f"{name}: the 3x3 block is not a rotation")
+    return M
+
+
+def T_from_Rt(R: ArrayLike, t: ArrayLike) -> Mat4:
+    """Build a 4x4 transform from a 3x3 rotation ``R`` and a translation ``t`` (metres)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=np.float64)
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def rot_z(yaw_rad: float) -> NDArray[np.float64]:
+    """The 3x3 rotation about z by ``yaw_rad`` (radians, counter-clockwise seen from above)."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def T_from_xyz_yaw(x_m: float, y_m: float, z_m: float, yaw_rad: float) -> Mat4:
+    """The pose of an upright object: a translation (metres) and a yaw about z (radians)."""
+    return T_from_Rt(rot_z(yaw_rad), [x_m, y_m, z_m])
+
+
+def yaw_deg_from_T(T_o2b: ArrayLike) -> float:
+    """The yaw (degrees, in [0, 360)) of the object's x axis projected on the base xy plane."""
+    M = np.asarray(T_o2b, dtype=np.float64)
+    return float(np.degrees(np.arctan2(M[1, 0], M[0, 0])) % 360.0)
+
+
+def invert(T: ArrayLike) -> Mat4:
+    """The inverse of a rigid transform, ``T_b2a`` from ``T_a2b`` (exact, no matrix inverse)."""
+    M = np.asarray(T, dtype=np.float64)
+    R = M[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ M[:3, 3]
+    return out
+
+
+def compose(*Ts: ArrayLike) -> Mat4:
+    """The product ``Ts[0] @ Ts[1] @ ...``; e.g. ``compose(T_b2c, T_a2b)`` is ``T_a2c``."""
+    out = np.eye(4)
+    for T in Ts:
+        out = out @ np.asarray(T, dtype=np.float64)
+    return out
+
+
+def apply_T(T_a2b: ArrayLike, points_a: ArrayLike) -> NDArray[Any]:
+    """Map (N, 3) points from frame a to frame b; NaN points stay NaN.
+
+    The result keeps the input's float dtype (float32 clouds stay float32).
+    """
+    P = np.asarray(points_a)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise InputError(f"points: expected shape (N, 3), got {P.shape}")
+    dtype = P.dtype if np.issubdtype(P.dtype, np.floating) else np.float64
+    M = np.asarray(T_a2b, dtype=np.float64)
+    R = M[:3, :3].astype(dtype)
+    t = M[:3, 3].astype(dtype)
+    return np.asarray(P.astype(dtype, copy=False) @ R.T + t)
+
+
+def plan_grasp(T_b2r: ArrayLike, T_o2b: ArrayLike, T_g2o: ArrayLike) -> Mat4:
+    """The paper's planning product: the gripper pose in the robot frame, ``T_g2r``."""
+    return compose(T_b2r, T_o2b, T_g2o)
+
+
+def grasp_from_teaching(T_g2r: ArrayLike, T_b2r: ArrayLike, T_o2b: ArrayLike) -> Mat4:
+    """A taught grasp strategy ``T_g2o = T_b2o T_r2b T_g2r`` (the paper's teaching formula).
+
+    Args:
+        T_g2r: the gripper pose read from the robot controller at the taught pose.
+        T_b2r: the base-to-robot calibration.
+        T_o2b: the object pose from the MoCap at teaching time.
+    """
+    return compose(invert(T_o2b), invert(T_b2r), T_g2r)
+
+
+def wrap_deg(angle_deg: ArrayLike) -> NDArray[np.float64]:
+    """Angles wrapped to [0, 360) degrees."""
+    return np.mod(np.asarray(angle_deg, dtype=np.float64), 360.0)
+
+
+def angle_diff_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> NDArray[np.float64]:
+    """The signed circular difference ``a - b`` in [-180, 180) degrees."""
+    d = np.asarray(a_deg, dtype=np.float64) - np.asarray(b_deg, dtype=np.float64)
+    return np.mod(d + 180.0, 360.0) - 180.0
+
+
+def yaw_to_sector(yaw_deg: ArrayLike, n_sectors: int = N_SECTORS) -> NDArray[np.int64]:
+    """The sector index of a yaw (degrees, any real number): ``round(yaw / width) mod n``."""
+    width = 360.0 / n_sectors
+    k = np.floor(np.mod(np.asarray(yaw_deg, dtype=np.float64), 360.0) / width + 0.5)
+    return np.mod(k, n_sectors).astype(np.int64)
+
+
+def sector_to_yaw_deg(sector: ArrayLike, n_sectors: int = N_SECTORS) -> NDArray[np.float64]:
+    """The centre yaw (degrees, in [0, 360)) of a sector index."""
+    return np.mod(np.asarray(sector, dtype=np.float64) * (360.0 / n_sectors), 360.0)
+
+
+def sector_distance(a: ArrayLike, b: ArrayLike, n_sectors: int = N_SECTORS) -> NDArray[np.int64]:
+    """The paper's circular sector distance ``min(|a - b|, n - |a - b|)``."""
+    d = np.abs(np.asarray(a, dtype=np.int64) - np.asarray(b, dtype=np.int64)) % n_sectors
+    return np.minimum(d, n_sectors - d)
