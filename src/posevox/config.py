@@ -47,7 +47,8 @@ def config_from_dict(cls: type[C], data: Any, *, where: str = "config") -> C:
     loads after a field is added. Raises :class:`ConfigError` naming ``where`` and the field.
     """
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected an object for {cls.__name__}, got {type(data).__name__}")
+        got = type(data).__name__
+        raise ConfigError(f"{where}: expected an object for {cls.__name__}, got {got}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = set(data) - names

@@ -16,8 +16,8 @@ from posevox.errors import PoseVoxError
 
 __all__ = ["build_parser", "main"]
 
-# Each module defines ``register(subparsers)``, adding its subcommands with ``set_defaults(func=...)``
-# where ``func(args) -> int`` is the exit status.
+# Each module defines ``register(subparsers)``, adding its subcommands with
+# ``set_defaults(func=...)`` where ``func(args) -> int`` is the exit status.
 _COMMAND_MODULES = (
     "posevox.cli.data_cmds",
     "posevox.cli.estimator_cmds",
@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
     parser = argparse.ArgumentParser(
         prog="posevox",
-        description="Model-free object pose estimation from RGB-D point clouds with 3D convolutions.",
+        description="Model-free object pose estimation from RGB-D clouds with 3D convolutions.",
     )
     parser.add_argument("--version", action="version", version=f"posevox {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

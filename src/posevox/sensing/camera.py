@@ -97,7 +97,8 @@ def points_from_depth(
     d = np.asarray(depth_m, dtype=np.float32)
     if d.shape != (intrinsics.height, intrinsics.width):
         raise InputError(
-            f"depth: shape {d.shape} does not match intrinsics {intrinsics.height}x{intrinsics.width}"
+            f"depth: shape {d.shape} does not match the intrinsics' "
+            f"{intrinsics.height}x{intrinsics.width}"
         )
     h, w = d.shape
     d = np.where(np.isfinite(d) & (d > 0), d, np.nan).astype(np.float32)

@@ -1,0 +1,70 @@
+"""Config round trips and atomic writes."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from posevox._io import atomic_path, atomic_write_text
+from posevox.config import config_from_dict, config_to_dict, load_config, save_config
+from posevox.errors import ConfigError
+from posevox.workspace import Workspace
+
+
+@dataclasses.dataclass(frozen=True)
+class Inner:
+    size_m: tuple[float, float, float] = (0.3, 0.3, 0.4)
+    name: str = "crop"
+
+
+@dataclasses.dataclass(frozen=True)
+class Outer:
+    inner: Inner = Inner()
+    workspace: Workspace = Workspace()
+    epochs: int = 10
+    lr: float = 1e-3
+    device: str | None = None
+    flags: tuple[bool, ...] = (True, False)
+
+
+def test_round_trip_through_a_file(tmp_path: Path) -> None:
+    cfg = Outer(inner=Inner(size_m=(0.15, 0.15, 0.2)), epochs=3, device="cpu")
+    save_config(cfg, tmp_path / "config.json")
+    assert load_config(Outer, tmp_path / "config.json") == cfg
+
+
+def test_missing_keys_take_defaults_and_unknown_keys_are_refused() -> None:
+    assert config_from_dict(Outer, {"epochs": 5}) == Outer(epochs=5)
+    with pytest.raises(ConfigError, match="unknown"):
+        config_from_dict(Outer, {"epochz": 5})
+    with pytest.raises(ConfigError, match="integer"):
+        config_from_dict(Outer, {"epochs": "five"})
+    with pytest.raises(ConfigError, match="max_m must exceed"):
+        config_from_dict(Outer, {"workspace": {"min_m": [0, 0, 0], "max_m": [0, 1, 1]}})
+
+
+def test_to_dict_is_json_ready() -> None:
+    d = config_to_dict(Outer())
+    assert d["inner"]["size_m"] == [0.3, 0.3, 0.4]
+    assert d["flags"] == [True, False]
+
+
+def test_load_names_the_file(tmp_path: Path) -> None:
+    p = tmp_path / "config.json"
+    p.write_text("{not json")
+    with pytest.raises(ConfigError, match=str(p)):
+        load_config(Outer, p)
+    with pytest.raises(ConfigError, match="missing"):
+        load_config(Outer, tmp_path / "absent.json")
+
+
+def test_atomic_write_leaves_old_content_on_failure(tmp_path: Path) -> None:
+    p = tmp_path / "labels.csv"
+    atomic_write_text(p, "old")
+    with pytest.raises(RuntimeError), atomic_path(p) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("killed")
+    assert p.read_text() == "old"
+    assert [f.name for f in tmp_path.iterdir()] == ["labels.csv"]

@@ -1,0 +1,104 @@
+"""Geometry round trips and the sector convention of posevox.frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from posevox import frames
+from posevox.errors import InputError
+
+
+def random_T(rng: np.random.Generator) -> np.ndarray:
+    R = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+    return frames.T_from_Rt(R, rng.normal(size=3))
+
+
+def test_invert_is_exact_inverse() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        T = random_T(rng)
+        np.testing.assert_allclose(frames.invert(T) @ T, np.eye(4), atol=1e-12)
+        np.testing.assert_allclose(frames.invert(frames.invert(T)), T, atol=1e-12)
+
+
+def test_compose_follows_the_a2b_convention() -> None:
+    rng = np.random.default_rng(1)
+    T_a2b, T_b2c = random_T(rng), random_T(rng)
+    p_a = rng.normal(size=(5, 3))
+    p_c_two_steps = frames.apply_T(T_b2c, frames.apply_T(T_a2b, p_a))
+    p_c_direct = frames.apply_T(frames.compose(T_b2c, T_a2b), p_a)
+    np.testing.assert_allclose(p_c_two_steps, p_c_direct, atol=1e-12)
+
+
+def test_apply_keeps_nan_and_float32() -> None:
+    T = frames.T_from_xyz_yaw(0.1, 0.2, 0.3, 0.5)
+    pts = np.array([[0.0, 0.0, 0.0], [np.nan, np.nan, np.nan]], dtype=np.float32)
+    out = frames.apply_T(T, pts)
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out[0], [0.1, 0.2, 0.3], atol=1e-6)
+    assert np.isnan(out[1]).all()
+
+
+def test_xyz_yaw_round_trip() -> None:
+    for yaw_deg in (0.0, 45.0, 179.0, 270.0, 359.5):
+        T = frames.T_from_xyz_yaw(0.3, 0.2, 0.0, np.radians(yaw_deg))
+        assert frames.yaw_deg_from_T(T) == pytest.approx(yaw_deg, abs=1e-9)
+        # The object's +x axis points along the yaw direction in the base frame.
+        x_axis_b = frames.apply_T(T, np.array([[1.0, 0.0, 0.0]])) - T[:3, 3]
+        np.testing.assert_allclose(
+            x_axis_b[0], [np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg)), 0], atol=1e-12
+        )
+
+
+def test_teaching_and_planning_are_inverse() -> None:
+    rng = np.random.default_rng(2)
+    T_b2r, T_o2b, T_g2r = random_T(rng), random_T(rng), random_T(rng)
+    T_g2o = frames.grasp_from_teaching(T_g2r, T_b2r, T_o2b)
+    np.testing.assert_allclose(frames.plan_grasp(T_b2r, T_o2b, T_g2o), T_g2r, atol=1e-12)
+
+
+def test_sector_wrap_around() -> None:
+    assert frames.yaw_to_sector(355.0) == 71
+    assert frames.yaw_to_sector(2.0) == 0
+    assert frames.sector_distance(frames.yaw_to_sector(355.0), frames.yaw_to_sector(2.0)) == 1
+    assert frames.yaw_to_sector(-5.0) == 71
+    assert frames.yaw_to_sector(357.6) == 0
+    assert frames.yaw_to_sector(720.0 + 10.0) == 2
+    assert frames.sector_distance(0, 36) == 36
+    assert frames.sector_distance(0, 37) == 35
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-1e4, 1e4, allow_nan=False), st.integers(0, 71))
+def test_sector_centre_round_trip(offset_deg: float, k: int) -> None:
+    centre = float(frames.sector_to_yaw_deg(k))
+    assert frames.yaw_to_sector(centre) == k
+    # Anything within half a sector of the centre (any turn added) maps back to the sector.
+    jitter = (offset_deg % 5.0) - 2.5 if abs((offset_deg % 5.0) - 2.5) < 2.49 else 0.0
+    assert frames.yaw_to_sector(centre + jitter + 360.0 * round(offset_deg / 360.0)) == k
+
+
+def test_angle_diff_is_circular() -> None:
+    assert frames.angle_diff_deg(355.0, 5.0) == pytest.approx(-10.0)
+    assert frames.angle_diff_deg(5.0, 355.0) == pytest.approx(10.0)
+    assert frames.angle_diff_deg(180.0, 0.0) == pytest.approx(-180.0)
+    np.testing.assert_allclose(frames.wrap_deg([-10.0, 370.0]), [350.0, 10.0])
+
+
+def test_check_T_refuses_bad_matrices() -> None:
+    with pytest.raises(InputError, match="4x4"):
+        frames.check_T(np.eye(3), "T_c2b")
+    bad = np.eye(4)
+    bad[0, 0] = 2.0
+    with pytest.raises(InputError, match="rotation"):
+        frames.check_T(bad, "T_c2b")
+    nan = np.eye(4)
+    nan[0, 3] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        frames.check_T(nan, "T_c2b")
+    with pytest.raises(InputError, match="points"):
+        frames.apply_T(np.eye(4), np.zeros((3, 4)))
