@@ -1,0 +1,135 @@
+"""The bench, the floor, distractors, and where things are placed on the bench.
+
+Base frame (the paper's, set by the MoCap ground plane): origin at one corner of the 1.0 x 0.5 m
+white board, x along the 1 m edge, y along the 0.5 m edge, z up, the board's top surface at
+z = 0. The robot stands beyond y = 0.5, the camera before y = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial import ConvexHull
+
+from posevox.errors import ConfigError
+from posevox.workspace import BENCH_SIZE_M
+
+__all__ = [
+    "bench_mesh",
+    "distractor_meshes",
+    "floor_mesh",
+    "footprint_xy",
+    "place_distractors",
+    "sample_upright_pose",
+]
+
+BENCH_RGB = (235, 235, 230)
+FLOOR_RGB = (120, 105, 90)
+
+
+def _coloured(mesh: trimesh.Trimesh, rgb: tuple[int, int, int]) -> trimesh.Trimesh:
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=[*rgb, 255])
+    return mesh
+
+
+def bench_mesh(thickness_m: float = 0.02) -> trimesh.Trimesh:
+    """The white board, base frame: [0, 1] x [0, 0.5] x [-thickness, 0] metres."""
+    sx, sy = BENCH_SIZE_M
+    box = trimesh.creation.box(extents=(sx, sy, thickness_m))
+    box.apply_translation((sx / 2, sy / 2, -thickness_m / 2))
+    return _coloured(box, BENCH_RGB)
+
+
+def floor_mesh(z_m: float = -0.75, half_size_m: float = 4.0) -> trimesh.Trimesh:
+    """A square floor at height ``z_m`` (base frame) centred under the bench, two triangles."""
+    cx, cy = BENCH_SIZE_M[0] / 2, BENCH_SIZE_M[1] / 2
+    h = half_size_m
+    V = np.array(
+        [[cx - h, cy - h, z_m], [cx + h, cy - h, z_m], [cx + h, cy + h, z_m], [cx - h, cy + h, z_m]]
+    )
+    mesh = trimesh.Trimesh(V, [[0, 1, 2], [0, 2, 3]], process=False)
+    return _coloured(mesh, FLOOR_RGB)
+
+
+def footprint_xy(mesh: trimesh.Trimesh) -> NDArray[np.float64]:
+    """The (K, 2) convex hull of the mesh's vertices projected on its xy plane (object frame)."""
+    xy = np.asarray(mesh.vertices, dtype=np.float64)[:, :2]
+    return xy[ConvexHull(xy).vertices]
+
+
+def sample_upright_pose(
+    footprint: NDArray[np.float64],
+    rng: np.random.Generator,
+    margin_m: float = 0.0,
+) -> tuple[float, float, float]:
+    """A random upright pose with the whole footprint on the bench.
+
+    The yaw is uniform in [0, 360) degrees; given the yaw, x and y are uniform over every
+    position that keeps the rotated footprint at least ``margin_m`` inside the bench edges.
+
+    Returns:
+        (x_m, y_m, yaw_deg) of the object frame in the base frame.
+    """
+    yaw_deg = float(rng.uniform(0.0, 360.0))
+    a = np.radians(yaw_deg)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    fp = footprint @ R.T
+    lo = margin_m - fp.min(axis=0)
+    hi = np.asarray(BENCH_SIZE_M) - margin_m - fp.max(axis=0)
+    if np.any(hi < lo):
+        raise ConfigError(
+            f"object footprint {np.ptp(fp, axis=0).round(3).tolist()} m does not fit on the "
+            f"{BENCH_SIZE_M[0]} x {BENCH_SIZE_M[1]} m bench with margin {margin_m} m"
+        )
+    x, y = rng.uniform(lo, hi)
+    return float(x), float(y), yaw_deg
+
+
+def distractor_meshes(rng: np.random.Generator, n: int = 8) -> list[trimesh.Trimesh]:
+    """``n`` simple primitives (boxes and cylinders, 3-8 cm across, 4-12 cm high) on z = 0.
+
+    Each stands in its own frame with its origin on its vertical axis; colour is chosen per
+    sample by the lab.
+    """
+    meshes = []
+    for i in range(n):
+        h = float(rng.uniform(0.04, 0.12))
+        if i % 2 == 0:
+            ext = (float(rng.uniform(0.03, 0.08)), float(rng.uniform(0.03, 0.08)), h)
+            m = trimesh.creation.box(extents=ext)
+        else:
+            m = trimesh.creation.cylinder(radius=float(rng.uniform(0.015, 0.04)), height=h,
+                                          sections=24)
+        m.apply_translation((0.0, 0.0, h / 2))
+        meshes.append(m)
+    return meshes
+
+
+def place_distractors(
+    radii_m: list[float],
+    keep_out: tuple[float, float, float],
+    rng: np.random.Generator,
+    gap_m: float = 0.01,
+    tries: int = 50,
+) -> list[tuple[int, float, float, float]]:
+    """Non-overlapping bench positions for distractors, clear of the object.
+
+    Footprints are circles: distractor ``k`` has radius ``radii_m[k]``; ``keep_out`` is the
+    object's (x, y, radius). A distractor that finds no free place in ``tries`` draws is left
+    out, so a crowded bench simply holds fewer.
+
+    Returns:
+        (k, x_m, y_m, yaw_deg) for each distractor placed.
+    """
+    placed: list[tuple[float, float, float]] = [keep_out]
+    out = []
+    sx, sy = BENCH_SIZE_M
+    for k, r in enumerate(radii_m):
+        for _ in range(tries):
+            x, y = float(rng.uniform(r, sx - r)), float(rng.uniform(r, sy - r))
+            if all(np.hypot(x - px, y - py) >= r + pr + gap_m for px, py, pr in placed):
+                placed.append((x, y, r))
+                out.append((k, x, y, float(rng.uniform(0.0, 360.0))))
+                break
+    return out
