@@ -8,6 +8,7 @@ effects), ``mocap`` (markers and fitted labels), ``scene`` (bench, floor, placem
 """
 
 from posevox.lab.camera import CameraConfig, LightConfig, camera_pose
+from posevox.lab.generate import GenerateConfig, generate_dataset
 from posevox.lab.lab import Frame, Lab, LabConfig, LabSample, render_meshes
 from posevox.lab.mocap import fit_rigid
 from posevox.lab.objects import load_mesh, make_object, object_names
@@ -16,6 +17,7 @@ from posevox.lab.sensor import NoiseConfig
 __all__ = [
     "CameraConfig",
     "Frame",
+    "GenerateConfig",
     "Lab",
     "LabConfig",
     "LabSample",
@@ -23,6 +25,7 @@ __all__ = [
     "NoiseConfig",
     "camera_pose",
     "fit_rigid",
+    "generate_dataset",
     "load_mesh",
     "make_object",
     "object_names",

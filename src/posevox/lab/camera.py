@@ -144,6 +144,7 @@ def camera_pose(cfg: CameraConfig) -> NDArray[np.float64]:
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2] = x_c, y_c, forward
     T[:3, 3] = np.asarray(cfg.target_b, dtype=np.float64) - cfg.distance_m * forward
+    T[np.abs(T) < 1e-15] = 0.0  # cos(90 deg) round-off, so dataset.json reads cleanly
     return T
 
 
