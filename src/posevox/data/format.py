@@ -184,10 +184,10 @@ def parse_info(text: str, where: str = INFO_FILE) -> DatasetInfo:
     if fmt is None:
         raise DatasetError(f'{where}:1: no "format" key (expected "{FORMAT}")')
     if fmt != FORMAT:
-        raise fail("format", f"unknown format {fmt!r} (this posevox reads {FORMAT!r})")
+        raise fail("format", f"unknown format {_short(fmt)} (this posevox reads {FORMAT!r})")
     obj = data.get("object")
     if not isinstance(obj, str) or not obj.strip():
-        raise fail("object", f'"object" must be a non-empty string, got {obj!r}')
+        raise fail("object", f'"object" must be a non-empty string, got {_short(obj)}')
     if "T_c2b" not in data:
         raise DatasetError(f'{where}:1: no "T_c2b" key (the 4x4 camera pose in the base frame)')
     raw_T = data["T_c2b"]
@@ -209,7 +209,7 @@ def parse_info(text: str, where: str = INFO_FILE) -> DatasetInfo:
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (
         math.isfinite(scale) and scale > 0
     ):
-        raise fail("depth_scale_m", f"depth_scale_m must be a positive number, got {scale!r}")
+        raise fail("depth_scale_m", f"depth_scale_m must be a positive number, got {_short(scale)}")
     workspace = None
     if data.get("workspace") is not None:
         ws = data["workspace"]
@@ -257,13 +257,19 @@ def read_info(root: str | Path) -> DatasetInfo:
 # -------------------------------------------------------------------------------- labels.csv
 
 
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr`` of a value from the file, cut short: one line however the file was damaged."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _number(value: str, column: str, where: str) -> float:
     try:
         x = float(value)
     except ValueError:
-        raise DatasetError(f"{where}: {column} = {value!r} is not a number") from None
+        raise DatasetError(f"{where}: {column} = {_short(value)} is not a number") from None
     if not math.isfinite(x):
-        raise DatasetError(f"{where}: {column} = {value!r} is not a finite number")
+        raise DatasetError(f"{where}: {column} = {_short(value)} is not a finite number")
     return x
 
 
@@ -274,7 +280,8 @@ def _rel_path(value: str, column: str, where: str) -> str:
     pp = PurePosixPath(v.replace("\\", "/"))
     if pp.is_absolute() or ".." in pp.parts or (len(v) > 1 and v[1] == ":"):
         raise DatasetError(
-            f"{where}: {column} = {v!r} must be a path relative to the dataset folder, inside it"
+            f"{where}: {column} = {_short(v)} must be a path relative to the dataset folder, "
+            "inside it"
         )
     return pp.as_posix()
 
@@ -313,10 +320,12 @@ def parse_labels(
         raise DatasetError(f"{where}:1: malformed CSV header ({err})") from err
     dup = sorted({h for h in header if header.count(h) > 1 and h})
     if dup:
-        raise DatasetError(f"{where}:1: column(s) {dup} appear more than once")
+        raise DatasetError(f"{where}:1: column(s) {_short(dup)} appear more than once")
     missing = [c for c in _REQUIRED_COLUMNS if c not in header]
     if missing:
-        raise DatasetError(f"{where}:1: missing column(s) {missing} (header: {','.join(header)})")
+        raise DatasetError(
+            f"{where}:1: missing column(s) {missing} (header: {_short(header, 160)})"
+        )
     has_cloud = "cloud" in header
     has_pair = "rgb" in header and "depth" in header
     if ("rgb" in header) != ("depth" in header):
@@ -353,14 +362,16 @@ def parse_labels(
                 raise DatasetError(f"{at}: no {what} path")
             split = get("split") or None
             if split is not None and split not in SPLITS:
-                raise DatasetError(f"{at}: split = {split!r} is not one of train, val, test")
+                raise DatasetError(f"{at}: split = {_short(split)} is not one of train, val, test")
             stamp_s = get("stamp_ns")
             stamp_ns = None
             if stamp_s:
                 try:
                     stamp_ns = int(stamp_s)
                 except ValueError:
-                    raise DatasetError(f"{at}: stamp_ns = {stamp_s!r} is not an integer") from None
+                    raise DatasetError(
+                        f"{at}: stamp_ns = {_short(stamp_s)} is not an integer"
+                    ) from None
             records.append(
                 SampleRecord(
                     index=len(records),
@@ -390,9 +401,13 @@ def parse_labels(
         for r in records:
             for column, rel in (("cloud", r.cloud), ("rgb", r.rgb), ("depth", r.depth)):
                 if rel is not None and not (root / rel).is_file():
-                    raise DatasetError(f"{where}:{r.line}: {column} file {rel!r} does not exist")
+                    raise DatasetError(
+                        f"{where}:{r.line}: {column} file {_short(rel)} does not exist"
+                    )
             if r.cloud is not None and PurePosixPath(r.cloud).suffix.lower() not in _CLOUD_EXT:
-                raise DatasetError(f"{where}:{r.line}: cloud {r.cloud!r} is not a .ply or .pcd")
+                raise DatasetError(
+                    f"{where}:{r.line}: cloud {_short(r.cloud)} is not a .ply or .pcd"
+                )
     return header, records
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import warnings
 from pathlib import Path
 from typing import Any, cast
 
@@ -34,8 +35,16 @@ from posevox._io import atomic_path, atomic_write_bytes
 from posevox.errors import CloudError
 from posevox.sensing.cloud import PointCloud, check_xyzrgb
 
-__all__ = ["CLOUD_SUFFIXES", "read_cloud", "read_pcd", "read_ply", "write_cloud", "write_pcd",
-           "write_ply"]
+__all__ = [
+    "CLOUD_SUFFIXES",
+    "describe_error",
+    "read_cloud",
+    "read_pcd",
+    "read_ply",
+    "write_cloud",
+    "write_pcd",
+    "write_ply",
+]
 
 CLOUD_SUFFIXES = (".ply", ".pcd")
 
@@ -69,6 +78,14 @@ def read_cloud(path: str | os.PathLike[str]) -> PointCloud:
     if suffix == ".pcd":
         return read_pcd(p)
     raise CloudError(f"{p}: unknown point cloud file type {p.suffix!r} (expected .ply or .pcd)")
+
+
+def describe_error(err: BaseException, limit: int = 160) -> str:
+    """A library exception as one short line: its type and its message with whitespace collapsed."""
+    text = " ".join(str(err).split())
+    if len(text) > limit:
+        text = text[: limit - 3] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
 def _read_bytes(p: Path) -> bytes:
@@ -169,7 +186,7 @@ def read_ply(path: str | os.PathLike[str]) -> PointCloud:
     except CloudError:
         raise
     except Exception as err:  # plyfile raises many kinds on damaged files; the message names it
-        raise CloudError(f"{p}: not a readable PLY file ({type(err).__name__}: {err})") from err
+        raise CloudError(f"{p}: not a readable PLY file ({describe_error(err)})") from err
     return _finish(p, xyz, rgb01, shape)
 
 
@@ -347,7 +364,10 @@ def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
     import pypcd4
 
     try:
-        pc = pypcd4.PointCloud.from_fileobj(cast(Any, io.BytesIO(data)))
+        with warnings.catch_warnings():
+            # numpy warns on an ascii body with no rows; the row count check below reports it.
+            warnings.simplefilter("ignore", UserWarning)
+            pc = pypcd4.PointCloud.from_fileobj(cast(Any, io.BytesIO(data)))
         rec = np.atleast_1d(pc.pc_data)
         if rec.shape[0] != points:
             raise CloudError(f"{p}: truncated PCD: {rec.shape[0]} of {points} points present")
@@ -363,7 +383,7 @@ def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
     except CloudError:
         raise
     except Exception as err:  # pypcd4 / numpy / lzf / pydantic errors on damaged data
-        raise CloudError(f"{p}: not a readable PCD file ({type(err).__name__}: {err})") from err
+        raise CloudError(f"{p}: not a readable PCD file ({describe_error(err)})") from err
     shape = (height, width) if height > 1 else None
     return _finish(p, xyz, rgb01, shape)
 

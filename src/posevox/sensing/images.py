@@ -20,6 +20,7 @@ from posevox._io import atomic_write_bytes
 from posevox.errors import CloudError, InputError
 from posevox.sensing.camera import Intrinsics, points_from_depth
 from posevox.sensing.cloud import PointCloud
+from posevox.sensing.files import describe_error
 
 __all__ = [
     "RGBDFrame",
@@ -116,7 +117,7 @@ def _imread(p: Path) -> NDArray[Any]:
         raw = np.fromfile(p, dtype=np.uint8)
         img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     except Exception as err:  # OpenCV raises cv2.error on some damaged files
-        raise CloudError(f"{p}: not a readable image ({type(err).__name__}: {err})") from err
+        raise CloudError(f"{p}: not a readable image ({describe_error(err)})") from err
     if img is None:
         raise CloudError(f"{p}: not a readable image")
     return np.asarray(img)
@@ -241,7 +242,7 @@ def read_rgbd_npz(path: str | os.PathLike[str]) -> RGBDFrame:
         with np.load(p, allow_pickle=False) as z:
             arrays = {k: np.asarray(z[k]) for k in z.files}
     except Exception as err:  # zipfile / numpy format errors on damaged files
-        raise CloudError(f"{p}: not a readable .npz file ({type(err).__name__}: {err})") from err
+        raise CloudError(f"{p}: not a readable .npz file ({describe_error(err)})") from err
     missing = [k for k in ("rgb", "depth_m", "K") if k not in arrays]
     if missing:
         raise CloudError(f"{p}: missing array(s) {missing} (has {sorted(arrays)})")
