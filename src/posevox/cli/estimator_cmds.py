@@ -1,9 +1,132 @@
-"""Subcommands of posevox (being written)."""
+"""Subcommands ``train``, ``evaluate`` and ``predict`` of the two-stage estimator."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from posevox.errors import CalibrationError, InputError
+
+__all__ = ["register"]
 
 
 def register(sub: Any) -> None:
-    """Add this module's subcommands to ``sub``."""
+    """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
+    p = sub.add_parser("train", help="train both stages on a dataset")
+    p.add_argument("data", type=Path, help="a posevox-dataset/1 folder")
+    p.add_argument("--out", type=Path, required=True, help="the run folder to write")
+    p.add_argument("--preset", choices=("fast", "paper"), default="fast")
+    p.add_argument(
+        "--epochs", type=int, default=None, help="epochs of each stage (default: the preset's)"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("evaluate", help="Table I metrics of a run on a dataset split")
+    p.add_argument("run", type=Path)
+    p.add_argument("data", type=Path)
+    p.add_argument("--split", choices=("train", "val", "test"), default="test")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=_evaluate)
+
+    p = sub.add_parser("predict", help="pose of the object in PLY / PCD clouds (camera frame)")
+    p.add_argument("run", type=Path)
+    p.add_argument("clouds", type=Path, nargs="+")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--calib", type=Path, help="a YAML file with T_c2b (4x4 nested list, metres)")
+    g.add_argument(
+        "--dataset", type=Path, help="take T_c2b (and check the workspace) from DIR/dataset.json"
+    )
+    p.add_argument("--json", action="store_true", help="print a JSON list on stdout")
+    p.set_defaults(func=_predict)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from posevox.training import train
+
+    run = train(
+        args.data,
+        args.out,
+        preset=args.preset,
+        epochs=args.epochs,
+        seed=args.seed,
+        resume=args.resume,
+    )
+    print(f"run written to {run}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from posevox.training.evaluate import evaluate, format_table
+
+    res = evaluate(args.run, args.data, args.split, progress=not args.json)
+    if args.json:
+        slim = {k: v for k, v in res.items() if k != "per_sample"}
+        print(json.dumps(slim))
+    else:
+        print(format_table(res))
+        print(f"written: {res['files']['json']}, {res['files']['png']}")
+    return 0
+
+
+def read_T_c2b_yaml(path: Path) -> np.ndarray:
+    """T_c2b from a calibration YAML (key ``T_c2b``: a 4x4 nested list in metres)."""
+    import yaml
+
+    from posevox.frames import check_T
+
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise CalibrationError(f"{path}: no such calibration file") from err
+    except (OSError, yaml.YAMLError) as err:
+        raise CalibrationError(f"{path}: not readable YAML ({str(err).splitlines()[0]})") from err
+    if not isinstance(data, dict) or "T_c2b" not in data:
+        raise CalibrationError(f"{path}: no key T_c2b")
+    try:
+        return check_T(data["T_c2b"], f"{path}: T_c2b")
+    except InputError as err:
+        raise CalibrationError(str(err)) from err
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from posevox.runtime import Estimator
+    from posevox.sensing.files import read_cloud
+
+    est = Estimator.load(args.run)
+    if args.calib is not None:
+        T = read_T_c2b_yaml(args.calib)
+    else:
+        from posevox.data import read_info
+
+        info = read_info(args.dataset)
+        est.check_workspace(info.workspace, str(args.dataset / "dataset.json"))
+        T = info.T_c2b
+    out = []
+    for path in args.clouds:
+        cloud = read_cloud(path)
+        try:
+            p = est.predict(cloud.points, T)
+        except InputError as err:
+            raise InputError(f"{path}: {err}") from err
+        out.append({"file": str(path), **p.to_json()})
+        if not args.json:
+            v = out[-1]
+            if v["x_m"] is None:
+                print(f"{path}: no prediction (confidence 0): {p.reason}")
+            else:
+                line = (
+                    f"{path}: x {p.x_m:.4f} m  y {p.y_m:.4f} m  yaw {p.yaw_deg:.1f} deg  "
+                    f"confidence {p.confidence:.2f}"
+                )
+                print(line + (f"  ({p.reason})" if p.reason else ""))
+    if args.json:
+        json.dump(out, sys.stdout)
+        print()
+    return 0

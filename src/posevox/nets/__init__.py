@@ -1,1 +1,28 @@
-"""posevox.nets."""
+"""Networks: 3D conv blocks, the 3D-2D collapse, 2D backbones and the two estimators."""
+
+from posevox.nets.blocks import AlexNet2d, Collapse3d2d, Conv2dBlock, Conv3dBlock
+from posevox.nets.estimators import (
+    FastRotationNet,
+    FastTranslationNet,
+    PaperRotationNet,
+    PaperTranslationNet,
+    RotationNet,
+    TranslationNet,
+    build_rotation_net,
+    build_translation_net,
+)
+
+__all__ = [
+    "AlexNet2d",
+    "Collapse3d2d",
+    "Conv2dBlock",
+    "Conv3dBlock",
+    "FastRotationNet",
+    "FastTranslationNet",
+    "PaperRotationNet",
+    "PaperTranslationNet",
+    "RotationNet",
+    "TranslationNet",
+    "build_rotation_net",
+    "build_translation_net",
+]

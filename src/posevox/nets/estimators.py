@@ -1,0 +1,368 @@
+"""The two estimators of the paper and of the ``fast`` preset.
+
+Every estimator takes a (B, 4, D, H, W) grid batch (see :mod:`posevox.voxels`) and returns a dict
+of tensors; ``loss`` turns that dict and the labels into a scalar, ``decode`` into predictions.
+
+* :class:`PaperTranslationNet` / :class:`PaperRotationNet`: the paper's networks (3D conv(s), the
+  3D-2D convolution, an AlexNet-style 2D backbone; x, y regression with the mean squared L2 loss;
+  72-way yaw classification with softmax cross-entropy).
+* :class:`FastTranslationNet`: depth collapsed early, a small 2D CNN, and a CenterNet-style
+  bird's-eye heatmap with a sub-cell offset per cell (Zhou et al. 2019, "Objects as Points").
+* :class:`FastRotationNet`: two cheap 3D convs, the 3D-2D collapse, a small 2D CNN, 72 sectors
+  with a per-sector offset (continuous yaw) and a regression of the translation residual inside
+  the crop (the refining pass on the finer crop).
+
+Confidence: the softmax mass in the 3x3 cells around the heatmap peak, times the mass in the three
+sectors around the yaw peak: a flat heatmap (nothing there) or a spread or two-peaked yaw
+distribution (a symmetric or hidden view) gives a low value.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F  # noqa: N812
+
+from posevox.errors import ConfigError
+from posevox.frames import N_SECTORS, SECTOR_DEG
+from posevox.nets.blocks import AlexNet2d, Collapse3d2d, Conv2dBlock, Conv3dBlock, check_grid_batch
+from posevox.voxels import N_FEATURES, GridSpec
+
+__all__ = [
+    "FastRotationNet",
+    "FastTranslationNet",
+    "PaperRotationNet",
+    "PaperTranslationNet",
+    "RotationNet",
+    "TranslationNet",
+    "build_rotation_net",
+    "build_translation_net",
+]
+
+Outputs = dict[str, torch.Tensor]
+
+
+def _dhw(spec_shape_xyz: tuple[int, int, int]) -> tuple[int, int, int]:
+    nx, ny, nz = spec_shape_xyz
+    return (nz, ny, nx)
+
+
+class TranslationNet(nn.Module):
+    """Stage 1: a workspace grid batch -> the object's (x, y) in metres, base frame."""
+
+    def __init__(self, spec: GridSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.dhw = _dhw(spec.shape_xyz)
+
+    def loss(self, out: Outputs, xy_m: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """The training loss for true positions ``xy_m`` (B, 2), metres, base frame."""
+        raise NotImplementedError
+
+    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
+        """(xy_m (B, 2) metres base frame, confidence (B,) in [0, 1])."""
+        raise NotImplementedError
+
+
+class RotationNet(nn.Module):
+    """Stage 2: a crop grid batch -> yaw (degrees) and, where the net refines, the residual
+    (x, y) of the object from the crop centre (metres)."""
+
+    refines = False
+
+    def __init__(self, shape_xyz: tuple[int, int, int]) -> None:
+        super().__init__()
+        self.dhw = _dhw(shape_xyz)
+
+    def loss(
+        self, out: Outputs, yaw_deg: torch.Tensor, dxy_m: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The training loss for true yaws (B,) degrees and residuals (B, 2) metres."""
+        raise NotImplementedError
+
+    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(yaw_deg (B,) in [0, 360), dxy_m (B, 2) metres (zeros if the net does not refine),
+        confidence (B,) in [0, 1])."""
+        raise NotImplementedError
+
+
+# ---------------------------------------------------------------- the paper's networks
+
+
+class PaperTranslationNet(TranslationNet):
+    """3D conv, 3D-2D conv, AlexNet-like 2D backbone, a linear regression of x, y in metres."""
+
+    def __init__(self, spec: GridSpec, width: float = 1.0, fc: int = 4096) -> None:
+        super().__init__(spec)
+        d = self.dhw[0]
+        self.conv3d = Conv3dBlock(N_FEATURES, 32, 3, padding=1, norm=False)
+        self.collapse = Collapse3d2d(32, 64, depth=d, kernel_hw=3, norm=False)
+        self.backbone = AlexNet2d(64, width=width, fc=fc)
+        self.head = nn.Linear(fc, 2)
+
+    def forward(self, x: torch.Tensor) -> Outputs:
+        """(B, 4, D, H, W) -> {"xy_m": (B, 2)}."""
+        check_grid_batch(x, N_FEATURES, self.dhw, "translation net")
+        return {"xy_m": self.head(self.backbone(self.collapse(self.conv3d(x))))}
+
+    def loss(self, out: Outputs, xy_m: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """The paper's L_trans = 1/(2N) sum (x - x^)^2 + (y - y^)^2 (metres squared)."""
+        loss = ((out["xy_m"] - xy_m) ** 2).sum(dim=1).mean() / 2.0
+        return loss, {"l2": float(loss.detach())}
+
+    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
+        """The regressed x, y; confidence is 1 (the paper's net has no confidence)."""
+        xy = out["xy_m"]
+        return xy, torch.ones(xy.shape[0], device=xy.device)
+
+
+class PaperRotationNet(RotationNet):
+    """Two 3D convs, 3D-2D conv, AlexNet-like 2D backbone, 72-way softmax over 5-degree sectors."""
+
+    def __init__(self, shape_xyz: tuple[int, int, int], width: float = 1.0, fc: int = 4096) -> None:
+        super().__init__(shape_xyz)
+        d = self.dhw[0]
+        self.conv3d = nn.Sequential(
+            Conv3dBlock(N_FEATURES, 32, 3, padding=1, norm=False),
+            Conv3dBlock(32, 32, 3, padding=1, norm=False),
+        )
+        self.collapse = Collapse3d2d(32, 64, depth=d, kernel_hw=3, norm=False)
+        self.backbone = AlexNet2d(64, width=width, fc=fc)
+        self.head = nn.Linear(fc, N_SECTORS)
+
+    def forward(self, x: torch.Tensor) -> Outputs:
+        """(B, 4, D, H, W) -> {"logits": (B, 72)}."""
+        check_grid_batch(x, N_FEATURES, self.dhw, "rotation net")
+        return {"logits": self.head(self.backbone(self.collapse(self.conv3d(x))))}
+
+    def loss(
+        self, out: Outputs, yaw_deg: torch.Tensor, dxy_m: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The paper's L_rotat: cross-entropy of the softmax over the true sector."""
+        sector = _yaw_to_sector_t(yaw_deg)
+        loss = F.cross_entropy(out["logits"], sector)
+        return loss, {"ce": float(loss.detach())}
+
+    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The most probable sector's centre; confidence is its softmax probability."""
+        p = torch.softmax(out["logits"], dim=1)
+        conf, k = p.max(dim=1)
+        yaw = k.to(p.dtype) * SECTOR_DEG
+        return yaw, torch.zeros(p.shape[0], 2, device=p.device), conf
+
+
+def _yaw_to_sector_t(yaw_deg: torch.Tensor) -> torch.Tensor:
+    """frames.yaw_to_sector for tensors (centred sectors: round(yaw / 5) mod 72)."""
+    k = torch.floor(torch.remainder(yaw_deg.double(), 360.0) / SECTOR_DEG + 0.5).long()
+    return torch.remainder(k, N_SECTORS)
+
+
+# ---------------------------------------------------------------- the fast preset's networks
+
+
+class FastTranslationNet(TranslationNet):
+    """Depth collapsed at once, a small 2D CNN at output stride 4 and a bird's-eye heatmap.
+
+    Layers: a depth-patchifying Conv3d (kernel (4, 1, 1), stride 4: cheap, keeps full x, y
+    resolution), the 3D-2D collapse of the remaining depth, then 2D convolutions down to
+    stride 4 (4 cm cells for a 1 cm grid) with one dilated layer for a receptive field wider than
+    the largest object. Heads: one heatmap logit and a (dx, dy) offset (in output cells) per cell.
+    """
+
+    stride = 4
+
+    def __init__(self, spec: GridSpec, width: int = 16, heat_sigma_cells: float = 0.5) -> None:
+        super().__init__(spec)
+        d, h, w = self.dhw
+        if d % 4 != 0:
+            raise ConfigError(f"fast translation net: grid depth must be a multiple of 4, got {d}")
+        c = width
+        self.patch3d = Conv3dBlock(N_FEATURES, c // 2, (4, 1, 1), stride=(4, 1, 1), padding=0)
+        self.collapse = Collapse3d2d(c // 2, c, depth=d // 4, kernel_hw=1)
+        self.body = nn.Sequential(
+            Conv2dBlock(c, 2 * c, 3, stride=2),
+            Conv2dBlock(2 * c, 2 * c, 3),
+            Conv2dBlock(2 * c, 4 * c, 3, stride=2),
+            Conv2dBlock(4 * c, 4 * c, 3, dilation=2),
+            Conv2dBlock(4 * c, 4 * c, 3, dilation=3),
+        )
+        self.head = nn.Conv2d(4 * c, 3, 1)
+        self.heat_sigma_cells = heat_sigma_cells
+        self.out_hw = (math.ceil(math.ceil(h / 2) / 2), math.ceil(math.ceil(w / 2) / 2))
+        cx, cy, _ = spec.cell_m
+        self.out_cell_m = (cx * self.stride, cy * self.stride)
+
+    def forward(self, x: torch.Tensor) -> Outputs:
+        """(B, 4, D, H, W) -> {"heat": (B, H/4, W/4) logits, "offset": (B, 2, H/4, W/4)}."""
+        check_grid_batch(x, N_FEATURES, self.dhw, "translation net")
+        y = self.head(self.body(self.collapse(self.patch3d(x))))
+        return {"heat": y[:, 0], "offset": y[:, 1:]}
+
+    def _cells(self, xy_m: torch.Tensor) -> torch.Tensor:
+        """Continuous output-cell coordinates (B, 2) = (u along x / W, v along y / H)."""
+        lo = torch.tensor(self.spec.min_m[:2], dtype=xy_m.dtype, device=xy_m.device)
+        cell = torch.tensor(self.out_cell_m, dtype=xy_m.dtype, device=xy_m.device)
+        return (xy_m - lo) / cell
+
+    def loss(self, out: Outputs, xy_m: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """Soft-target cross-entropy over all cells (a Gaussian of ``heat_sigma_cells`` around
+        the true position) plus an L1 loss on the offsets of the 3x3 cells around the true cell,
+        each relative to its own centre, so that a peak one cell off still decodes right."""
+        heat, offset = out["heat"], out["offset"]
+        b, h, w = heat.shape
+        uv = self._cells(xy_m.to(heat.dtype))
+        us = torch.arange(w, device=heat.device, dtype=heat.dtype) + 0.5
+        vs = torch.arange(h, device=heat.device, dtype=heat.dtype) + 0.5
+        du = us[None, None, :] - uv[:, 0, None, None]
+        dv = vs[None, :, None] - uv[:, 1, None, None]
+        target = torch.exp(-(du**2 + dv**2) / (2 * self.heat_sigma_cells**2))
+        target = target / target.sum(dim=(1, 2), keepdim=True).clamp_min(1e-12)
+        logp = torch.log_softmax(heat.reshape(b, -1), dim=1)
+        ce = -(target.reshape(b, -1) * logp).sum(dim=1).mean()
+        iu = uv[:, 0].floor().long().clamp(0, w - 1)
+        iv = uv[:, 1].floor().long().clamp(0, h - 1)
+        l1_terms = []
+        for dj in (-1, 0, 1):
+            for di in (-1, 0, 1):
+                ju = (iu + di).clamp(0, w - 1)
+                jv = (iv + dj).clamp(0, h - 1)
+                pred = offset[torch.arange(b), :, jv, ju]
+                tgt = torch.stack([uv[:, 0] - ju - 0.5, uv[:, 1] - jv - 0.5], dim=1)
+                weight = 1.0 if (di == 0 and dj == 0) else 0.25
+                l1_terms.append(weight * (pred - tgt).abs().sum(dim=1))
+        l1 = torch.stack(l1_terms, 0).sum(0).mean() / 3.0
+        return ce + l1, {"heat_ce": float(ce.detach()), "offset_l1": float(l1.detach())}
+
+    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
+        """The peak cell's centre plus its offset; confidence = softmax mass in its 3x3 cells."""
+        heat, offset = out["heat"], out["offset"]
+        b, h, w = heat.shape
+        p = torch.softmax(heat.reshape(b, -1), dim=1).reshape(b, 1, h, w)
+        k = p.reshape(b, -1).argmax(dim=1)
+        iv, iu = k // w, k % w
+        off = offset[torch.arange(b), :, iv, iu]
+        uv = torch.stack([iu + 0.5 + off[:, 0], iv + 0.5 + off[:, 1]], dim=1)
+        lo = torch.tensor(self.spec.min_m[:2], dtype=heat.dtype, device=heat.device)
+        cell = torch.tensor(self.out_cell_m, dtype=heat.dtype, device=heat.device)
+        mass = F.avg_pool2d(p, 3, stride=1, padding=1, count_include_pad=True) * 9.0
+        conf = mass.reshape(b, -1).gather(1, k[:, None])[:, 0].clamp(0.0, 1.0)
+        return lo + uv * cell, conf
+
+
+class FastRotationNet(RotationNet):
+    """A patchifying Conv3d (stride 4 in depth, 2 in x, y) and a second Conv3d, the 3D-2D
+    collapse, a small 2D CNN and three heads: 72 sector logits, 72 sector offsets (in sectors),
+    and the object's (dx, dy) from the crop centre in centimetres (the refinement)."""
+
+    refines = True
+
+    def __init__(
+        self,
+        shape_xyz: tuple[int, int, int],
+        width: int = 16,
+        fc: int = 256,
+        sector_sigma: float = 0.75,
+        refine_weight: float = 1.0,
+    ) -> None:
+        super().__init__(shape_xyz)
+        d, h, w = self.dhw
+        if d % 8 != 0 or h % 2 != 0 or w % 2 != 0:
+            raise ConfigError(
+                "fast rotation net: crop depth must be a multiple of 8 and x, y cells even, "
+                f"got {shape_xyz}"
+            )
+        c = width
+        self.conv3d = nn.Sequential(
+            Conv3dBlock(N_FEATURES, c // 2, (4, 2, 2), stride=(4, 2, 2), padding=0),
+            Conv3dBlock(c // 2, c, 3, stride=(2, 1, 1), padding=1),
+        )
+        self.collapse = Collapse3d2d(c, 2 * c, depth=d // 8, kernel_hw=1)
+        self.body = nn.Sequential(
+            Conv2dBlock(2 * c, 2 * c, 3),
+            Conv2dBlock(2 * c, 4 * c, 3, stride=2),
+            Conv2dBlock(4 * c, 4 * c, 3),
+            Conv2dBlock(4 * c, 8 * c, 3, stride=2),
+        )
+        hh, ww = math.ceil(math.ceil(h / 2 / 2) / 2), math.ceil(math.ceil(w / 2 / 2) / 2)
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(8 * c * hh * ww, fc), nn.ReLU(inplace=True))
+        self.head = nn.Linear(fc, 2 * N_SECTORS + 2)
+        self.sector_sigma = sector_sigma
+        self.refine_weight = refine_weight
+
+    def forward(self, x: torch.Tensor) -> Outputs:
+        """(B, 4, D, H, W) -> {"logits": (B, 72), "offset": (B, 72), "dxy_cm": (B, 2)}."""
+        check_grid_batch(x, N_FEATURES, self.dhw, "rotation net")
+        y = self.head(self.fc(self.body(self.collapse(self.conv3d(x)))))
+        return {
+            "logits": y[:, :N_SECTORS],
+            "offset": y[:, N_SECTORS : 2 * N_SECTORS],
+            "dxy_cm": y[:, 2 * N_SECTORS :],
+        }
+
+    def loss(
+        self, out: Outputs, yaw_deg: torch.Tensor, dxy_m: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Soft-target CE (a circular Gaussian of ``sector_sigma`` sectors around the true yaw,
+        which tells the net that neighbouring sectors are nearly right), L1 on the offsets of the
+        true sector and its two neighbours, and a smooth L1 on the residual in centimetres."""
+        logits = out["logits"]
+        b = logits.shape[0]
+        s = torch.remainder(yaw_deg.to(logits.dtype), 360.0) / SECTOR_DEG  # continuous sector
+        ks = torch.arange(N_SECTORS, device=logits.device, dtype=logits.dtype)
+        d = torch.remainder(ks[None, :] - s[:, None] + N_SECTORS / 2, N_SECTORS) - N_SECTORS / 2
+        target = torch.exp(-(d**2) / (2 * self.sector_sigma**2))
+        target = target / target.sum(dim=1, keepdim=True)
+        ce = -(target * torch.log_softmax(logits, dim=1)).sum(dim=1).mean()
+        k0 = _yaw_to_sector_t(yaw_deg)
+        l1_terms = []
+        for dk in (-1, 0, 1):
+            k = torch.remainder(k0 + dk, N_SECTORS)
+            tgt = torch.remainder(s - k.to(s.dtype) + N_SECTORS / 2, N_SECTORS) - N_SECTORS / 2
+            pred = out["offset"].gather(1, k[:, None])[:, 0]
+            weight = 1.0 if dk == 0 else 0.25
+            l1_terms.append(weight * (pred - tgt).abs())
+        l1 = torch.stack(l1_terms, 0).sum(0).mean() / 1.5
+        ref = F.smooth_l1_loss(out["dxy_cm"], dxy_m.to(logits.dtype) * 100.0, beta=0.5)
+        total = ce + l1 + self.refine_weight * ref
+        parts = {
+            "yaw_ce": float(ce.detach()),
+            "yaw_off_l1": float(l1.detach()),
+            "ref_l1": float(ref.detach()),
+        }
+        del b
+        return total, parts
+
+    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Peak sector plus its offset (clamped to the sector's neighbours); confidence = the
+        softmax mass of the peak sector and its two neighbours."""
+        logits = out["logits"]
+        p = torch.softmax(logits, dim=1)
+        k = p.argmax(dim=1)
+        off = out["offset"].gather(1, k[:, None])[:, 0].clamp(-1.0, 1.0)
+        yaw = torch.remainder((k.to(p.dtype) + off) * SECTOR_DEG, 360.0)
+        idx = torch.remainder(k[:, None] + torch.tensor([-1, 0, 1], device=k.device), N_SECTORS)
+        conf = p.gather(1, idx).sum(dim=1).clamp(0.0, 1.0)
+        return yaw, out["dxy_cm"] / 100.0, conf
+
+
+# ---------------------------------------------------------------- construction
+
+
+def build_translation_net(kind: str, spec: GridSpec, width: float) -> TranslationNet:
+    """The stage-1 net of a preset ``kind`` ("paper" or "fast") for the grid ``spec``."""
+    if kind == "paper":
+        return PaperTranslationNet(spec, width=width)
+    if kind == "fast":
+        return FastTranslationNet(spec, width=int(width))
+    raise ConfigError(f"net kind must be 'paper' or 'fast', got {kind!r}")
+
+
+def build_rotation_net(kind: str, shape_xyz: tuple[int, int, int], width: float) -> RotationNet:
+    """The stage-2 net of a preset ``kind`` for crops of ``shape_xyz`` cells."""
+    if kind == "paper":
+        return PaperRotationNet(shape_xyz, width=width)
+    if kind == "fast":
+        return FastRotationNet(shape_xyz, width=int(width))
+    raise ConfigError(f"net kind must be 'paper' or 'fast', got {kind!r}")

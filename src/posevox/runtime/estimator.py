@@ -1,0 +1,226 @@
+"""``Estimator.load(RUN).predict(points_xyzrgb_c, T_c2b)``: a trained run as a cloud-to-pose
+call."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from posevox.config import load_config
+from posevox.errors import ConfigError, RunError
+from posevox.frames import check_T
+from posevox.runtime.pipeline import run_chain
+from posevox.sensing.cloud import check_xyzrgb
+from posevox.training.checkpoint import load_weights
+from posevox.training.config import TrainConfig
+from posevox.voxels import points_to_base, select_in_box
+from posevox.workspace import Workspace
+
+__all__ = ["Estimator", "Prediction"]
+
+# Below this combined confidence a prediction carries a reason.
+LOW_CONFIDENCE = 0.5
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One pose estimate of an upright object, base frame.
+
+    Attributes:
+        x_m, y_m: position on the bench (metres, base frame); NaN where nothing was found.
+        yaw_deg: rotation about the base z axis, degrees in [0, 360); NaN where nothing was found.
+        confidence: in [0, 1]: stage 1's heatmap peak mass x stage 2's yaw peak mass x a factor
+            for too few points in the crop; near 0 when the answer is likely wrong.
+        reason: empty when confident, else why not (one line).
+        n_points: points of the cloud inside the workspace.
+    """
+
+    x_m: float
+    y_m: float
+    yaw_deg: float
+    confidence: float
+    reason: str = ""
+    n_points: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict (NaN becomes null)."""
+
+        def num(v: float) -> float | None:
+            return None if math.isnan(v) else round(float(v), 6)
+
+        return {
+            "x_m": num(self.x_m),
+            "y_m": num(self.y_m),
+            "yaw_deg": num(self.yaw_deg),
+            "confidence": round(float(self.confidence), 4),
+            "reason": self.reason,
+            "n_points": self.n_points,
+        }
+
+
+def _none(reason: str, n: int = 0) -> Prediction:
+    return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n)
+
+
+class Estimator:
+    """A trained run (both stages) ready to predict; see :meth:`load`."""
+
+    def __init__(
+        self, run_dir: Path, cfg: TrainConfig, net1: Any, net2: Any, stats: dict[str, Any]
+    ) -> None:
+        self.run_dir = run_dir
+        self.config = cfg
+        self.net1 = net1
+        self.net2 = net2
+        self.stats = stats
+        self.device = next(net1.parameters()).device
+        self.median_crop_points = float(stats.get("median_crop_points", 0.0))
+
+    @property
+    def workspace(self) -> Workspace:
+        """The run's workspace (base frame)."""
+        return self.config.workspace
+
+    @classmethod
+    def load(cls, run_dir: str | Path, device: str | None = None) -> Estimator:
+        """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
+
+        Raises:
+            RunError: the folder or a file is missing, unreadable, or the weights do not fit the
+                config (the message names the file).
+        """
+        from posevox.training.train import RUN_FILES, build_nets
+
+        run = Path(run_dir)
+        if not run.is_dir():
+            raise RunError(f"{run}: no such run folder")
+        missing = [f for f in RUN_FILES if not (run / f).exists()]
+        if missing:
+            raise RunError(f"{run}: not a finished run, missing {', '.join(missing)}")
+        try:
+            cfg = load_config(TrainConfig, run / "config.json")
+        except ConfigError as err:
+            raise RunError(f"{run / 'config.json'}: {err}") from err
+        if cfg.voxel.crop_box_m is None:
+            raise RunError(f"{run / 'config.json'}: voxel.crop_box_m is not resolved")
+        try:
+            stats = json.loads((run / "stats.json").read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunError(f"{run / 'stats.json'}: unreadable ({err})") from err
+        torch.set_num_threads(cfg.num_threads)
+        net1, net2 = build_nets(cfg)
+        load_weights(run / "stage1.safetensors", net1)
+        load_weights(run / "stage2.safetensors", net2)
+        dev = (
+            torch.device(device)
+            if device
+            else torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        )
+        net1.to(dev).eval()
+        net2.to(dev).eval()
+        return cls(run, cfg, net1, net2, stats)
+
+    def check_workspace(self, workspace: Workspace | None, where: str) -> None:
+        """Raise :class:`RunError` if ``workspace`` (e.g. a dataset's) differs from the run's."""
+        if workspace is not None and (
+            not np.allclose(workspace.min_m, self.workspace.min_m, atol=1e-6)
+            or not np.allclose(workspace.max_m, self.workspace.max_m, atol=1e-6)
+        ):
+            raise RunError(
+                f"{where}: workspace {workspace.to_json()} differs from the run's "
+                f"{self.workspace.to_json()} ({self.run_dir})"
+            )
+
+    def predict(self, points_xyzrgb_c: ArrayLike, T_c2b: ArrayLike) -> Prediction:
+        """The pose of the object in one cloud.
+
+        Args:
+            points_xyzrgb_c: (N, 6) or (N, 3) (or organised (H, W, 6)) float array: x, y, z in
+                metres in the camera frame, r, g, b in [0, 1]; NaN xyz = no return.
+            T_c2b: (4, 4) camera pose in the base frame (metres).
+
+        Returns:
+            A :class:`Prediction`; no point in the workspace (or all NaN) gives NaN values with
+            confidence 0 and a reason.
+
+        Raises:
+            CloudError: the array has the wrong shape or is not numeric.
+            InputError: ``T_c2b`` is not a rigid 4x4 transform.
+        """
+        P = check_xyzrgb(np.asarray(points_xyzrgb_c), "cloud")
+        T = check_T(T_c2b, "T_c2b")
+        finite = np.isfinite(P[:, :3]).all(axis=1)
+        if not finite.any():
+            return _none("no valid point: every coordinate is NaN or infinite")
+        ws = self.workspace
+        Pb = select_in_box(points_to_base(P[finite], T), ws.min_m, ws.max_m)
+        return self.predict_base([Pb])[0]
+
+    def predict_base(self, points_b: list[NDArray[np.float32]]) -> list[Prediction]:
+        """Predictions for B base-frame (N_i, 6) clouds already cut to the workspace (batched)."""
+        out: list[Prediction | None] = [None] * len(points_b)
+        todo = []
+        for i, Pb in enumerate(points_b):
+            if len(Pb) < self.config.min_points:
+                out[i] = _none(
+                    "no point in the workspace"
+                    if len(Pb) == 0
+                    else f"only {len(Pb)} points in the workspace (< {self.config.min_points})",
+                    len(Pb),
+                )
+            else:
+                todo.append(i)
+        if todo:
+            cfg = self.config
+            assert cfg.voxel.crop_box_m is not None
+            res = run_chain(
+                self.net1,
+                self.net2,
+                [points_b[i] for i in todo],
+                workspace=cfg.workspace,
+                workspace_shape_xyz=cfg.voxel.workspace_shape_xyz,
+                crop_box_m=cfg.voxel.crop_box_m,
+                crop_shape_xyz=cfg.voxel.crop_shape_xyz,
+                count_mode=cfg.voxel.count_mode,
+                refine_passes=cfg.refine_passes,
+                device=self.device,
+            )
+            for j, i in enumerate(todo):
+                out[i] = self._prediction(res, j, len(points_b[i]))
+        return [p for p in out if p is not None]
+
+    def _prediction(self, res: Any, j: int, n_points: int) -> Prediction:
+        c1 = float(res.conf1[j])
+        c2 = float(res.conf2[j])
+        n_crop = int(res.n_crop[j])
+        ref = 0.25 * self.median_crop_points
+        c3 = 1.0 if ref <= 0 else min(1.0, n_crop / ref)
+        conf = c1 * c2 * c3
+        reason = ""
+        if conf < LOW_CONFIDENCE:
+            parts = []
+            if c3 < 0.9:
+                parts.append(
+                    f"few points in the crop ({n_crop}, training median "
+                    f"{self.median_crop_points:.0f}): object hidden or absent?"
+                )
+            if c1 < 0.7:
+                parts.append(f"no clear position peak (translation confidence {c1:.2f})")
+            if c2 < 0.7:
+                parts.append(f"yaw ambiguous, spread over sectors (yaw confidence {c2:.2f})")
+            reason = "; ".join(parts) or f"low confidence {conf:.2f}"
+        return Prediction(
+            float(res.xy_m[j, 0]),
+            float(res.xy_m[j, 1]),
+            float(res.yaw_deg[j]),
+            float(np.clip(conf, 0.0, 1.0)),
+            reason,
+            n_points,
+        )

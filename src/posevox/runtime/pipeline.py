@@ -1,0 +1,119 @@
+"""The two-stage chain on base-frame points: workspace grid -> stage 1 -> crop -> stage 2.
+
+Shared by training (stage-2 validation runs the real chain), evaluation and :class:`Estimator`,
+so that the numbers reported are those of the code that runs at prediction time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from posevox.nets import RotationNet, TranslationNet
+from posevox.voxels import GridSpec, crop_grid, voxelise, workspace_grid
+from posevox.workspace import Workspace
+
+__all__ = ["ChainResult", "crop_batch", "run_chain", "workspace_batch"]
+
+
+def workspace_batch(
+    points_b: Sequence[NDArray[np.float32]], spec: GridSpec, count_mode: str
+) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """Voxelise B base-frame (N_i, 6) clouds into a (B, 4, nz, ny, nx) stage-1 batch.
+
+    Returns the batch and the (B,) number of points that fell in the grid.
+    """
+    out = np.zeros((len(points_b), *spec.tensor_shape), np.float32)
+    n = np.zeros(len(points_b), np.int64)
+    for i, P in enumerate(points_b):
+        _, n[i] = voxelise(P, spec, count_mode, out=out[i])
+    return out, n
+
+
+def crop_batch(
+    points_b: Sequence[NDArray[np.float32]],
+    centres_xy_m: NDArray[np.floating],
+    box_m: tuple[float, float, float],
+    z_min_m: float,
+    shape_xyz: tuple[int, int, int],
+    count_mode: str,
+) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """Voxelise B clouds into (B, 4, nz, ny, nx) stage-2 crops centred on ``centres_xy_m``
+    (B, 2)."""
+    spec0 = crop_grid((0.0, 0.0), box_m, z_min_m, shape_xyz)
+    out = np.zeros((len(points_b), *spec0.tensor_shape), np.float32)
+    n = np.zeros(len(points_b), np.int64)
+    for i, P in enumerate(points_b):
+        spec = crop_grid(
+            (float(centres_xy_m[i, 0]), float(centres_xy_m[i, 1])), box_m, z_min_m, shape_xyz
+        )
+        _, n[i] = voxelise(P, spec, count_mode, out=out[i])
+    return out, n
+
+
+@dataclass
+class ChainResult:
+    """Per-sample results of :func:`run_chain` (B rows each; metres, degrees, base frame)."""
+
+    xy1_m: NDArray[np.float64]  # (B, 2) stage-1 estimate
+    conf1: NDArray[np.float64]  # (B,)
+    xy_m: NDArray[np.float64]  # (B, 2) after refinement
+    yaw_deg: NDArray[np.float64]  # (B,) in [0, 360)
+    conf2: NDArray[np.float64]  # (B,)
+    n_workspace: NDArray[np.int64]  # (B,) points in the workspace grid
+    n_crop: NDArray[np.int64]  # (B,) points in the last crop
+
+
+@torch.no_grad()
+def run_chain(
+    net1: TranslationNet,
+    net2: RotationNet,
+    points_b: Sequence[NDArray[np.float32]],
+    *,
+    workspace: Workspace,
+    workspace_shape_xyz: tuple[int, int, int],
+    crop_box_m: tuple[float, float, float],
+    crop_shape_xyz: tuple[int, int, int],
+    count_mode: str,
+    refine_passes: int,
+    device: torch.device,
+    xy1_m: NDArray[np.floating] | None = None,
+) -> ChainResult:
+    """Run both stages on B base-frame clouds (each (N_i, 6), any points; the grids crop them).
+
+    ``refine_passes``: 0 keeps the stage-1 position; k >= 1 adds stage 2's residual, re-cropping
+    at the refined position k - 1 more times. ``xy1_m`` (B, 2) skips stage 1 where given.
+    Networks must be in eval mode.
+    """
+    spec = workspace_grid(workspace, workspace_shape_xyz)
+    grid, n_ws = workspace_batch(points_b, spec, count_mode)
+    if xy1_m is None:
+        out1 = net1(torch.from_numpy(grid).to(device))
+        xy1_t, conf1_t = net1.decode(out1)
+        xy1 = xy1_t.double().cpu().numpy()
+        conf1 = conf1_t.double().cpu().numpy()
+    else:
+        xy1 = np.asarray(xy1_m, np.float64)
+        conf1 = np.ones(len(points_b))
+    z0 = workspace.min_m[2]
+    centre = xy1.copy()
+    xy = xy1.copy()
+    passes = max(1, refine_passes) if net2.refines else 1
+    yaw = conf2 = np.zeros(len(points_b))
+    n_crop = np.zeros(len(points_b), np.int64)
+    for p in range(passes):
+        crops, n_crop = crop_batch(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
+        out2 = net2(torch.from_numpy(crops).to(device))
+        yaw_t, dxy_t, conf2_t = net2.decode(out2)
+        yaw = yaw_t.double().cpu().numpy()
+        conf2 = conf2_t.double().cpu().numpy()
+        if net2.refines and refine_passes >= 1:
+            xy = centre + dxy_t.double().cpu().numpy()
+            if p + 1 < passes:
+                centre = xy.copy()
+    del grid
+    return ChainResult(xy1, conf1, xy, yaw % 360.0, conf2, n_ws, n_crop)

@@ -1,0 +1,208 @@
+"""Evaluation on a dataset split: the paper's Table I metrics and more.
+
+* e_x, e_y: mean absolute error of x and y, centimetres (the paper's definition).
+* e_psi: 5 x the mean circular sector distance between the true and the predicted 5-degree
+  sectors (``frames.yaw_to_sector`` of each yaw, ``frames.sector_distance``), degrees.
+* yaw_err_deg: the mean absolute circular difference of the continuous yaws.
+* within_1cm_5deg: the share of samples with the x, y error (Euclidean) at most 1 cm and the
+  yaw error at most 5 degrees.
+* ms_per_sample: mean (and median) cloud-to-pose time of :meth:`Estimator.predict` on the
+  camera-frame cloud (reading the files is not counted).
+
+A sample without prediction (no point in the workspace) counts with the workspace centre and
+yaw 0 as its answer, so that failures weigh in the means; ``n_no_prediction`` says how many.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from posevox._io import atomic_write_json
+from posevox.errors import DatasetError
+from posevox.frames import angle_diff_deg, sector_distance, yaw_to_sector
+
+__all__ = ["evaluate", "format_table", "metrics"]
+
+# The paper's Table I (e_x cm, e_y cm, e_psi deg, training samples).
+PAPER_TABLE1 = {
+    "detergent": (1.029, 0.975, 3.43, 1200),
+    "watering_pot": (1.140, 0.987, 1.75, 600),
+    "mug": (1.190, 1.182, 5.98, 600),
+    "ladle": (1.092, 1.123, 3.35, 600),
+}
+
+
+def metrics(
+    xy_true_m: NDArray[np.float64],
+    yaw_true_deg: NDArray[np.float64],
+    xy_pred_m: NDArray[np.float64],
+    yaw_pred_deg: NDArray[np.float64],
+) -> dict[str, Any]:
+    """Table I metrics of (n, 2) / (n,) true and predicted positions (metres) and yaws (degrees)."""
+    ex = np.abs(xy_pred_m[:, 0] - xy_true_m[:, 0]) * 100.0
+    ey = np.abs(xy_pred_m[:, 1] - xy_true_m[:, 1]) * 100.0
+    ds = sector_distance(yaw_to_sector(yaw_true_deg), yaw_to_sector(yaw_pred_deg))
+    eyaw = np.abs(angle_diff_deg(yaw_pred_deg, yaw_true_deg))
+    within = (np.hypot(ex, ey) <= 1.0) & (eyaw <= 5.0)
+    return {
+        "n": len(ex),
+        "e_x_cm": float(ex.mean()),
+        "e_y_cm": float(ey.mean()),
+        "e_psi_deg": float(5.0 * ds.mean()),
+        "yaw_err_deg": float(eyaw.mean()),
+        "yaw_err_median_deg": float(np.median(eyaw)),
+        "e_xy_median_cm": float(np.median(np.hypot(ex, ey))),
+        "sector_exact": float((ds == 0).mean()),
+        "within_1cm_5deg": float(within.mean()),
+        "within_1cm": float((np.hypot(ex, ey) <= 1.0).mean()),
+        "within_5deg": float((eyaw <= 5.0).mean()),
+    }
+
+
+def _plot(
+    path: Path, ex: NDArray[Any], ey: NDArray[Any], ds: NDArray[Any], eyaw: NDArray[Any], title: str
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.4))
+    axes[0].hist(ex, bins=30, color="C0")
+    axes[0].set_xlabel("x error (cm)")
+    axes[1].hist(ey, bins=30, color="C1")
+    axes[1].set_xlabel("y error (cm)")
+    k = np.arange(0, max(int(ds.max()) if len(ds) else 0, 4) + 1)
+    axes[2].bar(k, [(ds == v).sum() for v in k], color="C2")
+    axes[2].set_xlabel("sector distance (5 degree classes)")
+    axes[3].hist(eyaw, bins=30, color="C3")
+    axes[3].set_xlabel("yaw error (degrees)")
+    for ax in axes:
+        ax.set_ylabel("samples")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A terminal table of one evaluation, beside the paper's Table I row for its object."""
+    paper = PAPER_TABLE1.get(str(result.get("object")))
+    rows = [
+        ("e_x (cm)", result["e_x_cm"], paper[0] if paper else None),
+        ("e_y (cm)", result["e_y_cm"], paper[1] if paper else None),
+        ("e_psi (deg)", result["e_psi_deg"], paper[2] if paper else None),
+        ("yaw error, continuous (deg)", result["yaw_err_deg"], None),
+        ("within 1 cm and 5 deg (%)", 100 * result["within_1cm_5deg"], None),
+        ("ms per sample (mean)", result["ms_per_sample"], None),
+        ("mean confidence", result["mean_confidence"], None),
+    ]
+    lines = [
+        f"{result.get('object', '?')}, split {result['split']}, n = {result['n']}",
+        f"{'metric':<30}{'posevox':>10}{'paper':>10}",
+    ]
+    for name, ours, theirs in rows:
+        t = f"{theirs:>10.3f}" if theirs is not None else f"{'-':>10}"
+        lines.append(f"{name:<30}{ours:>10.3f}{t}")
+    return "\n".join(lines)
+
+
+def evaluate(
+    run_dir: str | Path,
+    data_dir: str | Path,
+    split: str = "test",
+    *,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json`` and
+    ``.png`` (the paper's Fig. 5: error distributions) into ``out_dir`` (default: the run).
+
+    Returns a dict with n, e_x_cm, e_y_cm, e_psi_deg, yaw_err_deg, within_1cm_5deg (fraction),
+    ms_per_sample and more (see the module docstring).
+
+    Raises:
+        RunError: the run is incomplete, or the dataset's workspace differs from the run's.
+        DatasetError: the dataset is unreadable or the split empty.
+    """
+    from posevox.data import Dataset
+    from posevox.runtime import Estimator
+
+    run, data = Path(run_dir), Path(data_dir)
+    est = Estimator.load(run)
+    ds = Dataset.open(data)
+    est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
+    idx = np.asarray(ds.split_indices(split, seed=0), np.int64)
+    if len(idx) == 0:
+        raise DatasetError(f"{data}: split {split!r} has no samples")
+    T = ds.info.T_c2b
+    xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
+    yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
+    xy_pred = np.zeros((len(idx), 2))
+    yaw_pred = np.zeros(len(idx))
+    conf = np.zeros(len(idx))
+    ms = np.zeros(len(idx))
+    none = 0
+    ws = est.workspace
+    centre = np.array([(ws.min_m[0] + ws.max_m[0]) / 2, (ws.min_m[1] + ws.max_m[1]) / 2])
+    est.predict(ds.load_cloud(int(idx[0])).points, T)  # warm-up (first-call allocations, numba)
+    for j, i in enumerate(tqdm(idx, desc=f"evaluating {split}", leave=False, disable=not progress)):
+        pts = ds.load_cloud(int(i)).points
+        t0 = time.perf_counter()
+        p = est.predict(pts, T)
+        ms[j] = (time.perf_counter() - t0) * 1e3
+        if np.isnan(p.x_m):
+            none += 1
+            xy_pred[j], yaw_pred[j] = centre, 0.0
+        else:
+            xy_pred[j], yaw_pred[j] = (p.x_m, p.y_m), p.yaw_deg
+        conf[j] = p.confidence
+    m = metrics(xy_true, yaw_true, xy_pred, yaw_pred)
+    eyaw = np.abs(angle_diff_deg(yaw_pred, yaw_true))
+    exy = np.hypot(*(np.abs(xy_pred - xy_true).T * 100.0))
+    ok = (exy <= 1.0) & (eyaw <= 5.0)
+    result: dict[str, Any] = {
+        **m,
+        "ms_per_sample": float(ms.mean()),
+        "ms_per_sample_median": float(np.median(ms)),
+        "n_no_prediction": none,
+        "mean_confidence": float(conf.mean()),
+        "mean_confidence_within": float(conf[ok].mean()) if ok.any() else None,
+        "mean_confidence_outside": float(conf[~ok].mean()) if (~ok).any() else None,
+        "object": ds.info.object,
+        "split": split,
+        "dataset": str(data.resolve()),
+        "run": str(run.resolve()),
+        "preset": est.config.preset,
+    }
+    out = Path(out_dir) if out_dir is not None else run
+    stem = f"eval_{data.name}_{split}"
+    ex = np.abs(xy_pred[:, 0] - xy_true[:, 0]) * 100
+    ey = np.abs(xy_pred[:, 1] - xy_true[:, 1]) * 100
+    dsec = sector_distance(yaw_to_sector(yaw_true), yaw_to_sector(yaw_pred))
+    result["per_sample"] = {
+        "index": idx.tolist(),
+        "e_x_cm": ex.round(4).tolist(),
+        "e_y_cm": ey.round(4).tolist(),
+        "yaw_err_deg": eyaw.round(3).tolist(),
+        "confidence": conf.round(4).tolist(),
+    }
+    result["files"] = {"json": str(out / f"{stem}.json"), "png": str(out / f"{stem}.png")}
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / f"{stem}.json", result)
+    _plot(
+        out / f"{stem}.png",
+        ex,
+        ey,
+        dsec,
+        eyaw,
+        f"{ds.info.object} {split}: e_x {m['e_x_cm']:.3f} cm, e_y {m['e_y_cm']:.3f} cm, "
+        f"e_psi {m['e_psi_deg']:.2f} deg, yaw {m['yaw_err_deg']:.2f} deg",
+    )
+    return result

@@ -1,0 +1,569 @@
+"""Training of both stages: ``train(data_dir, run_dir, preset="fast")``.
+
+Stage 1 learns x, y on the workspace grid. Stage 2 then learns yaw (and, in the fast preset, the
+residual x, y) on crops centred on the true position plus Gaussian jitter as large as stage 1's
+real validation errors (x ``augment.jitter_scale``), so that training crops look like run-time
+crops. Validation runs every epoch; for stage 2 it runs the real chain (crops at stage 1's
+validation predictions). The best epoch's weights are kept.
+
+Files in RUN: ``config.json`` (the resolved :class:`TrainConfig`), ``stage1.safetensors``,
+``stage2.safetensors``, ``stats.json``, ``log.csv``, ``curves.png``, ``checkpoint/`` (one file per
+stage, rewritten atomically after every epoch: model, best weights, Adam state, RNG state, log),
+``cache/`` (base-frame points of the samples; rebuilt at will).
+
+Determinism: every random draw of epoch e of stage s comes from ``default_rng([seed, s, e])``
+and torch's seeded generator, so a resumed run draws what an uninterrupted run would have drawn.
+
+Several GPUs: under ``torchrun`` (RANK and WORLD_SIZE set) each process trains on its shard of
+every epoch (DistributedSampler) inside DistributedDataParallel; all ranks validate on the whole
+validation set (cheap, and keeps their decisions identical); only rank 0 writes files.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+from tqdm import tqdm
+
+from posevox._io import atomic_write_json, atomic_write_text
+from posevox.config import config_to_dict, save_config
+from posevox.errors import DatasetError, RunError
+from posevox.frames import angle_diff_deg
+from posevox.nets import RotationNet, TranslationNet, build_rotation_net, build_translation_net
+from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
+from posevox.training.checkpoint import load_checkpoint, save_checkpoint, save_weights
+from posevox.training.config import StageConfig, TrainConfig, preset_config
+from posevox.training.samples import PointSet, augment_points, auto_crop_box, load_point_set
+from posevox.voxels import workspace_grid
+from posevox.workspace import Workspace
+
+__all__ = ["build_nets", "train"]
+
+RUN_FILES = ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json")
+
+
+def build_nets(cfg: TrainConfig) -> tuple[TranslationNet, RotationNet]:
+    """The two (untrained) networks of a resolved config (crop_box_m set)."""
+    spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
+    net1 = build_translation_net(cfg.stage1.net, spec, cfg.stage1.width)
+    net2 = build_rotation_net(cfg.stage2.net, cfg.voxel.crop_shape_xyz, cfg.stage2.width)
+    return net1, net2
+
+
+class _Dist:
+    """torchrun's process group where RANK and WORLD_SIZE are set; a single process otherwise."""
+
+    def __init__(self) -> None:
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.active = "RANK" in os.environ and self.world > 1
+        self.own_group = False
+        if torch.cuda.is_available():
+            self.device = torch.device("cuda", self.local_rank if self.active else 0)
+            torch.cuda.set_device(self.device)
+        else:
+            self.device = torch.device("cpu")
+        if self.active and not torch.distributed.is_initialized():
+            backend = "nccl" if self.device.type == "cuda" else "gloo"
+            torch.distributed.init_process_group(backend=backend)
+            self.own_group = True
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def wrap(self, model: nn.Module) -> nn.Module:
+        if not self.active:
+            return model
+        ids = [self.device.index] if self.device.type == "cuda" else None
+        return nn.parallel.DistributedDataParallel(model, device_ids=ids)
+
+    def close(self) -> None:
+        if self.own_group:
+            torch.distributed.destroy_process_group()
+
+
+def _lr(stage: StageConfig, epoch: int) -> float:
+    if stage.schedule == "constant":
+        return stage.lr
+    return stage.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / stage.epochs))
+
+
+def _shard(n: int, epoch: int, seed: int, dist: _Dist) -> NDArray[np.int64]:
+    sampler: torch.utils.data.DistributedSampler[int] = torch.utils.data.DistributedSampler(
+        cast(Any, range(n)),
+        num_replicas=dist.world,
+        rank=dist.rank,
+        shuffle=True,
+        seed=seed,
+        drop_last=False,
+    )
+    sampler.set_epoch(epoch)
+    return np.fromiter(iter(sampler), np.int64)
+
+
+def _stage1_batch(
+    ps: PointSet, idx: NDArray[np.int64], cfg: TrainConfig, rng: np.random.Generator
+) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    aug = cfg.augment
+    ws = cfg.workspace
+    clouds = []
+    xy = np.zeros((len(idx), 2))
+    margin = 0.05
+    for j, i in enumerate(idx):
+        c = ps.xy_m[i]
+        rot = float(rng.uniform(-180.0, 180.0)) if aug.rotate_stage1 else 0.0
+        shift = None
+        if aug.shift_m > 0:
+            lo = np.array(ws.min_m[:2]) + margin - c
+            hi = np.array(ws.max_m[:2]) - margin - c
+            s = rng.uniform(-aug.shift_m, aug.shift_m, 2)
+            shift = np.clip(s, np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        clouds.append(
+            augment_points(ps.cloud(int(i)), rng, aug, c, rotate_deg=rot, shift_xy_m=shift)
+        )
+        xy[j] = c + (shift if shift is not None else 0.0)
+    spec = workspace_grid(ws, cfg.voxel.workspace_shape_xyz)
+    grid, _ = workspace_batch(clouds, spec, cfg.voxel.count_mode)
+    return grid, xy
+
+
+def _stage2_batch(
+    ps: PointSet,
+    idx: NDArray[np.int64],
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    jitter_sigma_m: NDArray[np.float64],
+) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.float64]]:
+    aug = cfg.augment
+    clouds = []
+    yaw = np.zeros(len(idx))
+    centres = np.zeros((len(idx), 2))
+    for j, i in enumerate(idx):
+        c = ps.xy_m[i]
+        rot = float(rng.uniform(-180.0, 180.0)) if aug.rotate_stage2 else 0.0
+        clouds.append(augment_points(ps.cloud(int(i)), rng, aug, c, rotate_deg=rot))
+        yaw[j] = (ps.yaw_deg[i] + rot) % 360.0
+        centres[j] = c + np.clip(
+            rng.normal(0.0, 1.0, 2) * jitter_sigma_m, -aug.jitter_max_m, aug.jitter_max_m
+        )
+    assert cfg.voxel.crop_box_m is not None
+    crops, _ = crop_batch(
+        clouds,
+        centres,
+        cfg.voxel.crop_box_m,
+        cfg.workspace.min_m[2],
+        cfg.voxel.crop_shape_xyz,
+        cfg.voxel.count_mode,
+    )
+    return crops, yaw, ps.xy_m[idx] - centres
+
+
+def _val_stage1(
+    net1: TranslationNet, ps: PointSet, cfg: TrainConfig, device: torch.device
+) -> NDArray[np.float64]:
+    """(n, 2) stage-1 predictions on the validation set."""
+    net1.eval()
+    spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
+    preds = []
+    with torch.no_grad():
+        for s in range(0, len(ps), 32):
+            clouds = [ps.cloud(i) for i in range(s, min(s + 32, len(ps)))]
+            grid, _ = workspace_batch(clouds, spec, cfg.voxel.count_mode)
+            xy, _ = net1.decode(net1(torch.from_numpy(grid).to(device)))
+            preds.append(xy.double().cpu().numpy())
+    return np.concatenate(preds)
+
+
+def _val_stage2(
+    net1: TranslationNet,
+    net2: RotationNet,
+    ps: PointSet,
+    xy1: NDArray[np.float64],
+    cfg: TrainConfig,
+    device: torch.device,
+) -> dict[str, float]:
+    net2.eval()
+    assert cfg.voxel.crop_box_m is not None
+    xy_all, yaw_all = [], []
+    for s in range(0, len(ps), 32):
+        rows = range(s, min(s + 32, len(ps)))
+        res = run_chain(
+            net1,
+            net2,
+            [ps.cloud(i) for i in rows],
+            workspace=cfg.workspace,
+            workspace_shape_xyz=cfg.voxel.workspace_shape_xyz,
+            crop_box_m=cfg.voxel.crop_box_m,
+            crop_shape_xyz=cfg.voxel.crop_shape_xyz,
+            count_mode=cfg.voxel.count_mode,
+            refine_passes=cfg.refine_passes,
+            device=device,
+            xy1_m=xy1[list(rows)],
+        )
+        xy_all.append(res.xy_m)
+        yaw_all.append(res.yaw_deg)
+    xy = np.concatenate(xy_all)
+    yaw = np.concatenate(yaw_all)
+    e_xy = np.abs(xy - ps.xy_m) * 100.0
+    e_yaw = np.abs(angle_diff_deg(yaw, ps.yaw_deg))
+    ok = (np.hypot(e_xy[:, 0], e_xy[:, 1]) <= 1.0) & (e_yaw <= 5.0)
+    return {
+        "val_e_xy_cm": float(e_xy.mean()),
+        "val_yaw_err_deg": float(e_yaw.mean()),
+        "val_within": float(ok.mean()),
+        # lower is better: each error measured against its target (0.5 cm, 2.5 degrees)
+        "val_score": float(e_xy.mean() / 0.5 + e_yaw.mean() / 2.5),
+    }
+
+
+def _write_log(run_dir: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(run_dir / "log.csv", buf.getvalue())
+
+
+def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, stage, metric, label in (
+        (axes[0], 1, "val_e_xy_cm", "validation mean |error| x, y (cm)"),
+        (axes[1], 2, "val_score", "validation score (e_xy/0.5 cm + e_yaw/2.5 deg)"),
+    ):
+        r = [row for row in rows if row["stage"] == stage]
+        if not r:
+            continue
+        ep = [row["epoch"] for row in r]
+        ax.plot(ep, [row["train_loss"] for row in r], label="train loss")
+        ax.plot(ep, [row[metric] for row in r], label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("epoch")
+        ax.set_title(f"stage {stage}")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(run_dir / "curves.png", dpi=90)
+    plt.close(fig)
+
+
+def _train_stage(
+    stage_no: int,
+    net: nn.Module,
+    stage: StageConfig,
+    make_batch: Any,
+    loss_fn: Any,
+    validate: Any,
+    metric_key: str,
+    n_train: int,
+    cfg: TrainConfig,
+    run_dir: Path,
+    dist: _Dist,
+    rows: list[dict[str, Any]],
+    resume: bool,
+    progress: bool,
+) -> dict[str, Any]:
+    """Train one stage with per-epoch validation, checkpoints and best-weight selection."""
+    torch.manual_seed(cfg.seed * 1000 + stage_no)
+    opt = torch.optim.Adam(
+        net.parameters(),
+        lr=stage.lr,
+        betas=stage.betas,
+        eps=stage.eps,
+        weight_decay=stage.weight_decay,
+    )
+    model = dist.wrap(net)
+    ckpt = run_dir / "checkpoint" / f"stage{stage_no}.safetensors"
+    start, best_metric, best_epoch = 0, math.inf, -1
+    best: dict[str, torch.Tensor] = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    seconds = 0.0
+    if resume and ckpt.exists():
+        best, meta = load_checkpoint(ckpt, net, opt)
+        start, best_metric, best_epoch = meta["epoch"] + 1, meta["best_metric"], meta["best_epoch"]
+        seconds = meta["seconds"]
+        rows[:] = meta["rows"]
+    for epoch in range(start, stage.epochs):
+        t0 = time.perf_counter()
+        for g in opt.param_groups:
+            g["lr"] = _lr(stage, epoch)
+        rng = np.random.default_rng([cfg.seed, stage_no, epoch, dist.rank])
+        order = _shard(n_train, epoch, cfg.seed, dist)
+        net.train()
+        total, count, parts_sum = 0.0, 0, {}  # type: ignore[var-annotated]
+        batches = range(0, len(order), stage.batch_size)
+        bar = tqdm(
+            batches,
+            desc=f"stage {stage_no} epoch {epoch + 1}/{stage.epochs}",
+            leave=False,
+            disable=not (progress and dist.main),
+        )
+        for s in bar:
+            idx = order[s : s + stage.batch_size]
+            if len(idx) < 2 and len(order) >= 2:
+                continue  # BatchNorm needs two samples; the shuffled order puts it back next epoch
+            inputs, *targets = make_batch(idx, rng)
+            x = torch.from_numpy(inputs).to(dist.device)
+            tt = [
+                torch.from_numpy(np.ascontiguousarray(t)).to(dist.device).float() for t in targets
+            ]
+            out = model(x)
+            loss, parts = loss_fn(out, *tt)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), 5.0)
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+            count += len(idx)
+            for k, v in parts.items():
+                parts_sum[k] = parts_sum.get(k, 0.0) + v * len(idx)
+            bar.set_postfix(loss=f"{total / max(count, 1):.4f}")
+        val = validate()
+        seconds += time.perf_counter() - t0
+        metric = val[metric_key]
+        if metric < best_metric:
+            best_metric, best_epoch = metric, epoch
+            best = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        row = {
+            "stage": stage_no,
+            "epoch": epoch + 1,
+            "lr": opt.param_groups[0]["lr"],
+            "train_loss": total / max(count, 1),
+            **{k: v / max(count, 1) for k, v in parts_sum.items()},
+            **val,
+            "seconds": round(seconds, 2),
+        }
+        rows.append(row)
+        if dist.main:
+            if progress:
+                shown = ", ".join(f"{k}={v:.4g}" for k, v in row.items() if isinstance(v, float))
+                tqdm.write(f"stage {stage_no} epoch {epoch + 1}/{stage.epochs}: {shown}")
+            meta = {
+                "epoch": epoch,
+                "best_metric": best_metric,
+                "best_epoch": best_epoch,
+                "seconds": seconds,
+                "rows": rows,
+            }
+            save_checkpoint(ckpt, net, best, opt, meta)
+            _write_log(run_dir, rows)
+    net.load_state_dict(best)
+    net.eval()
+    return {"best_epoch": best_epoch + 1, "best_metric": best_metric, "seconds": round(seconds, 2)}
+
+
+def _check_run_dir(run_dir: Path, cfg_dict: dict[str, Any], resume: bool) -> None:
+    cfg_path = run_dir / "config.json"
+    if resume:
+        if not cfg_path.exists():
+            return  # nothing to resume: a fresh run
+        try:
+            saved = json.loads(cfg_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunError(f"{cfg_path}: unreadable ({err})") from err
+        # refine_passes is chosen on validation after stage 2 and written back
+        saved.pop("refine_passes", None)
+        cfg_dict = {k: v for k, v in cfg_dict.items() if k != "refine_passes"}
+        if saved != cfg_dict:
+            diff = sorted(k for k in set(saved) | set(cfg_dict) if saved.get(k) != cfg_dict.get(k))
+            raise RunError(f"{cfg_path}: --resume with a different config (fields {diff})")
+    elif any((run_dir / f).exists() for f in (*RUN_FILES, "checkpoint")):
+        raise RunError(
+            f"{run_dir}: holds a run already; use --resume to continue it or another --out"
+        )
+
+
+def train(
+    data_dir: str | Path,
+    run_dir: str | Path,
+    preset: str = "fast",
+    epochs: int | None = None,
+    seed: int = 0,
+    resume: bool = False,
+    *,
+    config: TrainConfig | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train both stages on a posevox-dataset/1 folder; returns ``run_dir``.
+
+    Args:
+        data_dir: the dataset (its train and val splits are used).
+        run_dir: the output folder (created).
+        preset: "fast" (CPU, the default) or "paper".
+        epochs: overrides both stages' epochs.
+        seed: seed of every random draw.
+        resume: continue a killed run in ``run_dir`` from its last finished epoch.
+        config: a full :class:`TrainConfig` instead of ``preset`` / ``epochs`` / ``seed``.
+        progress: show progress bars and per-epoch lines.
+
+    Raises:
+        DatasetError: the dataset is unreadable or has no train / val samples.
+        RunError: ``run_dir`` holds another run (without ``resume``) or a different config.
+    """
+    from posevox.data import Dataset
+
+    data_dir, run_dir = Path(data_dir), Path(run_dir)
+    ds = Dataset.open(data_dir)
+    cfg = config if config is not None else preset_config(preset, seed=seed, epochs=epochs)
+    if ds.info.workspace is not None and ds.info.workspace != cfg.workspace:
+        cfg = replace(cfg, workspace=Workspace(ds.info.workspace.min_m, ds.info.workspace.max_m))
+    torch.set_num_threads(cfg.num_threads)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    tr_idx = np.asarray(ds.split_indices("train", seed=0), np.int64)
+    va_idx = np.asarray(ds.split_indices("val", seed=0), np.int64)
+    if len(tr_idx) < 2 or len(va_idx) < 1:
+        raise DatasetError(
+            f"{data_dir}: need >= 2 train and >= 1 val samples, got {len(tr_idx)} and {len(va_idx)}"
+        )
+    dist = _Dist()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cache = run_dir / "cache"
+        train_ps = load_point_set(ds, tr_idx, cfg.workspace, cache, desc="reading train samples")
+        val_ps = load_point_set(ds, va_idx, cfg.workspace, cache, desc="reading val samples")
+        if cfg.voxel.crop_box_m is None:
+            box = auto_crop_box(train_ps, cfg.workspace.min_m[2])
+            cfg = replace(cfg, voxel=replace(cfg.voxel, crop_box_m=box))
+        cfg_dict = config_to_dict(cfg)
+        _check_run_dir(run_dir, cfg_dict, resume)
+        if dist.main:
+            save_config(cfg, run_dir / "config.json")
+        torch.manual_seed(cfg.seed)  # the initial weights
+        net1, net2 = build_nets(cfg)
+        net1.to(dist.device)
+        net2.to(dist.device)
+        rows: list[dict[str, Any]] = []
+        stats: dict[str, Any] = {
+            "dataset": {
+                "root": str(data_dir.resolve()),
+                "object": ds.info.object,
+                "n_train": len(tr_idx),
+                "n_val": len(va_idx),
+            }
+        }
+
+        # ---- stage 1
+        s1 = cfg.stage1
+        res1 = _train_stage(
+            1,
+            net1,
+            s1,
+            lambda idx, rng: _stage1_batch(train_ps, idx, cfg, rng),
+            net1.loss,
+            lambda: _metrics1(_val_stage1(net1, val_ps, cfg, dist.device), val_ps),
+            "val_e_xy_cm",
+            len(train_ps),
+            cfg,
+            run_dir,
+            dist,
+            rows,
+            resume,
+            progress,
+        )
+        if dist.main:
+            save_weights(run_dir / "stage1.safetensors", net1)
+        xy1_val = _val_stage1(net1, val_ps, cfg, dist.device)
+        err = xy1_val - val_ps.xy_m
+        rms = np.sqrt((err**2).mean(axis=0))
+        a = cfg.augment
+        jitter = np.clip(a.jitter_scale * rms, a.jitter_min_m, a.jitter_max_m)
+        stats["stage1"] = {
+            **res1,
+            **_metrics1(xy1_val, val_ps),
+            "val_rms_m": rms.tolist(),
+            "jitter_sigma_m": jitter.tolist(),
+        }
+
+        # ---- stage 2
+        assert cfg.voxel.crop_box_m is not None
+        s2 = cfg.stage2
+        res2 = _train_stage(
+            2,
+            net2,
+            s2,
+            lambda idx, rng: _stage2_batch(train_ps, idx, cfg, rng, jitter),
+            net2.loss,
+            lambda: _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device),
+            "val_score",
+            len(train_ps),
+            cfg,
+            run_dir,
+            dist,
+            rows,
+            resume,
+            progress,
+        )
+        # How many refining passes to run is chosen on validation (0 = stage 1's position), as a
+        # refinement that does not help on this object must not be forced on it.
+        if net2.refines:
+            by_passes = {
+                k: _val_stage2(
+                    net1, net2, val_ps, xy1_val, replace(cfg, refine_passes=k), dist.device
+                )
+                for k in (0, 1, 2, 3)
+            }
+            best_k = min(by_passes, key=lambda k: (by_passes[k]["val_e_xy_cm"], k))
+            cfg = replace(cfg, refine_passes=best_k)
+            stats["refine_passes_val_e_xy_cm"] = {
+                str(k): v["val_e_xy_cm"] for k, v in by_passes.items()
+            }
+            if dist.main:
+                save_config(cfg, run_dir / "config.json")
+        val2 = _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device)
+        assert cfg.voxel.crop_box_m is not None
+        _, n_crop = crop_batch(
+            [train_ps.cloud(i) for i in range(len(train_ps))],
+            train_ps.xy_m,
+            cfg.voxel.crop_box_m,
+            cfg.workspace.min_m[2],
+            cfg.voxel.crop_shape_xyz,
+            cfg.voxel.count_mode,
+        )
+        stats["stage2"] = {**res2, **val2}
+        stats["median_crop_points"] = float(np.median(n_crop))
+        stats["train_seconds"] = round(res1["seconds"] + res2["seconds"], 2)
+        stats["device"] = str(dist.device)
+        stats["world_size"] = dist.world
+        if dist.main:
+            save_weights(run_dir / "stage2.safetensors", net2)
+            atomic_write_json(run_dir / "stats.json", stats)
+            _write_log(run_dir, rows)
+            _plot_curves(run_dir, rows)
+            if progress:
+                tqdm.write(
+                    f"trained in {stats['train_seconds']:.0f} s: stage 1 val |e| "
+                    f"{stats['stage1']['val_e_xy_cm']:.3f} cm, final val |e_xy| "
+                    f"{val2['val_e_xy_cm']:.3f} cm, yaw {val2['val_yaw_err_deg']:.2f} deg, "
+                    f"within 1 cm & 5 deg {100 * val2['val_within']:.1f}%"
+                )
+    finally:
+        dist.close()
+    return run_dir
+
+
+def _metrics1(xy: NDArray[np.float64], ps: PointSet) -> dict[str, float]:
+    e = np.abs(xy - ps.xy_m) * 100.0
+    return {
+        "val_e_x_cm": float(e[:, 0].mean()),
+        "val_e_y_cm": float(e[:, 1].mean()),
+        "val_e_xy_cm": float(e.mean()),
+    }

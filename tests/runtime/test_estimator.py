@@ -1,0 +1,111 @@
+"""Estimator.load / predict and the train, evaluate, predict commands on a tiny synthetic run;
+bad input gives one-line errors or confidence-0 predictions, never a torch traceback."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
+from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset  # noqa: E402
+
+from posevox.cli.main import main  # noqa: E402
+from posevox.errors import CloudError, InputError, RunError  # noqa: E402
+from posevox.runtime import Estimator  # noqa: E402
+from posevox.sensing.files import write_ply  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def run_and_data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("rt")
+    data = write_dataset(base / "data", 20, seed=5)
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    return base / "run", data
+
+
+def test_predict_gives_a_pose_and_refuses_bad_input(run_and_data: tuple[Path, Path]) -> None:
+    run, _ = run_and_data
+    est = Estimator.load(run)
+    T = camera_T_c2b()
+    P = scene_points_c(np.random.default_rng(0), 0.5, 0.25, 30.0, T)
+    p = est.predict(P, T)
+    assert math.isfinite(p.x_m) and 0 <= p.yaw_deg < 360 and 0 <= p.confidence <= 1
+    nan = est.predict(np.full((100, 6), np.nan, np.float32), T)
+    assert nan.confidence == 0.0 and "NaN" in nan.reason and math.isnan(nan.x_m)
+    far = P.copy()
+    far[:, 2] += 50.0  # everything 50 m away: nothing in the workspace
+    empty = est.predict(far, T)
+    assert empty.confidence == 0.0 and "workspace" in empty.reason
+    with pytest.raises(CloudError, match="expected an"):
+        est.predict(np.zeros((10, 5)), T)
+    with pytest.raises(InputError, match="T_c2b"):
+        est.predict(P, np.ones((4, 4)))
+
+
+def test_bare_bench_has_low_confidence(run_and_data: tuple[Path, Path]) -> None:
+    run, _ = run_and_data
+    est = Estimator.load(run)
+    # A handful of stray points where there is no object: the crop holds few of the points the
+    # object gives in training, so confidence is low whatever the nets say.
+    rng = np.random.default_rng(1)
+    Pb = np.hstack([rng.uniform([0.1, 0.1, 0.06], [0.9, 0.4, 0.3], (40, 3)), np.full((40, 3), 0.5)])
+    p = est.predict_base([Pb.astype(np.float32)])[0]
+    assert p.confidence < 0.3 and p.reason
+
+
+def test_broken_runs_are_refused(run_and_data: tuple[Path, Path], tmp_path: Path) -> None:
+    run, _ = run_and_data
+    with pytest.raises(RunError, match="no such run"):
+        Estimator.load(tmp_path / "nothing")
+    partial = tmp_path / "partial"
+    shutil.copytree(run, partial)
+    (partial / "stage2.safetensors").unlink()
+    with pytest.raises(RunError, match="missing stage2.safetensors"):
+        Estimator.load(partial)
+    wrong = tmp_path / "wrong"
+    shutil.copytree(run, wrong)
+    cfg = json.loads((wrong / "config.json").read_text())
+    cfg["stage2"]["width"] = 8
+    (wrong / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(RunError, match="do not match"):
+        Estimator.load(wrong)
+    (wrong / "stage1.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(RunError, match="stage1.safetensors"):
+        Estimator.load(wrong)
+
+
+def test_cli_evaluate_and_predict(
+    run_and_data: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run, data = run_and_data
+    assert main(["evaluate", str(run), str(data), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for k in ("n", "e_x_cm", "e_y_cm", "e_psi_deg", "yaw_err_deg", "within_1cm_5deg", "ms_per_sample"):
+        assert k in res
+    T = camera_T_c2b()
+    cloud = tmp_path / "scene.ply"
+    write_ply(cloud, scene_points_c(np.random.default_rng(2), 0.4, 0.2, 100.0, T))
+    calib = tmp_path / "calib.yaml"
+    calib.write_text("T_c2b: " + json.dumps(T.tolist()) + "\n")
+    assert main(["predict", str(run), str(cloud), "--calib", str(calib), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out[0]["file"] == str(cloud) and set(out[0]) >= {"x_m", "y_m", "yaw_deg", "confidence"}
+    assert main(["predict", str(run), str(cloud), "--dataset", str(data)]) == 0
+    assert "yaw" in capsys.readouterr().out
+    calib.write_text("T_c2b: [[1, 0], [0, 1]]\n")
+    assert main(["predict", str(run), str(cloud), "--calib", str(calib)]) == 2
+    assert "T_c2b" in capsys.readouterr().err
+    # a dataset whose workspace differs from the run's
+    info = json.loads((data / "dataset.json").read_text())
+    other = tmp_path / "other"
+    shutil.copytree(data, other)
+    info["workspace"] = {"min_m": [0, 0, 0.02], "max_m": [1, 0.5, 0.45]}
+    (other / "dataset.json").write_text(json.dumps(info))
+    assert main(["evaluate", str(run), str(other)]) == 2
+    assert "workspace" in capsys.readouterr().err

@@ -1,0 +1,66 @@
+"""A tiny synthetic dataset for tests: an asymmetric object (a box with a handle on +x) seen by a
+camera 1 m away; written with posevox.data.DatasetWriter as camera-frame clouds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from posevox.data import DatasetInfo, DatasetWriter
+from posevox.frames import T_from_Rt, invert
+from posevox.workspace import DEFAULT_WORKSPACE
+
+
+def camera_T_c2b() -> np.ndarray:
+    """A camera at (0.5, -0.6, 0.8) looking at the bench centre, optical z forward, y down."""
+    eye = np.array([0.5, -0.6, 0.8])
+    target = np.array([0.5, 0.25, 0.0])
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return T_from_Rt(np.stack([x, y, z], axis=1), eye)
+
+
+def object_points_o(rng: np.random.Generator, n: int = 1500) -> np.ndarray:
+    """(n, 6) surface-ish points of a 6 x 4 x 12 cm box (red) with a 4 cm handle (blue) on +x."""
+    body = rng.uniform([-0.03, -0.02, 0.0], [0.03, 0.02, 0.12], (n, 3))
+    handle = rng.uniform([0.03, -0.01, 0.06], [0.07, 0.01, 0.10], (n // 4, 3))
+    rgb_b = np.tile([0.8, 0.1, 0.1], (n, 1))
+    rgb_h = np.tile([0.1, 0.1, 0.8], (n // 4, 1))
+    return np.concatenate([np.hstack([body, rgb_b]), np.hstack([handle, rgb_h])])
+
+
+def scene_points_c(
+    rng: np.random.Generator, x: float, y: float, yaw_deg: float, T_c2b: np.ndarray
+) -> np.ndarray:
+    """(N, 6) camera-frame cloud: the object at (x, y, yaw), a bench plane at z = 0, a few NaNs."""
+    P = object_points_o(rng)
+    a = np.radians(yaw_deg)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    P[:, :2] = P[:, :2] @ R.T + [x, y]
+    bench = np.hstack([rng.uniform([0, 0, 0], [1.0, 0.5, 0.0], (800, 3)), np.full((800, 3), 0.9)])
+    Pb = np.vstack([P, bench]).astype(np.float32)
+    Pc = Pb.copy()
+    T_b2c = invert(T_c2b)
+    Pc[:, :3] = Pb[:, :3] @ T_b2c[:3, :3].T + T_b2c[:3, 3]
+    Pc[:20, :3] = np.nan
+    return Pc
+
+
+def write_dataset(
+    root: Path, n: int, seed: int = 0, splits: tuple[float, float] = (0.6, 0.8)
+) -> Path:
+    """Write ``n`` samples (train / val / test by position in the file) to ``root``."""
+    rng = np.random.default_rng(seed)
+    T = camera_T_c2b()
+    info = DatasetInfo(object="synthetic", T_c2b=T, workspace=DEFAULT_WORKSPACE)
+    with DatasetWriter(root, info) as w:
+        for i in range(n):
+            x, y = rng.uniform([0.2, 0.15], [0.8, 0.35])
+            yaw = float(rng.uniform(0, 360))
+            split = "train" if i < splits[0] * n else ("val" if i < splits[1] * n else "test")
+            w.add_cloud(scene_points_c(rng, x, y, yaw, T), float(x), float(y), yaw, split=split)
+    return root

@@ -1,0 +1,99 @@
+"""Training: files written, same seed -> same weights, --resume after a kill -> the same run,
+bad runs refused; evaluation metrics and files."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from safetensors.numpy import load_file
+from synthetic_scenes import write_dataset
+
+from posevox.errors import RunError
+from posevox.frames import sector_distance, yaw_to_sector
+from posevox.training import evaluate, train
+from posevox.training.evaluate import metrics
+
+EPOCHS = 2
+train_mod = importlib.import_module("posevox.training.train")
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("ds") / "data", 24, seed=3)
+
+
+def _weights(run: Path) -> dict[str, np.ndarray]:
+    out = {}
+    for s in (1, 2):
+        out.update({f"{s}.{k}": v for k, v in load_file(str(run / f"stage{s}.safetensors")).items()})
+    return out
+
+
+def test_train_writes_run_and_is_deterministic(data: Path, tmp_path: Path) -> None:
+    a = train(data, tmp_path / "a", epochs=EPOCHS, seed=1, progress=False)
+    for f in ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json", "log.csv", "curves.png"):
+        assert (a / f).exists(), f
+    cfg = json.loads((a / "config.json").read_text())
+    assert cfg["preset"] == "fast" and cfg["voxel"]["crop_box_m"] is not None  # resolved box
+    rows = (a / "log.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 2 * EPOCHS
+    b = train(data, tmp_path / "b", epochs=EPOCHS, seed=1, progress=False)
+    wa, wb = _weights(a), _weights(b)
+    assert wa.keys() == wb.keys()
+    assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+    with pytest.raises(RunError, match="holds a run already"):
+        train(data, a, epochs=EPOCHS, seed=1, progress=False)
+    with pytest.raises(RunError, match="different config"):
+        train(data, a, epochs=EPOCHS + 1, seed=1, resume=True, progress=False)
+
+
+def test_resume_after_a_kill_gives_the_same_weights(
+    data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    full = train(data, tmp_path / "full", epochs=EPOCHS, seed=2, progress=False)
+    real = train_mod._val_stage2
+    calls = {"n": 0}
+
+    def killed(*args, **kwargs):  # the job dies during stage 2's second epoch
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "_val_stage2", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train(data, tmp_path / "cut", epochs=EPOCHS, seed=2, progress=False)
+    monkeypatch.setattr(train_mod, "_val_stage2", real)
+    assert not (tmp_path / "cut" / "stage2.safetensors").exists()
+    cut = train(data, tmp_path / "cut", epochs=EPOCHS, seed=2, resume=True, progress=False)
+    wf, wc = _weights(full), _weights(cut)
+    assert all(np.array_equal(wf[k], wc[k]) for k in wf)
+    assert len((cut / "log.csv").read_text().splitlines()) == 1 + 2 * EPOCHS
+
+
+def test_metrics_follow_the_paper() -> None:
+    xy_t = np.array([[0.1, 0.2], [0.3, 0.4]])
+    xy_p = np.array([[0.11, 0.2], [0.3, 0.37]])
+    yaw_t = np.array([358.0, 90.0])
+    yaw_p = np.array([3.0, 101.0])  # sectors 72 -> 0 vs 1 (one apart), 18 vs 20 (two apart)
+    m = metrics(xy_t, yaw_t, xy_p, yaw_p)
+    assert m["e_x_cm"] == pytest.approx(0.5)
+    assert m["e_y_cm"] == pytest.approx(1.5)
+    expect_psi = 5 * sector_distance(yaw_to_sector(yaw_t), yaw_to_sector(yaw_p)).mean()
+    assert m["e_psi_deg"] == pytest.approx(expect_psi) == pytest.approx(7.5)
+    assert m["yaw_err_deg"] == pytest.approx(8.0)
+    assert m["within_1cm_5deg"] == pytest.approx(0.5)
+
+
+def test_evaluate_writes_json_and_png(data: Path, tmp_path: Path) -> None:
+    run = train(data, tmp_path / "run", epochs=1, progress=False)
+    res = evaluate(run, data, "test", progress=False)
+    for k in ("n", "e_x_cm", "e_y_cm", "e_psi_deg", "yaw_err_deg", "within_1cm_5deg", "ms_per_sample"):
+        assert k in res
+    assert res["n"] == len(res["per_sample"]["index"]) > 0
+    assert Path(res["files"]["json"]).exists() and Path(res["files"]["png"]).exists()
+    assert 0.0 <= res["within_1cm_5deg"] <= 1.0
