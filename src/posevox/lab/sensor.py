@@ -39,7 +39,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError
 from posevox.lab.camera import CameraConfig, LightConfig
@@ -144,7 +144,7 @@ class NoiseConfig:
         return out
 
 
-def kinect_axial_sigma_m(z_m: NDArray[np.floating], theta_rad: NDArray[np.floating]) -> NDArray:
+def kinect_axial_sigma_m(z_m: ArrayLike, theta_rad: ArrayLike) -> NDArray[np.float32]:
     """Fankhauser et al. 2015's axial noise sigma (metres) at depth ``z_m`` and incidence angle.
 
     Args:
@@ -155,7 +155,7 @@ def kinect_axial_sigma_m(z_m: NDArray[np.floating], theta_rad: NDArray[np.floati
     th = np.minimum(np.asarray(theta_rad, dtype=np.float32), np.float32(np.pi / 2 - 1e-3))
     angular = th**2 / (np.float32(np.pi / 2) - th) ** 2
     sigma_mm = 1.5 - 0.5 * z + 0.3 * z**2 + 0.1 * z**1.5 * angular
-    return sigma_mm * np.float32(1e-3)
+    return np.asarray(sigma_mm * np.float32(1e-3), dtype=np.float32)
 
 
 def sensor_depth(
