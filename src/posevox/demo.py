@@ -1,0 +1,141 @@
+"""The main job on the simulated lab: generate, look, train, evaluate, predict on a new scene.
+
+``make demo`` runs :func:`run_demo` with its defaults. Every step writes into one folder and is
+resumable: a second run reuses the dataset and the trained run it finds there (they are checked to
+match the config) instead of redoing them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posevox._io import atomic_write_json
+from posevox.config import config_to_dict, save_config
+from posevox.errors import ConfigError
+from posevox.frames import angle_diff_deg
+
+__all__ = ["DemoConfig", "run_demo"]
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What the demo does (saved as OUT/demo_config.json).
+
+    Attributes:
+        object: a built-in object (``posevox.lab.object_names()``) or a coloured mesh file.
+        n: samples to generate (split 60/20/20 into train, validation and test, as the paper).
+        seed: seed of the dataset, the training and the fresh scene.
+        preset: the training preset ("fast" on CPUs).
+        epochs: overrides both stages' epochs (None = the preset's).
+        markers: the MoCap markers are on the object (the paper's marked object).
+        n_scenes: fresh scenes (never seen in training) to predict on at the end.
+    """
+
+    object: str = "mug"
+    n: int = 500
+    seed: int = 0
+    preset: str = "fast"
+    epochs: int | None = None
+    markers: bool = True
+    n_scenes: int = 3
+
+    def __post_init__(self) -> None:
+        if self.n < 10:
+            raise ConfigError(f"demo: n must be at least 10 (train, val and test), got {self.n}")
+        if self.epochs is not None and self.epochs < 1:
+            raise ConfigError(f"demo: epochs must be >= 1, got {self.epochs}")
+        if self.n_scenes < 0:
+            raise ConfigError(f"demo: n_scenes must be >= 0, got {self.n_scenes}")
+
+
+def _say(msg: str) -> None:
+    print(f"[posevox demo] {msg}", flush=True)
+
+
+def run_demo(cfg: DemoConfig, out: str | Path, *, progress: bool = True) -> dict[str, Any]:
+    """Run the whole chain on the simulated lab and return a summary (also OUT/demo.json).
+
+    Steps: generate ``cfg.n`` samples of ``cfg.object`` (OUT/data), draw six of them
+    (OUT/samples.png), train both stages (OUT/run), evaluate on the test split with the paper's
+    Table I metrics (printed beside the paper's row), and predict on ``cfg.n_scenes`` fresh scenes.
+    """
+    from posevox.lab.generate import GenerateConfig, generate_dataset
+    from posevox.lab.lab import Lab, LabConfig
+    from posevox.runtime import Estimator
+    from posevox.training.evaluate import evaluate, format_table
+    from posevox.training.train import RUN_FILES, train
+    from posevox.viz.show import show_dataset
+
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, root / "demo_config.json")
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    lab_cfg = LabConfig(object=cfg.object, markers=cfg.markers)
+    gen = GenerateConfig(lab=lab_cfg, n=cfg.n, seed=cfg.seed)
+    data = root / "data"
+    mode = "resume" if (data / "dataset.json").exists() else "new"
+    _say(f"1/5 generating {cfg.n} samples of '{cfg.object}' in {data} ({mode})")
+    t = time.perf_counter()
+    generate_dataset(gen, data, mode=mode, progress=progress)
+    timings["generate_s"] = time.perf_counter() - t
+
+    picture = show_dataset(data, samples=6, out=root / "samples.png", seed=cfg.seed)
+    _say(f"2/5 a picture of six samples: {picture}")
+
+    run = root / "run"
+    t = time.perf_counter()
+    if all((run / f).exists() for f in RUN_FILES):
+        _say(f"3/5 reusing the finished run in {run}")
+    else:
+        _say(f"3/5 training the '{cfg.preset}' preset into {run}")
+        train(
+            data, run, preset=cfg.preset, epochs=cfg.epochs, seed=cfg.seed,
+            resume=run.exists(), progress=progress,
+        )
+    timings["train_s"] = time.perf_counter() - t
+
+    _say("4/5 evaluating on the test split (the paper's Table I metrics)")
+    result = evaluate(run, data, "test", progress=progress)
+    print(format_table(result), flush=True)
+
+    _say(f"5/5 predicting on {cfg.n_scenes} fresh scenes (seed {cfg.seed + 1}, never trained on)")
+    est = Estimator.load(run)
+    lab = Lab(replace(lab_cfg, markers=False), seed=cfg.seed + 1)
+    scenes = []
+    for k in range(cfg.n_scenes):
+        s = lab.sample(np.random.default_rng([cfg.seed + 1, 10_000 + k]))
+        t = time.perf_counter()
+        p = est.predict(s.points_c(), lab.T_c2b)
+        ms = 1000.0 * (time.perf_counter() - t)
+        err_xy_cm = 100.0 * float(np.hypot(p.x_m - s.x_m, p.y_m - s.y_m))
+        err_yaw = abs(float(angle_diff_deg(p.yaw_deg, s.yaw_deg)))
+        scenes.append(
+            {"truth": {"x_m": s.x_m, "y_m": s.y_m, "yaw_deg": s.yaw_deg},
+             "prediction": p.to_json(), "error_xy_cm": err_xy_cm, "error_yaw_deg": err_yaw,
+             "ms": ms}
+        )
+        print(
+            f"  scene {k}: truth x={s.x_m:.3f} m y={s.y_m:.3f} m yaw={s.yaw_deg:6.1f} deg | "
+            f"predicted x={p.x_m:.3f} y={p.y_m:.3f} yaw={p.yaw_deg:6.1f} "
+            f"conf={p.confidence:.2f} | error {err_xy_cm:.2f} cm, {err_yaw:.1f} deg, {ms:.0f} ms",
+            flush=True,
+        )
+    timings["total_s"] = time.perf_counter() - t0
+    summary = {
+        "config": config_to_dict(cfg),
+        "evaluation": result,
+        "fresh_scenes": scenes,
+        "timings": timings,
+        "files": {"data": str(data), "run": str(run), "samples_png": str(picture)},
+    }
+    atomic_write_json(root / "demo.json", summary)
+    _say(f"done in {timings['total_s']:.0f} s; summary in {root / 'demo.json'}")
+    return json.loads(json.dumps(summary))
