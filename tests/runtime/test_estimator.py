@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
-from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset  # noqa: E402
+from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
 
-from posevox.cli.main import main  # noqa: E402
-from posevox.errors import CloudError, InputError, RunError  # noqa: E402
-from posevox.runtime import Estimator  # noqa: E402
-from posevox.sensing.files import write_ply  # noqa: E402
+from posevox.cli.main import main
+from posevox.errors import CloudError, InputError, RunError
+from posevox.runtime import Estimator
+from posevox.sensing.files import write_ply
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +66,7 @@ def test_broken_runs_are_refused(run_and_data: tuple[Path, Path], tmp_path: Path
     partial = tmp_path / "partial"
     shutil.copytree(run, partial)
     (partial / "stage2.safetensors").unlink()
-    with pytest.raises(RunError, match="missing stage2.safetensors"):
+    with pytest.raises(RunError, match=r"missing stage2\.safetensors"):
         Estimator.load(partial)
     wrong = tmp_path / "wrong"
     shutil.copytree(run, wrong)
@@ -76,7 +76,7 @@ def test_broken_runs_are_refused(run_and_data: tuple[Path, Path], tmp_path: Path
     with pytest.raises(RunError, match="do not match"):
         Estimator.load(wrong)
     (wrong / "stage1.safetensors").write_bytes(b"not a safetensors file")
-    with pytest.raises(RunError, match="stage1.safetensors"):
+    with pytest.raises(RunError, match=r"stage1\.safetensors"):
         Estimator.load(wrong)
 
 
@@ -86,7 +86,15 @@ def test_cli_evaluate_and_predict(
     run, data = run_and_data
     assert main(["evaluate", str(run), str(data), "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for k in ("n", "e_x_cm", "e_y_cm", "e_psi_deg", "yaw_err_deg", "within_1cm_5deg", "ms_per_sample"):
+    for k in (
+        "n",
+        "e_x_cm",
+        "e_y_cm",
+        "e_psi_deg",
+        "yaw_err_deg",
+        "within_1cm_5deg",
+        "ms_per_sample",
+    ):
         assert k in res
     T = camera_T_c2b()
     cloud = tmp_path / "scene.ply"

@@ -29,13 +29,22 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _weights(run: Path) -> dict[str, np.ndarray]:
     out = {}
     for s in (1, 2):
-        out.update({f"{s}.{k}": v for k, v in load_file(str(run / f"stage{s}.safetensors")).items()})
+        out.update(
+            {f"{s}.{k}": v for k, v in load_file(str(run / f"stage{s}.safetensors")).items()}
+        )
     return out
 
 
 def test_train_writes_run_and_is_deterministic(data: Path, tmp_path: Path) -> None:
     a = train(data, tmp_path / "a", epochs=EPOCHS, seed=1, progress=False)
-    for f in ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json", "log.csv", "curves.png"):
+    for f in (
+        "config.json",
+        "stage1.safetensors",
+        "stage2.safetensors",
+        "stats.json",
+        "log.csv",
+        "curves.png",
+    ):
         assert (a / f).exists(), f
     cfg = json.loads((a / "config.json").read_text())
     assert cfg["preset"] == "fast" and cfg["voxel"]["crop_box_m"] is not None  # resolved box
@@ -58,7 +67,9 @@ def test_resume_after_a_kill_gives_the_same_weights(
     real = train_mod._val_stage2
     calls = {"n": 0}
 
-    def killed(*args, **kwargs):  # the job dies during stage 2's second epoch
+    def killed(
+        *args: object, **kwargs: object
+    ) -> object:  # the job dies during stage 2's second epoch
         calls["n"] += 1
         if calls["n"] == 2:
             raise KeyboardInterrupt
@@ -92,7 +103,15 @@ def test_metrics_follow_the_paper() -> None:
 def test_evaluate_writes_json_and_png(data: Path, tmp_path: Path) -> None:
     run = train(data, tmp_path / "run", epochs=1, progress=False)
     res = evaluate(run, data, "test", progress=False)
-    for k in ("n", "e_x_cm", "e_y_cm", "e_psi_deg", "yaw_err_deg", "within_1cm_5deg", "ms_per_sample"):
+    for k in (
+        "n",
+        "e_x_cm",
+        "e_y_cm",
+        "e_psi_deg",
+        "yaw_err_deg",
+        "within_1cm_5deg",
+        "ms_per_sample",
+    ):
         assert k in res
     assert res["n"] == len(res["per_sample"]["index"]) > 0
     assert Path(res["files"]["json"]).exists() and Path(res["files"]["png"]).exists()
