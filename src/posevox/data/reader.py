@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,7 +43,7 @@ class Dataset:
     samples: list[SampleRecord]
 
     @classmethod
-    def open(cls, root: str | Path) -> Dataset:
+    def open(cls, root: str | os.PathLike[str]) -> Dataset:
         """Open and validate a dataset folder.
 
         Checks dataset.json (format, T_c2b rigid, intrinsics, depth scale, workspace), every
