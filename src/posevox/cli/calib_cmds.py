@@ -1,9 +1,249 @@
-"""Subcommands of posevox (being written)."""
+"""``posevox calibrate camera`` and ``posevox calibrate robot``: the paper's two calibrations."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+__all__ = ["load_intrinsics", "register"]
 
 
 def register(sub: Any) -> None:
-    """Add this module's subcommands to ``sub``."""
+    """Add ``calibrate`` (with ``camera`` and ``robot``) to the ``posevox`` subcommands."""
+    cal = sub.add_parser(
+        "calibrate",
+        help="camera-to-base (chessboard + MoCap) or base-to-robot (device + ICP) calibration",
+        description="Write or update a calibration file (YAML: T_c2b, intrinsics, T_b2r, "
+        "residuals, date) that every --calib option reads.",
+    )
+    which = cal.add_subparsers(dest="which", metavar="WHICH", required=True)
+
+    cam = which.add_parser(
+        "camera",
+        help="T_c2b from chessboard images and the MoCap centroids of its 4 markers",
+        description="Find the chessboard's central corner in each image (sub-pixel), pair it "
+        "with the MoCap centroid of the board's 4 markers, and solve a robust PnP for T_c2b.",
+    )
+    cam.add_argument("--images", required=True, metavar="DIR", help="folder of board images")
+    cam.add_argument(
+        "--centroids",
+        required=True,
+        metavar="CSV",
+        help="CSV with header image,x,y,z: the markers' centroid per image file "
+        "(base frame, metres)",
+    )
+    cam.add_argument(
+        "--intrinsics",
+        required=True,
+        metavar="FILE|kinect_v2",
+        help="a JSON/YAML file with width, height, fx, fy, cx, cy (or holding them "
+        "under 'intrinsics', or a ROS camera_info YAML), or 'kinect_v2'",
+    )
+    cam.add_argument(
+        "--pattern",
+        required=True,
+        metavar="COLSxROWS",
+        help="inner corners of the board, both odd, e.g. 7x5",
+    )
+    cam.add_argument("--out", required=True, metavar="CALIB.yaml", help="calibration file")
+    cam.add_argument(
+        "--update",
+        action="store_true",
+        help="keep the other entries (T_b2r) of an existing --out file",
+    )
+    cam.add_argument("--ransac-px", type=float, default=2.0, help="RANSAC threshold (px)")
+    cam.add_argument(
+        "--outlier-px",
+        type=float,
+        default=1.0,
+        help="warn about pairs whose reprojection error exceeds this (px)",
+    )
+    cam.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    cam.set_defaults(func=_camera)
+
+    rob = which.add_parser(
+        "robot",
+        help="T_b2r from device points in the robot frame and the same points seen by the MoCap",
+        description="Align the MoCap points (base frame) to the robot points (robot frame): a "
+        "rough alignment (--rough, or --paired for a closed-form fit of rows that correspond), "
+        "then Open3D ICP; prints the residual per point.",
+    )
+    rob.add_argument(
+        "--robot-points",
+        required=True,
+        metavar="CSV",
+        help="x,y,z of the device in the robot frame (metres)",
+    )
+    rob.add_argument(
+        "--mocap-points",
+        required=True,
+        metavar="CSV",
+        help="x,y,z of the device's marker in the base frame (metres)",
+    )
+    start = rob.add_mutually_exclusive_group(required=True)
+    start.add_argument(
+        "--rough",
+        nargs=6,
+        type=float,
+        metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
+        help="rough pose of the robot base in the base frame: metres and degrees "
+        "(fixed-axis roll, pitch, yaw as in URDF)",
+    )
+    start.add_argument(
+        "--paired",
+        action="store_true",
+        help="row i of both files is the same point: start from the Kabsch fit",
+    )
+    rob.add_argument(
+        "--max-distance-m",
+        type=float,
+        default=0.05,
+        help="ICP's largest match distance (default 0.05 m)",
+    )
+    rob.add_argument(
+        "--out",
+        required=True,
+        metavar="CALIB.yaml",
+        help="calibration file to write; T_c2b etc. of an existing one are kept",
+    )
+    rob.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    rob.set_defaults(func=_robot)
+
+
+def load_intrinsics(spec: str) -> Any:
+    """Intrinsics from ``"kinect_v2"`` or a JSON/YAML file (plain, nested, or ROS camera_info)."""
+    import yaml
+
+    from posevox.errors import InputError
+    from posevox.sensing.camera import KINECT_V2_DEPTH, Intrinsics
+
+    if spec == "kinect_v2":
+        return KINECT_V2_DEPTH
+    p = Path(spec)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8-sig"))
+    except FileNotFoundError as err:
+        raise InputError(f"{p}: no such intrinsics file") from err
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise InputError(f"{p}: not a readable JSON/YAML file ({err})") from err
+    if isinstance(data, dict) and "camera_matrix" in data and "image_width" in data:
+        try:
+            K = [float(v) for v in data["camera_matrix"]["data"]]
+            return Intrinsics(
+                int(data["image_width"]), int(data["image_height"]), K[0], K[4], K[2], K[5]
+            )
+        except (KeyError, IndexError, TypeError, ValueError) as err:
+            raise InputError(f"{p}: camera_info: expected camera_matrix.data of 9 numbers") from err
+    if isinstance(data, dict) and isinstance(data.get("intrinsics"), dict):
+        data = data["intrinsics"]
+    return Intrinsics.from_json(data, where=str(p))
+
+
+def _pattern(text: str) -> tuple[int, int]:
+    from posevox.errors import InputError
+
+    try:
+        c, r = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise InputError(f"--pattern {text!r}: expected COLSxROWS inner corners, e.g. 7x5") from err
+    return c, r
+
+
+def _existing(path: Path, keep: bool) -> Any:
+    from posevox.calibration import Calibration, load_calibration
+
+    if keep and path.exists():
+        return load_calibration(path, need_T_c2b=False)
+    return Calibration()
+
+
+def _camera(args: argparse.Namespace) -> int:
+    from posevox.calibration import calibrate_camera_from_folder, save_calibration
+    from posevox.calibration.io import now_iso
+
+    intr = load_intrinsics(args.intrinsics)
+    res = calibrate_camera_from_folder(
+        args.images,
+        args.centroids,
+        intr,
+        _pattern(args.pattern),
+        ransac_px=args.ransac_px,
+        outlier_px=args.outlier_px,
+    )
+    out = Path(args.out)
+    calib = _existing(out, args.update)
+    calib.T_c2b = res.T_c2b
+    calib.intrinsics = intr
+    calib.residuals = {k: v for k, v in calib.residuals.items() if not k.startswith("camera")}
+    calib.residuals.update(res.residuals_json())
+    calib.date = now_iso()
+    save_calibration(out, calib)
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    summary = {
+        "out": str(out),
+        "pairs": len(res.names),
+        "inliers": int(res.inliers.sum()),
+        "rms_px": res.residuals_json()["camera_rms_px"],
+        "max_px": round(float(res.residuals_px[res.inliers].max()), 4),
+        "T_c2b": [[round(float(v), 6) for v in row] for row in res.T_c2b],
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"T_c2b from {summary['inliers']} of {summary['pairs']} board placements: "
+            f"reprojection rms {summary['rms_px']} px, max {summary['max_px']} px -> {out}"
+        )
+    return 0
+
+
+def _robot(args: argparse.Namespace) -> int:
+    from posevox.calibration import (
+        T_from_extrinsics,
+        calibrate_base_to_robot,
+        read_points_csv,
+        save_calibration,
+    )
+    from posevox.calibration.io import now_iso
+    from posevox.frames import invert
+
+    Pr = read_points_csv(args.robot_points)
+    Pb = read_points_csv(args.mocap_points)
+    T_init = None if args.paired else invert(T_from_extrinsics(*args.rough))
+    res = calibrate_base_to_robot(
+        Pr,
+        Pb,
+        T_init=T_init,
+        max_correspondence_m=args.max_distance_m,
+        where=f"{args.robot_points} + {args.mocap_points}",
+    )
+    out = Path(args.out)
+    calib = _existing(out, True)
+    calib.T_b2r = res.T_b2r
+    calib.residuals = {k: v for k, v in calib.residuals.items() if not k.startswith("robot")}
+    calib.residuals.update(res.residuals_json())
+    calib.date = now_iso()
+    save_calibration(out, calib)
+    summary = {
+        "out": str(out),
+        "points": len(Pb),
+        "rms_mm": round(float(np.sqrt(np.mean(res.residuals_m**2))) * 1000, 4),
+        "max_mm": round(float(res.residuals_m.max()) * 1000, 4),
+        "T_b2r": [[round(float(v), 6) for v in row] for row in res.T_b2r],
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"T_b2r from {summary['points']} points: residual rms {summary['rms_mm']} mm, "
+            f"max {summary['max_mm']} mm -> {out}"
+        )
+        for i, r in enumerate(res.residuals_m):
+            print(f"  point {i}: {r * 1000:.3f} mm (robot point {res.matches[i]})")
+    return 0

@@ -1,9 +1,206 @@
-"""Subcommands of posevox (being written)."""
+"""``posevox label`` (MoCap + recording -> dataset) and ``posevox simulate-session``."""
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
+from pathlib import Path
 from typing import Any
+
+__all__ = ["register"]
 
 
 def register(sub: Any) -> None:
-    """Add this module's subcommands to ``sub``."""
+    """Add ``label`` and ``simulate-session`` to the ``posevox`` subcommands."""
+    p = sub.add_parser(
+        "label",
+        help="label a cloud recording with a MoCap stream into a posevox-dataset/1 folder",
+        description="Give each cloud of a ROS recording the MoCap pose of the object's rigid "
+        "body at its stamp (SLERP), drop the samples that cannot be trusted (moving, tracking "
+        "lost, MoCap too far in time, tilted) and write a posevox-dataset/1 folder.",
+    )
+    p.add_argument(
+        "--mocap",
+        required=True,
+        metavar="POSES.csv",
+        help="OptiTrack Motive CSV export, or a plain CSV stamp_ns,x,y,z,qx,qy,qz,qw",
+    )
+    p.add_argument(
+        "--clouds",
+        required=True,
+        metavar="RECORDING",
+        help="ROS 1 .bag, ROS 2 bag folder (sqlite3 or MCAP) or .mcap file",
+    )
+    p.add_argument("--topic", required=True, metavar="T", help="PointCloud2 topic")
+    p.add_argument("--calib", required=True, metavar="CALIB", help="calibration file (T_c2b)")
+    p.add_argument("--object", required=True, metavar="NAME", help="the object's name")
+    p.add_argument("--out", required=True, metavar="DATASET", help="dataset folder to create")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing DATASET")
+    p.add_argument(
+        "--clock-offset-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="cloud clock minus MoCap clock, seconds (default: estimated from motion)",
+    )
+    p.add_argument("--mocap-format", choices=("auto", "motive", "plain"), default="auto")
+    p.add_argument(
+        "--rigid-body",
+        default=None,
+        metavar="NAME",
+        help="the Motive rigid body (default: the only one in the file)",
+    )
+    p.add_argument(
+        "--up-axis",
+        choices=("y", "z"),
+        default="y",
+        help="Motive's up axis (default y, Motive's default export)",
+    )
+    p.add_argument("--max-speed-m-s", type=float, default=None, help="drop faster samples")
+    p.add_argument("--max-angular-speed-deg-s", type=float, default=None)
+    p.add_argument(
+        "--max-gap-s",
+        type=float,
+        default=None,
+        help="largest gap between the MoCap rows around a stamp",
+    )
+    p.add_argument("--max-tilt-deg", type=float, default=None, help="drop tilted samples")
+    p.add_argument(
+        "--format",
+        choices=("ply", "pcd"),
+        default="ply",
+        dest="cloud_format",
+        help="file format of the stored clouds",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object with kept and dropped (a count per reason)",
+    )
+    p.set_defaults(func=_label)
+
+    s = sub.add_parser(
+        "simulate-session",
+        help="simulate the hardware: chessboard images, robot calibration points, a recording",
+        description="Write what the paper's hardware would give a user, from the simulated lab: "
+        "DIR/chessboard (images + centroids.csv), DIR/robot (robot_points.csv, "
+        "mocap_points.csv) and DIR/recording (a ROS bag of Kinect clouds and a MoCap CSV), each "
+        "with a truth.json to compare calibrate and label against.",
+    )
+    s.add_argument("--out", required=True, metavar="DIR", help="folder to create")
+    s.add_argument("--object", default="detergent", help="a built-in object or a mesh file")
+    s.add_argument("--placements", type=int, default=8, help="object placements (default 8)")
+    s.add_argument("--boards", type=int, default=20, help="chessboard placements (default 20)")
+    s.add_argument(
+        "--downscale",
+        type=int,
+        default=1,
+        metavar="K",
+        help="divide the Kinect resolution by K for the recording (faster)",
+    )
+    s.add_argument("--mocap-format", choices=("motive", "plain"), default="motive")
+    s.add_argument("--bag-format", choices=("ros1", "sqlite3", "mcap"), default="ros1")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=_simulate)
+
+
+def _label(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from posevox.calibration import load_calibration
+    from posevox.labelling import LabelConfig, MotionLimits, label_recording
+
+    calib = load_calibration(args.calib)
+    assert calib.T_c2b is not None
+    limits = MotionLimits()
+    given = {
+        "max_speed_m_s": args.max_speed_m_s,
+        "max_angular_speed_deg_s": args.max_angular_speed_deg_s,
+        "max_gap_s": args.max_gap_s,
+        "max_tilt_deg": args.max_tilt_deg,
+    }
+    limits = dataclasses.replace(limits, **{k: v for k, v in given.items() if v is not None})
+    cfg = LabelConfig(
+        limits=limits,
+        clock_offset_s=args.clock_offset_s,
+        mocap_format=args.mocap_format,
+        rigid_body=args.rigid_body,
+        up_axis=args.up_axis,
+        cloud_format=args.cloud_format,
+    )
+    summary = label_recording(
+        args.mocap,
+        args.clouds,
+        args.topic,
+        calib.T_c2b,
+        args.object,
+        args.out,
+        cfg=cfg,
+        intrinsics=calib.intrinsics,
+        overwrite=args.overwrite,
+    )
+    if args.json:
+        print(json.dumps(summary.to_json()))
+        return 0
+    clock = summary.clock
+    how = f"estimated, motion correlation {clock.score:.3f}" if clock.estimated else "given"
+    print(f"clock offset {clock.offset_ns / 1e9:.4f} s ({how})")
+    print(f"kept {summary.kept} of {summary.n_clouds} clouds -> {summary.out}")
+    for reason, n in summary.dropped.items():
+        print(f"  dropped {n:5d}  {reason}")
+    if summary.dropped.get("tilted"):
+        print(f"  (largest tilt {summary.max_tilt_deg:.1f} deg; the object must stand upright)")
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from posevox.errors import InputError
+    from posevox.lab import CameraConfig, Lab, LabConfig
+    from posevox.lab.chessboard import ChessboardConfig, simulate_chessboard_session
+    from posevox.lab.recording import RecordingConfig, record_session
+    from posevox.lab.robot_cell import RobotCellConfig, simulate_robot_session
+    from posevox.sensing.camera import KINECT_V2_DEPTH, Intrinsics
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise InputError(f"{out}: exists and is not empty")
+    if args.downscale < 1 or args.placements < 2 or args.boards < 1:
+        raise InputError("--downscale >= 1, --placements >= 2 and --boards >= 1 are needed")
+    rng = np.random.default_rng(args.seed)
+    r_board, r_robot = rng.spawn(2)
+    lab = Lab(LabConfig(object=args.object), seed=args.seed)
+    board = simulate_chessboard_session(
+        lab, ChessboardConfig(n_placements=args.boards), out / "chessboard", r_board
+    )
+    simulate_robot_session(RobotCellConfig(), out / "robot", r_robot)
+    k = args.downscale
+    K = KINECT_V2_DEPTH
+    intr = (
+        K
+        if k == 1
+        else Intrinsics(
+            K.width // k,
+            K.height // k,
+            K.fx / k,
+            K.fy / k,
+            (K.cx + 0.5) / k - 0.5,
+            (K.cy + 0.5) / k - 0.5,
+        )
+    )
+    rec = RecordingConfig(
+        lab=LabConfig(object=args.object, camera=CameraConfig(intrinsics=intr)),
+        n_placements=args.placements,
+        mocap_format=args.mocap_format,
+        bag_format=args.bag_format,
+    )
+    truth = record_session(rec, out / "recording", seed=args.seed)
+    n_img = len(board["images"])
+    print(
+        f"wrote {out}/chessboard ({n_img} images), {out}/robot, {out}/recording "
+        f"({len(truth['frames'])} clouds on {truth['topic']})",
+        file=sys.stderr,
+    )
+    return 0

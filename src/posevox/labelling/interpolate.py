@@ -53,9 +53,9 @@ class MotionLimits:
     """
 
     max_gap_s: float = 0.025
-    motion_window_s: float = 0.05
+    motion_window_s: float = 0.1
     max_speed_m_s: float = 0.02
-    max_angular_speed_deg_s: float = 5.0
+    max_angular_speed_deg_s: float = 10.0
     max_tilt_deg: float = 5.0
 
     def __post_init__(self) -> None:

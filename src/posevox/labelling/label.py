@@ -171,7 +171,10 @@ def label_recording(
     # Pass 1: stamps and motion profile (the clouds are read again to write them).
     stamps: list[int] = []
     centroids: list[NDArray[np.float64]] = []
+    shape0: tuple[int, int] | None = None
     for k, cloud in enumerate(clouds()):
+        if k == 0:
+            shape0 = cloud.shape
         if cloud.stamp_ns is None:
             raise InputError(f"{rec}: {topic} message {k}: no stamp")
         stamps.append(int(cloud.stamp_ns))
@@ -207,6 +210,8 @@ def label_recording(
         "dropped": labels.counts(),
         "config": config_to_dict(cfg),
     }
+    if intrinsics is not None and shape0 != (intrinsics.height, intrinsics.width):
+        intrinsics = None  # the calibration's images were of another size than these clouds
     info = DatasetInfo(
         object=object_name,
         T_c2b=T_c2b,

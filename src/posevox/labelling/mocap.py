@@ -10,8 +10,8 @@ Formats:
       must be exported as quaternions (X, Y, Z, W); ``Length Units`` is honoured. Motive's global
       frame is y up by default: with ``up_axis="y"`` positions and orientations are turned to z
       up as ``(x, y, z)_base = (X, -Z, Y)`` (the mapping of the ROS ``mocap_optitrack`` driver),
-      applied to both the global frame and the body's own axes, so the body's orientation when it was
-      defined (aligned with the global axes) stays the identity: yaw 0, as in the paper.
+      applied to both the global frame and the body's own axes, so the body's orientation when
+      it was defined (aligned with the global axes) stays the identity: yaw 0, as in the paper.
       Empty cells mean the body was not tracked in that frame.
     * Plain: a header naming ``stamp_ns,x,y,z,qx,qy,qz,qw`` (any order, extra columns ignored);
       base frame, metres, z up; empty or ``nan`` cells mean not tracked.
