@@ -43,7 +43,7 @@ from posevox.lab.sensor import NoiseConfig, sensor_depth, sensor_rgb
 from posevox.sensing.camera import Intrinsics, points_from_depth
 from posevox.workspace import BENCH_SIZE_M
 
-__all__ = ["Frame", "Lab", "LabConfig", "LabSample", "render_meshes"]
+__all__ = ["Frame", "Lab", "LabConfig", "LabSample", "render_meshes", "scenery_bodies"]
 
 _N_DISTRACTOR_SHAPES = 8
 
@@ -185,7 +185,8 @@ class Frame:
     intrinsics: Intrinsics
 
 
-def _scenery(cfg: LabConfig) -> list[Body]:
+def scenery_bodies(cfg: LabConfig) -> list[Body]:
+    """The static bodies of a lab: the bench and, unless disabled, the floor (base frame)."""
     bodies = [Body(bench_mesh(cfg.bench_thickness_m), name="bench")]
     if cfg.floor_z_m is not None:
         bodies.append(Body(floor_mesh(cfg.floor_z_m), name="floor"))
@@ -242,7 +243,7 @@ def render_meshes(
     camera = camera or CameraConfig()
     light = light or LightConfig()
     bodies = [(Body(m, name=f"mesh {k}"), T) for k, (m, T) in enumerate(meshes_with_poses)]
-    static = _scenery(LabConfig()) if scenery else []
+    static = scenery_bodies(LabConfig()) if scenery else []
     return _render(bodies, camera, light, static, noise or NoiseConfig.off(),
                    rng or np.random.default_rng(0), supersample, nthreads)
 
@@ -325,8 +326,8 @@ class Lab:
                 f"{cfg.object}: object reaches {self.object_radius_m:.3f} m from its axis, too "
                 f"large for the {BENCH_SIZE_M[0]} x {BENCH_SIZE_M[1]} m bench at every yaw"
             )
-        self._scenery = _scenery(cfg)
-        self._renderer = Renderer(cfg.camera, cfg.light, self._scenery, nthreads=nthreads)
+        self._static_bodies = scenery_bodies(cfg)
+        self._renderer = Renderer(cfg.camera, cfg.light, self._static_bodies, nthreads=nthreads)
         self._nthreads = nthreads
         shapes = distractor_meshes(np.random.default_rng([seed, 1]), _N_DISTRACTOR_SHAPES)
         self._distractors = [Body(m, name=f"distractor {i}") for i, m in enumerate(shapes)]
@@ -380,7 +381,11 @@ class Lab:
         result = self._renderer.render(bodies)
         T_fit = mocap_pose(self.markers_o, T_o2b, self.cfg.mocap_noise_m, r_mocap)
         r_depth, r_rgb = r_sensor.spawn(2)
-        exact = sensor_depth(result, self.cfg.camera, NoiseConfig.off(), np.random.default_rng(0))
+        cam = self.cfg.camera
+        with np.errstate(invalid="ignore"):
+            valid = ~result.void & (result.depth_m >= cam.min_range_m) & (
+                result.depth_m <= cam.max_range_m)
+        exact = np.where(valid, result.depth_m, np.float32(np.nan))
         return LabSample(
             rgb=sensor_rgb(result, self.cfg.light, self.cfg.noise, r_rgb),
             depth_m=sensor_depth(result, self.cfg.camera, self.cfg.noise, r_depth),
@@ -419,6 +424,6 @@ class Lab:
         """
         cfg = self.cfg
         bodies = [(Body(m, name=f"mesh {k}"), T) for k, (m, T) in enumerate(meshes_with_poses)]
-        return _render(bodies, cfg.camera, cfg.light, self._scenery,
+        return _render(bodies, cfg.camera, cfg.light, self._static_bodies,
                        cfg.noise if noise else NoiseConfig.off(), rng or np.random.default_rng(0),
                        supersample, self._nthreads, renderer=self._renderer)

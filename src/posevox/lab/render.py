@@ -142,19 +142,19 @@ class RenderResult:
 
 
 class _Layers:
-    """Flat per-pixel buffers of the nearest hit so far."""
+    """Flat per-pixel buffers of the nearest hit so far (shading is done per hit, in _cast)."""
 
     def __init__(self, n: int) -> None:
         self.t = np.full(n, np.inf, dtype=np.float32)
         self.body = np.full(n, -1, dtype=np.int16)
         self.albedo = np.zeros((n, 3), dtype=np.float32)
-        self.normal_b = np.zeros((n, 3), dtype=np.float32)
+        self.shade = np.zeros(n, dtype=np.float32)
+        self.cos = np.zeros(n, dtype=np.float32)
         self.void = np.zeros(n, dtype=bool)
 
     def copy(self) -> _Layers:
         out = object.__new__(_Layers)
-        out.t, out.body, out.void = self.t.copy(), self.body.copy(), self.void.copy()
-        out.albedo, out.normal_b = self.albedo.copy(), self.normal_b.copy()
+        out.__dict__.update({k: v.copy() for k, v in self.__dict__.items()})
         return out
 
 
@@ -245,28 +245,27 @@ class Renderer:
         layers.albedo[sel] = np.einsum("nk,nkc->nc", w, body.corner_rgb[prim])
         n_b = ans["primitive_normals"].numpy()[hit] @ R.T.astype(np.float32)
         # Face the normal towards the camera: meshes from scans are not always consistently wound.
-        flip = np.einsum("nc,nc->n", n_b, self._unit_b[sel]) > 0
-        n_b[flip] *= -1.0
-        layers.normal_b[sel] = n_b
+        cos = -np.einsum("nc,nc->n", n_b, self._unit_b[sel])
+        n_b[cos < 0] *= -1.0
+        light = self.light
+        lambert = np.maximum(n_b @ light.direction_b.astype(np.float32), 0.0)
+        layers.shade[sel] = light.ambient + light.diffuse * lambert
+        layers.cos[sel] = np.minimum(np.abs(cos), 1.0)
         layers.t[sel] = t[hit]
         layers.body[sel] = index
         layers.void[sel] = body.void_faces[prim]
 
     def _finish(self, layers: _Layers) -> RenderResult:
         h, w = self.intrinsics.height, self.intrinsics.width
-        hit = np.isfinite(layers.t)
-        depth = np.where(hit, layers.t, np.float32(np.nan)).astype(np.float32)
-        l_b = self.light.direction_b.astype(np.float32)
-        lambert = np.maximum(layers.normal_b @ l_b, 0.0)
-        shade = np.where(hit, self.light.ambient + self.light.diffuse * lambert, 0.0)
-        cos_inc = np.clip(-np.einsum("nc,nc->n", layers.normal_b, self._unit_b), 0.0, 1.0)
+        depth = layers.t.copy()
+        depth[~np.isfinite(depth)] = np.nan
         return RenderResult(
             depth_m=depth.reshape(h, w),
             void=layers.void.reshape(h, w),
             body_index=layers.body.reshape(h, w),
             albedo=layers.albedo.reshape(h, w, 3),
-            shade=shade.astype(np.float32).reshape(h, w),
-            cos_incidence=np.where(hit, cos_inc, 0.0).astype(np.float32).reshape(h, w),
+            shade=layers.shade.reshape(h, w),
+            cos_incidence=layers.cos.reshape(h, w),
             T_c2b=self.T_c2b.copy(),
             intrinsics=self.intrinsics,
         )

@@ -230,14 +230,16 @@ def sensor_rgb(
         (H, W, 3) uint8 RGB.
     """
     r_light, r_noise = rng.spawn(2)
-    c = render.colour * np.float32(255.0)
-    none = render.body_index == -1
-    c[none] = np.asarray(light.background_rgb, dtype=np.float32)
+    c = render.albedo * (render.shade * np.float32(255.0))[..., None]
+    c[render.body_index == -1] = np.asarray(light.background_rgb, dtype=np.float32)
     if noise.lighting_change:
         gain = r_light.uniform(*noise.gain_range)
         offset = r_light.uniform(*noise.offset_range)
         wb = r_light.uniform(1.0 - noise.white_balance, 1.0 + noise.white_balance, size=3)
-        c = c * (gain * wb).astype(np.float32) + np.float32(offset)
+        c *= (gain * wb).astype(np.float32)
+        c += np.float32(offset)
     if noise.colour_noise and noise.colour_sigma > 0:
-        c = c + np.float32(noise.colour_sigma) * r_noise.standard_normal(c.shape, dtype=np.float32)
-    return np.clip(np.rint(c), 0, 255).astype(np.uint8)
+        c += np.float32(noise.colour_sigma) * r_noise.standard_normal(c.shape, dtype=np.float32)
+    np.clip(c, 0.0, 255.0, out=c)
+    np.rint(c, out=c)
+    return c.astype(np.uint8)
