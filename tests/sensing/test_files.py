@@ -395,3 +395,9 @@ def test_real_realsense_captures() -> None:
         valid = c.xyz_m[np.isfinite(c.xyz_m).all(axis=1)]
         dist, _ = cKDTree(valid).query(obj[::10])
         assert float(np.median(dist)) < 1e-3, f.name
+
+
+def test_pcd_ascii_whitespace_as_pcl_reads_it(tmp_path: Path) -> None:
+    rows = ["1  2\t3 ", "", "4 5 6\r"]
+    (tmp_path / "ws.pcd").write_bytes(_pcd_text("x y z", "4 4 4", "F F F", 2, rows))
+    np.testing.assert_array_equal(read_cloud(tmp_path / "ws.pcd").xyz_m, [[1, 2, 3], [4, 5, 6]])

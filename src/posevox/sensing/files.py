@@ -361,6 +361,11 @@ def read_pcd(path: str | os.PathLike[str]) -> PointCloud:
                              f"{body - 8} left")
         if unpacked > _LZF_MAX_RATIO * packed + 1024:
             raise CloudError(f"{p}: corrupt PCD: compressed block sizes are implausible")
+    if mode == "ascii":
+        # PCL splits ascii rows on any run of spaces, tabs and CRs and skips blank lines;
+        # pypcd4 wants single spaces, so the rows are normalised first.
+        rows = [b" ".join(r.split()) for r in data[start:].splitlines() if r.strip()]
+        data = data[:start] + b"\n".join(rows) + (b"\n" if rows else b"")
     import pypcd4
 
     try:
