@@ -88,6 +88,15 @@ def describe_error(err: BaseException, limit: int = 160) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
+def _check_readable(p: Path) -> None:
+    if not p.exists():
+        raise CloudError(f"{p}: no such file")
+    if p.is_dir():
+        raise CloudError(f"{p}: is a folder, not a point cloud file")
+    if not os.access(p, os.R_OK):
+        raise CloudError(f"{p}: cannot read (permission denied)")
+
+
 def _read_bytes(p: Path) -> bytes:
     try:
         return p.read_bytes()
@@ -159,10 +168,12 @@ def read_ply(path: str | os.PathLike[str]) -> PointCloud:
     See :func:`read_cloud` for the returned cloud and the errors. Faces, if any, are ignored.
     """
     p = Path(path)
-    data = _read_bytes(p)
+    _check_readable(p)
     plyfile = _plyfile()
     try:
-        ply = plyfile.PlyData.read(io.BytesIO(data))
+        # From the path, not a buffer: only then does plyfile memory-map binary data (a buffer
+        # takes its per-value path, 1.6 s instead of milliseconds for a 640 x 480 cloud).
+        ply = plyfile.PlyData.read(str(p))
         names = [e.name for e in ply.elements]
         if "vertex" not in names:
             raise CloudError(f"{p}: no 'vertex' element (elements: {names})")
@@ -174,7 +185,8 @@ def read_ply(path: str | os.PathLike[str]) -> PointCloud:
         for k in ("x", "y", "z"):
             if vertex.dtype[k].kind not in "fiu":
                 raise CloudError(f"{p}: property {k} is not a number")
-        xyz = np.stack([np.asarray(vertex[k]) for k in ("x", "y", "z")], axis=1)
+        # np.array copies out of the memory map, so the file is not held open afterwards.
+        xyz = np.stack([np.array(vertex[k]) for k in ("x", "y", "z")], axis=1)
         rgb01: NDArray[Any] | None = None
         if {"red", "green", "blue"} <= props:
             rgb01 = _channels01([np.asarray(vertex[k]) for k in ("red", "green", "blue")])
