@@ -105,6 +105,7 @@ def run() -> dict:
     )
     t_cal = time.perf_counter() - t0
     calib = load_calibration(cal)
+    assert calib.T_c2b is not None and calib.T_b2r is not None
     truth_robot = json.loads((out / "robot/truth.json").read_text())
     truth = json.loads((out / "recording/truth.json").read_text())
     t0 = time.perf_counter()

@@ -68,6 +68,7 @@ def test_central_corner_is_where_the_board_centre_projects(
     T_b2c = invert(np.array(truth["T_c2b"]))
     for item in truth["images"][:4]:
         img = cv2.imread(str(root / item["image"]), cv2.IMREAD_GRAYSCALE)
+        assert img is not None
         uv = find_central_corner(img, (7, 5))
         assert uv is not None
         p = T_b2c[:3, :3] @ np.array(item["corner_b"]) + T_b2c[:3, 3]
@@ -128,6 +129,7 @@ def test_calibration_file_round_trip_and_hand_written(tmp_path: Path) -> None:
     )
     save_calibration(tmp_path / "c.yaml", c)
     back = load_calibration(tmp_path / "c.yaml")
+    assert back.T_b2r is not None
     np.testing.assert_array_equal(back.T_c2b, T)
     np.testing.assert_allclose(back.T_b2r, invert(T))
     assert back.intrinsics == KINECT_V2_DEPTH and back.residuals["camera_px"] == [0.1, 0.2]
@@ -247,6 +249,7 @@ def test_cli_calibrate_camera_then_robot(
         == 0
     )
     c = load_calibration(cal)
+    assert c.T_c2b is not None and c.T_b2r is not None
     assert _errors(c.T_c2b, np.array(truth["T_c2b"]))[0] < 2.0
     assert _errors(c.T_b2r, np.array(robot["T_b2r"]))[0] < 1.0
     assert len(c.residuals["camera_px"]) == 16 and len(c.residuals["robot_m"]) == 35
