@@ -102,3 +102,64 @@ def test_check_T_refuses_bad_matrices() -> None:
         frames.check_T(nan, "T_c2b")
     with pytest.raises(InputError, match="points"):
         frames.apply_T(np.eye(4), np.zeros((3, 4)))
+
+
+def test_fit_rigid_recovers_a_transform_and_is_least_squares() -> None:
+    rng = np.random.default_rng(5)
+    for n in (3, 4, 30):
+        T = random_T(rng)
+        A = rng.normal(size=(n, 3))
+        np.testing.assert_allclose(frames.fit_rigid(A, frames.apply_T(T, A)), T, atol=1e-10)
+    # With noise: the same optimum as scipy's independent solver, and no rotation does better.
+    T = random_T(rng)
+    A = rng.normal(size=(12, 3))
+    B = frames.apply_T(T, A) + rng.normal(0.0, 0.05, A.shape)
+    fit = frames.fit_rigid(A, B)
+    ref, _ = Rotation.align_vectors(B - B.mean(axis=0), A - A.mean(axis=0))
+    np.testing.assert_allclose(fit[:3, :3], ref.as_matrix(), atol=1e-9)
+    cost = float(np.sum((frames.apply_T(fit, A) - B) ** 2))
+    for _ in range(20):
+        nudged = fit.copy()
+        nudged[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix() @ fit[:3, :3]
+        nudged[:3, 3] = B.mean(axis=0) - nudged[:3, :3] @ A.mean(axis=0)  # best t for that R
+        assert float(np.sum((frames.apply_T(nudged, A) - B) ** 2)) > cost
+
+
+def test_fit_rigid_never_returns_a_reflection() -> None:
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(10, 3))
+    B = A * np.array([1.0, 1.0, -1.0])  # a mirror image: the best proper rotation, not the mirror
+    R = frames.fit_rigid(A, B)[:3, :3]
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    frames.check_T(frames.fit_rigid(A, B))
+
+
+def test_fit_rigid_refuses_bad_and_degenerate_sets() -> None:
+    A = np.random.default_rng(7).normal(size=(5, 3))
+    with pytest.raises(InputError, match=r"markers: expected two \(N, 3\) point sets"):
+        frames.fit_rigid(A, A[:4], where="markers")
+    with pytest.raises(InputError, match="expected two"):
+        frames.fit_rigid(A[:, :2], A[:, :2])
+    with pytest.raises(InputError, match="2 point pairs; expected at least 3"):
+        frames.fit_rigid(A[:2], A[:2])
+    bad = A.copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(InputError, match="NaN or infinite"):
+        frames.fit_rigid(bad, A)
+    line = np.outer(np.arange(5.0), [0.3, -0.2, 1.0])
+    with pytest.raises(InputError, match="lie on one line or at one point"):
+        frames.fit_rigid(line, line)
+    with pytest.raises(InputError, match="lie on one line or at one point"):
+        frames.fit_rigid(np.ones((4, 3)), np.ones((4, 3)))
+
+
+def test_tilt_of_upright_leaning_and_stacked_poses() -> None:
+    assert float(frames.tilt_deg_from_T(frames.T_from_xyz_yaw(0.3, 0.2, 0.0, 2.0))) == 0.0
+    R = Rotation.from_euler("xz", [12.0, 70.0], degrees=True).as_matrix()
+    lean = frames.T_from_Rt(R, [0.0, 0.0, 0.0])
+    assert float(frames.tilt_deg_from_T(lean)) == pytest.approx(12.0)
+    stack = np.stack([lean, np.eye(4), np.full((4, 4), np.nan)])
+    got = frames.tilt_deg_from_T(stack)
+    assert got.shape == (3,) and got[:2] == pytest.approx([12.0, 0.0]) and np.isnan(got[2])
+    with pytest.raises(InputError, match=r"expected shape \(\.\.\., 4, 4\)"):
+        frames.tilt_deg_from_T(np.eye(3))

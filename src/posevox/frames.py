@@ -37,12 +37,14 @@ __all__ = [
     "apply_T",
     "check_T",
     "compose",
+    "fit_rigid",
     "grasp_from_teaching",
     "invert",
     "plan_grasp",
     "rot_z",
     "sector_distance",
     "sector_to_yaw_deg",
+    "tilt_deg_from_T",
     "wrap_deg",
     "yaw_deg_from_T",
     "yaw_to_sector",
@@ -99,6 +101,62 @@ def yaw_deg_from_T(T_o2b: ArrayLike) -> float:
     """The yaw (degrees, in [0, 360)) of the object's x axis projected on the base xy plane."""
     M = np.asarray(T_o2b, dtype=np.float64)
     return float(np.degrees(np.arctan2(M[1, 0], M[0, 0])) % 360.0)
+
+
+def tilt_deg_from_T(T_o2b: ArrayLike) -> NDArray[np.float64]:
+    """The tilt (degrees, in [0, 180]) of the object's z axis from the base z axis.
+
+    Args:
+        T_o2b: a (4, 4) pose or a stack (..., 4, 4) of them (only the rotation is read).
+
+    Returns:
+        The angle between ``T_o2b``'s z axis and base z, of shape ``T_o2b.shape[:-2]`` (a 0-d
+        array for one pose); 0 for an upright object, NaN where the pose is NaN.
+    """
+    M = np.asarray(T_o2b, dtype=np.float64)
+    if M.ndim < 2 or M.shape[-2:] != (4, 4):
+        raise InputError(f"T_o2b: expected shape (..., 4, 4), got {M.shape}")
+    return np.degrees(np.arccos(np.clip(M[..., 2, 2], -1.0, 1.0)))
+
+
+def fit_rigid(points_a: ArrayLike, points_b: ArrayLike, *, where: str = "fit_rigid") -> Mat4:
+    """The least-squares rigid transform ``T_a2b`` between two sets of corresponding points.
+
+    Minimises ``sum_i |R a_i + t - b_i|^2`` over rotations R (no reflection) and translations t:
+    the SVD solution of W. Kabsch, "A solution for the best rotation to relate two sets of
+    vectors", Acta Cryst. A32 (1976), with the reflection correction of S. Umeyama,
+    "Least-squares estimation of transformation parameters between two point patterns",
+    IEEE TPAMI 13(4) (1991), without scale.
+
+    Args:
+        points_a: (N, 3) points in frame a (N >= 3, not all on one line), any length unit.
+        points_b: (N, 3) the same points, row by row, in frame b, the same unit.
+        where: names the input in error messages.
+
+    Returns:
+        ``T_a2b`` (4, 4) float64 with ``points_b ~= apply_T(T_a2b, points_a)``.
+
+    Raises:
+        InputError: shapes differ or are not (N, 3), fewer than 3 points, NaN or infinity, or
+            ``points_a`` all on one line or at one point (the rotation about it is free).
+    """
+    A = np.asarray(points_a, dtype=np.float64)
+    B = np.asarray(points_b, dtype=np.float64)
+    if A.ndim != 2 or A.shape[1] != 3 or A.shape != B.shape:
+        raise InputError(f"{where}: expected two (N, 3) point sets, got {A.shape} and {B.shape}")
+    if A.shape[0] < 3:
+        raise InputError(f"{where}: {A.shape[0]} point pairs; expected at least 3 not on a line")
+    if not (np.isfinite(A).all() and np.isfinite(B).all()):
+        raise InputError(f"{where}: NaN or infinite point")
+    ca, cb = A.mean(axis=0), B.mean(axis=0)
+    Ac, Bc = A - ca, B - cb
+    sv = np.linalg.svd(Ac, compute_uv=False)
+    if not sv[1] > 1e-9 * max(float(sv[0]), 1e-300):
+        raise InputError(f"{where}: the {A.shape[0]} points lie on one line or at one point")
+    U, _, Vt = np.linalg.svd(Ac.T @ Bc)
+    d = 1.0 if np.linalg.det(Vt.T @ U.T) >= 0 else -1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return T_from_Rt(R, cb - R @ ca)
 
 
 def invert(T: ArrayLike) -> Mat4:

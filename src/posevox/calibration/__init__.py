@@ -22,7 +22,6 @@ from posevox.calibration.robot import (
     RobotCalibrationResult,
     T_from_extrinsics,
     calibrate_base_to_robot,
-    kabsch,
     read_points_csv,
 )
 
@@ -36,7 +35,6 @@ __all__ = [
     "calibrate_camera_from_folder",
     "calibrate_camera_to_base",
     "find_central_corner",
-    "kabsch",
     "load_T_c2b",
     "load_calibration",
     "read_centroids_csv",

@@ -2,9 +2,10 @@
 marker) through known points of the robot frame while the MoCap records them in the base frame.
 
 A rough alignment, either the user's 6 extrinsic parameters or a closed-form fit where the points
-correspond row by row (Kabsch / Umeyama without scale), is refined by Open3D's point-to-point ICP
-to ``T_b2r``; the residual of every point is reported. ICP needs no correspondences, so the two
-point lists may come in different orders or lengths (e.g. a MoCap recording that missed a point).
+correspond row by row (Kabsch / Umeyama without scale, :func:`posevox.frames.fit_rigid`), is
+refined by Open3D's point-to-point ICP to ``T_b2r``; the residual of every point is reported.
+ICP needs no correspondences, so the two point lists may come in different orders or lengths
+(e.g. a MoCap recording that missed a point).
 """
 
 from __future__ import annotations
@@ -23,13 +24,12 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from posevox.errors import CalibrationError, InputError
-from posevox.frames import T_from_Rt, apply_T
+from posevox.frames import T_from_Rt, apply_T, fit_rigid
 
 __all__ = [
     "RobotCalibrationResult",
     "T_from_extrinsics",
     "calibrate_base_to_robot",
-    "kabsch",
     "read_points_csv",
 ]
 
@@ -44,22 +44,6 @@ def T_from_extrinsics(
     """
     R = Rotation.from_euler("xyz", [roll_deg, pitch_deg, yaw_deg], degrees=True).as_matrix()
     return T_from_Rt(R, [x_m, y_m, z_m])
-
-
-def kabsch(points_a: ArrayLike, points_b: ArrayLike) -> NDArray[np.float64]:
-    """The rigid ``T_a2b`` minimising ``sum |T p_a - p_b|^2`` over corresponding rows.
-
-    Kabsch's SVD solution (Umeyama 1991 without scale), with the reflection case excluded.
-    Args: (N, 3) points in frame a and the same N points in frame b, metres.
-    """
-    A = np.asarray(points_a, dtype=np.float64)
-    B = np.asarray(points_b, dtype=np.float64)
-    ca, cb = A.mean(axis=0), B.mean(axis=0)
-    H = (A - ca).T @ (B - cb)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    R = Vt.T @ np.diag([1.0, 1.0, d if d != 0 else 1.0]) @ U.T
-    return T_from_Rt(R, cb - R @ ca)
 
 
 @dataclass
@@ -140,7 +124,7 @@ def calibrate_base_to_robot(
                 f"{where}: {Pr.shape[0]} robot points but {Pb.shape[0]} MoCap points; without "
                 "rows that correspond, give a rough alignment (6 extrinsic parameters)"
             )
-        T0 = kabsch(Pb, Pr)
+        T0 = fit_rigid(Pb, Pr, where=where)
     else:
         T0 = np.asarray(T_init, dtype=np.float64)
     import open3d as o3d

@@ -15,13 +15,12 @@ import numpy as np
 import open3d as o3d
 import trimesh
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from posevox.errors import ConfigError, InputError
-from posevox.frames import T_from_Rt, apply_T
+from posevox.frames import apply_T, fit_rigid
 from posevox.lab.render import o3d_tensor
 
-__all__ = ["MARKER_LAYOUTS", "fit_rigid", "marker_mesh", "mocap_pose", "place_markers"]
+__all__ = ["MARKER_LAYOUTS", "marker_mesh", "mocap_pose", "place_markers"]
 
 MARKER_LAYOUTS = ("spread", "back")
 
@@ -94,29 +93,6 @@ def marker_mesh(centres_o: ArrayLike, radius_m: float) -> trimesh.Trimesh:
     V = np.concatenate([s.vertices for s in spheres])
     F = np.concatenate([s.faces + i * len(s.vertices) for i, s in enumerate(spheres)])
     return trimesh.Trimesh(V, F, face_colors=[200, 200, 200, 255], process=False)
-
-
-def fit_rigid(model: ArrayLike, measured: ArrayLike) -> NDArray[np.float64]:
-    """The least-squares rigid transform mapping ``model`` points onto ``measured`` points.
-
-    Kabsch / Umeyama without scale: centre both sets, find the rotation that best aligns them
-    (``scipy.spatial.transform.Rotation.align_vectors``), then the translation.
-
-    Args:
-        model: (n, 3) points in frame a (n >= 3, not collinear).
-        measured: (n, 3) the same points in frame b.
-
-    Returns:
-        ``T_a2b`` (4, 4) with ``measured ~= apply_T(T_a2b, model)``.
-    """
-    A = np.asarray(model, dtype=np.float64)
-    B = np.asarray(measured, dtype=np.float64)
-    if A.shape != B.shape or A.ndim != 2 or A.shape[1] != 3 or len(A) < 3:
-        raise InputError(f"fit_rigid: need two (n>=3, 3) point sets, got {A.shape} and {B.shape}")
-    ca, cb = A.mean(axis=0), B.mean(axis=0)
-    rot, _ = Rotation.align_vectors(B - cb, A - ca)
-    R = rot.as_matrix()
-    return T_from_Rt(R, cb - R @ ca)
 
 
 def mocap_pose(
