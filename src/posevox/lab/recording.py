@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from posevox._io import atomic_write_json
 from posevox.config import config_to_dict
 from posevox.errors import ConfigError
-from posevox.frames import T_from_Rt, angle_diff_deg
+from posevox.frames import T_from_Rt, angle_diff_deg, tilt_deg_from_T
 from posevox.lab.lab import Lab, LabConfig
 from posevox.lab.mocap import mocap_pose
 from posevox.lab.scene import footprint_xy, sample_upright_pose
@@ -262,7 +262,7 @@ def record_session(
                     "T_o2b": T.tolist(),
                     "speed_m_s": v,
                     "angular_speed_deg_s": w,
-                    "tilt_deg": float(np.degrees(np.arccos(np.clip(T[2, 2], -1, 1)))),
+                    "tilt_deg": float(tilt_deg_from_T(T)),
                 }
             )
             yield PointCloud(

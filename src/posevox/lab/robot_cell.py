@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from posevox._io import atomic_write_json, atomic_write_text
 from posevox.errors import ConfigError
-from posevox.frames import apply_T, invert
+from posevox.frames import T_from_xyz_yaw, apply_T, invert
 
 __all__ = ["RobotCellConfig", "simulate_robot_session"]
 
@@ -59,11 +59,8 @@ class RobotCellConfig:
     @property
     def T_r2b(self) -> NDArray[np.float64]:
         """(4, 4) the true robot base pose in the base frame."""
-        a = np.radians(self.robot_yaw_deg)
-        T = np.eye(4)
-        T[:3, :3] = [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
-        T[:3, 3] = self.robot_xyz_b
-        return T
+        x, y, z = self.robot_xyz_b
+        return T_from_xyz_yaw(x, y, z, np.radians(self.robot_yaw_deg))
 
 
 def _write_points(path: Path, P: NDArray[np.float64]) -> None:

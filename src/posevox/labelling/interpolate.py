@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from posevox.errors import ConfigError
+from posevox.frames import tilt_deg_from_T
 from posevox.labelling.mocap import MocapTrack
 
 __all__ = ["DROP_REASONS", "MotionLimits", "PoseLabels", "label_poses", "poses_at"]
@@ -180,7 +181,7 @@ def label_poses(track: MocapTrack, t_ns: ArrayLike, limits: MotionLimits) -> Pos
             s, track.position_m, track.quat_xyzw, i0[k : k + 1], i1[k : k + 1], t[k : k + 1]
         )[0]
         R = T[k, :3, :3]
-        tilt[k] = float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0))))
+        tilt[k] = float(tilt_deg_from_T(T[k]))
         lo = np.searchsorted(s, t[k] - win_ns, side="left")
         hi = np.searchsorted(s, t[k] + win_ns, side="right")
         sel = np.arange(lo, hi)[ok[lo:hi]]
