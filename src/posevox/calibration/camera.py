@@ -18,8 +18,6 @@ Inputs on disk (:func:`calibrate_camera_from_folder`): a folder of images and a 
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 from dataclasses import dataclass, field
@@ -30,6 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from posevox._io import read_csv_columns
 from posevox.calibration.io import Calibration, now_iso
 from posevox.errors import CalibrationError, InputError
 from posevox.frames import T_from_Rt, invert
@@ -171,6 +170,10 @@ def calibrate_camera_to_base(
     Raises:
         CalibrationError: fewer than 6 pairs, points on a line, or no consistent solution.
     """
+    if not (ransac_px > 0 and outlier_px > 0):
+        raise InputError(
+            f"{where}: ransac_px and outlier_px must be positive, got {ransac_px}, {outlier_px}"
+        )
     uv = np.asarray(pixels_uv, dtype=np.float64).reshape(-1, 2)
     Pb = np.asarray(points_b, dtype=np.float64).reshape(-1, 3)
     n = uv.shape[0]
@@ -244,27 +247,14 @@ def read_centroids_csv(path: str | os.PathLike[str]) -> dict[str, NDArray[np.flo
     repeated image names.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError as err:
-        raise InputError(f"{p}: no such centroid file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{p}: not a readable text file ({err})") from err
-    rows = list(csv.reader(io.StringIO(text)))
-    header = [h.strip() for h in rows[0]] if rows else []
-    missing = [c for c in ("image", "x", "y", "z") if c not in header]
-    if missing:
-        raise InputError(
-            f"{p}: line 1: missing column(s) {', '.join(missing)}; expected "
-            "image,x,y,z (base frame, metres)"
-        )
-    col = {c: header.index(c) for c in ("image", "x", "y", "z")}
+    col, rows = read_csv_columns(
+        p,
+        ("image", "x", "y", "z"),
+        what="centroid file",
+        expected="image,x,y,z (base frame, metres)",
+    )
     out: dict[str, NDArray[np.float64]] = {}
-    for k, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) <= max(col.values()):
-            raise InputError(f"{p}: line {k}: {len(row)} cells; expected image,x,y,z")
+    for k, row in rows:
         name = row[col["image"]].strip()
         try:
             xyz = np.array([float(row[col[c]]) for c in ("x", "y", "z")])

@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from posevox._io import atomic_write_text
+from posevox._io import atomic_write_text, read_text
 from posevox.errors import InputError
 from posevox.frames import check_T
 from posevox.sensing.camera import Intrinsics
@@ -111,6 +111,18 @@ def _matrix(data: dict[str, Any], key: str, where: str) -> NDArray[np.float64] |
         raise InputError(f"{where}: {err}") from err
 
 
+def parse_yaml(text: str, where: str) -> Any:
+    """Parse YAML (or JSON) ``text``; a syntax error is an :class:`InputError` of one line,
+    ``"{where}: line N: not valid YAML (problem)"``."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        line = f"line {mark.line + 1}: " if mark is not None else ""
+        why = " ".join(str(getattr(err, "problem", None) or err).split())
+        raise InputError(f"{where}: {line}not valid YAML ({why})") from err
+
+
 def load_calibration(path: str | os.PathLike[str], *, need_T_c2b: bool = True) -> Calibration:
     """Read a calibration file (YAML or JSON); see the module docstring for the layout.
 
@@ -126,18 +138,7 @@ def load_calibration(path: str | os.PathLike[str], *, need_T_c2b: bool = True) -
             the message names the file and the key.
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError as err:
-        raise InputError(f"{p}: no such calibration file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{p}: not a readable text file ({err})") from err
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        line = f"line {mark.line + 1}: " if mark is not None else ""
-        raise InputError(f"{p}: {line}not valid YAML ({getattr(err, 'problem', err)})") from err
+    data = parse_yaml(read_text(p, "calibration file"), str(p))
     if not isinstance(data, dict):
         raise InputError(f"{p}: expected a mapping with at least T_c2b (4x4 rows, metres)")
     fmt = data.get("format", CALIBRATION_FORMAT)

@@ -10,8 +10,6 @@ ICP needs no correspondences, so the two point lists may come in different order
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 from dataclasses import dataclass
@@ -23,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from posevox._io import read_csv_columns
 from posevox.errors import CalibrationError, InputError
 from posevox.frames import T_from_Rt, apply_T, fit_rigid
 
@@ -112,6 +111,10 @@ def calibrate_base_to_robot(
         CalibrationError: too few points, points on a line, or ICP could not match every MoCap
             point (a poor rough alignment).
     """
+    if not max_correspondence_m > 0:
+        raise InputError(
+            f"{where}: the ICP match distance must be positive, got {max_correspondence_m} m"
+        )
     Pr = np.asarray(points_r, dtype=np.float64).reshape(-1, 3)
     Pb = np.asarray(points_b, dtype=np.float64).reshape(-1, 3)
     if not (np.isfinite(Pr).all() and np.isfinite(Pb).all()):
@@ -165,31 +168,19 @@ def calibrate_base_to_robot(
 
 
 def read_points_csv(path: str | os.PathLike[str]) -> NDArray[np.float64]:
-    """Read an ``x,y,z`` CSV (metres; extra columns ignored) as (N, 3) float64."""
+    """Read an ``x,y,z`` CSV (metres; extra columns ignored) as (N, 3) float64.
+
+    Raises :class:`InputError` naming the file and line for missing columns and bad numbers.
+    """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError as err:
-        raise InputError(f"{p}: no such points file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{p}: not a readable text file ({err})") from err
-    rows = list(csv.reader(io.StringIO(text)))
-    header = [h.strip() for h in rows[0]] if rows else []
-    missing = [c for c in ("x", "y", "z") if c not in header]
-    if missing:
-        raise InputError(
-            f"{p}: line 1: missing column(s) {', '.join(missing)}; expected x,y,z (metres)"
-        )
-    col = [header.index(c) for c in ("x", "y", "z")]
+    col, rows = read_csv_columns(p, ("x", "y", "z"), what="points file", expected="x,y,z (metres)")
     out: list[list[float]] = []
-    for k, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
+    for line, row in rows:
         try:
-            xyz = [float(row[j]) for j in col]
-        except (IndexError, ValueError) as err:
-            raise InputError(f"{p}: line {k}: expected numbers in x, y, z ({err})") from err
+            xyz = [float(row[col[c]]) for c in ("x", "y", "z")]
+        except ValueError as err:
+            raise InputError(f"{p}: line {line}: expected numbers in x, y, z ({err})") from err
         if not all(math.isfinite(v) for v in xyz):
-            raise InputError(f"{p}: line {k}: x, y, z must be finite")
+            raise InputError(f"{p}: line {line}: x, y, z must be finite")
         out.append(xyz)
     return np.asarray(out, dtype=np.float64).reshape(-1, 3)

@@ -117,20 +117,15 @@ def register(sub: Any) -> None:
 
 def load_intrinsics(spec: str) -> Any:
     """Intrinsics from ``"kinect_v2"`` or a JSON/YAML file (plain, nested, or ROS camera_info)."""
-    import yaml
-
+    from posevox._io import read_text
+    from posevox.calibration.io import parse_yaml
     from posevox.errors import InputError
     from posevox.sensing.camera import KINECT_V2_DEPTH, Intrinsics
 
     if spec == "kinect_v2":
         return KINECT_V2_DEPTH
     p = Path(spec)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8-sig"))
-    except FileNotFoundError as err:
-        raise InputError(f"{p}: no such intrinsics file") from err
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise InputError(f"{p}: not a readable JSON/YAML file ({err})") from err
+    data = parse_yaml(read_text(p, "intrinsics file"), str(p))
     if isinstance(data, dict) and "camera_matrix" in data and "image_width" in data:
         try:
             K = [float(v) for v in data["camera_matrix"]["data"]]
@@ -151,6 +146,9 @@ def _pattern(text: str) -> tuple[int, int]:
         c, r = (int(v) for v in text.lower().split("x"))
     except ValueError as err:
         raise InputError(f"--pattern {text!r}: expected COLSxROWS inner corners, e.g. 7x5") from err
+    if c < 3 or r < 3 or c % 2 == 0 or r % 2 == 0:
+        # Checked before any image is read: the central corner exists only for odd counts.
+        raise InputError(f"--pattern {text!r}: expected odd numbers of inner corners (>= 3)")
     return c, r
 
 

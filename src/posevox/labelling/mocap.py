@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from posevox._io import atomic_write_text
+from posevox._io import atomic_write_text, read_csv_columns, read_text
 from posevox.errors import InputError
 
 __all__ = [
@@ -142,15 +142,6 @@ def _finish(
     return MocapTrack(stamp_ns=s, position_m=P, quat_xyzw=Q, lines=ln, source=str(path))
 
 
-def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError as err:
-        raise InputError(f"{path}: no such MoCap file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: not a readable text file ({err})") from err
-
-
 def _float(cell: str, path: Path, line: int, what: str) -> float:
     text = cell.strip()
     if text == "" or text.lower() == "nan":
@@ -171,27 +162,14 @@ def read_plain_csv(path: str | os.PathLike[str]) -> MocapTrack:
     naming the file and line for missing columns, bad numbers and non-increasing stamps.
     """
     p = Path(path)
-    rows = list(csv.reader(io.StringIO(_read_text(p))))
-    if not rows:
-        raise InputError(f"{p}: empty file; expected a header {','.join(PLAIN_COLUMNS)}")
-    header = [h.strip() for h in rows[0]]
-    missing = [c for c in PLAIN_COLUMNS if c not in header]
-    if missing:
-        raise InputError(
-            f"{p}: line 1: missing column(s) {', '.join(missing)}; expected "
-            f"{','.join(PLAIN_COLUMNS)}"
-        )
-    col = {c: header.index(c) for c in PLAIN_COLUMNS}
-    width = max(col.values()) + 1
+    col, rows = read_csv_columns(
+        p, PLAIN_COLUMNS, what="MoCap file", expected=",".join(PLAIN_COLUMNS)
+    )
     stamps: list[int] = []
     pos: list[list[float]] = []
     quat: list[list[float]] = []
     lines: list[int] = []
-    for k, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) < width:
-            raise InputError(f"{p}: line {k}: {len(row)} cells, expected at least {width}")
+    for k, row in rows:
         text = row[col["stamp_ns"]].strip()
         try:
             stamp = int(text)
@@ -229,7 +207,7 @@ def read_motive_csv(
     p = Path(path)
     if up_axis not in ("y", "z"):
         raise InputError(f"up axis {up_axis!r}: expected 'y' or 'z'")
-    rows = list(csv.reader(io.StringIO(_read_text(p))))
+    rows = list(csv.reader(io.StringIO(read_text(p, "MoCap file"))))
     if not rows or not rows[0] or rows[0][0].strip() != "Format Version":
         raise InputError(f"{p}: line 1: expected a Motive export starting with 'Format Version'")
     meta = _motive_meta(rows[0])
