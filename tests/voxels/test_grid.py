@@ -10,6 +10,7 @@ from posevox.frames import T_from_xyz_yaw
 from posevox.voxels import (
     crop_grid,
     points_to_base,
+    points_to_base_in_box,
     select_in_box,
     voxelise,
     voxelise_numpy,
@@ -86,3 +87,14 @@ def test_bad_input_is_refused() -> None:
         voxelise(np.zeros((5, 6), np.float32), spec, "density")
     with pytest.raises(CloudError):
         points_to_base(np.zeros((3,)), np.eye(4))
+
+
+def test_points_to_base_in_box_matches_the_two_step_version() -> None:
+    rng = np.random.default_rng(4)
+    P = rng.uniform(-1, 1, (5000, 6)).astype(np.float32)
+    P[::9, 0] = np.nan
+    T = T_from_xyz_yaw(0.4, 0.1, 0.2, 0.7)
+    a = points_to_base_in_box(P, T, (0, 0, 0.05), (1, 0.5, 0.45))
+    b = select_in_box(points_to_base(P, T), (0, 0, 0.05), (1, 0.5, 0.45))
+    assert len(a) == len(b) > 0
+    np.testing.assert_allclose(a, b, atol=1e-6)

@@ -20,7 +20,7 @@ from posevox.runtime.pipeline import run_chain
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.training.checkpoint import load_weights
 from posevox.training.config import TrainConfig
-from posevox.voxels import points_to_base, select_in_box
+from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace
 
 __all__ = ["Estimator", "Prediction"]
@@ -89,8 +89,12 @@ class Estimator:
         return self.config.workspace
 
     @classmethod
-    def load(cls, run_dir: str | Path, device: str | None = None) -> Estimator:
+    def load(cls, run_dir: str | Path, device: str | None = None, num_threads: int = 1) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
+
+        ``num_threads``: torch CPU threads for prediction. One by default: a batch of one through
+        these small nets gains little from a second thread, and loses badly (10x measured) when
+        another process holds a core (see ../shared/FACTS.md on torch threads).
 
         Raises:
             RunError: the folder or a file is missing, unreadable, or the weights do not fit the
@@ -114,7 +118,7 @@ class Estimator:
             stats = json.loads((run / "stats.json").read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as err:
             raise RunError(f"{run / 'stats.json'}: unreadable ({err})") from err
-        torch.set_num_threads(cfg.num_threads)
+        torch.set_num_threads(num_threads)
         net1, net2 = build_nets(cfg)
         load_weights(run / "stage1.safetensors", net1)
         load_weights(run / "stage2.safetensors", net2)
@@ -156,11 +160,10 @@ class Estimator:
         """
         P = check_xyzrgb(np.asarray(points_xyzrgb_c), "cloud")
         T = check_T(T_c2b, "T_c2b")
-        finite = np.isfinite(P[:, :3]).all(axis=1)
-        if not finite.any():
-            return _none("no valid point: every coordinate is NaN or infinite")
         ws = self.workspace
-        Pb = select_in_box(points_to_base(P[finite], T), ws.min_m, ws.max_m)
+        Pb = points_to_base_in_box(P, T, ws.min_m, ws.max_m)
+        if len(Pb) == 0 and not np.isfinite(P[:, :3]).any():
+            return _none("no valid point: every coordinate is NaN or infinite")
         return self.predict_base([Pb])[0]
 
     def predict_base(self, points_b: list[NDArray[np.float32]]) -> list[Prediction]:

@@ -209,8 +209,8 @@ def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> Tra
             preset="fast",
             seed=seed,
             voxel=VoxelConfig(crop_box_m=None, crop_shape_xyz=(60, 60, 40), count_mode="log_count"),
-            stage1=StageConfig(net="fast", width=16, epochs=30, batch_size=32, lr=2e-3),
-            stage2=StageConfig(net="fast", width=16, epochs=40, batch_size=32, lr=2e-3),
+            stage1=StageConfig(net="fast", width=16, epochs=12, batch_size=32, lr=2e-3),
+            stage2=StageConfig(net="fast", width=16, epochs=25, batch_size=32, lr=2e-3),
             augment=AugmentConfig(),
             refine_passes=2,
         )

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from posevox._io import atomic_path
 from posevox.errors import DatasetError
 from posevox.training.config import AugmentConfig
-from posevox.voxels import points_to_base, select_in_box
+from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace
 
 __all__ = ["PointSet", "augment_points", "auto_crop_box", "load_point_set"]
@@ -93,9 +93,7 @@ def load_point_set(
     offsets = [0]
     for i in tqdm(indices, desc=desc, leave=False, disable=len(indices) < 50):
         cloud = ds.load_cloud(int(i))
-        P = select_in_box(
-            points_to_base(cloud.points, ds.info.T_c2b), workspace.min_m, workspace.max_m
-        )
+        P = points_to_base_in_box(cloud.points, ds.info.T_c2b, workspace.min_m, workspace.max_m)
         chunks.append(P)
         offsets.append(offsets[-1] + len(P))
     if not chunks:

@@ -521,7 +521,9 @@ def train(
                 )
                 for k in (0, 1, 2, 3)
             }
-            best_k = min(by_passes, key=lambda k: (by_passes[k]["val_e_xy_cm"], k))
+            # the fewest passes within 3 % of the best: each pass costs a stage-2 forward
+            best_e = min(v["val_e_xy_cm"] for v in by_passes.values())
+            best_k = min(k for k, v in by_passes.items() if v["val_e_xy_cm"] <= 1.03 * best_e)
             cfg = replace(cfg, refine_passes=best_k)
             stats["refine_passes_val_e_xy_cm"] = {
                 str(k): v["val_e_xy_cm"] for k, v in by_passes.items()

@@ -24,6 +24,7 @@ __all__ = [
     "GridSpec",
     "crop_grid",
     "points_to_base",
+    "points_to_base_in_box",
     "select_in_box",
     "voxelise",
     "voxelise_numpy",
@@ -135,6 +136,59 @@ def select_in_box(
     with np.errstate(invalid="ignore"):
         keep = np.all((P[:, :3] >= lo) & (P[:, :3] < hi), axis=1)
     return P[keep]
+
+
+@numba.njit(cache=True, nogil=True)
+def _to_base_in_box_nb(
+    P: NDArray[np.float32], M: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]
+) -> NDArray[np.float32]:
+    n = P.shape[0]
+    keep = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        x, y, z = P[i, 0], P[i, 1], P[i, 2]
+        bx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+        by = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+        bz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+        # NaN fails every comparison: no-return points are dropped here
+        if bx >= lo[0] and bx < hi[0] and by >= lo[1] and by < hi[1] and bz >= lo[2] and bz < hi[2]:
+            keep[k] = i
+            k += 1
+    out = np.empty((k, 6), np.float32)
+    for j in range(k):
+        i = keep[j]
+        x, y, z = P[i, 0], P[i, 1], P[i, 2]
+        out[j, 0] = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+        out[j, 1] = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+        out[j, 2] = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+        for c in range(3, 6):
+            out[j, c] = P[i, c]
+    return out
+
+
+def points_to_base_in_box(
+    points_c: NDArray[np.floating],
+    T_c2b: NDArray[np.floating],
+    min_m: tuple[float, ...],
+    max_m: tuple[float, ...],
+) -> NDArray[np.float32]:
+    """The points of an (N, 6) camera-frame cloud that fall in the base-frame box
+    ``[min_m, max_m)``, moved to the base frame, in one pass (NaN points dropped).
+
+    The same as ``select_in_box(points_to_base(P, T_c2b), min_m, max_m)``, without the
+    intermediate full-size copies (a Kinect v2 frame is 217,088 points, of which a few thousand
+    lie in the workspace).
+    """
+    P = np.asarray(points_c)
+    if P.ndim != 2 or P.shape[1] != 6:
+        raise CloudError(f"cloud: expected an (N, 6) XYZRGB array, got {P.shape}")
+    M = check_T(T_c2b, "T_c2b")
+    return _to_base_in_box_nb(
+        np.ascontiguousarray(P, dtype=np.float32),
+        M,
+        np.asarray(min_m, np.float64),
+        np.asarray(max_m, np.float64),
+    )
 
 
 @numba.njit(cache=True, nogil=True)
