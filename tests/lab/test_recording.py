@@ -13,8 +13,8 @@ from posevox.calibration import Calibration, save_calibration
 from posevox.cli.main import main
 from posevox.data import Dataset
 from posevox.errors import InputError
-from posevox.frames import angle_diff_deg, yaw_deg_from_T
-from posevox.lab import CameraConfig, LabConfig
+from posevox.frames import angle_diff_deg, apply_T, tilt_deg_from_T, yaw_deg_from_T
+from posevox.lab import CameraConfig, Lab, LabConfig
 from posevox.lab.recording import RecordingConfig, record_session
 from posevox.labelling import LabelSummary, MotionLimits, label_recording
 from posevox.sensing.bags import read_bag_clouds
@@ -27,8 +27,18 @@ SMALL = Intrinsics(
 )
 
 
-def _config(**kw: Any) -> RecordingConfig:
-    return RecordingConfig(lab=LabConfig(object="mug", camera=CameraConfig(intrinsics=SMALL)), **kw)
+def _config(n_distractors: int = 0, marker_radius_m: float = 0.004, **kw: Any) -> RecordingConfig:
+    lab = LabConfig(
+        object="mug",
+        camera=CameraConfig(intrinsics=SMALL),
+        n_distractors=n_distractors,
+        marker_radius_m=marker_radius_m,
+    )
+    return RecordingConfig(lab=lab, **kw)
+
+
+# Markers of 12 mm: a few pixels each at a quarter of the Kinect's resolution.
+CLUTTERED: dict[str, Any] = {"n_distractors": 3, "marker_radius_m": 0.012}
 
 
 def _expected(truth: dict[str, Any], limits: MotionLimits) -> list[str | set | None]:
@@ -100,6 +110,65 @@ def test_recording_looks_like_hardware(session: tuple[Path, dict[str, Any]]) -> 
     assert [c.stamp_ns for c in clouds] == [f["stamp_ns"] for f in truth["frames"]]
     assert (root / "mocap.csv").read_text().startswith("Format Version")
     assert truth["clock_offset_ns"] > 1_600_000_000 * 10**9  # take time vs the camera's epoch
+
+
+@pytest.fixture(scope="module")
+def cluttered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    root = tmp_path_factory.mktemp("cluttered")
+    return root, record_session(_config(**CLUTTERED), root, seed=1)
+
+
+def test_distractors_stay_put_and_leaning_frames_show_marker_voids(
+    cluttered: tuple[Path, dict[str, Any]],
+) -> None:
+    root, truth = cluttered
+    clouds = read_bag_clouds(root / "clouds.bag", "/kinect2/sd/points")
+    layout = [np.array(T) for T in truth["distractors_T_d2b"]]
+    assert len(layout) >= 2
+    lab = Lab(_config(**CLUTTERED).lab)
+    assert len(lab.place_distractors(np.random.default_rng(0), n=0)) == 0
+    T_c2b = np.array(truth["T_c2b"])
+    # Each distractor is seen, in the same place, in the first and the last cloud.
+    for c in (clouds[0], clouds[-1]):
+        P = c.points[np.isfinite(c.points[:, 0]), :3].astype(np.float64)
+        P_b = apply_T(T_c2b, P)
+        for T in layout:
+            near = np.hypot(P_b[:, 0] - T[0, 3], P_b[:, 1] - T[1, 3]) < 0.02
+            assert (near & (P_b[:, 2] > 0.02)).sum() >= 3
+    # The object never comes within its radius of a distractor.
+    for f in truth["frames"]:
+        xy = np.array(f["T_o2b"])[:2, 3]
+        for T in layout:
+            assert np.hypot(*(xy - T[:2, 3])) > lab.object_radius_m
+    # A leaning frame is the lab's capture of the marked object: markers leave voids.
+    k = next(i for i, f in enumerate(truth["frames"]) if f["tilt_deg"] > 10)
+    s = lab.capture(np.array(truth["frames"][k]["T_o2b"]), np.random.default_rng(0))
+    assert s.marker_mask.sum() >= 3 and np.isnan(s.depth_m[s.marker_mask]).all()
+    z_bag = clouds[k].points[:, 2].reshape(SMALL.height, SMALL.width)
+    assert np.isnan(z_bag[s.marker_mask]).mean() > 0.8  # the recorded frame has the voids too
+    assert float(tilt_deg_from_T(s.T_o2b_mocap)) == pytest.approx(truth["frames"][k]["tilt_deg"],
+                                                                 abs=0.2)
+
+
+def test_labelling_among_distractors_with_the_offset_given(
+    cluttered: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    # Given, not estimated: the centroid motion profile of the estimator is blurred by static
+    # clutter that the object occludes (correlation below its 0.5 floor on this session).
+    root, truth = cluttered
+    from posevox.labelling import LabelConfig
+
+    summary = label_recording(
+        root / "mocap.csv",
+        root / "clouds.bag",
+        truth["topic"],
+        np.array(truth["T_c2b"]),
+        "mug",
+        tmp_path / "ds",
+        cfg=LabelConfig(clock_offset_s=truth["clock_offset_ns"] / 1e9),
+    )
+    errs = _check(summary, truth)
+    assert errs["max_mm"] < 1.0 and errs["max_deg"] < 0.5, errs
 
 
 def test_labelling_recovers_the_truth(session: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:

@@ -10,12 +10,13 @@ effects), ``mocap`` (markers and fitted labels), ``scene`` (bench, floor, placem
 from posevox.frames import fit_rigid
 from posevox.lab.camera import CameraConfig, LightConfig, camera_pose
 from posevox.lab.generate import GenerateConfig, generate_dataset
-from posevox.lab.lab import Frame, Lab, LabConfig, LabSample, render_meshes
+from posevox.lab.lab import DistractorLayout, Frame, Lab, LabConfig, LabSample, render_meshes
 from posevox.lab.objects import load_mesh, make_object, object_names
 from posevox.lab.sensor import NoiseConfig
 
 __all__ = [
     "CameraConfig",
+    "DistractorLayout",
     "Frame",
     "GenerateConfig",
     "Lab",

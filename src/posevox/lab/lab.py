@@ -8,6 +8,11 @@ Typical use::
     s.x_m, s.y_m, s.yaw_deg    # what the MoCap reports (base frame)
     s.T_o2b_true, lab.T_c2b    # the truth
 
+    # The lab's own object (markers, sensor effects) at any pose, e.g. leaning, among distractors
+    # kept in place over a whole recording:
+    layout = lab.place_distractors(np.random.default_rng(1), keep_out=[(0.5, 0.25, 0.1)])
+    s = lab.capture(T_o2b, np.random.default_rng([0, 18]), distractors=layout)
+
 and for any other scene (a calibration chessboard with per-face colours, say)::
 
     frame = lab.render([(board_mesh, T_board2b)])      # bench and floor included
@@ -26,7 +31,7 @@ import trimesh
 from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError
-from posevox.frames import T_from_xyz_yaw, yaw_deg_from_T
+from posevox.frames import T_from_xyz_yaw, check_T, yaw_deg_from_T
 from posevox.lab.camera import CameraConfig, LightConfig
 from posevox.lab.mocap import MARKER_LAYOUTS, marker_mesh, mocap_pose, place_markers
 from posevox.lab.objects import make_object
@@ -43,7 +48,15 @@ from posevox.lab.sensor import NoiseConfig, sensor_depth, sensor_rgb
 from posevox.sensing.camera import Intrinsics, points_from_depth
 from posevox.workspace import BENCH_SIZE_M
 
-__all__ = ["Frame", "Lab", "LabConfig", "LabSample", "render_meshes", "scenery_bodies"]
+__all__ = [
+    "DistractorLayout",
+    "Frame",
+    "Lab",
+    "LabConfig",
+    "LabSample",
+    "render_meshes",
+    "scenery_bodies",
+]
 
 _N_DISTRACTOR_SHAPES = 8
 
@@ -183,6 +196,31 @@ class Frame:
     body_index: NDArray[np.int16]
     T_c2b: NDArray[np.float64]
     intrinsics: Intrinsics
+
+
+@dataclass(frozen=True)
+class DistractorLayout:
+    """Distractors standing on the bench (:meth:`Lab.place_distractors`), reusable across frames.
+
+    Attributes:
+        bodies: the distractor shapes, each painted its colour.
+        T_d2b: (4, 4) pose of each in the base frame (upright, on z = 0), metres.
+        radii_m: radius of each one's footprint about its vertical axis, metres.
+    """
+
+    bodies: tuple[Body, ...] = ()
+    T_d2b: tuple[NDArray[np.float64], ...] = ()
+    radii_m: tuple[float, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.bodies)
+
+    def clear_of(self, x_m: float, y_m: float, radius_m: float, gap_m: float = 0.01) -> bool:
+        """Whether a circle (base frame, metres) keeps ``gap_m`` from every distractor."""
+        return all(
+            np.hypot(x_m - T[0, 3], y_m - T[1, 3]) >= radius_m + r + gap_m
+            for T, r in zip(self.T_d2b, self.radii_m)
+        )
 
 
 def scenery_bodies(cfg: LabConfig) -> list[Body]:
@@ -344,11 +382,44 @@ class Lab:
         """The depth image intrinsics."""
         return self._renderer.intrinsics
 
+    def place_distractors(
+        self,
+        rng: np.random.Generator,
+        *,
+        keep_out: Sequence[tuple[float, float, float]] = (),
+        n: int | None = None,
+    ) -> DistractorLayout:
+        """Draw a distractor layout: shapes, bench positions, yaws and colours.
+
+        Args:
+            rng: the generator (shape choice, placement and colour all draw from it).
+            keep_out: circles (x_m, y_m, radius_m) on the bench to stay clear of, base frame.
+            n: how many (default ``cfg.n_distractors``); fewer stand where the bench is full.
+
+        Returns:
+            A :class:`DistractorLayout`, to pass to :meth:`capture` or :meth:`sample` for every
+            frame that should see the same scene.
+        """
+        n = self.cfg.n_distractors if n is None else n
+        if not 0 <= n <= 20:
+            raise ConfigError(f"n_distractors must be 0-20, got {n}")
+        if n == 0:
+            return DistractorLayout()
+        choice = rng.integers(0, len(self._distractors), n)
+        radii = [self._distractor_radii[i] for i in choice]
+        bodies, poses, placed_radii = [], [], []
+        for k, dx, dy, dyaw in place_distractors(radii, keep_out, rng):
+            bodies.append(self._distractors[choice[k]].recoloured(rng.uniform(0.1, 0.9, 3)))
+            poses.append(T_from_xyz_yaw(dx, dy, 0.0, np.radians(dyaw)))
+            placed_radii.append(radii[k])
+        return DistractorLayout(tuple(bodies), tuple(poses), tuple(placed_radii))
+
     def sample(
         self,
         rng: np.random.Generator,
         *,
         pose: tuple[float, float, float] | None = None,
+        distractors: DistractorLayout | None = None,
     ) -> LabSample:
         """One capture of the object at a random (or given) upright pose.
 
@@ -357,27 +428,68 @@ class Lab:
                 pose, distractors, MoCap noise and sensor noise draw from separate children of
                 it, so switching sensor effects leaves the pose and label unchanged.
             pose: (x_m, y_m, yaw_deg) of the object in the base frame instead of a random one.
+            distractors: keep this layout instead of drawing a new one around the object; a
+                random pose is then drawn clear of it (a given pose is the caller's to keep
+                clear).
 
         Returns:
             A :class:`LabSample`.
         """
         r_pose, r_distractors, r_mocap, r_sensor = rng.spawn(4)
-        if pose is None:
-            x, y, yaw = sample_upright_pose(self._footprint, r_pose, self.cfg.bench_margin_m)
-        else:
+        if pose is not None:
             x, y, yaw = (float(v) for v in pose)
+        else:
+            for _ in range(200):
+                x, y, yaw = sample_upright_pose(self._footprint, r_pose, self.cfg.bench_margin_m)
+                if distractors is None or distractors.clear_of(x, y, self.object_radius_m):
+                    break
+            else:
+                raise ConfigError(
+                    f"{self.cfg.object}: no place on the bench clear of the "
+                    f"{len(distractors or ())} distractors"
+                )
+        if distractors is None:
+            distractors = self.place_distractors(
+                r_distractors, keep_out=[(x, y, self.object_radius_m)]
+            )
         T_o2b = T_from_xyz_yaw(x, y, 0.0, np.radians(yaw))
+        return self._capture(T_o2b, distractors, r_mocap, r_sensor)
+
+    def capture(
+        self,
+        T_o2b: ArrayLike,
+        rng: np.random.Generator,
+        *,
+        distractors: DistractorLayout | None = None,
+    ) -> LabSample:
+        """One capture of the lab's own object, with its markers, at any pose.
+
+        Unlike :meth:`render`, the object carries its MoCap markers (voids in the depth), the
+        sensor effects of ``cfg.noise`` apply, and the MoCap label is fitted as in
+        :meth:`sample`; the pose may lean (a tilted object) or float (held in a hand).
+
+        Args:
+            T_o2b: (4, 4) the object pose in the base frame, metres; the caller keeps it out of
+                the bench and the distractors.
+            rng: draws the MoCap and sensor noise.
+            distractors: a fixed layout (:meth:`place_distractors`); None = none.
+
+        Returns:
+            A :class:`LabSample` (``x_m, y_m, yaw_deg`` from the MoCap fit of ``T_o2b``).
+        """
+        T = check_T(T_o2b, "T_o2b")
+        r_mocap, r_sensor = rng.spawn(2)
+        return self._capture(T, distractors or DistractorLayout(), r_mocap, r_sensor)
+
+    def _capture(
+        self,
+        T_o2b: NDArray[np.float64],
+        distractors: DistractorLayout,
+        r_mocap: np.random.Generator,
+        r_sensor: np.random.Generator,
+    ) -> LabSample:
         bodies: list[tuple[Body, NDArray[np.float64]]] = [(self._object, T_o2b)]
-        distractors_T = []
-        if self.cfg.n_distractors:
-            choice = r_distractors.integers(0, len(self._distractors), self.cfg.n_distractors)
-            radii = [self._distractor_radii[i] for i in choice]
-            keep_out = (x, y, self.object_radius_m)
-            for k, dx, dy, dyaw in place_distractors(radii, keep_out, r_distractors):
-                body = self._distractors[choice[k]].recoloured(r_distractors.uniform(0.1, 0.9, 3))
-                T = T_from_xyz_yaw(dx, dy, 0.0, np.radians(dyaw))
-                bodies.append((body, T))
-                distractors_T.append(T)
+        bodies += list(zip(distractors.bodies, distractors.T_d2b))
         result = self._renderer.render(bodies)
         T_fit = mocap_pose(self.markers_o, T_o2b, self.cfg.mocap_noise_m, r_mocap)
         r_depth, r_rgb = r_sensor.spawn(2)
@@ -399,7 +511,7 @@ class Lab:
             object_mask=(result.body_index == 0) & ~result.void,
             marker_mask=(result.body_index == 0) & result.void,
             depth_exact_m=exact,
-            distractors_T=distractors_T,
+            distractors_T=[T.copy() for T in distractors.T_d2b],
         )
 
     def render(
@@ -414,7 +526,8 @@ class Lab:
 
         Args:
             meshes_with_poses: ``(mesh, T_x2b)`` pairs (see :func:`render_meshes`); the lab's
-                own object is not drawn unless passed here.
+                own object is not drawn unless passed here, and then without its markers
+                (:meth:`capture` draws it as the lab sees it).
             noise: apply this lab's sensor effects (drawn from ``rng``); False = exact.
             rng: generator for the noise (default seed 0).
             supersample: odd k; colour averaged over k x k rays per pixel.

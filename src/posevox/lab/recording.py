@@ -12,13 +12,17 @@ it on two clocks:
   (its own epoch clock, z up), with a stretch of lost tracking (empty cells) and a dropout (rows
   missing) in some rest periods, and one placement where the object leans (tilted).
 
+Every frame is the lab's own capture of the object (:meth:`Lab.capture`: its markers as voids and
+the sensor effects, leaning or not), among ``lab.n_distractors`` distractors that stand still for
+the whole session, as clutter on a real bench does; the object's rests and moves keep clear of
+them.
+
 ``truth.json`` holds the true camera pose, the true clock offset and, per cloud, the true pose at
 the capture instant with what happened then, for tests to compare against.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -33,12 +37,11 @@ from posevox._io import atomic_write_json
 from posevox.config import config_to_dict
 from posevox.errors import ConfigError
 from posevox.frames import T_from_Rt, angle_diff_deg, tilt_deg_from_T
-from posevox.lab.lab import Lab, LabConfig
+from posevox.lab.lab import DistractorLayout, Lab, LabConfig
 from posevox.lab.mocap import mocap_pose
 from posevox.lab.scene import footprint_xy, sample_upright_pose
 from posevox.labelling.mocap import MocapTrack, write_motive_csv, write_plain_csv
 from posevox.sensing.bags import write_bag_clouds
-from posevox.sensing.camera import points_from_depth
 from posevox.sensing.cloud import PointCloud
 
 __all__ = ["CAMERA_EPOCH_NS", "RecordingConfig", "record_session"]
@@ -52,8 +55,8 @@ class RecordingConfig:
     """A simulated collection session.
 
     Attributes:
-        lab: the lab (object, camera, sensor noise, MoCap marker noise); keep
-            ``n_distractors`` 0: distractors are re-drawn per lab sample.
+        lab: the lab (object, camera, sensor noise, MoCap marker noise, and
+            ``n_distractors``: clutter placed once, fixed for the whole session).
         n_placements: poses the object is placed at.
         rest_s: how long it stays still at each pose.
         move_s: how long each move takes.
@@ -110,6 +113,28 @@ class RecordingConfig:
                 raise ConfigError(f"recording.{name}: placements are 0..{self.n_placements - 1}")
 
 
+def _path_clear(
+    a: tuple[float, float, float] | None,
+    b: tuple[float, float, float],
+    lab: Lab,
+    distractors: DistractorLayout,
+) -> bool:
+    """Whether the object, sliding straight from rest ``a`` to rest ``b``, misses the distractors.
+
+    The object is its footprint circle (any yaw), widened for a leaning placement.
+    """
+    radius = lab.object_radius_m + 0.02
+    p_b = np.array(b[:2])
+    p_a = p_b if a is None else np.array(a[:2])
+    d = p_b - p_a
+    for T, r in zip(distractors.T_d2b, distractors.radii_m):
+        c = T[:2, 3]
+        u = float(np.clip((c - p_a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0))
+        if np.linalg.norm(p_a + u * d - c) < radius + r + 0.01:
+            return False
+    return True
+
+
 def _min_jerk(u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     u = np.clip(u, 0.0, 1.0)
     return 10 * u**3 - 15 * u**4 + 6 * u**5, 30 * u**2 - 60 * u**3 + 30 * u**4
@@ -118,11 +143,30 @@ def _min_jerk(u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.f
 class _Trajectory:
     """The object's true motion: rests at placements joined by minimum-jerk moves."""
 
-    def __init__(self, cfg: RecordingConfig, lab: Lab, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        cfg: RecordingConfig,
+        lab: Lab,
+        rng: np.random.Generator,
+        distractors: DistractorLayout | None = None,
+    ) -> None:
         self.cfg = cfg
         fp = footprint_xy(lab.object_mesh)
         margin = 0.03
-        self.poses = [sample_upright_pose(fp, rng, margin) for _ in range(cfg.n_placements)]
+        self.poses: list[tuple[float, float, float]] = []
+        for i in range(cfg.n_placements):
+            for _ in range(500):
+                pose = sample_upright_pose(fp, rng, margin)
+                if distractors is None or _path_clear(
+                    self.poses[-1] if self.poses else None, pose, lab, distractors
+                ):
+                    break
+            else:
+                raise ConfigError(
+                    f"recording: no path for placement {i} clear of the "
+                    f"{len(distractors or ())} distractors; use fewer"
+                )
+            self.poses.append(pose)
         self.tilt_axis = [
             (lambda a: np.array([np.cos(a), np.sin(a), 0.0]))(rng.uniform(0, 2 * np.pi))
             for _ in range(cfg.n_placements)
@@ -190,8 +234,10 @@ def record_session(
     root.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     r_traj, r_mocap, r_cloud = rng.spawn(3)
-    lab = Lab(dataclasses.replace(cfg.lab, n_distractors=0), seed=seed)
-    traj = _Trajectory(cfg, lab, r_traj)
+    lab = Lab(cfg.lab, seed=seed)
+    # Spawned after the first three so that a session without distractors stays as it was.
+    layout = lab.place_distractors(rng.spawn(1)[0])
+    traj = _Trajectory(cfg, lab, r_traj, layout)
 
     # MoCap rows on the take clock, with a tracking loss and a dropout inside rest periods.
     t_m = np.arange(0.0, traj.t_end + cfg.lead_s, 1.0 / cfg.mocap_rate_hz)
@@ -247,12 +293,7 @@ def record_session(
         for t in t_c:
             T = traj.pose(float(t))
             r = r_cloud.spawn(1)[0]
-            (x, y, yaw), _, tilt, _ = traj._state(float(t))
-            if np.any(tilt):
-                frame = lab.render([(lab.object_mesh, T)], noise=True, rng=r)
-                pts = points_from_depth(frame.depth_m, lab.intrinsics, frame.rgb)
-            else:
-                pts = lab.sample(r, pose=(x, y, yaw)).points_c()
+            pts = lab.capture(T, r, distractors=layout).points_c()
             v, w = traj.speeds(float(t))
             stamp = CAMERA_EPOCH_NS + round((t + cfg.clock_offset_s) * 1e9)
             frames.append(
@@ -284,6 +325,7 @@ def record_session(
         "rests": [list(traj.rest_interval(i)) for i in range(cfg.n_placements)],
         "tilted_rests": [list(traj.rest_interval(i)) for i in cfg.tilted_placements],
         "frames": frames,
+        "distractors_T_d2b": [T.tolist() for T in layout.T_d2b],
         "config": config_to_dict(cfg),
     }
     atomic_write_json(root / "truth.json", truth)

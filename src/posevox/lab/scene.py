@@ -7,6 +7,8 @@ z = 0. The robot stands beyond y = 0.5, the camera before y = 0.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
@@ -108,21 +110,21 @@ def distractor_meshes(rng: np.random.Generator, n: int = 8) -> list[trimesh.Trim
 
 def place_distractors(
     radii_m: list[float],
-    keep_out: tuple[float, float, float],
+    keep_out: Sequence[tuple[float, float, float]],
     rng: np.random.Generator,
     gap_m: float = 0.01,
     tries: int = 50,
 ) -> list[tuple[int, float, float, float]]:
     """Non-overlapping bench positions for distractors, clear of the object.
 
-    Footprints are circles: distractor ``k`` has radius ``radii_m[k]``; ``keep_out`` is the
-    object's (x, y, radius). A distractor that finds no free place in ``tries`` draws is left
-    out, so a crowded bench simply holds fewer.
+    Footprints are circles: distractor ``k`` has radius ``radii_m[k]``; ``keep_out`` lists the
+    circles (x, y, radius) to stay clear of, e.g. the object's (empty: anywhere). A distractor that
+    finds no free place in ``tries`` draws is left out, so a crowded bench simply holds fewer.
 
     Returns:
         (k, x_m, y_m, yaw_deg) for each distractor placed.
     """
-    placed: list[tuple[float, float, float]] = [keep_out]
+    placed = [(float(x), float(y), float(r)) for x, y, r in keep_out]
     out = []
     sx, sy = BENCH_SIZE_M
     for k, r in enumerate(radii_m):
