@@ -99,3 +99,12 @@ def test_label_bad_inputs_leave_no_dataset(
     _one_line(capsys, label("/nope"), "rec.bag: no topic '/nope' (topics: /points)")
     _one_line(capsys, label("/points"), "rec.bag", "2 clouds; at least 10 are needed")
     assert _files(tmp_path) == before
+
+
+def test_simulate_session_checks_before_writing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "session"
+    _one_line(capsys, ["simulate-session", "--out", str(out), "--distractors", "99"],
+              "lab.n_distractors must be 0-20, got 99")
+    assert not out.exists()  # the chessboard and robot folders used to be written first

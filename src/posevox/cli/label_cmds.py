@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -99,6 +100,14 @@ def register(sub: Any) -> None:
         metavar="K",
         help="divide the Kinect resolution by K for the recording (faster)",
     )
+    s.add_argument(
+        "--distractors",
+        type=int,
+        default=0,
+        metavar="K",
+        help="K distractors standing still on the bench through the recording (default 0; "
+        "with clutter give label the offset: --clock-offset-s, from recording/truth.json)",
+    )
     s.add_argument("--mocap-format", choices=("motive", "plain"), default="motive")
     s.add_argument("--bag-format", choices=("ros1", "sqlite3", "mcap"), default="ros1")
     s.add_argument("--seed", type=int, default=0)
@@ -169,13 +178,6 @@ def _simulate(args: argparse.Namespace) -> int:
         raise InputError(f"{out}: exists and is not empty")
     if args.downscale < 1 or args.placements < 2 or args.boards < 1:
         raise InputError("--downscale >= 1, --placements >= 2 and --boards >= 1 are needed")
-    rng = np.random.default_rng(args.seed)
-    r_board, r_robot = rng.spawn(2)
-    lab = Lab(LabConfig(object=args.object), seed=args.seed)
-    board = simulate_chessboard_session(
-        lab, ChessboardConfig(n_placements=args.boards), out / "chessboard", r_board
-    )
-    simulate_robot_session(RobotCellConfig(), out / "robot", r_robot)
     k = args.downscale
     K = KINECT_V2_DEPTH
     intr = (
@@ -191,12 +193,36 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     )
     rec = RecordingConfig(
-        lab=LabConfig(object=args.object, camera=CameraConfig(intrinsics=intr)),
+        lab=LabConfig(
+            object=args.object,
+            camera=CameraConfig(intrinsics=intr),
+            n_distractors=args.distractors,
+        ),
         n_placements=args.placements,
         mocap_format=args.mocap_format,
         bag_format=args.bag_format,
+        # The default events fall on placements 2, 4 and 6; a shorter session has fewer.
+        lost_placements=tuple(i for i in (2,) if i < args.placements),
+        dropout_placements=tuple(i for i in (4,) if i < args.placements),
+        tilted_placements=tuple(i for i in (6,) if i < args.placements),
     )
-    truth = record_session(rec, out / "recording", seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    r_board, r_robot = rng.spawn(2)
+    lab = Lab(LabConfig(object=args.object), seed=args.seed)
+    created = not out.exists()
+    try:
+        board = simulate_chessboard_session(
+            lab, ChessboardConfig(n_placements=args.boards), out / "chessboard", r_board
+        )
+        simulate_robot_session(RobotCellConfig(), out / "robot", r_robot)
+        truth = record_session(rec, out / "recording", seed=args.seed)
+    except BaseException:
+        # Nothing half-written: OUT was absent or empty, and goes back to that.
+        for sub in ("chessboard", "robot", "recording"):
+            shutil.rmtree(out / sub, ignore_errors=True)
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     n_img = len(board["images"])
     print(
         f"wrote {out}/chessboard ({n_img} images), {out}/robot, {out}/recording "
