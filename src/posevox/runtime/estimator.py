@@ -89,7 +89,9 @@ class Estimator:
         return self.config.workspace
 
     @classmethod
-    def load(cls, run_dir: str | Path, device: str | None = None, num_threads: int = 1) -> Estimator:
+    def load(
+        cls, run_dir: str | Path, device: str | None = None, num_threads: int = 1
+    ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
         ``num_threads``: torch CPU threads for prediction. One by default: a batch of one through

@@ -146,7 +146,10 @@ class TrainConfig:
         workspace: the base-frame box of stage 1 (taken from the dataset where it has one).
         voxel, stage1, stage2, augment: see the classes.
         refine_passes: stage-2 passes at run time; each re-crops at the refined position (fast).
-        num_threads: torch CPU threads.
+        num_threads: torch CPU threads. One by default: on a shared 2-core machine two threads
+            ran a stage-1 step 4x slower than one while another process held a core (OpenMP
+            threads spin-wait for the busy core; 1.28 s against 0.32 s measured), and one thread
+            leaves the second core to the data pipeline or to other work.
         min_points: fewer points in the workspace than this -> confidence 0.
     """
 
@@ -158,7 +161,7 @@ class TrainConfig:
     stage2: StageConfig = field(default_factory=StageConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     refine_passes: int = 1
-    num_threads: int = 2
+    num_threads: int = 1
     min_points: int = 20
 
     def __post_init__(self) -> None:

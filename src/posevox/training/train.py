@@ -91,6 +91,10 @@ class _Dist:
         ids = [self.device.index] if self.device.type == "cuda" else None
         return nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
+    def barrier(self) -> None:
+        if self.active:
+            torch.distributed.barrier()
+
     def close(self) -> None:
         if self.own_group:
             torch.distributed.destroy_process_group()
@@ -445,6 +449,7 @@ def train(
             cfg = replace(cfg, voxel=replace(cfg.voxel, crop_box_m=box))
         cfg_dict = config_to_dict(cfg)
         _check_run_dir(run_dir, cfg_dict, resume)
+        dist.barrier()  # every rank has checked the folder before rank 0 writes into it
         if dist.main:
             save_config(cfg, run_dir / "config.json")
         torch.manual_seed(cfg.seed)  # the initial weights
