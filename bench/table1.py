@@ -6,7 +6,7 @@ stages, evaluation on the test split, and the marker experiment: the same run ev
 samples of the unmarked object. Prints a table beside the paper's Table I and writes JSON.
 
     .venv/bin/python bench/table1.py --out out/bench/table1.json            # the full protocol
-    .venv/bin/python bench/table1.py --quick --objects mug                  # a few minutes
+    .venv/bin/python bench/table1.py --quick --objects mug   # 200/50/50 samples, a few minutes
 
 Targets (issue 3): e_x, e_y <= 0.5 cm; e_psi <= 2 deg; continuous yaw error <= 2.5 deg; >= 95 %
 within 1 cm and 5 deg; training of both stages <= 10 min on 2 CPU cores; median cloud-to-pose
@@ -68,7 +68,7 @@ def slim(res: dict) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=OBJECTS)
-    ap.add_argument("--quick", action="store_true", help="120/40/40 samples, 4+6 epochs")
+    ap.add_argument("--quick", action="store_true", help="200/50/50 samples (same epochs)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/table1.json"))
     ap.add_argument(
         "--work", type=Path, default=None, help="datasets and runs (default: beside --out)"
@@ -85,8 +85,8 @@ def main() -> None:
         "objects": {},
     }
     for k, obj in enumerate(args.objects):
-        n_train = (1200 if obj == "detergent" else 600) if not args.quick else 120
-        n_eval = 200 if not args.quick else 40
+        n_train = (1200 if obj == "detergent" else 600) if not args.quick else 200
+        n_eval = 200 if not args.quick else 50
         layout = "back" if obj == "detergent" else "spread"
         marked = LabConfig(object=obj, markers=True, marker_layout=layout)
         seed = 100 + k
@@ -106,10 +106,6 @@ def main() -> None:
             )
         shutil.rmtree(run, ignore_errors=True)
         cfg = preset_config("fast", seed=0, epochs=None)
-        if args.quick:
-            cfg = replace(
-                cfg, stage1=replace(cfg.stage1, epochs=4), stage2=replace(cfg.stage2, epochs=6)
-            )
         t0 = time.perf_counter()
         train(d_marked, run, config=cfg, progress=True)
         wall = time.perf_counter() - t0

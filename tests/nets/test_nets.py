@@ -123,21 +123,24 @@ def test_tiny_fast_rotation_net_overfits() -> None:
 
 
 def test_paper_nets_build_and_step_on_cpu() -> None:
-    spec = workspace_grid(DEFAULT_WORKSPACE)
-    t_net = PaperTranslationNet(spec, width=0.25, fc=256)
-    r_net = PaperRotationNet((60, 60, 80), width=0.25, fc=256)
+    # the preset's own networks, full size (AlexNet widths, 4096-unit FC layers), one step each
+    from posevox.training import preset_config
+    from posevox.training.train import build_nets
+
+    t_net, r_net = build_nets(preset_config("paper"))
+    assert isinstance(t_net, PaperTranslationNet) and isinstance(r_net, PaperRotationNet)
     opt = torch.optim.Adam(t_net.parameters(), lr=1e-5, betas=(0.9, 0.999), eps=1e-8)
-    out = t_net((torch.rand(2, 4, 40, 50, 100) < 0.01).float())
-    assert out["xy_m"].shape == (2, 2)
-    loss, _ = t_net.loss(out, torch.tensor([[0.5, 0.2], [0.3, 0.1]]))
+    out = t_net((torch.rand(1, 4, 40, 50, 100) < 0.01).float())
+    assert out["xy_m"].shape == (1, 2)
+    loss, _ = t_net.loss(out, torch.tensor([[0.5, 0.2]]))
     opt.zero_grad()
     loss.backward()
     opt.step()
     assert torch.isfinite(loss)
     opt = torch.optim.Adam(r_net.parameters(), lr=1e-5, betas=(0.9, 0.999), eps=1e-8)
-    out = r_net((torch.rand(2, 4, 80, 60, 60) < 0.01).float())
-    assert out["logits"].shape == (2, 72)
-    loss, _ = r_net.loss(out, torch.tensor([3.0, 358.0]), torch.zeros(2, 2))
+    out = r_net((torch.rand(1, 4, 80, 60, 60) < 0.01).float())
+    assert out["logits"].shape == (1, 72)
+    loss, _ = r_net.loss(out, torch.tensor([358.0]), torch.zeros(1, 2))
     yaw, _, conf = r_net.decode(out)
     assert torch.all((yaw >= 0) & (yaw < 360)) and torch.all((conf > 0) & (conf <= 1))
     opt.zero_grad()
