@@ -45,7 +45,9 @@ test-slow: $(DEVSTAMP)
 	$(BIN)/pytest -q -m slow
 
 bench: $(STAMP)
-	$(BIN)/python bench/generate.py --out out/bench/generate.json
+	mkdir -p out/bench
+	$(BIN)/python bench/generate.py --n 200 > out/bench/generate.json
+	$(BIN)/python bench/voxelise.py --out out/bench/voxelise.json
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache
