@@ -168,4 +168,4 @@ def auto_crop_box(
         return (0.30, 0.30, 0.40)
     side = float(np.clip(np.ceil((2 * (np.median(radii) + margin_m)) * 100) / 100, 0.15, 0.30))
     height = float(np.clip(np.ceil((np.median(tops) + 0.02) * 100) / 100, 0.10, 0.40))
-    return (side, side, height)
+    return (round(side, 3), round(side, 3), round(height, 3))  # float32 percentiles: 0.2000000030
