@@ -279,14 +279,25 @@ class FastRotationNet(RotationNet):
             Conv3dBlock(c // 2, c, 3, stride=(2, 1, 1), padding=1),
         )
         self.collapse = Collapse3d2d(c, 2 * c, depth=d // 8, kernel_hw=1)
+        # +1 channel: the bird's-eye occupancy (any point in the column), a parameter-free depth
+        # collapse beside the learnt one: the mug's only yaw cue is a thin handle of a few dozen
+        # points beside a bright rim, and a linear model on this map alone learnt its yaw in one
+        # epoch (the 2D body gets it unmixed with the rest of the column).
         self.body = nn.Sequential(
-            Conv2dBlock(2 * c, 2 * c, 3),
+            Conv2dBlock(2 * c + 1, 2 * c, 3),
             Conv2dBlock(2 * c, 4 * c, 3, stride=2),
             Conv2dBlock(4 * c, 4 * c, 3),
             Conv2dBlock(4 * c, 8 * c, 3, stride=2),
         )
         hh, ww = math.ceil(math.ceil(h / 2 / 2) / 2), math.ceil(math.ceil(w / 2 / 2) / 2)
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(8 * c * hh * ww, fc), nn.ReLU(inplace=True))
+        # BatchNorm before the ReLU: without it every unit of this layer died within one epoch
+        # on the mug (measured: 45 % alive at init, 0 % after 30 steps at lr 2e-3)
+        self.fc = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(8 * c * hh * ww, fc, bias=False),
+            nn.BatchNorm1d(fc),
+            nn.ReLU(inplace=True),
+        )
         self.head = nn.Linear(fc, 2 * N_SECTORS + 2)
         self.sector_sigma = sector_sigma
         self.refine_weight = refine_weight
@@ -294,7 +305,9 @@ class FastRotationNet(RotationNet):
     def forward(self, x: torch.Tensor) -> Outputs:
         """(B, 4, D, H, W) -> {"logits": (B, 72), "offset": (B, 72), "dxy_cm": (B, 2)}."""
         check_grid_batch(x, N_FEATURES, self.dhw, "rotation net")
-        y = self.head(self.fc(self.body(self.collapse(self.conv3d(x)))))
+        top = F.max_pool2d((x[:, 0] > 0).to(x.dtype).amax(dim=1, keepdim=True), 2)
+        f = torch.cat([self.collapse(self.conv3d(x)), top], dim=1)
+        y = self.head(self.fc(self.body(f)))
         return {
             "logits": y[:, :N_SECTORS],
             "offset": y[:, N_SECTORS : 2 * N_SECTORS],
