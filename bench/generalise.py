@@ -21,7 +21,7 @@ Every case reports the Table I metrics of ``posevox.training.evaluate.evaluate``
 error modulo 180 degrees (a front/back flip) and the mean confidence.
 
     nice -n 5 .venv/bin/python bench/generalise.py --out out/bench/generalise.json \
-        [--quick] [--objects mustard,cracker] [--n 400] [--n-test 80] [--epochs 15] \
+        [--quick] [--objects mustard,cracker] [--n 500] [--n-test 80] [--epochs1 10] [--epochs2 0] \
         [--work out/bench/generalise_work] [--fresh]
 
 Datasets and runs are kept in --work and reused when present (delete them with --fresh).
@@ -37,6 +37,7 @@ import platform
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -233,15 +234,31 @@ def other_dataset(root: Path, scan: orr.Scan, cam: orr.Camera, n: int, seed: int
 # ------------------------------------------------------------------------------------------
 
 
-def train_run(data: Path, run: Path, epochs: int | None) -> dict[str, Any]:
+def train_run(data: Path, run: Path, epochs: tuple[int | None, int | None],
+              augment: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train the fast preset (stage epochs and augmentations overridden where given) unless
+    ``run`` holds a finished run trained so."""
+    from posevox.training.config import preset_config
     from posevox.training.train import train
 
-    if not (run / "stats.json").exists():
+    cfg = preset_config("fast", seed=0)
+    e1, e2 = epochs
+    cfg = replace(cfg, stage1=replace(cfg.stage1, epochs=e1 or cfg.stage1.epochs),
+                  stage2=replace(cfg.stage2, epochs=e2 or cfg.stage2.epochs),
+                  augment=replace(cfg.augment, **(augment or {})))
+    done = (run / "stats.json").exists()
+    if done:  # reuse a finished run only if it was trained as asked
+        saved = json.loads((run / "config.json").read_text())
+        done = [saved["stage1"]["epochs"], saved["stage2"]["epochs"]] == [
+            cfg.stage1.epochs, cfg.stage2.epochs] and all(
+            saved["augment"][k] == v for k, v in (augment or {}).items())
+    if not done:
         if run.exists():
             shutil.rmtree(run)
-        _log(f"training {run.name} on {data.name} (fast, epochs={epochs})")
+        _log(f"training {run.name} on {data.name} (fast, epochs {cfg.stage1.epochs}, "
+             f"{cfg.stage2.epochs})")
         t0 = time.perf_counter()
-        train(data, run, preset="fast", epochs=epochs, seed=0, progress=False)
+        train(data, run, config=cfg, progress=False)
         _log(f"  trained in {time.perf_counter() - t0:.0f} s")
     stats = json.loads((run / "stats.json").read_text())
     cfg = json.loads((run / "config.json").read_text())
@@ -253,6 +270,7 @@ def train_run(data: Path, run: Path, epochs: int | None) -> dict[str, Any]:
         "epochs": [cfg["stage1"]["epochs"], cfg["stage2"]["epochs"]],
         "crop_box_m": cfg["voxel"]["crop_box_m"],
         "refine_passes": cfg["refine_passes"],
+        "augment": cfg["augment"],
         "val_stage2": stats.get("stage2"),
     }
 
@@ -260,7 +278,11 @@ def train_run(data: Path, run: Path, epochs: int | None) -> dict[str, Any]:
 def eval_case(name: str, run: Path, data: Path, what: str, out_dir: Path) -> dict[str, Any]:
     from posevox.training.evaluate import evaluate
 
-    r = evaluate(run, data, "test", out_dir=out_dir / name, progress=False)
+    cached = out_dir / name / f"eval_{data.name}_test.json"
+    if cached.exists() and cached.stat().st_mtime > (run / "stats.json").stat().st_mtime:
+        r = json.loads(cached.read_text())  # evaluated after this run was trained: reuse
+    else:
+        r = evaluate(run, data, "test", out_dir=out_dir / name, progress=False)
     ps = r["per_sample"]
     e = np.asarray(ps["yaw_err_deg"])
     exy = np.hypot(ps["e_x_cm"], ps["e_y_cm"])
@@ -296,8 +318,9 @@ def eval_case(name: str, run: Path, data: Path, what: str, out_dir: Path) -> dic
 # ------------------------------------------------------------------------------------------
 
 
-def run_object(key: str, work: Path, n: int, n_test: int, epochs: int | None,
-               real: bool) -> dict[str, Any]:
+def run_object(key: str, work: Path, n: int, n_test: int,
+               epochs: tuple[int | None, int | None], real: bool,
+               ablate: bool = False) -> dict[str, Any]:
     from posevox.lab.camera import CameraConfig
     from posevox.lab.sensor import NoiseConfig
     from posevox.sensing.camera import Intrinsics
@@ -382,6 +405,20 @@ def run_object(key: str, work: Path, n: int, n_test: int, epochs: int | None,
         ("C_other_to_lab", run_other, lab_train,
          "other-tool-trained -> lab test split (Kinect, default pose)"),
     ]
+    if ablate:
+        # The other-tool run again, with point dropout up to 90% instead of the preset's 40%:
+        # does density augmentation fix the dense -> sparse direction (C_other_to_lab)?
+        run_d = w / "run_other_dropout09"
+        out["runs"]["other_dropout09"] = train_run(other_train, run_d, epochs,
+                                                   {"dropout_max": 0.9})
+        cases += [
+            ("X_other_drop09_in_domain", run_d, other_train,
+             "ablation: other-tool run trained with dropout_max 0.9 -> its test split"),
+            ("X_other_drop09_short_side", run_d, other_short,
+             "ablation: dropout_max 0.9 run -> other tool, D435 from the short side"),
+            ("X_other_drop09_to_lab", run_d, lab_train,
+             "ablation: dropout_max 0.9 run -> lab test split (sparse Kinect clouds)"),
+        ]
     for name, run, data, what in cases:
         c = eval_case(name, run, data, what, ev)
         out["cases"].append(c)
@@ -394,13 +431,36 @@ def run_object(key: str, work: Path, n: int, n_test: int, epochs: int | None,
     return out
 
 
+def icp_check(scan: orr.Scan, T_c2b: np.ndarray, n: int = 6) -> dict[str, Any]:
+    """How good the ICP reference is where the truth is known: renders of the scan by the other
+    tool at the real captures' camera pose (noise on), object pixels only."""
+    cam = orr.D435(T_c2b, max_range_m=0.9)
+    e_xy, e_vis, e_yaw = [], [], []
+    for i in range(n):
+        rng = np.random.default_rng([5, i])
+        x, y, yaw = orr.sample_pose(scan, cam, rng)
+        d, rgb, m = orr.render(scan, orr.T_o2b_of(x, y, yaw), cam, rng, noise=orr.Noise())
+        xyz, _ = orr.cloud_from_depth(np.where(m, d, np.nan).astype(np.float32), rgb, cam)
+        ob = _to_base(xyz, T_c2b)
+        ob = ob[ob[:, 2] > 0.005]
+        ref = icp_reference(scan, ob)
+        lo, hi = ob[:, :2].min(0), ob[:, :2].max(0)
+        e_xy.append(float(np.hypot(ref["x_m"] - x, ref["y_m"] - y)) * 100)
+        e_vis.append(float(np.linalg.norm((lo + hi) / 2 - [x, y])) * 100)
+        e_yaw.append(abs((ref["yaw_deg"] - yaw + 180) % 360 - 180))
+    return {"n": n, "icp_xy_err_cm_mean": round(float(np.mean(e_xy)), 3),
+            "icp_xy_err_cm_max": round(float(np.max(e_xy)), 3),
+            "icp_yaw_err_deg_mean": round(float(np.mean(e_yaw)), 2),
+            "visible_centre_xy_err_cm_mean": round(float(np.mean(e_vis)), 3)}
+
+
 def real_check(scan: orr.Scan, capture: str | None, T_c2b: np.ndarray, plane: dict[str, Any],
                runs: dict[str, Path]) -> dict[str, Any]:
     """Predictions on the real captures with the runs trained for this object."""
     from posevox.runtime import Estimator
 
     res: dict[str, Any] = {"T_c2b": np.round(T_c2b, 6).tolist(), "plane": plane,
-                           "captures": {}}
+                           "icp_reference_check": icp_check(scan, T_c2b), "captures": {}}
     ests = {k: Estimator.load(r) for k, r in runs.items()}
     for f in sorted(REAL.glob("*.npz")):
         z = np.load(f)
@@ -500,16 +560,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="posevox generalisation benchmark (JSON out)")
     ap.add_argument("--out", default="out/bench/generalise.json")
     ap.add_argument("--objects", default="mustard", help=f"comma list of {list(OBJECTS)}")
-    ap.add_argument("--quick", action="store_true", help="200 samples, 5 epochs, 30 per test")
-    ap.add_argument("--n", type=int, default=400, help="samples of each training dataset")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: 200 samples, 5 epochs, 30 per test (too short to learn)")
+    ap.add_argument("--n", type=int, default=500, help="samples of each training dataset")
     ap.add_argument("--n-test", type=int, default=80, help="samples of each shifted test set")
-    ap.add_argument("--epochs", type=int, default=15, help="epochs of both stages (0 = preset)")
+    ap.add_argument("--epochs1", type=int, default=10, help="stage-1 epochs (0 = preset's 30)")
+    ap.add_argument("--epochs2", type=int, default=0, help="stage-2 epochs (0 = preset's 40)")
     ap.add_argument("--work", default=None, help="datasets and runs (default beside --out)")
     ap.add_argument("--no-real", action="store_true", help="skip the real-capture check")
+    ap.add_argument("--ablate", action="store_true",
+                    help="also train the other-tool run with dropout_max 0.9 and evaluate it")
     ap.add_argument("--fresh", action="store_true", help="delete --work first")
     args = ap.parse_args()
     if args.quick:
-        args.n, args.n_test, args.epochs = 200, 30, 5
+        args.n, args.n_test, args.epochs1, args.epochs2 = 200, 30, 5, 5
     out = Path(args.out)
     work = Path(args.work) if args.work else out.parent / (out.stem + "_work")
     if args.fresh and work.exists():
@@ -525,14 +589,15 @@ def main() -> None:
     for key in [k.strip() for k in args.objects.split(",") if k.strip()]:
         if key not in OBJECTS:
             raise SystemExit(f"unknown object {key!r}: one of {list(OBJECTS)}")
-        objs[key] = run_object(key, work, args.n, args.n_test, args.epochs or None,
-                               not args.no_real)
+        objs[key] = run_object(key, work, args.n, args.n_test,
+                               (args.epochs1 or None, args.epochs2 or None), not args.no_real,
+                               args.ablate)
     result = {
         "benchmark": "generalise",
         "command": " ".join(sys.argv),
         "n_train_dataset": args.n,
         "n_test": args.n_test,
-        "epochs": args.epochs or "preset",
+        "epochs": [args.epochs1 or "preset", args.epochs2 or "preset"],
         "seconds": round(time.perf_counter() - t0, 1),
         "host": {"python": platform.python_version(), "cpus": os.cpu_count(),
                  "torch": torch.__version__},
