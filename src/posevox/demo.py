@@ -37,8 +37,8 @@ class DemoConfig:
         n_scenes: fresh scenes (never seen in training) to predict on at the end.
     """
 
-    object: str = "mug"
-    n: int = 500
+    object: str = "watering_pot"
+    n: int = 1000
     seed: int = 0
     preset: str = "fast"
     epochs: int | None = None

@@ -17,8 +17,10 @@ def register(sub: Any) -> None:
         "with the paper's Table I metrics and predict on fresh scenes. Resumable.",
     )
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
-    p.add_argument("--object", default="mug", help="a built-in object or a coloured mesh file")
-    p.add_argument("--n", type=int, default=500, help="samples to generate (default 500)")
+    p.add_argument("--object", default="watering_pot",
+                   help="a built-in object or a coloured mesh file")
+    p.add_argument("--n", type=int, default=1000,
+                   help="samples to generate (default 1000: the paper's 600/200/200)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preset", default="fast", choices=["fast", "paper"])
     p.add_argument("--epochs", type=int, default=None, help="override both stages' epochs")
