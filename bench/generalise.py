@@ -219,6 +219,46 @@ def resampled_ply(src: Path, root: Path, keep_every: int, split: str = "test") -
     return root
 
 
+def mixed_dataset(root: Path, sources: list[Path], T_c2b: np.ndarray, per_source: int) -> Path:
+    """One dataset from several cameras, in the format as it is: every cloud is re-expressed in
+    one common camera frame (``T_c2b``) from its own camera's pose, so that the base-frame
+    points are unchanged. Takes the first ``per_source`` samples of each source, keeping each
+    sample's split (the source's split column, or its seeded random split)."""
+    from posevox.data import Dataset
+
+    if _exists(root):
+        return root
+    _log(f"mixed dataset {root.name} from {[s.name for s in sources]}")
+    (root / "clouds").mkdir(parents=True, exist_ok=True)
+    T_b2common = np.linalg.inv(T_c2b)
+    k = 0
+    with open(root / "labels.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["cloud", "x_m", "y_m", "yaw_deg", "split", "source"])
+        for src in sources:
+            ds = Dataset.open(src)
+            split_of = {int(i): name for name in ("train", "val", "test")
+                        for i in ds.split_indices(name, seed=0)}
+            M = T_b2common @ ds.info.T_c2b
+            for i in range(min(per_source, len(ds))):
+                P = ds.load_cloud(i).points
+                P = P[np.isfinite(P[:, :3]).all(1)]
+                xyz = (P[:, :3] @ M[:3, :3].T + M[:3, 3]).astype(np.float32)
+                name = f"clouds/{k:06d}.ply"
+                orr.write_cloud_ply(root / name, xyz,
+                                    np.clip(np.round(P[:, 3:] * 255), 0, 255).astype(np.uint8))
+                s = ds.samples[i]
+                w.writerow([name, s.x_m, s.y_m, s.yaw_deg, split_of[i], src.name])
+                k += 1
+    info = {"format": "posevox-dataset/1", "object": Dataset.open(sources[0]).info.object,
+            "T_c2b": np.asarray(T_c2b).tolist(),
+            "workspace": {"min_m": [0.0, 0.0, 0.05], "max_m": [1.0, 0.5, 0.45]},
+            "sensor": {"model": "several cameras, clouds re-expressed in one camera frame",
+                       "sources": [s.name for s in sources]}}
+    (root / "dataset.json").write_text(json.dumps(info, indent=2))
+    return root
+
+
 def other_dataset(root: Path, scan: orr.Scan, cam: orr.Camera, n: int, seed: int,
                   split: str, **kw: Any) -> Path:
     if not _exists(root):
@@ -307,6 +347,9 @@ def eval_case(name: str, run: Path, data: Path, what: str, out_dir: Path) -> dic
         "within_5deg": r["within_5deg"],
         "n_no_prediction": r["n_no_prediction"],
         "mean_confidence": r["mean_confidence"],
+        # does the confidence flag the front/back flips? (equal means it does not)
+        "mean_confidence_flipped": float(conf[e > 90].mean()) if (e > 90).any() else None,
+        "mean_confidence_not_flipped": float(conf[e <= 90].mean()) if (e <= 90).any() else None,
         "confidence_xy_err_corr": float(np.corrcoef(conf, exy)[0, 1])
         if conf.std() > 0 and exy.std() > 0 else None,
         "ms_per_sample_median": r["ms_per_sample_median"],
@@ -418,6 +461,23 @@ def run_object(key: str, work: Path, n: int, n_test: int,
              "ablation: dropout_max 0.9 run -> other tool, D435 from the short side"),
             ("X_other_drop09_to_lab", run_d, lab_train,
              "ablation: dropout_max 0.9 run -> lab test split (sparse Kinect clouds)"),
+        ]
+        # Two viewpoints in one training set (lab Kinect at 45 deg / 1 m, other tool's D435 at
+        # 28 deg / 0.45 m), half of each: does viewpoint variety remove the cross-domain bias?
+        mixed = mixed_dataset(w / f"mixed_lab_other_{n}", [lab_train, other_train], T_lab,
+                              n // 2)
+        run_m = w / "run_mixed"
+        out["runs"]["mixed"] = train_run(mixed, run_m, epochs)
+        cases += [
+            ("X_mixed_to_lab", run_m, lab_train, "ablation: mixed-camera run -> lab test split"),
+            ("X_mixed_to_other_realpose", run_m, other_train,
+             "ablation: mixed-camera run -> other tool at the real pose, test split"),
+            ("X_mixed_to_lab_short_side", run_m, w / f"lab_cam_d435_short_side_{n_test}",
+             "ablation: mixed-camera run -> lab, D435 from the short side (unseen camera)"),
+            ("X_mixed_to_other_short_side", run_m, other_short,
+             "ablation: mixed-camera run -> other tool, D435 from the short side (unseen)"),
+            ("X_mixed_to_lab_low_oblique", run_m, w / f"lab_cam_low_oblique_{n_test}",
+             "ablation: mixed-camera run -> lab, 30 deg oblique placement (unseen)"),
         ]
     for name, run, data, what in cases:
         c = eval_case(name, run, data, what, ev)
@@ -569,7 +629,8 @@ def main() -> None:
     ap.add_argument("--work", default=None, help="datasets and runs (default beside --out)")
     ap.add_argument("--no-real", action="store_true", help="skip the real-capture check")
     ap.add_argument("--ablate", action="store_true",
-                    help="also train the other-tool run with dropout_max 0.9 and evaluate it")
+                    help="also train the other-tool run with dropout_max 0.9, and a run on a "
+                    "mixed lab + other-tool training set, and evaluate them")
     ap.add_argument("--fresh", action="store_true", help="delete --work first")
     args = ap.parse_args()
     if args.quick:
