@@ -7,7 +7,7 @@ DEVSTAMP := $(VENV)/.installed-dev
 # Debian libraries Open3D needs to import (see ../shared/FACTS.md); skipped where present.
 SYSDEPS := libgl1 libegl1 libusb-1.0-0
 
-.PHONY: demo test test-slow lint bench sysdeps clean
+.PHONY: demo test lint bench sysdeps clean
 
 sysdeps:
 	@missing=""; for p in $(SYSDEPS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -40,9 +40,6 @@ lint: $(DEVSTAMP)
 
 test: $(DEVSTAMP) lint
 	$(BIN)/pytest -q
-
-test-slow: $(DEVSTAMP)
-	$(BIN)/pytest -q -m slow
 
 bench: $(STAMP)
 	mkdir -p out/bench
