@@ -17,6 +17,11 @@ For each object (a YCB real scan, recentred so that its origin is its footprint 
     to it by ICP. There are no pose labels: yaw is not measured (the ICP yaw is shown only as an
     indication, the scans being nearly symmetric).
 
+(X) with --ablate: the other-tool run retrained with point dropout up to 90% (is the dense ->
+    sparse failure a density problem?), and a run on a mixed training set of both cameras (half
+    lab, half other tool; clouds re-expressed in one camera frame, which the format allows), tested
+    on both and on cameras neither saw.
+
 Every case reports the Table I metrics of ``posevox.training.evaluate.evaluate`` plus the yaw
 error modulo 180 degrees (a front/back flip) and the mean confidence.
 
@@ -24,7 +29,9 @@ error modulo 180 degrees (a front/back flip) and the mean confidence.
         [--quick] [--objects mustard,cracker] [--n 500] [--n-test 80] [--epochs1 10] [--epochs2 0] \
         [--work out/bench/generalise_work] [--fresh]
 
-Datasets and runs are kept in --work and reused when present (delete them with --fresh).
+Datasets, runs and evaluations are kept in --work (several GB) and reused when present and
+trained as asked (delete them with --fresh). Training is fast-preset with stage-1 epochs cut to 10
+by default (the preset's 30 do not fit the 5-minute budget on 2 shared cores); stage 2 keeps 40.
 """
 
 from __future__ import annotations
