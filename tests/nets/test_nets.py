@@ -70,6 +70,29 @@ def test_fast_rotation_decode_continuous_yaw() -> None:
     assert conf2.item() < 0.6
 
 
+def test_yaw_confidence_flags_second_modes_and_flat_distributions() -> None:
+    from posevox.nets import yaw_confidence
+
+    logits = torch.full((5, 72), -10.0)
+    logits[0, 10] = 10.0  # one clear peak
+    logits[1, 10] = logits[1, 46] = 10.0  # two equal peaks 180 degrees apart (a symmetric view)
+    logits[2] = 0.0  # flat: a hidden view
+    logits[3, 10], logits[3, 46] = 10.0, 9.0  # a strong flip rival (e^-1 of the peak)
+    logits[4, 10] = logits[4, 11] = 10.0  # a peak between two sectors: one mode, not two
+    r = yaw_confidence(torch.softmax(logits, dim=1))
+    conf = r["confidence"]
+    assert conf[0].item() > 0.99
+    assert conf[1].item() < 0.01 and r["rival_offset_deg"][1].item() == pytest.approx(180.0)
+    assert conf[2].item() < 0.01
+    assert 0.3 < conf[3].item() < 0.5  # 0.73 - 0.27: lowered by the rival's mass
+    assert r["rival_offset_deg"][3].item() == pytest.approx(180.0)
+    assert conf[4].item() > 0.99
+    # the decoding uses it: the fast net's confidence is this term
+    net = FastRotationNet((60, 60, 40))
+    out = {"logits": logits, "offset": torch.zeros(5, 72), "dxy_cm": torch.zeros(5, 2)}
+    assert torch.allclose(net.decode(out)[2], conf)
+
+
 def _blob_grids(spec: GridSpec, xy: np.ndarray, yaw: np.ndarray) -> torch.Tensor:
     rng = np.random.default_rng(0)
     grids = []

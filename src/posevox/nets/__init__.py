@@ -10,6 +10,7 @@ from posevox.nets.estimators import (
     TranslationNet,
     build_rotation_net,
     build_translation_net,
+    yaw_confidence,
 )
 
 __all__ = [
@@ -25,4 +26,5 @@ __all__ = [
     "TranslationNet",
     "build_rotation_net",
     "build_translation_net",
+    "yaw_confidence",
 ]

@@ -12,9 +12,10 @@ of tensors; ``loss`` turns that dict and the labels into a scalar, ``decode`` in
   with a per-sector offset (continuous yaw) and a regression of the translation residual inside
   the crop (the refining pass on the finer crop).
 
-Confidence: the softmax mass in the 3x3 cells around the heatmap peak, times the mass in the three
-sectors around the yaw peak: a flat heatmap (nothing there) or a spread or two-peaked yaw
-distribution (a symmetric or hidden view) gives a low value.
+Confidence: the softmax mass in the 3x3 cells around the heatmap peak, times the yaw term of
+:func:`yaw_confidence`: the mass of the three sectors around the yaw peak minus that of the best
+rival window at least 30 degrees away. A flat heatmap (nothing there), a spread yaw distribution
+(a hidden view) or a two-peaked one (a symmetric view: front and back alike) gives a low value.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ __all__ = [
     "TranslationNet",
     "build_rotation_net",
     "build_translation_net",
+    "yaw_confidence",
 ]
 
 Outputs = dict[str, torch.Tensor]
@@ -157,6 +159,47 @@ def _yaw_to_sector_t(yaw_deg: torch.Tensor) -> torch.Tensor:
     """frames.yaw_to_sector for tensors (centred sectors: round(yaw / 5) mod 72)."""
     k = torch.floor(torch.remainder(yaw_deg.double(), 360.0) / SECTOR_DEG + 0.5).long()
     return torch.remainder(k, N_SECTORS)
+
+
+# Rival windows are those centred at least this many sectors (30 degrees) from the peak: nearer
+# ones overlap the peak's own spread (sigma 0.75 sector in training) and are not a second answer.
+RIVAL_MIN_SECTORS = 6
+
+
+def yaw_confidence(
+    p: torch.Tensor, min_sectors: int = RIVAL_MIN_SECTORS
+) -> dict[str, torch.Tensor]:
+    """The yaw term of the confidence from (B, 72) sector probabilities (rows summing to 1).
+
+    ``peak_mass``: the mass of the most probable sector and its two neighbours (15 degrees).
+    ``rival_mass``: the largest mass of any such three-sector window centred at least
+    ``min_sectors`` sectors from the peak (a second answer: for a nearly symmetric object the
+    back-to-front flip, +180 degrees). ``confidence = max(0, peak_mass - rival_mass)``: about the
+    peak mass for one clear mode, near 0 for two equal modes (a symmetric view) and for a flat
+    distribution (a hidden view). ``rival_offset_deg``: the rival window's centre minus the peak,
+    degrees in (-180, 180].
+
+    Returns a dict of (B,) tensors: confidence, peak_mass, rival_mass, rival_offset_deg.
+    """
+    n = p.shape[1]
+    k = p.argmax(dim=1)
+    # window masses: w[:, j] = p[j - 1] + p[j] + p[j + 1] (circular)
+    w = p + torch.roll(p, 1, dims=1) + torch.roll(p, -1, dims=1)
+    peak = w.gather(1, k[:, None])[:, 0]
+    js = torch.arange(n, device=p.device)
+    d = torch.remainder(js[None, :] - k[:, None], n)
+    d = torch.minimum(d, n - d)
+    far = d >= min_sectors
+    # ties between overlapping windows go to the one centred on the rival's own peak sector
+    jr = torch.where(far, w + 1e-6 * p, torch.full_like(w, -1.0)).argmax(dim=1)
+    rival = w.gather(1, jr[:, None])[:, 0]
+    off = torch.remainder(jr - k + n // 2 - 1, n) - (n // 2 - 1)  # (-n/2, n/2] sectors
+    return {
+        "confidence": (peak - rival).clamp(0.0, 1.0),
+        "peak_mass": peak.clamp(0.0, 1.0),
+        "rival_mass": rival.clamp(0.0, 1.0),
+        "rival_offset_deg": off.to(p.dtype) * SECTOR_DEG,
+    }
 
 
 # ---------------------------------------------------------------- the fast preset's networks
@@ -348,15 +391,14 @@ class FastRotationNet(RotationNet):
         return total, parts
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Peak sector plus its offset (clamped to the sector's neighbours); confidence = the
-        softmax mass of the peak sector and its two neighbours."""
+        """Peak sector plus its offset (clamped to the sector's neighbours); confidence: see
+        :func:`yaw_confidence` (peak window mass minus the best rival window's)."""
         logits = out["logits"]
         p = torch.softmax(logits, dim=1)
         k = p.argmax(dim=1)
         off = out["offset"].gather(1, k[:, None])[:, 0].clamp(-1.0, 1.0)
         yaw = torch.remainder((k.to(p.dtype) + off) * SECTOR_DEG, 360.0)
-        idx = torch.remainder(k[:, None] + torch.tensor([-1, 0, 1], device=k.device), N_SECTORS)
-        conf = p.gather(1, idx).sum(dim=1).clamp(0.0, 1.0)
+        conf = yaw_confidence(p)["confidence"]
         return yaw, out["dxy_cm"] / 100.0, conf
 
 

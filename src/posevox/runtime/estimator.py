@@ -36,8 +36,10 @@ class Prediction:
     Attributes:
         x_m, y_m: position on the bench (metres, base frame); NaN where nothing was found.
         yaw_deg: rotation about the base z axis, degrees in [0, 360); NaN where nothing was found.
-        confidence: in [0, 1]: stage 1's heatmap peak mass x stage 2's yaw peak mass x a factor
-            for too few points in the crop; near 0 when the answer is likely wrong.
+        confidence: in [0, 1]: stage 1's heatmap peak mass x stage 2's yaw term (the yaw peak
+            window's mass minus the best rival window's, :func:`posevox.nets.yaw_confidence`)
+            x a factor for too few points in the crop; near 0 when the answer is likely wrong
+            (nothing there, a hidden view, a symmetric view).
         reason: empty when confident, else why not (one line).
         n_points: points of the cloud inside the workspace.
     """
@@ -201,6 +203,19 @@ class Estimator:
                 out[i] = self._prediction(res, j, len(points_b[i]))
         return [p for p in out if p is not None]
 
+    @staticmethod
+    def _yaw_reason(res: Any, j: int, c2: float) -> str:
+        peak = res.yaw_peak_mass
+        rival = res.yaw_rival_mass
+        # a second mode: a rival window holding at least a third of the peak's mass
+        if peak is not None and rival is not None and rival[j] >= max(0.05, peak[j] / 3.0):
+            off = float(res.yaw_rival_offset_deg[j])
+            return (
+                f"yaw ambiguous: a second mode at {off:+.0f} deg (mass {rival[j]:.2f} against "
+                f"{peak[j]:.2f} at the peak; yaw confidence {c2:.2f})"
+            )
+        return f"yaw ambiguous, spread over sectors (yaw confidence {c2:.2f})"
+
     def _prediction(self, res: Any, j: int, n_points: int) -> Prediction:
         c1 = float(res.conf1[j])
         c2 = float(res.conf2[j])
@@ -219,7 +234,7 @@ class Estimator:
             if c1 < 0.7:
                 parts.append(f"no clear position peak (translation confidence {c1:.2f})")
             if c2 < 0.7:
-                parts.append(f"yaw ambiguous, spread over sectors (yaw confidence {c2:.2f})")
+                parts.append(self._yaw_reason(res, j, c2))
             reason = "; ".join(parts) or f"low confidence {conf:.2f}"
         return Prediction(
             float(res.xy_m[j, 0]),

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from posevox.nets import RotationNet, TranslationNet
+from posevox.nets import RotationNet, TranslationNet, yaw_confidence
 from posevox.voxels import GridSpec, crop_grid, voxelise, workspace_grid
 from posevox.workspace import Workspace
 
@@ -66,6 +66,11 @@ class ChainResult:
     conf2: NDArray[np.float64]  # (B,)
     n_workspace: NDArray[np.int64]  # (B,) points in the workspace grid
     n_crop: NDArray[np.int64]  # (B,) points in the last crop
+    # (B,) of nets.yaw_confidence on the last pass: the yaw peak window's mass, the best rival
+    # window's (>= 30 degrees away) and where the rival lies from the peak (degrees)
+    yaw_peak_mass: NDArray[np.float64] | None = None
+    yaw_rival_mass: NDArray[np.float64] | None = None
+    yaw_rival_offset_deg: NDArray[np.float64] | None = None
 
 
 @torch.no_grad()
@@ -104,6 +109,7 @@ def run_chain(
     xy = xy1.copy()
     passes = max(1, refine_passes) if net2.refines else 1
     yaw = conf2 = np.zeros(len(points_b))
+    modes: dict[str, torch.Tensor] = {}
     n_crop = np.zeros(len(points_b), np.int64)
     for p in range(passes):
         crops, n_crop = crop_batch(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
@@ -111,9 +117,22 @@ def run_chain(
         yaw_t, dxy_t, conf2_t = net2.decode(out2)
         yaw = yaw_t.double().cpu().numpy()
         conf2 = conf2_t.double().cpu().numpy()
+        modes = yaw_confidence(torch.softmax(out2["logits"].double(), dim=1))
         if net2.refines and refine_passes >= 1:
             xy = centre + dxy_t.double().cpu().numpy()
             if p + 1 < passes:
                 centre = xy.copy()
     del grid
-    return ChainResult(xy1, conf1, xy, yaw % 360.0, conf2, n_ws, n_crop)
+    m = {k: v.cpu().numpy() for k, v in modes.items()}
+    return ChainResult(
+        xy1,
+        conf1,
+        xy,
+        yaw % 360.0,
+        conf2,
+        n_ws,
+        n_crop,
+        m.get("peak_mass"),
+        m.get("rival_mass"),
+        m.get("rival_offset_deg"),
+    )

@@ -6,6 +6,8 @@
 * yaw_err_deg: the mean absolute circular difference of the continuous yaws.
 * within_1cm_5deg: the share of samples with the x, y error (Euclidean) at most 1 cm and the
   yaw error at most 5 degrees.
+* flip_share: the share of yaw errors above 90 degrees (front/back flips), with the mean
+  confidence on flipped and not flipped samples.
 * ms_per_sample: mean (and median) cloud-to-pose time of :meth:`Estimator.predict` on the
   camera-frame cloud (reading the files is not counted).
 
@@ -167,6 +169,7 @@ def evaluate(
     eyaw = np.abs(angle_diff_deg(yaw_pred, yaw_true))
     exy = np.hypot(*(np.abs(xy_pred - xy_true).T * 100.0))
     ok = (exy <= 1.0) & (eyaw <= 5.0)
+    flip = eyaw > 90.0
     result: dict[str, Any] = {
         **m,
         "ms_per_sample": float(ms.mean()),
@@ -175,6 +178,10 @@ def evaluate(
         "mean_confidence": float(conf.mean()),
         "mean_confidence_within": float(conf[ok].mean()) if ok.any() else None,
         "mean_confidence_outside": float(conf[~ok].mean()) if (~ok).any() else None,
+        # front/back flips (yaw error > 90 degrees): does the confidence flag them?
+        "flip_share": float(flip.mean()),
+        "mean_confidence_flipped": float(conf[flip].mean()) if flip.any() else None,
+        "mean_confidence_not_flipped": float(conf[~flip].mean()) if (~flip).any() else None,
         "object": ds.info.object,
         "split": split,
         "dataset": str(data.resolve()),
