@@ -51,11 +51,16 @@ def scene_points_c(
 
 
 def write_dataset(
-    root: Path, n: int, seed: int = 0, splits: tuple[float, float] = (0.6, 0.8)
+    root: Path,
+    n: int,
+    seed: int = 0,
+    splits: tuple[float, float] = (0.6, 0.8),
+    T_c2b: np.ndarray | None = None,
 ) -> Path:
-    """Write ``n`` samples (train / val / test by position in the file) to ``root``."""
+    """Write ``n`` samples (train / val / test by position in the file) to ``root``, seen from
+    ``T_c2b`` (default :func:`camera_T_c2b`)."""
     rng = np.random.default_rng(seed)
-    T = camera_T_c2b()
+    T = camera_T_c2b() if T_c2b is None else T_c2b
     info = DatasetInfo(object="synthetic", T_c2b=T, workspace=DEFAULT_WORKSPACE)
     with DatasetWriter(root, info) as w:
         for i in range(n):

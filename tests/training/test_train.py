@@ -12,7 +12,7 @@ import pytest
 from safetensors.numpy import load_file
 from synthetic_scenes import write_dataset
 
-from posevox.errors import RunError
+from posevox.errors import DatasetError, RunError
 from posevox.frames import sector_distance, yaw_to_sector
 from posevox.training import evaluate, train
 from posevox.training.evaluate import metrics
@@ -116,3 +116,58 @@ def test_evaluate_writes_json_and_png(data: Path, tmp_path: Path) -> None:
     assert res["n"] == len(res["per_sample"]["index"]) > 0
     assert Path(res["files"]["json"]).exists() and Path(res["files"]["png"]).exists()
     assert 0.0 <= res["within_1cm_5deg"] <= 1.0
+
+
+def test_train_on_two_cameras_and_evaluate_on_each(tmp_path: Path) -> None:
+    from posevox.data import DatasetInfo, DatasetWriter
+    from posevox.lab.camera import CameraConfig, camera_pose
+    from posevox.workspace import Workspace
+
+    cams = {
+        "near_steep": CameraConfig(distance_m=0.9, elevation_deg=60.0, azimuth_deg=90.0),
+        "far_side": CameraConfig(distance_m=1.4, elevation_deg=35.0, azimuth_deg=30.0),
+    }
+    dirs = [
+        write_dataset(tmp_path / name, 12, seed=k, T_c2b=camera_pose(cam))
+        for k, (name, cam) in enumerate(cams.items())
+    ]
+    run = train(dirs, tmp_path / "run", epochs=1, seed=0, progress=False)
+    stats = json.loads((run / "stats.json").read_text())
+    assert [d["root"] for d in stats["datasets"]] == [str(d.resolve()) for d in dirs]
+    assert stats["dataset"]["n_train"] == sum(d["n_train"] for d in stats["datasets"]) > 0
+    assert stats["datasets"][0]["T_c2b"] != stats["datasets"][1]["T_c2b"]
+    for d in dirs:  # the run reads each camera's clouds with that camera's T_c2b
+        res = evaluate(run, d, "test", progress=False)
+        assert res["n"] > 0 and np.isfinite(res["e_x_cm"]) and res["e_x_cm"] < 30.0
+    # a dataset of another workspace is refused, naming both datasets
+    other = tmp_path / "other_ws"
+    ws = Workspace((0.0, 0.0, 0.05), (0.8, 0.5, 0.45))
+    with DatasetWriter(other, DatasetInfo(object="synthetic", T_c2b=camera_pose(cams["far_side"]),
+                                          workspace=ws)) as w:
+        w.add_cloud(np.zeros((5, 6), np.float32), 0.4, 0.25, 0.0, split="train")
+    with pytest.raises(DatasetError, match=r"other_ws.*differs.*near_steep"):
+        train([dirs[0], other], tmp_path / "run2", epochs=1, progress=False)
+
+
+def test_concat_point_sets_keeps_every_cloud() -> None:
+    from posevox.training.samples import PointSet, concat_point_sets
+
+    rng = np.random.default_rng(0)
+
+    def ps(sizes: list[int]) -> PointSet:
+        offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        n = len(sizes)
+        return PointSet(
+            np.arange(n, dtype=np.int64),
+            rng.random((int(offs[-1]), 6)).astype(np.float32),
+            offs,
+            rng.random((n, 2)),
+            rng.random(n) * 360,
+        )
+
+    a, b = ps([3, 0, 5]), ps([4, 2])
+    c = concat_point_sets([a, b])
+    assert len(c) == 5 and concat_point_sets([a]) is a
+    for i, (src, j) in enumerate([(a, 0), (a, 1), (a, 2), (b, 0), (b, 1)]):
+        assert np.array_equal(c.cloud(i), src.cloud(j))
+        assert np.array_equal(c.xy_m[i], src.xy_m[j]) and c.yaw_deg[i] == src.yaw_deg[j]

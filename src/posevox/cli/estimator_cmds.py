@@ -17,8 +17,14 @@ __all__ = ["register"]
 
 def register(sub: Any) -> None:
     """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
-    p = sub.add_parser("train", help="train both stages on a dataset")
-    p.add_argument("data", type=Path, help="a posevox-dataset/1 folder")
+    p = sub.add_parser("train", help="train both stages on one or several datasets")
+    p.add_argument(
+        "data",
+        type=Path,
+        nargs="+",
+        help="posevox-dataset/1 folders (several: e.g. other cameras; one workspace, each its "
+        "own T_c2b, splits concatenated)",
+    )
     p.add_argument("--out", type=Path, required=True, help="the run folder to write")
     p.add_argument("--preset", choices=("fast", "paper"), default="fast")
     p.add_argument(

@@ -18,7 +18,7 @@ from posevox.training.config import AugmentConfig
 from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace
 
-__all__ = ["PointSet", "augment_points", "auto_crop_box", "load_point_set"]
+__all__ = ["PointSet", "augment_points", "auto_crop_box", "concat_point_sets", "load_point_set"]
 
 
 @dataclass
@@ -44,6 +44,26 @@ class PointSet:
     def cloud(self, i: int) -> NDArray[np.float32]:
         """(N_i, 6) points of the i-th sample of the set."""
         return self.points[self.offsets[i] : self.offsets[i + 1]]
+
+
+def concat_point_sets(sets: list[PointSet]) -> PointSet:
+    """One :class:`PointSet` of several (e.g. of datasets from other cameras), in order; one set
+    is returned as it is. ``indices`` stay each dataset's own sample indices."""
+    if not sets:
+        raise DatasetError("no point sets to concatenate")
+    if len(sets) == 1:
+        return sets[0]
+    starts = np.cumsum([0] + [len(s.points) for s in sets[:-1]])
+    offsets = np.concatenate(
+        [sets[0].offsets[:1]] + [s.offsets[1:] + st for s, st in zip(sets, starts)]
+    ).astype(np.int64)
+    return PointSet(
+        np.concatenate([s.indices for s in sets]),
+        np.concatenate([s.points for s in sets]).astype(np.float32, copy=False),
+        offsets,
+        np.concatenate([s.xy_m for s in sets]),
+        np.concatenate([s.yaw_deg for s in sets]),
+    )
 
 
 def _cache_key(ds: Any, indices: NDArray[np.int64], workspace: Workspace) -> str:

@@ -1,10 +1,12 @@
-"""Training of both stages: ``train(data_dir, run_dir, preset="fast")``.
+"""Training of both stages: ``train(data_dirs, run_dir, preset="fast")``.
 
 Stage 1 learns x, y on the workspace grid. Stage 2 then learns yaw (and, in the fast preset, the
 residual x, y) on crops centred on the true position plus Gaussian jitter as large as stage 1's
 real validation errors (x ``augment.jitter_scale``), so that training crops look like run-time
 crops. Validation runs every epoch; for stage 2 it runs the real chain (crops at stage 1's
-validation predictions). The best epoch's weights are kept.
+validation predictions). The best epoch's weights are kept. Several datasets (e.g. of other
+camera placements) train one run: each goes to the base frame with its own ``T_c2b``, and their
+train and val splits are concatenated.
 
 Files in RUN: ``config.json`` (the resolved :class:`TrainConfig`), ``stage1.safetensors``,
 ``stage2.safetensors``, ``stats.json``, ``log.csv``, ``curves.png``, ``checkpoint/`` (one file per
@@ -27,6 +29,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
@@ -45,7 +48,13 @@ from posevox.nets import RotationNet, TranslationNet, build_rotation_net, build_
 from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
 from posevox.training.checkpoint import load_checkpoint, save_checkpoint, save_weights
 from posevox.training.config import StageConfig, TrainConfig, preset_config
-from posevox.training.samples import PointSet, augment_points, auto_crop_box, load_point_set
+from posevox.training.samples import (
+    PointSet,
+    augment_points,
+    auto_crop_box,
+    concat_point_sets,
+    load_point_set,
+)
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
 
@@ -396,8 +405,32 @@ def _check_run_dir(run_dir: Path, cfg_dict: dict[str, Any], resume: bool) -> Non
         )
 
 
+def _open_datasets(data_dirs: str | Path | Sequence[str | Path]) -> list[Any]:
+    """The :class:`posevox.data.Dataset` of every folder; their workspaces must agree."""
+    from posevox.data import Dataset
+
+    dirs = [Path(data_dirs)] if isinstance(data_dirs, (str, Path)) else [Path(d) for d in data_dirs]
+    if not dirs:
+        raise DatasetError("train: no dataset given")
+    sets = [Dataset.open(d) for d in dirs]
+    ref = next(((d, ds.info.workspace) for d, ds in zip(dirs, sets) if ds.info.workspace), None)
+    if ref is not None:
+        for d, ds in zip(dirs, sets):
+            ws = ds.info.workspace
+            if ws is not None and not (
+                np.allclose(ws.min_m, ref[1].min_m, atol=1e-6)
+                and np.allclose(ws.max_m, ref[1].max_m, atol=1e-6)
+            ):
+                raise DatasetError(
+                    f"{d / 'dataset.json'}: workspace {ws.to_json()} differs from "
+                    f"{ref[0] / 'dataset.json'}'s {ref[1].to_json()}: datasets trained together "
+                    "must share one workspace"
+                )
+    return sets
+
+
 def train(
-    data_dir: str | Path,
+    data_dirs: str | Path | Sequence[str | Path],
     run_dir: str | Path,
     preset: str = "fast",
     epochs: int | None = None,
@@ -407,10 +440,13 @@ def train(
     config: TrainConfig | None = None,
     progress: bool = True,
 ) -> Path:
-    """Train both stages on a posevox-dataset/1 folder; returns ``run_dir``.
+    """Train both stages on one or several posevox-dataset/1 folders; returns ``run_dir``.
 
     Args:
-        data_dir: the dataset (its train and val splits are used).
+        data_dirs: a dataset folder, or several (e.g. of other camera placements): each keeps
+            its own ``T_c2b`` (its points go to the base frame before anything else), their
+            workspaces must agree, and the train and val splits are taken per dataset and
+            concatenated in the order given.
         run_dir: the output folder (created).
         preset: "fast" (CPU, the default) or "paper".
         epochs: overrides both stages' epochs.
@@ -420,30 +456,44 @@ def train(
         progress: show progress bars and per-epoch lines.
 
     Raises:
-        DatasetError: the dataset is unreadable or has no train / val samples.
+        DatasetError: a dataset is unreadable or has no train / val samples, or the datasets'
+            workspaces differ (the message names both).
         RunError: ``run_dir`` holds another run (without ``resume``) or a different config.
     """
-    from posevox.data import Dataset
-
-    data_dir, run_dir = Path(data_dir), Path(run_dir)
-    ds = Dataset.open(data_dir)
+    run_dir = Path(run_dir)
+    sets = _open_datasets(data_dirs)
     cfg = config if config is not None else preset_config(preset, seed=seed, epochs=epochs)
-    if ds.info.workspace is not None and ds.info.workspace != cfg.workspace:
-        cfg = replace(cfg, workspace=Workspace(ds.info.workspace.min_m, ds.info.workspace.max_m))
+    ws0 = next((ds.info.workspace for ds in sets if ds.info.workspace is not None), None)
+    if ws0 is not None and ws0 != cfg.workspace:
+        cfg = replace(cfg, workspace=Workspace(ws0.min_m, ws0.max_m))
     torch.set_num_threads(cfg.num_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    tr_idx = np.asarray(ds.split_indices("train", seed=0), np.int64)
-    va_idx = np.asarray(ds.split_indices("val", seed=0), np.int64)
-    if len(tr_idx) < 2 or len(va_idx) < 1:
-        raise DatasetError(
-            f"{data_dir}: need >= 2 train and >= 1 val samples, got {len(tr_idx)} and {len(va_idx)}"
-        )
+    splits = []
+    for ds in sets:
+        tr_idx = np.asarray(ds.split_indices("train", seed=0), np.int64)
+        va_idx = np.asarray(ds.split_indices("val", seed=0), np.int64)
+        if len(tr_idx) < 2 or len(va_idx) < 1:
+            raise DatasetError(
+                f"{ds.root}: need >= 2 train and >= 1 val samples, got {len(tr_idx)} and "
+                f"{len(va_idx)}"
+            )
+        splits.append((tr_idx, va_idx))
     dist = _Dist()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         cache = run_dir / "cache"
-        train_ps = load_point_set(ds, tr_idx, cfg.workspace, cache, desc="reading train samples")
-        val_ps = load_point_set(ds, va_idx, cfg.workspace, cache, desc="reading val samples")
+        train_ps = concat_point_sets(
+            [
+                load_point_set(ds, tr, cfg.workspace, cache, desc="reading train samples")
+                for ds, (tr, _) in zip(sets, splits)
+            ]
+        )
+        val_ps = concat_point_sets(
+            [
+                load_point_set(ds, va, cfg.workspace, cache, desc="reading val samples")
+                for ds, (_, va) in zip(sets, splits)
+            ]
+        )
         if cfg.voxel.crop_box_m is None:
             box = auto_crop_box(train_ps, cfg.workspace.min_m[2])
             cfg = replace(cfg, voxel=replace(cfg.voxel, crop_box_m=box))
@@ -457,13 +507,26 @@ def train(
         net1.to(dist.device)
         net2.to(dist.device)
         rows: list[dict[str, Any]] = []
-        stats: dict[str, Any] = {
-            "dataset": {
-                "root": str(data_dir.resolve()),
+        per_set = [
+            {
+                "root": str(Path(ds.root).resolve()),
                 "object": ds.info.object,
-                "n_train": len(tr_idx),
-                "n_val": len(va_idx),
+                "n_train": len(tr),
+                "n_val": len(va),
+                "T_c2b": np.asarray(ds.info.T_c2b).round(9).tolist(),
             }
+            for ds, (tr, va) in zip(sets, splits)
+        ]
+        objects = sorted({d["object"] for d in per_set})
+        stats: dict[str, Any] = {
+            # one dataset: its root and object; several: lists of them (and the totals)
+            "dataset": {
+                "root": per_set[0]["root"] if len(sets) == 1 else [d["root"] for d in per_set],
+                "object": objects[0] if len(objects) == 1 else objects,
+                "n_train": len(train_ps),
+                "n_val": len(val_ps),
+            },
+            "datasets": per_set,
         }
 
         # ---- stage 1
