@@ -50,10 +50,10 @@ def main() -> None:
         for data in args.data:
             row = {}
             for name, dec in (("old", _old_decode), ("new", _NEW_DECODE)):
-                FastRotationNet.decode = dec
+                setattr(FastRotationNet, "decode", dec)  # noqa: B010 (mypy: no method assignment)
                 r = evaluate(args.run, data, args.split, out_dir=Path(tmp) / name, progress=False)
                 row[name] = {k: r[k] for k in KEYS}
-            FastRotationNet.decode = _NEW_DECODE
+            setattr(FastRotationNet, "decode", _NEW_DECODE)  # noqa: B010
             res["data"][str(data)] = row
     print(json.dumps(res, indent=1))
     if args.out is not None:
