@@ -49,7 +49,7 @@ def test_log_count_and_numba_matches_numpy_on_random_cloud() -> None:
     P[:, 2] = rng.uniform(0.0, 0.5, 20000)
     P[::7, 1] = np.nan
     spec = crop_grid((0.5, 0.25), (0.3, 0.3, 0.4), 0.05, (60, 60, 80))
-    for mode in ("occupancy", "log_count"):
+    for mode in ("occupancy", "log_count", "rel_count"):
         a, na = voxelise(P, spec, mode)
         b, nb = voxelise_numpy(P, spec, mode)
         assert na == nb > 0
@@ -57,6 +57,26 @@ def test_log_count_and_numba_matches_numpy_on_random_cloud() -> None:
     same_cell = np.tile(np.array([[0.5, 0.25, 0.1, 1, 1, 1]], np.float32), (32, 1))
     g, _ = voxelise(same_cell, spec, "log_count")
     assert g[0].max() == pytest.approx(1.0)  # 32 points saturate log_count
+
+
+def test_rel_count_does_not_change_with_density() -> None:
+    spec = crop_grid((0.5, 0.25), (0.3, 0.3, 0.4), 0.05, (60, 60, 80))
+    cells = np.array([[0.41, 0.21, 0.11], [0.45, 0.25, 0.15], [0.52, 0.30, 0.20]], np.float32)
+    counts = (8, 16, 64)  # points per cell: the median non-empty count is 16
+
+    def cloud(scale: int) -> np.ndarray:
+        rows = [np.tile(np.r_[c, 0.5, 0.5, 0.5], (n // scale, 1)) for c, n in zip(cells, counts)]
+        return np.vstack(rows).astype(np.float32)
+
+    full, _ = voxelise(cloud(1), spec, "rel_count")
+    quarter, _ = voxelise(cloud(4), spec, "rel_count")
+    np.testing.assert_allclose(full[0], quarter[0], atol=1e-6)  # n / median is the same
+    assert sorted(full[0][full[0] > 0].round(4)) == pytest.approx(
+        np.round(np.minimum(np.log1p(np.array([0.5, 1.0, 4.0])) / np.log1p(8.0), 1.0), 4)
+    )
+    log_full, _ = voxelise(cloud(1), spec, "log_count")
+    log_quarter, _ = voxelise(cloud(4), spec, "log_count")
+    assert not np.allclose(log_full[0], log_quarter[0])  # the absolute count does change
 
 
 def test_crop_grid_cells_are_finer_for_smaller_boxes() -> None:

@@ -25,7 +25,8 @@ class VoxelConfig:
         crop_box_m: the stage-2 box (x, y, z metres) centred on the stage-1 estimate; None means
             sized from the object at training time (then written here in the saved config).
         crop_shape_xyz: stage-2 cells along x, y, z (paper: 60, 60, 80), fixed whatever the box.
-        count_mode: channel 0 of every cell, "occupancy" or "log_count".
+        count_mode: channel 0 of every cell, "occupancy", "log_count" or "rel_count" (see
+            posevox.voxels.COUNT_MODES).
     """
 
     workspace_shape_xyz: tuple[int, int, int] = (100, 50, 40)

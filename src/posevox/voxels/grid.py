@@ -34,8 +34,13 @@ __all__ = [
 N_FEATURES = 4
 # "occupancy": 1 where a cell holds a point; "log_count": log(1 + n) / log(1 + 32) clipped to 1,
 # which keeps the density cue (near surfaces get more points) without letting it dominate.
-COUNT_MODES = ("occupancy", "log_count")
+# "rel_count": log(1 + n / m) / log(1 + 8) clipped to 1, m the median count of the grid's
+# non-empty cells: the same cue whatever the cloud's density (a sensor with a quarter of the
+# points gives a quarter of n and of m).
+COUNT_MODES = ("occupancy", "log_count", "rel_count")
 _LOG_COUNT_NORM = float(np.log1p(32.0))
+_REL_COUNT_NORM = float(np.log1p(8.0))
+_MODE_CODE = {"occupancy": 0, "log_count": 1, "rel_count": 2}
 
 
 @dataclass(frozen=True)
@@ -199,7 +204,7 @@ def _voxelise_nb(
     nx: int,
     ny: int,
     nz: int,
-    log_count: bool,
+    mode: int,
     norm: float,
     out: NDArray[np.float32],
 ) -> int:
@@ -222,6 +227,10 @@ def _voxelise_nb(
         out[2, iz, iy, ix] += P[i, 4]
         out[3, iz, iy, ix] += P[i, 5]
         n_in += 1
+    scale = 1.0
+    if mode == 2 and n_in > 0:
+        nonempty = count.ravel()[count.ravel() > 0]
+        scale = 1.0 / float(np.median(nonempty.astype(np.float64)))
     for z in range(nz):
         for y in range(ny):
             for x in range(nx):
@@ -231,8 +240,8 @@ def _voxelise_nb(
                     out[1, z, y, x] *= inv
                     out[2, z, y, x] *= inv
                     out[3, z, y, x] *= inv
-                    if log_count:
-                        v = np.log1p(float(c)) / norm
+                    if mode >= 1:
+                        v = np.log1p(float(c) * scale) / norm
                         out[0, z, y, x] = v if v < 1.0 else 1.0
                     else:
                         out[0, z, y, x] = 1.0
@@ -260,7 +269,7 @@ def voxelise(
     Args:
         points_b: (N, 6) float array in the base frame.
         spec: the grid.
-        count_mode: "occupancy" or "log_count" (channel 0, see ``COUNT_MODES``).
+        count_mode: "occupancy", "log_count" or "rel_count" (channel 0, see ``COUNT_MODES``).
         out: optional zeroed (4, nz, ny, nx) float32 array to fill (saves an allocation).
 
     Returns:
@@ -279,7 +288,15 @@ def voxelise(
     lo = np.asarray(spec.min_m, np.float64)
     inv_cell = 1.0 / np.asarray(spec.cell_m, np.float64)
     n_in = _voxelise_nb(
-        P, lo, inv_cell, nx, ny, nz, count_mode == "log_count", _LOG_COUNT_NORM, out
+        P,
+        lo,
+        inv_cell,
+        nx,
+        ny,
+        nz,
+        _MODE_CODE[count_mode],
+        _REL_COUNT_NORM if count_mode == "rel_count" else _LOG_COUNT_NORM,
+        out,
     )
     return out, int(n_in)
 
@@ -311,6 +328,9 @@ def voxelise_numpy(
         out[1 + ch, nonzero] = s[nonzero] / count[nonzero]
     if count_mode == "log_count":
         out[0] = np.minimum(np.log1p(count) / _LOG_COUNT_NORM, 1.0)
+    elif count_mode == "rel_count":
+        m = float(np.median(count[nonzero])) if nonzero.any() else 1.0
+        out[0] = np.minimum(np.log1p(count / m) / _REL_COUNT_NORM, 1.0)
     else:
         out[0] = nonzero
     return out.reshape(spec.tensor_shape), int(keep.sum())
