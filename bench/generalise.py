@@ -385,7 +385,7 @@ def run_object(key: str, work: Path, n: int, n_test: int,
     # ---------------- datasets: lab
     lab_train = lab_dataset(w / f"lab_train_{n}", mesh, n, 0, "none")
     d435 = Intrinsics(*D435_K)
-    lab_sets = {
+    lab_sets: dict[str, tuple[dict[str, Any], str]] = {
         "lab_same": ({}, "lab, same config, new seed (reference)"),
         "lab_cam_d435_short_side": (
             {"camera": CameraConfig(intrinsics=d435, distance_m=1.25, elevation_deg=60.0,
