@@ -18,16 +18,13 @@ import numpy as np
 
 from posevox.calibration import load_calibration
 from posevox.cli.main import main
-from posevox.frames import angle_diff_deg, invert, yaw_deg_from_T
+from posevox.frames import angle_diff_deg, transform_error, yaw_deg_from_T
 from posevox.labelling import LabelConfig, label_recording
 
 
 def _err(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
-    D = invert(T_true) @ T_est
-    cos = np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)
-    return round(float(np.linalg.norm(D[:3, 3]) * 1000), 4), round(
-        float(np.degrees(np.arccos(cos))), 4
-    )
+    t_m, r_deg = transform_error(T_est, T_true)
+    return round(t_m * 1000, 4), round(r_deg, 4)
 
 
 def run() -> dict:

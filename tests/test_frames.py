@@ -163,3 +163,17 @@ def test_tilt_of_upright_leaning_and_stacked_poses() -> None:
     assert got.shape == (3,) and got[:2] == pytest.approx([12.0, 0.0]) and np.isnan(got[2])
     with pytest.raises(InputError, match=r"expected shape \(\.\.\., 4, 4\)"):
         frames.tilt_deg_from_T(np.eye(3))
+
+
+def test_transform_error_measures_the_residual() -> None:
+    T_true = frames.T_from_xyz_yaw(0.4, 0.2, 0.1, np.radians(30.0))
+    assert frames.transform_error(T_true, T_true) == pytest.approx((0.0, 0.0), abs=1e-7)
+    # 3 mm off along the true frame's x and turned 2 degrees about its z.
+    T_est = T_true @ frames.T_from_xyz_yaw(0.003, 0.0, 0.0, np.radians(2.0))
+    t_m, r_deg = frames.transform_error(T_est, T_true)
+    assert t_m == pytest.approx(0.003, abs=1e-12)
+    assert r_deg == pytest.approx(2.0, abs=1e-9)
+    # A half turn is 180 degrees, not NaN from rounding past -1.
+    assert frames.transform_error(frames.T_from_xyz_yaw(0, 0, 0, np.pi), np.eye(4))[1] == (
+        pytest.approx(180.0)
+    )

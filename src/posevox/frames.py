@@ -45,6 +45,7 @@ __all__ = [
     "sector_distance",
     "sector_to_yaw_deg",
     "tilt_deg_from_T",
+    "transform_error",
     "wrap_deg",
     "yaw_deg_from_T",
     "yaw_to_sector",
@@ -235,3 +236,15 @@ def sector_distance(a: ArrayLike, b: ArrayLike, n_sectors: int = N_SECTORS) -> N
     """The paper's circular sector distance ``min(|a - b|, n - |a - b|)``."""
     d = np.abs(np.asarray(a, dtype=np.int64) - np.asarray(b, dtype=np.int64)) % n_sectors
     return np.minimum(d, n_sectors - d)
+
+
+def transform_error(T_est: ArrayLike, T_true: ArrayLike) -> tuple[float, float]:
+    """How far an estimated transform is from the true one.
+
+    Returns:
+        (translation error in metres, rotation error in degrees): the length of the translation
+        and the angle of the rotation of ``inv(T_true) @ T_est``, the residual transform.
+    """
+    D = invert(T_true) @ np.asarray(T_est, dtype=np.float64)
+    cos = np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(np.arccos(cos)))

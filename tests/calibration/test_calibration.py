@@ -22,16 +22,15 @@ from posevox.calibration import (
 )
 from posevox.cli.main import main
 from posevox.errors import CalibrationError, InputError
-from posevox.frames import invert
+from posevox.frames import invert, transform_error
 from posevox.lab import Lab, LabConfig
 from posevox.lab.chessboard import ChessboardConfig, simulate_chessboard_session
 from posevox.lab.robot_cell import RobotCellConfig, simulate_robot_session
 
 
 def _errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
-    D = invert(T_true) @ T_est
-    cos = np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)
-    return float(np.linalg.norm(D[:3, 3]) * 1000), float(np.degrees(np.arccos(cos)))
+    t_m, r_deg = transform_error(T_est, T_true)
+    return t_m * 1000, r_deg
 
 
 @pytest.fixture(scope="module")
