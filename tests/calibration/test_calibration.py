@@ -272,3 +272,25 @@ def test_cli_calibrate_camera_then_robot(
     )
     err = capsys.readouterr().err.strip()
     assert "nope.csv: no such points file" in err and "\n" not in err
+
+
+def test_update_calibration_replaces_one_kind_and_keeps_the_other(tmp_path: Path) -> None:
+    from posevox.calibration import load_calibration, update_calibration
+    from posevox.errors import InputError
+
+    path = tmp_path / "calib.yaml"
+    T_c2b = T_from_extrinsics(0.5, -0.4, 0.7, -135.0, 0.0, 0.0)
+    T_b2r = T_from_extrinsics(0.5, 0.8, 0.0, 0.0, 0.0, -90.0)
+    update_calibration(path, "camera", {"camera_rms_px": 0.3}, T_c2b=T_c2b)
+    update_calibration(path, "robot", {"robot_rms_m": 0.001}, T_b2r=T_b2r)
+    update_calibration(path, "camera", {"camera_rms_px": 0.1}, T_c2b=T_c2b)
+    c = load_calibration(path)
+    assert c.T_c2b is not None and c.T_b2r is not None
+    np.testing.assert_allclose(c.T_b2r, T_b2r, atol=1e-12)
+    assert c.residuals == {"robot_rms_m": 0.001, "camera_rms_px": 0.1}
+    # Without keep_other the file is written afresh: the robot calibration is gone.
+    update_calibration(path, "camera", {"camera_rms_px": 0.2}, keep_other=False, T_c2b=T_c2b)
+    fresh = load_calibration(path)
+    assert fresh.T_b2r is None and fresh.residuals == {"camera_rms_px": 0.2}
+    with pytest.raises(InputError, match="kind"):
+        update_calibration(path, "lidar", {})

@@ -17,6 +17,7 @@ from posevox.calibration.io import (
     load_calibration,
     load_T_c2b,
     save_calibration,
+    update_calibration,
 )
 from posevox.calibration.robot import (
     RobotCalibrationResult,
@@ -40,4 +41,5 @@ __all__ = [
     "read_centroids_csv",
     "read_points_csv",
     "save_calibration",
+    "update_calibration",
 ]

@@ -29,7 +29,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from posevox._io import read_csv_columns
-from posevox.calibration.io import Calibration, now_iso
 from posevox.errors import CalibrationError, InputError
 from posevox.frames import T_from_Rt, invert
 from posevox.sensing.camera import Intrinsics
@@ -132,12 +131,6 @@ class CameraCalibrationResult:
             "camera_inlier": [bool(v) for v in self.inliers],
             "camera_rms_px": round(float(np.sqrt(np.mean(r[self.inliers] ** 2))), 4),
         }
-
-    def to_calibration(self, intrinsics: Intrinsics) -> Calibration:
-        """A :class:`Calibration` with ``T_c2b``, the intrinsics, the residuals and the date."""
-        return Calibration(
-            T_c2b=self.T_c2b, intrinsics=intrinsics, residuals=self.residuals_json(), date=now_iso()
-        )
 
 
 def _project(T_b2c: NDArray[np.float64], K: NDArray[np.float64], P_b: NDArray[np.float64]) -> Any:

@@ -178,3 +178,42 @@ def save_calibration(path: str | os.PathLike[str], calib: Calibration) -> None:
         calib.to_yaml_dict(), sort_keys=False, default_flow_style=None, width=120
     )
     atomic_write_text(path, text)
+
+
+def update_calibration(
+    path: str | os.PathLike[str],
+    kind: str,
+    residuals: dict[str, Any],
+    *,
+    keep_other: bool = True,
+    T_c2b: NDArray[np.float64] | None = None,
+    intrinsics: Intrinsics | None = None,
+    T_b2r: NDArray[np.float64] | None = None,
+) -> Calibration:
+    """Write a new camera or robot calibration into the file at ``path`` and return it.
+
+    With ``keep_other`` the file's other entries (the other calibration, its residuals, extra
+    keys) are kept; the residual entries of this ``kind`` (keys starting with ``"camera"`` or
+    ``"robot"``) are replaced by ``residuals``, the given matrices replace theirs, and the date is
+    now. Without ``keep_other`` (or where the file does not exist) the file is written afresh.
+
+    Raises:
+        InputError: ``kind`` is neither "camera" nor "robot", or the existing file is malformed.
+    """
+    if kind not in ("camera", "robot"):
+        raise InputError(f"update_calibration: kind must be 'camera' or 'robot', got {kind!r}")
+    out = Path(path)
+    calib = (
+        load_calibration(out, need_T_c2b=False) if keep_other and out.exists() else Calibration()
+    )
+    if T_c2b is not None:
+        calib.T_c2b = T_c2b
+    if intrinsics is not None:
+        calib.intrinsics = intrinsics
+    if T_b2r is not None:
+        calib.T_b2r = T_b2r
+    calib.residuals = {k: v for k, v in calib.residuals.items() if not k.startswith(kind)}
+    calib.residuals.update(residuals)
+    calib.date = now_iso()
+    save_calibration(out, calib)
+    return calib

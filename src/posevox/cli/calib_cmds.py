@@ -152,17 +152,8 @@ def _pattern(text: str) -> tuple[int, int]:
     return c, r
 
 
-def _existing(path: Path, keep: bool) -> Any:
-    from posevox.calibration import Calibration, load_calibration
-
-    if keep and path.exists():
-        return load_calibration(path, need_T_c2b=False)
-    return Calibration()
-
-
 def _camera(args: argparse.Namespace) -> int:
-    from posevox.calibration import calibrate_camera_from_folder, save_calibration
-    from posevox.calibration.io import now_iso
+    from posevox.calibration import calibrate_camera_from_folder, update_calibration
 
     intr = load_intrinsics(args.intrinsics)
     res = calibrate_camera_from_folder(
@@ -174,13 +165,10 @@ def _camera(args: argparse.Namespace) -> int:
         outlier_px=args.outlier_px,
     )
     out = Path(args.out)
-    calib = _existing(out, args.update)
-    calib.T_c2b = res.T_c2b
-    calib.intrinsics = intr
-    calib.residuals = {k: v for k, v in calib.residuals.items() if not k.startswith("camera")}
-    calib.residuals.update(res.residuals_json())
-    calib.date = now_iso()
-    save_calibration(out, calib)
+    update_calibration(
+        out, "camera", res.residuals_json(), keep_other=args.update, T_c2b=res.T_c2b,
+        intrinsics=intr,
+    )
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     summary = {
@@ -206,9 +194,8 @@ def _robot(args: argparse.Namespace) -> int:
         T_from_extrinsics,
         calibrate_base_to_robot,
         read_points_csv,
-        save_calibration,
+        update_calibration,
     )
-    from posevox.calibration.io import now_iso
     from posevox.frames import invert
 
     Pr = read_points_csv(args.robot_points)
@@ -222,12 +209,7 @@ def _robot(args: argparse.Namespace) -> int:
         where=f"{args.robot_points} + {args.mocap_points}",
     )
     out = Path(args.out)
-    calib = _existing(out, True)
-    calib.T_b2r = res.T_b2r
-    calib.residuals = {k: v for k, v in calib.residuals.items() if not k.startswith("robot")}
-    calib.residuals.update(res.residuals_json())
-    calib.date = now_iso()
-    save_calibration(out, calib)
+    update_calibration(out, "robot", res.residuals_json(), T_b2r=res.T_b2r)
     summary = {
         "out": str(out),
         "points": len(Pb),
