@@ -19,12 +19,9 @@ from posevox.lab.recording import RecordingConfig, record_session
 from posevox.labelling import LabelSummary, MotionLimits, label_recording
 from posevox.sensing.bags import read_bag_clouds
 from posevox.sensing.camera import KINECT_V2_DEPTH as K
-from posevox.sensing.camera import Intrinsics
 
 # A quarter of the Kinect's resolution keeps the session to about a second.
-SMALL = Intrinsics(
-    K.width // 4, K.height // 4, K.fx / 4, K.fy / 4, (K.cx + 0.5) / 4 - 0.5, (K.cy + 0.5) / 4 - 0.5
-)
+SMALL = K.scaled(0.25)
 
 
 def _config(n_distractors: int = 0, marker_radius_m: float = 0.004, **kw: Any) -> RecordingConfig:

@@ -171,27 +171,14 @@ def _simulate(args: argparse.Namespace) -> int:
     from posevox.lab.chessboard import ChessboardConfig, simulate_chessboard_session
     from posevox.lab.recording import RecordingConfig, record_session
     from posevox.lab.robot_cell import RobotCellConfig, simulate_robot_session
-    from posevox.sensing.camera import KINECT_V2_DEPTH, Intrinsics
+    from posevox.sensing.camera import KINECT_V2_DEPTH
 
     out = Path(args.out)
     if out.exists() and any(out.iterdir()):
         raise InputError(f"{out}: exists and is not empty")
     if args.downscale < 1 or args.placements < 2 or args.boards < 1:
         raise InputError("--downscale >= 1, --placements >= 2 and --boards >= 1 are needed")
-    k = args.downscale
-    K = KINECT_V2_DEPTH
-    intr = (
-        K
-        if k == 1
-        else Intrinsics(
-            K.width // k,
-            K.height // k,
-            K.fx / k,
-            K.fy / k,
-            (K.cx + 0.5) / k - 0.5,
-            (K.cy + 0.5) / k - 0.5,
-        )
-    )
+    intr = KINECT_V2_DEPTH.scaled(1.0 / args.downscale)
     rec = RecordingConfig(
         lab=LabConfig(
             object=args.object,

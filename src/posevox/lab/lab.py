@@ -306,8 +306,7 @@ def _render(
     intr = camera.intrinsics
     # Pixel (u, v) of the fine grid has its centre at ((u + 0.5) / k - 0.5) of the coarse grid,
     # so the middle ray of each k x k block is the coarse pixel's centre ray.
-    fine = Intrinsics(intr.width * k, intr.height * k, intr.fx * k, intr.fy * k,
-                      (intr.cx + 0.5) * k - 0.5, (intr.cy + 0.5) * k - 0.5)
+    fine = intr.scaled(k)
     big = Renderer(dataclasses.replace(camera, intrinsics=fine), light, static,
                    nthreads=nthreads).render(bodies)
     colour = big.colour

@@ -41,6 +41,24 @@ class Intrinsics:
         """The 3x3 camera matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    def scaled(self, factor: float) -> Intrinsics:
+        """The same camera sampled ``factor`` times as finely (0.25: a quarter of the pixels per
+        side; 3: a 3 x 3 supersampling grid).
+
+        Pixel centres are at integer coordinates, so a pixel edge sits at -0.5 and the principal
+        point maps as ``(c + 0.5) * factor - 0.5``; the size is rounded down to whole pixels.
+        """
+        if not factor > 0:
+            raise ConfigError(f"intrinsics: the scale factor must be positive, got {factor}")
+        return Intrinsics(
+            width=int(np.floor(self.width * factor + 1e-9)),
+            height=int(np.floor(self.height * factor + 1e-9)),
+            fx=self.fx * factor,
+            fy=self.fy * factor,
+            cx=(self.cx + 0.5) * factor - 0.5,
+            cy=(self.cy + 0.5) * factor - 0.5,
+        )
+
     def to_json(self) -> dict[str, Any]:
         """The ``intrinsics`` entry of dataset.json and calibration files."""
         return {
