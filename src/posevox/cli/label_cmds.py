@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-from pathlib import Path
 from typing import Any
 
 __all__ = ["register"]
@@ -164,56 +162,23 @@ def _label(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    import numpy as np
+    from posevox.lab.session import SessionConfig, simulate_session
 
-    from posevox.errors import InputError
-    from posevox.lab import CameraConfig, Lab, LabConfig
-    from posevox.lab.chessboard import ChessboardConfig, simulate_chessboard_session
-    from posevox.lab.recording import RecordingConfig, record_session
-    from posevox.lab.robot_cell import RobotCellConfig, simulate_robot_session
-    from posevox.sensing.camera import KINECT_V2_DEPTH
-
-    out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        raise InputError(f"{out}: exists and is not empty")
-    if args.downscale < 1 or args.placements < 2 or args.boards < 1:
-        raise InputError("--downscale >= 1, --placements >= 2 and --boards >= 1 are needed")
-    intr = KINECT_V2_DEPTH.scaled(1.0 / args.downscale)
-    rec = RecordingConfig(
-        lab=LabConfig(
-            object=args.object,
-            camera=CameraConfig(intrinsics=intr),
-            n_distractors=args.distractors,
-        ),
-        n_placements=args.placements,
+    cfg = SessionConfig(
+        object=args.object,
+        placements=args.placements,
+        boards=args.boards,
+        downscale=args.downscale,
+        distractors=args.distractors,
         mocap_format=args.mocap_format,
         bag_format=args.bag_format,
-        # The default events fall on placements 2, 4 and 6; a shorter session has fewer.
-        lost_placements=tuple(i for i in (2,) if i < args.placements),
-        dropout_placements=tuple(i for i in (4,) if i < args.placements),
-        tilted_placements=tuple(i for i in (6,) if i < args.placements),
+        seed=args.seed,
     )
-    rng = np.random.default_rng(args.seed)
-    r_board, r_robot = rng.spawn(2)
-    lab = Lab(LabConfig(object=args.object), seed=args.seed)
-    created = not out.exists()
-    try:
-        board = simulate_chessboard_session(
-            lab, ChessboardConfig(n_placements=args.boards), out / "chessboard", r_board
-        )
-        simulate_robot_session(RobotCellConfig(), out / "robot", r_robot)
-        truth = record_session(rec, out / "recording", seed=args.seed)
-    except BaseException:
-        # Nothing half-written: OUT was absent or empty, and goes back to that.
-        for sub in ("chessboard", "robot", "recording"):
-            shutil.rmtree(out / sub, ignore_errors=True)
-        if created:
-            shutil.rmtree(out, ignore_errors=True)
-        raise
-    n_img = len(board["images"])
+    s = simulate_session(args.out, cfg)
+    out = s["out"]
     print(
-        f"wrote {out}/chessboard ({n_img} images), {out}/robot, {out}/recording "
-        f"({len(truth['frames'])} clouds on {truth['topic']})",
+        f"wrote {out}/chessboard ({s['n_images']} images), {out}/robot, {out}/recording "
+        f"({s['n_clouds']} clouds on {s['topic']})",
         file=sys.stderr,
     )
     return 0
