@@ -8,9 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from posevox.errors import CalibrationError, InputError
+from posevox.errors import InputError
 
 __all__ = ["register"]
 
@@ -81,33 +79,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_T_c2b_yaml(path: Path) -> np.ndarray:
-    """T_c2b from a calibration YAML (key ``T_c2b``: a 4x4 nested list in metres)."""
-    import yaml
-
-    from posevox.frames import check_T
-
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise CalibrationError(f"{path}: no such calibration file") from err
-    except (OSError, yaml.YAMLError) as err:
-        raise CalibrationError(f"{path}: not readable YAML ({str(err).splitlines()[0]})") from err
-    if not isinstance(data, dict) or "T_c2b" not in data:
-        raise CalibrationError(f"{path}: no key T_c2b")
-    try:
-        return check_T(data["T_c2b"], f"{path}: T_c2b")
-    except InputError as err:
-        raise CalibrationError(str(err)) from err
-
-
 def _predict(args: argparse.Namespace) -> int:
+    from posevox.calibration import load_T_c2b
     from posevox.runtime import Estimator
     from posevox.sensing.files import read_cloud
 
     est = Estimator.load(args.run)
     if args.calib is not None:
-        T = read_T_c2b_yaml(args.calib)
+        T = load_T_c2b(args.calib)
     else:
         from posevox.data import read_info
 
