@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from posevox._io import read_csv_columns
 from posevox.errors import CalibrationError, InputError
-from posevox.frames import T_from_Rt, invert
+from posevox.frames import T_from_Rt, apply_T, invert
 from posevox.sensing.camera import Intrinsics
 
 __all__ = [
@@ -134,7 +134,7 @@ class CameraCalibrationResult:
 
 
 def _project(T_b2c: NDArray[np.float64], K: NDArray[np.float64], P_b: NDArray[np.float64]) -> Any:
-    P_c = P_b @ T_b2c[:3, :3].T + T_b2c[:3, 3]
+    P_c = apply_T(T_b2c, P_b)
     uv = P_c[:, :2] / P_c[:, 2:3]
     return np.stack([K[0, 0] * uv[:, 0] + K[0, 2], K[1, 1] * uv[:, 1] + K[1, 2]], axis=1), P_c[:, 2]
 

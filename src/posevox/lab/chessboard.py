@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from posevox._io import atomic_write_json, atomic_write_text
 from posevox.errors import ConfigError
-from posevox.frames import T_from_Rt
+from posevox.frames import T_from_Rt, apply_T
 from posevox.lab.lab import Lab
 
 __all__ = ["ChessboardConfig", "chessboard_mesh", "simulate_chessboard_session"]
@@ -164,7 +164,7 @@ def simulate_chessboard_session(
         ok = cv2.imwrite(str(root / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
         if not ok:
             raise OSError(f"{root / name}: could not write the image")
-        measured = markers @ T[:3, :3].T + T[:3, 3]
+        measured = apply_T(T, markers)
         measured = measured + r_mocap.normal(0.0, cfg.marker_noise_m, measured.shape)
         centroid = measured.mean(axis=0)
         if k in bad:
