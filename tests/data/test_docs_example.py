@@ -40,7 +40,9 @@ def test_json_and_csv_examples_parse() -> None:
     assert json.loads(_blocks("json")[0])["format"] == "posevox-dataset/1"
     from posevox.data.format import parse_labels
 
-    clouds, pairs = _blocks("csv")
+    clouds, pairs, negatives = _blocks("csv")
     assert [r.yaw_deg for r in parse_labels(clouds)[1]] == [87.5, 348.0]
     assert [r.split for r in parse_labels(clouds)[1]] == ["train", "val"]
     assert all(r.is_image_pair for r in parse_labels(pairs)[1])
+    rows = parse_labels(negatives)[1]
+    assert [r.present for r in rows] == [True, False] and np.isnan(rows[1].x_m)

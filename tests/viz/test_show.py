@@ -86,3 +86,13 @@ def test_panels_selection_and_errors(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no such dataset folder"):
         show_dataset(tmp_path / "missing", out=tmp_path / "f.png")
     assert not (tmp_path / "e.png").exists() and not (tmp_path / "f.png").exists()
+
+
+def test_a_negative_is_drawn_without_a_label(tmp_path: Path) -> None:
+    info = DatasetInfo(object="box", T_c2b=T_C2B, workspace=DEFAULT_WORKSPACE)
+    with DatasetWriter(tmp_path / "ds", info) as w:
+        w.add_cloud(_scene_c(0.5, 0.25), present=False)
+    img = read_rgb_png(show_dataset(tmp_path / "ds", samples=1, out=tmp_path / "n.png"))
+    _colour_centroid(img, (26, 26, 230))  # the scene is drawn
+    label = (np.abs(img.astype(int) - (255, 45, 85)) <= 30).all(axis=2)
+    assert label.sum() < 5  # but no label marker or arrow

@@ -133,13 +133,17 @@ class SampleRecord:
 
     Attributes:
         index: 0-based row index (the sample's index in the dataset).
-        x_m, y_m: the object's position in the base frame, metres.
-        yaw_deg: the object's yaw about the base z axis, degrees in [0, 360).
+        x_m, y_m: the object's position in the base frame, metres; NaN where ``present`` is
+            False.
+        yaw_deg: the object's yaw about the base z axis, degrees in [0, 360); NaN where
+            ``present`` is False.
         cloud: relative path of a PLY/PCD cloud (camera frame), or None for an image pair.
         rgb, depth: relative paths of the colour and depth PNGs, or None for a cloud.
         split: ``"train"``, ``"val"``, ``"test"`` or None (then the seeded random split applies).
         stamp_ns: capture time in nanoseconds, where known.
         line: 1-based line number in labels.csv, for error messages.
+        present: whether the object is in the scene (labels.csv's optional ``present`` column,
+            1 where the column is absent); a scene without it (a negative) has no label.
     """
 
     index: int
@@ -152,6 +156,7 @@ class SampleRecord:
     split: str | None
     stamp_ns: int | None
     line: int
+    present: bool = True
 
     @property
     def is_image_pair(self) -> bool:
@@ -286,6 +291,19 @@ def _rel_path(value: str, column: str, where: str) -> str:
     return pp.as_posix()
 
 
+_PRESENT_VALUES = {"1": True, "0": False, "true": True, "false": False}
+
+
+def _present(value: str, where: str) -> bool:
+    """The ``present`` cell: 1 / 0 (or true / false, any case); empty means present."""
+    if not value:
+        return True
+    v = _PRESENT_VALUES.get(value.lower())
+    if v is None:
+        raise DatasetError(f"{where}: present = {_short(value)} is not 1 or 0")
+    return v
+
+
 def _yaw_mod(yaw: float) -> float:
     y = yaw % 360.0
     # -1e-20 % 360 is 360.0 in floating point; the label must stay in [0, 360).
@@ -372,18 +390,32 @@ def parse_labels(
                     raise DatasetError(
                         f"{at}: stamp_ns = {_short(stamp_s)} is not an integer"
                     ) from None
+            present = _present(get("present"), at)
+            if present:
+                x_m = _number(get("x_m"), "x_m", at)
+                y_m = _number(get("y_m"), "y_m", at)
+                yaw_deg = _yaw_mod(_number(get("yaw_deg"), "yaw_deg", at))
+            else:
+                given = [c for c in _REQUIRED_COLUMNS if get(c)]
+                if given:
+                    raise DatasetError(
+                        f"{at}: present = 0 (no object in the scene) but {', '.join(given)} "
+                        "given; leave x_m, y_m and yaw_deg empty on such a row"
+                    )
+                x_m = y_m = yaw_deg = math.nan
             records.append(
                 SampleRecord(
                     index=len(records),
-                    x_m=_number(get("x_m"), "x_m", at),
-                    y_m=_number(get("y_m"), "y_m", at),
-                    yaw_deg=_yaw_mod(_number(get("yaw_deg"), "yaw_deg", at)),
+                    x_m=x_m,
+                    y_m=y_m,
+                    yaw_deg=yaw_deg,
                     cloud=cloud,
                     rgb=rgb,
                     depth=depth,
                     split=split,
                     stamp_ns=stamp_ns,
                     line=line,
+                    present=present,
                 )
             )
     except csv.Error as err:

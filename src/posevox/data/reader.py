@@ -112,8 +112,18 @@ class Dataset:
         )
 
     def labels(self) -> NDArray[np.float64]:
-        """(N, 3) float64 labels: x_m, y_m (base frame, metres) and yaw_deg in [0, 360)."""
+        """(N, 3) float64 labels: x_m, y_m (base frame, metres) and yaw_deg in [0, 360); a row
+        of NaN for a scene without the object (see :meth:`present`)."""
         return np.array([[s.x_m, s.y_m, s.yaw_deg] for s in self.samples], dtype=np.float64)
+
+    def present(self) -> NDArray[np.bool_]:
+        """(N,) bool: whether the object is in each sample's scene (labels.csv's ``present``
+        column; all True for a dataset without it)."""
+        return np.array([s.present for s in self.samples], dtype=bool)
+
+    def n_negatives(self) -> int:
+        """How many samples are scenes without the object."""
+        return sum(not s.present for s in self.samples)
 
     def has_split_column(self) -> bool:
         """True where labels.csv gives every sample's split (else the seeded random split)."""

@@ -143,14 +143,35 @@ class DatasetWriter:
             raise DatasetError(f"{self.root}: the dataset writer is closed")
 
     def _check_label(
-        self, x_m: float, y_m: float, yaw_deg: float, split: str | None, stamp_ns: int | None
-    ) -> float:
-        for name, v in (("x_m", x_m), ("y_m", y_m), ("yaw_deg", yaw_deg)):
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or (
-                not math.isfinite(float(v))
-            ):
-                raise DatasetError(f"{self.root}: sample {self.n_done}: {name} = {v!r} is not a "
-                                   "finite number")
+        self,
+        label: tuple[float | None, float | None, float | None],
+        present: bool,
+        split: str | None,
+        stamp_ns: int | None,
+    ) -> float | None:
+        """Check a sample's label and metadata; returns yaw modulo 360 (None for a negative)."""
+        if not isinstance(present, (bool, np.bool_)):
+            raise DatasetError(f"{self.root}: sample {self.n_done}: present must be True or "
+                               f"False, got {present!r}")
+        names = ("x_m", "y_m", "yaw_deg")
+        if not present:
+            given = [n for n, v in zip(names, label) if v is not None]
+            if given:
+                raise DatasetError(
+                    f"{self.root}: sample {self.n_done}: present=False (no object in the scene) "
+                    f"takes no label, got {', '.join(given)}"
+                )
+        else:
+            for name, v in zip(names, label):
+                if v is None:
+                    raise DatasetError(f"{self.root}: sample {self.n_done}: {name} is missing "
+                                       "(give the label, or present=False for a scene without "
+                                       "the object)")
+                if isinstance(v, bool) or not isinstance(
+                    v, (int, float, np.floating, np.integer)
+                ) or not math.isfinite(float(v)):
+                    raise DatasetError(f"{self.root}: sample {self.n_done}: {name} = {v!r} is not "
+                                       "a finite number")
         if split is not None and split not in SPLITS:
             raise DatasetError(f"{self.root}: sample {self.n_done}: split {split!r} is not one of "
                                f"{SPLITS}")
@@ -162,8 +183,21 @@ class DatasetWriter:
             isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer))
         ):
             raise DatasetError(f"{self.root}: sample {self.n_done}: stamp_ns must be an integer")
-        y = float(yaw_deg) % 360.0
+        if not present:
+            return None
+        assert label[2] is not None
+        y = float(label[2]) % 360.0
         return 0.0 if y >= 360.0 else y
+
+    @staticmethod
+    def _label_values(
+        label: tuple[float | None, float | None, float | None], yaw: float | None, present: bool
+    ) -> dict[str, Any]:
+        """The row's x_m, y_m, yaw_deg and present cells (empty label cells for a negative)."""
+        if not present:
+            return {"x_m": None, "y_m": None, "yaw_deg": None, "present": 0}
+        assert label[0] is not None and label[1] is not None
+        return {"x_m": float(label[0]), "y_m": float(label[1]), "yaw_deg": yaw, "present": 1}
 
     def _need_header(self, header: list[str], kind: str) -> None:
         if self._header is None:
@@ -177,7 +211,10 @@ class DatasetWriter:
 
     def _append(self, header: list[str], values: dict[str, Any], split: str | None) -> None:
         if self._header is None:
-            self._start_labels(header)
+            # A dataset that starts with a negative carries the present column from its header.
+            self._start_labels(header + (["present"] if values["present"] == 0 else []))
+        elif values["present"] == 0 and "present" not in self._header:
+            self._add_present_column()
         assert self._fh is not None and self._header is not None
         self._fh.write(format_row(self._header, values))
         self._fh.flush()
@@ -186,14 +223,34 @@ class DatasetWriter:
             self._with_split = split is not None
         self.n_done += 1
 
+    def _add_present_column(self) -> None:
+        """Rewrite labels.csv (atomically) with a ``present`` column of 1s: the first negative
+        of a dataset whose rows so far all had the object. Datasets without negatives keep the
+        columns they always had."""
+        assert self._fh is not None and self._header is not None
+        self._fh.close()
+        self._fh = None
+        path = self.root / LABELS_FILE
+        rows = list(csv.reader(io.StringIO(path.read_text(encoding="utf-8"), newline="")))
+        buf = io.StringIO()
+        out = csv.writer(buf, lineterminator="\n")
+        out.writerow([*rows[0], "present"])
+        for row in rows[1:]:
+            if row:
+                out.writerow([*row, "1"])
+        atomic_write_text(path, buf.getvalue())
+        self._header = [*self._header, "present"]
+        self._open_append()
+
     def add_image_pair(
         self,
         rgb: NDArray[np.uint8],
         depth_m: NDArray[np.floating],
-        x_m: float,
-        y_m: float,
-        yaw_deg: float,
+        x_m: float | None = None,
+        y_m: float | None = None,
+        yaw_deg: float | None = None,
         *,
+        present: bool = True,
         split: str | None = None,
         stamp_ns: int | None = None,
     ) -> None:
@@ -203,7 +260,10 @@ class DatasetWriter:
             rgb: (H, W, 3) uint8 colour registered to the depth (H, W of the intrinsics).
             depth_m: (H, W) depth in metres along the optical axis; NaN or 0 = no return.
                 Written as uint16 in units of ``info.depth_scale_m`` (rounded to the nearest).
-            x_m, y_m, yaw_deg: the label (base frame, metres, degrees; yaw taken modulo 360).
+            x_m, y_m, yaw_deg: the label (base frame, metres, degrees; yaw taken modulo 360);
+                required where ``present``, refused where not.
+            present: False for a scene without the object (a negative): no label, and the row
+                gets ``present = 0`` (labels.csv gains the column at the first negative).
             split: ``"train"``, ``"val"``, ``"test"`` or None (for every sample, or for none).
             stamp_ns: capture time in nanoseconds, if known.
         """
@@ -219,7 +279,8 @@ class DatasetWriter:
         if d.shape != (intr.height, intr.width) or d.dtype.kind != "f":
             raise DatasetError(f"{self.root}: sample {self.n_done}: depth_m must be float "
                                f"({intr.height}, {intr.width}), got {d.dtype} {d.shape}")
-        yaw = self._check_label(x_m, y_m, yaw_deg, split, stamp_ns)
+        label = (x_m, y_m, yaw_deg)
+        yaw = self._check_label(label, present, split, stamp_ns)
         self._need_header(_PAIR_HEADER, "image pair")
         name = f"{self.n_done:06d}.png"
         try:
@@ -229,8 +290,8 @@ class DatasetWriter:
             raise DatasetError(f"{self.root}: sample {self.n_done}: {err}") from err
         self._append(
             _PAIR_HEADER,
-            {"rgb": f"rgb/{name}", "depth": f"depth/{name}", "x_m": float(x_m),
-             "y_m": float(y_m), "yaw_deg": yaw, "split": split,
+            {"rgb": f"rgb/{name}", "depth": f"depth/{name}",
+             **self._label_values(label, yaw, present), "split": split,
              "stamp_ns": None if stamp_ns is None else int(stamp_ns)},
             split,
         )
@@ -238,10 +299,11 @@ class DatasetWriter:
     def add_cloud(
         self,
         points_xyzrgb_c: NDArray[np.floating],
-        x_m: float,
-        y_m: float,
-        yaw_deg: float,
+        x_m: float | None = None,
+        y_m: float | None = None,
+        yaw_deg: float | None = None,
         *,
+        present: bool = True,
         split: str | None = None,
         stamp_ns: int | None = None,
         fmt: str = "ply",
@@ -251,7 +313,8 @@ class DatasetWriter:
 
         Args:
             points_xyzrgb_c: (N, 3) or (N, 6) float, camera frame, metres (NaN kept), rgb [0, 1].
-            x_m, y_m, yaw_deg: the label (base frame, metres, degrees; yaw taken modulo 360).
+            x_m, y_m, yaw_deg, present: the label, or ``present=False`` and none (as for
+                :meth:`add_image_pair`).
             split, stamp_ns: as for :meth:`add_image_pair`.
             fmt: ``"ply"`` or ``"pcd"``.
             shape: (H, W) of an organised cloud, kept in the file.
@@ -263,7 +326,8 @@ class DatasetWriter:
             P = check_xyzrgb(points_xyzrgb_c, where=f"{self.root}: sample {self.n_done}")
         except CloudError as err:
             raise DatasetError(str(err)) from err
-        yaw = self._check_label(x_m, y_m, yaw_deg, split, stamp_ns)
+        label = (x_m, y_m, yaw_deg)
+        yaw = self._check_label(label, present, split, stamp_ns)
         self._need_header(_CLOUD_HEADER, "cloud")
         rel = f"clouds/{self.n_done:06d}.{fmt}"
         try:
@@ -275,7 +339,7 @@ class DatasetWriter:
             raise DatasetError(f"{self.root}: sample {self.n_done}: {err}") from err
         self._append(
             _CLOUD_HEADER,
-            {"cloud": rel, "x_m": float(x_m), "y_m": float(y_m), "yaw_deg": yaw, "split": split,
+            {"cloud": rel, **self._label_values(label, yaw, present), "split": split,
              "stamp_ns": None if stamp_ns is None else int(stamp_ns)},
             split,
         )

@@ -145,19 +145,21 @@ def show_dataset(
             ax.add_patch(Rectangle((ws.min_m[0], ws.min_m[1]), ws.size_m[0], ws.size_m[1],
                                    fill=False, edgecolor="#9ad1ff", linewidth=0.8,
                                    linestyle="--"))
-        yaw = math.radians(s.yaw_deg)
-        ax.annotate(
-            "", xy=(s.x_m + _ARROW_M * math.cos(yaw), s.y_m + _ARROW_M * math.sin(yaw)),
-            xytext=(s.x_m, s.y_m),
-            arrowprops={"arrowstyle": "-|>", "color": "#ff2d55", "lw": 2.0, "mutation_scale": 14},
-        )
-        ax.plot([s.x_m], [s.y_m], marker="o", markersize=7, markerfacecolor="none",
-                markeredgecolor="#ff2d55", markeredgewidth=2.0)
         split = f"  [{s.split}]" if s.split else ""
-        ax.set_title(
-            f"#{i}  x = {s.x_m:.3f} m  y = {s.y_m:.3f} m  yaw = {s.yaw_deg:.1f}°{split}",
-            fontsize=10,
-        )
+        if s.present:
+            yaw = math.radians(s.yaw_deg)
+            ax.annotate(
+                "", xy=(s.x_m + _ARROW_M * math.cos(yaw), s.y_m + _ARROW_M * math.sin(yaw)),
+                xytext=(s.x_m, s.y_m),
+                arrowprops={"arrowstyle": "-|>", "color": "#ff2d55", "lw": 2.0,
+                            "mutation_scale": 14},
+            )
+            ax.plot([s.x_m], [s.y_m], marker="o", markersize=7, markerfacecolor="none",
+                    markeredgecolor="#ff2d55", markeredgewidth=2.0)
+            title = f"#{i}  x = {s.x_m:.3f} m  y = {s.y_m:.3f} m  yaw = {s.yaw_deg:.1f}°{split}"
+        else:
+            title = f"#{i}  no object in the scene (present = 0){split}"
+        ax.set_title(title, fontsize=10)
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         ax.set_aspect("equal")
