@@ -67,9 +67,10 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, progress: bool = True) -> dict
     """
     from posevox.lab.generate import GenerateConfig, generate_dataset
     from posevox.lab.lab import Lab, LabConfig
+    from posevox.runs import RUN_FILES
     from posevox.runtime import Estimator
     from posevox.training.evaluate import evaluate, format_table
-    from posevox.training.train import RUN_FILES, train
+    from posevox.training.train import train
     from posevox.viz.show import show_dataset
 
     root = Path(out)

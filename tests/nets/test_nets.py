@@ -170,3 +170,25 @@ def test_paper_nets_build_and_step_on_cpu() -> None:
     loss.backward()
     opt.step()
     assert torch.isfinite(loss)
+
+
+def test_yaw_modes_of_a_symmetric_and_a_clear_posterior() -> None:
+    from posevox.nets import yaw_modes
+
+    k = np.arange(72)
+
+    def bump(centre: float, sigma: float = 0.8) -> np.ndarray:
+        d = np.abs(k - centre)
+        d = np.minimum(d, 72 - d)
+        return np.exp(-(d**2) / (2 * sigma**2))
+
+    two = 0.55 * bump(10) / bump(10).sum() + 0.45 * bump(46) / bump(46).sum()
+    modes = yaw_modes(two)
+    assert [round(y) for y, _ in modes] == [50, 230]  # sectors 10 and 46: 180 degrees apart
+    assert modes[0][1] > modes[1][1] > 0.4
+    one = bump(20) / bump(20).sum()
+    offsets = np.full(72, 0.4)
+    clear = yaw_modes(one, offsets)
+    assert len(clear) == 1 and clear[0][0] == pytest.approx(102.0)  # (20 + 0.4) * 5
+    flat = yaw_modes(np.full(72, 1 / 72))
+    assert 1 <= len(flat) <= 4 and all(m == pytest.approx(3 / 72) for _, m in flat)

@@ -117,3 +117,41 @@ def test_cli_evaluate_and_predict(
     (other / "dataset.json").write_text(json.dumps(info))
     assert main(["evaluate", str(run), str(other)]) == 2
     assert "workspace" in capsys.readouterr().err
+
+
+def test_prediction_carries_threshold_ok_candidates_and_stage_times(
+    run_and_data: tuple[Path, Path],
+) -> None:
+    run, _ = run_and_data
+    T = camera_T_c2b()
+    P = scene_points_c(np.random.default_rng(0), 0.5, 0.25, 30.0, T)
+    est = Estimator.load(run)
+    p = est.predict(P, T)
+    assert p.threshold == est.threshold == 0.5  # the run chose none: the default
+    assert p.ok == (p.confidence >= 0.5)
+    assert p.yaw_candidates_deg and p.yaw_candidates_deg[0][0] == p.yaw_deg
+    masses = [m for _, m in p.yaw_candidates_deg]
+    assert masses[1:] == sorted(masses[1:], reverse=True) and all(0 < m <= 1 for m in masses)
+    assert set(p.ms) == {"to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2"}
+    assert all(v >= 0 for v in p.ms.values())
+    js = p.to_json()
+    assert js["ok"] == p.ok and js["threshold"] == 0.5 and len(js["yaw_candidates_deg"]) >= 1
+    strict = Estimator.load(run, min_confidence=1.0).predict(P, T)
+    lax = Estimator.load(run, min_confidence=0.0).predict(P, T)
+    assert not strict.ok and lax.ok and strict.confidence == lax.confidence
+    nothing = est.predict(np.full((10, 6), np.nan, np.float32), T)
+    assert not nothing.ok and not nothing.found and nothing.to_json()["yaw_candidates_deg"] == []
+    with pytest.raises(InputError, match="min_confidence"):
+        Estimator.load(run, min_confidence=1.5)
+
+
+def test_run_threshold_comes_from_stats(run_and_data: tuple[Path, Path], tmp_path: Path) -> None:
+    run, _ = run_and_data
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    stats = json.loads((copy / "stats.json").read_text())
+    (copy / "stats.json").write_text(json.dumps({**stats, "confidence_threshold": 0.8}))
+    assert Estimator.load(copy).threshold == 0.8
+    (copy / "stats.json").write_text("[1, 2]")
+    with pytest.raises(RunError, match=r"stats\.json"):
+        Estimator.load(copy)

@@ -11,6 +11,7 @@ from posevox.nets.estimators import (
     build_rotation_net,
     build_translation_net,
     yaw_confidence,
+    yaw_modes,
 )
 
 __all__ = [
@@ -27,4 +28,5 @@ __all__ = [
     "build_rotation_net",
     "build_translation_net",
     "yaw_confidence",
+    "yaw_modes",
 ]

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
@@ -41,6 +43,7 @@ __all__ = [
     "build_rotation_net",
     "build_translation_net",
     "yaw_confidence",
+    "yaw_modes",
 ]
 
 Outputs = dict[str, torch.Tensor]
@@ -200,6 +203,51 @@ def yaw_confidence(
         "rival_mass": rival.clamp(0.0, 1.0),
         "rival_offset_deg": off.to(p.dtype) * SECTOR_DEG,
     }
+
+
+def yaw_modes(
+    p: NDArray[np.floating],
+    offsets: NDArray[np.floating] | None = None,
+    *,
+    min_sectors: int = RIVAL_MIN_SECTORS,
+    min_mass: float = 0.05,
+    max_modes: int = 4,
+) -> list[tuple[float, float]]:
+    """The modes of one yaw posterior: candidate yaws (degrees) with their mass, best first.
+
+    Args:
+        p: (72,) sector probabilities (summing to 1).
+        offsets: (72,) the net's per-sector offsets in sectors (continuous yaw), or None for the
+            sector centres.
+        min_sectors: modes are at least this many sectors apart (as :func:`yaw_confidence`'s
+            rival windows: nearer ones are the peak's own spread).
+        min_mass: a mode's three-sector window holds at least this mass.
+        max_modes: at most this many.
+
+    The first mode is the most probable sector (the answer the net decodes); each next one is
+    the heaviest three-sector window at least ``min_sectors`` from every mode already taken.
+    A clear view gives one mode; a near-symmetric object seen from a symmetric side gives two,
+    about 180 degrees apart, so that a planner can try each or decline.
+    """
+    q = np.asarray(p, np.float64).reshape(-1)
+    n = len(q)
+    off = np.zeros(n) if offsets is None else np.clip(np.asarray(offsets, np.float64), -1, 1)
+    w = q + np.roll(q, 1) + np.roll(q, -1)
+    free = np.ones(n, bool)
+    js = np.arange(n)
+    out: list[tuple[float, float]] = []
+    k = int(q.argmax())
+    while len(out) < max_modes:
+        if not out or (free[k] and w[k] >= min_mass):
+            out.append((float(((k + off[k]) * SECTOR_DEG) % 360.0), float(min(w[k], 1.0))))
+        else:
+            break
+        d = np.abs(js - k)
+        free &= np.minimum(d, n - d) >= min_sectors
+        if not free.any():
+            break
+        k = int(np.where(free, w, -1.0).argmax())
+    return out
 
 
 # ---------------------------------------------------------------- the fast preset's networks

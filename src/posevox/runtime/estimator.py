@@ -3,9 +3,8 @@ call."""
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,20 +12,16 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from posevox.config import load_config
 from posevox.errors import ConfigError, RunError
 from posevox.frames import check_T
-from posevox.runtime.pipeline import run_chain
+from posevox.nets import RotationNet, TranslationNet, yaw_modes
+from posevox.runs import DEFAULT_THRESHOLD, RunFolder, TrainConfig
+from posevox.runtime.pipeline import ChainResult, run_chain, stage_timer
 from posevox.sensing.cloud import check_xyzrgb
-from posevox.training.checkpoint import load_weights
-from posevox.training.config import TrainConfig
 from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace
 
 __all__ = ["Estimator", "Prediction"]
-
-# Below this combined confidence a prediction carries a reason.
-LOW_CONFIDENCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -42,6 +37,13 @@ class Prediction:
             (nothing there, a hidden view, a symmetric view).
         reason: empty when confident, else why not (one line).
         n_points: points of the cloud inside the workspace.
+        threshold: the confidence below which the answer is not trusted (the run's, or the
+            caller's ``min_confidence``).
+        yaw_candidates_deg: the modes of the yaw posterior as (yaw_deg, mass), best first
+            (:func:`posevox.nets.yaw_modes`): one for a clear view, two about 180 degrees apart
+            for a near-symmetric object seen from a symmetric side; empty without a prediction.
+        ms: wall time of each stage of the chain (milliseconds; see
+            :data:`posevox.runtime.pipeline.STAGES`).
     """
 
     x_m: float
@@ -50,6 +52,19 @@ class Prediction:
     confidence: float
     reason: str = ""
     n_points: int = 0
+    threshold: float = DEFAULT_THRESHOLD
+    yaw_candidates_deg: tuple[tuple[float, float], ...] = ()
+    ms: dict[str, float] = field(default_factory=dict, compare=False)
+
+    @property
+    def found(self) -> bool:
+        """A pose was computed (x, y, yaw are numbers), trusted or not."""
+        return not (math.isnan(self.x_m) or math.isnan(self.y_m) or math.isnan(self.yaw_deg))
+
+    @property
+    def ok(self) -> bool:
+        """The answer can be trusted: a pose was found and its confidence reaches the threshold."""
+        return self.found and self.confidence >= self.threshold
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict (NaN becomes null)."""
@@ -58,32 +73,64 @@ class Prediction:
             return None if math.isnan(v) else round(float(v), 6)
 
         return {
+            "ok": self.ok,
             "x_m": num(self.x_m),
             "y_m": num(self.y_m),
             "yaw_deg": num(self.yaw_deg),
             "confidence": round(float(self.confidence), 4),
+            "threshold": round(float(self.threshold), 4),
             "reason": self.reason,
             "n_points": self.n_points,
+            "yaw_candidates_deg": [[round(y, 2), round(m, 4)] for y, m in self.yaw_candidates_deg],
+            "ms": {k: round(v, 3) for k, v in self.ms.items()},
         }
 
 
-def _none(reason: str, n: int = 0) -> Prediction:
-    return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n)
+def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Prediction:
+    return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n, threshold)
 
 
 class Estimator:
-    """A trained run (both stages) ready to predict; see :meth:`load`."""
+    """A trained run (both stages) ready to predict; see :meth:`load`.
+
+    Args:
+        run: the run folder (config, stats).
+        net1, net2: its two networks, in eval mode, on ``device``.
+        min_confidence: the threshold under which an answer is not trusted (``Prediction.ok``);
+            None takes the run's (:attr:`posevox.runs.RunFolder.threshold`).
+    """
 
     def __init__(
-        self, run_dir: Path, cfg: TrainConfig, net1: Any, net2: Any, stats: dict[str, Any]
+        self,
+        run: RunFolder,
+        net1: TranslationNet,
+        net2: RotationNet,
+        *,
+        min_confidence: float | None = None,
     ) -> None:
-        self.run_dir = run_dir
-        self.config = cfg
+        if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
+            raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
+        self.run = run
         self.net1 = net1
         self.net2 = net2
-        self.stats = stats
         self.device = next(net1.parameters()).device
-        self.median_crop_points = float(stats.get("median_crop_points", 0.0))
+        self.threshold = run.threshold if min_confidence is None else float(min_confidence)
+        self.median_crop_points = float(run.stats.get("median_crop_points", 0.0))
+
+    @property
+    def run_dir(self) -> Path:
+        """The run folder."""
+        return self.run.root
+
+    @property
+    def config(self) -> TrainConfig:
+        """The run's resolved training config."""
+        return self.run.config
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """The run's ``stats.json``."""
+        return self.run.stats
 
     @property
     def workspace(self) -> Workspace:
@@ -92,48 +139,33 @@ class Estimator:
 
     @classmethod
     def load(
-        cls, run_dir: str | Path, device: str | None = None, num_threads: int = 1
+        cls,
+        run_dir: str | Path,
+        device: str | None = None,
+        num_threads: int = 1,
+        *,
+        min_confidence: float | None = None,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
         ``num_threads``: torch CPU threads for prediction. One by default: a batch of one through
         these small nets gains little from a second thread, and loses badly (10x measured) when
         another process holds a core (see ../shared/FACTS.md on torch threads).
+        ``min_confidence``: see the class.
 
         Raises:
             RunError: the folder or a file is missing, unreadable, or the weights do not fit the
                 config (the message names the file).
         """
-        from posevox.training.train import RUN_FILES, build_nets
-
-        run = Path(run_dir)
-        if not run.is_dir():
-            raise RunError(f"{run}: no such run folder")
-        missing = [f for f in RUN_FILES if not (run / f).exists()]
-        if missing:
-            raise RunError(f"{run}: not a finished run, missing {', '.join(missing)}")
-        try:
-            cfg = load_config(TrainConfig, run / "config.json")
-        except ConfigError as err:
-            raise RunError(f"{run / 'config.json'}: {err}") from err
-        if cfg.voxel.crop_box_m is None:
-            raise RunError(f"{run / 'config.json'}: voxel.crop_box_m is not resolved")
-        try:
-            stats = json.loads((run / "stats.json").read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as err:
-            raise RunError(f"{run / 'stats.json'}: unreadable ({err})") from err
+        run = RunFolder.open(run_dir)
         torch.set_num_threads(num_threads)
-        net1, net2 = build_nets(cfg)
-        load_weights(run / "stage1.safetensors", net1)
-        load_weights(run / "stage2.safetensors", net2)
         dev = (
             torch.device(device)
             if device
             else torch.device("cuda" if torch.cuda.is_available() else "cpu")
         )
-        net1.to(dev).eval()
-        net2.to(dev).eval()
-        return cls(run, cfg, net1, net2, stats)
+        net1, net2 = run.load_nets(dev)
+        return cls(run, net1, net2, min_confidence=min_confidence)
 
     def check_workspace(self, workspace: Workspace | None, where: str) -> None:
         """Raise :class:`RunError` if ``workspace`` (e.g. a dataset's) differs from the run's."""
@@ -155,8 +187,8 @@ class Estimator:
             T_c2b: (4, 4) camera pose in the base frame (metres).
 
         Returns:
-            A :class:`Prediction`; no point in the workspace (or all NaN) gives NaN values with
-            confidence 0 and a reason.
+            A :class:`Prediction` (with each stage's time in ``ms``); no point in the workspace
+            (or all NaN) gives NaN values with confidence 0 and a reason.
 
         Raises:
             CloudError: the array has the wrong shape or is not numeric.
@@ -165,13 +197,24 @@ class Estimator:
         P = check_xyzrgb(np.asarray(points_xyzrgb_c), "cloud")
         T = check_T(T_c2b, "T_c2b")
         ws = self.workspace
-        Pb = points_to_base_in_box(P, T, ws.min_m, ws.max_m)
+        times: dict[str, float] = {}
+        with stage_timer(times, "to_base"):
+            Pb = points_to_base_in_box(P, T, ws.min_m, ws.max_m)
         if len(Pb) == 0 and not np.isfinite(P[:, :3]).any():
-            return _none("no valid point: every coordinate is NaN or infinite")
-        return self.predict_base([Pb])[0]
+            return _none("no valid point: every coordinate is NaN or infinite", 0, self.threshold)
+        return self.predict_base([Pb], times_ms=times)[0]
 
-    def predict_base(self, points_b: list[NDArray[np.float32]]) -> list[Prediction]:
-        """Predictions for B base-frame (N_i, 6) clouds already cut to the workspace (batched)."""
+    def predict_base(
+        self,
+        points_b: list[NDArray[np.float32]],
+        *,
+        times_ms: dict[str, float] | None = None,
+    ) -> list[Prediction]:
+        """Predictions for B base-frame (N_i, 6) clouds already cut to the workspace (batched).
+
+        ``times_ms``: the stages' times are added to it (for a batch: the batch's); each
+        prediction's ``ms`` holds a copy.
+        """
         out: list[Prediction | None] = [None] * len(points_b)
         todo = []
         for i, Pb in enumerate(points_b):
@@ -181,9 +224,11 @@ class Estimator:
                     if len(Pb) == 0
                     else f"only {len(Pb)} points in the workspace (< {self.config.min_points})",
                     len(Pb),
+                    self.threshold,
                 )
             else:
                 todo.append(i)
+        times = {} if times_ms is None else times_ms
         if todo:
             cfg = self.config
             assert cfg.voxel.crop_box_m is not None
@@ -198,17 +243,23 @@ class Estimator:
                 count_mode=cfg.voxel.count_mode,
                 refine_passes=cfg.refine_passes,
                 device=self.device,
+                times_ms=times,
             )
             for j, i in enumerate(todo):
-                out[i] = self._prediction(res, j, len(points_b[i]))
+                out[i] = self._prediction(res, j, len(points_b[i]), dict(times))
         return [p for p in out if p is not None]
 
     @staticmethod
-    def _yaw_reason(res: Any, j: int, c2: float) -> str:
+    def _yaw_reason(res: ChainResult, j: int, c2: float) -> str:
         peak = res.yaw_peak_mass
         rival = res.yaw_rival_mass
         # a second mode: a rival window holding at least a third of the peak's mass
-        if peak is not None and rival is not None and rival[j] >= max(0.05, peak[j] / 3.0):
+        if (
+            peak is not None
+            and rival is not None
+            and res.yaw_rival_offset_deg is not None
+            and rival[j] >= max(0.05, peak[j] / 3.0)
+        ):
             off = float(res.yaw_rival_offset_deg[j])
             return (
                 f"yaw ambiguous: a second mode at {off:+.0f} deg (mass {rival[j]:.2f} against "
@@ -216,15 +267,17 @@ class Estimator:
             )
         return f"yaw ambiguous, spread over sectors (yaw confidence {c2:.2f})"
 
-    def _prediction(self, res: Any, j: int, n_points: int) -> Prediction:
+    def _prediction(
+        self, res: ChainResult, j: int, n_points: int, ms: dict[str, float]
+    ) -> Prediction:
         c1 = float(res.conf1[j])
         c2 = float(res.conf2[j])
         n_crop = int(res.n_crop[j])
         ref = 0.25 * self.median_crop_points
         c3 = 1.0 if ref <= 0 else min(1.0, n_crop / ref)
-        conf = c1 * c2 * c3
+        conf = float(np.clip(c1 * c2 * c3, 0.0, 1.0))
         reason = ""
-        if conf < LOW_CONFIDENCE:
+        if conf < self.threshold:
             parts = []
             if c3 < 0.9:
                 parts.append(
@@ -236,11 +289,20 @@ class Estimator:
             if c2 < 0.7:
                 parts.append(self._yaw_reason(res, j, c2))
             reason = "; ".join(parts) or f"low confidence {conf:.2f}"
+        candidates: tuple[tuple[float, float], ...] = ()
+        if res.yaw_probs is not None:
+            offs = None if res.yaw_offsets is None else res.yaw_offsets[j]
+            modes = yaw_modes(res.yaw_probs[j], offs)
+            # the first mode is the decoded answer: report the decoded yaw exactly
+            candidates = ((float(res.yaw_deg[j]), modes[0][1]), *modes[1:])
         return Prediction(
             float(res.xy_m[j, 0]),
             float(res.xy_m[j, 1]),
             float(res.yaw_deg[j]),
-            float(np.clip(conf, 0.0, 1.0)),
+            conf,
             reason,
             n_points,
+            self.threshold,
+            candidates,
+            ms,
         )

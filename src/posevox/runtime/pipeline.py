@@ -1,12 +1,16 @@
 """The two-stage chain on base-frame points: workspace grid -> stage 1 -> crop -> stage 2.
 
 Shared by training (stage-2 validation runs the real chain), evaluation and :class:`Estimator`,
-so that the numbers reported are those of the code that runs at prediction time.
+so that the numbers reported are those of the code that runs at prediction time. Each stage has
+one job, as the paper's ROS nodes had (:data:`STAGES`); :func:`run_chain` adds each one's time to
+a ``times_ms`` dict when given one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +21,26 @@ from posevox.nets import RotationNet, TranslationNet, yaw_confidence
 from posevox.voxels import GridSpec, crop_grid, voxelise, workspace_grid
 from posevox.workspace import Workspace
 
-__all__ = ["ChainResult", "crop_batch", "run_chain", "workspace_batch"]
+__all__ = ["STAGES", "ChainResult", "crop_batch", "run_chain", "stage_timer", "workspace_batch"]
+
+STAGES = ("to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2")
+"""The stages of one frame, in order: the cloud to the base frame and cut to the workspace
+(:class:`~posevox.runtime.Estimator`), the workspace grid, the translation net, the crop grid
+(once per refining pass), the rotation net (once per pass)."""
+
+
+@contextmanager
+def stage_timer(times_ms: dict[str, float] | None, stage: str) -> Iterator[None]:
+    """Add the wall time of the ``with`` block to ``times_ms[stage]`` (milliseconds); a no-op
+    when ``times_ms`` is None."""
+    if times_ms is None:
+        yield
+        return
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        times_ms[stage] = times_ms.get(stage, 0.0) + (time.perf_counter() - t0) * 1e3
 
 
 def workspace_batch(
@@ -71,6 +94,10 @@ class ChainResult:
     yaw_peak_mass: NDArray[np.float64] | None = None
     yaw_rival_mass: NDArray[np.float64] | None = None
     yaw_rival_offset_deg: NDArray[np.float64] | None = None
+    # (B, 72) the last pass's sector probabilities and, where the net has them, its per-sector
+    # offsets (in sectors): what the candidate yaws of an ambiguous view are read from
+    yaw_probs: NDArray[np.float64] | None = None
+    yaw_offsets: NDArray[np.float64] | None = None
 
 
 @torch.no_grad()
@@ -87,20 +114,24 @@ def run_chain(
     refine_passes: int,
     device: torch.device,
     xy1_m: NDArray[np.floating] | None = None,
+    times_ms: dict[str, float] | None = None,
 ) -> ChainResult:
     """Run both stages on B base-frame clouds (each (N_i, 6), any points; the grids crop them).
 
     ``refine_passes``: 0 keeps the stage-1 position; k >= 1 adds stage 2's residual, re-cropping
     at the refined position k - 1 more times. ``xy1_m`` (B, 2) skips stage 1 where given.
+    ``times_ms``: each stage's wall time (ms) is added to it (see :data:`STAGES`).
     Networks must be in eval mode.
     """
     spec = workspace_grid(workspace, workspace_shape_xyz)
-    grid, n_ws = workspace_batch(points_b, spec, count_mode)
+    with stage_timer(times_ms, "workspace_voxels"):
+        grid, n_ws = workspace_batch(points_b, spec, count_mode)
     if xy1_m is None:
-        out1 = net1(torch.from_numpy(grid).to(device))
-        xy1_t, conf1_t = net1.decode(out1)
-        xy1 = xy1_t.double().cpu().numpy()
-        conf1 = conf1_t.double().cpu().numpy()
+        with stage_timer(times_ms, "stage1"):
+            out1 = net1(torch.from_numpy(grid).to(device))
+            xy1_t, conf1_t = net1.decode(out1)
+            xy1 = xy1_t.double().cpu().numpy()
+            conf1 = conf1_t.double().cpu().numpy()
     else:
         xy1 = np.asarray(xy1_m, np.float64)
         conf1 = np.ones(len(points_b))
@@ -111,13 +142,21 @@ def run_chain(
     yaw = conf2 = np.zeros(len(points_b))
     modes: dict[str, torch.Tensor] = {}
     n_crop = np.zeros(len(points_b), np.int64)
+    probs = offsets = None
     for p in range(passes):
-        crops, n_crop = crop_batch(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
-        out2 = net2(torch.from_numpy(crops).to(device))
-        yaw_t, dxy_t, conf2_t = net2.decode(out2)
-        yaw = yaw_t.double().cpu().numpy()
-        conf2 = conf2_t.double().cpu().numpy()
-        modes = yaw_confidence(torch.softmax(out2["logits"].double(), dim=1))
+        with stage_timer(times_ms, "crop_voxels"):
+            crops, n_crop = crop_batch(
+                points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode
+            )
+        with stage_timer(times_ms, "stage2"):
+            out2 = net2(torch.from_numpy(crops).to(device))
+            yaw_t, dxy_t, conf2_t = net2.decode(out2)
+            yaw = yaw_t.double().cpu().numpy()
+            conf2 = conf2_t.double().cpu().numpy()
+            probs_t = torch.softmax(out2["logits"].double(), dim=1)
+            modes = yaw_confidence(probs_t)
+            probs = probs_t.cpu().numpy()
+            offsets = out2["offset"].double().cpu().numpy() if "offset" in out2 else None
         if net2.refines and refine_passes >= 1:
             xy = centre + dxy_t.double().cpu().numpy()
             if p + 1 < passes:
@@ -135,4 +174,6 @@ def run_chain(
         m.get("peak_mass"),
         m.get("rival_mass"),
         m.get("rival_offset_deg"),
+        probs,
+        offsets,
     )

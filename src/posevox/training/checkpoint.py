@@ -1,4 +1,7 @@
-"""Checkpoints and weights in safetensors (loading never runs pickled code)."""
+"""Training checkpoints in safetensors (loading never runs pickled code).
+
+The finished weights of a run are written with :mod:`posevox.runs.weights` (re-exported here).
+"""
 
 from __future__ import annotations
 
@@ -13,36 +16,9 @@ from torch import nn
 
 from posevox._io import atomic_path
 from posevox.errors import RunError
+from posevox.runs.weights import cpu_state, load_weights, save_weights
 
 __all__ = ["load_checkpoint", "load_weights", "save_checkpoint", "save_weights"]
-
-
-def _cpu(sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {k: v.detach().cpu().contiguous().clone() for k, v in sd.items()}
-
-
-def save_weights(path: Path, model: nn.Module, metadata: dict[str, str] | None = None) -> None:
-    """Write a model's state dict to ``path`` (safetensors, atomically)."""
-    with atomic_path(path) as tmp:
-        save_file(_cpu(model.state_dict()), str(tmp), metadata=metadata or {})
-
-
-def load_weights(path: Path, model: nn.Module) -> None:
-    """Load safetensors weights into ``model``; a missing, unreadable or mismatched file is a
-    :class:`RunError` naming the file."""
-    if not path.exists():
-        raise RunError(f"{path}: missing weights file")
-    try:
-        sd = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as err:
-        raise RunError(f"{path}: not a readable safetensors file ({err})") from err
-    try:
-        model.load_state_dict(sd, strict=True)
-    except RuntimeError as err:
-        first = str(err).strip().splitlines()
-        raise RunError(
-            f"{path}: weights do not match the run's config ({' '.join(first[:2])[:200]})"
-        ) from err
 
 
 def save_checkpoint(
@@ -68,7 +44,7 @@ def save_checkpoint(
     groups = [{k: v for k, v in g.items()} for g in osd["param_groups"]]
     md = {"meta": json.dumps(meta), "param_groups": json.dumps(groups)}
     with atomic_path(path) as tmp:
-        save_file(_cpu(tensors), str(tmp), metadata=md)
+        save_file(cpu_state(tensors), str(tmp), metadata=md)
 
 
 def load_checkpoint(

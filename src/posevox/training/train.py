@@ -44,10 +44,12 @@ from posevox._io import atomic_write_json, atomic_write_text
 from posevox.config import config_to_dict, save_config
 from posevox.errors import DatasetError, RunError
 from posevox.frames import angle_diff_deg
-from posevox.nets import RotationNet, TranslationNet, build_rotation_net, build_translation_net
+from posevox.nets import RotationNet, TranslationNet
+from posevox.runs import RUN_FILES, build_nets, save_weights
+from posevox.runs.config import StageConfig, TrainConfig
 from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
-from posevox.training.checkpoint import load_checkpoint, save_checkpoint, save_weights
-from posevox.training.config import StageConfig, TrainConfig, preset_config
+from posevox.training.checkpoint import load_checkpoint, save_checkpoint
+from posevox.training.config import preset_config
 from posevox.training.samples import (
     PointSet,
     augment_points,
@@ -58,18 +60,7 @@ from posevox.training.samples import (
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
 
-__all__ = ["build_nets", "train"]
-
-RUN_FILES = ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json")
-
-
-def build_nets(cfg: TrainConfig) -> tuple[TranslationNet, RotationNet]:
-    """The two (untrained) networks of a resolved config (crop_box_m set)."""
-    spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
-    net1 = build_translation_net(cfg.stage1.net, spec, cfg.stage1.width)
-    net2 = build_rotation_net(cfg.stage2.net, cfg.voxel.crop_shape_xyz, cfg.stage2.width)
-    return net1, net2
-
+__all__ = ["RUN_FILES", "build_nets", "train"]
 
 class _Dist:
     """torchrun's process group where RANK and WORLD_SIZE are set; a single process otherwise."""

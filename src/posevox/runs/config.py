@@ -1,0 +1,175 @@
+"""The config of a run (frozen dataclasses, saved as ``RUN/config.json`` beside the weights).
+
+Both training (which writes a run) and the runtime (which loads one) read these; the named presets
+that fill them are in :mod:`posevox.training.config`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from posevox.errors import ConfigError
+from posevox.voxels import COUNT_MODES
+from posevox.workspace import DEFAULT_WORKSPACE, Workspace
+
+__all__ = ["PRESETS", "AugmentConfig", "StageConfig", "TrainConfig", "VoxelConfig"]
+
+PRESETS = ("fast", "paper")
+
+
+@dataclass(frozen=True)
+class VoxelConfig:
+    """The two voxel grids.
+
+    Attributes:
+        workspace_shape_xyz: stage-1 cells along x, y, z over the workspace (paper: 100, 50, 40).
+        crop_box_m: the stage-2 box (x, y, z metres) centred on the stage-1 estimate; None means
+            sized from the object at training time (then written here in the saved config).
+        crop_shape_xyz: stage-2 cells along x, y, z (paper: 60, 60, 80), fixed whatever the box.
+        count_mode: channel 0 of every cell, "occupancy", "log_count" or "rel_count" (see
+            posevox.voxels.COUNT_MODES).
+    """
+
+    workspace_shape_xyz: tuple[int, int, int] = (100, 50, 40)
+    crop_box_m: tuple[float, float, float] | None = (0.30, 0.30, 0.40)
+    crop_shape_xyz: tuple[int, int, int] = (60, 60, 80)
+    count_mode: str = "occupancy"
+
+    def __post_init__(self) -> None:
+        if self.count_mode not in COUNT_MODES:
+            raise ConfigError(
+                f"voxel: count_mode must be one of {COUNT_MODES}, got {self.count_mode!r}"
+            )
+        for name in ("workspace_shape_xyz", "crop_shape_xyz"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(isinstance(n, int) and n > 0 for n in v):
+                raise ConfigError(f"voxel: {name} must be three positive integers, got {v}")
+        if self.crop_box_m is not None and (
+            len(self.crop_box_m) != 3 or not all(s > 0 for s in self.crop_box_m)
+        ):
+            raise ConfigError(
+                f"voxel: crop_box_m must be three positive sizes or null, got {self.crop_box_m}"
+            )
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """One stage's network and optimiser.
+
+    Attributes:
+        net: "paper" or "fast" (see posevox.nets).
+        width: channel width (fast: base channels; paper: AlexNet channel scale).
+        epochs: training epochs.
+        batch_size: samples per step (per process under torchrun).
+        lr, betas, eps, weight_decay: Adam (the paper: 1e-5, (0.9, 0.999), 1e-8, 0).
+        schedule: "constant" (the paper) or "cosine" (decay to 0 over the epochs).
+    """
+
+    net: str = "fast"
+    width: float = 16
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 2e-3
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+    weight_decay: float = 0.0
+    schedule: str = "cosine"
+
+    def __post_init__(self) -> None:
+        if self.net not in ("paper", "fast"):
+            raise ConfigError(f"stage: net must be 'paper' or 'fast', got {self.net!r}")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ConfigError(
+                f"stage: epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}"
+            )
+        if not (self.lr > 0 and self.eps > 0 and self.weight_decay >= 0 and self.width > 0):
+            raise ConfigError(f"stage: lr, eps, width must be positive, weight_decay >= 0: {self}")
+        if self.schedule not in ("constant", "cosine"):
+            raise ConfigError(
+                f"stage: schedule must be 'constant' or 'cosine', got {self.schedule!r}"
+            )
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training-time augmentations (none at validation and test).
+
+    Attributes:
+        colour_gain: per-sample, per-channel colour gain drawn from 1 +- this (other cameras and
+            lighting white-balance differently).
+        colour_offset: per-sample brightness offset drawn from +- this.
+        dropout_max: each sample drops a random share in [0, dropout_max] of its points (sparser
+            sensors, farther cameras, markers' voids).
+        xyz_noise_m: Gaussian noise on every coordinate (depth noise of other sensors).
+        shift_m: stage 1 only: the whole cloud shifted by up to +- this in x and y, label shifted
+            too, the object kept inside the workspace (few samples cover the bench unevenly).
+        rotate_stage1: stage 1 only: rotate the scene about the object's vertical axis (x, y
+            unchanged), so that position is learnt whatever the yaw.
+        rotate_stage2: stage 2 only: rotate the scene about the object's vertical axis by a
+            uniform angle, yaw label rotated accordingly (72 sectors from 600 samples leave about
+            8 samples per sector; this shows every sector every epoch).
+        jitter_scale: stage 2 crop centres are the true position plus Gaussian noise of
+            jitter_scale x stage 1's validation RMS error per axis ...
+        jitter_min_m, jitter_max_m: ... clipped to [jitter_min_m, jitter_max_m].
+    """
+
+    colour_gain: float = 0.15
+    colour_offset: float = 0.08
+    dropout_max: float = 0.4
+    xyz_noise_m: float = 0.002
+    shift_m: float = 0.25
+    rotate_stage1: bool = True
+    rotate_stage2: bool = True
+    jitter_scale: float = 1.5
+    jitter_min_m: float = 0.005
+    jitter_max_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        vals = (
+            self.colour_gain,
+            self.colour_offset,
+            self.xyz_noise_m,
+            self.shift_m,
+            self.jitter_scale,
+        )
+        if any(v < 0 for v in vals) or not (0.0 <= self.dropout_max < 1.0):
+            raise ConfigError(f"augment: values must be >= 0 and dropout_max in [0, 1): {self}")
+        if not (0 <= self.jitter_min_m <= self.jitter_max_m):
+            raise ConfigError(f"augment: need 0 <= jitter_min_m <= jitter_max_m: {self}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (saved as RUN/config.json).
+
+    Attributes:
+        preset: the preset this config came from.
+        seed: the seed of every random draw (same seed, same data -> same weights on CPU).
+        workspace: the base-frame box of stage 1 (taken from the dataset where it has one).
+        voxel, stage1, stage2, augment: see the classes.
+        refine_passes: stage-2 passes at run time; each re-crops at the refined position (fast).
+        num_threads: torch CPU threads. One by default: on a shared 2-core machine two threads
+            ran a stage-1 step 4x slower than one while another process held a core (OpenMP
+            threads spin-wait for the busy core; 1.28 s against 0.32 s measured), and one thread
+            leaves the second core to the data pipeline or to other work.
+        min_points: fewer points in the workspace than this -> confidence 0.
+    """
+
+    preset: str = "fast"
+    seed: int = 0
+    workspace: Workspace = field(default_factory=lambda: DEFAULT_WORKSPACE)
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
+    stage1: StageConfig = field(default_factory=StageConfig)
+    stage2: StageConfig = field(default_factory=StageConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    refine_passes: int = 1
+    num_threads: int = 1
+    min_points: int = 20
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ConfigError(f"train: preset must be one of {PRESETS}, got {self.preset!r}")
+        if self.refine_passes < 0 or self.num_threads < 1 or self.min_points < 1:
+            raise ConfigError(
+                f"train: refine_passes >= 0, num_threads >= 1, min_points >= 1: {self}"
+            )

@@ -1,0 +1,107 @@
+"""A run folder: what training writes and what the runtime loads.
+
+``RUN/config.json`` (the resolved :class:`~posevox.runs.config.TrainConfig`),
+``RUN/stage1.safetensors``, ``RUN/stage2.safetensors`` and ``RUN/stats.json`` make a finished
+run (:data:`RUN_FILES`). Both the training package (which writes them) and the runtime (which
+reads them) use this module, so that the runtime never imports training code.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from posevox.config import load_config
+from posevox.errors import ConfigError, RunError
+from posevox.nets import RotationNet, TranslationNet, build_rotation_net, build_translation_net
+from posevox.runs.config import TrainConfig
+from posevox.runs.weights import load_weights
+from posevox.voxels import workspace_grid
+
+__all__ = ["DEFAULT_THRESHOLD", "RUN_FILES", "RunFolder", "build_nets"]
+
+RUN_FILES = ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json")
+
+DEFAULT_THRESHOLD = 0.5
+"""Below this confidence an answer is not trusted (``Prediction.ok`` False), unless the run
+chose its own threshold on validation (``stats.json`` ``confidence_threshold``)."""
+
+
+def build_nets(cfg: TrainConfig) -> tuple[TranslationNet, RotationNet]:
+    """The two (untrained) networks of a resolved config (crop_box_m set)."""
+    spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
+    net1 = build_translation_net(cfg.stage1.net, spec, cfg.stage1.width)
+    net2 = build_rotation_net(cfg.stage2.net, cfg.voxel.crop_shape_xyz, cfg.stage2.width)
+    return net1, net2
+
+
+@dataclass(frozen=True)
+class RunFolder:
+    """A finished run, read and checked (:meth:`open`).
+
+    Attributes:
+        root: the folder.
+        config: the resolved training config (crop box set).
+        stats: ``stats.json`` (validation figures, the dataset(s) it was trained on, ...).
+    """
+
+    root: Path
+    config: TrainConfig
+    stats: dict[str, Any]
+
+    @classmethod
+    def open(cls, run_dir: str | Path) -> RunFolder:
+        """Read ``config.json`` and ``stats.json`` of a finished run.
+
+        Raises:
+            RunError: the folder or a file is missing or unreadable, or the config is not
+                resolved (the message names the file).
+        """
+        run = Path(run_dir)
+        if not run.is_dir():
+            raise RunError(f"{run}: no such run folder")
+        missing = [f for f in RUN_FILES if not (run / f).exists()]
+        if missing:
+            raise RunError(f"{run}: not a finished run, missing {', '.join(missing)}")
+        try:
+            cfg = load_config(TrainConfig, run / "config.json")
+        except ConfigError as err:
+            raise RunError(f"{run / 'config.json'}: {err}") from err
+        if cfg.voxel.crop_box_m is None:
+            raise RunError(f"{run / 'config.json'}: voxel.crop_box_m is not resolved")
+        try:
+            stats = json.loads((run / "stats.json").read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunError(f"{run / 'stats.json'}: unreadable ({err})") from err
+        if not isinstance(stats, dict):
+            raise RunError(f"{run / 'stats.json'}: not a JSON object")
+        return cls(run, cfg, stats)
+
+    @property
+    def object(self) -> str | list[str] | None:
+        """The object the run was trained for (a list where its datasets named several)."""
+        obj = self.stats.get("dataset", {}).get("object")
+        return obj if isinstance(obj, (str, list)) else None
+
+    @property
+    def threshold(self) -> float:
+        """The run's confidence threshold (``stats.json``, else :data:`DEFAULT_THRESHOLD`)."""
+        t = self.stats.get("confidence_threshold")
+        return float(t) if isinstance(t, (int, float)) else DEFAULT_THRESHOLD
+
+    def load_nets(self, device: torch.device) -> tuple[TranslationNet, RotationNet]:
+        """Both networks with the run's weights, on ``device``, in eval mode.
+
+        Raises:
+            RunError: a weights file is unreadable or does not fit the config (named).
+        """
+        net1, net2 = build_nets(self.config)
+        load_weights(self.root / "stage1.safetensors", net1)
+        load_weights(self.root / "stage2.safetensors", net2)
+        net1.to(device).eval()
+        net2.to(device).eval()
+        return net1, net2
