@@ -44,7 +44,7 @@ from posevox.labelling.mocap import MocapTrack, write_motive_csv, write_plain_cs
 from posevox.sensing.bags import write_bag_clouds
 from posevox.sensing.cloud import PointCloud
 
-__all__ = ["CAMERA_EPOCH_NS", "RecordingConfig", "record_session"]
+__all__ = ["CAMERA_EPOCH_NS", "RecordingConfig", "Trajectory", "record_session"]
 
 # The camera PC's clock at the start of the take (an arbitrary Unix time).
 CAMERA_EPOCH_NS = 1_700_000_000_000_000_000
@@ -140,7 +140,7 @@ def _min_jerk(u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.f
     return 10 * u**3 - 15 * u**4 + 6 * u**5, 30 * u**2 - 60 * u**3 + 30 * u**4
 
 
-class _Trajectory:
+class Trajectory:
     """The object's true motion: rests at placements joined by minimum-jerk moves."""
 
     def __init__(
@@ -237,7 +237,7 @@ def record_session(
     lab = Lab(cfg.lab, seed=seed)
     # Spawned after the first three so that a session without distractors stays as it was.
     layout = lab.place_distractors(rng.spawn(1)[0])
-    traj = _Trajectory(cfg, lab, r_traj, layout)
+    traj = Trajectory(cfg, lab, r_traj, layout)
 
     # MoCap rows on the take clock, with a tracking loss and a dropout inside rest periods.
     t_m = np.arange(0.0, traj.t_end + cfg.lead_s, 1.0 / cfg.mocap_rate_hz)
