@@ -24,6 +24,7 @@ _COMMAND_MODULES = (
     "posevox.cli.calib_cmds",
     "posevox.cli.label_cmds",
     "posevox.cli.demo_cmd",
+    "posevox.cli.live_cmds",
 )
 
 

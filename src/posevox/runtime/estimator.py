@@ -12,13 +12,13 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from posevox.errors import ConfigError, RunError
+from posevox.errors import ConfigError, InputError, RunError
 from posevox.frames import check_T
 from posevox.nets import RotationNet, TranslationNet, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, RunFolder, TrainConfig
-from posevox.runtime.pipeline import ChainResult, run_chain, stage_timer
+from posevox.runtime.pipeline import ChainResult, run_nets, stage_timer, to_base, workspace_batch
 from posevox.sensing.cloud import check_xyzrgb
-from posevox.voxels import points_to_base_in_box
+from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
 
 __all__ = ["Estimator", "Prediction"]
@@ -84,6 +84,10 @@ class Prediction:
             "yaw_candidates_deg": [[round(y, 2), round(m, 4)] for y, m in self.yaw_candidates_deg],
             "ms": {k: round(v, 3) for k, v in self.ms.items()},
         }
+
+
+NO_VALID_POINT = "no valid point: every coordinate is NaN or infinite"
+NO_POINT_IN_WORKSPACE = "no point in the workspace"
 
 
 def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Prediction:
@@ -198,11 +202,31 @@ class Estimator:
         T = check_T(T_c2b, "T_c2b")
         ws = self.workspace
         times: dict[str, float] = {}
-        with stage_timer(times, "to_base"):
-            Pb = points_to_base_in_box(P, T, ws.min_m, ws.max_m)
+        Pb = to_base(P, T, ws.min_m, ws.max_m, times_ms=times)
         if len(Pb) == 0 and not np.isfinite(P[:, :3]).any():
-            return _none("no valid point: every coordinate is NaN or infinite", 0, self.threshold)
+            return _none(NO_VALID_POINT, 0, self.threshold)
         return self.predict_base([Pb], times_ms=times)[0]
+
+    @property
+    def grid_key(self) -> tuple[Any, ...]:
+        """What the stage-1 grid depends on (workspace, cells, count mode): runs with the same
+        key can share one workspace grid per frame."""
+        v = self.config.voxel
+        ws = self.workspace
+        return (tuple(ws.min_m), tuple(ws.max_m), tuple(v.workspace_shape_xyz), v.count_mode)
+
+    def workspace_voxels(
+        self,
+        points_b: list[NDArray[np.float32]],
+        *,
+        times_ms: dict[str, float] | None = None,
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+        """Stage ``workspace_voxels``: B base-frame clouds to this run's (B, 4, nz, ny, nx)
+        stage-1 grids and the (B,) number of points in each."""
+        v = self.config.voxel
+        spec = workspace_grid(self.workspace, v.workspace_shape_xyz)
+        with stage_timer(times_ms, "workspace_voxels"):
+            return workspace_batch(points_b, spec, v.count_mode)
 
     def predict_base(
         self,
@@ -210,34 +234,62 @@ class Estimator:
         *,
         times_ms: dict[str, float] | None = None,
     ) -> list[Prediction]:
-        """Predictions for B base-frame (N_i, 6) clouds already cut to the workspace (batched).
+        """Predictions for B base-frame (N_i, 6) clouds (batched); points outside the workspace
+        are ignored.
 
         ``times_ms``: the stages' times are added to it (for a batch: the batch's); each
         prediction's ``ms`` holds a copy.
         """
+        times = {} if times_ms is None else times_ms
+        grid, n_ws = self.workspace_voxels(points_b, times_ms=times)
+        return self.predict_grid(grid, n_ws, points_b, times_ms=times)
+
+    def predict_grid(
+        self,
+        grid: NDArray[np.float32],
+        n_ws: NDArray[np.int64],
+        points_b: list[NDArray[np.float32]],
+        *,
+        times_ms: dict[str, float] | None = None,
+    ) -> list[Prediction]:
+        """Stages 1 and 2 on workspace grids already made (:meth:`workspace_voxels`, or another
+        run's with the same :attr:`grid_key`): what several runs on one frame share.
+
+        Args:
+            grid: (B, 4, nz, ny, nx) stage-1 grids.
+            n_ws: (B,) the points in each grid (fewer than ``min_points``: no prediction).
+            points_b: the B base-frame clouds, for the crops.
+            times_ms: as :meth:`predict_base`.
+        """
+        if len(points_b) != len(grid) or len(n_ws) != len(grid):
+            raise InputError(
+                f"predict_grid: {len(grid)} grids, {len(n_ws)} counts, {len(points_b)} clouds"
+            )
         out: list[Prediction | None] = [None] * len(points_b)
         todo = []
-        for i, Pb in enumerate(points_b):
-            if len(Pb) < self.config.min_points:
-                out[i] = _none(
-                    "no point in the workspace"
-                    if len(Pb) == 0
-                    else f"only {len(Pb)} points in the workspace (< {self.config.min_points})",
-                    len(Pb),
-                    self.threshold,
+        min_points = self.config.min_points
+        for i, n in enumerate(int(k) for k in n_ws):
+            if n < min_points:
+                reason = (
+                    NO_POINT_IN_WORKSPACE
+                    if n == 0
+                    else f"only {n} points in the workspace (< {min_points})"
                 )
+                out[i] = _none(reason, n, self.threshold)
             else:
                 todo.append(i)
         times = {} if times_ms is None else times_ms
         if todo:
             cfg = self.config
             assert cfg.voxel.crop_box_m is not None
-            res = run_chain(
+            sub = grid if len(todo) == len(grid) else grid[todo]
+            res = run_nets(
                 self.net1,
                 self.net2,
+                sub,
+                n_ws[todo],
                 [points_b[i] for i in todo],
                 workspace=cfg.workspace,
-                workspace_shape_xyz=cfg.voxel.workspace_shape_xyz,
                 crop_box_m=cfg.voxel.crop_box_m,
                 crop_shape_xyz=cfg.voxel.crop_shape_xyz,
                 count_mode=cfg.voxel.count_mode,
@@ -246,7 +298,10 @@ class Estimator:
                 times_ms=times,
             )
             for j, i in enumerate(todo):
-                out[i] = self._prediction(res, j, len(points_b[i]), dict(times))
+                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times))
+        for p in out:
+            if p is not None and not p.ms:
+                p.ms.update(times)
         return [p for p in out if p is not None]
 
     @staticmethod

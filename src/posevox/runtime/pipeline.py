@@ -18,10 +18,19 @@ import torch
 from numpy.typing import NDArray
 
 from posevox.nets import RotationNet, TranslationNet, yaw_confidence
-from posevox.voxels import GridSpec, crop_grid, voxelise, workspace_grid
+from posevox.voxels import GridSpec, crop_grid, points_to_base_in_box, voxelise, workspace_grid
 from posevox.workspace import Workspace
 
-__all__ = ["STAGES", "ChainResult", "crop_batch", "run_chain", "stage_timer", "workspace_batch"]
+__all__ = [
+    "STAGES",
+    "ChainResult",
+    "crop_batch",
+    "run_chain",
+    "run_nets",
+    "stage_timer",
+    "to_base",
+    "workspace_batch",
+]
 
 STAGES = ("to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2")
 """The stages of one frame, in order: the cloud to the base frame and cut to the workspace
@@ -100,6 +109,25 @@ class ChainResult:
     yaw_offsets: NDArray[np.float64] | None = None
 
 
+def to_base(
+    points_c: NDArray[np.float32],
+    T_c2b: NDArray[np.float64],
+    min_m: Sequence[float],
+    max_m: Sequence[float],
+    *,
+    times_ms: dict[str, float] | None = None,
+) -> NDArray[np.float32]:
+    """Stage ``to_base``: an (N, 6) camera-frame cloud to the base frame, cut to the box
+    ``[min_m, max_m)`` (base frame, metres) in one pass; NaN points are dropped.
+
+    Args:
+        points_c: (N, 6) float32 XYZRGB, camera frame (checked by the caller).
+        T_c2b: (4, 4) checked camera pose in the base frame.
+    """
+    with stage_timer(times_ms, "to_base"):
+        return points_to_base_in_box(points_c, T_c2b, tuple(min_m), tuple(max_m))
+
+
 @torch.no_grad()
 def run_chain(
     net1: TranslationNet,
@@ -126,6 +154,50 @@ def run_chain(
     spec = workspace_grid(workspace, workspace_shape_xyz)
     with stage_timer(times_ms, "workspace_voxels"):
         grid, n_ws = workspace_batch(points_b, spec, count_mode)
+    return run_nets(
+        net1,
+        net2,
+        grid,
+        n_ws,
+        points_b,
+        workspace=workspace,
+        crop_box_m=crop_box_m,
+        crop_shape_xyz=crop_shape_xyz,
+        count_mode=count_mode,
+        refine_passes=refine_passes,
+        device=device,
+        xy1_m=xy1_m,
+        times_ms=times_ms,
+    )
+
+
+@torch.no_grad()
+def run_nets(
+    net1: TranslationNet,
+    net2: RotationNet,
+    grid: NDArray[np.float32],
+    n_ws: NDArray[np.int64],
+    points_b: Sequence[NDArray[np.float32]],
+    *,
+    workspace: Workspace,
+    crop_box_m: tuple[float, float, float],
+    crop_shape_xyz: tuple[int, int, int],
+    count_mode: str,
+    refine_passes: int,
+    device: torch.device,
+    xy1_m: NDArray[np.floating] | None = None,
+    times_ms: dict[str, float] | None = None,
+) -> ChainResult:
+    """Stages ``stage1``, ``crop_voxels`` and ``stage2`` on a voxelised batch.
+
+    Args:
+        grid: (B, 4, nz, ny, nx) workspace grids (:func:`workspace_batch`), possibly shared by
+            several runs whose workspace, grid and count mode agree.
+        n_ws: (B,) points that fell in each grid.
+        points_b: the B base-frame clouds the crops are cut from.
+
+    The rest as :func:`run_chain`.
+    """
     if xy1_m is None:
         with stage_timer(times_ms, "stage1"):
             out1 = net1(torch.from_numpy(grid).to(device))
@@ -161,7 +233,6 @@ def run_chain(
             xy = centre + dxy_t.double().cpu().numpy()
             if p + 1 < passes:
                 centre = xy.copy()
-    del grid
     m = {k: v.cpu().numpy() for k, v in modes.items()}
     return ChainResult(
         xy1,

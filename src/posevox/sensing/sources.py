@@ -104,6 +104,7 @@ class SourceFrame:
         truth: where the source knows it (the lab): object name -> (x_m, y_m, yaw_deg) in the
             base frame.
         message: the stored message for a recording (``--out-bag`` copies it), else None.
+        frame_id: the sensor frame the message's header names (recordings), else None.
     """
 
     index: int
@@ -113,6 +114,7 @@ class SourceFrame:
     error: str | None = None
     truth: dict[str, tuple[float, float, float]] | None = None
     message: BagMessage | None = None
+    frame_id: str | None = None
 
 
 class Source:
@@ -286,7 +288,9 @@ class BagSource(Source):
                 yield SourceFrame(index, name, None, error=f"{where}: unreadable ({_why(err)})",
                                   message=m)
             else:
-                yield SourceFrame(index, name, cloud.stamp_ns, cloud=cloud, message=m)
+                frame_id = str(getattr(getattr(msg, "header", None), "frame_id", "") or "")
+                yield SourceFrame(index, name, cloud.stamp_ns, cloud=cloud, message=m,
+                                  frame_id=frame_id or None)
             index += 1
 
     def close(self) -> None:

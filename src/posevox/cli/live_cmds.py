@@ -1,0 +1,94 @@
+"""Subcommand ``run``: the live chain on a recording, a folder, captures or the lab."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from posevox.errors import InputError
+
+__all__ = ["register"]
+
+
+def register(sub: Any) -> None:
+    """Add ``run`` to ``sub``."""
+    p = sub.add_parser(
+        "run",
+        help="poses of one or several objects on every frame of a source (JSON lines)",
+        description="Run one or several trained runs on every frame of a recording (ROS 1 / "
+        "ROS 2 bag, MCAP), a folder (PLY/PCD, RGB-D pairs, .npz captures) or the lab "
+        "(sim:OBJECT). One JSON line per frame and run on stdout or --out.",
+    )
+    p.add_argument("runs", nargs="*", metavar="RUN",
+                   help="run folders (or NAME=RUN); each answers for its object")
+    p.add_argument("--run", dest="named", action="append", default=[], metavar="NAME=RUN",
+                   help="a run answering as NAME (repeat for several objects)")
+    p.add_argument("--source", required=True,
+                   help="a .bag, ROS 2 bag folder, .mcap, a folder of .ply/.pcd, rgb/ + depth/ "
+                   "PNGs or .npz captures, or sim:OBJECT")
+    p.add_argument("--topic", help="the PointCloud2 topic of a recording (default: its only one)")
+    p.add_argument("--calib", type=Path,
+                   help="calibration YAML with T_c2b (and intrinsics for RGB-D pairs); not "
+                   "needed for sim: or a dataset folder")
+    p.add_argument("--out", type=Path, help="write the lines here instead of stdout")
+    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl")
+    p.add_argument("--out-bag", type=Path,
+                   help="for a recording: write a recording of its kind with the input, "
+                   "PoseStamped per object and TF (base -> posevox/OBJECT)")
+    p.add_argument("--frames", type=int, default=None,
+                   help="stop after N frames (sim: the lab gives N frames, default 100)")
+    p.add_argument("--min-confidence", type=float, default=None,
+                   help="answers below this are skipped (default: each run's threshold)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
+    p.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from posevox.calibration import load_calibration
+    from posevox.runtime.chain import Chain
+    from posevox.runtime.live import print_summary, run_source
+    from posevox.runtime.sinks import BagSink, CsvSink, JsonlSink, Sink
+    from posevox.sensing.sources import open_source
+
+    runs = [*args.runs, *args.named]
+    if not runs:
+        raise InputError("run: give at least one RUN (or --run NAME=RUN)")
+    if args.frames is not None and args.frames < 1:
+        raise InputError(f"run: --frames must be >= 1, got {args.frames}")
+    calib = load_calibration(args.calib) if args.calib is not None else None
+    source = open_source(
+        args.source,
+        topic=args.topic,
+        intrinsics=None if calib is None else calib.intrinsics,
+        sim_frames=args.frames or 100,
+        seed=args.seed,
+    )
+    sinks: list[Sink] = []
+    try:
+        T = calib.T_c2b if calib is not None else source.T_c2b
+        if T is None:
+            raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
+        chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence)
+        if args.format == "csv":
+            sinks.append(CsvSink(args.out, chain.stage_names))
+        else:
+            sinks.append(JsonlSink(args.out))
+        if args.out_bag is not None:
+            bag = BagSink(args.out_bag, source.kind, chain.names, chain.T_c2b)
+            source.passthrough = bag.copy
+            sinks.append(bag)
+    except BaseException:
+        for s in sinks:
+            s.close()
+        source.close()
+        raise
+    summary = run_source(
+        chain, source, sinks, max_frames=args.frames, progress=None if args.quiet else sys.stderr
+    )
+    if not args.quiet:
+        print_summary(summary)
+    return 130 if summary.interrupted else 0

@@ -1,0 +1,293 @@
+"""The live chain: every frame of a source through every run, once, each stage timed.
+
+As the paper's ROS nodes, one job per stage (:data:`FRAME_STAGES` then the runs' own)::
+
+    source -> to_base -> [base-frame stages] -> workspace_voxels -> stage1 -> crop_voxels -> stage2
+              (shared by all runs)               (shared where       (per run)
+                                                  workspace, grid
+                                                  and count agree)
+
+:class:`Chain` holds several runs (each answering for its own object on every frame). The cloud
+goes to the base frame once, cut to the box that holds every run's workspace; runs whose
+workspace, stage-1 grid and count mode agree share one workspace grid; then each run's nets run
+through :meth:`Estimator.predict_grid`, the code :meth:`Estimator.predict` runs too, so a run
+in a chain answers exactly as it does alone.
+
+A frame is never fatal. An unreadable frame, a cloud of the wrong shape, no valid point, no
+point in a workspace, or an answer below the run's confidence threshold gives an
+:class:`Answer` whose ``skipped`` says why (one line), and the next frame comes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from posevox.errors import ConfigError, InputError, PoseVoxError
+from posevox.frames import angle_diff_deg, check_T
+from posevox.runtime.estimator import NO_VALID_POINT, Estimator, Prediction
+from posevox.runtime.pipeline import STAGES, stage_timer, to_base
+from posevox.sensing.cloud import check_xyzrgb
+from posevox.sensing.sources import SourceFrame
+from posevox.voxels import select_in_box
+
+__all__ = ["FRAME_STAGES", "Answer", "BaseStage", "Chain", "parse_run_arg"]
+
+BaseStage = tuple[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]
+"""A shared stage on the base-frame cloud, between ``to_base`` and ``workspace_voxels`` (e.g.
+the bench re-levelling): a name (its key in ``ms``) and a pure function of the (N, 6) points."""
+
+FRAME_STAGES = ("read", "to_base")
+"""Stages run once per frame for all runs: reading the frame from the source and moving it to the
+base frame; ``workspace_voxels`` is shared among runs whose grids agree."""
+
+
+@dataclass
+class Answer:
+    """One run's answer on one frame.
+
+    Attributes:
+        object: the run's name (``--run NAME=RUN``; else the run's object).
+        index: the frame's 0-based index in the source; name: its name there.
+        stamp_ns: the frame's capture time, where known.
+        prediction: the run's :class:`Prediction`, or None where the frame never reached it.
+        skipped: None when the pose can be trusted, else why not (one line).
+        ms: the time of each stage (``read``, ``to_base``, shared stages, ``workspace_voxels``,
+            ``stage1``, ``crop_voxels``, ``stage2``) and ``total``: the frame's wall time through
+            the whole chain, every run included (shared stages counted once).
+        truth: (x_m, y_m, yaw_deg) where the source knows it (the lab).
+    """
+
+    object: str
+    index: int
+    name: str
+    stamp_ns: int | None
+    prediction: Prediction | None
+    skipped: str | None
+    ms: dict[str, float] = field(default_factory=dict)
+    truth: tuple[float, float, float] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON line: stamp_ns, object, x_m, y_m, yaw_deg, confidence, skipped, ms first,
+        then ok, threshold, reason, n_points, yaw_candidates_deg, frame, source and, where
+        known, the truth and the errors against it (err_xy_m, err_yaw_deg)."""
+        p = self.prediction.to_json() if self.prediction is not None else {}
+        out: dict[str, Any] = {
+            "stamp_ns": self.stamp_ns,
+            "object": self.object,
+            "x_m": p.get("x_m"),
+            "y_m": p.get("y_m"),
+            "yaw_deg": p.get("yaw_deg"),
+            "confidence": p.get("confidence", 0.0),
+            "skipped": self.skipped,
+            "ms": {k: round(v, 3) for k, v in self.ms.items()},
+            "ok": self.skipped is None,
+            "threshold": p.get("threshold"),
+            "reason": p.get("reason", self.skipped or ""),
+            "n_points": p.get("n_points", 0),
+            "yaw_candidates_deg": p.get("yaw_candidates_deg", []),
+            "frame": self.index,
+            "source": self.name,
+        }
+        if self.truth is not None:
+            x, y, yaw = self.truth
+            out["truth"] = {"x_m": round(x, 6), "y_m": round(y, 6), "yaw_deg": round(yaw, 3)}
+            pr = self.prediction
+            if pr is not None and pr.found:
+                out["err_xy_m"] = round(math.hypot(pr.x_m - x, pr.y_m - y), 6)
+                out["err_yaw_deg"] = round(abs(float(angle_diff_deg(pr.yaw_deg, yaw))), 3)
+        return out
+
+
+def parse_run_arg(text: str) -> tuple[str | None, Path]:
+    """``NAME=RUN`` or ``RUN`` -> (name or None, run folder)."""
+    name, sep, path = text.partition("=")
+    if sep and name and os.sep not in name and not Path(text).exists():
+        return name, Path(path)
+    return None, Path(text)
+
+
+class Chain:
+    """Several runs on one stream of frames from one camera.
+
+    Args:
+        runs: (name, estimator) pairs; names must differ (each is an ``object`` in the output).
+        T_c2b: (4, 4) the camera pose in the base frame (metres); None: each frame must come
+            with one (:meth:`process` ``T_c2b=``).
+        base_stages: shared stages on the base-frame cloud after ``to_base``, in order
+            (:data:`BaseStage`).
+
+    Raises:
+        ConfigError: no run, or two runs of one name.
+    """
+
+    def __init__(
+        self,
+        runs: Sequence[tuple[str, Estimator]],
+        T_c2b: NDArray[np.floating] | None = None,
+        *,
+        base_stages: Sequence[BaseStage] = (),
+    ) -> None:
+        if not runs:
+            raise ConfigError("chain: at least one run")
+        names = [n for n, _ in runs]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ConfigError(
+                f"chain: two runs answer for {dup[0]!r}; name them with --run NAME=RUN"
+            )
+        self.runs = list(runs)
+        self.T_c2b = None if T_c2b is None else check_T(T_c2b, "T_c2b")
+        self.base_stages = list(base_stages)
+        lo = np.min([e.workspace.min_m for _, e in runs], axis=0)
+        hi = np.max([e.workspace.max_m for _, e in runs], axis=0)
+        self.box_min_m = tuple(float(v) for v in lo)
+        self.box_max_m = tuple(float(v) for v in hi)
+        # runs grouped by what their workspace grid depends on: one grid per group and frame
+        self.groups: dict[tuple[Any, ...], list[int]] = {}
+        for i, (_, est) in enumerate(runs):
+            self.groups.setdefault(est.grid_key, []).append(i)
+
+    @classmethod
+    def load(
+        cls,
+        runs: Sequence[str | tuple[str | None, str | os.PathLike[str]]],
+        T_c2b: NDArray[np.floating] | None = None,
+        *,
+        num_threads: int = 1,
+        min_confidence: float | None = None,
+        base_stages: Sequence[BaseStage] = (),
+        **load_kwargs: Any,
+    ) -> Chain:
+        """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
+        name answers as its object (``stats.json``), else as its folder's name.
+
+        ``num_threads``: torch threads (one: see :meth:`Estimator.load`); ``load_kwargs`` go to
+        :meth:`Estimator.load`.
+        """
+        pairs: list[tuple[str, Estimator]] = []
+        for r in runs:
+            name, path = parse_run_arg(r) if isinstance(r, str) else (r[0], Path(r[1]))
+            est = Estimator.load(
+                path, num_threads=num_threads, min_confidence=min_confidence, **load_kwargs
+            )
+            if name is None:
+                obj = est.run.object
+                name = obj if isinstance(obj, str) and obj else Path(path).name
+            pairs.append((name, est))
+        return cls(pairs, T_c2b, base_stages=base_stages)
+
+    @property
+    def names(self) -> list[str]:
+        """The runs' names, in order (every frame gives one answer each)."""
+        return [n for n, _ in self.runs]
+
+    @property
+    def stage_names(self) -> tuple[str, ...]:
+        """Every key ``Answer.ms`` can hold, in chain order."""
+        return (
+            "read",
+            "to_base",
+            *(n for n, _ in self.base_stages),
+            *STAGES[1:],
+            "total",
+        )
+
+    def process(
+        self,
+        frame: SourceFrame,
+        *,
+        T_c2b: NDArray[np.floating] | None = None,
+        read_ms: float | None = None,
+    ) -> list[Answer]:
+        """Every run's answer on one frame (one per run, in order); never raises for the frame.
+
+        Args:
+            frame: from a source; its cloud is in the camera frame.
+            T_c2b: this frame's camera pose, else the chain's.
+            read_ms: how long reading the frame took (reported as ``ms["read"]``).
+        """
+        t0 = time.perf_counter()
+        shared: dict[str, float] = {} if read_ms is None else {"read": read_ms}
+
+        def answers(
+            preds: list[Prediction | None], skipped: list[str | None]
+        ) -> list[Answer]:
+            total = (time.perf_counter() - t0) * 1e3 + shared.get("read", 0.0)
+            out = []
+            for (name, _), p, why in zip(self.runs, preds, skipped):
+                ms = {**shared, **(p.ms if p is not None else {}), "total": total}
+                truth = None if frame.truth is None else frame.truth.get(name)
+                out.append(
+                    Answer(name, frame.index, frame.name, frame.stamp_ns, p, why, ms, truth)
+                )
+            return out
+
+        n = len(self.runs)
+        if frame.error is not None or frame.cloud is None:
+            return answers([None] * n, [frame.error or "no cloud in this frame"] * n)
+        T = self.T_c2b if T_c2b is None else T_c2b
+        try:
+            if T is None:
+                raise InputError(f"{frame.name}: no T_c2b for this frame (give --calib)")
+            T = check_T(T, "T_c2b")
+            P = check_xyzrgb(frame.cloud.points, frame.name)
+        except PoseVoxError as err:
+            return answers([None] * n, [str(err)] * n)
+        preds = self.predict(P, T, times_ms=shared)
+        skipped = [_skip_reason(p) for p in preds]
+        return answers(list(preds), skipped)
+
+    def predict(
+        self,
+        points_xyzrgb_c: NDArray[np.float32],
+        T_c2b: NDArray[np.float64],
+        *,
+        times_ms: dict[str, float] | None = None,
+    ) -> list[Prediction]:
+        """Every run's :class:`Prediction` on one checked (N, 6) camera-frame cloud.
+
+        ``times_ms`` receives the shared stages' times; each prediction's ``ms`` holds them and
+        its own.
+        """
+        shared = {} if times_ms is None else times_ms
+        Pb = to_base(points_xyzrgb_c, T_c2b, self.box_min_m, self.box_max_m, times_ms=shared)
+        if len(Pb) == 0 and not np.isfinite(points_xyzrgb_c[:, :3]).any():
+            return [_nan_prediction(est) for _, est in self.runs]
+        for stage_name, fn in self.base_stages:
+            with stage_timer(shared, stage_name):
+                Pb = fn(Pb)
+        out: list[Prediction | None] = [None] * len(self.runs)
+        for members in self.groups.values():
+            first = self.runs[members[0]][1]
+            ws = first.workspace
+            mine = Pb
+            if tuple(ws.min_m) != self.box_min_m or tuple(ws.max_m) != self.box_max_m:
+                mine = select_in_box(Pb, tuple(ws.min_m), tuple(ws.max_m))
+            group_times: dict[str, float] = {}
+            grid, n_ws = first.workspace_voxels([mine], times_ms=group_times)
+            for i in members:
+                own = {**shared, **group_times}
+                out[i] = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]
+        return [p for p in out if p is not None]
+
+
+def _nan_prediction(est: Estimator) -> Prediction:
+    return Prediction(math.nan, math.nan, math.nan, 0.0, NO_VALID_POINT, 0, est.threshold)
+
+
+def _skip_reason(p: Prediction) -> str | None:
+    if p.ok:
+        return None
+    if not p.found:
+        return p.reason or "no prediction"
+    why = f"low confidence {p.confidence:.2f} < {p.threshold:.2f}"
+    return f"{why}: {p.reason}" if p.reason else why

@@ -1,0 +1,237 @@
+"""The live chain: several runs answer exactly as each does alone, sharing what they can; bad
+frames are answered as skipped with the reason; ``posevox run`` writes JSON lines, CSV and a
+bag of the input's kind that rosbags reads back; Ctrl-C leaves every line intact."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
+from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
+
+from posevox.cli.main import main
+from posevox.runs import RunFolder, build_nets, load_weights
+from posevox.runtime import Estimator
+from posevox.runtime.chain import Chain
+from posevox.sensing.bags import BAG_FORMATS, write_bag_clouds
+from posevox.sensing.cloud import PointCloud
+from posevox.sensing.sources import SourceFrame
+from posevox.workspace import Workspace
+
+T0 = 1_700_000_000_000_000_000
+TOPIC = "/kinect2/sd/points"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.mktemp("chain")
+    data = write_dataset(base / "data", 20, seed=5)
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    return base / "run"
+
+
+def _shifted(run_dir: Path, dx: float) -> Estimator:
+    """The same weights over a workspace shifted by dx along x (another grid group)."""
+    run = RunFolder.open(run_dir)
+    ws = run.config.workspace
+    moved = Workspace(
+        min_m=(ws.min_m[0] + dx, *ws.min_m[1:]), max_m=(ws.max_m[0] + dx, *ws.max_m[1:])
+    )
+    cfg = dataclasses.replace(run.config, workspace=moved)
+    net1, net2 = build_nets(cfg)
+    load_weights(run_dir / "stage1.safetensors", net1)
+    load_weights(run_dir / "stage2.safetensors", net2)
+    return Estimator(dataclasses.replace(run, config=cfg), net1.eval(), net2.eval())
+
+
+def _same(a: object, b: object) -> None:
+    for k in ("x_m", "y_m", "yaw_deg", "confidence", "reason", "n_points", "yaw_candidates_deg"):
+        assert getattr(a, k) == getattr(b, k), k
+
+
+def test_several_runs_answer_as_each_alone(run_dir: Path) -> None:
+    T = camera_T_c2b()
+    a = Estimator.load(run_dir)
+    b = Estimator.load(run_dir)
+    c = _shifted(run_dir, 0.05)
+    chain = Chain([("a", a), ("b", b), ("c", c)], T)
+    assert len(chain.groups) == 2  # a and b share one workspace grid, c has its own
+    P = scene_points_c(np.random.default_rng(3), 0.45, 0.2, 40.0, T)
+    answers = chain.process(SourceFrame(0, "f0", T0, cloud=PointCloud(P, stamp_ns=T0)))
+    assert [x.object for x in answers] == ["a", "b", "c"]
+    for ans, est in zip(answers, (a, b, c)):
+        assert ans.prediction is not None
+        _same(ans.prediction, est.predict(P, T))
+        assert set(ans.ms) >= {"to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2"}
+        assert ans.ms["total"] >= ans.ms["stage2"] and ans.stamp_ns == T0
+    # the shared stages are timed once and reported to every run of the frame
+    assert answers[0].ms["to_base"] == answers[2].ms["to_base"]
+    assert answers[0].ms["workspace_voxels"] == answers[1].ms["workspace_voxels"]
+
+
+def test_bad_frames_are_skipped_with_the_reason(run_dir: Path) -> None:
+    T = camera_T_c2b()
+    chain = Chain.load([f"m={run_dir}"], T)
+    good = scene_points_c(np.random.default_rng(0), 0.5, 0.25, 30.0, T)
+    far = good.copy()
+    far[:, 2] += 50.0
+    frames = [
+        SourceFrame(0, "unreadable", None, error="x.bag: /t message 0: the cloud has no z field"),
+        SourceFrame(1, "nan", None, cloud=PointCloud(np.full((50, 6), np.nan, np.float32))),
+        SourceFrame(2, "fields", None, cloud=PointCloud(np.zeros((50, 5), np.float32))),
+        SourceFrame(3, "far", None, cloud=PointCloud(far)),
+        SourceFrame(4, "good", None, cloud=PointCloud(good)),
+    ]
+    got = [chain.process(f)[0] for f in frames]
+    assert "no z field" in (got[0].skipped or "")
+    assert "NaN" in (got[1].skipped or "")
+    assert "expected an (N, 3) or (N, 6)" in (got[2].skipped or "")
+    assert "no point in the workspace" in (got[3].skipped or "")
+    g = got[4]
+    assert g.prediction is not None and g.prediction.found
+    # the 1-epoch run is unsure: below its threshold the answer is skipped, with the reason
+    assert (g.skipped is None) == g.prediction.ok
+    if g.skipped is not None:
+        assert g.skipped.startswith("low confidence")
+    for a in got:
+        json.dumps(a.to_json(), allow_nan=False)  # every answer is a valid JSON line
+    assert Chain.load([f"m={run_dir}"], None).process(frames[4])[0].skipped == (
+        "good: no T_c2b for this frame (give --calib)"
+    )
+
+
+def _bag(path: Path, fmt: str, n: int, seed: int = 0) -> list[tuple[float, float, float]]:
+    T = camera_T_c2b()
+    rng = np.random.default_rng(seed)
+    poses = [(float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.15, 0.35)),
+              float(rng.uniform(0, 360))) for _ in range(n)]
+    clouds = [
+        PointCloud(scene_points_c(rng, x, y, yaw, T), stamp_ns=T0 + k * 100_000_000)
+        for k, (x, y, yaw) in enumerate(poses)
+    ]
+    write_bag_clouds(path, TOPIC, clouds, fmt=fmt)
+    return poses
+
+
+def _calib(tmp_path: Path) -> Path:
+    p = tmp_path / "calib.yaml"
+    p.write_text(yaml.safe_dump({"T_c2b": camera_T_c2b().tolist()}))
+    return p
+
+
+@pytest.mark.parametrize("fmt", BAG_FORMATS)
+def test_run_writes_lines_and_a_bag_rosbags_reads_back(
+    run_dir: Path, tmp_path: Path, fmt: str
+) -> None:
+    from rosbags.highlevel import AnyReader
+
+    src = tmp_path / ("in.bag" if fmt == "ros1" else "in")
+    _bag(src, fmt, 4)
+    out_bag = tmp_path / ("out.bag" if fmt == "ros1" else "out")
+    lines = tmp_path / "poses.jsonl"
+    argv = ["run", f"mug={run_dir}", "--run", f"jug={run_dir}", "--source", str(src),
+            "--calib", str(_calib(tmp_path)), "--out", str(lines), "--out-bag", str(out_bag),
+            "--min-confidence", "0", "--quiet"]
+    assert main(argv) == 0
+    rows = [json.loads(s) for s in lines.read_text().splitlines()]
+    assert [(r["frame"], r["object"]) for r in rows] == [
+        (k, o) for k in range(4) for o in ("mug", "jug")
+    ]
+    for r in rows:
+        assert set(r) >= {"stamp_ns", "object", "x_m", "y_m", "yaw_deg", "confidence", "skipped",
+                          "ms", "ok", "threshold"}
+        assert r["skipped"] is None and r["stamp_ns"] == T0 + r["frame"] * 100_000_000
+    with AnyReader([out_bag]) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics[TOPIC] == "sensor_msgs/msg/PointCloud2"
+        assert topics["/posevox/mug/pose"] == "geometry_msgs/msg/PoseStamped"
+        assert topics["/tf"] == "tf2_msgs/msg/TFMessage"
+        poses: dict[str, list[tuple[float, float, float]]] = {"mug": [], "jug": []}
+        children: list[str] = []
+        static = None
+        n_clouds = 0
+        for conn, _, raw in reader.messages():
+            msg: Any = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == TOPIC:
+                n_clouds += 1
+            elif conn.topic.endswith("/pose"):
+                o = msg.pose.orientation
+                yaw = np.degrees(2 * np.arctan2(o.z, o.w)) % 360
+                poses[conn.topic.split("/")[2]].append((msg.pose.position.x, msg.pose.position.y,
+                                                         yaw))
+                assert msg.header.frame_id == "base"
+            elif conn.topic == "/tf":
+                children += [t.child_frame_id for t in msg.transforms]
+            elif conn.topic == "/tf_static":
+                static = msg.transforms[0]
+    assert n_clouds == 4 and children == ["posevox/mug", "posevox/jug"] * 4
+    for obj in ("mug", "jug"):
+        want = [(r["x_m"], r["y_m"], r["yaw_deg"]) for r in rows if r["object"] == obj]
+        np.testing.assert_allclose(poses[obj], want, atol=1e-5)
+    assert static is not None and static.child_frame_id == "kinect2_ir_optical_frame"
+    np.testing.assert_allclose(
+        [static.transform.translation.x, static.transform.translation.y,
+         static.transform.translation.z], camera_T_c2b()[:3, 3], atol=1e-9)
+    assert main(argv) == 2  # the bag exists: never overwritten
+
+
+def test_csv_and_one_line_errors(
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "in.bag"
+    _bag(src, "ros1", 2)
+    calib = _calib(tmp_path)
+    out = tmp_path / "p.csv"
+    assert main(["run", str(run_dir), "--source", str(src), "--calib", str(calib), "--out",
+                 str(out), "--format", "csv", "--quiet"]) == 0
+    header, *rows = out.read_text().splitlines()
+    assert header.startswith("stamp_ns,object,x_m,y_m,yaw_deg,confidence,skipped,")
+    assert "ms_stage2" in header and len(rows) == 2
+    capsys.readouterr()
+    assert main(["run", str(run_dir), "--source", str(src), "--topic", "/nope", "--calib",
+                 str(calib)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"no topic '/nope' (topics: {TOPIC} (sensor_msgs" in err
+    no_T = tmp_path / "no_T.yaml"
+    no_T.write_text("intrinsics: {width: 4, height: 4, fx: 1, fy: 1, cx: 2, cy: 2}\n")
+    assert main(["run", str(run_dir), "--source", str(src), "--calib", str(no_T)]) == 2
+    assert "no_T.yaml: no T_c2b" in capsys.readouterr().err
+    assert main(["run", str(run_dir), "--source", str(tmp_path / "nothing.bag"), "--calib",
+                 str(calib)]) == 2
+    assert "nothing.bag: no such file" in capsys.readouterr().err
+
+
+def test_ctrl_c_leaves_every_line_intact(run_dir: Path, tmp_path: Path) -> None:
+    src = tmp_path / "long.bag"
+    _bag(src, "ros1", 120)
+    out_bag = tmp_path / "out.bag"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "posevox", "run", str(run_dir), "--source", str(src), "--calib",
+         str(_calib(tmp_path)), "--out-bag", str(out_bag), "--min-confidence", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )
+    assert proc.stdout is not None
+    first = [proc.stdout.readline() for _ in range(3)]
+    proc.send_signal(signal.SIGINT)
+    rest, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    lines = [s for s in (first + rest.splitlines(keepends=True)) if s]
+    assert 3 <= len(lines) < 120 and all(s.endswith("\n") for s in lines)
+    frames = [json.loads(s)["frame"] for s in lines]
+    assert frames == list(range(len(frames)))
+    assert "interrupted after" in err
+    from posevox.sensing.bags import bag_topics
+
+    assert bag_topics(out_bag)["/posevox/synthetic/pose"].count == len(frames)
