@@ -83,6 +83,32 @@ def _key(obj: Any) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:12]
 
 
+# Generate / lab / camera fields added after the first zoo caches were built: left out of a
+# dataset's key while they hold their defaults (which make the same samples as before they
+# existed), so that those caches stay valid.
+_LATER_FIELDS = {
+    "generate": ("negatives",),
+    "lab": ("depth_model", "structured_light", "active_stereo", "distractors_from", "workspace",
+            "randomise", "max_redraws"),
+    "camera": ("model",),
+}
+
+
+def _generate_key_dict(gen: GenerateConfig) -> dict[str, Any]:
+    d = config_to_dict(gen)
+    ref = config_to_dict(GenerateConfig(lab=LabConfig(object=gen.lab.object)))
+    for name in _LATER_FIELDS["generate"]:
+        if d.get(name) == ref[name]:
+            d.pop(name)
+    for name in _LATER_FIELDS["lab"]:
+        if d["lab"].get(name) == ref["lab"][name]:
+            d["lab"].pop(name)
+    for name in _LATER_FIELDS["camera"]:
+        if d["lab"]["camera"].get(name) == ref["lab"]["camera"][name]:
+            d["lab"]["camera"].pop(name)
+    return d
+
+
 def _log(msg: str) -> None:
     print(f"[zoo {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
@@ -102,7 +128,7 @@ def lab_dataset(
     """
     n = sum(counts.values())
     gen = GenerateConfig(lab=lab_cfg, n=n, seed=seed)
-    key = _key({"generate": config_to_dict(gen), "counts": counts})
+    key = _key({"generate": _generate_key_dict(gen), "counts": counts})
     root = Path(work) / name
     marker = root / "zoo.json"
     if marker.exists() and json.loads(marker.read_text()).get("key") == key:

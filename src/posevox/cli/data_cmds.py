@@ -27,8 +27,33 @@ def register(sub: Any) -> None:
     gen.add_argument("--markers", action=argparse.BooleanOptionalAction, default=True,
                      help="draw the MoCap markers as voids in the depth (the paper's marked "
                      "object; --no-markers gives the unmarked object)")
-    gen.add_argument("--distractors", type=int, default=0, metavar="K",
-                     help="number of distractor objects on the bench (default 0)")
+    gen.add_argument("--distractors", type=int, default=None, metavar="K",
+                     help="number of distractor objects on the bench (default 0, or 3 with "
+                     "--distractors-from)")
+    gen.add_argument("--distractors-from", metavar="DIR", default=None,
+                     help="draw the distractors from the PLY / OBJ meshes (real scans, z up, "
+                     "resting on z = 0) in DIR instead of coloured primitives; the object's own "
+                     "file is left out")
+    gen.add_argument("--negatives", type=float, default=0.0, metavar="FRACTION",
+                     help="this share of the samples are scenes without the object (labels.csv "
+                     "present = 0, no label), default 0")
+    gen.add_argument("--camera", default=None, metavar="NAME",
+                     help="the camera: kinect_v2 (the default; time of flight), xtion (also "
+                     "kinect_v1, primesense; structured light) or d435 (active stereo): its "
+                     "intrinsics, range and depth model")
+    gen.add_argument("--calib", default=None, metavar="CALIB.yaml",
+                     help="take T_c2b and the intrinsics from a calibration file (as posevox "
+                     "calibrate writes it, or by hand); without intrinsics in it, --camera's "
+                     "are used")
+    gen.add_argument("--workspace", type=float, nargs=6, default=None,
+                     metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                     help="the workspace box in the base frame, metres (default the paper's "
+                     "0 0 0.05 1 0.5 0.45); objects stand on its x, y footprint")
+    gen.add_argument("--randomise", default="none", metavar="none|sim2real|FILE.json",
+                     help="per-sample randomisation of the cell: none (the paper's cell, the "
+                     "default), sim2real (bench height and tilt, camera pose, object lean, "
+                     "depth model and noise, table look, light), or a JSON file of "
+                     "RandomisationConfig fields (docs/sim-to-real.md)")
     gen.add_argument("--split", default="none",
                      choices=("none", "paper", "train", "val", "test"),
                      help="fill labels.csv's split column: none (readers then make the paper's "
@@ -62,16 +87,94 @@ def _generate(args: argparse.Namespace) -> int:
 
     if args.n <= 0:
         raise InputError(f"--n must be a positive number of samples, got {args.n}")
+    if not 0.0 <= args.negatives < 1.0:
+        raise InputError(f"--negatives must be a share in [0, 1), got {args.negatives}")
     mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
-    cfg = GenerateConfig(
-        lab=LabConfig(object=args.object, markers=args.markers, n_distractors=args.distractors),
-        n=args.n,
-        seed=args.seed,
-        split=args.split,
-    )
+    n_distractors = args.distractors
+    if n_distractors is None:
+        n_distractors = 3 if args.distractors_from else 0
+    fields: dict[str, Any] = {
+        "object": args.object,
+        "markers": args.markers,
+        "n_distractors": n_distractors,
+        "distractors_from": args.distractors_from,
+        "randomise": _randomisation(args.randomise),
+    }
+    if args.workspace is not None:
+        fields["workspace"] = _workspace(args.workspace)
+    T_c2b, intrinsics = _calibration(args.calib, args.camera)
+    lab = LabConfig.for_camera(args.camera or "kinect_v2", T_c2b=T_c2b, intrinsics=intrinsics,
+                               **fields)
+    cfg = GenerateConfig(lab=lab, n=args.n, seed=args.seed, split=args.split,
+                         negatives=args.negatives)
     out = generate_dataset(cfg, args.out, mode=mode, progress=not args.quiet)
-    print(f"wrote {cfg.n} samples of {args.object!r} to {out}", file=sys.stderr)
+    report = _placement(out)
+    neg = f" ({report['negatives']} without the object)" if report["negatives"] else ""
+    redraws = report["redraws"]
+    print(f"wrote {cfg.n} samples{neg} of {args.object!r} to {out}; placements drawn again: "
+          f"{redraws.get('out_of_view', 0)} out of view, "
+          f"{redraws.get('no_visible_pixel', 0)} without a visible pixel "
+          f"({report['samples_redrawn']} samples)", file=sys.stderr)
     return 0
+
+
+def _placement(root: Any) -> dict[str, Any]:
+    from posevox.data import read_info
+
+    report = read_info(root).extra.get("placement")
+    assert isinstance(report, dict)
+    return report
+
+
+def _workspace(values: list[float]) -> Any:
+    from posevox.errors import ConfigError, InputError
+    from posevox.workspace import Workspace
+
+    try:
+        return Workspace(min_m=(values[0], values[1], values[2]),
+                         max_m=(values[3], values[4], values[5]))
+    except ConfigError as err:
+        raise InputError(f"--workspace {' '.join(f'{v:g}' for v in values)}: {err}") from err
+
+
+def _calibration(path: str | None, camera: str | None) -> tuple[Any, Any]:
+    """T_c2b and intrinsics of ``--calib`` (None, None without it)."""
+    from posevox.calibration import load_calibration
+    from posevox.errors import InputError
+    from posevox.sensing.camera import camera_preset
+
+    if path is None:
+        return None, None
+    if camera is not None:
+        camera_preset(camera)  # an unknown name is the first error to report
+    calib = load_calibration(path)
+    if calib.intrinsics is None and camera is None:
+        raise InputError(f"{path}: no intrinsics; add them to the file or give --camera NAME to "
+                         "use that camera's")
+    return calib.T_c2b, calib.intrinsics
+
+
+def _randomisation(spec: str) -> Any:
+    import json
+    from pathlib import Path
+
+    from posevox.config import config_from_dict
+    from posevox.errors import InputError
+    from posevox.lab.randomise import RANDOMISATION_PRESETS, RandomisationConfig
+
+    if spec in RANDOMISATION_PRESETS:
+        return RANDOMISATION_PRESETS[spec]
+    p = Path(spec)
+    if not p.suffix.lower() == ".json" and not p.exists():
+        raise InputError(f"--randomise {spec!r}: use {', '.join(RANDOMISATION_PRESETS)} or a "
+                         "JSON file of RandomisationConfig fields")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise InputError(f"{p}: no such randomisation file") from err
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InputError(f"{p}: not readable JSON ({err})") from err
+    return config_from_dict(RandomisationConfig, data, where=str(p))
 
 
 def _show(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path, PurePosixPath
 from types import TracebackType
 from typing import IO, Any
@@ -209,10 +210,35 @@ class DatasetWriter:
                 f"{' and '.join(sorted(needed))}; cannot add a {kind} sample to it"
             )
 
+    def _check_notes(self, notes: Mapping[str, Any] | None) -> dict[str, Any]:
+        if not notes:
+            return {}
+        out = {}
+        for k, v in notes.items():
+            if not isinstance(k, str) or not k.strip() or k in _PAIR_HEADER + _CLOUD_HEADER \
+                    or k == "present" or any(c in k for c in ',"\n\r'):
+                raise DatasetError(f"{self.root}: sample {self.n_done}: note column {k!r} is not "
+                                   "a plain name of its own")
+            if isinstance(v, bool) or not isinstance(v, (int, float, str, np.integer,
+                                                         np.floating)):
+                raise DatasetError(f"{self.root}: sample {self.n_done}: note {k} = {v!r} is not "
+                                   "a number or a string")
+            out[k] = v.item() if isinstance(v, np.generic) else v
+        if self._header is not None:
+            unknown = [k for k in out if k not in self._header]
+            if unknown:
+                raise DatasetError(
+                    f"{self.root / LABELS_FILE}: has no column(s) {unknown} for this sample's "
+                    "notes (note columns are fixed by the first sample)"
+                )
+        return out
+
     def _append(self, header: list[str], values: dict[str, Any], split: str | None) -> None:
         if self._header is None:
-            # A dataset that starts with a negative carries the present column from its header.
-            self._start_labels(header + (["present"] if values["present"] == 0 else []))
+            # A dataset that starts with a negative carries the present column from its header;
+            # note columns follow the format's own.
+            notes = [k for k in values if k not in header and k != "present"]
+            self._start_labels(header + (["present"] if values["present"] == 0 else []) + notes)
         elif values["present"] == 0 and "present" not in self._header:
             self._add_present_column()
         assert self._fh is not None and self._header is not None
@@ -253,6 +279,7 @@ class DatasetWriter:
         present: bool = True,
         split: str | None = None,
         stamp_ns: int | None = None,
+        notes: Mapping[str, Any] | None = None,
     ) -> None:
         """Add an RGB-D sample: ``rgb/NNNNNN.png`` and ``depth/NNNNNN.png``, then its row.
 
@@ -266,6 +293,8 @@ class DatasetWriter:
                 gets ``present = 0`` (labels.csv gains the column at the first negative).
             split: ``"train"``, ``"val"``, ``"test"`` or None (for every sample, or for none).
             stamp_ns: capture time in nanoseconds, if known.
+            notes: extra labels.csv columns of this sample (numbers or strings; readers ignore
+                them): the columns are fixed by the first sample.
         """
         self._check_open()
         intr = self.info.intrinsics
@@ -281,6 +310,7 @@ class DatasetWriter:
                                f"({intr.height}, {intr.width}), got {d.dtype} {d.shape}")
         label = (x_m, y_m, yaw_deg)
         yaw = self._check_label(label, present, split, stamp_ns)
+        extra = self._check_notes(notes)
         self._need_header(_PAIR_HEADER, "image pair")
         name = f"{self.n_done:06d}.png"
         try:
@@ -292,7 +322,7 @@ class DatasetWriter:
             _PAIR_HEADER,
             {"rgb": f"rgb/{name}", "depth": f"depth/{name}",
              **self._label_values(label, yaw, present), "split": split,
-             "stamp_ns": None if stamp_ns is None else int(stamp_ns)},
+             "stamp_ns": None if stamp_ns is None else int(stamp_ns), **extra},
             split,
         )
 
@@ -306,6 +336,7 @@ class DatasetWriter:
         present: bool = True,
         split: str | None = None,
         stamp_ns: int | None = None,
+        notes: Mapping[str, Any] | None = None,
         fmt: str = "ply",
         shape: tuple[int, int] | None = None,
     ) -> None:
@@ -315,7 +346,7 @@ class DatasetWriter:
             points_xyzrgb_c: (N, 3) or (N, 6) float, camera frame, metres (NaN kept), rgb [0, 1].
             x_m, y_m, yaw_deg, present: the label, or ``present=False`` and none (as for
                 :meth:`add_image_pair`).
-            split, stamp_ns: as for :meth:`add_image_pair`.
+            split, stamp_ns, notes: as for :meth:`add_image_pair`.
             fmt: ``"ply"`` or ``"pcd"``.
             shape: (H, W) of an organised cloud, kept in the file.
         """
@@ -328,6 +359,7 @@ class DatasetWriter:
             raise DatasetError(str(err)) from err
         label = (x_m, y_m, yaw_deg)
         yaw = self._check_label(label, present, split, stamp_ns)
+        extra = self._check_notes(notes)
         self._need_header(_CLOUD_HEADER, "cloud")
         rel = f"clouds/{self.n_done:06d}.{fmt}"
         try:
@@ -340,7 +372,7 @@ class DatasetWriter:
         self._append(
             _CLOUD_HEADER,
             {"cloud": rel, **self._label_values(label, yaw, present), "split": split,
-             "stamp_ns": None if stamp_ns is None else int(stamp_ns)},
+             "stamp_ns": None if stamp_ns is None else int(stamp_ns), **extra},
             split,
         )
 

@@ -40,6 +40,8 @@ class CameraConfig:
             placement above.
         min_range_m, max_range_m: depths outside this range give no return (Kinect v2:
             0.5-4.5 m, as Microsoft specifies it).
+        model: the camera preset (``posevox.sensing.camera_preset``) it was made from, if any;
+            a description only.
     """
 
     intrinsics: Intrinsics = KINECT_V2_DEPTH
@@ -51,6 +53,7 @@ class CameraConfig:
     T_c2b: tuple[tuple[float, ...], ...] | None = None
     min_range_m: float = 0.5
     max_range_m: float = 4.5
+    model: str | None = None
 
     def __post_init__(self) -> None:
         if not self.distance_m > 0:
@@ -70,10 +73,15 @@ class CameraConfig:
             except Exception as err:
                 raise ConfigError(str(err)) from err
 
+    def _model_name(self) -> str:
+        if self.model is not None:
+            return f"{self.model} (simulated)"
+        return "Kinect v2 (simulated)" if self.intrinsics == KINECT_V2_DEPTH else "pinhole"
+
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready description (for dataset.json's ``sensor`` entry)."""
         return {
-            "model": "Kinect v2 (simulated)" if self.intrinsics == KINECT_V2_DEPTH else "pinhole",
+            "model": self._model_name(),
             "intrinsics": self.intrinsics.to_json(),
             "distance_m": self.distance_m,
             "elevation_deg": self.elevation_deg,

@@ -3,24 +3,51 @@
 Sample ``i`` is drawn from ``numpy.random.default_rng([seed, i])`` alone, so a stopped job resumed
 with the same config writes exactly the samples it would have written without stopping, and any
 one sample can be regenerated from the config in dataset.json (``"generator"``).
+
+Every placement the camera would not see is drawn again (:meth:`posevox.lab.Lab.sample`): each
+row's ``redraws_out_of_view`` and ``redraws_no_visible_pixel`` columns count them, and
+dataset.json's ``"placement"`` holds the totals once the run is complete. Scenes without the
+object (``negatives``) are rows with ``present`` 0 and no label.
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from posevox._io import atomic_write_text
 from posevox.config import config_to_dict
-from posevox.data import DatasetInfo, DatasetWriter, random_split
+from posevox.data import (
+    INFO_FILE,
+    LABELS_FILE,
+    DatasetInfo,
+    DatasetWriter,
+    random_split,
+    read_info,
+)
+from posevox.data.format import read_labels
 from posevox.errors import ConfigError, DatasetError
-from posevox.lab.lab import Lab, LabConfig
+from posevox.lab.lab import REDRAW_REASONS, Lab, LabConfig
 from posevox.lab.objects import object_names
-from posevox.workspace import DEFAULT_WORKSPACE
 
-__all__ = ["SPLIT_POLICIES", "GenerateConfig", "dataset_info", "generate_dataset", "split_of"]
+__all__ = [
+    "SPLIT_POLICIES",
+    "GenerateConfig",
+    "dataset_info",
+    "generate_dataset",
+    "negative_indices",
+    "placement_report",
+    "split_of",
+]
+
+REDRAW_COLUMNS = tuple(f"redraws_{r}" for r in REDRAW_REASONS)
 
 SPLIT_POLICIES = ("none", "paper", "train", "val", "test")
 
@@ -37,12 +64,16 @@ class GenerateConfig:
             the paper's seeded 60/20/20 split); ``"paper"`` writes that split
             (``posevox.data.random_split(n, seed)``) into the column; ``"train"``, ``"val"`` or
             ``"test"`` puts every sample in that split (e.g. an unmarked test set).
+        negatives: the share of samples that are scenes without the object (labels.csv
+            ``present`` 0, no label), exactly ``round(negatives * n)`` of them at seeded random
+            indices (:func:`negative_indices`); 0 = none.
     """
 
     lab: LabConfig = field(default_factory=LabConfig)
     n: int = 1000
     seed: int = 0
     split: str = "none"
+    negatives: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n <= 0:
@@ -51,6 +82,22 @@ class GenerateConfig:
             raise ConfigError(f"generate: seed must be a non-negative integer, got {self.seed!r}")
         if self.split not in SPLIT_POLICIES:
             raise ConfigError(f"generate: split must be one of {SPLIT_POLICIES}: {self.split!r}")
+        if isinstance(self.negatives, bool) or not (
+            isinstance(self.negatives, (int, float)) and 0.0 <= self.negatives < 1.0
+        ):
+            raise ConfigError(f"generate: negatives must be a share in [0, 1), got "
+                              f"{self.negatives!r}")
+
+
+def negative_indices(cfg: GenerateConfig) -> set[int]:
+    """The sample indices that are scenes without the object: ``round(negatives * n)`` of them,
+    the first of a permutation seeded by ``cfg.seed`` alone (its own stream, apart from every
+    sample's)."""
+    k = math.floor(cfg.negatives * cfg.n + 0.5)
+    if k == 0:
+        return set()
+    rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(0x6E6567,)))
+    return {int(i) for i in rng.permutation(cfg.n)[:k]}
 
 
 def split_of(cfg: GenerateConfig) -> list[str | None]:
@@ -77,10 +124,27 @@ def dataset_info(cfg: GenerateConfig, lab: Lab) -> DatasetInfo:
         T_c2b=lab.T_c2b,
         intrinsics=lab.intrinsics,
         depth_scale_m=0.001,
-        workspace=DEFAULT_WORKSPACE,
+        workspace=cfg.lab.workspace,
         sensor=cfg.lab.describe(),
         extra={"generator": config_to_dict(cfg)},
     )
+
+
+def placement_report(root: str | Path) -> dict[str, Any]:
+    """The placement totals of a generated dataset, from its labels.csv: redraws by reason,
+    samples redrawn at least once, scenes without the object."""
+    header, rows = read_labels(root, check_files=False)
+    text = (Path(root) / LABELS_FILE).read_text(encoding="utf-8-sig")
+    table = list(csv.DictReader(io.StringIO(text, newline="")))
+    cols = [c for c in REDRAW_COLUMNS if c in header]
+    per_row = [[int(r[c] or 0) for c in cols] for r in table if any(v for v in r.values())]
+    return {
+        "samples": len(rows),
+        "negatives": sum(not r.present for r in rows),
+        "redraws": {c.removeprefix("redraws_"): sum(v[k] for v in per_row)
+                    for k, c in enumerate(cols)},
+        "samples_redrawn": sum(1 for v in per_row if any(v)),
+    }
 
 
 def generate_dataset(
@@ -103,26 +167,44 @@ def generate_dataset(
         nthreads: Open3D ray-casting threads (0 = all cores).
 
     Returns:
-        The dataset folder.
+        The dataset folder; its dataset.json holds the placement totals
+        (:func:`placement_report`) under ``"placement"``.
 
     Raises:
         DatasetError: a non-empty folder in "new" mode, or a resumed dataset made otherwise.
         InputError: an unknown object or bad mesh (named).
+        ConfigError: the camera sees no placement of the object.
     """
     root = Path(out)
     lab = Lab(cfg.lab, seed=cfg.seed, nthreads=nthreads)
     splits = split_of(cfg)
-    with DatasetWriter(root, dataset_info(cfg, lab), mode=mode) as writer:
+    negatives = negative_indices(cfg)
+    info = dataset_info(cfg, lab)
+    if mode == "resume" and (root / INFO_FILE).is_file():
+        # A finished run's totals are part of its dataset.json; they are rewritten at the end.
+        old = read_info(root).extra.get("placement")
+        if old is not None:
+            info.extra["placement"] = old
+    with DatasetWriter(root, info, mode=mode) as writer:
         start = writer.n_done
         if start > cfg.n:
             raise DatasetError(f"{root}: holds {start} samples, more than n = {cfg.n}")
         bar = tqdm(total=cfg.n, initial=start, disable=not progress, unit="sample",
-                   desc=f"generate {cfg.lab.object}")
+                   desc=f"generate {Path(cfg.lab.object).stem}")
         try:
             for i in range(start, cfg.n):
-                s = lab.sample(np.random.default_rng([cfg.seed, i]))
-                writer.add_image_pair(s.rgb, s.depth_m, s.x_m, s.y_m, s.yaw_deg, split=splits[i])
+                present = i not in negatives
+                s = lab.sample(np.random.default_rng([cfg.seed, i]), present=present)
+                notes = {f"redraws_{k}": v for k, v in s.redraws.items()}
+                if present:
+                    writer.add_image_pair(s.rgb, s.depth_m, s.x_m, s.y_m, s.yaw_deg,
+                                          split=splits[i], notes=notes)
+                else:
+                    writer.add_image_pair(s.rgb, s.depth_m, present=False, split=splits[i],
+                                          notes=notes)
                 bar.update(1)
         finally:
             bar.close()
+    info.extra["placement"] = placement_report(root)
+    atomic_write_text(root / INFO_FILE, info.to_text())
     return root

@@ -164,7 +164,8 @@ class Renderer:
     Args:
         camera: the camera (intrinsics, pose).
         light: the light used for shading.
-        static: bodies in the base frame that never move (bench, floor); cast once here.
+        static: bodies that never move (bench, floor), each a :class:`Body` in the base frame or
+            a ``(body, T_x2b)`` pair; cast once here.
         nthreads: threads for Open3D's ray casting (0 = all cores).
     """
 
@@ -172,7 +173,7 @@ class Renderer:
         self,
         camera: CameraConfig,
         light: LightConfig | None = None,
-        static: Sequence[Body] = (),
+        static: Sequence[Body | tuple[Body, ArrayLike]] = (),
         *,
         nthreads: int = 0,
     ) -> None:
@@ -190,8 +191,9 @@ class Renderer:
         self._origin_b = self.T_c2b[:3, 3].copy()
         self._all = np.arange(len(d_c), dtype=np.int64)
         self._static = _Layers(len(d_c))
-        for body in static:
-            self._cast(self._static, body, np.eye(4), STATIC)
+        for item in static:
+            body, T = item if isinstance(item, tuple) else (item, np.eye(4))
+            self._cast(self._static, body, check_T(T, f"pose of {body.name}"), STATIC)
 
     def render(self, bodies: Sequence[tuple[Body, ArrayLike]]) -> RenderResult:
         """Render the static scenery plus each ``(body, T_x2b)`` (body pose, base frame, metres)."""

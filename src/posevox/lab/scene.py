@@ -18,6 +18,7 @@ from posevox.errors import ConfigError
 from posevox.workspace import BENCH_SIZE_M
 
 __all__ = [
+    "BENCH_AREA_M",
     "bench_mesh",
     "distractor_meshes",
     "floor_mesh",
@@ -35,11 +36,18 @@ def _coloured(mesh: trimesh.Trimesh, rgb: tuple[int, int, int]) -> trimesh.Trime
     return mesh
 
 
-def bench_mesh(thickness_m: float = 0.02) -> trimesh.Trimesh:
-    """The white board, base frame: [0, 1] x [0, 0.5] x [-thickness, 0] metres."""
-    sx, sy = BENCH_SIZE_M
-    box = trimesh.creation.box(extents=(sx, sy, thickness_m))
-    box.apply_translation((sx / 2, sy / 2, -thickness_m / 2))
+BENCH_AREA_M = (0.0, 0.0, BENCH_SIZE_M[0], BENCH_SIZE_M[1])
+"""The paper's board as an area (x0, y0, x1, y1) of the base frame, metres."""
+
+
+def bench_mesh(
+    thickness_m: float = 0.02, area_m: tuple[float, float, float, float] = BENCH_AREA_M
+) -> trimesh.Trimesh:
+    """A white board over ``area_m`` = (x0, y0, x1, y1), its top at z = 0, ``thickness_m``
+    thick; by default the paper's [0, 1] x [0, 0.5] m board."""
+    x0, y0, x1, y1 = area_m
+    box = trimesh.creation.box(extents=(x1 - x0, y1 - y0, thickness_m))
+    box.apply_translation(((x0 + x1) / 2, (y0 + y1) / 2, -thickness_m / 2))
     return _coloured(box, BENCH_RGB)
 
 
@@ -64,11 +72,13 @@ def sample_upright_pose(
     footprint: NDArray[np.float64],
     rng: np.random.Generator,
     margin_m: float = 0.0,
+    area_m: tuple[float, float, float, float] = BENCH_AREA_M,
 ) -> tuple[float, float, float]:
-    """A random upright pose with the whole footprint on the bench.
+    """A random upright pose with the whole footprint inside an area of the bench.
 
     The yaw is uniform in [0, 360) degrees; given the yaw, x and y are uniform over every
-    position that keeps the rotated footprint at least ``margin_m`` inside the bench edges.
+    position that keeps the rotated footprint at least ``margin_m`` inside ``area_m`` =
+    (x0, y0, x1, y1) (base frame, metres; by default the paper's board).
 
     Returns:
         (x_m, y_m, yaw_deg) of the object frame in the base frame.
@@ -77,12 +87,13 @@ def sample_upright_pose(
     a = np.radians(yaw_deg)
     R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     fp = footprint @ R.T
-    lo = margin_m - fp.min(axis=0)
-    hi = np.asarray(BENCH_SIZE_M) - margin_m - fp.max(axis=0)
+    lo = np.asarray(area_m[:2]) + margin_m - fp.min(axis=0)
+    hi = np.asarray(area_m[2:]) - margin_m - fp.max(axis=0)
     if np.any(hi < lo):
         raise ConfigError(
-            f"object footprint {np.ptp(fp, axis=0).round(3).tolist()} m does not fit on the "
-            f"{BENCH_SIZE_M[0]} x {BENCH_SIZE_M[1]} m bench with margin {margin_m} m"
+            f"object footprint {np.ptp(fp, axis=0).round(3).tolist()} m does not fit in the "
+            f"{area_m[2] - area_m[0]:g} x {area_m[3] - area_m[1]:g} m placement area with "
+            f"margin {margin_m} m"
         )
     x, y = rng.uniform(lo, hi)
     return float(x), float(y), yaw_deg
@@ -114,22 +125,26 @@ def place_distractors(
     rng: np.random.Generator,
     gap_m: float = 0.01,
     tries: int = 50,
+    area_m: tuple[float, float, float, float] = BENCH_AREA_M,
 ) -> list[tuple[int, float, float, float]]:
     """Non-overlapping bench positions for distractors, clear of the object.
 
     Footprints are circles: distractor ``k`` has radius ``radii_m[k]``; ``keep_out`` lists the
     circles (x, y, radius) to stay clear of, e.g. the object's (empty: anywhere). A distractor that
     finds no free place in ``tries`` draws is left out, so a crowded bench simply holds fewer.
+    Centres are drawn over ``area_m`` = (x0, y0, x1, y1) with the circle inside.
 
     Returns:
         (k, x_m, y_m, yaw_deg) for each distractor placed.
     """
     placed = [(float(x), float(y), float(r)) for x, y, r in keep_out]
     out = []
-    sx, sy = BENCH_SIZE_M
+    x0, y0, x1, y1 = area_m
     for k, r in enumerate(radii_m):
+        if 2 * r > min(x1 - x0, y1 - y0):
+            continue
         for _ in range(tries):
-            x, y = float(rng.uniform(r, sx - r)), float(rng.uniform(r, sy - r))
+            x, y = float(rng.uniform(x0 + r, x1 - r)), float(rng.uniform(y0 + r, y1 - r))
             if all(np.hypot(x - px, y - py) >= r + pr + gap_m for px, py, pr in placed):
                 placed.append((x, y, r))
                 out.append((k, x, y, float(rng.uniform(0.0, 360.0))))

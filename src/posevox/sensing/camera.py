@@ -1,4 +1,5 @@
-"""Pinhole intrinsics and depth back-projection, shared by real sensors, the lab and calibration."""
+"""Pinhole intrinsics, depth back-projection and the presets of real RGB-D cameras, shared by real
+sensors, the lab and calibration."""
 
 from __future__ import annotations
 
@@ -10,7 +11,18 @@ from numpy.typing import NDArray
 
 from posevox.errors import ConfigError, InputError
 
-__all__ = ["KINECT_V2_DEPTH", "Intrinsics", "points_from_depth"]
+__all__ = [
+    "CAMERA_PRESETS",
+    "D435_COLOUR_640",
+    "DEPTH_PRINCIPLES",
+    "KINECT_V2_DEPTH",
+    "XTION_REGISTERED_640",
+    "CameraPreset",
+    "Intrinsics",
+    "camera_preset",
+    "camera_preset_names",
+    "points_from_depth",
+]
 
 
 @dataclass(frozen=True)
@@ -94,6 +106,141 @@ class Intrinsics:
 # typical factory intrinsics reported by libfreenect2 / iai_kinect2 for the IR camera; colour is
 # registered to the depth image, as iai_kinect2's "sd" topics publish it.
 KINECT_V2_DEPTH = Intrinsics(width=512, height=424, fx=365.456, fy=365.456, cx=254.878, cy=205.395)
+
+# Kinect v1 / Asus Xtion / PrimeSense depth registered to the colour camera, as openni_launch's
+# and openni2_launch's depth_registered/points publish XYZRGB: the colour camera's OpenNI default
+# projection (fx = fy = 525 at 640 x 480). The real Kinect frames in ../shared/real/kinect_pcd
+# re-project exactly with it (bench/sensor_realism.py fits fx 525.0, cx 319.5-320).
+XTION_REGISTERED_640 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
+
+# RealSense D435 depth aligned to its colour camera at 640 x 480 (rs2 align_to color, or
+# realsense-ros align_depth): one unit's factory colour intrinsics, those of NVlabs' 6-DOF
+# GraspNet demo captures (../shared/real/realsense_tabletop).
+D435_COLOUR_640 = Intrinsics(width=640, height=480, fx=616.4, fy=616.2, cx=310.3, cy=236.6)
+
+DEPTH_PRINCIPLES = ("time_of_flight", "structured_light", "active_stereo")
+
+
+@dataclass(frozen=True)
+class CameraPreset:
+    """A real RGB-D camera as posevox simulates it (``posevox generate --camera NAME``).
+
+    Attributes:
+        name: the preset's name.
+        description: the camera and the stream the intrinsics describe.
+        intrinsics: the output depth image (colour registered to it).
+        min_range_m, max_range_m: depths outside give no return.
+        principle: ``"time_of_flight"``, ``"structured_light"`` or ``"active_stereo"``.
+        baseline_m: projector (structured light) or second imager (stereo) distance along the
+            camera's x axis; None for time of flight.
+        matching_focal_px: the focal length (pixels) at which disparity is matched, where it
+            differs from the output image's (registered or aligned streams); None for time of
+            flight.
+        sources: where the numbers come from.
+    """
+
+    name: str
+    description: str
+    intrinsics: Intrinsics
+    min_range_m: float
+    max_range_m: float
+    principle: str
+    baseline_m: float | None = None
+    matching_focal_px: float | None = None
+    sources: str = ""
+
+    def __post_init__(self) -> None:
+        if self.principle not in DEPTH_PRINCIPLES:
+            raise ConfigError(f"camera preset {self.name}: principle must be one of "
+                              f"{DEPTH_PRINCIPLES}, got {self.principle!r}")
+        if not 0 <= self.min_range_m < self.max_range_m:
+            raise ConfigError(f"camera preset {self.name}: need 0 <= min_range_m < max_range_m")
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready description (dataset.json's ``sensor``)."""
+        return {
+            "preset": self.name,
+            "description": self.description,
+            "intrinsics": self.intrinsics.to_json(),
+            "min_range_m": self.min_range_m,
+            "max_range_m": self.max_range_m,
+            "principle": self.principle,
+            "baseline_m": self.baseline_m,
+            "matching_focal_px": self.matching_focal_px,
+            "sources": self.sources,
+        }
+
+
+CAMERA_PRESETS: dict[str, CameraPreset] = {
+    "kinect_v2": CameraPreset(
+        name="kinect_v2",
+        description="Microsoft Kinect v2 (time of flight), 512 x 424 depth with registered "
+        "colour (iai_kinect2 sd topics)",
+        intrinsics=KINECT_V2_DEPTH,
+        min_range_m=0.5,
+        max_range_m=4.5,
+        principle="time_of_flight",
+        sources="intrinsics: libfreenect2 / iai_kinect2 factory IR values; range: Microsoft",
+    ),
+    "xtion": CameraPreset(
+        name="xtion",
+        description="Asus Xtion / PrimeSense / Microsoft Kinect v1 (structured light), 640 x 480 "
+        "depth registered to colour (OpenNI depth_registered)",
+        intrinsics=XTION_REGISTERED_640,
+        min_range_m=0.45,
+        max_range_m=4.0,
+        principle="structured_light",
+        baseline_m=0.075,
+        matching_focal_px=570.3,
+        sources="intrinsics: OpenNI defaults (colour 525 px, infrared 570.3 px); baseline 7.5 cm "
+        "and 1/8 px disparity: Konolige & Mihelich 2011; range: returns from about 0.45 m "
+        "(the spec's 0.8-3.5 m is the recommended range)",
+    ),
+    "d435": CameraPreset(
+        name="d435",
+        description="Intel RealSense D435 (active stereo), depth matched at 1280 x 720 and "
+        "aligned to the 640 x 480 colour camera",
+        intrinsics=D435_COLOUR_640,
+        min_range_m=0.28,
+        max_range_m=3.0,
+        principle="active_stereo",
+        baseline_m=0.050,
+        matching_focal_px=640.0,
+        sources="baseline 50 mm, ideal range 0.3-3 m, min-z ~0.28 m at 1280 x 720: Intel D400 "
+        "datasheet; colour intrinsics of one unit (6-DOF GraspNet demo captures)",
+    ),
+}
+"""The cameras ``posevox generate --camera`` knows, by name (see :func:`camera_preset`)."""
+
+_PRESET_ALIASES = {
+    "kinect_v1": "xtion",
+    "kinect1": "xtion",
+    "primesense": "xtion",
+    "asus_xtion": "xtion",
+    "kinect2": "kinect_v2",
+    "realsense_d435": "d435",
+}
+
+
+def camera_preset_names() -> list[str]:
+    """The preset names (aliases: ``kinect_v1`` and ``primesense`` for ``xtion``)."""
+    return list(CAMERA_PRESETS)
+
+
+def camera_preset(name: str) -> CameraPreset:
+    """The preset of a real camera by name (case-insensitive; aliases accepted).
+
+    Raises:
+        InputError: an unknown name; the message lists the known ones.
+    """
+    key = str(name).strip().lower().replace("-", "_")
+    key = _PRESET_ALIASES.get(key, key)
+    if key not in CAMERA_PRESETS:
+        raise InputError(
+            f"unknown camera {name!r}: use one of {', '.join(CAMERA_PRESETS)} (kinect_v1 and "
+            "primesense are xtion)"
+        )
+    return CAMERA_PRESETS[key]
 
 
 def points_from_depth(
