@@ -190,18 +190,21 @@ def update_calibration(
     intrinsics: Intrinsics | None = None,
     T_b2r: NDArray[np.float64] | None = None,
 ) -> Calibration:
-    """Write a new camera or robot calibration into the file at ``path`` and return it.
+    """Write a new camera, plane or robot calibration into the file at ``path`` and return it.
 
     With ``keep_other`` the file's other entries (the other calibration, its residuals, extra
-    keys) are kept; the residual entries of this ``kind`` (keys starting with ``"camera"`` or
-    ``"robot"``) are replaced by ``residuals``, the given matrices replace theirs, and the date is
-    now. Without ``keep_other`` (or where the file does not exist) the file is written afresh.
+    keys) are kept; the residual entries of this ``kind`` (keys starting with ``"camera"``,
+    ``"plane"`` or ``"robot"``) are replaced by ``residuals``, the given matrices replace theirs,
+    and the date is now. Without ``keep_other`` (or where the file does not exist) the file is
+    written afresh.
 
     Raises:
-        InputError: ``kind`` is neither "camera" nor "robot", or the existing file is malformed.
+        InputError: ``kind`` is not one of "camera", "plane", "robot", or the existing file is
+            malformed.
     """
-    if kind not in ("camera", "robot"):
-        raise InputError(f"update_calibration: kind must be 'camera' or 'robot', got {kind!r}")
+    if kind not in ("camera", "plane", "robot"):
+        raise InputError(f"update_calibration: kind must be 'camera', 'plane' or 'robot', got "
+                         f"{kind!r}")
     out = Path(path)
     calib = (
         load_calibration(out, need_T_c2b=False) if keep_other and out.exists() else Calibration()

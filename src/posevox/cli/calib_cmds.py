@@ -1,4 +1,5 @@
-"""``posevox calibrate camera`` and ``posevox calibrate robot``: the paper's two calibrations."""
+"""``posevox calibrate camera`` and ``posevox calibrate robot`` (the paper's two calibrations) and
+``posevox calibrate plane`` (camera-to-base from a table-plane fit)."""
 
 from __future__ import annotations
 
@@ -114,6 +115,38 @@ def register(sub: Any) -> None:
     rob.add_argument("--json", action="store_true", help="print the result as one JSON object")
     rob.set_defaults(func=_robot)
 
+    pl = which.add_parser(
+        "plane",
+        help="T_c2b from a RANSAC plane fit to one cloud of the table (no chessboard, no MoCap)",
+        description="Fit the dominant plane of CLOUD (Open3D RANSAC, then least squares): the "
+        "plane is the base frame's z = 0, its normal towards the camera is z. The origin and x "
+        "axis come from --origin / --x-axis-to (camera-frame points, metres) or --origin-px / "
+        "--x-axis-px (pixels of an organised cloud); by default the optical axis meets the plane "
+        "at the centre of the paper's 1 x 0.5 m workspace and x follows the image's x axis.",
+    )
+    pl.add_argument("cloud", metavar="CLOUD",
+                    help="a PLY / PCD cloud (camera frame, metres) or a RealSense-style .npz "
+                    "(rgb, depth_m, K) of the table")
+    pl.add_argument("--out", required=True, metavar="CALIB.yaml", help="calibration file")
+    pl.add_argument("--origin", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                    help="a camera-frame point (metres) whose projection on the plane is the "
+                    "base origin (e.g. a bench corner)")
+    pl.add_argument("--x-axis-to", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                    help="a camera-frame point (metres) the base x axis points to (needs "
+                    "--origin or --origin-px)")
+    pl.add_argument("--origin-px", type=float, nargs=2, metavar=("U", "V"),
+                    help="the origin as a pixel of an organised cloud (its ray meets the plane)")
+    pl.add_argument("--x-axis-px", type=float, nargs=2, metavar=("U", "V"),
+                    help="the x axis point as a pixel of an organised cloud")
+    pl.add_argument("--distance-mm", type=float, default=5.0,
+                    help="RANSAC inlier distance in millimetres (default 5)")
+    pl.add_argument("--max-range-m", type=float, default=None,
+                    help="ignore points farther than this from the camera (a wall, the floor)")
+    pl.add_argument("--update", action="store_true",
+                    help="keep the other entries (T_b2r) of an existing --out file")
+    pl.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    pl.set_defaults(func=_plane)
+
 
 def load_intrinsics(spec: str) -> Any:
     """Intrinsics from ``"kinect_v2"`` or a JSON/YAML file (plain, nested, or ROS camera_info)."""
@@ -185,6 +218,61 @@ def _camera(args: argparse.Namespace) -> int:
         print(
             f"T_c2b from {summary['inliers']} of {summary['pairs']} board placements: "
             f"reprojection rms {summary['rms_px']} px, max {summary['max_px']} px -> {out}"
+        )
+    return 0
+
+
+def _read_plane_cloud(path: str) -> tuple[Any, Any]:
+    """(points (N, 3) camera frame, intrinsics or None) of a PLY / PCD / .npz file."""
+    from posevox.calibration import intrinsics_from_organised
+    from posevox.sensing.files import read_cloud
+    from posevox.sensing.images import read_rgbd_npz
+
+    if Path(path).suffix.lower() == ".npz":
+        frame = read_rgbd_npz(path)
+        return frame.cloud().xyz_m, frame.intrinsics
+    cloud = read_cloud(path)
+    intr = intrinsics_from_organised(cloud.xyz_m, cloud.shape) if cloud.shape else None
+    return cloud.xyz_m, intr
+
+
+def _plane(args: argparse.Namespace) -> int:
+    from posevox.calibration import calibrate_plane, update_calibration
+    from posevox.errors import InputError
+
+    if args.x_axis_to is not None and args.x_axis_px is not None:
+        raise InputError("give --x-axis-to or --x-axis-px, not both")
+    if args.origin is not None and args.origin_px is not None:
+        raise InputError("give --origin or --origin-px, not both")
+    if (args.x_axis_to is not None or args.x_axis_px is not None) and (
+            args.origin is None and args.origin_px is None):
+        raise InputError("an x axis point needs the origin too (--origin or --origin-px)")
+    if not args.distance_mm > 0:
+        raise InputError(f"--distance-mm must be positive, got {args.distance_mm}")
+    points, intr = _read_plane_cloud(args.cloud)
+    res = calibrate_plane(
+        points, origin_c=args.origin, x_towards_c=args.x_axis_to, origin_px=args.origin_px,
+        x_towards_px=args.x_axis_px, distance_m=args.distance_mm / 1000.0,
+        max_range_m=args.max_range_m, intrinsics=intr, where=args.cloud,
+    )
+    out = Path(args.out)
+    update_calibration(out, "plane", res.residuals_json(), keep_other=args.update,
+                       T_c2b=res.T_c2b, intrinsics=res.intrinsics)
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    summary = {
+        "out": str(out),
+        **res.residuals_json(),
+        "intrinsics": None if res.intrinsics is None else res.intrinsics.to_json(),
+        "T_c2b": [[round(float(v), 6) for v in row] for row in res.T_c2b],
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(
+            f"T_c2b from a plane of {res.inliers} of {res.n_points} points: residual rms "
+            f"{summary['plane_rms_m'] * 1000:.2f} mm, camera {res.offset_m:.3f} m above it, "
+            f"viewing {res.tilt_deg:.1f} deg from its normal -> {out}"
         )
     return 0
 
