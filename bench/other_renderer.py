@@ -15,12 +15,24 @@ Rendering method (the lab ray-casts triangles with Open3D; this does not):
 * the depth image is then back-projected at pixel centres, as a depth camera does.
 
 Camera and noise: a RealSense-D435-like pinhole (640 x 480, fx ~ 615) by default, with its own
-simple stereo-camera noise (axial sigma growing with z^2, 1 mm quantisation, invalid pixels at
-depth edges, random dropout, a depth cut-off, a per-frame colour gain and per-pixel colour
-noise). The labels are exact: (x_m, y_m) of the mesh origin and yaw_deg about base z.
+simple stereo-camera noise (:class:`Noise`: axial sigma growing with z^2, 1 mm quantisation,
+invalid pixels at depth edges, random dropout, a depth cut-off, a per-frame colour gain and
+per-pixel colour noise), or its own structured-light model (:class:`StructuredLight`, a Kinect
+v1 / Xtion: disparity in 1/8 px steps with noise averaged over a box correlation window, so the
+depth levels spread with z^2; the projector's shadows found with a z-buffer in the projector's
+own image; holes at depth edges and on dark surfaces). The labels are exact: (x_m, y_m) of the
+mesh origin and yaw_deg about base z.
+
+The cell can differ from the calibration (dataset.json's T_c2b and its z = 0 plane), as a real
+one does: the table's height and tilt (:class:`Table` ``height_m``, ``tilt_deg``,
+``tilt_axis_deg``: the object and the clutter stand on the tilted table while the labels stay
+the objects' true poses), other real scans standing around as clutter (``clutter``), and scenes
+without the object (``negatives``: labels.csv ``present`` 0, no label).
 
     .venv/bin/python bench/other_renderer.py --mesh ../shared/assets/ycb/006_mustard_bottle.ply \
-        --out /tmp/other_mustard --n 20 [--camera d435|kinect] [--seed 0]
+        --out /tmp/other_mustard --n 20 [--camera d435|kinect|xtion] [--seed 0] \
+        [--noise stereo|structured_light|none] [--table-height-m 0.006] [--table-tilt-deg 2] \
+        [--clutter ../shared/assets/ycb --n-clutter 3] [--negatives 0.2]
 """
 
 from __future__ import annotations
@@ -40,9 +52,13 @@ from scipy import ndimage
 
 __all__ = [
     "D435",
+    "XTION",
     "Camera",
     "Noise",
     "Scan",
+    "StructuredLight",
+    "Table",
+    "load_clutter",
     "load_scan",
     "look_at_T_c2b",
     "render",
@@ -204,6 +220,15 @@ def D435(T_c2b: F64, **kw: Any) -> Camera:
                   tuple(tuple(float(v) for v in r) for r in np.asarray(T_c2b)), **kw)
 
 
+def XTION(T_c2b: F64, **kw: Any) -> Camera:
+    """An Xtion / Kinect v1-like 640 x 480 camera, depth registered to colour (fx 525)."""
+    kw.setdefault("min_range_m", 0.45)
+    kw.setdefault("max_range_m", 4.0)
+    kw.setdefault("model", "Xtion / Kinect v1-like (other renderer)")
+    return Camera(640, 480, 525.0, 525.0, 319.5, 239.5,
+                  tuple(tuple(float(v) for v in r) for r in np.asarray(T_c2b)), **kw)
+
+
 @dataclass(frozen=True)
 class Noise:
     """This tool's own stereo-camera noise (not the lab's Kinect model).
@@ -237,12 +262,68 @@ class Noise:
 
 
 @dataclass(frozen=True)
+class StructuredLight:
+    """This tool's own structured-light model (a Kinect v1 / Asus Xtion), not the lab's.
+
+    Attributes:
+        baseline_m, focal_px: projector-to-camera baseline along +x and the focal length at
+            which disparity is measured (Kinect v1: 7.5 cm, ~580 px).
+        step_px: disparity quantum (1/8 px), sigma_px: disparity noise, averaged over a
+            ``window_px`` x ``window_px`` box (the correlation window) and rescaled.
+        shadow_tol_m: a pixel is in the projector's shadow where its depth seen from the
+            projector exceeds the projector's z-buffer by more than this.
+        edge_jump_m, edge_drop: pixels whose 5 x 5 depth range exceeds the jump are lost with
+            probability edge_drop.
+        dark_lum: below this colour luminance the drop probability rises to 0.8 at black.
+        depth_step_m: output quantisation (1 mm).
+        gain, offset, colour_sigma: colour effects as in :class:`Noise`.
+    """
+
+    baseline_m: float = 0.075
+    focal_px: float = 580.0
+    step_px: float = 0.125
+    sigma_px: float = 0.06
+    window_px: int = 7
+    shadow_tol_m: float = 0.01
+    edge_jump_m: float = 0.03
+    edge_drop: float = 0.7
+    dark_lum: float = 0.12
+    depth_step_m: float = 0.001
+    gain: float = 0.12
+    offset: float = 0.04
+    colour_sigma: float = 0.012
+
+    def to_json(self) -> dict[str, float]:
+        return {"model": "structured light (other renderer)", **self.__dict__}
+
+
+@dataclass(frozen=True)
 class Table:
-    """The table top: the plane z = 0 of the base frame over [x0, x1] x [y0, y1] (metres)."""
+    """The table top: over [x0, x1] x [y0, y1] (metres) of its own frame, whose z = 0 plane is
+    the base frame's raised by ``height_m`` and tilted by ``tilt_deg`` about the horizontal axis
+    at ``tilt_axis_deg`` (from base +x) through ``pivot_m`` (a calibration a few millimetres and
+    degrees off the real table). The defaults are the calibrated plane itself."""
 
     x_m: tuple[float, float] = (-0.3, 1.3)
     y_m: tuple[float, float] = (-0.3, 0.8)
     rgb: tuple[float, float, float] = field(default=(0.45, 0.31, 0.20))
+    height_m: float = 0.0
+    tilt_deg: float = 0.0
+    tilt_axis_deg: float = 0.0
+    pivot_m: tuple[float, float] = (0.5, 0.25)
+
+    def T_table2b(self) -> F64:
+        """(4, 4) the table frame (its top at z = 0) in the base frame."""
+        a = math.radians(self.tilt_axis_deg)
+        k = np.array([math.cos(a), math.sin(a), 0.0])
+        t = math.radians(self.tilt_deg)
+        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        R = np.eye(3) + math.sin(t) * K + (1 - math.cos(t)) * K @ K
+        p = np.array([self.pivot_m[0], self.pivot_m[1], 0.0])
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = p + np.array([0.0, 0.0, self.height_m]) - R @ p
+        return T
 
 
 # ------------------------------------------------------------------------------------------
@@ -259,13 +340,16 @@ def _rays_c(cam: Camera) -> F64:
 
 
 def _table(cam: Camera, table: Table, rng: np.random.Generator) -> tuple[F64, F64]:
-    """Per-pixel depth (inf = no hit) and colour of the table plane."""
+    """Per-pixel depth (inf = no hit) and colour of the (possibly raised and tilted) table."""
     T = cam.T()
     d_b = _rays_c(cam) @ T[:3, :3].T  # ray directions in the base frame, camera z = 1
     o = T[:3, 3]
+    Tt = table.T_table2b()
+    n, p0 = Tt[:3, 2], Tt[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = -o[2] / d_b[..., 2]
-    p = o + t[..., None] * d_b
+        t = (n @ (p0 - o)) / (d_b @ n)
+    hit_b = o + t[..., None] * d_b
+    p = (hit_b - p0) @ Tt[:3, :3]  # in the table's frame
     hit = (t > 0) & (p[..., 0] >= table.x_m[0]) & (p[..., 0] <= table.x_m[1]) & (
         p[..., 1] >= table.y_m[0]) & (p[..., 1] <= table.y_m[1])
     depth = np.where(hit, t, np.inf)
@@ -286,60 +370,48 @@ def _neighbours(a: F64, fill: float) -> F64:
                      for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)])
 
 
-def render(
-    scan: Scan,
-    T_o2b: F64,
-    cam: Camera,
-    rng: np.random.Generator,
-    *,
-    noise: Noise | None = None,
-    table: Table | None = None,
-    samples_per_pixel: float = 3.0,
-) -> tuple[NDArray[np.float32], NDArray[np.uint8], NDArray[np.bool_]]:
-    """Render one frame by surface splatting into a z-buffer.
-
-    Args:
-        scan: the object mesh (object frame).
-        T_o2b: (4, 4) object pose in the base frame.
-        cam: the camera (intrinsics and T_c2b).
-        rng: random generator for the surface samples and the noise.
-        noise: the sensor noise (None = exact).
-        table: the table plane (None = the default Table()).
-
-    Returns:
-        depth_m (H, W) float32 (camera z, NaN = no return), rgb (H, W, 3) uint8, object_mask.
-    """
-    table = table or Table()
+def _splat(scans: list[tuple[Scan, F64]], cam: Camera, rng: np.random.Generator,
+           samples_per_pixel: float) -> tuple[F64, F64, NDArray[np.int64]]:
+    """Z-buffer of the scans' surface samples: depth (inf = none), colour, index of the scan."""
     H, W = cam.height, cam.width
     T_b2c = np.linalg.inv(cam.T())
-    T_o2c = T_b2c @ T_o2b
-    z_centre = float((T_o2c @ np.array([0, 0, 0.05, 1.0]))[2])
-    pix_m = max(z_centre, 0.05) / cam.fx
-    n = int(min(2_000_000, max(50_000, samples_per_pixel * _surface_area(scan) / pix_m**2)))
-    P_o, C, N_o = _sample_surface(scan, n, rng)
-    P = P_o @ T_o2c[:3, :3].T + T_o2c[:3, 3]
-    N_c = N_o @ T_o2c[:3, :3].T
-    N_c *= np.where(np.einsum("nd,nd->n", N_c, P) > 0, -1.0, 1.0)[:, None]  # face the camera
     light_c = T_b2c[:3, :3] @ _LIGHT_B
-    C = C * (0.45 + 0.55 * np.clip(N_c @ light_c, 0, None))[:, None]
-    front = P[:, 2] > 1e-3
-    P, C = P[front], C[front]
-    u = np.round(P[:, 0] / P[:, 2] * cam.fx + cam.cx).astype(np.int64)
-    v = np.round(P[:, 1] / P[:, 2] * cam.fy + cam.cy).astype(np.int64)
-    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    lin, z, C = v[inside] * W + u[inside], P[inside, 2], C[inside]
-    order = np.lexsort((z, lin))  # by pixel, then nearest first
-    lin, z, C = lin[order], z[order], C[order]
-    first = np.ones(len(lin), bool)
-    first[1:] = lin[1:] != lin[:-1]
+    lins, zs, cs, ids = [], [], [], []
+    for k, (scan, T_o2b) in enumerate(scans):
+        T_o2c = T_b2c @ T_o2b
+        z_centre = float((T_o2c @ np.array([0, 0, 0.05, 1.0]))[2])
+        pix_m = max(z_centre, 0.05) / cam.fx
+        n = int(min(2_000_000, max(50_000, samples_per_pixel * _surface_area(scan) / pix_m**2)))
+        P_o, C, N_o = _sample_surface(scan, n, rng)
+        P = P_o @ T_o2c[:3, :3].T + T_o2c[:3, 3]
+        N_c = N_o @ T_o2c[:3, :3].T
+        N_c *= np.where(np.einsum("nd,nd->n", N_c, P) > 0, -1.0, 1.0)[:, None]  # face the camera
+        C = C * (0.45 + 0.55 * np.clip(N_c @ light_c, 0, None))[:, None]
+        front = P[:, 2] > 1e-3
+        P, C = P[front], C[front]
+        u = np.round(P[:, 0] / P[:, 2] * cam.fx + cam.cx).astype(np.int64)
+        v = np.round(P[:, 1] / P[:, 2] * cam.fy + cam.cy).astype(np.int64)
+        inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        lins.append(v[inside] * W + u[inside])
+        zs.append(P[inside, 2])
+        cs.append(C[inside])
+        ids.append(np.full(int(inside.sum()), k, np.int64))
     z_flat = np.full(H * W, np.inf)
     c_flat = np.zeros((H * W, 3))
-    z_flat[lin[first]] = z[first]
-    c_flat[lin[first]] = C[first]
-    zobj, cobj = z_flat.reshape(H, W), c_flat.reshape(H, W, 3)
+    i_flat = np.full(H * W, -1, np.int64)
+    if lins:
+        lin, z, C, idx = (np.concatenate(a) for a in (lins, zs, cs, ids))
+        order = np.lexsort((z, lin))  # by pixel, then nearest first
+        lin, z, C, idx = lin[order], z[order], C[order], idx[order]
+        first = np.ones(len(lin), bool)
+        first[1:] = lin[1:] != lin[:-1]
+        z_flat[lin[first]] = z[first]
+        c_flat[lin[first]] = C[first]
+        i_flat[lin[first]] = idx[first]
+    zobj, cobj, iobj = z_flat.reshape(H, W), c_flat.reshape(H, W, 3), i_flat.reshape(H, W)
     # Splatting leaves see-through holes (a far back-face sample, or nothing) where the near
     # surface got no sample; a pixel whose 8 neighbours are mostly (>= 6) nearer by > 1 cm is
-    # such a hole: take the neighbours' mean.
+    # such a hole: take the neighbours' mean (and their most common scan).
     nb = _neighbours(zobj, np.inf)
     nearer = nb < (zobj[None] - 0.01)
     hole = nearer.sum(0) >= 6
@@ -348,17 +420,62 @@ def render(
         w = (nearer & np.isfinite(nb)).astype(float)
         zf = (np.where(np.isfinite(nb), nb, 0) * w).sum(0) / np.maximum(w.sum(0), 1)
         cf = (cnb * w[..., None]).sum(0) / np.maximum(w.sum(0), 1)[..., None]
+        inb = _neighbours(iobj.astype(float), -1.0)
+        i_nearest = np.take_along_axis(inb, np.argmin(np.where(nearer, nb, np.inf), 0)[None],
+                                       0)[0].astype(np.int64)
         zobj = np.where(hole, zf, zobj)
         cobj = np.where(hole[..., None], cf, cobj)
+        iobj = np.where(hole, i_nearest, iobj)
+    return zobj, cobj, iobj
+
+
+def render(
+    scan: Scan | None,
+    T_o2b: F64 | None,
+    cam: Camera,
+    rng: np.random.Generator,
+    *,
+    noise: Noise | StructuredLight | None = None,
+    table: Table | None = None,
+    samples_per_pixel: float = 3.0,
+    clutter: list[tuple[Scan, F64]] | None = None,
+) -> tuple[NDArray[np.float32], NDArray[np.uint8], NDArray[np.bool_]]:
+    """Render one frame by surface splatting into a z-buffer.
+
+    Args:
+        scan: the object mesh (object frame); None for a scene without it.
+        T_o2b: (4, 4) object pose in the base frame (None with ``scan`` None).
+        cam: the camera (intrinsics and T_c2b).
+        rng: random generator for the surface samples and the noise.
+        noise: the sensor noise (:class:`Noise`, :class:`StructuredLight`; None = exact).
+        table: the table plane (None = the default Table()).
+        clutter: other scans with their poses in the base frame.
+
+    Returns:
+        depth_m (H, W) float32 (camera z, NaN = no return), rgb (H, W, 3) uint8, object_mask.
+    """
+    table = table or Table()
+    scans = ([(scan, T_o2b)] if scan is not None and T_o2b is not None else []) + list(
+        clutter or [])
+    zobj, cobj, iobj = _splat(scans, cam, rng, samples_per_pixel)
     ztab, ctab = _table(cam, table, rng)
     is_obj = zobj <= ztab
     depth = np.where(is_obj, zobj, ztab)
     rgb = np.where(is_obj[..., None], cobj, ctab)
-    if noise is not None:
+    if isinstance(noise, StructuredLight):
+        depth, rgb = _apply_structured_light(depth, rgb, cam, noise, rng)
+    elif noise is not None:
         depth, rgb = _apply_noise(depth, rgb, noise, rng)
     depth = np.where((depth >= cam.min_range_m) & (depth <= cam.max_range_m), depth, np.nan)
     rgb8 = np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8)
-    return depth.astype(np.float32), rgb8, is_obj & np.isfinite(depth)
+    target = is_obj & (iobj == 0) & (scan is not None)
+    return depth.astype(np.float32), rgb8, target & np.isfinite(depth)
+
+
+def _colour(rgb: F64, gain: float, offset: float, sigma: float, rng: np.random.Generator) -> F64:
+    g = 1.0 + rng.uniform(-gain, gain, 3)
+    off = rng.uniform(-offset, offset)
+    return np.clip(rgb * g + off + rng.normal(0.0, sigma, rgb.shape), 0.0, 1.0)
 
 
 def _apply_noise(depth: F64, rgb: F64, nz: Noise, rng: np.random.Generator) -> tuple[F64, F64]:
@@ -372,10 +489,43 @@ def _apply_noise(depth: F64, rgb: F64, nz: Noise, rng: np.random.Generator) -> t
     edge = (rng_3x3 > nz.edge_jump_m) & (rng.random(d.shape) < nz.edge_drop)
     drop = rng.random(d.shape) < nz.dropout
     d[edge | drop] = np.inf
-    gain = 1.0 + rng.uniform(-nz.gain, nz.gain, 3)
-    off = rng.uniform(-nz.offset, nz.offset)
-    c = rgb * gain + off + rng.normal(0.0, nz.colour_sigma, rgb.shape)
-    return d, np.clip(c, 0.0, 1.0)
+    return d, _colour(rgb, nz.gain, nz.offset, nz.colour_sigma, rng)
+
+
+def _apply_structured_light(depth: F64, rgb: F64, cam: Camera, sl: StructuredLight,
+                            rng: np.random.Generator) -> tuple[F64, F64]:
+    H, W = depth.shape
+    fin = np.isfinite(depth)
+    # The projector's shadow: every valid pixel's point seen from the projector (at +x, axes
+    # parallel), a z-buffer in the projector's image; a point farther than that buffer is dark.
+    v, u = np.nonzero(fin)
+    z = depth[fin]
+    x = (u - cam.cx) / cam.fx * z
+    up = np.round((x - sl.baseline_m) / z * cam.fx + cam.cx).astype(np.int64)
+    ok = (up >= 0) & (up < W)
+    zbuf = np.full((H, W), np.inf)
+    np.minimum.at(zbuf, (v[ok], up[ok]), z[ok])
+    seen = np.zeros(len(z), bool)
+    seen[ok] = z[ok] <= zbuf[v[ok], up[ok]] + sl.shadow_tol_m
+    shadow = np.zeros((H, W), bool)
+    shadow[v[~seen], u[~seen]] = True
+    # Disparity: noise averaged over the correlation window, then 1/8 px steps.
+    fb = sl.focal_px * sl.baseline_m
+    white = rng.normal(0.0, 1.0, (H, W))
+    field_ = ndimage.uniform_filter(white, sl.window_px, mode="reflect") * sl.window_px
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disp = fb / depth + sl.sigma_px * field_
+        disp = np.round(disp / sl.step_px) * sl.step_px
+        d = np.where(fin & (disp > 0), fb / disp, np.inf)
+    big = np.where(fin, depth, 10.0)
+    rng_5x5 = ndimage.maximum_filter(big, 5) - ndimage.minimum_filter(big, 5)
+    edge = (rng_5x5 > sl.edge_jump_m) & (rng.random(d.shape) < sl.edge_drop)
+    lum = rgb @ np.array([0.299, 0.587, 0.114])
+    dark = rng.random(d.shape) < 0.8 * np.clip(1.0 - lum / sl.dark_lum, 0.0, 1.0)
+    d[shadow | edge | dark] = np.inf
+    if sl.depth_step_m > 0:
+        d = np.round(d / sl.depth_step_m) * sl.depth_step_m
+    return d, _colour(rgb, sl.gain, sl.offset, sl.colour_sigma, rng)
 
 
 def cloud_from_depth(depth_m: NDArray[np.float32], rgb: NDArray[np.uint8], cam: Camera
@@ -425,17 +575,53 @@ def _in_view(scan: Scan, T_o2b: F64, cam: Camera, margin_px: int = 8) -> bool:
 
 def sample_pose(scan: Scan, cam: Camera, rng: np.random.Generator,
                 area_m: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.5),
-                ) -> tuple[float, float, float]:
-    """(x_m, y_m, yaw_deg): uniform yaw, x, y uniform over ``area_m`` = (x0, x1, y0, y1) with the
-    mesh's horizontal radius kept inside, rejecting poses the camera does not fully see."""
+                table: Table | None = None) -> tuple[float, float, float]:
+    """(x_m, y_m, yaw_deg) on the table: uniform yaw, x, y uniform over ``area_m`` = (x0, x1,
+    y0, y1) of the table's frame with the mesh's horizontal radius kept inside, rejecting poses
+    the camera does not fully see."""
     r = scan.radius_m
+    T_table = np.eye(4) if table is None else table.T_table2b()
     for _ in range(10_000):
         yaw = float(rng.uniform(0.0, 360.0))
         x = float(rng.uniform(area_m[0] + r, area_m[1] - r))
         y = float(rng.uniform(area_m[2] + r, area_m[3] - r))
-        if _in_view(scan, T_o2b_of(x, y, yaw), cam):
+        if _in_view(scan, T_table @ T_o2b_of(x, y, yaw), cam):
             return x, y, yaw
     raise RuntimeError("no pose of the object is fully in view of the camera over the area")
+
+
+def load_clutter(folder: str | Path, *, exclude: str | Path | None = None) -> list[Scan]:
+    """Every ``*.ply`` scan of a folder (sorted), recentred, without ``exclude`` (the object)."""
+    skip = None if exclude is None else Path(exclude).resolve()
+    paths = sorted(p for p in Path(folder).glob("*.ply") if p.resolve() != skip)
+    if not paths:
+        raise FileNotFoundError(f"{folder}: no .ply scans to use as clutter")
+    return [load_scan(p) for p in paths]
+
+
+def _place_clutter(scans: list[Scan], n: int, keep_out: list[tuple[float, float, float]],
+                   area_m: tuple[float, float, float, float], T_table: F64,
+                   rng: np.random.Generator) -> list[tuple[Scan, F64]]:
+    """Up to ``n`` scans (no repeats while there are enough) standing on the table, clear of
+    the circles in ``keep_out`` and of each other (1 cm apart)."""
+    if n <= 0 or not scans:
+        return []
+    pick = rng.choice(len(scans), size=n, replace=n > len(scans))
+    placed = list(keep_out)
+    out = []
+    for k in pick:
+        sc = scans[int(k)]
+        r = sc.radius_m
+        if 2 * r > min(area_m[1] - area_m[0], area_m[3] - area_m[2]):
+            continue
+        for _ in range(50):
+            x = float(rng.uniform(area_m[0] + r, area_m[1] - r))
+            y = float(rng.uniform(area_m[2] + r, area_m[3] - r))
+            if all(math.hypot(x - px, y - py) >= r + pr + 0.01 for px, py, pr in placed):
+                placed.append((x, y, r))
+                out.append((sc, T_table @ T_o2b_of(x, y, float(rng.uniform(0, 360)))))
+                break
+    return out
 
 
 def paper_split(n: int, seed: int = 0) -> list[str]:
@@ -458,10 +644,16 @@ def write_dataset(
     *,
     seed: int = 0,
     split: str = "paper",
-    noise: Noise | None = None,
+    noise: Noise | StructuredLight | None = None,
     area_m: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.5),
     keep_every: int = 1,
     progress: bool = False,
+    table: Table | None = None,
+    clutter: list[Scan] | None = None,
+    n_clutter: int = 0,
+    negatives: float = 0.0,
+    workspace: dict[str, list[float]] | None = None,
+    min_object_px: int = 50,
 ) -> Path:
     """Write ``n`` rendered samples as a posevox-dataset/1 folder of PLY clouds (camera frame).
 
@@ -469,41 +661,76 @@ def write_dataset(
         root: the folder (created; must not hold a labels.csv).
         scan, cam: object and camera.
         split: "paper" (a 60/20/20 split column), "train", "val", "test" (every row), or "none".
-        noise: sensor noise; default Noise().
-        area_m: where the object's origin may go (base frame x0, x1, y0, y1).
+        noise: sensor noise (:class:`Noise` or :class:`StructuredLight`); default Noise().
+        area_m: where the object's origin may go (table frame x0, x1, y0, y1).
         keep_every: keep every k-th valid point (a sparser cloud).
+        table: the real table (height and tilt against the calibrated z = 0 plane); the labels
+            are the object's true pose on it; dataset.json keeps ``cam``'s T_c2b.
+        clutter, n_clutter: scans to stand around the object, ``n_clutter`` per sample.
+        negatives: the share of samples without the object (``present`` 0, no label).
+        workspace: dataset.json's workspace (default the paper's, its floor 5 cm up).
+        min_object_px: a placement whose object shows fewer pixels (hidden by clutter) is drawn
+            again.
     """
     root = Path(root)
     if (root / "labels.csv").exists():
         raise FileExistsError(f"{root}: holds a dataset already")
     (root / "clouds").mkdir(parents=True, exist_ok=True)
     noise = Noise() if noise is None else noise
+    table = table or Table()
+    T_table = table.T_table2b()
     info = {
         "format": "posevox-dataset/1",
         "object": scan.name,
         "T_c2b": cam.T().tolist(),
         "intrinsics": cam.intrinsics_json(),
-        "workspace": {"min_m": [0.0, 0.0, 0.05], "max_m": [1.0, 0.5, 0.45]},
+        "workspace": workspace or {"min_m": [0.0, 0.0, 0.05], "max_m": [1.0, 0.5, 0.45]},
         "sensor": {"model": cam.model, "min_range_m": cam.min_range_m,
                    "max_range_m": cam.max_range_m, "noise": noise.to_json()},
         "generator": {"tool": "bench/other_renderer.py (surface splatting z-buffer)",
-                      "seed": seed, "n": n, "area_m": list(area_m), "keep_every": keep_every},
+                      "seed": seed, "n": n, "area_m": list(area_m), "keep_every": keep_every,
+                      "table": {"height_m": table.height_m, "tilt_deg": table.tilt_deg,
+                                "tilt_axis_deg": table.tilt_axis_deg,
+                                "pivot_m": list(table.pivot_m)},
+                      "clutter": [c.name for c in clutter or []], "n_clutter": n_clutter,
+                      "negatives": negatives},
     }
     splits = paper_split(n, seed) if split == "paper" else [split] * n
+    k_neg = math.floor(negatives * n + 0.5)
+    neg = {int(i) for i in np.random.default_rng(seed + 54321).permutation(n)[:k_neg]}
+    cols = ["cloud", "x_m", "y_m", "yaw_deg"] + (["split"] if split != "none" else []) + (
+        ["present"] if neg else [])
     with open(root / "labels.csv", "w", newline="") as f:
         rows = csv.writer(f)
-        rows.writerow(["cloud", "x_m", "y_m", "yaw_deg"] + (["split"] if split != "none" else []))
+        rows.writerow(cols)
         for i in range(n):
             rng = np.random.default_rng([seed, 7, i])
-            x, y, yaw = sample_pose(scan, cam, rng, area_m)
-            depth, rgb, _ = render(scan, T_o2b_of(x, y, yaw), cam, rng, noise=noise)
+            if i in neg:
+                things = _place_clutter(clutter or [], n_clutter, [], area_m, T_table, rng)
+                depth, rgb, _ = render(None, None, cam, rng, noise=noise, table=table,
+                                       clutter=things)
+                label = ["", "", ""]
+            else:
+                for _ in range(100):
+                    x, y, yaw = sample_pose(scan, cam, rng, area_m, table)
+                    T = T_table @ T_o2b_of(x, y, yaw)
+                    things = _place_clutter(clutter or [], n_clutter, [(x, y, scan.radius_m)],
+                                            area_m, T_table, rng)
+                    depth, rgb, mask = render(scan, T, cam, rng, noise=noise, table=table,
+                                              clutter=things)
+                    if mask.sum() >= min_object_px:
+                        break
+                else:
+                    raise RuntimeError(f"{root}: sample {i}: the object stays hidden")
+                yaw_b = math.degrees(math.atan2(T[1, 0], T[0, 0])) % 360.0
+                label = [f"{T[0, 3]:.6f}", f"{T[1, 3]:.6f}", f"{yaw_b:.4f}"]
             xyz, col = cloud_from_depth(depth, rgb, cam)
             if keep_every > 1:
                 xyz, col = xyz[::keep_every], col[::keep_every]
             name = f"clouds/{i:06d}.ply"
             write_cloud_ply(root / name, xyz, col)
-            rows.writerow([name, f"{x:.6f}", f"{y:.6f}", f"{yaw:.4f}"]
-                          + ([splits[i]] if split != "none" else []))
+            rows.writerow([name, *label] + ([splits[i]] if split != "none" else [])
+                          + (["0" if i in neg else "1"] if neg else []))
             f.flush()
             if progress and (i + 1) % 50 == 0:
                 print(f"  {root.name}: {i + 1}/{n}", flush=True)
@@ -517,17 +744,40 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--camera", choices=("d435", "kinect"), default="d435")
+    ap.add_argument("--camera", choices=("d435", "kinect", "xtion"), default="d435")
+    ap.add_argument("--noise", choices=("stereo", "structured_light", "none"), default=None,
+                    help="default: structured_light for xtion, stereo otherwise")
+    ap.add_argument("--table-height-m", type=float, default=0.0,
+                    help="the real table's height above the calibrated z = 0 plane")
+    ap.add_argument("--table-tilt-deg", type=float, default=0.0,
+                    help="its tilt against that plane (degrees)")
+    ap.add_argument("--table-tilt-axis-deg", type=float, default=0.0,
+                    help="the horizontal axis it is tilted about, from base +x (degrees)")
+    ap.add_argument("--clutter", default=None, metavar="DIR",
+                    help="a folder of .ply scans to stand around the object")
+    ap.add_argument("--n-clutter", type=int, default=3)
+    ap.add_argument("--negatives", type=float, default=0.0,
+                    help="share of scenes without the object")
     args = ap.parse_args()
     scan = load_scan(args.mesh)
     if args.camera == "d435":
         # From the short side of the bench (x < 0), 0.75 m up, looking at the bench centre.
         cam = D435(look_at_T_c2b([-0.35, 0.25, 0.75], [0.5, 0.25, 0.0]))
+    elif args.camera == "xtion":
+        cam = XTION(look_at_T_c2b([0.5, -0.457, 0.707], [0.5, 0.25, 0.0]))
     else:
         cam = Camera(512, 424, 365.456, 365.456, 254.878, 205.395,
                      tuple(tuple(float(v) for v in r) for r in look_at_T_c2b(
                          [0.5, -0.457, 0.707], [0.5, 0.25, 0.0])), 0.5, 4.5, "Kinect-like")
-    write_dataset(args.out, scan, cam, args.n, seed=args.seed, progress=True)
+    kind = args.noise or ("structured_light" if args.camera == "xtion" else "stereo")
+    noise: Noise | StructuredLight = (StructuredLight() if kind == "structured_light"
+                                      else Noise.off() if kind == "none" else Noise())
+    table = Table(height_m=args.table_height_m, tilt_deg=args.table_tilt_deg,
+                  tilt_axis_deg=args.table_tilt_axis_deg)
+    clutter = load_clutter(args.clutter, exclude=args.mesh) if args.clutter else None
+    write_dataset(args.out, scan, cam, args.n, seed=args.seed, noise=noise, table=table,
+                  clutter=clutter, n_clutter=args.n_clutter if clutter else 0,
+                  negatives=args.negatives, progress=True)
     print(args.out)
 
 
