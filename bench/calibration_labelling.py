@@ -88,7 +88,7 @@ def run() -> dict:
                 str(out / "robot/mocap_points.csv"),
                 "--rough",
                 "0.5",
-                "0.8",
+                "0.7",
                 "0",
                 "0",
                 "0",

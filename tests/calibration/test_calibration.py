@@ -165,7 +165,7 @@ def test_icp_from_rough_parameters_recovers_T_b2r(tmp_path: Path) -> None:
         read_points_csv(tmp_path / "mocap_points.csv"),
     )
     assert len(Pb) == len(Pr) - 1  # shuffled, one missed: no correspondences
-    rough = invert(T_from_extrinsics(0.50, 0.80, 0.0, 1.0, -1.0, -90.0))  # 3 cm, 2 deg off
+    rough = invert(T_from_extrinsics(0.50, 0.67, 0.0, 1.0, -1.0, -90.0))  # 3 cm, 2 deg off
     res = calibrate_base_to_robot(Pr, Pb, T_init=rough)
     e_mm, _ = _errors(res.T_b2r, np.array(truth["T_b2r"]))
     assert e_mm < 1.0
@@ -236,7 +236,7 @@ def test_cli_calibrate_camera_then_robot(
                 str(tmp_path / "robot/mocap_points.csv"),
                 "--rough",
                 "0.5",
-                "0.8",
+                "0.7",
                 "0",
                 "0",
                 "0",

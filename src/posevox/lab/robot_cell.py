@@ -31,7 +31,9 @@ class RobotCellConfig:
     """The robot's true placement and the calibration motion.
 
     Attributes:
-        robot_xyz_b: the robot base origin in the base frame, metres.
+        robot_xyz_b: the robot base origin in the base frame, metres: 20 cm beyond the bench's
+            far edge (y = 0.5), so that a Franka Panda (0.855 m reach) reaches the near edge
+            of the bench from above (at y = 0.83 it did not reach y < 0.1).
         robot_yaw_deg: the robot base's rotation about z (-90: its x axis points to -y, at
             the bench).
         grid: points per axis (x, y, z) of the device grid.
@@ -42,7 +44,7 @@ class RobotCellConfig:
         n_missed: MoCap points left out (occluded).
     """
 
-    robot_xyz_b: tuple[float, float, float] = (0.52, 0.83, -0.02)
+    robot_xyz_b: tuple[float, float, float] = (0.52, 0.70, -0.02)
     robot_yaw_deg: float = -88.0
     grid: tuple[int, int, int] = (4, 3, 3)
     box_min_b: tuple[float, float, float] = (0.15, 0.08, 0.05)

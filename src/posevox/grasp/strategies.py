@@ -1,0 +1,250 @@
+"""Grasp strategies: taught gripper-to-object transforms, stored per object in a YAML file.
+
+A strategy is the paper's ``T_g2o`` (the gripper pose in the object frame at the grasp) and the
+intermediate pose ``T_pre2o`` the gripper passes through before it (the approach starts there).
+An object may have several (a mug: its handle and its rim); planning tries them all.
+
+The file format ``grasp-strategies/1`` (YAML; JSON is YAML too)::
+
+    format: grasp-strategies/1
+    object: detergent            # the object it was taught for: a built-in name or a mesh
+                                 # file's stem (025_mug for .../025_mug.ply)
+    gripper: franka_panda_tcp    # free text: whose tool frame the transforms are in
+    strategies:
+    - name: handle_top           # unique within the file
+      T_g2o:                     # 4x4 rows, metres: the gripper (tool centre point) pose
+      - [1.0, 0.0, 0.0, 0.045]   #   in the object frame at the grasp
+      - [0.0, -1.0, 0.0, 0.0]
+      - [0.0, 0.0, -1.0, 0.215]
+      - [0.0, 0.0, 0.0, 1.0]
+      T_pre2o: ...               # the intermediate (pre-grasp) pose, same form
+      note: top-down on the loop # optional free text
+
+Instead of a 4x4 list, a pose may be written by hand as ``{xyz_m: [x, y, z], rpy_deg: [roll,
+pitch, yaw]}`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, fixed axes), e.g. a top-down grasp is
+``rpy_deg: [180, 0, 0]``. Files are written with 4x4 lists. The gripper frame is the robot's
+tool centre point; for the Panda (the cell's robot) z points out of the hand along the approach
+and y along the fingers' closing direction (see :mod:`posevox.lab.physics`).
+
+Built-in objects carry their strategies as package data (``posevox/grasp/data/NAME.yaml``); a
+run folder may carry its object's file as ``grasp_strategies.yaml``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from posevox._io import atomic_write_text, read_text
+from posevox.calibration.io import parse_yaml
+from posevox.errors import InputError
+from posevox.frames import T_from_Rt, check_T
+
+__all__ = [
+    "RUN_STRATEGIES",
+    "STRATEGIES_FORMAT",
+    "GraspStrategy",
+    "StrategySet",
+    "builtin_strategies_path",
+    "find_strategies",
+    "load_strategies",
+    "object_key",
+    "save_strategies",
+]
+
+STRATEGIES_FORMAT = "grasp-strategies/1"
+RUN_STRATEGIES = "grasp_strategies.yaml"
+
+
+@dataclass(frozen=True)
+class GraspStrategy:
+    """One taught grasp.
+
+    Attributes:
+        name: unique within its file.
+        T_g2o: (4, 4) the gripper (tool) pose in the object frame at the grasp, metres.
+        T_pre2o: (4, 4) the intermediate (pre-grasp) gripper pose in the object frame.
+        note: free text.
+    """
+
+    name: str
+    T_g2o: NDArray[np.float64]
+    T_pre2o: NDArray[np.float64]
+    note: str = ""
+
+    def to_yaml(self) -> dict[str, Any]:
+        """The mapping written for this strategy."""
+        out: dict[str, Any] = {
+            "name": self.name,
+            "T_g2o": [[round(float(v), 9) for v in row] for row in self.T_g2o],
+            "T_pre2o": [[round(float(v), 9) for v in row] for row in self.T_pre2o],
+        }
+        if self.note:
+            out["note"] = self.note
+        return out
+
+
+@dataclass(frozen=True)
+class StrategySet:
+    """The strategies of one object, as in one file.
+
+    Attributes:
+        object: the object they were taught for (a built-in name or a mesh file's stem).
+        strategies: at least one, names unique.
+        gripper: whose tool frame the transforms are in (free text).
+        source: the file they were read from ("" when made in memory).
+    """
+
+    object: str
+    strategies: tuple[GraspStrategy, ...]
+    gripper: str = "franka_panda_tcp"
+    source: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def names(self) -> list[str]:
+        """The strategies' names in file order."""
+        return [s.name for s in self.strategies]
+
+    def select(self, names: list[str] | None) -> StrategySet:
+        """Only the named strategies (None: all); an unknown name raises :class:`InputError`."""
+        if not names:
+            return self
+        unknown = [n for n in names if n not in self.names()]
+        if unknown:
+            raise InputError(
+                f"{self.source or self.object}: no strategy {', '.join(unknown)} "
+                f"(has {', '.join(self.names())})")
+        keep = tuple(s for s in self.strategies if s.name in names)
+        return StrategySet(self.object, keep, self.gripper, self.source, self.extra)
+
+
+def object_key(obj: str) -> str:
+    """The name a strategy file records for an object: a built-in name as it is, a mesh
+    file's stem (``.../025_mug.ply`` -> ``025_mug``)."""
+    p = Path(obj)
+    return p.stem if p.suffix else obj
+
+
+def _pose(value: Any, where: str) -> NDArray[np.float64]:
+    if isinstance(value, dict):
+        if set(value) - {"xyz_m", "rpy_deg"} or "xyz_m" not in value:
+            raise InputError(f"{where}: expected a 4x4 list or {{xyz_m: [3], rpy_deg: [3]}}")
+        try:
+            xyz = np.asarray(value["xyz_m"], dtype=np.float64).reshape(3)
+            rpy = np.asarray(value.get("rpy_deg", [0, 0, 0]), dtype=np.float64).reshape(3)
+        except (TypeError, ValueError) as err:
+            raise InputError(f"{where}: xyz_m and rpy_deg need 3 numbers each") from err
+        if not (np.isfinite(xyz).all() and np.isfinite(rpy).all()):
+            raise InputError(f"{where}: NaN or infinity")
+        return T_from_Rt(Rotation.from_euler("xyz", rpy, degrees=True).as_matrix(), xyz)
+    try:
+        M = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{where}: expected a 4x4 nested list of numbers ({err})") from err
+    try:
+        return check_T(M, where)
+    except InputError as err:
+        raise InputError(f"{err} (not a rigid transform)") from err
+
+
+def load_strategies(path: str | os.PathLike[str]) -> StrategySet:
+    """Read a ``grasp-strategies/1`` file (see the module docstring).
+
+    Raises:
+        InputError: unreadable, not YAML, another format, no strategy, a duplicate name, or a
+            transform that is not a rigid 4x4 (the message names the file and the strategy).
+    """
+    p = Path(path)
+    data = parse_yaml(read_text(p, "grasp strategy file"), str(p))
+    if not isinstance(data, dict):
+        raise InputError(f"{p}: expected a mapping with format, object and strategies")
+    fmt = data.get("format")
+    if fmt != STRATEGIES_FORMAT:
+        raise InputError(f"{p}: format {fmt!r}; expected {STRATEGIES_FORMAT}")
+    obj = data.get("object")
+    if not isinstance(obj, str) or not obj:
+        raise InputError(f"{p}: 'object' must name the object the strategies are for")
+    items = data.get("strategies")
+    if not isinstance(items, list) or not items:
+        raise InputError(f"{p}: 'strategies' must be a non-empty list")
+    out: list[GraspStrategy] = []
+    for i, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise InputError(f"{p}: strategies[{i}]: expected a mapping")
+        name = item.get("name")
+        if not isinstance(name, str) or not name:
+            raise InputError(f"{p}: strategies[{i}]: needs a name")
+        if name in [s.name for s in out]:
+            raise InputError(f"{p}: strategies[{i}]: the name {name!r} is used twice")
+        for key in ("T_g2o", "T_pre2o"):
+            if key not in item:
+                raise InputError(f"{p}: strategy {name!r}: missing {key}")
+        out.append(GraspStrategy(
+            name=name,
+            T_g2o=_pose(item["T_g2o"], f"{p}: strategy {name!r}: T_g2o"),
+            T_pre2o=_pose(item["T_pre2o"], f"{p}: strategy {name!r}: T_pre2o"),
+            note=str(item.get("note") or ""),
+        ))
+    extra = {k: v for k, v in data.items() if k not in ("format", "object", "gripper",
+                                                          "strategies")}
+    return StrategySet(obj, tuple(out), str(data.get("gripper") or "franka_panda_tcp"), str(p),
+                       extra)
+
+
+def save_strategies(path: str | os.PathLike[str], strategies: StrategySet) -> None:
+    """Write ``strategies`` as a ``grasp-strategies/1`` file, atomically."""
+    doc: dict[str, Any] = {
+        "format": STRATEGIES_FORMAT,
+        "object": strategies.object,
+        "gripper": strategies.gripper,
+        **strategies.extra,
+        "strategies": [s.to_yaml() for s in strategies.strategies],
+    }
+    text = "# posevox grasp strategies: T_a2b is the pose of frame a in frame b, metres\n"
+    text += yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+    atomic_write_text(path, text)
+
+
+def builtin_strategies_path(obj: str) -> Path | None:
+    """The packaged strategy file of a built-in object, or None."""
+    ref = resources.files("posevox.grasp") / "data" / f"{obj}.yaml"
+    return Path(str(ref)) if ref.is_file() else None
+
+
+def find_strategies(
+    obj: str,
+    path: str | os.PathLike[str] | None = None,
+    run_dir: str | os.PathLike[str] | None = None,
+) -> StrategySet:
+    """The strategies for ``obj``: the given file, else the run's ``grasp_strategies.yaml``,
+    else the built-in object's packaged file.
+
+    Raises:
+        InputError: none found, or the file was taught for another object (named).
+    """
+    candidates: list[Path] = []
+    if path is not None:
+        candidates.append(Path(path))
+    else:
+        if run_dir is not None and (Path(run_dir) / RUN_STRATEGIES).is_file():
+            candidates.append(Path(run_dir) / RUN_STRATEGIES)
+        builtin = builtin_strategies_path(obj)
+        if builtin is not None:
+            candidates.append(builtin)
+    if not candidates:
+        raise InputError(
+            f"no grasp strategies for {obj!r}: teach some with `posevox teach` and pass "
+            f"--strategies FILE")
+    s = load_strategies(candidates[0])
+    if object_key(s.object) != object_key(obj):
+        raise InputError(
+            f"{candidates[0]}: strategies taught for {s.object!r}, not for {object_key(obj)!r}")
+    return s

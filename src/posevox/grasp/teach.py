@@ -1,0 +1,84 @@
+"""Teaching a grasp strategy, as in the paper: the object's pose from the MoCap, the gripper
+guided to the grasp by hand and its pose read from the robot controller.
+
+``T_g2o = T_b2o T_r2b T_g2r`` (:func:`posevox.frames.grasp_from_teaching`), and the same for the
+intermediate pose. Planning at the same object pose gives back exactly the taught gripper pose,
+and at another pose moves the gripper rigidly with the object.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from numpy.typing import ArrayLike
+
+from posevox.errors import InputError
+from posevox.frames import check_T, grasp_from_teaching
+from posevox.grasp.strategies import (
+    GraspStrategy,
+    StrategySet,
+    load_strategies,
+    object_key,
+    save_strategies,
+)
+
+__all__ = ["add_strategy", "teach_strategy"]
+
+
+def teach_strategy(
+    name: str,
+    T_o2b: ArrayLike,
+    T_b2r: ArrayLike,
+    T_g2r: ArrayLike,
+    T_pre_g2r: ArrayLike,
+    note: str = "",
+) -> GraspStrategy:
+    """A strategy from one teaching.
+
+    Args:
+        name: the strategy's name.
+        T_o2b: (4, 4) the object pose in the base frame when taught (the MoCap's), metres.
+        T_b2r: (4, 4) the base-to-robot calibration.
+        T_g2r: (4, 4) the gripper (tool) pose at the grasp, robot frame (the controller's).
+        T_pre_g2r: (4, 4) the gripper pose at the intermediate pose, robot frame.
+        note: free text kept with the strategy.
+
+    Raises:
+        InputError: a transform is not a rigid 4x4 (named).
+    """
+    if not name:
+        raise InputError("teach: the strategy needs a name")
+    To, Tb, Tg, Tp = (check_T(T, n) for T, n in ((T_o2b, "T_o2b"), (T_b2r, "T_b2r"),
+                                                  (T_g2r, "T_g2r"), (T_pre_g2r, "T_pre_g2r")))
+    return GraspStrategy(name, grasp_from_teaching(Tg, Tb, To), grasp_from_teaching(Tp, Tb, To),
+                         note)
+
+
+def add_strategy(
+    path: str | os.PathLike[str],
+    obj: str,
+    strategy: GraspStrategy,
+    *,
+    replace: bool = False,
+) -> StrategySet:
+    """Add ``strategy`` to the strategy file at ``path`` (created where absent) and write it.
+
+    Raises:
+        InputError: the file is for another object, or has a strategy of that name and
+            ``replace`` is False.
+    """
+    p = Path(path)
+    if p.exists():
+        current = load_strategies(p)
+        if object_key(current.object) != object_key(obj):
+            raise InputError(f"{p}: holds strategies for {current.object!r}, not {obj!r}")
+        if strategy.name in current.names() and not replace:
+            raise InputError(f"{p}: already has a strategy {strategy.name!r} (use --replace)")
+        kept = tuple(s for s in current.strategies if s.name != strategy.name)
+        out = StrategySet(current.object, (*kept, strategy), current.gripper, str(p),
+                          current.extra)
+    else:
+        out = StrategySet(object_key(obj), (strategy,), source=str(p))
+    save_strategies(p, out)
+    return out
