@@ -12,6 +12,9 @@ __all__ = ["require"]
 _EXTRA_OF = {
     "rosbags": "ros",
     "pybullet": "grasp",
+    "pybullet_data": "grasp",
+    "pybullet_utils": "grasp",
+    "coacd": "grasp",
 }
 
 

@@ -23,6 +23,7 @@ _COMMAND_MODULES = (
     "posevox.cli.estimator_cmds",
     "posevox.cli.calib_cmds",
     "posevox.cli.label_cmds",
+    "posevox.cli.grasp_cmds",
     "posevox.cli.demo_cmd",
     "posevox.cli.live_cmds",
 )

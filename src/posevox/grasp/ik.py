@@ -15,6 +15,7 @@ limits, so a solution it returns reaches the pose.
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -107,10 +108,8 @@ class PandaKinematics:
     def close(self) -> None:
         """Disconnect the kinematics client (idempotent)."""
         if getattr(self, "_sim", None) is not None:
-            try:
+            with contextlib.suppress(Exception):  # already disconnected
                 self._sim.disconnect()
-            except Exception:  # already disconnected
-                pass
             self._sim = None
 
     def _set(self, q: NDArray[np.float64]) -> None:

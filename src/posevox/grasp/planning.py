@@ -105,7 +105,8 @@ class PlanResult:
     Attributes:
         plan: the solution closest to the current configuration, or None.
         rejected: (strategy label, one-line reason) for each variant without a solution.
-        n_solutions: solutions found over all strategies and seeds.
+        n_solutions: collision-free IK solutions of the intermediate poses, over all
+            strategies and seeds (the approach and lift are solved for the closest first).
     """
 
     plan: GraspPlan | None
@@ -162,7 +163,19 @@ def _chain(solver: IKSolver, poses: list[NDArray], q0: NDArray[np.float64],
     return np.stack(qs), ""
 
 
-def _plan_one(
+@dataclass
+class _Candidate:
+    label: str
+    strategy: str
+    flipped: bool
+    T_pre2r: NDArray[np.float64]
+    T_g2r: NDArray[np.float64]
+    T_lift2r: NDArray[np.float64]
+    q_pre: NDArray[np.float64]
+    cost: float
+
+
+def _candidates(
     s: GraspStrategy,
     flipped: bool,
     T_b2r: NDArray[np.float64],
@@ -170,38 +183,28 @@ def _plan_one(
     solver: IKSolver,
     q_current: NDArray[np.float64],
     cfg: PlanConfig,
-) -> tuple[list[GraspPlan], str]:
+) -> tuple[list[_Candidate], str]:
+    """The distinct collision-free IK solutions of a strategy's intermediate pose."""
     T_g2o = s.T_g2o @ _FLIP if flipped else s.T_g2o
     T_pre2o = s.T_pre2o @ _FLIP if flipped else s.T_pre2o
     T_pre2r = plan_grasp(T_b2r, T_o2b, T_pre2o)
     T_g2r = plan_grasp(T_b2r, T_o2b, T_g2o)
     lift_b = T_from_Rt(np.eye(3), [0.0, 0.0, cfg.lift_m])
     T_lift2r = compose(T_b2r, lift_b, T_o2b, T_g2o)
-    plans: list[GraspPlan] = []
+    label = s.name + (" (flipped)" if flipped else "")
+    out: list[_Candidate] = []
     reason = "the intermediate pose is out of reach or beyond the joint limits"
-    found: list[NDArray[np.float64]] = []
     for seed in _seeds(solver, q_current, T_pre2r):
         q_pre = solver.solve(T_pre2r, seed)
-        if q_pre is None or any(np.linalg.norm(q_pre - f) < 1e-2 for f in found):
+        if q_pre is None or any(np.linalg.norm(q_pre - c.q_pre) < 1e-2 for c in out):
             continue
-        found.append(q_pre)
         why = solver.collides(q_pre)
         if why:
             reason = f"at the intermediate pose {why}"
             continue
-        approach, why = _chain(solver, _line(T_pre2r, T_g2r, cfg.approach_steps), q_pre,
-                               cfg.max_joint_step_rad)
-        if approach is None:
-            reason = f"approach: {why}"
-            continue
-        lift, why = _chain(solver, _line(T_g2r, T_lift2r, cfg.lift_steps), approach[-1],
-                           cfg.max_joint_step_rad)
-        if lift is None:
-            reason = f"lift: {why}"
-            continue
-        plans.append(GraspPlan(s.name, flipped, T_pre2r, T_g2r, q_pre, approach, lift,
-                               float(np.linalg.norm(q_pre - q_current))))
-    return plans, reason
+        out.append(_Candidate(label, s.name, flipped, T_pre2r, T_g2r, T_lift2r, q_pre,
+                              float(np.linalg.norm(q_pre - q_current))))
+    return out, reason
 
 
 def plan_grasp_motion(
@@ -229,16 +232,28 @@ def plan_grasp_motion(
     To = check_T(T_o2b, "T_o2b")
     Tb = check_T(T_b2r, "T_b2r")
     q0 = np.asarray(q_current, dtype=np.float64)
-    best: GraspPlan | None = None
     rejected: list[tuple[str, str]] = []
-    n = 0
+    candidates: list[_Candidate] = []
     for s in strategies.strategies:
         for flipped in (False, True) if cfg.symmetric_gripper else (False,):
-            plans, reason = _plan_one(s, flipped, Tb, To, solver, q0, cfg)
-            n += len(plans)
-            if not plans:
+            found, reason = _candidates(s, flipped, Tb, To, solver, q0, cfg)
+            if not found:
                 rejected.append((s.name + (" (flipped)" if flipped else ""), reason))
-            for p in plans:
-                if best is None or p.cost < best.cost:
-                    best = p
-    return PlanResult(best, rejected, n)
+            candidates += found
+    # Closest first; the approach and lift are solved only until one candidate has both.
+    failed: dict[str, str] = {}
+    for c in sorted(candidates, key=lambda c: c.cost):
+        approach, why = _chain(solver, _line(c.T_pre2r, c.T_g2r, cfg.approach_steps), c.q_pre,
+                               cfg.max_joint_step_rad)
+        if approach is None:
+            failed.setdefault(c.label, f"approach: {why}")
+            continue
+        lift, why = _chain(solver, _line(c.T_g2r, c.T_lift2r, cfg.lift_steps), approach[-1],
+                           cfg.max_joint_step_rad)
+        if lift is None:
+            failed.setdefault(c.label, f"lift: {why}")
+            continue
+        plan = GraspPlan(c.strategy, c.flipped, c.T_pre2r, c.T_g2r, c.q_pre, approach, lift,
+                         c.cost)
+        return PlanResult(plan, rejected + list(failed.items()), len(candidates))
+    return PlanResult(None, rejected + list(failed.items()), len(candidates))

@@ -20,6 +20,7 @@ the tool pose (robot frame, as a controller reports it) out; it plans nothing it
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -210,10 +211,8 @@ class PandaCell:
     def close(self) -> None:
         """Disconnect the physics server (idempotent)."""
         if getattr(self, "sim", None) is not None:
-            try:
+            with contextlib.suppress(Exception):  # already disconnected
                 self.sim.disconnect()
-            except Exception:  # already disconnected
-                pass
             self.sim = None
 
     def __enter__(self) -> PandaCell:
@@ -349,16 +348,16 @@ class PandaCell:
         *,
         width: int = 320,
         height: int = 240,
-        distance_m: float = 0.75,
+        distance_m: float = 0.9,
         yaw_deg: float = 35.0,
         pitch_deg: float = -30.0,
     ) -> NDArray[np.uint8]:
         """(H, W, 3) a picture of the cell (PyBullet's software renderer), looking at
         ``target_b`` (default: the object) from the camera's side of the bench."""
-        tgt = (self.object_pose()[:3, 3] + [0, 0, 0.08]) if target_b is None else target_b
+        tgt = (self.object_pose()[:3, 3] + [0, 0, 0.12]) if target_b is None else target_b
         view = self.sim.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=np.asarray(tgt, dtype=float).tolist(), distance=distance_m,
-            yaw=yaw_deg + 180.0, pitch=pitch_deg, roll=0.0, upAxisIndex=2)
+            yaw=yaw_deg, pitch=pitch_deg, roll=0.0, upAxisIndex=2)
         proj = self.sim.computeProjectionMatrixFOV(fov=50.0, aspect=width / height,
                                                    nearVal=0.05, farVal=5.0)
         img = self.sim.getCameraImage(width, height, view, proj,

@@ -1,0 +1,17 @@
+# posevox grasp strategies (grasp-strategies/1) of the built-in black-and-white mug.
+# Poses of the Panda's tool centre point (z: approach, y: closing) in the object frame, metres;
+# rpy_deg: R = Rz(yaw) Ry(pitch) Rx(roll), fixed axes. The handle is a half loop in the
+# object's xz plane at +x (13 mm tube), its outer part at (0.07, 0, 0.05); the rim (4 mm wall)
+# is 41 mm from the axis at z = 0.095.
+format: grasp-strategies/1
+object: mug
+gripper: franka_panda_tcp
+strategies:
+- name: handle
+  note: horizontally onto the outer part of the handle, from +x
+  T_g2o: {xyz_m: [0.068, 0.0, 0.05], rpy_deg: [0, -90, 0]}
+  T_pre2o: {xyz_m: [0.168, 0.0, 0.05], rpy_deg: [0, -90, 0]}
+- name: rim
+  note: from above onto the rim opposite the handle, one finger inside the mug
+  T_g2o: {xyz_m: [-0.039, 0.0, 0.088], rpy_deg: [180, 0, 90]}
+  T_pre2o: {xyz_m: [-0.039, 0.0, 0.188], rpy_deg: [180, 0, 90]}

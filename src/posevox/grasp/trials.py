@@ -1,0 +1,489 @@
+"""Grasp trials in the simulated cell: the paper's Table II protocol.
+
+For each attempt the unmarked object is placed at a random position with its handle in a random
+direction and left to settle; the lab's camera sees it (:meth:`posevox.lab.Lab.capture` of the
+unmarked object: the sensor model the run was trained on); the run estimates its pose from the
+cloud with the calibrated ``T_c2b``; the grasp is planned with the calibrated ``T_b2r`` and the
+taught strategies, and executed: intermediate pose, straight approach, close the hand, lift
+15 cm, hold 2 s. Success: the object is more than 5 cm above the bench and still between the
+fingers.
+
+* A placement where no strategy has an IK solution at the object's **true** pose is placed again
+  and not counted (``replaced``), as the paper re-placed the object when planning found none.
+* An estimate whose confidence is under the run's threshold (``Prediction.ok`` false) is not
+  executed: it is ``declined``, a failure.
+* An estimate for which no strategy has a solution (while the true pose had one) is a failure
+  (``no_plan``): the estimate sent the plan where the robot cannot go.
+* The control: the same placement, planned from the true pose (same calibration), so that
+  perception failures and grasp failures are told apart.
+* ``pose_noise=(cm, deg)`` replaces the estimate by the true pose moved ``cm`` in a random
+  direction and turned ``deg`` in a random sense: the accuracy budget of a grasp.
+
+Every placement is appended to ``attempts.jsonl`` as it ends (flushed and synced), and
+``summary.json`` is rewritten after each: a killed run keeps its attempts and ``resume`` goes
+on from the next placement (placement k draws from ``default_rng([seed, k])``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from posevox._io import atomic_write_json
+from posevox.calibration.io import Calibration
+from posevox.errors import ConfigError, InputError, RunError
+from posevox.frames import angle_diff_deg, invert, yaw_deg_from_T
+from posevox.grasp.ik import PandaKinematics
+from posevox.grasp.planning import GraspPlan, PlanConfig, plan_grasp_motion, upright_pose
+from posevox.grasp.strategies import StrategySet, object_key
+
+__all__ = ["PAPER_TABLE2", "TrialsConfig", "format_table2", "run_trials"]
+
+# The paper's Table II (30 attempts each, real robot): successes.
+PAPER_TABLE2 = {"detergent": 27, "watering_pot": 28, "ladle": 28}
+
+
+@dataclass(frozen=True)
+class TrialsConfig:
+    """One object's grasp trials.
+
+    Attributes:
+        object: a built-in object or a mesh file (the lab's and the cell's object).
+        attempts: counted attempts (re-placed placements do not count).
+        seed: placement k draws from ``default_rng([seed, k])``.
+        control: also grasp each placement from its true pose.
+        pose_noise: (cm, deg) use the true pose with this error instead of the estimate.
+        max_placements: give up after this many placements (0: 10 x attempts).
+        lift_m, hold_s: the lift and how long the object is held.
+        success_height_m: the object's height above its rest for a success.
+        move_s, approach_s, grip_s, lift_s: durations of the motions (simulated seconds).
+        pictures: save a picture of every failure and a strip of the first success.
+    """
+
+    object: str
+    attempts: int = 30
+    seed: int = 0
+    control: bool = True
+    pose_noise: tuple[float, float] | None = None
+    max_placements: int = 0
+    lift_m: float = 0.15
+    hold_s: float = 2.0
+    success_height_m: float = 0.05
+    move_s: float = 1.0
+    approach_s: float = 0.6
+    grip_s: float = 0.5
+    lift_s: float = 0.8
+    pictures: bool = True
+
+    def __post_init__(self) -> None:
+        if self.attempts < 1:
+            raise ConfigError(f"attempts must be >= 1, got {self.attempts}")
+        if self.pose_noise is not None and (len(self.pose_noise) != 2 or min(self.pose_noise) < 0
+                                            or not all(map(math.isfinite, self.pose_noise))):
+            raise ConfigError(f"pose_noise must be two numbers >= 0 (cm, deg): {self.pose_noise}")
+        if not 0.0 < self.success_height_m < self.lift_m:
+            raise ConfigError("success_height_m must be in (0, lift_m)")
+        if min(self.move_s, self.approach_s, self.grip_s, self.lift_s) <= 0 or self.hold_s < 0:
+            raise ConfigError("motion durations must be > 0 (hold_s >= 0)")
+
+    def to_json(self) -> dict[str, Any]:
+        """The config as written to ``config.json``."""
+        d = asdict(self)
+        d["pose_noise"] = list(self.pose_noise) if self.pose_noise is not None else None
+        return d
+
+
+@dataclass
+class _Arm:
+    """What one grasp execution gave."""
+
+    outcome: str  # success | declined | no_plan | not_lifted | dropped
+    strategy: str = ""
+    lifted_m: float = 0.0
+    contacts: int = 0
+    seconds: float = 0.0
+    reason: str = ""
+    frames: list[NDArray[np.uint8]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"outcome": self.outcome, "success": self.outcome == "success",
+                "strategy": self.strategy, "lifted_m": round(self.lifted_m, 4),
+                "finger_contacts": self.contacts, "seconds": round(self.seconds, 3),
+                "reason": self.reason}
+
+
+def _execute(cell: Any, plan: GraspPlan, cfg: TrialsConfig, z_rest: float, snap: bool) -> _Arm:
+    frames: list[NDArray[np.uint8]] = []
+
+    def shot() -> None:
+        if snap:
+            frames.append(cell.snapshot())
+
+    cell.reset_robot()
+    shot()
+    cell.move_to(plan.q_pre, cfg.move_s)
+    shot()
+    cell.follow(plan.approach, cfg.approach_s)
+    shot()
+    cell.grip(cfg.grip_s)
+    shot()
+    cell.follow(plan.lift, cfg.lift_s)
+    after_lift = cell.object_pose()[2, 3] - z_rest
+    shot()
+    cell.hold(cfg.hold_s)
+    shot()
+    lifted = float(cell.object_pose()[2, 3] - z_rest)
+    contacts = int(cell.finger_contacts())
+    if lifted > cfg.success_height_m and contacts > 0:
+        outcome, why = "success", ""
+    elif after_lift > cfg.success_height_m:
+        outcome, why = "dropped", f"lifted {after_lift * 100:.1f} cm, then slipped out"
+    else:
+        outcome, why = "not_lifted", f"object {lifted * 100:.1f} cm above its rest"
+    return _Arm(outcome, plan.label, lifted, contacts, reason=why, frames=frames)
+
+
+def _noisy(T_true: NDArray[np.float64], noise: tuple[float, float],
+           rng: np.random.Generator) -> tuple[float, float, float]:
+    a = rng.uniform(0.0, 2 * np.pi)
+    d = noise[0] / 100.0
+    sign = 1.0 if rng.uniform() < 0.5 else -1.0
+    return (float(T_true[0, 3] + d * np.cos(a)), float(T_true[1, 3] + d * np.sin(a)),
+            float((yaw_deg_from_T(T_true) + sign * noise[1]) % 360.0))
+
+
+def _project(T_c2b: NDArray[np.float64], intr: Any, P_b: NDArray[np.float64]) -> NDArray:
+    P_c = (invert(T_c2b) @ np.c_[P_b, np.ones(len(P_b))].T).T[:, :3]
+    z = np.where(P_c[:, 2] > 1e-6, P_c[:, 2], np.nan)
+    return np.stack([intr.fx * P_c[:, 0] / z + intr.cx, intr.fy * P_c[:, 1] / z + intr.cy], 1)
+
+
+def _failure_picture(path: Path, rgb: NDArray[np.uint8] | None, lab: Any, footprint: NDArray,
+                     truth: tuple[float, float, float], est: tuple[float, float, float] | None,
+                     cell_view: NDArray[np.uint8], title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    ax = axes[0]
+    if rgb is not None:
+        ax.imshow(rgb)
+        for pose, colour, label in ((truth, "lime", "true pose"), (est, "red", "estimate")):
+            if pose is None or not all(map(math.isfinite, pose)):
+                continue
+            x, y, yaw = pose
+            c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+            ring = np.c_[x + c * footprint[:, 0] - s * footprint[:, 1],
+                         y + s * footprint[:, 0] + c * footprint[:, 1], np.full(len(footprint),
+                                                                                 0.005)]
+            ring = np.r_[ring, ring[:1]]
+            uv = _project(lab.T_c2b, lab.intrinsics, ring)
+            ax.plot(uv[:, 0], uv[:, 1], color=colour, lw=1.5, label=label)
+            arrow = _project(lab.T_c2b, lab.intrinsics,
+                             np.array([[x, y, 0.005], [x + 0.1 * c, y + 0.1 * s, 0.005]]))
+            ax.annotate("", xy=arrow[1], xytext=arrow[0],
+                        arrowprops={"arrowstyle": "->", "color": colour, "lw": 2})
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("camera view (handle direction = arrow)", fontsize=9)
+    ax.axis("off")
+    axes[1].imshow(cell_view)
+    axes[1].set_title("the cell at the end of the attempt", fontsize=9)
+    axes[1].axis("off")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from posevox._io import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
+
+
+def _save_strip(path: Path, frames: list[NDArray[np.uint8]]) -> None:
+    import cv2
+
+    from posevox._io import atomic_write_bytes
+
+    labels = ["start", "intermediate pose", "grasp", "hand closed", "lifted", "held 2 s"]
+    tiles = []
+    for img, text in zip(frames, labels):
+        tile = np.ascontiguousarray(img[:, :, ::-1])
+        cv2.putText(tile, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        tiles.append(tile)
+    ok, buf = cv2.imencode(".png", np.concatenate(tiles, axis=1))
+    if ok:
+        atomic_write_bytes(path, buf.tobytes())
+
+
+def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any]) -> dict:
+    counted = [r for r in rows if not r.get("replaced")]
+    n = len(counted)
+    succ = sum(r["estimate"]["success"] for r in counted)
+    ctrl = [r["control"] for r in counted if r.get("control")]
+    outcomes: dict[str, int] = {}
+    for r in counted:
+        outcomes[r["estimate"]["outcome"]] = outcomes.get(r["estimate"]["outcome"], 0) + 1
+    secs = [r["seconds"] for r in rows]
+    e_xy = [r["error"]["xy_cm"] for r in counted if r.get("error")]
+    e_yaw = [abs(r["error"]["yaw_deg"]) for r in counted if r.get("error")]
+    return {
+        "object": object_key(cfg.object),
+        "attempts": n,
+        "successes": int(succ),
+        "success_rate": round(succ / n, 4) if n else None,
+        "declined": outcomes.get("declined", 0),
+        "replaced": sum(1 for r in rows if r.get("replaced")),
+        "control_successes": int(sum(c["success"] for c in ctrl)) if ctrl else None,
+        "control_success_rate": round(sum(c["success"] for c in ctrl) / len(ctrl), 4)
+        if ctrl else None,
+        "s_per_attempt": round(sum(secs) / n, 3) if n else None,
+        "s_per_attempt_estimate_arm": round(float(np.mean(
+            [r["estimate"]["seconds"] for r in counted])), 3) if n else None,
+        "outcomes": outcomes,
+        "control_outcomes": {k: sum(1 for c in ctrl if c["outcome"] == k)
+                             for k in sorted({c["outcome"] for c in ctrl})},
+        "median_e_xy_cm": round(float(np.median(e_xy)), 3) if e_xy else None,
+        "median_e_yaw_deg": round(float(np.median(e_yaw)), 3) if e_yaw else None,
+        "pose_noise": list(cfg.pose_noise) if cfg.pose_noise else None,
+        **extra,
+    }
+
+
+def format_table2(summaries: list[dict[str, Any]]) -> str:
+    """Table II (and the control) as text, with the paper's row where it has one."""
+    head = (f"{'object':<16}{'attempts':>9}{'successes':>10}{'rate':>8}{'declined':>9}"
+            f"{'replaced':>9}{'control':>9}{'s/attempt':>10}   paper")
+    lines = [head, "-" * len(head)]
+    for s in summaries:
+        paper = PAPER_TABLE2.get(s["object"])
+        ptxt = f"{paper}/30 = {100 * paper / 30:.1f} %" if paper else "-"
+        ctrl = f"{100 * s['control_success_rate']:.1f} %" if s.get("control_success_rate") \
+            is not None else "-"
+        rate = f"{100 * s['success_rate']:.1f} %" if s.get("success_rate") is not None else "-"
+        lines.append(f"{s['object']:<16}{s['attempts']:>9}{s['successes']:>10}{rate:>8}"
+                     f"{s['declined']:>9}{s['replaced']:>9}{ctrl:>9}"
+                     f"{s['s_per_attempt'] or 0:>10.2f}   {ptxt}")
+    return "\n".join(lines)
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    rows = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break  # the line a killed run was writing
+    return rows
+
+
+def run_trials(
+    cfg: TrialsConfig,
+    out: str | os.PathLike[str],
+    strategies: StrategySet,
+    *,
+    run_dir: str | os.PathLike[str] | None = None,
+    calib: Calibration | None = None,
+    calib_path: str = "calibration",
+    cell_cfg: Any = None,
+    mode: str = "new",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run one object's grasp trials; write ``out/attempts.jsonl``, ``summary.json``, pictures.
+
+    Args:
+        cfg: the trials.
+        out: the folder to write (``mode``: "new" refuses a folder with attempts in it,
+            "resume" goes on from its last placement, "overwrite" starts again).
+        strategies: the object's strategies.
+        run_dir: the trained run that estimates the pose (needed unless ``cfg.pose_noise``).
+        calib: ``T_c2b`` and ``T_b2r`` (as ``posevox calibrate`` writes them); None = the
+            cell's truth.
+        calib_path: names the calibration in messages.
+        cell_cfg: a :class:`posevox.lab.physics.CellConfig` (default: the object's, the
+            default robot placement).
+        progress: print one line per attempt on stderr.
+
+    Returns:
+        The summary (also ``out/summary.json``): ``attempts``, ``successes``, ``success_rate``,
+        ``declined``, ``replaced``, ``control_success_rate``, ``s_per_attempt``, outcomes.
+
+    Raises:
+        RunError: the run is missing or was trained for another object.
+        InputError: the calibration has no ``T_b2r`` or no ``T_c2b``; ``out`` holds attempts and
+            ``mode`` is "new".
+    """
+    import sys
+
+    from posevox.lab import Lab, LabConfig
+    from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
+    from posevox.lab.scene import footprint_xy, sample_upright_pose
+
+    if mode not in ("new", "resume", "overwrite"):
+        raise ConfigError(f"mode must be new, resume or overwrite, got {mode!r}")
+    root = Path(out)
+    rows_path = root / "attempts.jsonl"
+    estimator = None
+    if cfg.pose_noise is None:
+        if run_dir is None:
+            raise RunError("grasp trials need a trained run (or pose_noise for the true pose)")
+        from posevox.runtime import Estimator
+
+        estimator = Estimator.load(Path(run_dir))
+        trained = estimator.run.object
+        names = trained if isinstance(trained, list) else [trained]
+        if trained is not None and object_key(cfg.object) not in {object_key(str(n))
+                                                                  for n in names}:
+            raise RunError(f"{run_dir}: trained for {trained!r}, not for "
+                           f"{object_key(cfg.object)!r}")
+    if calib is not None:
+        if calib.T_b2r is None:
+            raise InputError(f"{calib_path}: no T_b2r; run `posevox calibrate robot` first")
+        if calib.T_c2b is None:
+            raise InputError(f"{calib_path}: no T_c2b; run `posevox calibrate camera` first")
+
+    rows: list[dict[str, Any]] = []
+    if rows_path.exists() and mode == "new" and rows_path.stat().st_size > 0:
+        raise InputError(f"{root}: holds attempts already; use --resume or --overwrite")
+    if rows_path.exists() and mode == "resume":
+        old = json.loads((root / "config.json").read_text()) if (root / "config.json").exists() \
+            else None
+        if old is not None and old != cfg.to_json():
+            raise InputError(f"{root / 'config.json'}: other trials settings; use --overwrite")
+        rows = _read_rows(rows_path)
+    root.mkdir(parents=True, exist_ok=True)
+    if mode == "overwrite" or not rows:
+        rows = []
+        rows_path.write_text("", encoding="utf-8")
+        for old_png in (root / "failures").glob("*.png") if (root / "failures").exists() else []:
+            old_png.unlink()
+    atomic_write_json(root / "config.json", cfg.to_json())
+
+    cell = PandaCell(cell_cfg or CellConfig(object=cfg.object))
+    T_b2r = calib.T_b2r if calib is not None and calib.T_b2r is not None else cell.T_b2r
+    lab = Lab(LabConfig(object=cfg.object, markers=False), seed=cfg.seed, nthreads=1)
+    T_c2b = calib.T_c2b if calib is not None and calib.T_c2b is not None else lab.T_c2b
+    kin = PandaKinematics(T_b2r)
+    plan_cfg = PlanConfig(lift_m=cfg.lift_m)
+    footprint = footprint_xy(lab.object_mesh)
+    home = np.asarray(HOME_Q)
+    extra = {"strategies": strategies.names(), "strategy_file": strategies.source,
+             "calibration": calib_path if calib is not None else "cell truth",
+             "run": str(run_dir) if run_dir is not None else None,
+             "mass_kg": round(cell.mass_kg, 3)}
+    strip_saved = (root / "success_strip.png").exists()
+    max_k = cfg.max_placements or 10 * cfg.attempts
+    k = len(rows)
+    try:
+        with open(rows_path, "a", encoding="utf-8") as log:
+            while sum(not r.get("replaced") for r in rows) < cfg.attempts:
+                if k >= max_k:
+                    raise InputError(
+                        f"{object_key(cfg.object)}: {k} placements and only "
+                        f"{sum(not r.get('replaced') for r in rows)} reachable; the strategies "
+                        f"{strategies.names()} do not suit this robot")
+                t0 = time.perf_counter()
+                rng = np.random.default_rng([cfg.seed, k])
+                r_place, r_cap, r_noise = rng.spawn(3)
+                x, y, yaw = sample_upright_pose(footprint, r_place, 0.0)
+                T_true = cell.place_object(upright_pose(x, y, yaw))
+                truth = (float(T_true[0, 3]), float(T_true[1, 3]), yaw_deg_from_T(T_true))
+                row: dict[str, Any] = {"placement": k, "truth": {
+                    "x_m": round(truth[0], 5), "y_m": round(truth[1], 5),
+                    "yaw_deg": round(truth[2], 3)}}
+                true_plan = plan_grasp_motion(strategies, T_true, T_b2r, kin, home, plan_cfg)
+                if true_plan.plan is None:
+                    row.update(replaced=True, reason=true_plan.reason,
+                               seconds=round(time.perf_counter() - t0, 3))
+                    _append(log, row)
+                    rows.append(row)
+                    k += 1
+                    continue
+                # the estimate arm
+                ta = time.perf_counter()
+                rgb = None
+                est: tuple[float, float, float] | None
+                pred_json: dict[str, Any] = {}
+                arm: _Arm
+                if cfg.pose_noise is not None:
+                    est = _noisy(T_true, cfg.pose_noise, r_noise)
+                    ok = True
+                else:
+                    assert estimator is not None
+                    sample = lab.capture(T_true, r_cap)
+                    rgb = sample.rgb
+                    pred = estimator.predict(sample.points_c(), T_c2b)
+                    pred_json = pred.to_json()
+                    est = (pred.x_m, pred.y_m, pred.yaw_deg)
+                    ok = bool(pred.ok)
+                    if not ok:
+                        arm = _Arm("declined", reason=pred.reason or "low confidence")
+                if ok:
+                    assert est is not None
+                    res = plan_grasp_motion(strategies, upright_pose(*est), T_b2r, kin, home,
+                                            plan_cfg)
+                    if res.plan is None:
+                        arm = _Arm("no_plan", reason=res.reason)
+                    else:
+                        arm = _execute(cell, res.plan, cfg, float(T_true[2, 3]),
+                                       snap=cfg.pictures and not strip_saved)
+                arm.seconds = time.perf_counter() - ta
+                view = cell.snapshot() if cfg.pictures and arm.outcome != "success" else None
+                row["estimate"] = {**arm.to_json(), "prediction": pred_json}
+                if est is not None and all(map(math.isfinite, est)):
+                    row["error"] = {
+                        "xy_cm": round(100 * math.hypot(est[0] - truth[0], est[1] - truth[1]), 3),
+                        "yaw_deg": round(float(angle_diff_deg(est[2], truth[2])), 3)}
+                if arm.outcome == "success" and arm.frames and not strip_saved:
+                    _save_strip(root / "success_strip.png", arm.frames)
+                    strip_saved = True
+                if view is not None:
+                    _failure_picture(root / "failures" / f"attempt_{k:03d}.png", rgb, lab,
+                                     footprint, truth, est, view,
+                                     f"{object_key(cfg.object)} placement {k}: "
+                                     f"{arm.outcome} ({arm.reason[:90]})")
+                # the control arm: the same placement from its true pose
+                if cfg.control:
+                    tc = time.perf_counter()
+                    cell.place_object(T_true, settle_s=0.05)
+                    ctrl = _execute(cell, true_plan.plan, cfg, float(T_true[2, 3]), snap=False)
+                    ctrl.seconds = time.perf_counter() - tc
+                    row["control"] = ctrl.to_json()
+                    if cfg.pictures and ctrl.outcome != "success":
+                        _failure_picture(root / "failures" / f"control_{k:03d}.png", rgb, lab,
+                                         footprint, truth, None, cell.snapshot(),
+                                         f"{object_key(cfg.object)} placement {k}, true pose: "
+                                         f"{ctrl.outcome} ({ctrl.reason[:90]})")
+                row["seconds"] = round(time.perf_counter() - t0, 3)
+                _append(log, row)
+                rows.append(row)
+                k += 1
+                summary = _summary(rows, cfg, extra)
+                atomic_write_json(root / "summary.json", summary)
+                if progress:
+                    c = row.get("control", {}).get("outcome", "-")
+                    print(f"[{object_key(cfg.object)}] attempt {summary['attempts']}/"
+                          f"{cfg.attempts} (placement {k - 1}): {arm.outcome}, control {c}, "
+                          f"{row['seconds']:.2f} s", file=sys.stderr, flush=True)
+    finally:
+        cell.close()
+        kin.close()
+    summary = _summary(rows, cfg, extra)
+    atomic_write_json(root / "summary.json", summary)
+    return summary
+
+
+def _append(log: Any, row: dict[str, Any]) -> None:
+    log.write(json.dumps(row) + "\n")
+    log.flush()
+    os.fsync(log.fileno())
