@@ -62,6 +62,9 @@ def register(sub: Any) -> None:
                    "(posevox calibrate); default: the cell's truth")
     p.add_argument("--pose-noise", type=float, nargs=2, metavar=("X_CM", "YAW_DEG"),
                    help="grasp from the true pose moved X_CM and turned YAW_DEG (no estimate)")
+    p.add_argument("--camera-downscale", type=int, default=1, metavar="K",
+                   help="the cell's Kinect at 1/K resolution, as simulate-session --downscale "
+                   "recorded it (give the camera the run was trained on; default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, help="output folder (default RUN/grasp_OBJECT)")
     p.add_argument("--no-control", action="store_true", help="skip the true-pose control")
@@ -164,8 +167,17 @@ def _trials(args: argparse.Namespace) -> int:
         name += f"_noise_{noise[0]:g}cm_{noise[1]:g}deg"
     out = args.out or (args.run / name)
     mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
+    lab_cfg = None
+    if args.camera_downscale != 1:
+        from posevox.lab import CameraConfig, LabConfig
+        from posevox.sensing.camera import KINECT_V2_DEPTH
+
+        if args.camera_downscale < 1:
+            raise InputError(f"--camera-downscale must be >= 1, got {args.camera_downscale}")
+        lab_cfg = LabConfig(object=args.object, markers=False, camera=CameraConfig(
+            intrinsics=KINECT_V2_DEPTH.scaled(1.0 / args.camera_downscale)))
     summary = run_trials(cfg, out, strategies, run_dir=None if noise else args.run,
-                         calib=calib, calib_path=str(args.calib), mode=mode,
+                         calib=calib, calib_path=str(args.calib), lab_cfg=lab_cfg, mode=mode,
                          progress=not args.json)
     if args.json:
         print(json.dumps(summary))

@@ -16,13 +16,12 @@ limits, so a solution it returns reaches the pose.
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from posevox.extras import require
 from posevox.frames import T_from_Rt, check_T, invert
 from posevox.workspace import BENCH_SIZE_M
 
@@ -78,11 +77,9 @@ class PandaKinematics:
         pos_tol_m: float = 0.002,
         rot_tol_deg: float = 1.0,
     ) -> None:
-        pb = require("pybullet")
-        bullet_client = require("pybullet_utils.bullet_client")
-        from posevox.lab.physics import panda_urdf
+        from posevox.lab.physics import connect_pybullet, panda_urdf
 
-        self._sim: Any = bullet_client.BulletClient(connection_mode=pb.DIRECT)
+        self._sim, pb = connect_pybullet()
         self.robot = self._sim.loadURDF(str(panda_urdf()), [0, 0, 0], [0, 0, 0, 1],
                                         useFixedBase=True)
         info = [self._sim.getJointInfo(self.robot, j) for j in range(7)]

@@ -226,6 +226,9 @@ def _save_strip(path: Path, frames: list[NDArray[np.uint8]]) -> None:
         atomic_write_bytes(path, buf.tobytes())
 
 
+_ATTEMPT = ("place_s", "camera_s", "estimate_s", "plan_s", "execute_s")
+
+
 def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any]) -> dict:
     counted = [r for r in rows if not r.get("replaced")]
     n = len(counted)
@@ -247,9 +250,15 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
         "control_successes": int(sum(c["success"] for c in ctrl)) if ctrl else None,
         "control_success_rate": round(sum(c["success"] for c in ctrl) / len(ctrl), 4)
         if ctrl else None,
-        "s_per_attempt": round(sum(secs) / n, 3) if n else None,
-        "s_per_attempt_estimate_arm": round(float(np.mean(
-            [r["estimate"]["seconds"] for r in counted])), 3) if n else None,
+        # one grasp attempt as a user's robot makes it: place, see, estimate, plan, execute
+        "s_per_attempt": round(float(np.mean([sum(r.get("timing", {}).get(k, 0.0) for k in _ATTEMPT)
+                                              for r in counted])), 3) if n else None,
+        # everything this command spent per counted attempt: re-placements, the true-pose
+        # plan, the control grasp, the pictures
+        "s_per_attempt_total": round(sum(secs) / n, 3) if n else None,
+        "timing_s": {k: round(float(np.mean([r["timing"][k] for r in counted
+                                              if k in r.get("timing", {})])), 4)
+                     for k in sorted({k for r in counted for k in r.get("timing", {})})},
         "outcomes": outcomes,
         "control_outcomes": {k: sum(1 for c in ctrl if c["outcome"] == k)
                              for k in sorted({c["outcome"] for c in ctrl})},
@@ -296,6 +305,7 @@ def run_trials(
     calib: Calibration | None = None,
     calib_path: str = "calibration",
     cell_cfg: Any = None,
+    lab_cfg: Any = None,
     mode: str = "new",
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -312,6 +322,8 @@ def run_trials(
         calib_path: names the calibration in messages.
         cell_cfg: a :class:`posevox.lab.physics.CellConfig` (default: the object's, the
             default robot placement).
+        lab_cfg: the :class:`posevox.lab.LabConfig` whose camera sees the cell (default: the
+            lab's default Kinect v2, unmarked object); give the camera the run was trained on.
         progress: print one line per attempt on stderr.
 
     Returns:
@@ -371,7 +383,7 @@ def run_trials(
 
     cell = PandaCell(cell_cfg or CellConfig(object=cfg.object))
     T_b2r = calib.T_b2r if calib is not None and calib.T_b2r is not None else cell.T_b2r
-    lab = Lab(LabConfig(object=cfg.object, markers=False), seed=cfg.seed, nthreads=1)
+    lab = Lab(lab_cfg or LabConfig(object=cfg.object, markers=False), seed=cfg.seed, nthreads=1)
     T_c2b = calib.T_c2b if calib is not None and calib.T_c2b is not None else lab.T_c2b
     kin = PandaKinematics(T_b2r)
     plan_cfg = PlanConfig(lift_m=cfg.lift_m)
@@ -401,7 +413,9 @@ def run_trials(
                 row: dict[str, Any] = {"placement": k, "truth": {
                     "x_m": round(truth[0], 5), "y_m": round(truth[1], 5),
                     "yaw_deg": round(truth[2], 3)}}
+                tp = time.perf_counter()
                 true_plan = plan_grasp_motion(strategies, T_true, T_b2r, kin, home, plan_cfg)
+                timing = {"place_s": tp - t0, "plan_true_s": time.perf_counter() - tp}
                 if true_plan.plan is None:
                     row.update(replaced=True, reason=true_plan.reason,
                                seconds=round(time.perf_counter() - t0, 3))
@@ -422,7 +436,10 @@ def run_trials(
                     assert estimator is not None
                     sample = lab.capture(T_true, r_cap)
                     rgb = sample.rgb
+                    tq = time.perf_counter()
+                    timing["camera_s"] = tq - ta
                     pred = estimator.predict(sample.points_c(), T_c2b)
+                    timing["estimate_s"] = time.perf_counter() - tq
                     pred_json = pred.to_json()
                     est = (pred.x_m, pred.y_m, pred.yaw_deg)
                     ok = bool(pred.ok)
@@ -430,13 +447,17 @@ def run_trials(
                         arm = _Arm("declined", reason=pred.reason or "low confidence")
                 if ok:
                     assert est is not None
+                    tq = time.perf_counter()
                     res = plan_grasp_motion(strategies, upright_pose(*est), T_b2r, kin, home,
                                             plan_cfg)
+                    timing["plan_s"] = time.perf_counter() - tq
                     if res.plan is None:
                         arm = _Arm("no_plan", reason=res.reason)
                     else:
+                        tq = time.perf_counter()
                         arm = _execute(cell, res.plan, cfg, float(T_true[2, 3]),
                                        snap=cfg.pictures and not strip_saved)
+                        timing["execute_s"] = time.perf_counter() - tq
                 arm.seconds = time.perf_counter() - ta
                 view = cell.snapshot() if cfg.pictures and arm.outcome != "success" else None
                 row["estimate"] = {**arm.to_json(), "prediction": pred_json}
@@ -458,6 +479,7 @@ def run_trials(
                     cell.place_object(T_true, settle_s=0.05)
                     ctrl = _execute(cell, true_plan.plan, cfg, float(T_true[2, 3]), snap=False)
                     ctrl.seconds = time.perf_counter() - tc
+                    timing["control_s"] = ctrl.seconds
                     row["control"] = ctrl.to_json()
                     if cfg.pictures and ctrl.outcome != "success":
                         _failure_picture(root / "failures" / f"control_{k:03d}.png", rgb, lab,
@@ -465,6 +487,7 @@ def run_trials(
                                          f"{object_key(cfg.object)} placement {k}, true pose: "
                                          f"{ctrl.outcome} ({ctrl.reason[:90]})")
                 row["seconds"] = round(time.perf_counter() - t0, 3)
+                row["timing"] = {k: round(v, 4) for k, v in timing.items()}
                 _append(log, row)
                 rows.append(row)
                 k += 1

@@ -42,6 +42,9 @@ class DecompositionConfig:
         max_vertices_per_part: each part's hull is reduced to at most this many vertices
             (physics engines slow down with large hulls).
         mcts_iterations, mcts_max_depth: CoACD's tree search (fewer: faster, coarser cuts).
+        max_faces: a mesh with more triangles is first reduced to this many (quadric
+            decimation, Open3D): a 16k-triangle scan decomposes several times faster and its
+            collision shape moves by about a millimetre.
         seed: CoACD's random seed, so a decomposition is reproducible.
     """
 
@@ -51,6 +54,7 @@ class DecompositionConfig:
     max_vertices_per_part: int = 64
     mcts_iterations: int = 100
     mcts_max_depth: int = 3
+    max_faces: int = 3000
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -60,6 +64,8 @@ class DecompositionConfig:
             raise ConfigError("decomposition.max_convex_hull must be -1 (no bound) or >= 1")
         if self.resolution < 100 or self.max_vertices_per_part < 8:
             raise ConfigError("decomposition.resolution >= 100 and max_vertices_per_part >= 8")
+        if self.max_faces < 100:
+            raise ConfigError(f"decomposition.max_faces must be >= 100, got {self.max_faces}")
         if self.mcts_iterations < 1 or self.mcts_max_depth < 1:
             raise ConfigError("decomposition.mcts_iterations and mcts_max_depth must be >= 1")
 
@@ -92,6 +98,16 @@ def _reduce(points: NDArray[np.float64], n_max: int) -> NDArray[np.float64]:
         keep.append(k)
         d = np.minimum(d, np.linalg.norm(V - V[k], axis=1))
     return V[keep]
+
+
+def _decimate(mesh: trimesh.Trimesh, n_faces: int) -> trimesh.Trimesh:
+    """The mesh reduced to about ``n_faces`` triangles (Open3D's quadric decimation)."""
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices)),
+                                  o3d.utility.Vector3iVector(np.asarray(mesh.faces)))
+    m = m.simplify_quadric_decimation(target_number_of_triangles=n_faces)
+    return trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles), process=True)
 
 
 def _write_obj(path: Path, parts: list[NDArray[np.float64]]) -> None:
@@ -162,6 +178,8 @@ def collision_obj(
     # CoACD wants a clean manifold; merging duplicate vertices (per-face colours split them)
     # is enough for the built-in objects and the scans.
     clean = trimesh.Trimesh(V, F, process=True)
+    if len(clean.faces) > cfg.max_faces:
+        clean = _decimate(clean, cfg.max_faces)
     result = coacd.run_coacd(
         coacd.Mesh(np.asarray(clean.vertices), np.asarray(clean.faces)),
         threshold=cfg.threshold,

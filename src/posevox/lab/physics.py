@@ -21,7 +21,9 @@ the tool pose (robot frame, as a controller reports it) out; it plans nothing it
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+import os
+import sys
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,7 +47,9 @@ __all__ = [
     "TCP_LINK",
     "CellConfig",
     "PandaCell",
+    "connect_pybullet",
     "panda_urdf",
+    "quiet_stdout",
     "shell_mass_kg",
 ]
 
@@ -56,6 +60,36 @@ TCP_LINK = 11  # panda_grasptarget, 0.105 m beyond the hand flange
 FINGER_OPEN_M = 0.04  # each finger's travel: an 8 cm opening
 # The Panda's "ready" pose (Franka's documentation): arm raised, hand pointing down.
 HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+
+
+@contextlib.contextmanager
+def quiet_stdout() -> Iterator[None]:
+    """Send what C code prints to stdout to /dev/null meanwhile.
+
+    PyBullet prints its build time on import and ``argv[0]=`` on connecting, on the C
+    stdout, which would corrupt a command's JSON output.
+    """
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def connect_pybullet() -> tuple[Any, Any]:
+    """A new headless PyBullet client (``bullet_client.BulletClient``) and the module.
+
+    Raises:
+        MissingExtraError: pybullet is not installed (the ``grasp`` extra).
+    """
+    with quiet_stdout():
+        pb = require("pybullet")
+        bullet_client = require("pybullet_utils.bullet_client")
+        return bullet_client.BulletClient(connection_mode=pb.DIRECT), pb
 
 
 def panda_urdf() -> Path:
@@ -135,11 +169,9 @@ class PandaCell:
     """
 
     def __init__(self, cfg: CellConfig) -> None:
-        pb = require("pybullet")
-        bullet_client = require("pybullet_utils.bullet_client")
+        self.sim, pb = connect_pybullet()
         self.cfg = cfg
         self.pb = pb
-        self.sim: Any = bullet_client.BulletClient(connection_mode=pb.DIRECT)
         sim = self.sim
         sim.setTimeStep(cfg.time_step_s)
         sim.setGravity(0.0, 0.0, -9.81)

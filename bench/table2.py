@@ -1,0 +1,164 @@
+"""The paper's Table II in the simulated cell: grasp success with estimated poses, and the
+true-pose control, for the detergent, watering pot and ladle (the paper's objects) and the YCB
+mug and pitcher scans (real meshes), 30 attempts each.
+
+Runs come from ``bench/zoo.py`` (lab default camera, the paper's 600/200/200 split, marked
+object, ``fast`` preset): ``--runs DIR`` uses ``DIR/<object>_run`` as they are, else they are
+built (or reused) under ``--work``. The built-in objects use their packaged strategies; the
+YCB scans have none, so they are taught here in the cell as a person would teach them: the
+marked scan on the bench, its pose from the lab's MoCap, the gripper guided onto the handle
+(a hand-chosen pose, reached with the robot's IK) and its pose read from the controller, then
+``posevox teach`` with those numbers, the command a user runs.
+
+    nice -n 10 .venv/bin/python bench/table2.py --runs /work/cache/zoo --out out/bench/table2.json
+
+prints Table II beside the paper's row and one JSON object (per object: the summary of
+``posevox grasp-trials``, its folder with the failure pictures and the success strip).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import zoo
+from posevox._io import atomic_write_json
+from posevox.calibration.io import Calibration, save_calibration
+from posevox.cli.main import main as cli
+from posevox.frames import T_from_Rt
+from posevox.grasp.strategies import find_strategies, load_strategies
+from posevox.grasp.trials import TrialsConfig, format_table2, run_trials
+
+OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher")
+
+# Hand-chosen gripper poses on the YCB handles, object (scan) frame: (name, xyz_m, rpy_deg),
+# R = Rz(yaw) Ry(pitch) Rx(roll). Read off the scans: the mug's handle is a 9 x 13 mm bar at
+# +x of its axis (which stands at (-0.0175, 0.0156)), outer face 0.058-0.067 m out, z 0.02-0.05;
+# the pitcher's a 20 x 19 mm bar 42 degrees round from +x about its axis at (-0.0138, 0.0336),
+# 0.085-0.105 m out, z 0.11-0.19. Fingers close across the bar, the approach comes from outside:
+# horizontally ("side") or 45 degrees from above ("tilted").
+YCB_TEACH: dict[str, list[tuple[str, list[float], list[float]]]] = {
+    "ycb_mug": [
+        ("handle_side", [0.0445, 0.0141, 0.036], [0.0, -90.0, 0.0]),
+        ("handle_tilted", [0.0445, 0.0141, 0.040], [0.0, -135.0, 0.0]),
+    ],
+    "ycb_pitcher": [
+        ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0]),
+        ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0]),
+    ],
+}
+TEACH_POSE = (0.5, 0.25, 90.0)  # the marked object on the bench, handle towards the robot
+PRE_OFFSET_M = 0.10
+
+
+def _pose_rpy(xyz: list[float], rpy_deg: list[float]) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return T_from_Rt(Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix(), xyz)
+
+
+def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
+    """Teach the hand-chosen handle grasps of a YCB scan in the cell with ``posevox teach``.
+
+    The marked scan stands at ``TEACH_POSE``; the MoCap (the lab's, marker noise included)
+    gives its pose; for each grasp the robot is guided (IK) to the chosen pose and the
+    controller's tool pose is read (forward kinematics of the joints reached); the intermediate
+    pose is the grasp backed off 10 cm along the approach. Returns the strategy file.
+    """
+    from posevox.grasp.ik import PandaKinematics
+    from posevox.grasp.planning import upright_pose
+    from posevox.lab import Lab, LabConfig
+    from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
+
+    if out.exists():
+        out.unlink()
+    calib = work / "cell_truth_calib.yaml"
+    with PandaCell(CellConfig(object=obj)) as cell:
+        save_calibration(calib, Calibration(T_b2r=cell.T_b2r))
+        lab = Lab(LabConfig(object=obj, markers=True), nthreads=1)
+        T_true = cell.place_object(upright_pose(*TEACH_POSE))
+        mocap = lab.capture(T_true, np.random.default_rng(7))
+        kin = PandaKinematics(cell.T_b2r)
+        for name, xyz, rpy in YCB_TEACH[key]:
+            aim = cell.T_b2r @ T_true @ _pose_rpy(xyz, rpy)
+            q = kin.solve(aim, np.asarray(HOME_Q))
+            if q is None:
+                raise RuntimeError(f"{key}: the taught pose {name} is out of the robot's reach")
+            cell.reset_robot(q)
+            T_g2r = cell.tcp_pose_r()  # what the controller reports
+            values = [f"{v:.9f}" for v in T_g2r.reshape(-1)]
+            with contextlib.redirect_stdout(io.StringIO()):
+                rc = cli(["teach", "--object", obj, "--calib", str(calib), "--object-pose",
+                          f"{mocap.x_m:.6f}", f"{mocap.y_m:.6f}", f"{mocap.yaw_deg:.4f}",
+                          "--gripper-pose", *values, "--pre-offset", str(PRE_OFFSET_M),
+                          "--name", name, "--note", "taught in the cell (bench/table2.py)",
+                          "--out", str(out)])
+            if rc != 0:
+                raise RuntimeError(f"{key}: posevox teach failed for {name}")
+        kin.close()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, help="a zoo folder with finished <object>_run folders")
+    ap.add_argument("--work", type=Path, default=Path("out/bench/table2_work"))
+    ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=OBJECTS)
+    ap.add_argument("--attempts", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resume", action="store_true", help="go on with killed trials")
+    ap.add_argument("--out", type=Path, default=Path("out/bench/table2.json"))
+    args = ap.parse_args()
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any] = {}
+    summaries = []
+    for key in args.objects:
+        try:
+            obj = zoo.object_source(key)
+        except FileNotFoundError as err:
+            results[key] = {"skipped": str(err)}
+            continue
+        t0 = time.perf_counter()
+        if args.runs is not None:
+            run = args.runs / f"{key}_run"
+            marker = run / "zoo.json"
+            if not marker.exists() or not json.loads(marker.read_text()).get("done"):
+                results[key] = {"skipped": f"{run}: not a finished zoo run"}
+                continue
+        else:
+            run = Path(zoo.object_entry(work / "zoo", key)["run"])
+        if key in YCB_TEACH:
+            sfile = teach_in_cell(key, obj, work / "strategies" / f"{key}.yaml", work)
+            strategies = load_strategies(sfile)
+        else:
+            strategies = find_strategies(obj)
+        out = work / "trials" / key
+        cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed)
+        s = run_trials(cfg, out, strategies, run_dir=run,
+                       mode="resume" if args.resume else "overwrite")
+        s["object"] = key
+        s["folder"] = str(out)
+        s["wall_s"] = round(time.perf_counter() - t0, 1)
+        results[key] = s
+        summaries.append(s)
+        print(format_table2([s]), file=sys.stderr, flush=True)
+    print(format_table2(summaries))
+    report = {"command": " ".join(sys.argv), "objects": results}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(args.out, report)
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
