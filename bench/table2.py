@@ -45,19 +45,23 @@ OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher")
 # R = Rz(yaw) Ry(pitch) Rx(roll). Read off the scans: the mug's handle is a 9 x 13 mm bar at
 # +x of its axis (which stands at (-0.0175, 0.0156)), outer face 0.058-0.067 m out, z 0.02-0.05;
 # the pitcher's a 20 x 19 mm bar 42 degrees round from +x about its axis at (-0.0138, 0.0336),
-# 0.085-0.105 m out, z 0.11-0.19. Fingers close across the bar, the approach comes from outside:
-# horizontally ("side") or 45 degrees from above ("tilted").
+# 0.085-0.105 m out, z 0.11-0.19, bending back to the body at z 0.20-0.23. Fingers close across
+# the bar; the approach comes from outside horizontally ("side"; the Panda's wrist hits the
+# bench below about 10 cm, so not for the mug), 45 degrees from above ("tilted"), or from above
+# onto the handle's top bend ("top").
 YCB_TEACH: dict[str, list[tuple[str, list[float], list[float]]]] = {
     "ycb_mug": [
-        ("handle_side", [0.0445, 0.0141, 0.036], [0.0, -90.0, 0.0]),
         ("handle_tilted", [0.0445, 0.0141, 0.040], [0.0, -135.0, 0.0]),
+        ("handle_top", [0.0375, 0.0141, 0.058], [180.0, 0.0, 180.0]),
     ],
     "ycb_pitcher": [
         ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0]),
         ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0]),
+        ("handle_top", [0.0471, 0.0899, 0.212], [180.0, 0.0, 222.0]),
     ],
 }
-TEACH_POSE = (0.5, 0.25, 90.0)  # the marked object on the bench, handle towards the robot
+TEACH_XY = (0.5, 0.25)  # the marked object mid-bench
+TEACH_YAWS = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)
 PRE_OFFSET_M = 0.10
 
 
@@ -67,13 +71,32 @@ def _pose_rpy(xyz: list[float], rpy_deg: list[float]) -> np.ndarray:
     return T_from_Rt(Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix(), xyz)
 
 
+def _guide(kin: Any, aim_r: np.ndarray, home: Any) -> np.ndarray | None:
+    """Joints that put the tool at ``aim_r`` (robot frame), clear of the bench, or None."""
+    from posevox.frames import T_from_Rt as _T
+
+    toward = float(np.arctan2(aim_r[1, 3], aim_r[0, 3]))
+    pre = aim_r @ _T(np.eye(3), [0.0, 0.0, -PRE_OFFSET_M])
+    for wrist in (0.0, np.pi / 2, -np.pi / 2, np.pi):
+        for j1 in (toward, float(home[0])):
+            seed = np.asarray(home, dtype=float).copy()
+            seed[0], seed[6] = j1, seed[6] + wrist
+            seed = np.clip(seed, kin.lower, kin.upper)
+            q = kin.solve(aim_r, seed)
+            # the intermediate pose must be reachable too, or the strategy cannot be taught
+            if q is not None and not kin.collides(q) and kin.solve(pre, q) is not None:
+                return np.asarray(q)
+    return None
+
+
 def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
     """Teach the hand-chosen handle grasps of a YCB scan in the cell with ``posevox teach``.
 
-    The marked scan stands at ``TEACH_POSE``; the MoCap (the lab's, marker noise included)
-    gives its pose; for each grasp the robot is guided (IK) to the chosen pose and the
-    controller's tool pose is read (forward kinematics of the joints reached); the intermediate
-    pose is the grasp backed off 10 cm along the approach. Returns the strategy file.
+    The marked scan stands mid-bench, turned until the robot can be guided onto the handle; the
+    MoCap (the lab's, marker noise included) gives its pose; for each grasp the robot is guided
+    (IK) to the chosen pose and the controller's tool pose is read (forward kinematics of the
+    joints reached); the intermediate pose is the grasp backed off 10 cm along the approach.
+    Returns the strategy file.
     """
     from posevox.grasp.ik import PandaKinematics
     from posevox.grasp.planning import upright_pose
@@ -86,14 +109,17 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
     with PandaCell(CellConfig(object=obj)) as cell:
         save_calibration(calib, Calibration(T_b2r=cell.T_b2r))
         lab = Lab(LabConfig(object=obj, markers=True), nthreads=1)
-        T_true = cell.place_object(upright_pose(*TEACH_POSE))
-        mocap = lab.capture(T_true, np.random.default_rng(7))
         kin = PandaKinematics(cell.T_b2r)
         for name, xyz, rpy in YCB_TEACH[key]:
-            aim = cell.T_b2r @ T_true @ _pose_rpy(xyz, rpy)
-            q = kin.solve(aim, np.asarray(HOME_Q))
+            # the person turns the object until the robot can be guided onto the handle
+            for yaw in TEACH_YAWS:
+                T_true = cell.place_object(upright_pose(*TEACH_XY, yaw))
+                q = _guide(kin, cell.T_b2r @ T_true @ _pose_rpy(xyz, rpy), HOME_Q)
+                if q is not None:
+                    break
             if q is None:
                 raise RuntimeError(f"{key}: the taught pose {name} is out of the robot's reach")
+            mocap = lab.capture(T_true, np.random.default_rng(7))
             cell.reset_robot(q)
             T_g2r = cell.tcp_pose_r()  # what the controller reports
             values = [f"{v:.9f}" for v in T_g2r.reshape(-1)]
