@@ -30,6 +30,23 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    p.add_argument(
+        "--weight",
+        action="append",
+        default=[],
+        metavar="DATA=W",
+        help="sampling weight of one of the datasets (repeatable; the others weigh 1): dataset "
+        "d makes W_d / sum(W) of every epoch's draws, e.g. a few real labels beside simulation",
+    )
+    p.add_argument(
+        "--finetune",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="start from this finished run (e.g. trained on simulation at your viewpoint) and "
+        "adapt it: its grids and networks, a short schedule at a tenth of its learning rate, "
+        "the last epoch kept (datasets may then have no val split)",
+    )
     p.set_defaults(func=_train)
 
     p = sub.add_parser("evaluate", help="Table I metrics of a run on a dataset split")
@@ -54,6 +71,15 @@ def register(sub: Any) -> None:
 def _train(args: argparse.Namespace) -> int:
     from posevox.training import train
 
+    weights: dict[str | Path, float] | None = None
+    for spec in args.weight:
+        data, sep, w = spec.rpartition("=")
+        if not sep or not data:
+            raise InputError(f"--weight {spec}: expected DATA=W (a dataset folder and a number)")
+        try:
+            weights = {**(weights or {}), data: float(w)}
+        except ValueError as err:
+            raise InputError(f"--weight {spec}: {w!r} is not a number") from err
     run = train(
         args.data,
         args.out,
@@ -61,6 +87,8 @@ def _train(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         seed=args.seed,
         resume=args.resume,
+        weights=weights,
+        finetune=args.finetune,
     )
     print(f"run written to {run}")
     return 0

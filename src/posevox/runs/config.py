@@ -12,9 +12,18 @@ from posevox.errors import ConfigError
 from posevox.voxels import COUNT_MODES
 from posevox.workspace import DEFAULT_WORKSPACE, Workspace
 
-__all__ = ["PRESETS", "AugmentConfig", "StageConfig", "TrainConfig", "VoxelConfig"]
+__all__ = [
+    "PRESETS",
+    "TRAINABLE",
+    "AugmentConfig",
+    "FewShotConfig",
+    "StageConfig",
+    "TrainConfig",
+    "VoxelConfig",
+]
 
 PRESETS = ("fast", "paper")
+TRAINABLE = ("all", "norm_head", "head")
 
 
 @dataclass(frozen=True)
@@ -139,6 +148,46 @@ class AugmentConfig:
 
 
 @dataclass(frozen=True)
+class FewShotConfig:
+    """How a run learns from few labels: dataset weights and a parent run to start from (see
+    :mod:`posevox.training.fewshot`, where the choices are measured).
+
+    Attributes:
+        weights: each dataset's sampling weight, in the order the datasets were given: dataset d
+            makes ``weights[d] / sum(weights)`` of every epoch's draws. None: every sample once
+            per epoch (the datasets concatenated), as an ordinary run.
+        parent_run: the run folder whose weights training starts from (fine-tuning), or None.
+        trainable: what is trained: "all" layers, "norm_head" (BatchNorm scales and offsets and
+            the output heads; convolutions and linear layers frozen) or "head" (the output heads
+            only). BatchNorm statistics follow the training batches in every mode.
+        stages: the stages trained; an untrained stage keeps the parent's weights.
+        epoch_draws: every epoch draws at least this many samples (with ``weights``, or a tiny
+            dataset: ten labels make no epoch worth validating).
+        keep: "best" (the epoch best on validation) or "last" (the schedule's end: a validation
+            split of a few real labels selects noise).
+    """
+
+    weights: tuple[float, ...] | None = None
+    parent_run: str | None = None
+    trainable: str = "all"
+    stages: tuple[int, ...] = (1, 2)
+    epoch_draws: int = 0
+    keep: str = "best"
+
+    def __post_init__(self) -> None:
+        if self.weights is not None and (
+            not self.weights or any(not (w >= 0) for w in self.weights) or sum(self.weights) <= 0
+        ):
+            raise ConfigError(f"fewshot: weights must be >= 0 with a positive sum: {self.weights}")
+        if self.trainable not in TRAINABLE:
+            raise ConfigError(f"fewshot: trainable must be one of {TRAINABLE}: {self.trainable!r}")
+        if not self.stages or not set(self.stages) <= {1, 2}:
+            raise ConfigError(f"fewshot: stages must be 1, 2 or both, got {self.stages}")
+        if self.epoch_draws < 0 or self.keep not in ("best", "last"):
+            raise ConfigError(f"fewshot: epoch_draws >= 0 and keep 'best' or 'last': {self}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (saved as RUN/config.json).
 
@@ -153,6 +202,7 @@ class TrainConfig:
             threads spin-wait for the busy core; 1.28 s against 0.32 s measured), and one thread
             leaves the second core to the data pipeline or to other work.
         min_points: fewer points in the workspace than this -> confidence 0.
+        fewshot: dataset weights and fine-tuning from a parent run; None for an ordinary run.
     """
 
     preset: str = "fast"
@@ -165,6 +215,7 @@ class TrainConfig:
     refine_passes: int = 1
     num_threads: int = 1
     min_points: int = 20
+    fewshot: FewShotConfig | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:

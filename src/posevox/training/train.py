@@ -29,7 +29,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, cast
@@ -48,6 +48,7 @@ from posevox.nets import RotationNet, TranslationNet
 from posevox.runs import RUN_FILES, build_nets, save_weights
 from posevox.runs.config import StageConfig, TrainConfig
 from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
+from posevox.training import fewshot
 from posevox.training.checkpoint import load_checkpoint, save_checkpoint
 from posevox.training.config import preset_config
 from posevox.training.samples import (
@@ -189,7 +190,7 @@ def _val_stage1(
             grid, _ = workspace_batch(clouds, spec, cfg.voxel.count_mode)
             xy, _ = net1.decode(net1(torch.from_numpy(grid).to(device)))
             preds.append(xy.double().cpu().numpy())
-    return np.concatenate(preds)
+    return np.concatenate(preds) if preds else np.zeros((0, 2))
 
 
 def _val_stage2(
@@ -202,6 +203,8 @@ def _val_stage2(
 ) -> dict[str, float]:
     net2.eval()
     assert cfg.voxel.crop_box_m is not None
+    if len(ps) == 0:
+        return {}  # no validation split (a fine-tuning run on a few labels)
     xy_all, yaw_all = [], []
     for s in range(0, len(ps), 32):
         rows = range(s, min(s + 32, len(ps)))
@@ -261,7 +264,8 @@ def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
             continue
         ep = [row["epoch"] for row in r]
         ax.plot(ep, [row["train_loss"] for row in r], label="train loss")
-        ax.plot(ep, [row[metric] for row in r], label=label)
+        if all(metric in row for row in r):  # a fine-tuning run may have no validation split
+            ax.plot(ep, [row[metric] for row in r], label=label)
         ax.set_yscale("log")
         ax.set_xlabel("epoch")
         ax.set_title(f"stage {stage}")
@@ -286,11 +290,15 @@ def _train_stage(
     rows: list[dict[str, Any]],
     resume: bool,
     progress: bool,
+    epoch_order: Callable[[int], NDArray[np.int64]] | None = None,
+    keep_last: bool = False,
 ) -> dict[str, Any]:
-    """Train one stage with per-epoch validation, checkpoints and best-weight selection."""
+    """Train one stage with per-epoch validation, checkpoints and best-weight selection
+    (``keep_last``: the last epoch's weights; a validation without ``metric_key`` keeps the
+    last too). ``epoch_order(epoch)``: the epoch's sample order (default: a shuffle of all)."""
     torch.manual_seed(cfg.seed * 1000 + stage_no)
     opt = torch.optim.Adam(
-        net.parameters(),
+        [p for p in net.parameters() if p.requires_grad],
         lr=stage.lr,
         betas=stage.betas,
         eps=stage.eps,
@@ -311,7 +319,10 @@ def _train_stage(
         for g in opt.param_groups:
             g["lr"] = _lr(stage, epoch)
         rng = np.random.default_rng([cfg.seed, stage_no, epoch, dist.rank])
-        order = _shard(n_train, epoch, cfg.seed, dist)
+        if epoch_order is None:
+            order = _shard(n_train, epoch, cfg.seed, dist)
+        else:
+            order = epoch_order(epoch)[dist.rank :: dist.world]
         net.train()
         total, count, parts_sum = 0.0, 0, {}  # type: ignore[var-annotated]
         batches = range(0, len(order), stage.batch_size)
@@ -343,8 +354,8 @@ def _train_stage(
             bar.set_postfix(loss=f"{total / max(count, 1):.4f}")
         val = validate()
         seconds += time.perf_counter() - t0
-        metric = val[metric_key]
-        if metric < best_metric:
+        metric = val.get(metric_key, math.nan)
+        if keep_last or math.isnan(metric) or metric < best_metric:
             best_metric, best_epoch = metric, epoch
             best = {k: v.detach().clone() for k, v in net.state_dict().items()}
         row = {
@@ -430,6 +441,8 @@ def train(
     *,
     config: TrainConfig | None = None,
     progress: bool = True,
+    weights: Mapping[str | Path, float] | Sequence[float] | None = None,
+    finetune: str | Path | None = None,
 ) -> Path:
     """Train both stages on one or several posevox-dataset/1 folders; returns ``run_dir``.
 
@@ -445,6 +458,13 @@ def train(
         resume: continue a killed run in ``run_dir`` from its last finished epoch.
         config: a full :class:`TrainConfig` instead of ``preset`` / ``epochs`` / ``seed``.
         progress: show progress bars and per-epoch lines.
+        weights: each dataset's sampling weight (``{folder: w}``, the others weighing 1, or one
+            per dataset): dataset d makes ``w_d / sum(w)`` of every epoch's draws
+            (:mod:`posevox.training.fewshot`).
+        finetune: a finished run to start from (e.g. trained on the simulation at the user's
+            viewpoint): its grids, crop box and networks are kept, its weights are the start,
+            and the schedule is :data:`posevox.training.fewshot.FINETUNE` (``epochs``
+            overrides it). Its datasets may have no validation split (the last epoch is kept).
 
     Raises:
         DatasetError: a dataset is unreadable or has no train / val samples, or the datasets'
@@ -454,21 +474,44 @@ def train(
     run_dir = Path(run_dir)
     sets = _open_datasets(data_dirs)
     cfg = config if config is not None else preset_config(preset, seed=seed, epochs=epochs)
+    if weights is not None or finetune is not None:
+        cfg = fewshot.few_shot_config(
+            config,
+            [Path(ds.root) for ds in sets],
+            preset=preset,
+            seed=seed,
+            epochs=epochs,
+            weights=weights,
+            finetune=finetune,
+        )
+    fs = cfg.fewshot
     ws0 = next((ds.info.workspace for ds in sets if ds.info.workspace is not None), None)
     if ws0 is not None and ws0 != cfg.workspace:
+        if fs is not None and fs.parent_run is not None:
+            raise DatasetError(
+                f"{sets[0].root}: workspace {ws0.to_json()} differs from the parent run's "
+                f"{cfg.workspace.to_json()} ({fs.parent_run}): fine-tuning keeps its workspace"
+            )
         cfg = replace(cfg, workspace=Workspace(ws0.min_m, ws0.max_m))
+    parent = fewshot.open_parent(cfg)
+    if fs is not None and fs.weights is not None and len(fs.weights) != len(sets):
+        raise DatasetError(f"{len(fs.weights)} weights for {len(sets)} datasets")
     torch.set_num_threads(cfg.num_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
     splits = []
     for ds in sets:
         tr_idx = np.asarray(ds.split_indices("train", seed=0), np.int64)
         va_idx = np.asarray(ds.split_indices("val", seed=0), np.int64)
-        if len(tr_idx) < 2 or len(va_idx) < 1:
+        if fs is None and (len(tr_idx) < 2 or len(va_idx) < 1):
             raise DatasetError(
                 f"{ds.root}: need >= 2 train and >= 1 val samples, got {len(tr_idx)} and "
                 f"{len(va_idx)}"
             )
+        if len(tr_idx) < 1:
+            raise DatasetError(f"{ds.root}: no train sample")
         splits.append((tr_idx, va_idx))
+    if fs is not None:
+        fewshot.check_splits([ds.root for ds in sets], splits, fine_tuning=parent is not None)
     dist = _Dist()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -479,12 +522,12 @@ def train(
                 for ds, (tr, _) in zip(sets, splits)
             ]
         )
-        val_ps = concat_point_sets(
-            [
-                load_point_set(ds, va, cfg.workspace, cache, desc="reading val samples")
-                for ds, (_, va) in zip(sets, splits)
-            ]
-        )
+        val_parts = [
+            load_point_set(ds, va, cfg.workspace, cache, desc="reading val samples")
+            for ds, (_, va) in zip(sets, splits)
+            if len(va)
+        ]
+        val_ps = concat_point_sets(val_parts) if val_parts else fewshot.empty_point_set()
         if cfg.voxel.crop_box_m is None:
             box = auto_crop_box(train_ps, cfg.workspace.min_m[2])
             cfg = replace(cfg, voxel=replace(cfg.voxel, crop_box_m=box))
@@ -495,8 +538,13 @@ def train(
             save_config(cfg, run_dir / "config.json")
         torch.manual_seed(cfg.seed)  # the initial weights
         net1, net2 = build_nets(cfg)
+        n_trainable = None
+        if parent is not None and fs is not None:
+            n_trainable = fewshot.start_from_parent(net1, net2, parent, fs)
         net1.to(dist.device)
         net2.to(dist.device)
+        order_of = fewshot.epoch_order_of(cfg, [len(tr) for tr, _ in splits])
+        keep_last = fs is not None and fs.keep == "last"
         rows: list[dict[str, Any]] = []
         per_set = [
             {
@@ -519,32 +567,40 @@ def train(
             },
             "datasets": per_set,
         }
+        if fs is not None:
+            stats["fewshot"] = fewshot.stats_record(fs, per_set, parent, n_trainable)
 
         # ---- stage 1
         s1 = cfg.stage1
-        res1 = _train_stage(
-            1,
-            net1,
-            s1,
-            lambda idx, rng: _stage1_batch(train_ps, idx, cfg, rng),
-            net1.loss,
-            lambda: _metrics1(_val_stage1(net1, val_ps, cfg, dist.device), val_ps),
-            "val_e_xy_cm",
-            len(train_ps),
-            cfg,
-            run_dir,
-            dist,
-            rows,
-            resume,
-            progress,
-        )
+        res1: dict[str, Any] = {"trained": False, "seconds": 0.0}
+        if fs is None or 1 in fs.stages:
+            res1 = _train_stage(
+                1,
+                net1,
+                s1,
+                lambda idx, rng: _stage1_batch(train_ps, idx, cfg, rng),
+                net1.loss,
+                lambda: _metrics1(_val_stage1(net1, val_ps, cfg, dist.device), val_ps),
+                "val_e_xy_cm",
+                len(train_ps),
+                cfg,
+                run_dir,
+                dist,
+                rows,
+                resume,
+                progress,
+                order_of(1),
+                keep_last,
+            )
         if dist.main:
             save_weights(run_dir / "stage1.safetensors", net1)
         xy1_val = _val_stage1(net1, val_ps, cfg, dist.device)
         err = xy1_val - val_ps.xy_m
-        rms = np.sqrt((err**2).mean(axis=0))
+        rms = np.sqrt((err**2).mean(axis=0)) if len(err) else np.full(2, np.nan)
         a = cfg.augment
         jitter = np.clip(a.jitter_scale * rms, a.jitter_min_m, a.jitter_max_m)
+        if parent is not None and not (np.isfinite(jitter).all() and res1.get("trained", True)):
+            jitter = np.asarray(parent.stats["stage1"]["jitter_sigma_m"], np.float64)
         stats["stage1"] = {
             **res1,
             **_metrics1(xy1_val, val_ps),
@@ -555,25 +611,30 @@ def train(
         # ---- stage 2
         assert cfg.voxel.crop_box_m is not None
         s2 = cfg.stage2
-        res2 = _train_stage(
-            2,
-            net2,
-            s2,
-            lambda idx, rng: _stage2_batch(train_ps, idx, cfg, rng, jitter),
-            net2.loss,
-            lambda: _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device),
-            "val_score",
-            len(train_ps),
-            cfg,
-            run_dir,
-            dist,
-            rows,
-            resume,
-            progress,
-        )
+        res2: dict[str, Any] = {"trained": False, "seconds": 0.0}
+        if fs is None or 2 in fs.stages:
+            res2 = _train_stage(
+                2,
+                net2,
+                s2,
+                lambda idx, rng: _stage2_batch(train_ps, idx, cfg, rng, jitter),
+                net2.loss,
+                lambda: _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device),
+                "val_score",
+                len(train_ps),
+                cfg,
+                run_dir,
+                dist,
+                rows,
+                resume,
+                progress,
+                order_of(2),
+                keep_last,
+            )
         # How many refining passes to run is chosen on validation (0 = stage 1's position), as a
-        # refinement that does not help on this object must not be forced on it.
-        if net2.refines:
+        # refinement that does not help on this object must not be forced on it; a fine-tuning
+        # run that keeps its last epoch keeps its parent's too.
+        if net2.refines and not keep_last:
             by_passes = {
                 k: _val_stage2(
                     net1, net2, val_ps, xy1_val, replace(cfg, refine_passes=k), dist.device
@@ -604,6 +665,9 @@ def train(
         stats["train_seconds"] = round(res1["seconds"] + res2["seconds"], 2)
         stats["device"] = str(dist.device)
         stats["world_size"] = dist.world
+        if parent is not None and len(val_ps) == 0 and "confidence_threshold" in parent.stats:
+            # no validation split to choose a threshold on: the parent's
+            stats["confidence_threshold"] = parent.stats["confidence_threshold"]
         if dist.main:
             save_weights(run_dir / "stage2.safetensors", net2)
             atomic_write_json(run_dir / "stats.json", stats)
@@ -622,6 +686,8 @@ def train(
 
 
 def _metrics1(xy: NDArray[np.float64], ps: PointSet) -> dict[str, float]:
+    if len(ps) == 0:
+        return {}
     e = np.abs(xy - ps.xy_m) * 100.0
     return {
         "val_e_x_cm": float(e[:, 0].mean()),
