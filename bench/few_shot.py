@@ -233,6 +233,169 @@ def object_data(key: str, work: Path, T_c2b: np.ndarray) -> dict[str, Path]:
 
 
 # ------------------------------------------------------------------------------------------
+# runs
+# ------------------------------------------------------------------------------------------
+
+# Each variant of a K-shot run: which data, weights, parent and recipe. "sim" is K = 0;
+# "real" trains from scratch on the K labels (75 / 25 train / val), with epochs of at least
+# 600 draws so that it gets the training steps of a 600-sample run; the others adapt the sim
+# run on every one of the K labels (posevox.training.fewshot), with or without the sim data.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "real": {"what": "real labels only, from scratch", "sim_data": False, "finetune": False},
+    "ft": {"what": "sim run fine-tuned on sim + real (real share 1/2)", "sim_data": True,
+           "finetune": True, "real_weight": 1.0},
+    "ft_real": {"what": "sim run fine-tuned on the real labels only", "sim_data": False,
+                "finetune": True},
+    "ft_norm_head": {"what": "as ft, BatchNorm and heads only", "sim_data": True,
+                     "finetune": True, "real_weight": 1.0, "trainable": "norm_head"},
+    "ft_head": {"what": "as ft, output heads only", "sim_data": True, "finetune": True,
+                "real_weight": 1.0, "trainable": "head"},
+    "ft_stage2": {"what": "as ft, stage 2 only (stage 1 kept)", "sim_data": True,
+                  "finetune": True, "real_weight": 1.0, "stages": (2,)},
+    "ft_w025": {"what": "as ft, real share 1/5", "sim_data": True, "finetune": True,
+                "real_weight": 0.25},
+    "joint": {"what": "from scratch on sim + real (real share 1/2)", "sim_data": True,
+              "finetune": False, "real_weight": 1.0},
+}
+
+
+# --strict: a run trained by other code (another hash of the sources its weights depend on) is
+# retrained; without it a finished run with the same data and config is reused (ablations).
+STRICT = {"on": False}
+
+
+def _trained(run: Path, key: str, make: Any) -> Path:
+    """``make(run)`` once per key: a finished run with this key (and, with ``--strict``, this
+    code) is reused, an unfinished one resumed, another trained afresh."""
+    src = _training_source()
+    m = run / "few_shot.json"
+    if m.exists():
+        info = json.loads(m.read_text())
+        same = info.get("key") == key and (info.get("src") == src or not STRICT["on"])
+        if same and info.get("done"):
+            return run
+        if not same:
+            shutil.rmtree(run)
+    elif run.exists():
+        shutil.rmtree(run)
+    run.mkdir(parents=True, exist_ok=True)
+    _mark(run, key, src=src, done=False)
+    _log(f"training {run}")
+    t0 = time.perf_counter()
+    make(run)
+    _mark(run, key, src=src, done=True, wall_seconds=round(time.perf_counter() - t0, 1),
+          commit=_commit())
+    return run
+
+
+def _commit() -> str | None:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"],
+                              capture_output=True, text=True).stdout.strip() or None
+    except OSError:
+        return None
+
+
+def _data_key(root: Path) -> str:
+    return str(json.loads((root / "few_shot.json").read_text())["key"])
+
+
+def _training_source() -> str:
+    """A hash of the code a run's weights depend on (nets, grids, the chain, training), so that
+    a run trained by other code is retrained (fewshot.py and evaluate.py excluded: they do not
+    change an ordinary run)."""
+    import posevox
+
+    src = Path(str(posevox.__file__)).parent
+    files = [f for d in ("nets", "voxels", "runtime", "runs", "training")
+             for f in sorted((src / d).rglob("*.py"))
+             if f.name not in ("fewshot.py", "evaluate.py")]
+    return _source_hash(*files)
+
+
+def sim_run(w: Path, sim: Path) -> Path:
+    """K = 0: the fast preset on the simulation at the viewpoint."""
+    from posevox.config import config_to_dict
+    from posevox.training import preset_config, train
+
+    cfg = preset_config("fast", seed=0)
+    key = _key({"data": _data_key(sim), "cfg": config_to_dict(cfg)})
+    return _trained(w / "run_sim", key,
+                    lambda run: train(sim, run, config=cfg, resume=True, progress=False))
+
+
+def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Path) -> Path:
+    """The run of ``variant`` on the first ``k`` real labels."""
+    from posevox.config import config_to_dict
+    from posevox.runs import RunFolder
+    from posevox.runs.config import FewShotConfig
+    from posevox.training import fewshot, preset_config, train
+
+    v = VARIANTS[variant]
+    if not v["finetune"]:
+        real = subset_dataset(w / f"real_{k}_val25", data["real_pool"], k, val_share=0.25)
+        dirs = [data["sim"], real] if v["sim_data"] else [real]
+        cfg = preset_config("fast", seed=0)
+        weights = [1.0, v["real_weight"]] if v["sim_data"] else None
+        cfg = replace(cfg, fewshot=FewShotConfig(weights=weights if weights else None,
+                                                 epoch_draws=600))
+        parent_key = None
+    else:
+        real = subset_dataset(w / f"real_{k}", data["real_pool"], k)
+        dirs = [data["sim"], real] if v["sim_data"] else [real]
+        pc = RunFolder.open(parent).config
+        e1, e2 = fewshot.FINETUNE_EPOCHS
+        s = fewshot.FINETUNE_LR_SCALE
+        fs = replace(fewshot.FINETUNE, parent_run=str(parent),
+                     trainable=v.get("trainable", fewshot.FINETUNE.trainable),
+                     stages=v.get("stages", fewshot.FINETUNE.stages),
+                     weights=(1.0, v["real_weight"]) if v["sim_data"] else None)
+        cfg = replace(pc, seed=0, fewshot=fs,
+                      stage1=replace(pc.stage1, epochs=e1, lr=pc.stage1.lr * s),
+                      stage2=replace(pc.stage2, epochs=e2, lr=pc.stage2.lr * s))
+        parent_key = json.loads((parent / "few_shot.json").read_text())["key"]
+    key = _key({"data": [_data_key(d) for d in dirs], "cfg": config_to_dict(cfg),
+                "parent": parent_key})
+    return _trained(w / f"run_{variant}_{k}", key,
+                    lambda run: train(dirs, run, config=cfg, resume=True, progress=False))
+
+
+def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
+    """Table I metrics of ``run`` on the real test set (cached beside the run's key)."""
+    from posevox.training.evaluate import evaluate
+
+    out = w / "eval" / run.name
+    f = out / f"eval_{test.name}_test.json"
+    run_key = json.loads((run / "few_shot.json").read_text())["key"]
+    mark = out / "key.json"
+    if f.exists() and mark.exists() and json.loads(mark.read_text()) == {
+            "run": run_key, "test": _data_key(test)}:
+        r = json.loads(f.read_text())
+    else:
+        r = evaluate(run, test, "test", out_dir=out, progress=False)
+        mark.write_text(json.dumps({"run": run_key, "test": _data_key(test)}))
+    ps = r["per_sample"]
+    e = np.asarray(ps["yaw_err_deg"])
+    conf = np.asarray(ps["confidence"])
+    st = json.loads((run / "stats.json").read_text())
+    thr = float(st.get("confidence_threshold", 0.5))
+    exy = np.hypot(ps["e_x_cm"], ps["e_y_cm"])
+    ok = (exy <= 1.0) & (e <= 5.0)
+    return {
+        "n": r["n"], "e_x_cm": r["e_x_cm"], "e_y_cm": r["e_y_cm"], "e_psi_deg": r["e_psi_deg"],
+        "yaw_err_deg": r["yaw_err_deg"], "yaw_err_median_deg": r["yaw_err_median_deg"],
+        "within_1cm_5deg": r["within_1cm_5deg"], "within_1cm": r["within_1cm"],
+        "within_5deg": r["within_5deg"], "flip_share": float((e > 90).mean()),
+        "mean_confidence": r["mean_confidence"], "threshold": thr,
+        "above_threshold": float((conf >= thr).mean()),
+        "wrong_above_threshold": int((~ok & (conf >= thr)).sum()),
+        "train_seconds": st.get("train_seconds"),
+    }
+
+
+# ------------------------------------------------------------------------------------------
 
 
 def main() -> None:
@@ -240,7 +403,13 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("out/bench/few_shot_work"))
     ap.add_argument("--objects", default="mug,pitcher,drill", help=f"comma list of {list(OBJECTS)}")
     ap.add_argument("--data-only", action="store_true", help="build the datasets and stop")
+    ap.add_argument("--ks", default="0,10,30,100,600", help="comma list of K (0 = sim only)")
+    ap.add_argument("--variants", default="real,ft", help=f"comma list of {list(VARIANTS)}")
+    ap.add_argument("--out", type=Path, default=Path("out/bench/few_shot.json"))
+    ap.add_argument("--strict", action="store_true",
+                    help="retrain runs trained by other code (the figures to report)")
     args = ap.parse_args()
+    STRICT["on"] = args.strict
     if not YCB.exists():
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
     import posevox.lab  # noqa: F401  (its source hash keys the lab datasets)
@@ -252,7 +421,26 @@ def main() -> None:
         if key not in OBJECTS:
             raise SystemExit(f"unknown object {key!r}: one of {list(OBJECTS)}")
         data = object_data(key, args.work, T_c2b)
-        out["objects"][key] = {k: str(v) for k, v in data.items()}
+        o: dict[str, Any] = {"data": {k: str(v) for k, v in data.items()}, "cells": []}
+        out["objects"][key] = o
+        if args.data_only:
+            continue
+        w = args.work / key
+        parent = sim_run(w, data["sim"])
+        ks = [int(k) for k in args.ks.split(",") if k.strip()]
+        if 0 in ks:
+            res = evaluate_on(parent, data["real_test"], w)
+            o["cells"].append({"variant": "sim", "k": 0, **res})
+            _log(f"{key} K=0: {o['cells'][-1]}")
+        for k in [k for k in ks if k > 0]:
+            for v in [v.strip() for v in args.variants.split(",") if v.strip()]:
+                run = k_shot_run(w, v, k, data, parent)
+                o["cells"].append({"variant": v, "k": k, **evaluate_on(run, data["real_test"], w)})
+                _log(f"{key} {v} K={k}: {o['cells'][-1]}")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(out, indent=1))
+        tmp.replace(args.out)
     print(json.dumps(out, indent=1))
 
 

@@ -1,0 +1,164 @@
+"""Benchmark: yaw where the shape is ambiguous (issue 12): flips, hidden features, candidates.
+
+For a run and a dataset split, every sample is predicted with :class:`posevox.runtime.Estimator`
+(the cloud in the camera frame and the dataset's ``T_c2b``, as at run time) and scored:
+
+* ``flip_share``: yaw errors above 90 degrees (a front/back flip of a near-symmetric object);
+  ``flipped_above_threshold``: those the run still trusts (confidence >= its threshold);
+* ``off5_above_threshold``: answers more than 5 degrees off that the run still trusts (the mug
+  target: none), and ``above_threshold``: the share trusted at all (the mug target: >= 85 %);
+* ``truth_in_candidates``: of the answers more than 5 degrees off, the share whose true yaw lies
+  within 10 degrees of one of ``Prediction.yaw_candidates_deg`` (the posterior held it), and
+  for the flips, within 10 degrees of a candidate other than the answer.
+
+    .venv/bin/python bench/yaw_ambiguity.py --case mustard=RUN:DATA --case mug=RUN:DATA \
+        --out out/bench/yaw_ambiguity.json
+
+writes the JSON and a PNG (confidence against yaw error per case, the threshold drawn) beside it;
+``bench/few_shot.py --yaw`` calls :func:`analyse` on its own runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def analyse(run: Path, data: Path, split: str = "test", limit: int | None = None
+            ) -> dict[str, Any]:
+    """Per-sample predictions of ``run`` on ``data``'s ``split`` and the yaw-ambiguity figures."""
+    from posevox.data import Dataset
+    from posevox.frames import angle_diff_deg
+    from posevox.runtime import Estimator
+
+    est = Estimator.load(run)
+    ds = Dataset.open(data)
+    est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
+    idx = ds.split_indices(split, seed=0)[:limit]
+    rows: list[dict[str, Any]] = []
+    for i in idx:
+        s = ds.samples[int(i)]
+        p = est.predict(ds.load_cloud(int(i)).points, ds.info.T_c2b)
+        if not p.found:
+            rows.append({"index": int(i), "found": False, "confidence": 0.0, "ok": False})
+            continue
+        e = abs(float(angle_diff_deg(p.yaw_deg, s.yaw_deg)))
+        cands = [(float(y), float(m)) for y, m in p.yaw_candidates_deg]
+        d = [abs(float(angle_diff_deg(y, s.yaw_deg))) for y, _ in cands]
+        rows.append({
+            "index": int(i), "found": True, "e_xy_cm": float(np.hypot(p.x_m - s.x_m,
+                                                                       p.y_m - s.y_m) * 100),
+            "yaw_err_deg": e, "confidence": float(p.confidence), "ok": bool(p.ok),
+            "candidates": [[round(y, 2), round(m, 4)] for y, m in cands],
+            "truth_in_candidates": bool(min(d) <= 10.0) if d else False,
+            "truth_in_other_candidates": bool(min(d[1:]) <= 10.0) if len(d) > 1 else False,
+        })
+    return {"run": str(run), "data": str(data), "split": split, "threshold": est.threshold,
+            **summary(rows), "per_sample": rows}
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The figures of :func:`analyse`'s per-sample rows (see the module docstring)."""
+    n = len(rows)
+    found = [r for r in rows if r["found"]]
+    e = np.array([r["yaw_err_deg"] for r in found])
+    exy = np.array([r["e_xy_cm"] for r in found])
+    ok = np.array([r["ok"] for r in found], bool)
+    flip = e > 90.0
+    off5 = e > 5.0
+    within = (exy <= 1.0) & (e <= 5.0)
+    other = np.array([r["truth_in_other_candidates"] for r in found], bool)
+    anyc = np.array([r["truth_in_candidates"] for r in found], bool)
+    ncand = np.array([len(r["candidates"]) for r in found])
+
+    def share(mask: np.ndarray, of: np.ndarray | None = None) -> float | None:
+        base = np.ones_like(mask) if of is None else of
+        return float(mask[base].mean()) if base.any() else None
+
+    return {
+        "n": n,
+        "n_no_prediction": n - len(found),
+        "within_1cm_5deg": float(within.sum() / n) if n else None,
+        "yaw_err_deg": float(e.mean()) if len(e) else None,
+        "yaw_err_mod180_deg": float(np.minimum(e, 180 - e).mean()) if len(e) else None,
+        "flip_share": float(flip.sum() / n) if n else None,
+        "above_threshold": float(ok.sum() / n) if n else None,
+        "flipped_above_threshold": int((flip & ok).sum()),
+        "off5_above_threshold": int((off5 & ok).sum()),
+        "wrong_above_threshold": int((~within & ok).sum()),
+        "within_among_trusted": share(within, ok),
+        "truth_in_candidates_when_off5": share(anyc, off5),
+        "truth_in_other_candidates_when_flipped": share(other, flip),
+        "two_or_more_candidates_when_flipped": share(ncand >= 2, flip),
+        "two_or_more_candidates_when_right": share(ncand >= 2, ~off5),
+    }
+
+
+def plot(cases: dict[str, dict[str, Any]], path: Path) -> None:
+    """Confidence against yaw error, one panel per case, the run's threshold drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cases), figsize=(5 * len(cases), 4), squeeze=False)
+    for ax, (name, c) in zip(axes[0], cases.items()):
+        rows = [r for r in c["per_sample"] if r["found"]]
+        e = np.array([r["yaw_err_deg"] for r in rows])
+        conf = np.array([r["confidence"] for r in rows])
+        ax.scatter(np.maximum(e, 0.05), conf, s=9, alpha=0.6)
+        ax.axhline(c["threshold"], color="C3", lw=1, label=f"threshold {c['threshold']:.2f}")
+        ax.axvline(5.0, color="0.5", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_xlabel("yaw error (deg, log)")
+        ax.set_ylabel("confidence")
+        ax.set_title(f"{name}: flips {100 * c['flip_share']:.0f} %, trusted "
+                     f"{100 * c['above_threshold']:.0f} %", fontsize=9)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def table(cases: dict[str, dict[str, Any]]) -> str:
+    head = (f"{'case':<34}{'n':>5}{'within':>8}{'flip%':>7}{'trusted%':>9}{'flip>thr':>9}"
+            f"{'off5>thr':>9}{'cand':>6}")
+    lines = [head, "-" * len(head)]
+    for name, c in cases.items():
+        cand = c["truth_in_candidates_when_off5"]
+        lines.append(
+            f"{name:<34}{c['n']:>5}{100 * c['within_1cm_5deg']:>7.1f}%{100 * c['flip_share']:>7.1f}"
+            f"{100 * c['above_threshold']:>9.1f}{c['flipped_above_threshold']:>9}"
+            f"{c['off5_above_threshold']:>9}{'-' if cand is None else f'{100 * cand:.0f}%':>6}")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", action="append", required=True, metavar="NAME=RUN:DATA",
+                    help="a run and a dataset to score (repeatable)")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--out", type=Path, default=Path("out/bench/yaw_ambiguity.json"))
+    args = ap.parse_args()
+    cases = {}
+    for spec in args.case:
+        name, _, rest = spec.partition("=")
+        run, _, data = rest.partition(":")
+        if not (name and run and data):
+            raise SystemExit(f"--case {spec}: expected NAME=RUN:DATA")
+        cases[name] = analyse(Path(run), Path(data), args.split)
+        print(f"{name}: done", file=sys.stderr)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"command": " ".join(sys.argv), "cases": cases}, indent=1))
+    plot(cases, args.out.with_suffix(".png"))
+    print(table(cases))
+    print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
