@@ -237,8 +237,8 @@ def object_data(key: str, work: Path, T_c2b: np.ndarray) -> dict[str, Path]:
 # ------------------------------------------------------------------------------------------
 
 # Each variant of a K-shot run: which data, weights, parent and recipe. "sim" is K = 0;
-# "real" trains from scratch on the K labels (75 / 25 train / val), with epochs of at least
-# 600 draws so that it gets the training steps of a 600-sample run; the others adapt the sim
+# "real" is what `posevox train REAL_K` gives: the fast preset from scratch on the K labels
+# (75 / 25 train / val); "joint" trains from scratch on sim + real; the others adapt the sim
 # run on every one of the K labels (posevox.training.fewshot), with or without the sim data.
 VARIANTS: dict[str, dict[str, Any]] = {
     "real": {"what": "real labels only, from scratch", "sim_data": False, "finetune": False},
@@ -338,9 +338,8 @@ def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Pat
         real = subset_dataset(w / f"real_{k}_val25", data["real_pool"], k, val_share=0.25)
         dirs = [data["sim"], real] if v["sim_data"] else [real]
         cfg = preset_config("fast", seed=0)
-        weights = [1.0, v["real_weight"]] if v["sim_data"] else None
-        cfg = replace(cfg, fewshot=FewShotConfig(weights=weights if weights else None,
-                                                 epoch_draws=600))
+        weights = (1.0, float(v["real_weight"])) if v["sim_data"] else None
+        cfg = replace(cfg, fewshot=FewShotConfig(weights=weights))
         parent_key = None
     else:
         real = subset_dataset(w / f"real_{k}", data["real_pool"], k)
