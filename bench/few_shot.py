@@ -254,6 +254,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
                   "finetune": True, "real_weight": 1.0, "stages": (2,)},
     "ft_w025": {"what": "as ft, real share 1/5", "sim_data": True, "finetune": True,
                 "real_weight": 0.25},
+    "ft_real_val": {"what": "as ft_real, 1/4 of the labels held out, best epoch on them",
+                    "sim_data": False, "finetune": True, "keep": "best", "val_share": 0.25},
     "joint": {"what": "from scratch on sim + real (real share 1/2)", "sim_data": True,
               "finetune": False, "real_weight": 1.0},
 }
@@ -342,7 +344,9 @@ def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Pat
         cfg = replace(cfg, fewshot=FewShotConfig(weights=weights))
         parent_key = None
     else:
-        real = subset_dataset(w / f"real_{k}", data["real_pool"], k)
+        vs = float(v.get("val_share", 0.0))
+        real = subset_dataset(w / (f"real_{k}_val25" if vs else f"real_{k}"), data["real_pool"],
+                              k, val_share=vs)
         dirs = [data["sim"], real] if v["sim_data"] else [real]
         pc = RunFolder.open(parent).config
         e1, e2 = fewshot.FINETUNE_EPOCHS
@@ -350,6 +354,7 @@ def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Pat
         fs = replace(fewshot.FINETUNE, parent_run=str(parent),
                      trainable=v.get("trainable", fewshot.FINETUNE.trainable),
                      stages=v.get("stages", fewshot.FINETUNE.stages),
+                     keep=v.get("keep", fewshot.FINETUNE.keep),
                      weights=(1.0, v["real_weight"]) if v["sim_data"] else None)
         cfg = replace(pc, seed=0, fewshot=fs,
                       stage1=replace(pc.stage1, epochs=e1, lr=pc.stage1.lr * s),
