@@ -130,50 +130,100 @@ def other_camera(T_c2b: np.ndarray) -> orr.Camera:
 # ------------------------------------------------------------------------------------------
 
 
-def sim_dataset(root: Path, scan: orr.Scan, mesh: Path, T_c2b: np.ndarray, seed: int) -> Path:
-    """The lab at the real camera's viewpoint: N_SIM train / val samples, split column filled.
+# The simulation's styles: "d435_sim2real" is what a user generates for their cell after
+# issue 7 (`generate --camera d435 --calib ... --workspace ... --randomise sim2real`); the
+# others are ablations: the lab's D435 model without randomisation, and the Kinect v2
+# time-of-flight noise with the D435's intrinsics (the lab before issue 7).
+SIM_STYLES = ("d435_sim2real", "d435", "kinect")
 
-    Each pose is drawn by the other tool's placement rule (uniform yaw, uniform x, y over the
-    bench, the object wholly in view), then rendered, noised and MoCap-labelled by the lab.
-    """
-    from posevox.config import config_to_dict
-    from posevox.data import DatasetWriter
+
+def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray) -> Any:
     from posevox.lab.camera import CameraConfig
-    from posevox.lab.generate import GenerateConfig, dataset_info
-    from posevox.lab.lab import Lab, LabConfig
+    from posevox.lab.lab import LabConfig
+    from posevox.lab.randomise import RandomisationConfig
     from posevox.sensing.camera import Intrinsics
     from posevox.workspace import Workspace
 
-    cam = CameraConfig(intrinsics=Intrinsics(*D435_K),
-                       T_c2b=tuple(tuple(float(v) for v in r) for r in T_c2b),
-                       min_range_m=0.2, max_range_m=MAX_RANGE_M)
-    lab_cfg = LabConfig(object=str(mesh), camera=cam, markers=False)
-    n = sum(N_SIM.values())
-    gen = GenerateConfig(lab=lab_cfg, n=n, seed=seed)
-    key = _key({"gen": config_to_dict(gen), "counts": N_SIM, "workspace": WORKSPACE,
-                "lab_src": _source_hash(Path(str(sys.modules["posevox.lab"].__file__)).parent),
-                "placement": _source_hash(Path(orr.__file__))})
-    if _done(root, key):
-        return root
-    if root.exists():
-        shutil.rmtree(root)
-    _log(f"{root.name}: {n} lab samples of {scan.name}")
-    t0 = time.perf_counter()
-    lab = Lab(lab_cfg, seed=seed, nthreads=1)
     lo, hi = WORKSPACE["min_m"], WORKSPACE["max_m"]
-    info = replace(dataset_info(gen, lab),
-                   workspace=Workspace((lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])))
+    ws = Workspace((lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]))
+    if style == "kinect":
+        cam = CameraConfig(intrinsics=Intrinsics(*D435_K),
+                           T_c2b=tuple(tuple(float(v) for v in r) for r in T_c2b),
+                           min_range_m=0.2, max_range_m=MAX_RANGE_M)
+        return LabConfig(object=str(mesh), camera=cam, markers=False, workspace=ws)
+    rnd = RandomisationConfig.sim2real() if style == "d435_sim2real" else RandomisationConfig()
+    cfg = LabConfig.for_camera("d435", T_c2b=T_c2b, intrinsics=Intrinsics(*D435_K),
+                               object=str(mesh), markers=False, workspace=ws, randomise=rnd)
+    return replace(cfg, camera=replace(cfg.camera, max_range_m=MAX_RANGE_M))
+
+
+def _write_sim(root: Path, lab_cfg: Any, seed: int, n: int) -> None:
+    """The first ``n`` samples of the sim dataset (sample i from ``default_rng([seed, i])``, the
+    lab's own placement: wholly in view; the first N_SIM["train"] train, the rest val)."""
+    from posevox.data import DatasetWriter
+    from posevox.lab.generate import GenerateConfig, dataset_info
+    from posevox.lab.lab import Lab
+
+    gen = GenerateConfig(lab=lab_cfg, n=sum(N_SIM.values()), seed=seed)
+    lab = Lab(lab_cfg, seed=seed, nthreads=1)
     splits = [s for s, k in N_SIM.items() for _ in range(k)]
-    ocam = other_camera(T_c2b)
-    with DatasetWriter(root, info, mode="new") as w:
+    with DatasetWriter(root, dataset_info(gen, lab), mode="new") as w:
         for i in range(n):
-            pose = orr.sample_pose(scan, ocam, np.random.default_rng([seed, i, 1]))
-            s = lab.sample(np.random.default_rng([seed, i]), pose=pose)
-            w.add_image_pair(s.rgb, s.depth_m, s.x_m, s.y_m, s.yaw_deg, split=splits[i])
+            smp = lab.sample(np.random.default_rng([seed, i]))
+            w.add_image_pair(smp.rgb, smp.depth_m, smp.x_m, smp.y_m, smp.yaw_deg, split=splits[i])
             if (i + 1) % 100 == 0:
                 _log(f"  {root.name}: {i + 1}/{n}")
+
+
+def _first_sample(root: Path) -> tuple[list[str], list[bytes]]:
+    """The first labels.csv row (label columns) and the bytes of its files."""
+    with open(root / "labels.csv", newline="") as f:
+        r = csv.DictReader(f)
+        row = next(r)
+    files = [row[c] for c in ("cloud", "rgb", "depth") if row.get(c)]
+    label = [row[c] for c in ("x_m", "y_m", "yaw_deg")]
+    return label, [(root / p).read_bytes() for p in files]
+
+
+def _cached(root: Path, key: str, n: int, build: Any) -> Path:
+    """``build(folder, n_samples)`` once: a finished folder with ``key`` is reused; one with
+    another key (other code, new config fields) is reused too where a fresh sample 0 is byte for
+    byte its sample 0 and it holds ``n`` rows, else rebuilt."""
+    if _done(root, key):
+        return root
+    m = root / "few_shot.json"
+    if m.exists() and (root / "labels.csv").exists():
+        with open(root / "labels.csv", newline="") as f:
+            rows = sum(1 for _ in f) - 1
+        tmp = root.parent / f".{root.name}.probe"
+        shutil.rmtree(tmp, ignore_errors=True)
+        build(tmp, 1)
+        same = rows == n and _first_sample(tmp) == _first_sample(root)
+        shutil.rmtree(tmp)
+        if same:
+            _log(f"{root.name}: another key, but sample 0 is the same: reused")
+            old = json.loads(m.read_text())
+            _mark(root, key, **{k: v for k, v in old.items() if k != "key"})
+            return root
+    if root.exists():
+        shutil.rmtree(root)
+    _log(f"{root.name}: building {n} samples")
+    t0 = time.perf_counter()
+    build(root, n)
     _mark(root, key, seconds=round(time.perf_counter() - t0, 1))
     return root
+
+
+def sim_dataset(root: Path, style: str, mesh: Path, T_c2b: np.ndarray, seed: int) -> Path:
+    """The lab at the real camera's viewpoint (``style``: :data:`SIM_STYLES`): N_SIM train / val
+    samples, split column filled."""
+    from posevox.config import config_to_dict
+
+    lab_cfg = _lab_config(style, mesh, T_c2b)
+    n = sum(N_SIM.values())
+    key = _key({"lab": config_to_dict(lab_cfg), "seed": seed, "counts": N_SIM,
+                "lab_src": _source_hash(Path(str(sys.modules["posevox.lab"].__file__)).parent)})
+    return _cached(root, key, n, lambda r, k: _write_sim(r, lab_cfg, seed, k))
 
 
 def real_dataset(root: Path, scan: orr.Scan, T_c2b: np.ndarray, n: int, seed: int,
@@ -181,16 +231,12 @@ def real_dataset(root: Path, scan: orr.Scan, T_c2b: np.ndarray, n: int, seed: in
     """``n`` samples of the other tool at the real camera's pose, every row in ``split``."""
     key = _key({"scan": scan.name, "T_c2b": np.round(T_c2b, 9).tolist(), "n": n, "seed": seed,
                 "split": split, "workspace": WORKSPACE, "tool": _source_hash(Path(orr.__file__))})
-    if _done(root, key):
-        return root
-    if root.exists():
-        shutil.rmtree(root)
-    _log(f"{root.name}: {n} other-renderer samples of {scan.name}")
-    t0 = time.perf_counter()
-    orr.write_dataset(root, scan, other_camera(T_c2b), n, seed=seed, split=split)
-    _set_workspace(root)
-    _mark(root, key, seconds=round(time.perf_counter() - t0, 1))
-    return root
+
+    def build(r: Path, k: int) -> None:
+        orr.write_dataset(r, scan, other_camera(T_c2b), k, seed=seed, split=split)
+        _set_workspace(r)
+
+    return _cached(root, key, n, build)
 
 
 def subset_dataset(root: Path, pool: Path, k: int, val_share: float = 0.0) -> Path:
@@ -220,13 +266,16 @@ def subset_dataset(root: Path, pool: Path, k: int, val_share: float = 0.0) -> Pa
     return root
 
 
-def object_data(key: str, work: Path, T_c2b: np.ndarray) -> dict[str, Path]:
+def object_data(key: str, work: Path, T_c2b: np.ndarray, style: str = SIM_STYLES[0]
+                ) -> dict[str, Path]:
     """The sim and real datasets of one object (built once)."""
     scan = orr.load_scan(YCB / f"{OBJECTS[key]}.ply")
     w = work / key
-    mesh = orr.write_scan_ply(scan, w / "mesh" / f"{OBJECTS[key]}.ply")
+    mesh = w / "mesh" / f"{OBJECTS[key]}.ply"
+    if not mesh.exists():
+        orr.write_scan_ply(scan, mesh)
     return {
-        "sim": sim_dataset(w / "sim", scan, mesh, T_c2b, seed=100),
+        "sim": sim_dataset(w / f"sim_{style}", style, mesh, T_c2b, seed=100),
         "real_pool": real_dataset(w / "real_pool", scan, T_c2b, N_POOL, seed=200, split="train"),
         "real_test": real_dataset(w / "real_test", scan, T_c2b, N_TEST, seed=300, split="test"),
     }
