@@ -15,6 +15,9 @@ _EXTRA_OF = {
     "pybullet_data": "grasp",
     "pybullet_utils": "grasp",
     "coacd": "grasp",
+    "mcap": "ros",
+    "onnx": "onnx",
+    "onnxruntime": "onnx",
 }
 
 

@@ -13,7 +13,13 @@ __all__ = ["register"]
 
 
 def register(sub: Any) -> None:
-    """Add ``run`` to ``sub``."""
+    """Add ``run`` and ``export`` to ``sub``."""
+    e = sub.add_parser("export", help="export a run's nets for another backend (ONNX Runtime)")
+    e.add_argument("run", type=Path)
+    e.add_argument("--onnx", action="store_true", required=True,
+                   help="write RUN/onnx/stage{1,2}.onnx (needs the onnx extra)")
+    e.set_defaults(func=_export)
+
     p = sub.add_parser(
         "run",
         help="poses of one or several objects on every frame of a source (JSON lines)",
@@ -42,6 +48,8 @@ def register(sub: Any) -> None:
     p.add_argument("--min-confidence", type=float, default=None,
                    help="answers below this are skipped (default: each run's threshold)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
+                   help="auto: ONNX Runtime where installed and the run is exported, else torch")
     p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
     p.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
     p.set_defaults(func=_run)
@@ -72,7 +80,8 @@ def _run(args: argparse.Namespace) -> int:
         T = calib.T_c2b if calib is not None else source.T_c2b
         if T is None:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
-        chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence)
+        chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
+                           backend=args.backend)
         if args.format == "csv":
             sinks.append(CsvSink(args.out, chain.stage_names))
         else:
@@ -92,3 +101,11 @@ def _run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print_summary(summary)
     return 130 if summary.interrupted else 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from posevox.runtime.backends import export_onnx
+
+    for path in export_onnx(args.run):
+        print(f"written: {path}")
+    return 0

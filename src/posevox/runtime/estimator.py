@@ -119,6 +119,7 @@ class Estimator:
         self.net2 = net2
         self.device = next(net1.parameters()).device
         self.threshold = run.threshold if min_confidence is None else float(min_confidence)
+        self.backend = "torch"
         self.median_crop_points = float(run.stats.get("median_crop_points", 0.0))
 
     @property
@@ -149,18 +150,25 @@ class Estimator:
         num_threads: int = 1,
         *,
         min_confidence: float | None = None,
+        backend: str = "auto",
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
-        ``num_threads``: torch CPU threads for prediction. One by default: a batch of one through
-        these small nets gains little from a second thread, and loses badly (10x measured) when
-        another process holds a core (see ../shared/FACTS.md on torch threads).
+        ``num_threads``: torch (and ONNX Runtime) CPU threads for prediction. One by default: a
+        batch of one through these small nets gains little from a second thread, and loses
+        badly (10x measured) when another process holds a core (see ../shared/FACTS.md on
+        torch threads).
         ``min_confidence``: see the class.
+        ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
+        (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
+        :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
 
         Raises:
             RunError: the folder or a file is missing, unreadable, or the weights do not fit the
                 config (the message names the file).
         """
+        from posevox.runtime.backends import load_nets
+
         run = RunFolder.open(run_dir)
         torch.set_num_threads(num_threads)
         dev = (
@@ -168,8 +176,10 @@ class Estimator:
             if device
             else torch.device("cuda" if torch.cuda.is_available() else "cpu")
         )
-        net1, net2 = run.load_nets(dev)
-        return cls(run, net1, net2, min_confidence=min_confidence)
+        net1, net2, chosen = load_nets(run, dev, backend, num_threads)
+        est = cls(run, net1, net2, min_confidence=min_confidence)
+        est.backend = chosen
+        return est
 
     def check_workspace(self, workspace: Workspace | None, where: str) -> None:
         """Raise :class:`RunError` if ``workspace`` (e.g. a dataset's) differs from the run's."""

@@ -1,0 +1,183 @@
+"""Inference backends of a run's two nets: torch (the nets rewritten for inference,
+:mod:`posevox.nets.inference`) and ONNX Runtime (``posevox export RUN --onnx``).
+
+``RUN/onnx/stage1.onnx`` and ``stage2.onnx`` are exported from the inference form of the nets
+(batch size free); ``RUN/onnx/export.json`` records the SHA-256 of the safetensors files they
+came from, so that a run trained again is never served by stale graphs. Both backends give the
+same poses on the same clouds (``tests/runtime/test_backends.py``); :data:`BACKENDS` lists
+them, ``"auto"`` takes ONNX Runtime where it is installed (the ``onnx`` extra) and the run has
+current graphs, else torch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from posevox._io import atomic_path, atomic_write_json
+from posevox.errors import MissingExtraError, RunError
+from posevox.extras import require
+from posevox.nets import RotationNet, TranslationNet
+from posevox.nets.estimators import Outputs
+from posevox.nets.inference import for_inference
+from posevox.runs import RunFolder
+
+__all__ = ["BACKENDS", "export_onnx", "load_nets", "onnx_current"]
+
+BACKENDS = ("auto", "torch", "onnx")
+
+_OUTPUTS = {1: ("heat", "offset"), 2: ("logits", "offset", "dxy_cm")}
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _weights_digest(run: RunFolder) -> dict[str, str]:
+    return {f"stage{k}": _sha256(run.root / f"stage{k}.safetensors") for k in (1, 2)}
+
+
+def onnx_current(run: RunFolder) -> bool:
+    """Whether the run has ONNX graphs exported from its current weights."""
+    meta = run.root / "onnx" / "export.json"
+    if not meta.is_file() or not all((run.root / "onnx" / f"stage{k}.onnx").is_file()
+                                     for k in (1, 2)):
+        return False
+    try:
+        recorded = json.loads(meta.read_text(encoding="utf-8")).get("weights_sha256")
+    except (OSError, json.JSONDecodeError):
+        return False
+    return bool(recorded == _weights_digest(run))
+
+
+class _Outputs(nn.Module):
+    def __init__(self, net: nn.Module, keys: tuple[str, ...]) -> None:
+        super().__init__()
+        self.net = net
+        self.keys = keys
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.net(x)
+        return tuple(out[k] for k in self.keys)
+
+
+def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
+    """Export a run's two nets (their inference form) to ``RUN/onnx/stage{1,2}.onnx``.
+
+    Returns:
+        The files written (atomically), and ``RUN/onnx/export.json``.
+
+    Raises:
+        RunError: the run cannot be read.
+        MissingExtraError: the ``onnx`` package is missing (the ``onnx`` extra).
+    """
+    require("onnx")
+    run = RunFolder.open(run_dir)
+    net1, net2 = run.load_nets(torch.device("cpu"))
+    out_dir = run.root / "onnx"
+    out_dir.mkdir(exist_ok=True)
+    written = []
+    for k, net in ((1, net1), (2, net2)):
+        fused = for_inference(net)
+        d, h, w = fused.dhw
+        x = torch.zeros(1, 4, d, h, w)
+        target = out_dir / f"stage{k}.onnx"
+        with atomic_path(target) as tmp, warnings.catch_warnings():
+            # the TorchScript exporter warns of its own deprecation and of traced shape checks
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                _Outputs(fused, _OUTPUTS[k]).eval(),
+                (x,),
+                str(tmp),
+                input_names=["grid"],
+                output_names=list(_OUTPUTS[k]),
+                dynamic_axes={"grid": {0: "batch"}, **{o: {0: "batch"} for o in _OUTPUTS[k]}},
+                opset_version=opset,
+                dynamo=False,
+            )
+        written.append(target)
+    atomic_write_json(
+        out_dir / "export.json",
+        {"weights_sha256": _weights_digest(run), "opset": opset, "torch": torch.__version__},
+    )
+    return [*written, out_dir / "export.json"]
+
+
+class _OrtNet:
+    """An ONNX Runtime session standing in for a stage net: called with a (B, 4, D, H, W)
+    tensor, it returns the net's output dict; ``decode`` is the torch net's."""
+
+    def __init__(self, path: Path, net: Any, keys: tuple[str, ...], num_threads: int) -> None:
+        ort = require("onnxruntime")
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = num_threads
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        try:
+            self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        except Exception as err:  # a damaged graph file
+            raise RunError(f"{path}: not a readable ONNX graph ({err})") from err
+        self.net = net
+        self.keys = keys
+        self.refines = getattr(net, "refines", False)
+        self.dhw = net.dhw
+
+    def __call__(self, x: torch.Tensor) -> Outputs:
+        arr = np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)
+        outs = self.session.run(list(self.keys), {"grid": arr})
+        return {k: torch.from_numpy(v) for k, v in zip(self.keys, outs)}
+
+    def decode(self, out: Outputs) -> Any:
+        return self.net.decode(out)
+
+    def parameters(self) -> Any:
+        return self.net.parameters()
+
+
+def load_nets(
+    run: RunFolder, device: torch.device, backend: str = "auto", num_threads: int = 1
+) -> tuple[TranslationNet, RotationNet, str]:
+    """A run's two nets for inference on ``backend`` and the backend chosen.
+
+    ``"torch"``: the inference form of the nets (:func:`posevox.nets.inference.for_inference`)
+    on ``device``. ``"onnx"``: ONNX Runtime on the CPU from ``RUN/onnx`` (run
+    ``posevox export RUN --onnx`` first). ``"auto"``: ONNX Runtime where it is installed, the
+    device is the CPU and the graphs are current, else torch.
+
+    Raises:
+        RunError: ``"onnx"`` asked for and the graphs are missing or stale.
+        MissingExtraError: ``"onnx"`` asked for and onnxruntime is missing.
+    """
+    if backend not in BACKENDS:
+        raise RunError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    net1, net2 = run.load_nets(device)
+    if backend == "auto":
+        backend = "torch"
+        if device.type == "cpu" and onnx_current(run):
+            try:
+                require("onnxruntime")
+                backend = "onnx"
+            except MissingExtraError:
+                pass
+    if backend == "onnx":
+        if not onnx_current(run):
+            raise RunError(
+                f"{run.root}: no ONNX graphs of the current weights; run `posevox export "
+                f"{run.root} --onnx`"
+            )
+        o1 = _OrtNet(run.root / "onnx" / "stage1.onnx", net1, _OUTPUTS[1], num_threads)
+        o2 = _OrtNet(run.root / "onnx" / "stage2.onnx", net2, _OUTPUTS[2], num_threads)
+        return o1, o2, "onnx"  # type: ignore[return-value]
+    return for_inference(net1), for_inference(net2), "torch"

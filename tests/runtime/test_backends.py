@@ -1,0 +1,84 @@
+"""The inference forms of the nets compute what the trained nets compute; torch and ONNX
+Runtime give the same poses on the same clouds; stale or missing graphs are refused."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
+from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
+
+from posevox.cli.main import main
+from posevox.errors import RunError
+from posevox.nets.inference import FusedRotationNet, FusedTranslationNet, for_inference
+from posevox.runs import RunFolder
+from posevox.runtime import Estimator
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.mktemp("backends")
+    data = write_dataset(base / "data", 20, seed=7)
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    return base / "run"
+
+
+def test_inference_form_equals_the_trained_nets(run_dir: Path) -> None:
+    net1, net2 = RunFolder.open(run_dir).load_nets(torch.device("cpu"))
+    g = torch.Generator().manual_seed(0)
+    for m in [*net1.modules(), *net2.modules()]:  # BatchNorm statistics far from identity
+        if isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d, torch.nn.BatchNorm3d)):
+            assert m.running_mean is not None and m.running_var is not None
+            m.running_mean.uniform_(-0.5, 0.5, generator=g)
+            m.running_var.uniform_(0.5, 2.0, generator=g)
+            m.weight.data.uniform_(0.5, 1.5, generator=g)
+            m.bias.data.uniform_(-0.3, 0.3, generator=g)
+    f1, f2 = for_inference(net1), for_inference(net2)
+    assert isinstance(f1, FusedTranslationNet) and isinstance(f2, FusedRotationNet)
+    for net, fused in ((net1, f1), (net2, f2)):
+        d, h, w = net.dhw
+        x = torch.rand(3, 4, d, h, w, generator=g) * (torch.rand(3, 1, d, h, w, generator=g) > 0.9)
+        with torch.no_grad():
+            a, b = net(x), fused(x)
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-5, atol=1e-5)
+
+
+def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    with pytest.raises(RunError, match="posevox export"):
+        Estimator.load(run_dir, backend="onnx")
+    assert Estimator.load(run_dir).backend == "torch"  # auto: nothing exported yet
+    assert main(["export", str(run_dir), "--onnx"]) == 0
+    t = Estimator.load(run_dir, backend="torch")
+    o = Estimator.load(run_dir, backend="onnx")
+    assert o.backend == "onnx" and Estimator.load(run_dir).backend == "onnx"
+    T = camera_T_c2b()
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        x, y, yaw = rng.uniform(0.3, 0.7), rng.uniform(0.15, 0.35), rng.uniform(0, 360)
+        P = scene_points_c(rng, x, y, yaw, T)
+        a, b = t.predict(P, T), o.predict(P, T)
+        assert abs(a.x_m - b.x_m) < 1e-5 and abs(a.y_m - b.y_m) < 1e-5
+        assert abs((a.yaw_deg - b.yaw_deg + 180) % 360 - 180) < 1e-3
+        assert abs(a.confidence - b.confidence) < 1e-4
+    # new weights make the graphs stale: refused, and auto falls back to torch
+    w = run_dir / "stage2.safetensors"
+    w.write_bytes(w.read_bytes())  # same bytes: still current
+    assert Estimator.load(run_dir).backend == "onnx"
+    from safetensors.torch import load_file, save_file
+
+    sd = load_file(str(w))
+    key = next(k for k in sd if k.endswith("weight"))
+    sd[key] = sd[key] * 1.01
+    save_file(sd, str(w))
+    assert Estimator.load(run_dir).backend == "torch"
+    with pytest.raises(RunError, match="no ONNX graphs of the current weights"):
+        Estimator.load(run_dir, backend="onnx")
