@@ -60,6 +60,7 @@ def make_bag(work: Path, obj: str, n_frames: int, n_distinct: int = 20) -> Path:
     work.mkdir(parents=True, exist_ok=True)
     src = LabSource(obj, n_frames=n_distinct, rest_s=0.5, move_s=0.5, seed=0)
     frames = list(src)
+    assert src.T_c2b is not None
     (work / f"{name}.json").write_text(json.dumps({"T_c2b": src.T_c2b.tolist(), "object": obj,
                                                    "truth": [f.truth for f in frames]}))
 

@@ -20,6 +20,21 @@ def register(sub: Any) -> None:
                    help="write RUN/onnx/stage{1,2}.onnx (needs the onnx extra)")
     e.set_defaults(func=_export)
 
+    n = sub.add_parser(
+        "ros-node",
+        help="the chain as a ROS 1 node: PointCloud2 in, PoseStamped per object and TF out",
+    )
+    n.add_argument("runs", nargs="*", metavar="RUN", help="run folders (or NAME=RUN)")
+    n.add_argument("--run", dest="named", action="append", default=[], metavar="NAME=RUN")
+    n.add_argument("--topic", required=True, help="the sensor_msgs/PointCloud2 topic")
+    n.add_argument("--calib", type=Path, required=True, help="calibration YAML with T_c2b")
+    n.add_argument("--name", default="posevox", help="the ROS node name")
+    n.add_argument("--min-confidence", type=float, default=None)
+    n.add_argument("--threads", type=int, default=1)
+    n.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto")
+    n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
+    n.set_defaults(func=_ros_node)
+
     p = sub.add_parser(
         "run",
         help="poses of one or several objects on every frame of a source (JSON lines)",
@@ -108,4 +123,20 @@ def _export(args: argparse.Namespace) -> int:
 
     for path in export_onnx(args.run):
         print(f"written: {path}")
+    return 0
+
+
+def _ros_node(args: argparse.Namespace) -> int:
+    from posevox.calibration import load_T_c2b
+    from posevox.runtime.chain import Chain
+    from posevox.runtime.ros1_node import Ros1Node, import_rospy
+
+    runs = [*args.runs, *args.named]
+    if not runs:
+        raise InputError("ros-node: give at least one RUN (or --run NAME=RUN)")
+    import_rospy()  # fail before loading the runs where ROS 1 is missing
+    T = load_T_c2b(args.calib)
+    chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
+                       backend=args.backend)
+    Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
     return 0

@@ -180,6 +180,8 @@ def read_bag_clouds(
 
 def _stamp_ns(msg: Any) -> int:
     stamp = msg.header.stamp
+    if hasattr(stamp, "secs"):  # rospy's genpy Time (a live ROS 1 message)
+        return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
@@ -189,9 +191,10 @@ def cloud_from_pointcloud2(
     """Decode one ``sensor_msgs/PointCloud2`` message (as rosbags deserialises it).
 
     Args:
-        msg: an object with ``header.stamp.{sec,nanosec}``, ``height``, ``width``, ``fields``
-            (``name``, ``offset``, ``datatype``, ``count``), ``is_bigendian``, ``point_step``,
-            ``row_step`` and ``data`` (a uint8 array or bytes).
+        msg: an object with ``header.stamp.{sec,nanosec}`` (rospy's ``{secs,nsecs}`` too),
+            ``height``, ``width``, ``fields`` (``name``, ``offset``, ``datatype``, ``count``),
+            ``is_bigendian``, ``point_step``, ``row_step`` and ``data`` (a uint8 array or
+            bytes).
         where: the input's name for error messages (file, topic and message index).
         frame: the frame name given to the cloud.
 

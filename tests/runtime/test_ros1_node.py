@@ -1,0 +1,141 @@
+"""The ROS 1 node against a real roscore on 127.0.0.1: a recorded cloud stream in, the poses it
+publishes equal to the chain's on the same clouds and on the bench where the clouds' objects are;
+a burst faster than the chain is answered for its newest cloud, not queued.
+
+Skips, with the reason, where roscore or rospy (Debian's ros-core, python3-rospy, ...) cannot
+serve this Python."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import xmlrpc.client
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
+from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
+
+from posevox.cli.main import main
+from posevox.errors import MissingExtraError
+from posevox.runtime.chain import Chain
+from posevox.sensing.bags import write_bag_clouds
+from posevox.sensing.cloud import PointCloud
+from posevox.sensing.sources import open_source
+
+TOPIC = "/kinect2/sd/points"
+T0 = 1_700_000_000_000_000_000
+
+
+def _ros_or_skip() -> None:
+    if shutil.which("roscore") is None:
+        pytest.skip("roscore is not installed (Debian: apt-get install ros-core)")
+    from posevox.runtime.ros1_node import import_rospy
+
+    try:
+        import_rospy()
+    except MissingExtraError as err:
+        pytest.skip(str(err))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_master(uri: str, timeout_s: float = 60.0) -> None:
+    t0 = time.time()
+    while time.time() - t0 < timeout_s:
+        try:
+            reply: Any = xmlrpc.client.ServerProxy(uri).getSystemState("/posevox_test")
+            if reply[0] == 1:
+                return
+        except OSError:
+            pass
+        time.sleep(0.2)
+    raise AssertionError(f"roscore at {uri} did not come up in {timeout_s} s")
+
+
+def test_node_publishes_the_chains_poses(tmp_path: Path) -> None:
+    _ros_or_skip()
+    data = write_dataset(tmp_path / "data", 20, seed=5)
+    run = tmp_path / "run"
+    assert main(["train", str(data), "--out", str(run), "--epochs", "1"]) == 0
+    T = camera_T_c2b()
+    rng = np.random.default_rng(2)
+    truth = [(float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.15, 0.35)),
+              float(rng.uniform(0, 360))) for _ in range(8)]
+    clouds = [PointCloud(scene_points_c(rng, x, y, yaw, T), stamp_ns=T0 + k * 100_000_000)
+              for k, (x, y, yaw) in enumerate(truth)]
+    bag = tmp_path / "rec.bag"
+    write_bag_clouds(bag, TOPIC, clouds)
+    calib = tmp_path / "calib.yaml"
+    calib.write_text(yaml.safe_dump({"T_c2b": T.tolist()}))
+    # what the chain answers offline on the same clouds
+    chain = Chain.load([str(run)], T, min_confidence=0.0)
+    expected: dict[int, tuple[float, float, float]] = {}
+    with open_source(bag) as src:
+        for f in src:
+            (a,) = chain.process(f)
+            assert a.prediction is not None and f.stamp_ns is not None
+            expected[f.stamp_ns] = (a.prediction.x_m, a.prediction.y_m, a.prediction.yaw_deg)
+
+    port = _free_port()
+    uri = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "ROS_MASTER_URI": uri, "ROS_IP": "127.0.0.1",
+           "ROS_HOME": str(tmp_path / "ros"), "PYTHONPATH": os.pathsep.join(sys.path)}
+    env.pop("ROS_HOSTNAME", None)
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        procs.append(subprocess.Popen(["roscore", "-p", str(port)], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        _wait_master(uri)
+        node_log = open(tmp_path / "node.log", "wb")  # noqa: SIM115 - closed below
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "posevox", "ros-node", str(run), "--topic", "/cloud",
+             "--calib", str(calib), "--min-confidence", "0"],
+            env=env, stdout=node_log, stderr=subprocess.STDOUT,
+        ))
+        out = tmp_path / "got.json"
+        player = subprocess.run(
+            [sys.executable, str(Path(__file__).with_name("ros1_player.py")), str(bag), TOPIC,
+             str(out), "5", "25", "synthetic"],
+            env=env, capture_output=True, text=True, timeout=300,
+        )
+        assert player.returncode == 0, player.stderr[-3000:]
+        got = json.loads(out.read_text())
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    log = (tmp_path / "node.log").read_text(errors="replace")
+    steady = got["poses"][: got["n_steady"]]
+    # every steady-rate cloud was answered, with the chain's pose and the cloud's stamp
+    assert sorted(p["stamp_ns"] for p in steady) == sorted(expected), log[-3000:]
+    for p in steady:
+        x, y, yaw = expected[p["stamp_ns"]]
+        assert p["frame_id"] == "base"
+        assert abs(p["x_m"] - x) < 1e-6 and abs(p["y_m"] - y) < 1e-6
+        yaw_got = math.degrees(2 * math.atan2(p["qz"], p["qw"])) % 360
+        assert abs((yaw_got - yaw + 180) % 360 - 180) < 1e-3
+        assert 0.0 <= p["x_m"] <= 1.0 and 0.0 <= p["y_m"] <= 0.5  # on the bench
+    assert got["tf_children"][: len(steady)] == ["posevox/synthetic"] * len(steady)
+    # a burst of 25 clouds as fast as they can be sent: the newest is answered, most are not
+    burst = got["poses"][got["n_steady"]:]
+    assert got["sent"][-1] in {p["stamp_ns"] for p in burst}, log[-3000:]
+    assert len(burst) < 25
