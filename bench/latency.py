@@ -174,7 +174,8 @@ def replay_rate(bag: Path, runs: list[str], frames: int, backend: str) -> dict[s
     meta = json.loads(Path(str(bag) + ".json").read_text())
     calib = bag.parent / "calib.yaml"
     calib.write_text(json.dumps({"T_c2b": meta["T_c2b"]}))
-    cmd = [sys.executable, "-m", "posevox", "run", *runs, "--source", str(bag), "--calib",
+    named = [f"r{i}={r}" for i, r in enumerate(runs)]
+    cmd = [sys.executable, "-m", "posevox", "run", *named, "--source", str(bag), "--calib",
            str(calib), "--frames", str(frames), "--out", os.devnull, "--backend", backend]
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
@@ -191,7 +192,8 @@ def peak_rss(bag: Path, runs: list[str], backend: str) -> dict[str, Any]:
     meta = json.loads(Path(str(bag) + ".json").read_text())
     calib = bag.parent / "calib.yaml"
     calib.write_text(json.dumps({"T_c2b": meta["T_c2b"]}))
-    cmd = [sys.executable, "-m", "posevox", "run", *runs, "--source", str(bag), "--calib",
+    named = [f"r{i}={r}" for i, r in enumerate(runs)]
+    cmd = [sys.executable, "-m", "posevox", "run", *named, "--source", str(bag), "--calib",
            str(calib), "--backend", backend, "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)

@@ -3,6 +3,7 @@ Runtime give the same poses on the same clouds; stale or missing graphs are refu
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -55,7 +56,6 @@ def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
     pytest.importorskip("onnx")
     with pytest.raises(RunError, match="posevox export"):
         Estimator.load(run_dir, backend="onnx")
-    assert Estimator.load(run_dir).backend == "torch"  # auto: nothing exported yet
     assert main(["export", str(run_dir), "--onnx"]) == 0
     t = Estimator.load(run_dir, backend="torch")
     o = Estimator.load(run_dir, backend="onnx")
@@ -79,6 +79,17 @@ def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
     key = next(k for k in sd if k.endswith("weight"))
     sd[key] = sd[key] * 1.01
     save_file(sd, str(w))
-    assert Estimator.load(run_dir).backend == "torch"
     with pytest.raises(RunError, match="no ONNX graphs of the current weights"):
         Estimator.load(run_dir, backend="onnx")
+    # auto exports the new weights once (a writable run), a read-only run falls back to torch
+    run_dir.chmod(0o555)
+    try:
+        if not os.access(run_dir, os.W_OK):  # root writes anyway
+            assert Estimator.load(run_dir).backend == "torch"
+    finally:
+        run_dir.chmod(0o755)
+    fresh = Estimator.load(run_dir)
+    assert fresh.backend == "onnx"
+    p = fresh.predict(P, T)
+    q = Estimator.load(run_dir, backend="torch").predict(P, T)
+    assert abs(p.x_m - q.x_m) < 1e-5 and abs(p.confidence - q.confidence) < 1e-4

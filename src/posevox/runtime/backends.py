@@ -5,14 +5,17 @@
 (batch size free); ``RUN/onnx/export.json`` records the SHA-256 of the safetensors files they
 came from, so that a run trained again is never served by stale graphs. Both backends give the
 same poses on the same clouds (``tests/runtime/test_backends.py``); :data:`BACKENDS` lists
-them, ``"auto"`` takes ONNX Runtime where it is installed (the ``onnx`` extra) and the run has
-current graphs, else torch.
+them. ONNX Runtime ran the nets about 1.5-2 times faster than torch on one CPU thread
+(``bench/latency.py``), so ``"auto"`` takes it where it is installed (the ``onnx`` extra),
+exporting the graphs once into the run folder where they are missing or stale, else torch.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -114,6 +117,26 @@ def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
     return [*written, out_dir / "export.json"]
 
 
+def _onnx_ready(run: RunFolder) -> bool:
+    """Whether ONNX Runtime can serve the run: installed, and current graphs there or exported
+    now (once, where the onnx package is installed and the run folder is writable)."""
+    try:
+        require("onnxruntime")
+    except MissingExtraError:
+        return False
+    if onnx_current(run):
+        return True
+    try:
+        require("onnx")
+    except MissingExtraError:
+        return False
+    if not os.access(run.root, os.W_OK):
+        return False
+    print(f"posevox: exporting {run.root} to ONNX (once; see posevox export)", file=sys.stderr)
+    export_onnx(run.root)
+    return onnx_current(run)
+
+
 class _OrtNet:
     """An ONNX Runtime session standing in for a stage net: called with a (B, 4, D, H, W)
     tensor, it returns the net's output dict; ``decode`` is the torch net's."""
@@ -153,8 +176,9 @@ def load_nets(
 
     ``"torch"``: the inference form of the nets (:func:`posevox.nets.inference.for_inference`)
     on ``device``. ``"onnx"``: ONNX Runtime on the CPU from ``RUN/onnx`` (run
-    ``posevox export RUN --onnx`` first). ``"auto"``: ONNX Runtime where it is installed, the
-    device is the CPU and the graphs are current, else torch.
+    ``posevox export RUN --onnx`` first). ``"auto"``: ONNX Runtime where it is installed and
+    the device is the CPU (graphs exported now where missing or stale and the folder is
+    writable), else torch.
 
     Raises:
         RunError: ``"onnx"`` asked for and the graphs are missing or stale.
@@ -164,13 +188,7 @@ def load_nets(
         raise RunError(f"backend must be one of {BACKENDS}, got {backend!r}")
     net1, net2 = run.load_nets(device)
     if backend == "auto":
-        backend = "torch"
-        if device.type == "cpu" and onnx_current(run):
-            try:
-                require("onnxruntime")
-                backend = "onnx"
-            except MissingExtraError:
-                pass
+        backend = "onnx" if device.type == "cpu" and _onnx_ready(run) else "torch"
     if backend == "onnx":
         if not onnx_current(run):
             raise RunError(
