@@ -12,7 +12,7 @@ from the same weights (float rounding aside), built from what a CPU runs fast:
 * the rotation net's 3 x 3 x 3 Conv3d as a Conv2d over depth windows folded into channels
   (torch's CPU Conv3d falls back to a slow reference kernel, its Conv2d runs oneDNN).
 
-Measured in ``bench/latency.py``; the equality is tested in ``tests/nets/test_inference.py``.
+Measured in ``bench/latency.py``; the equality is tested in ``tests/runtime/test_backends.py``.
 Other nets (the ``paper`` preset) are returned unchanged.
 """
 
