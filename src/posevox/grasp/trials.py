@@ -177,7 +177,14 @@ def _failure_picture(path: Path, rgb: NDArray[np.uint8] | None, lab: Any, footpr
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
     ax = axes[0]
     if rgb is not None:
-        ax.imshow(rgb)
+        # the camera image cropped round the object (it fills a small part of the frame)
+        cu, cv = _project(lab.T_c2b, lab.intrinsics, np.array([[truth[0], truth[1], 0.08]]))[0]
+        h, w = rgb.shape[:2]
+        u0 = int(np.clip(cu - 110, 0, max(w - 220, 0))) if math.isfinite(cu) else 0
+        v0 = int(np.clip(cv - 90, 0, max(h - 180, 0))) if math.isfinite(cv) else 0
+        ax.imshow(rgb, extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+        ax.set_xlim(u0, min(u0 + 220, w))
+        ax.set_ylim(min(v0 + 180, h), v0)
         for pose, colour, label in ((truth, "lime", "true pose"), (est, "red", "estimate")):
             if pose is None or not all(map(math.isfinite, pose)):
                 continue
@@ -468,6 +475,8 @@ def run_trials(
                 if arm.outcome == "success" and arm.frames and not strip_saved:
                     _save_strip(root / "success_strip.png", arm.frames)
                     strip_saved = True
+                if view is not None and rgb is None:  # the true-pose path saw nothing yet
+                    rgb = lab.capture(T_true, r_cap).rgb
                 if view is not None:
                     _failure_picture(root / "failures" / f"attempt_{k:03d}.png", rgb, lab,
                                      footprint, truth, est, view,
@@ -482,6 +491,8 @@ def run_trials(
                     timing["control_s"] = ctrl.seconds
                     row["control"] = ctrl.to_json()
                     if cfg.pictures and ctrl.outcome != "success":
+                        if rgb is None:
+                            rgb = lab.capture(T_true, r_cap).rgb
                         _failure_picture(root / "failures" / f"control_{k:03d}.png", rgb, lab,
                                          footprint, truth, None, cell.snapshot(),
                                          f"{object_key(cfg.object)} placement {k}, true pose: "
