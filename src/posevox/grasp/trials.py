@@ -512,6 +512,9 @@ def run_trials(
     finally:
         cell.close()
         kin.close()
+    # the machine's load while the trials ran: timings on a shared machine need it
+    extra["load_average_1_5_15"] = [round(v, 2) for v in os.getloadavg()]
+    extra["cpu_count"] = os.cpu_count()
     summary = _summary(rows, cfg, extra)
     atomic_write_json(root / "summary.json", summary)
     return summary
