@@ -396,7 +396,7 @@ def run_trials(
     plan_cfg = PlanConfig(lift_m=cfg.lift_m)
     footprint = footprint_xy(lab.object_mesh)
     home = np.asarray(HOME_Q)
-    extra = {"strategies": strategies.names(), "strategy_file": strategies.source,
+    extra: dict[str, Any] = {"strategies": strategies.names(), "strategy_file": strategies.source,
              "calibration": calib_path if calib is not None else "cell truth",
              "run": str(run_dir) if run_dir is not None else None,
              "mass_kg": round(cell.mass_kg, 3)}
