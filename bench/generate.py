@@ -6,7 +6,13 @@ sample (render + sensor + MoCap, PNG writing), and the two ways to move the obje
 ray-casting scene: transforming the rays into the object frame (what the lab does) versus
 rebuilding the object's scene at its pose for every sample, plus a full-frame cast for scale.
 
+``--cameras kinect_v2 xtion d435`` (issue 7) times ``generate_dataset`` for each camera preset
+side by side in the same process, ``--n`` samples each, as ratios against the first (the Kinect
+v2 default), each also with ``--randomise sim2real``; the sensor model's own cost per frame is
+timed apart from the render.
+
     .venv/bin/python bench/generate.py [--object detergent] [--n 200] [--threads 0]
+    .venv/bin/python bench/generate.py --cameras kinect_v2 xtion d435 --n 60 --threads 1
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from posevox.frames import T_from_xyz_yaw, invert
 from posevox.lab import GenerateConfig, Lab, LabConfig, camera_pose, generate_dataset, make_object
 from posevox.lab.camera import pixel_directions_c
 from posevox.lab.lab import scenery_bodies
+from posevox.lab.randomise import RandomisationConfig
 from posevox.lab.render import Body, Renderer, o3d_tensor
 from posevox.sensing.images import write_depth_png, write_rgb_png
 
@@ -75,13 +82,67 @@ def _move_object_compare(lab_cfg: LabConfig, threads: int, reps: int) -> dict[st
     }
 
 
+def _cameras_compare(obj: str, cameras: list[str], n: int, threads: int, rounds: int = 3
+                     ) -> dict[str, object]:
+    """samples/s of generate_dataset per camera preset (and with sim2real), ratios to the first;
+    the configs take turns over ``rounds`` rounds of ``n // rounds`` samples each, so that a
+    load change on the shared machine falls on all of them; and the median ms of the depth model
+    alone on one rendered frame."""
+    configs = {}
+    for name in cameras:
+        for tag, rc in (("", RandomisationConfig()), ("+sim2real", RandomisationConfig.sim2real())):
+            configs[name + tag] = LabConfig.for_camera(name, object=obj, randomise=rc)
+    per_round = max(1, n // rounds)
+    spent = dict.fromkeys(configs, 0.0)
+    for r in range(rounds):
+        for key, lab_cfg in configs.items():
+            cfg = GenerateConfig(lab=lab_cfg, n=per_round, seed=r)
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                generate_dataset(cfg, Path(tmp) / "ds", progress=False, nthreads=threads)
+                spent[key] += time.perf_counter() - t0
+    rows: dict[str, dict[str, float]] = {}
+    for key, lab_cfg in configs.items():
+        lab = Lab(lab_cfg, nthreads=threads)
+        s = lab.sample(np.random.default_rng(0))
+        result = lab._nominal.renderer.render([(lab._object, s.T_o2b_true)])
+        times = []
+        for k in range(10):
+            a = time.perf_counter()
+            lab._depth(result, lab._nominal, np.random.default_rng(k))
+            times.append(time.perf_counter() - a)
+        total = per_round * rounds
+        rows[key] = {"samples_per_s": round(total / spent[key], 2),
+                     "ms_per_sample": round(1000 * spent[key] / total, 1),
+                     "depth_model_ms": _median_ms(times),
+                     "pixels": lab.intrinsics.width * lab.intrinsics.height}
+    base = rows[cameras[0]]["ms_per_sample"]
+    for row in rows.values():
+        row["time_ratio_to_" + cameras[0]] = round(row["ms_per_sample"] / base, 2)
+    return {"object": obj, "n_each": per_round * rounds, "rounds": rounds,
+            "open3d_threads": threads or "all", "cameras": rows}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--object", default="detergent")
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--threads", type=int, default=0, help="Open3D ray-cast threads, 0 = all")
     ap.add_argument("--distractors", type=int, default=0)
+    ap.add_argument("--cameras", nargs="+", default=None, metavar="NAME",
+                    help="compare these camera presets (the first is the baseline)")
     args = ap.parse_args(argv)
+    if args.cameras:
+        cmp = _cameras_compare(args.object, args.cameras, args.n, args.threads)
+        cmp.update(benchmark="generate_cameras", cpu_count=os.cpu_count(),
+                   python=platform.python_version())
+        json.dump(cmp, sys.stdout, indent=2)
+        print()
+        for name, r in cmp["cameras"].items():  # type: ignore[attr-defined]
+            print(f"{name:>22}: {r['ms_per_sample']:7.1f} ms/sample "
+                  f"({r['time_ratio_to_' + args.cameras[0]]:.2f} x), depth model "
+                  f"{r['depth_model_ms']:.1f} ms", file=sys.stderr)
+        return 0
     compare = {args.object: args.object}
     if YCB_SCAN.is_file():  # a 16k-face real scan, where rebuilding costs more
         compare[YCB_SCAN.stem] = str(YCB_SCAN)

@@ -51,9 +51,11 @@ from posevox.lab.randomise import (
     table_albedo,
     tilt_on_bench,
 )
-from posevox.lab.render import STATIC, Body, Renderer, RenderResult
+from posevox.lab.render import Body, Renderer, RenderResult, StaticPlane
 from posevox.lab.scene import (
     BENCH_AREA_M,
+    BENCH_RGB,
+    FLOOR_RGB,
     bench_mesh,
     distractor_meshes,
     floor_mesh,
@@ -481,6 +483,14 @@ def _render(
     return _frame(centre, light, noise, depth, rng, colour_result=smooth)
 
 
+def _rows(T: NDArray[np.float64]) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in row) for row in T)
+
+
+def _rgb01(rgb: tuple[int, int, int]) -> tuple[float, float, float]:
+    return (rgb[0] / 255.0, rgb[1] / 255.0, rgb[2] / 255.0)
+
+
 def mesh_files(folder: str | Path, *, exclude: str | Path | None = None) -> list[Path]:
     """The PLY and OBJ meshes of a folder (sorted by name), without ``exclude``.
 
@@ -514,7 +524,6 @@ class _Scene:
     table_area_m: tuple[float, float, float, float] = BENCH_AREA_M
     lean_dir_rad: float = 0.0
     lean_u: float = 0.0
-    r_table: np.random.Generator | None = None
 
     @property
     def moved_bench(self) -> bool:
@@ -637,13 +646,29 @@ class Lab:
         lean_dir, lean_u = float(r_lean.uniform(0.0, 2 * np.pi)), float(r_lean.random())
         renderer = self._renderer
         if rc.moves_scenery:
-            table = Body(bench_mesh(cfg.bench_thickness_m, area), name="bench")
-            static: list[Body | tuple[Body, ArrayLike]] = [(table, T_bench2b)]
-            static += self._static_bodies[1:]  # the floor stays where it is
-            renderer = Renderer(camera, light, static, nthreads=self._nthreads)
+            # The moved table and the floor as analytic planes: a full-frame mesh cast of each
+            # would cost more than the rest of the sample. The table has no edge thickness then.
+            albedo = None
+            if look is not None:
+                r_look = r_table.spawn(1)[0]
+
+                def albedo(xy: NDArray[np.float64], look: str = look,
+                           r: np.random.Generator = r_look) -> NDArray[np.float32]:
+                    return table_albedo(look, xy, r)
+
+            planes = [StaticPlane(T_p2b=_rows(T_bench2b), area_m=area, name="bench",
+                                  rgb=_rgb01(BENCH_RGB), albedo=albedo)]
+            if cfg.floor_z_m is not None:
+                f = 4.0
+                cx, cy = (area[0] + area[2]) / 2, (area[1] + area[3]) / 2
+                planes.append(StaticPlane(
+                    T_p2b=_rows(T_from_Rt(np.eye(3), [0.0, 0.0, cfg.floor_z_m])),
+                    area_m=(cx - f, cy - f, cx + f, cy + f), name="floor",
+                    rgb=_rgb01(FLOOR_RGB)))
+            renderer = Renderer(camera, light, nthreads=self._nthreads, planes=planes)
         return _Scene(renderer=renderer, camera=camera, light=light, T_bench2b=T_bench2b,
                       depth_model=model, noise_scale=scale, table_look=look, table_area_m=area,
-                      lean_dir_rad=lean_dir, lean_u=lean_u, r_table=r_table)
+                      lean_dir_rad=lean_dir, lean_u=lean_u)
 
     def _object_T(self, x: float, y: float, yaw_deg: float, scene: _Scene
                   ) -> NDArray[np.float64]:
@@ -682,20 +707,6 @@ class Lab:
         noise = cfg.noise if k == 1.0 else dataclasses.replace(
             cfg.noise, axial_scale=cfg.noise.axial_scale * k)
         return sensor_depth(result, cam, noise, rng)
-
-    def _paint_table(self, result: RenderResult, scene: _Scene) -> None:
-        """Give the bench top pixels the scene's table look (in place)."""
-        assert scene.table_look is not None and scene.r_table is not None
-        static = (result.body_index == STATIC) & np.isfinite(result.depth_m)
-        if not static.any():
-            return
-        P_c = points_from_depth(result.depth_m, result.intrinsics)[:, :3][static.reshape(-1)]
-        T_c2bench = invert(scene.T_bench2b) @ result.T_c2b
-        P = P_c.astype(np.float64) @ T_c2bench[:3, :3].T + T_c2bench[:3, 3]
-        top = np.abs(P[:, 2]) < 2e-4
-        idx = np.flatnonzero(static.reshape(-1))[top]
-        albedo = result.albedo.reshape(-1, 3)
-        albedo[idx] = table_albedo(scene.table_look, P[top, :2], scene.r_table.spawn(1)[0])
 
     # ------------------------------------------------------------------------- distractors
 
@@ -867,8 +878,6 @@ class Lab:
             bodies.append((self._object, T_o2b))
         bodies += list(zip(distractors.bodies, distractors.T_d2b))
         result = scene.renderer.render(bodies)
-        if scene.table_look is not None:
-            self._paint_table(result, scene)
         nan4 = np.full((4, 4), np.nan)
         T_fit = mocap_pose(self.markers_o, T_o2b, self.cfg.mocap_noise_m, r_mocap) \
             if T_o2b is not None else nan4

@@ -14,7 +14,8 @@ light plus ambient light (:class:`~posevox.lab.camera.LightConfig`); there are n
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,7 +30,7 @@ from posevox.lab.camera import CameraConfig, LightConfig, camera_pose, pixel_dir
 from posevox.lab.objects import corner_colours
 from posevox.sensing.camera import Intrinsics
 
-__all__ = ["STATIC", "Body", "RenderResult", "Renderer", "o3d_tensor"]
+__all__ = ["STATIC", "Body", "RenderResult", "Renderer", "StaticPlane", "o3d_tensor"]
 
 STATIC = -2
 """``RenderResult.body_index`` of pixels that see the static scenery (bench, floor)."""
@@ -108,6 +109,36 @@ class Body:
         return out
 
 
+@dataclass(frozen=True)
+class StaticPlane:
+    """A flat rectangle of the scenery cast analytically (a ray-plane intersection, no mesh):
+    the z = 0 plane of its frame over ``area_m`` = (x0, y0, x1, y1) of that frame, seen from
+    either side. Far cheaper per frame than a mesh cast for a full-frame table or floor.
+
+    Attributes:
+        T_p2b: (4, 4) the plane's frame in the base frame (its z axis is the normal).
+        area_m: the rectangle in the plane's frame, metres.
+        rgb: its colour in [0, 1], where ``albedo`` is not given.
+        albedo: a function from the (N, 2) hit points (plane frame, metres) to (N, 3) colour
+            in [0, 1] (a table's wood grain).
+        name: for messages.
+    """
+
+    T_p2b: tuple[tuple[float, ...], ...]
+    area_m: tuple[float, float, float, float]
+    rgb: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    albedo: Callable[[NDArray[np.float64]], NDArray[np.float32]] | None = None
+    name: str = "plane"
+
+
+@functools.lru_cache(maxsize=8)
+def _camera_rays(intrinsics: Intrinsics) -> NDArray[np.float64]:
+    """(N, 3) pixel ray directions in the camera frame (z = 1), read-only, cached per camera."""
+    d_c = pixel_directions_c(intrinsics).reshape(-1, 3)
+    d_c.setflags(write=False)
+    return d_c
+
+
 @dataclass
 class RenderResult:
     """The exact (noise-free) render of one frame; every image is (H, W) in pixel rows.
@@ -167,6 +198,7 @@ class Renderer:
         static: bodies that never move (bench, floor), each a :class:`Body` in the base frame or
             a ``(body, T_x2b)`` pair; cast once here.
         nthreads: threads for Open3D's ray casting (0 = all cores).
+        planes: flat scenery cast analytically (:class:`StaticPlane`), after ``static``.
     """
 
     def __init__(
@@ -176,6 +208,7 @@ class Renderer:
         static: Sequence[Body | tuple[Body, ArrayLike]] = (),
         *,
         nthreads: int = 0,
+        planes: Sequence[StaticPlane] = (),
     ) -> None:
         self.camera = camera
         self.light = light if light is not None else LightConfig()
@@ -183,17 +216,18 @@ class Renderer:
         self.T_c2b = camera_pose(camera)
         self._T_b2c = invert(self.T_c2b)
         self._nthreads = nthreads
-        d_c = pixel_directions_c(self.intrinsics).reshape(-1, 3)
+        d_c = _camera_rays(self.intrinsics)
         self._dirs_b = d_c @ self.T_c2b[:3, :3].T
-        self._unit_b = (self._dirs_b / np.linalg.norm(self._dirs_b, axis=1, keepdims=True)).astype(
-            np.float32
-        )
+        self._dirs_len = np.linalg.norm(self._dirs_b, axis=1)
+        self._unit_b = (self._dirs_b / self._dirs_len[:, None]).astype(np.float32)
         self._origin_b = self.T_c2b[:3, 3].copy()
         self._all = np.arange(len(d_c), dtype=np.int64)
         self._static = _Layers(len(d_c))
         for item in static:
             body, T = item if isinstance(item, tuple) else (item, np.eye(4))
             self._cast(self._static, body, check_T(T, f"pose of {body.name}"), STATIC)
+        for plane in planes:
+            self._cast_plane(self._static, plane)
 
     def render(self, bodies: Sequence[tuple[Body, ArrayLike]]) -> RenderResult:
         """Render the static scenery plus each ``(body, T_x2b)`` (body pose, base frame, metres)."""
@@ -256,6 +290,39 @@ class Renderer:
         layers.t[sel] = t[hit]
         layers.body[sel] = index
         layers.void[sel] = body.void_faces[prim]
+
+    def _cast_plane(self, layers: _Layers, plane: StaticPlane) -> None:
+        T = check_T(plane.T_p2b, f"pose of {plane.name}")
+        n, p0 = T[:3, 2], T[:3, 3]
+        D = self._dirs_b
+        # Element-wise products, not a BLAS call: BLAS threads crawl on a shared machine.
+        dn = D[:, 0] * n[0] + D[:, 1] * n[1] + D[:, 2] * n[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = float(n @ (p0 - self._origin_b)) / dn
+        idx = np.flatnonzero((t > 0) & (t < layers.t))  # NaN and inf fail both
+        if len(idx) == 0:
+            return
+        ti, Di = t[idx], D[idx]
+        o = self._origin_b - p0
+        qx = o @ T[:3, 0] + ti * (Di[:, 0] * T[0, 0] + Di[:, 1] * T[1, 0] + Di[:, 2] * T[2, 0])
+        qy = o @ T[:3, 1] + ti * (Di[:, 0] * T[0, 1] + Di[:, 1] * T[1, 1] + Di[:, 2] * T[2, 1])
+        x0, y0, x1, y1 = plane.area_m
+        inside = (qx >= x0) & (qx <= x1) & (qy >= y0) & (qy <= y1)
+        sel, ti = idx[inside], ti[inside]
+        if len(sel) == 0:
+            return
+        q = np.stack([qx[inside], qy[inside]], axis=1)
+        # The ray meets the side facing the camera: that side's normal is -sign(d . n) n.
+        towards = dn[sel] < 0
+        nl = float(n @ self.light.direction_b)
+        lambert = np.where(towards, max(nl, 0.0), max(-nl, 0.0)).astype(np.float32)
+        layers.shade[sel] = self.light.ambient + self.light.diffuse * lambert
+        layers.cos[sel] = np.minimum(np.abs(dn[sel] / self._dirs_len[sel]), 1.0)
+        layers.t[sel] = ti
+        layers.body[sel] = STATIC
+        layers.void[sel] = False
+        layers.albedo[sel] = (plane.albedo(q) if plane.albedo is not None
+                              else np.asarray(plane.rgb, dtype=np.float32))
 
     def _finish(self, layers: _Layers) -> RenderResult:
         h, w = self.intrinsics.height, self.intrinsics.width
