@@ -12,6 +12,11 @@ from posevox.errors import InputError
 
 __all__ = ["register"]
 
+_REFINE_HELP = (
+    "refine each pose by upright ICP against the run's reference cloud (kept where it fits "
+    "better within 1.5 cm and 10 deg of the networks')"
+)
+
 
 def register(sub: Any) -> None:
     """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
@@ -54,6 +59,7 @@ def register(sub: Any) -> None:
     p.add_argument("data", type=Path)
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("predict", help="pose of the object in PLY / PCD clouds (camera frame)")
@@ -65,6 +71,7 @@ def register(sub: Any) -> None:
         "--dataset", type=Path, help="take T_c2b (and check the workspace) from DIR/dataset.json"
     )
     p.add_argument("--json", action="store_true", help="print a JSON list on stdout")
+    p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     p.set_defaults(func=_predict)
 
 
@@ -97,7 +104,7 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from posevox.training.evaluate import evaluate, format_table
 
-    res = evaluate(args.run, args.data, args.split, progress=not args.json)
+    res = evaluate(args.run, args.data, args.split, progress=not args.json, refine=args.refine)
     if args.json:
         slim = {k: v for k, v in res.items() if k != "per_sample"}
         print(json.dumps(slim))
@@ -112,7 +119,7 @@ def _predict(args: argparse.Namespace) -> int:
     from posevox.runtime import Estimator
     from posevox.sensing.files import read_cloud
 
-    est = Estimator.load(args.run)
+    est = Estimator.load(args.run, refine=args.refine)
     if args.calib is not None:
         T = load_T_c2b(args.calib)
     else:
@@ -138,7 +145,8 @@ def _predict(args: argparse.Namespace) -> int:
                     f"{path}: x {p.x_m:.4f} m  y {p.y_m:.4f} m  yaw {p.yaw_deg:.1f} deg  "
                     f"confidence {p.confidence:.2f}"
                 )
-                print(line + (f"  ({p.reason})" if p.reason else ""))
+                line += f"  ({p.reason})" if p.reason else ""
+                print(line + (f"  [{p.refine_note}]" if p.refine_note else ""))
     if args.json:
         json.dump(out, sys.stdout)
         print()

@@ -21,6 +21,7 @@ __all__ = ["build_parser", "main"]
 _COMMAND_MODULES = (
     "posevox.cli.data_cmds",
     "posevox.cli.estimator_cmds",
+    "posevox.cli.reference_cmd",
     "posevox.cli.calib_cmds",
     "posevox.cli.label_cmds",
     "posevox.cli.grasp_cmds",

@@ -2,12 +2,19 @@
 runtime (which loads it)."""
 
 from posevox.runs.config import PRESETS, AugmentConfig, StageConfig, TrainConfig, VoxelConfig
-from posevox.runs.folder import DEFAULT_THRESHOLD, RUN_FILES, RunFolder, build_nets
+from posevox.runs.folder import (
+    DEFAULT_THRESHOLD,
+    REFERENCE_FILE,
+    RUN_FILES,
+    RunFolder,
+    build_nets,
+)
 from posevox.runs.weights import load_weights, save_weights
 
 __all__ = [
     "DEFAULT_THRESHOLD",
     "PRESETS",
+    "REFERENCE_FILE",
     "RUN_FILES",
     "AugmentConfig",
     "RunFolder",

@@ -2,8 +2,11 @@
 
 ``RUN/config.json`` (the resolved :class:`~posevox.runs.config.TrainConfig`),
 ``RUN/stage1.safetensors``, ``RUN/stage2.safetensors`` and ``RUN/stats.json`` make a finished
-run (:data:`RUN_FILES`). Both the training package (which writes them) and the runtime (which
-reads them) use this module, so that the runtime never imports training code.
+run (:data:`RUN_FILES`); ``RUN/reference.ply`` (:data:`REFERENCE_FILE`), the object's cloud
+fused from the training views for the runtime's refinement, is written by runs trained since
+the refinement exists (older runs get one with ``posevox reference RUN``). Both the training
+package (which writes them) and the runtime (which reads them) use this module, so that the
+runtime never imports training code.
 """
 
 from __future__ import annotations
@@ -22,9 +25,12 @@ from posevox.runs.config import TrainConfig
 from posevox.runs.weights import load_weights
 from posevox.voxels import workspace_grid
 
-__all__ = ["DEFAULT_THRESHOLD", "RUN_FILES", "RunFolder", "build_nets"]
+__all__ = ["DEFAULT_THRESHOLD", "REFERENCE_FILE", "RUN_FILES", "RunFolder", "build_nets"]
 
 RUN_FILES = ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json")
+
+REFERENCE_FILE = "reference.ply"
+"""The fused reference cloud of a run (:mod:`posevox.geometry.reference`); optional."""
 
 DEFAULT_THRESHOLD = 0.5
 """Below this confidence an answer is not trusted (``Prediction.ok`` False), unless the run
@@ -92,6 +98,12 @@ class RunFolder:
         """The run's confidence threshold (``stats.json``, else :data:`DEFAULT_THRESHOLD`)."""
         t = self.stats.get("confidence_threshold")
         return float(t) if isinstance(t, (int, float)) else DEFAULT_THRESHOLD
+
+    @property
+    def reference_path(self) -> Path:
+        """``RUN/reference.ply``: the object's cloud fused from the training views (object
+        frame), which the refinement registers against; absent in runs trained before it."""
+        return self.root / REFERENCE_FILE
 
     def load_nets(self, device: torch.device) -> tuple[TranslationNet, RotationNet]:
         """Both networks with the run's weights, on ``device``, in eval mode.

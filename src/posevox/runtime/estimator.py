@@ -14,9 +14,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError, InputError, RunError
 from posevox.frames import check_T
+from posevox.geometry.reference import read_reference
 from posevox.nets import RotationNet, TranslationNet, yaw_modes
-from posevox.runs import DEFAULT_THRESHOLD, RunFolder, TrainConfig
+from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
 from posevox.runtime.pipeline import ChainResult, run_nets, stage_timer, to_base, workspace_batch
+from posevox.runtime.refine import RefineConfig, Refiner, RefineResult
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
@@ -44,6 +46,10 @@ class Prediction:
             for a near-symmetric object seen from a symmetric side; empty without a prediction.
         ms: wall time of each stage of the chain (milliseconds; see
             :data:`posevox.runtime.pipeline.STAGES`).
+        refined: the pose is the networks' refined by ICP against the run's reference cloud
+            (``Estimator(..., refine=True)``); False without refinement or where it was refused.
+        refine_note: what the refinement did (the move and the fit), or why the networks'
+            pose was kept; empty without refinement.
     """
 
     x_m: float
@@ -55,6 +61,8 @@ class Prediction:
     threshold: float = DEFAULT_THRESHOLD
     yaw_candidates_deg: tuple[tuple[float, float], ...] = ()
     ms: dict[str, float] = field(default_factory=dict, compare=False)
+    refined: bool = False
+    refine_note: str = ""
 
     @property
     def found(self) -> bool:
@@ -83,6 +91,8 @@ class Prediction:
             "n_points": self.n_points,
             "yaw_candidates_deg": [[round(y, 2), round(m, 4)] for y, m in self.yaw_candidates_deg],
             "ms": {k: round(v, 3) for k, v in self.ms.items()},
+            "refined": self.refined,
+            "refine_note": self.refine_note,
         }
 
 
@@ -102,6 +112,14 @@ class Estimator:
         net1, net2: its two networks, in eval mode, on ``device``.
         min_confidence: the threshold under which an answer is not trusted (``Prediction.ok``);
             None takes the run's (:attr:`posevox.runs.RunFolder.threshold`).
+        refine: refine each pose by upright ICP against the run's reference cloud
+            (:mod:`posevox.runtime.refine`); the refined pose is kept only where it fits better
+            and stays within the networks' uncertainty (``Prediction.refined``, ``refine_note``).
+        refine_config: the refinement's settings (default :class:`RefineConfig`).
+
+    Raises:
+        RunError: ``refine`` on a run without ``reference.ply`` (trained before the
+            refinement existed): the message names the command that adds one.
     """
 
     def __init__(
@@ -111,6 +129,8 @@ class Estimator:
         net2: RotationNet,
         *,
         min_confidence: float | None = None,
+        refine: bool = False,
+        refine_config: RefineConfig | None = None,
     ) -> None:
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
@@ -121,6 +141,15 @@ class Estimator:
         self.threshold = run.threshold if min_confidence is None else float(min_confidence)
         self.backend = "torch"
         self.median_crop_points = float(run.stats.get("median_crop_points", 0.0))
+        self.refiner: Refiner | None = None
+        if refine:
+            path = run.reference_path
+            if not path.exists():
+                raise RunError(
+                    f"{run.root}: no {REFERENCE_FILE}, so no refinement (the run was trained "
+                    f"before it existed); add one with: posevox reference {run.root}"
+                )
+            self.refiner = Refiner(read_reference(path), refine_config)
 
     @property
     def run_dir(self) -> Path:
@@ -151,6 +180,8 @@ class Estimator:
         *,
         min_confidence: float | None = None,
         backend: str = "auto",
+        refine: bool = False,
+        refine_config: RefineConfig | None = None,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
@@ -158,14 +189,14 @@ class Estimator:
         batch of one through these small nets gains little from a second thread, and loses
         badly (10x measured) when another process holds a core (see ../shared/FACTS.md on
         torch threads).
-        ``min_confidence``: see the class.
+        ``min_confidence``, ``refine``, ``refine_config``: see the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
         :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
 
         Raises:
             RunError: the folder or a file is missing, unreadable, or the weights do not fit the
-                config (the message names the file).
+                config (the message names the file); ``refine`` on a run without a reference.
         """
         from posevox.runtime.backends import load_nets
 
@@ -177,7 +208,10 @@ class Estimator:
             else torch.device("cuda" if torch.cuda.is_available() else "cpu")
         )
         net1, net2, chosen = load_nets(run, dev, backend, num_threads)
-        est = cls(run, net1, net2, min_confidence=min_confidence)
+        est = cls(
+            run, net1, net2, min_confidence=min_confidence, refine=refine,
+            refine_config=refine_config,
+        )
         est.backend = chosen
         return est
 
@@ -307,8 +341,18 @@ class Estimator:
                 device=self.device,
                 times_ms=times,
             )
+            refs: list[RefineResult | None] = [None] * len(todo)
+            if self.refiner is not None:
+                with stage_timer(times, "refine"):
+                    for j, i in enumerate(todo):
+                        refs[j] = self.refiner.refine(
+                            points_b[i],
+                            float(res.xy_m[j, 0]),
+                            float(res.xy_m[j, 1]),
+                            float(res.yaw_deg[j]),
+                        )
             for j, i in enumerate(todo):
-                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times))
+                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j])
         for p in out:
             if p is not None and not p.ms:
                 p.ms.update(times)
@@ -333,7 +377,12 @@ class Estimator:
         return f"yaw ambiguous, spread over sectors (yaw confidence {c2:.2f})"
 
     def _prediction(
-        self, res: ChainResult, j: int, n_points: int, ms: dict[str, float]
+        self,
+        res: ChainResult,
+        j: int,
+        n_points: int,
+        ms: dict[str, float],
+        refined: RefineResult | None = None,
     ) -> Prediction:
         c1 = float(res.conf1[j])
         c2 = float(res.conf2[j])
@@ -354,20 +403,25 @@ class Estimator:
             if c2 < 0.7:
                 parts.append(self._yaw_reason(res, j, c2))
             reason = "; ".join(parts) or f"low confidence {conf:.2f}"
+        x, y, yaw = float(res.xy_m[j, 0]), float(res.xy_m[j, 1]), float(res.yaw_deg[j])
+        if refined is not None:
+            x, y, yaw = refined.x_m, refined.y_m, refined.yaw_deg
         candidates: tuple[tuple[float, float], ...] = ()
         if res.yaw_probs is not None:
             offs = None if res.yaw_offsets is None else res.yaw_offsets[j]
             modes = yaw_modes(res.yaw_probs[j], offs)
-            # the first mode is the decoded answer: report the decoded yaw exactly
-            candidates = ((float(res.yaw_deg[j]), modes[0][1]), *modes[1:])
+            # the first mode is the answer: report the decoded (or refined) yaw exactly
+            candidates = ((yaw, modes[0][1]), *modes[1:])
         return Prediction(
-            float(res.xy_m[j, 0]),
-            float(res.xy_m[j, 1]),
-            float(res.yaw_deg[j]),
+            x,
+            y,
+            yaw,
             conf,
             reason,
             n_points,
             self.threshold,
             candidates,
             ms,
+            refined.refined if refined is not None else False,
+            refined.note if refined is not None else "",
         )

@@ -32,10 +32,12 @@ __all__ = [
     "workspace_batch",
 ]
 
-STAGES = ("to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2")
+STAGES = ("to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine")
 """The stages of one frame, in order: the cloud to the base frame and cut to the workspace
 (:class:`~posevox.runtime.Estimator`), the workspace grid, the translation net, the crop grid
-(once per refining pass), the rotation net (once per pass)."""
+(once per refining pass), the rotation net (once per pass), and where asked for
+(``Estimator(..., refine=True)``) the ICP refinement against the run's reference cloud
+(:mod:`posevox.runtime.refine`)."""
 
 
 @contextmanager

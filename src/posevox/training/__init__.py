@@ -9,6 +9,7 @@ from posevox.training.config import (
     preset_config,
 )
 from posevox.training.evaluate import evaluate
+from posevox.training.reference import fuse_reference
 from posevox.training.train import train
 
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "TrainConfig",
     "VoxelConfig",
     "evaluate",
+    "fuse_reference",
     "preset_config",
     "train",
 ]

@@ -10,6 +10,9 @@
   confidence on flipped and not flipped samples.
 * ms_per_sample: mean (and median) cloud-to-pose time of :meth:`Estimator.predict` on the
   camera-frame cloud (reading the files is not counted).
+* refine, refined_share, ms_refine: whether the poses were refined against the run's reference
+  cloud (``refine=True``), the share of samples whose refined pose was kept, and the mean time
+  of the refinement stage (0 without it). The keys are the same either way.
 
 A sample without prediction (no point in the workspace) counts with the workspace centre and
 yaw 0 as its answer, so that failures weigh in the means; ``n_no_prediction`` says how many.
@@ -105,6 +108,11 @@ def format_table(result: dict[str, Any]) -> str:
         ("ms per sample (mean)", result["ms_per_sample"], None),
         ("mean confidence", result["mean_confidence"], None),
     ]
+    if result.get("refine"):
+        rows += [
+            ("refined by ICP (%)", 100 * result["refined_share"], None),
+            ("ms refinement (mean)", result["ms_refine"], None),
+        ]
     lines = [
         f"{result.get('object', '?')}, split {result['split']}, n = {result['n']}",
         f"{'metric':<30}{'posevox':>10}{'paper':>10}",
@@ -122,22 +130,26 @@ def evaluate(
     *,
     out_dir: str | Path | None = None,
     progress: bool = True,
+    refine: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json`` and
     ``.png`` (the paper's Fig. 5: error distributions) into ``out_dir`` (default: the run).
 
     Returns a dict with n, e_x_cm, e_y_cm, e_psi_deg, yaw_err_deg, within_1cm_5deg (fraction),
-    ms_per_sample and more (see the module docstring).
+    ms_per_sample and more (see the module docstring). ``refine``: refine each pose against the
+    run's reference cloud (:class:`posevox.runtime.Estimator`); the files are then named
+    ``eval_<dataset>_<split>_refine``.
 
     Raises:
-        RunError: the run is incomplete, or the dataset's workspace differs from the run's.
+        RunError: the run is incomplete, or the dataset's workspace differs from the run's, or
+            ``refine`` on a run without a reference cloud.
         DatasetError: the dataset is unreadable or the split empty.
     """
     from posevox.data import Dataset
     from posevox.runtime import Estimator
 
     run, data = Path(run_dir), Path(data_dir)
-    est = Estimator.load(run)
+    est = Estimator.load(run, refine=refine)
     ds = Dataset.open(data)
     est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
     idx = np.asarray(ds.split_indices(split, seed=0), np.int64)
@@ -150,6 +162,8 @@ def evaluate(
     yaw_pred = np.zeros(len(idx))
     conf = np.zeros(len(idx))
     ms = np.zeros(len(idx))
+    ms_refine = np.zeros(len(idx))
+    refined = np.zeros(len(idx), bool)
     none = 0
     ws = est.workspace
     centre = np.array([(ws.min_m[0] + ws.max_m[0]) / 2, (ws.min_m[1] + ws.max_m[1]) / 2])
@@ -165,6 +179,8 @@ def evaluate(
         else:
             xy_pred[j], yaw_pred[j] = (p.x_m, p.y_m), p.yaw_deg
         conf[j] = p.confidence
+        refined[j] = p.refined
+        ms_refine[j] = p.ms.get("refine", 0.0)
     m = metrics(xy_true, yaw_true, xy_pred, yaw_pred)
     eyaw = np.abs(angle_diff_deg(yaw_pred, yaw_true))
     exy = np.hypot(*(np.abs(xy_pred - xy_true).T * 100.0))
@@ -175,6 +191,9 @@ def evaluate(
         "ms_per_sample": float(ms.mean()),
         "ms_per_sample_median": float(np.median(ms)),
         "n_no_prediction": none,
+        "refine": bool(refine),
+        "refined_share": float(refined.mean()),
+        "ms_refine": float(ms_refine.mean()),
         "mean_confidence": float(conf.mean()),
         "mean_confidence_within": float(conf[ok].mean()) if ok.any() else None,
         "mean_confidence_outside": float(conf[~ok].mean()) if (~ok).any() else None,
@@ -189,7 +208,7 @@ def evaluate(
         "preset": est.config.preset,
     }
     out = Path(out_dir) if out_dir is not None else run
-    stem = f"eval_{data.name}_{split}"
+    stem = f"eval_{data.name}_{split}" + ("_refine" if refine else "")
     ex = np.abs(xy_pred[:, 0] - xy_true[:, 0]) * 100
     ey = np.abs(xy_pred[:, 1] - xy_true[:, 1]) * 100
     dsec = sector_distance(yaw_to_sector(yaw_true), yaw_to_sector(yaw_pred))
@@ -199,6 +218,7 @@ def evaluate(
         "e_y_cm": ey.round(4).tolist(),
         "yaw_err_deg": eyaw.round(3).tolist(),
         "confidence": conf.round(4).tolist(),
+        "refined": refined.tolist(),
     }
     result["files"] = {"json": str(out / f"{stem}.json"), "png": str(out / f"{stem}.png")}
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,340 @@
+"""Model-free refinement of the networks' pose: upright point-to-plane ICP against the run's
+reference cloud (fused from its own labelled training views, :mod:`posevox.geometry.reference`).
+
+The object stands upright, so only x, y and yaw move (z, roll and pitch stay fixed): three
+unknowns, solved by Gauss-Newton on the point-to-plane residuals ``n . (T_b2o p - q)`` (Chen and
+Medioni 1992) of the crop's points against their nearest reference points, with Huber weights and
+a correspondence distance that shrinks over a few iterations. A direction the points do not
+constrain (yaw of a body of revolution, a slide along a flat side) is left where the network put
+it: the step is solved in the eigenbasis of the scaled normal matrix and its weak directions are
+dropped (Zhang, Kaess and Singh 2016, "On degeneracy of optimization-based state estimation").
+
+The networks' answer is kept unless the refined one fits better (a lower truncated residual on
+the same points) and stays within the networks' uncertainty (``max_shift_m``, ``max_turn_deg``):
+a refinement that would jump to another basin, such as the far side of a nearly symmetric object,
+is refused and the prediction says why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from posevox.errors import ConfigError
+from posevox.geometry.reference import Reference
+
+__all__ = ["IcpResult", "NearestGrid", "RefineConfig", "RefineResult", "Refiner", "upright_icp"]
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """The refinement's settings.
+
+    Attributes:
+        iterations: Gauss-Newton iterations at most.
+        max_points: the crop's points are thinned to at most this many (evenly by index).
+        start_corr_m, end_corr_m: the correspondence distance shrinks linearly from the first
+            to the last over the iterations; ``end_corr_m`` also truncates the fit's cost.
+        huber_m: residuals beyond this get Huber weights.
+        max_shift_m, max_turn_deg: a refined pose that moved farther than this from the
+            networks' is refused (their uncertainty).
+        min_matches: fewer matched points than this: not refined.
+        margin_m: the crop's points within the reference's radius plus this of the networks'
+            x, y take part (others belong to something else).
+        degenerate_ratio: directions of the normal matrix (yaw scaled by the reference's
+            radius) with an eigenvalue below this share of the largest are not moved.
+        exact_iterations: the last iterations search the exact nearest reference points (a
+            KD-tree); the others look them up in a 2 mm table (:class:`NearestGrid`).
+    """
+
+    iterations: int = 8
+    max_points: int = 400
+    start_corr_m: float = 0.02
+    end_corr_m: float = 0.008
+    huber_m: float = 0.003
+    max_shift_m: float = 0.015
+    max_turn_deg: float = 10.0
+    min_matches: int = 30
+    margin_m: float = 0.02
+    degenerate_ratio: float = 0.03
+    exact_iterations: int = 2
+
+    def __post_init__(self) -> None:
+        if not (
+            self.iterations >= 1
+            and self.max_points >= 10
+            and 0 < self.end_corr_m <= self.start_corr_m
+            and self.huber_m > 0
+            and self.max_shift_m > 0
+            and self.max_turn_deg > 0
+            and self.min_matches >= 3
+            and self.margin_m >= 0
+            and 0 <= self.degenerate_ratio < 1
+            and 0 <= self.exact_iterations <= self.iterations
+        ):
+            raise ConfigError(
+                f"refine: need positive sizes, 0 < end_corr_m <= start_corr_m: {self}"
+            )
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    """What :func:`upright_icp` found (base frame, metres, degrees).
+
+    Attributes:
+        x_m, y_m, yaw_deg: the refined pose of the object frame.
+        cost_start_m, cost_end_m: RMS of the truncated point-to-plane residual at the start and
+            the end (same points; a point without a match within ``end_corr_m`` counts
+            ``end_corr_m``).
+        matches_start, matches_end: points with a reference point within ``end_corr_m``.
+        iterations: iterations run.
+        fixed_directions: directions not moved for lack of constraint (0-3).
+    """
+
+    x_m: float
+    y_m: float
+    yaw_deg: float
+    cost_start_m: float
+    cost_end_m: float
+    matches_start: int
+    matches_end: int
+    iterations: int
+    fixed_directions: int
+
+
+class NearestGrid:
+    """Nearest reference point by table look-up: a grid over the reference's box (plus a
+    margin) whose every cell holds the index of the reference point nearest to it (a Euclidean
+    distance transform, as in Fitzgibbon 2003, "Robust registration of 2D and 3D point sets").
+
+    A query costs an array index instead of a tree search (about 50x less than a KD-tree for a
+    few hundred points); the point found is the nearest to the query's cell, within about one
+    cell of the true nearest. :meth:`query` answers like ``scipy.spatial.cKDTree.query``.
+
+    Args:
+        points: (M, 3) reference points (metres).
+        cell_m: the cell edge.
+        margin_m: how far beyond the points' box the table reaches (queries beyond: no match).
+    """
+
+    def __init__(self, points: NDArray[np.float64], cell_m: float = 0.002,
+                 margin_m: float = 0.025) -> None:
+        from scipy import ndimage
+
+        self.points = np.asarray(points, np.float64)
+        self.n = len(self.points)
+        self.cell_m = float(cell_m)
+        self.origin = self.points.min(axis=0) - margin_m
+        ijk = np.floor((self.points - self.origin) / cell_m).astype(np.int64)
+        self.shape = tuple(int(v) for v in ijk.max(axis=0) + int(np.ceil(margin_m / cell_m)) + 1)
+        owner = np.full(self.shape, -1, np.int32)
+        owner[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.arange(self.n, dtype=np.int32)
+        idx = ndimage.distance_transform_edt(owner < 0, return_distances=False,
+                                             return_indices=True)
+        self.table = owner[idx[0], idx[1], idx[2]]
+
+    def query(
+        self, q: NDArray[np.float64], distance_upper_bound: float = np.inf
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """(N,) distances and indices of the nearest reference points of (N, 3) queries;
+        ``inf`` and ``M`` where none lies within ``distance_upper_bound`` (or off the table)."""
+        ijk = np.floor((q - self.origin) / self.cell_m).astype(np.int64)
+        inside = np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=1)
+        j = np.full(len(q), self.n, np.int64)
+        t = ijk[inside]
+        j[inside] = self.table[t[:, 0], t[:, 1], t[:, 2]]
+        dist = np.full(len(q), np.inf)
+        dist[inside] = np.linalg.norm(q[inside] - self.points[j[inside]], axis=1)
+        far = dist > distance_upper_bound
+        dist[far] = np.inf
+        j[far] = self.n
+        return dist, j
+
+
+def _to_object(
+    P: NDArray[np.float64], x: float, y: float, yaw_rad: float
+) -> NDArray[np.float64]:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    dx, dy = P[:, 0] - x, P[:, 1] - y
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, P[:, 2]], axis=1)
+
+
+def _cost(
+    po: NDArray[np.float64],
+    tree: cKDTree,
+    ref_p: NDArray[np.float64],
+    ref_n: NDArray[np.float64],
+    tau: float,
+) -> tuple[float, int]:
+    dist, j = tree.query(po, distance_upper_bound=tau)
+    ok = np.isfinite(dist)
+    r = np.einsum("ij,ij->i", ref_n[j[ok]], po[ok] - ref_p[j[ok]])
+    tot = np.minimum(r * r, tau * tau).sum() + (len(po) - ok.sum()) * tau * tau
+    return math.sqrt(tot / max(len(po), 1)), int(ok.sum())
+
+
+def upright_icp(
+    points_b: ArrayLike,
+    tree: cKDTree,
+    ref_points_o: NDArray[np.float64],
+    ref_normals_o: NDArray[np.float64],
+    start: tuple[float, float, float],
+    cfg: RefineConfig | None = None,
+    *,
+    scale_m: float = 0.1,
+    grid: NearestGrid | None = None,
+) -> IcpResult:
+    """Point-to-plane ICP over x, y and yaw only, from ``start``.
+
+    Args:
+        points_b: (N, 3+) base-frame points of the object (metres).
+        tree: a KD-tree of ``ref_points_o`` (exact nearest points: the cost and the last
+            ``cfg.exact_iterations`` iterations).
+        ref_points_o, ref_normals_o: (M, 3) the reference's points and unit normals, object
+            frame (z = 0 the bench).
+        start: (x_m, y_m, yaw_deg) of the object frame in the base frame.
+        cfg: see :class:`RefineConfig` (its gate is not applied here: see :class:`Refiner`).
+        scale_m: metres per radian of yaw when judging which directions are constrained (the
+            object's radius).
+        grid: a :class:`NearestGrid` of ``ref_points_o`` for the first iterations (look-ups
+            instead of tree searches); None: the tree throughout.
+
+    Returns:
+        An :class:`IcpResult`.
+    """
+    cfg = cfg or RefineConfig()
+    P = np.asarray(points_b, np.float64)[:, :3]
+    x, y, a = float(start[0]), float(start[1]), math.radians(float(start[2]))
+    tau = cfg.end_corr_m
+    cost0, m0 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau)
+    S = np.diag([1.0, 1.0, 1.0 / scale_m])  # step in (m, m, m of arc) units
+    fixed = 0
+    it = 0
+    for it in range(1, cfg.iterations + 1):
+        f = (it - 1) / max(cfg.iterations - 1, 1)
+        corr = cfg.start_corr_m + f * (cfg.end_corr_m - cfg.start_corr_m)
+        po = _to_object(P, x, y, a)
+        if grid is None or it > cfg.iterations - cfg.exact_iterations:
+            dist, j = tree.query(po, distance_upper_bound=corr)
+        else:
+            dist, j = grid.query(po, distance_upper_bound=corr)
+        ok = np.isfinite(dist)
+        if ok.sum() < 3:
+            break
+        po, q, n = po[ok], ref_points_o[j[ok]], ref_normals_o[j[ok]]
+        r = np.einsum("ij,ij->i", n, po - q)
+        c, s = math.cos(a), math.sin(a)
+        J = np.stack(
+            [
+                -c * n[:, 0] + s * n[:, 1],
+                -s * n[:, 0] - c * n[:, 1],
+                po[:, 1] * n[:, 0] - po[:, 0] * n[:, 1],
+            ],
+            axis=1,
+        )
+        ar = np.abs(r)
+        w = np.where(ar <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(ar, 1e-12))
+        Js = J @ S
+        H = Js.T @ (Js * w[:, None])
+        g = Js.T @ (w * r)
+        lam, V = np.linalg.eigh(H)
+        keep = lam > cfg.degenerate_ratio * max(lam[-1], 1e-18)
+        fixed = int((~keep).sum())
+        step_s = -V[:, keep] @ ((V[:, keep].T @ g) / lam[keep])
+        step = S @ step_s
+        x, y, a = x + step[0], y + step[1], a + step[2]
+        if abs(step[0]) + abs(step[1]) < 1e-6 and abs(step[2]) < 1e-5 and f >= 1.0:
+            break
+    cost1, m1 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau)
+    return IcpResult(
+        x, y, math.degrees(a) % 360.0, cost0, cost1, m0, m1, it, fixed
+    )
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """The refinement's verdict on one prediction.
+
+    Attributes:
+        x_m, y_m, yaw_deg: the pose to report: the refined one where ``refined``, else the
+            networks' unchanged.
+        refined: the refined pose was kept.
+        note: what happened, one line: the move and the fit where refined, else why not.
+        icp: the ICP's result (None where it did not run).
+    """
+
+    x_m: float
+    y_m: float
+    yaw_deg: float
+    refined: bool
+    note: str
+    icp: IcpResult | None = None
+
+
+class Refiner:
+    """Refine pose estimates against one reference cloud.
+
+    Args:
+        reference: the object's fused cloud (object frame).
+        cfg: see :class:`RefineConfig`.
+    """
+
+    def __init__(self, reference: Reference, cfg: RefineConfig | None = None) -> None:
+        self.reference = reference
+        self.cfg = cfg or RefineConfig()
+        self._p = reference.points_o.astype(np.float64)
+        self._n = reference.normals_o.astype(np.float64)
+        self._tree = cKDTree(self._p)
+        self._grid = NearestGrid(self._p, margin_m=self.cfg.start_corr_m + 0.005)
+        self._radius = reference.radius_m
+
+    def refine(self, points_b: ArrayLike, x_m: float, y_m: float, yaw_deg: float) -> RefineResult:
+        """Refine the pose ``(x_m, y_m, yaw_deg)`` (base frame) on the points around it.
+
+        Args:
+            points_b: (N, 3+) base-frame points near the object, e.g. the crop's (metres);
+                those farther than the reference's radius plus ``margin_m`` are not used.
+            x_m, y_m, yaw_deg: the networks' estimate.
+
+        Returns:
+            A :class:`RefineResult`: the refined pose if it fits better and moved within
+            ``max_shift_m`` and ``max_turn_deg``, else the estimate unchanged, with a note.
+        """
+        cfg = self.cfg
+        P = np.asarray(points_b, np.float64)[:, :3]
+        with np.errstate(invalid="ignore"):
+            near = np.hypot(P[:, 0] - x_m, P[:, 1] - y_m) <= self._radius + cfg.margin_m
+        P = P[near & np.all(np.isfinite(P), axis=1)]
+
+        def keep(why: str, icp: IcpResult | None = None) -> RefineResult:
+            return RefineResult(x_m, y_m, yaw_deg, False, f"not refined: {why}", icp)
+
+        if len(P) < cfg.min_matches:
+            return keep(f"{len(P)} points near the estimate (< {cfg.min_matches})")
+        if len(P) > cfg.max_points:
+            P = P[np.linspace(0, len(P) - 1, cfg.max_points).astype(np.int64)]
+        icp = upright_icp(
+            P, self._tree, self._p, self._n, (x_m, y_m, yaw_deg), cfg,
+            scale_m=max(self._radius, 0.03), grid=self._grid,
+        )
+        shift = math.hypot(icp.x_m - x_m, icp.y_m - y_m)
+        turn = abs((icp.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0)
+        fit = f"fit {1e3 * icp.cost_start_m:.2f} -> {1e3 * icp.cost_end_m:.2f} mm"
+        if icp.matches_end < cfg.min_matches:
+            return keep(f"{icp.matches_end} points match the reference (< {cfg.min_matches})", icp)
+        if not icp.cost_end_m < icp.cost_start_m:
+            return keep(f"no better fit ({fit})", icp)
+        if shift > cfg.max_shift_m:
+            return keep(
+                f"moved {100 * shift:.1f} cm (> {100 * cfg.max_shift_m:.1f} cm; {fit})", icp
+            )
+        if turn > cfg.max_turn_deg:
+            return keep(f"turned {turn:.1f} deg (> {cfg.max_turn_deg:.0f} deg; {fit})", icp)
+        note = f"moved {1e3 * shift:.1f} mm, {turn:.2f} deg; {fit}"
+        if icp.fixed_directions:
+            note += f"; {icp.fixed_directions} unconstrained direction(s) kept"
+        return RefineResult(icp.x_m, icp.y_m, icp.yaw_deg, True, note, icp)

@@ -1,0 +1,138 @@
+"""The upright ICP refinement: recovers a pose started 1 cm and 8 degrees off, refuses a start
+30 degrees off on a symmetric shape, leaves an unconstrained yaw alone, and its nearest-point
+table agrees with a KD-tree."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from posevox.errors import ConfigError
+from posevox.frames import angle_diff_deg
+from posevox.geometry import fuse_views
+from posevox.runtime.refine import NearestGrid, RefineConfig, Refiner
+
+CAMERA_B = np.array([0.5, -0.55, 0.75])
+
+
+def _handled_box() -> trimesh.Trimesh:
+    body = trimesh.creation.box((0.08, 0.05, 0.18))
+    body.apply_translation((0.0, 0.0, 0.09))
+    handle = trimesh.creation.box((0.04, 0.015, 0.08))
+    handle.apply_translation((0.06, 0.0, 0.12))
+    mesh = trimesh.util.concatenate([body, handle])
+    assert isinstance(mesh, trimesh.Trimesh)
+    return mesh
+
+
+def _slab() -> trimesh.Trimesh:
+    """A 12 x 5 x 16 cm box: the same after a half turn, like a mustard bottle's body."""
+    m = trimesh.creation.box((0.12, 0.05, 0.16))
+    m.apply_translation((0.0, 0.0, 0.08))
+    return m
+
+
+def _cylinder() -> trimesh.Trimesh:
+    m = trimesh.creation.cylinder(radius=0.04, height=0.15, sections=64)
+    m.apply_translation((0.0, 0.0, 0.075))
+    return m
+
+
+def _view(mesh: trimesh.Trimesh, pose: tuple[float, float, float], seed: int,
+          noise_m: float = 0.001) -> np.ndarray:
+    """(N, 3) base-frame points of the faces turned towards the camera, with depth-like noise."""
+    rng = np.random.default_rng(seed)
+    p, f = trimesh.sample.sample_surface(mesh, 12000, seed=seed)
+    a = math.radians(pose[2])
+    R = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    pb = p @ R.T + [pose[0], pose[1], 0.0]
+    nb = mesh.face_normals[f] @ R.T
+    pb = pb[np.einsum("ij,ij->i", nb, CAMERA_B - pb) > 0.05]
+    return pb + rng.normal(0.0, noise_m, pb.shape)
+
+
+def _refiner(mesh: trimesh.Trimesh, n_views: int = 36) -> Refiner:
+    rng = np.random.default_rng(7)
+    poses = [(float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.15, 0.35)), 10.0 * k)
+             for k in range(n_views)]
+    views = [_view(mesh, ps, 100 + k) for k, ps in enumerate(poses)]
+    ref = fuse_views(views, [p[:2] for p in poses], [p[2] for p in poses], camera_b=CAMERA_B)
+    return Refiner(ref)
+
+
+@pytest.fixture(scope="module")
+def handled() -> Refiner:
+    return _refiner(_handled_box())
+
+
+@pytest.mark.parametrize("yaw", [35.0, 125.0, 215.0, 300.0])
+def test_recovers_a_pose_started_1cm_and_8deg_off(handled: Refiner, yaw: float) -> None:
+    truth = (0.52, 0.27, yaw)
+    P = _view(_handled_box(), truth, seed=int(yaw))
+    start = (truth[0] + 0.01 * math.cos(1.0), truth[1] + 0.01 * math.sin(1.0), yaw + 8.0)
+    r = handled.refine(P, *start)
+    assert r.refined, r.note
+    assert math.hypot(r.x_m - truth[0], r.y_m - truth[1]) < 0.0015, r
+    assert abs(angle_diff_deg(r.yaw_deg, yaw)) < 1.5, r
+    assert r.icp is not None and r.icp.cost_end_m < r.icp.cost_start_m
+    assert "moved" in r.note and "fit" in r.note
+
+
+def test_refuses_a_start_30deg_off_on_a_symmetric_shape() -> None:
+    ref = _refiner(_slab())
+    truth = (0.45, 0.25, 60.0)
+    P = _view(_slab(), truth, seed=3)
+    start = (truth[0], truth[1], truth[2] + 30.0)
+    r = ref.refine(P, *start)
+    assert not r.refined
+    assert (r.x_m, r.y_m, r.yaw_deg) == start
+    assert r.note.startswith("not refined:") and "turned" in r.note, r.note
+    # the same shape from a start the networks could give: refined to the truth
+    near = ref.refine(P, truth[0], truth[1], truth[2] + 4.0)
+    assert near.refined and abs(angle_diff_deg(near.yaw_deg, truth[2])) < 1.0, near
+
+
+def test_an_unconstrained_yaw_is_left_where_it_was() -> None:
+    ref = _refiner(_cylinder(), n_views=12)
+    truth = (0.5, 0.25, 0.0)
+    P = _view(_cylinder(), truth, seed=5)
+    r = ref.refine(P, truth[0] + 0.006, truth[1] - 0.004, 20.0)
+    assert r.refined, r.note
+    assert math.hypot(r.x_m - truth[0], r.y_m - truth[1]) < 0.0015
+    assert abs(angle_diff_deg(r.yaw_deg, 20.0)) < 0.5  # no yaw cue: not moved
+    assert "unconstrained" in r.note
+
+
+def test_too_few_points_are_not_refined(handled: Refiner) -> None:
+    r = handled.refine(np.tile([0.5, 0.25, 0.1], (5, 1)), 0.5, 0.25, 0.0)
+    assert not r.refined and "points near the estimate" in r.note and r.icp is None
+    far = handled.refine(_view(_handled_box(), (0.2, 0.1, 0.0), 1), 0.7, 0.4, 0.0)
+    assert not far.refined
+
+
+def test_nearest_grid_agrees_with_a_kd_tree() -> None:
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.05, 0.05, (3000, 3))
+    grid = NearestGrid(pts, cell_m=0.002, margin_m=0.02)
+    q = rng.uniform(-0.06, 0.06, (2000, 3))
+    d_grid, j_grid = grid.query(q, distance_upper_bound=0.01)
+    d_tree, _ = cKDTree(pts).query(q)
+    # never nearer than the true nearest point, within about a cell of it (2 mm cells: the
+    # point nearest the query's cell is at most a cell diagonal farther), none beyond the bound
+    hit = np.isfinite(d_grid)
+    assert np.all(d_grid[hit] >= d_tree[hit] - 1e-12) and np.all(d_grid[hit] <= 0.01)
+    assert np.all(d_grid[hit] - d_tree[hit] < 0.0035)
+    assert hit[d_tree < 0.0065].all() and not hit[d_tree > 0.01].any()
+    assert np.all(j_grid[~hit] == len(pts))
+    assert not np.isfinite(grid.query(np.array([[1.0, 1.0, 1.0]]))[0][0])
+
+
+def test_bad_settings_are_refused() -> None:
+    with pytest.raises(ConfigError, match="refine"):
+        RefineConfig(end_corr_m=0.05, start_corr_m=0.01)
+    with pytest.raises(ConfigError, match="refine"):
+        RefineConfig(max_turn_deg=0.0)
