@@ -145,9 +145,14 @@ class Estimator:
         if refine:
             path = run.reference_path
             if not path.exists():
+                info = run.stats.get("reference")
+                why = info.get("why_not") if isinstance(info, dict) else None
                 raise RunError(
-                    f"{run.root}: no {REFERENCE_FILE}, so no refinement (the run was trained "
-                    f"before it existed); add one with: posevox reference {run.root}"
+                    f"{run.root}: no {REFERENCE_FILE}, so no refinement ("
+                    + (f"training could not fuse one: {why}" if why else
+                       "the run was trained before it existed; add one with: "
+                       f"posevox reference {run.root}")
+                    + ")"
                 )
             self.refiner = Refiner(read_reference(path), refine_config)
 

@@ -10,16 +10,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from posevox.errors import DatasetError, RunError
+from posevox.errors import DatasetError, InputError, RunError
 from posevox.geometry.reference import Reference, fuse_views, write_reference
-from posevox.runs import RunFolder
+from posevox.runs import REFERENCE_FILE, RunFolder
 from posevox.training.samples import PointSet, concat_point_sets, load_point_set
 
-__all__ = ["fuse_reference", "reference_from_point_set"]
+__all__ = ["fuse_reference", "reference_from_point_set", "write_run_reference"]
 
 
 def reference_from_point_set(ps: PointSet, camera_b: NDArray[np.float64]) -> Reference:
@@ -33,6 +34,23 @@ def reference_from_point_set(ps: PointSet, camera_b: NDArray[np.float64]) -> Ref
     return fuse_views(
         [ps.cloud(i) for i in range(len(ps))], ps.xy_m, ps.yaw_deg, camera_b=camera_b
     )
+
+
+def write_run_reference(
+    run_dir: Path, ps: PointSet, camera_b: NDArray[np.float64]
+) -> dict[str, Any]:
+    """Fuse and write ``RUN/reference.ply`` from the training views, as ``train`` does.
+
+    Returns what goes into ``stats.json`` (``reference``): the points and views, or why none
+    was written (an object that leaves too few points above the workspace floor to fuse) - a
+    run without a reference predicts as before, it only cannot refine.
+    """
+    try:
+        ref = reference_from_point_set(ps, camera_b)
+    except InputError as err:
+        return {"written": False, "why_not": str(err)}
+    write_reference(Path(run_dir) / REFERENCE_FILE, ref)
+    return {"written": True, "points": len(ref), "n_views": len(ps)}
 
 
 def fuse_reference(

@@ -44,15 +44,14 @@ from posevox._io import atomic_write_json, atomic_write_text
 from posevox.config import config_to_dict, save_config
 from posevox.errors import DatasetError, RunError
 from posevox.frames import angle_diff_deg
-from posevox.geometry.reference import write_reference
 from posevox.nets import RotationNet, TranslationNet
-from posevox.runs import REFERENCE_FILE, RUN_FILES, build_nets, save_weights
+from posevox.runs import RUN_FILES, build_nets, save_weights
 from posevox.runs.config import StageConfig, TrainConfig
 from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
 from posevox.training import fewshot
 from posevox.training.checkpoint import load_checkpoint, save_checkpoint
 from posevox.training.config import preset_config
-from posevox.training.reference import reference_from_point_set
+from posevox.training.reference import write_run_reference
 from posevox.training.samples import (
     PointSet,
     augment_points,
@@ -674,8 +673,7 @@ def train(
             # the object fused from the training views, for the runtime's ICP refinement
             cams = [np.tile(np.asarray(ds.info.T_c2b)[:3, 3], (len(tr), 1)) for ds, (tr, _) in
                     zip(sets, splits)]
-            write_reference(run_dir / REFERENCE_FILE,
-                            reference_from_point_set(train_ps, np.concatenate(cams)))
+            stats["reference"] = write_run_reference(run_dir, train_ps, np.concatenate(cams))
             save_weights(run_dir / "stage2.safetensors", net2)
             atomic_write_json(run_dir / "stats.json", stats)
             _write_log(run_dir, rows)
