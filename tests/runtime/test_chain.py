@@ -235,3 +235,49 @@ def test_ctrl_c_leaves_every_line_intact(run_dir: Path, tmp_path: Path) -> None:
     from posevox.sensing.bags import bag_topics
 
     assert bag_topics(out_bag)["/posevox/synthetic/pose"].count == len(frames)
+
+
+def test_answer_stages_and_the_grasp_planner(run_dir: Path, tmp_path: Path) -> None:
+    T = camera_T_c2b()
+    P = scene_points_c(np.random.default_rng(0), 0.5, 0.25, 30.0, T)
+    seen: list[str] = []
+
+    def stage(a: Any) -> dict[str, Any] | None:
+        seen.append(a.object)
+        if a.object == "b":
+            raise ValueError("broken")
+        return {"x_cm": round(a.prediction.x_m * 100, 1)}
+
+    chain = Chain.load([f"a={run_dir}", f"b={run_dir}"], T, min_confidence=0.0,
+                       answer_stages=[("probe", stage)])
+    a, b = chain.process(SourceFrame(0, "f", T0, cloud=PointCloud(P)))
+    assert seen == ["a", "b"] and list(a.ms)[-2:] == ["probe", "total"]
+    assert a.to_json()["probe"] == {"x_cm": round(a.prediction.x_m * 100, 1)}  # type: ignore[union-attr]
+    assert b.to_json()["probe"] == {"error": "ValueError: broken"} and b.skipped is None
+    # the paper's last stage: a grasp planned for the pose with the taught strategies
+    pytest.importorskip("pybullet")
+    from posevox.frames import invert
+    from posevox.lab.robot_cell import RobotCellConfig
+
+    src = tmp_path / "in.bag"
+    _bag(src, "ros1", 2)
+    calib = tmp_path / "calib.yaml"
+    T_b2r = invert(RobotCellConfig().T_r2b)
+    calib.write_text(yaml.safe_dump({"T_c2b": camera_T_c2b().tolist(), "T_b2r": T_b2r.tolist()}))
+    out = tmp_path / "g.jsonl"
+    assert main(["run", f"mug={run_dir}", "--source", str(src), "--calib", str(calib), "--out",
+                 str(out), "--min-confidence", "0", "--grasp", "--quiet"]) == 0
+    rows = [json.loads(s) for s in out.read_text().splitlines()]
+    for r in rows:
+        g = r["grasp"]
+        assert "ms" in r and "grasp" in r["ms"]
+        if g.get("plan", True) is None:
+            assert g["reason"].startswith("no IK solution")
+        else:
+            Tg = np.asarray(g["T_g2r"])
+            np.testing.assert_allclose(Tg[:3, :3] @ Tg[:3, :3].T, np.eye(3), atol=1e-4)
+            assert len(g["q_pre"]) == 7 and g["strategy"]
+    no_b2r = tmp_path / "c2.yaml"
+    no_b2r.write_text(yaml.safe_dump({"T_c2b": camera_T_c2b().tolist()}))
+    assert main(["run", f"mug={run_dir}", "--source", str(src), "--calib", str(no_b2r),
+                 "--grasp", "--quiet"]) == 2

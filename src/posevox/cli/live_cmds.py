@@ -66,6 +66,10 @@ def register(sub: Any) -> None:
     p.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
                    help="auto: ONNX Runtime where installed and the run is exported, else torch")
     p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
+    p.add_argument("--grasp", action="store_true",
+                   help="plan a grasp for every trusted answer (the paper's last stage): each "
+                   "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
+                   "object's), the Panda's IK, T_b2r from --calib; adds 'grasp' to the lines")
     p.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
     p.set_defaults(func=_run)
 
@@ -97,6 +101,13 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
         chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
                            backend=args.backend)
+        if args.grasp:
+            if calib is None or calib.T_b2r is None:
+                raise InputError(
+                    f"{args.calib or 'run'}: --grasp needs T_b2r in the calibration file "
+                    "(posevox calibrate robot)"
+                )
+            chain.answer_stages.append(("grasp", grasp_stage(chain, calib.T_b2r)))
         if args.format == "csv":
             sinks.append(CsvSink(args.out, chain.stage_names))
         else:
@@ -140,3 +151,45 @@ def _ros_node(args: argparse.Namespace) -> int:
                        backend=args.backend)
     Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
     return 0
+
+
+def grasp_stage(chain: Any, T_b2r: Any) -> Any:
+    """The grasp planner as an answer stage of ``chain`` (:data:`posevox.runtime.chain.
+    AnswerStage`): each run's strategies, planned at its trusted pose with the Panda's IK from
+    the home configuration; the plan's strategy, ``T_g2r`` and ``q_pre``, or why there is none.
+    """
+    import numpy as np
+
+    from posevox.errors import PoseVoxError
+    from posevox.grasp import PandaKinematics, find_strategies, plan_grasp_motion, upright_pose
+    from posevox.lab.physics import HOME_Q
+
+    strategies = {}
+    for name, est in chain.runs:
+        # the name the run answers as (mug=RUN), else the object it was trained on
+        try:
+            strategies[name] = find_strategies(name, run_dir=est.run_dir)
+        except PoseVoxError:
+            obj = est.run.object
+            if not isinstance(obj, str) or obj == name:
+                raise
+            strategies[name] = find_strategies(obj, run_dir=est.run_dir)
+    kin = PandaKinematics(T_b2r)
+    home = np.asarray(HOME_Q)
+
+    def plan(answer: Any) -> dict[str, Any]:
+        p = answer.prediction
+        res = plan_grasp_motion(
+            strategies[answer.object], upright_pose(p.x_m, p.y_m, p.yaw_deg), T_b2r, kin, home
+        )
+        if res.plan is None:
+            return {"plan": None, "reason": res.reason}
+        g = res.plan
+        return {
+            "strategy": g.label,
+            "T_g2r": np.round(g.T_g2r, 6).tolist(),
+            "q_pre": np.round(g.q_pre, 5).tolist(),
+            "cost": round(float(g.cost), 4),
+        }
+
+    return plan

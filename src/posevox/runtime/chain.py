@@ -39,11 +39,17 @@ from posevox.sensing.cloud import check_xyzrgb
 from posevox.sensing.sources import SourceFrame
 from posevox.voxels import select_in_box
 
-__all__ = ["FRAME_STAGES", "Answer", "BaseStage", "Chain", "parse_run_arg"]
+__all__ = ["FRAME_STAGES", "Answer", "AnswerStage", "BaseStage", "Chain", "parse_run_arg"]
 
 BaseStage = tuple[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]
 """A shared stage on the base-frame cloud, between ``to_base`` and ``workspace_voxels`` (e.g.
 the bench re-levelling): a name (its key in ``ms``) and a pure function of the (N, 6) points."""
+
+AnswerStage = tuple[str, Callable[["Answer"], "dict[str, Any] | None"]]
+"""A stage after a run's answer (e.g. the grasp planner, which lives a layer above and is
+handed in by the caller): a name (its key in ``ms`` and in the JSON line) and a function of
+the :class:`Answer` returning what to add under that name (None: nothing). It runs on trusted
+answers only; an exception is reported in the line, never raised."""
 
 FRAME_STAGES = ("read", "to_base")
 """Stages run once per frame for all runs: reading the frame from the source and moving it to the
@@ -64,6 +70,7 @@ class Answer:
             ``stage1``, ``crop_voxels``, ``stage2``) and ``total``: the frame's wall time through
             the whole chain, every run included (shared stages counted once).
         truth: (x_m, y_m, yaw_deg) where the source knows it (the lab).
+        extra: what the answer stages added (e.g. ``{"grasp": {...}}``), in the JSON line as is.
     """
 
     object: str
@@ -74,6 +81,7 @@ class Answer:
     skipped: str | None
     ms: dict[str, float] = field(default_factory=dict)
     truth: tuple[float, float, float] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The JSON line: stamp_ns, object, x_m, y_m, yaw_deg, confidence, skipped, ms first,
@@ -104,6 +112,7 @@ class Answer:
             if pr is not None and pr.found:
                 out["err_xy_m"] = round(math.hypot(pr.x_m - x, pr.y_m - y), 6)
                 out["err_yaw_deg"] = round(abs(float(angle_diff_deg(pr.yaw_deg, yaw))), 3)
+        out.update(self.extra)
         return out
 
 
@@ -124,6 +133,8 @@ class Chain:
             with one (:meth:`process` ``T_c2b=``).
         base_stages: shared stages on the base-frame cloud after ``to_base``, in order
             (:data:`BaseStage`).
+        answer_stages: stages on each trusted answer after stage 2, in order
+            (:data:`AnswerStage`), e.g. the grasp planner.
 
     Raises:
         ConfigError: no run, or two runs of one name.
@@ -135,6 +146,7 @@ class Chain:
         T_c2b: NDArray[np.floating] | None = None,
         *,
         base_stages: Sequence[BaseStage] = (),
+        answer_stages: Sequence[AnswerStage] = (),
     ) -> None:
         if not runs:
             raise ConfigError("chain: at least one run")
@@ -147,6 +159,7 @@ class Chain:
         self.runs = list(runs)
         self.T_c2b = None if T_c2b is None else check_T(T_c2b, "T_c2b")
         self.base_stages = list(base_stages)
+        self.answer_stages = list(answer_stages)
         lo = np.min([e.workspace.min_m for _, e in runs], axis=0)
         hi = np.max([e.workspace.max_m for _, e in runs], axis=0)
         self.box_min_m = tuple(float(v) for v in lo)
@@ -165,6 +178,7 @@ class Chain:
         num_threads: int = 1,
         min_confidence: float | None = None,
         base_stages: Sequence[BaseStage] = (),
+        answer_stages: Sequence[AnswerStage] = (),
         **load_kwargs: Any,
     ) -> Chain:
         """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
@@ -183,7 +197,7 @@ class Chain:
                 obj = est.run.object
                 name = obj if isinstance(obj, str) and obj else Path(path).name
             pairs.append((name, est))
-        return cls(pairs, T_c2b, base_stages=base_stages)
+        return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages)
 
     @property
     def names(self) -> list[str]:
@@ -198,6 +212,7 @@ class Chain:
             "to_base",
             *(n for n, _ in self.base_stages),
             *STAGES[1:],
+            *(n for n, _ in self.answer_stages),
             "total",
         )
 
@@ -244,7 +259,28 @@ class Chain:
             return answers([None] * n, [str(err)] * n)
         preds = self.predict(P, T, times_ms=shared)
         skipped = [_skip_reason(p) for p in preds]
-        return answers(list(preds), skipped)
+        if not self.answer_stages:
+            return answers(list(preds), skipped)
+        extra: list[dict[str, Any]] = [{} for _ in preds]
+        stage_ms: list[dict[str, float]] = [{} for _ in preds]
+        for i, (name, p, why) in enumerate(zip(self.names, preds, skipped)):
+            if why is not None:
+                continue
+            probe = Answer(name, frame.index, frame.name, frame.stamp_ns, p, None, dict(p.ms))
+            for stage_name, fn in self.answer_stages:
+                with stage_timer(stage_ms[i], stage_name):
+                    try:
+                        got = fn(probe)
+                    except Exception as err:  # a stage's failure is this answer's, not the run's
+                        got = {"error": f"{type(err).__name__}: {err}"}
+                if got is not None:
+                    extra[i][stage_name] = got
+        out = answers(list(preds), skipped)
+        for a, e, ms in zip(out, extra, stage_ms):
+            a.extra = e
+            total = a.ms.pop("total")  # the frame's time, answer stages included: kept last
+            a.ms = {**a.ms, **ms, "total": total}
+        return out
 
     def predict(
         self,
