@@ -4,8 +4,9 @@ For each real capture in ``../shared/real`` (RealSense D4xx tabletop frames, PCL
 frames), the table plane is fitted (``posevox.calibration.calibrate_plane``: T_c2b, and the
 intrinsics of the frame or of its organised grid); the lab then renders that viewpoint with each
 depth model (Kinect v2 time of flight, Xtion structured light, D435 active stereo: the camera's
-range cut where the real frame's depth ends) with YCB scans on a wooden table reaching beyond
-the view, and the same statistics are computed on real and simulated frames:
+range cut where the real frame's depth ends, the depth written in the real file's unit: 0.1 mm
+for the RealSense frames, 1 mm for the Kinect ones) with YCB scans on a wooden table reaching
+beyond the view, and the same statistics are computed on real and simulated frames:
 
 * ``plane_sigma_mm``: robust sigma (1.4826 MAD) of the table pixels' distance to the fitted plane,
   and ``plane_rms_mm``;
@@ -13,6 +14,9 @@ the view, and the same statistics are computed on real and simulated frames:
   depth, divided by z^2 (a quantised disparity gives a constant; 1 mm steps give 1 / z^2);
 * ``neighbour_corr``: correlation of the plane residuals of horizontally adjacent table pixels
   (white noise 0, noise smoothed over a matching window near 1);
+* ``step_sigma_mm``: RMS of the difference of horizontally adjacent residuals (those under
+  5 mm) over sqrt(2): the pixel-to-pixel part of the noise, without the table's large-scale
+  unevenness (a median would say 0 wherever most neighbours share a quantised level);
 * ``table_holes``: the share of pixels without depth where the fitted plane is in view and in
   range (shadows, dropout, invalid bands);
 * ``hole_left_px`` / ``hole_right_px``: the median width of row runs without depth that have a
@@ -56,13 +60,15 @@ SHARED = Path(os.environ.get("POSEVOX_SHARED") or Path(__file__).resolve().paren
 REAL = SHARED / "real"
 YCB = SHARED / "assets" / "ycb"
 MODELS = ("kinect_v2", "xtion", "d435")
+# capture: (file, a YCB scan standing in for its object, the file's depth unit in metres)
 CAPTURES = {
-    "realsense/mustard": ("realsense_tabletop/mustard.npz", "006_mustard_bottle"),
-    "realsense/cheezit": ("realsense_tabletop/cheezit.npz", "003_cracker_box"),
-    "realsense/blue_mug": ("realsense_tabletop/blue_mug.npz", "025_mug"),
-    "realsense/pepper": ("realsense_tabletop/pepper.npz", "006_mustard_bottle"),
-    "kinect/milk_clorox": ("kinect_pcd/milk_cartoon_all_small_clorox.pcd", "021_bleach_cleanser"),
-    "kinect/frame_142255": ("kinect_pcd/frame_20121214T142255.814212.pcd", "025_mug"),
+    "realsense/mustard": ("realsense_tabletop/mustard.npz", "006_mustard_bottle", 0.0001),
+    "realsense/cheezit": ("realsense_tabletop/cheezit.npz", "003_cracker_box", 0.0001),
+    "realsense/blue_mug": ("realsense_tabletop/blue_mug.npz", "025_mug", 0.0001),
+    "realsense/pepper": ("realsense_tabletop/pepper.npz", "006_mustard_bottle", 0.0001),
+    "kinect/milk_clorox": ("kinect_pcd/milk_cartoon_all_small_clorox.pcd", "021_bleach_cleanser",
+                           0.001),
+    "kinect/frame_142255": ("kinect_pcd/frame_20121214T142255.814212.pcd", "025_mug", 0.001),
 }
 
 
@@ -129,6 +135,8 @@ def frame_stats(depth_m: np.ndarray, intr: Intrinsics, *, max_range_m: float | N
     both = table[:, :-1] & table[:, 1:]
     a, b = r[:, :-1][both], r[:, 1:][both]
     corr = float(np.corrcoef(a, b)[0, 1]) if len(a) > 100 else float("nan")
+    dd = (b - a)[np.abs(b - a) < 0.005] / np.sqrt(2.0)
+    step_sigma = float(np.sqrt(np.mean(dd**2))) if len(dd) else np.nan
     # Where the plane is in view and in range: the ray through each pixel meets it.
     u, v = np.meshgrid(np.arange(w), np.arange(h))
     rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u,
@@ -151,6 +159,7 @@ def frame_stats(depth_m: np.ndarray, intr: Intrinsics, *, max_range_m: float | N
         "plane_rms_mm": round(1e3 * float(np.sqrt(np.mean(rr**2))), 3),
         "level_mm_per_m2": round(level, 3),
         "neighbour_corr": round(corr, 3),
+        "step_sigma_mm": round(1e3 * step_sigma, 3),
         "table_holes": round(holes, 3),
         "hole_left_px": hl,
         "hole_right_px": hr,
@@ -161,7 +170,7 @@ def frame_stats(depth_m: np.ndarray, intr: Intrinsics, *, max_range_m: float | N
 
 
 def simulate(model: str, T_c2b: np.ndarray, intr: Intrinsics, obj: str, max_range_m: float,
-             n: int, seed: int) -> list[dict[str, Any]]:
+             depth_unit_m: float, n: int, seed: int) -> list[dict[str, Any]]:
     """The same statistics on ``n`` lab frames of that viewpoint through ``model``."""
     # calibrate_plane's default frame centres the paper's 1 x 0.5 m footprint where the camera
     # looks; the floor at 2 cm keeps low objects.
@@ -170,8 +179,11 @@ def simulate(model: str, T_c2b: np.ndarray, intr: Intrinsics, obj: str, max_rang
     cfg = LabConfig.for_camera(model, T_c2b=T_c2b, intrinsics=intr, object=str(YCB / f"{obj}.ply"),
                                markers=False, n_distractors=2, distractors_from=str(YCB),
                                workspace=ws, randomise=rc, floor_z_m=-0.75)
-    cfg = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera,
-                                                              max_range_m=max_range_m))
+    cfg = dataclasses.replace(
+        cfg, camera=dataclasses.replace(cfg.camera, max_range_m=max_range_m),
+        noise=dataclasses.replace(cfg.noise, depth_step_m=depth_unit_m),
+        structured_light=dataclasses.replace(cfg.structured_light, depth_step_m=depth_unit_m),
+        active_stereo=dataclasses.replace(cfg.active_stereo, depth_step_m=depth_unit_m))
     lab = Lab(cfg, seed=seed, nthreads=1)
     out = []
     for i in range(n):
@@ -185,7 +197,8 @@ def _mean(rows: list[dict[str, Any]], key: str) -> float:
     return round(float(np.nanmean(v)), 3) if np.isfinite(v).any() else float("nan")
 
 
-KEYS = ("plane_sigma_mm", "plane_rms_mm", "level_mm_per_m2", "neighbour_corr", "table_holes",
+KEYS = ("plane_sigma_mm", "plane_rms_mm", "level_mm_per_m2", "neighbour_corr", "step_sigma_mm",
+        "table_holes",
         "hole_left_px", "hole_right_px", "occlusion_baseline_mm")
 
 
@@ -203,14 +216,15 @@ def main() -> None:
     result: dict[str, Any] = {"benchmark": "sensor_realism", "n_sim_frames": args.n,
                               "captures": {}}
     for key in args.captures:
-        rel, obj = CAPTURES[key]
+        rel, obj, unit = CAPTURES[key]
         depth, intr = _depth_of(REAL / rel)
         zmax = float(np.nanmax(depth))
         real = frame_stats(depth, intr)
         T = real.pop("T_c2b")
-        entry: dict[str, Any] = {"file": rel, "max_depth_m": round(zmax, 3), "real": real}
+        entry: dict[str, Any] = {"file": rel, "max_depth_m": round(zmax, 3),
+                                 "depth_unit_m": unit, "real": real}
         for m in args.models:
-            rows = simulate(m, T, intr, obj, zmax, args.n, seed=11)
+            rows = simulate(m, T, intr, obj, zmax, unit, args.n, seed=11)
             for r in rows:
                 r.pop("T_c2b")
             entry[m] = {k: _mean(rows, k) for k in KEYS}

@@ -91,7 +91,7 @@ def test_structured_light_depth_step_grows_with_z_squared() -> None:
 def test_disparity_noise_sigma_grows_with_z_squared(model: str) -> None:
     fn, off = _model(model)
     cfg = dataclasses.replace(off, disparity_noise=True)
-    sigma_d = 0.07 if model == "structured_light" else 0.08
+    sigma_d = cfg.disparity_sigma_px if model == "structured_light" else cfg.subpixel_px
     sig = {}
     for z in (0.8, 1.6):
         d = fn(_render(np.full((120, 160), z)), CAM, cfg, np.random.default_rng(1))

@@ -216,11 +216,14 @@ class LabConfig:
         if preset.principle == "structured_light":
             assert preset.baseline_m is not None and preset.matching_focal_px is not None
             extra["structured_light"] = StructuredLightConfig(
-                baseline_m=preset.baseline_m, focal_px=preset.matching_focal_px)
+                baseline_m=preset.baseline_m, focal_px=preset.matching_focal_px,
+                shadow_baseline_m=preset.occluder_baseline_m,
+                registration_offset_m=preset.registration_offset_m)
         elif preset.principle == "active_stereo":
             assert preset.baseline_m is not None and preset.matching_focal_px is not None
             extra["active_stereo"] = ActiveStereoConfig(
-                baseline_m=preset.baseline_m, focal_px=preset.matching_focal_px)
+                baseline_m=preset.baseline_m, focal_px=preset.matching_focal_px,
+                occlusion_baseline_m=preset.occluder_baseline_m)
         extra.update(fields)
         return cls(**extra)
 

@@ -11,9 +11,14 @@ follows from that:
    ``sigma_z = z^2 sigma_d / (f b)``. Structured light: Khoshelham & Elberink 2012 ("Accuracy and
    resolution of Kinect depth data for indoor mapping applications", Sensors 12) measure a
    random error growing quadratically to about 4 cm at 5 m, i.e. ``sigma_d`` ~ 0.07 px of the
-   580 px infrared camera. Active stereo: Intel's depth RMS error formula
-   ``RMS = z^2 subpixel / (f b)`` with a sub-pixel RMS of 0.05-0.1 px (Grunnet-Jepsen et al.,
-   "Tuning depth cameras for best performance", Intel white paper, and the D400 datasheet).
+   580 px infrared camera; Nguyen et al. 2012 ("Modeling Kinect sensor noise for improved 3D
+   reconstruction and tracking", 3DIMPVT) fit 1.4 mm at 0.75 m, 0.11 px. Active stereo: Intel's
+   depth RMS error formula ``RMS = z^2 subpixel / (f b)`` with a sub-pixel RMS of 0.05-0.1 px
+   (Grunnet-Jepsen et al., "Tuning depth cameras for best performance", Intel white paper, and
+   the D400 datasheet). The defaults (0.12 px for both, correlated over 3 and 4 px) are set
+   from the real captures in ``../shared/real`` at their own viewpoints
+   (``bench/sensor_realism.py``): with the literature's 0.07 and 0.08 px the simulated tables
+   were 2.7 x (Kinect v1, 0.75 m) and 1.7 x (RealSense, 0.5 m) smoother than the real ones.
 2. **Disparity quantisation** (structured light): the Kinect v1 reports disparity in 1/8 pixel
    steps (Konolige & Mihelich 2011, "Technical description of Kinect calibration", ROS wiki), so
    depth comes in levels ``step = z^2 / (8 f b)`` apart: 2.9 mm at 1 m, 11.7 mm at 2 m. On a
@@ -31,7 +36,15 @@ follows from that:
    for stereo also the band at the image's left edge that the right imager does not see (Intel's
    "invalid depth band"). Computed exactly in the rectified image rows: pixel ``u`` of depth
    ``z`` is seen by the second view at ``u' = u - f b / z``; it is occluded where a pixel further
-   along the row maps to ``u'`` or before it (the ordering constraint).
+   along the row maps to ``u'`` or before it (the ordering constraint). Where the depth is
+   registered to (aligned with) the colour camera, the holes are those seen from that camera:
+   the projector or imager's distance from it sets their width, and the depth camera itself
+   occludes from its own side (``shadow_baseline_m``, ``occlusion_baseline_m``,
+   ``registration_offset_m``). Measured on the real captures in ``../shared/real``
+   (``bench/sensor_realism.py``, the width of each hole beside a near surface against the two
+   depths bounding it): 74-84 mm for the RealSense frames aligned to colour (its imagers are
+   50 mm apart), 42 mm for a Kinect v1 frame registered to colour (projector 7.5 cm from the
+   infrared camera, about 5 cm from the colour camera), with narrower holes on the other side.
 5. **Depth edges.** Windows that straddle a depth jump match poorly: structured light loses
    pixels there (holes along edges); window-based stereo assigns the foreground's disparity to
    background pixels within about half a window (**foreground fattening**, Scharstein &
@@ -125,7 +138,12 @@ class StructuredLightConfig:
             ``focal_px``) correlated over ``correlation_px`` pixels of the output image.
         quantise_disparity: round disparity to ``disparity_step_px`` (1/8 px).
         shadows: no depth where the projector's light does not reach (``shadow_tol_px``: the
-            ordering test's tolerance, pixels).
+            ordering test's tolerance, pixels); ``shadow_baseline_m`` is the projector's distance
+            from the *output* camera along x where that is not the infrared camera (depth
+            registered to the colour camera; None = ``baseline_m``).
+        registration_offset_m: where the output image is another camera's (depth registered to
+            colour), the infrared camera's x in the output camera's frame: surfaces the infrared
+            camera does not see are lost too (0 = the output is the infrared camera's image).
         edge_holes: pixels within ``edge_band_px`` of a depth jump larger than ``edge_jump_m``
             are lost with probability ``edge_prob``.
         dark_dropout: below albedo luminance ``dark_albedo`` the drop probability rises to
@@ -141,12 +159,14 @@ class StructuredLightConfig:
     projector_side: int = 1
     focal_px: float = 570.3
     disparity_noise: bool = True
-    disparity_sigma_px: float = 0.07
-    correlation_px: float = 2.0
+    disparity_sigma_px: float = 0.12
+    correlation_px: float = 3.0
     quantise_disparity: bool = True
     disparity_step_px: float = 0.125
     shadows: bool = True
     shadow_tol_px: float = 0.5
+    shadow_baseline_m: float | None = None
+    registration_offset_m: float = 0.0
     edge_holes: bool = True
     edge_jump_m: float = 0.02
     edge_band_px: int = 1
@@ -195,7 +215,9 @@ class ActiveStereoConfig:
         disparity_noise: sub-pixel matching error of RMS ``subpixel_px`` (Intel: 0.05-0.1;
             0.08 typical), correlated over ``correlation_px`` output pixels.
         occlusion: no depth where the right imager does not see the surface (left-right
-            occlusion and the invalid band at the left edge), ``occlusion_tol_px`` tolerance.
+            occlusion and the invalid band at the left edge), ``occlusion_tol_px`` tolerance;
+            ``occlusion_baseline_m`` is that imager's distance from the *output* camera along
+            x where the depth is aligned to another camera (colour; None = ``baseline_m``).
         edge_fattening: background pixels within ``fatten_px`` of a nearer surface (a jump
             larger than ``edge_jump_m``) take its depth with probability ``fatten_prob``.
         edge_holes: pixels beside a jump are lost with probability ``edge_prob``.
@@ -207,10 +229,11 @@ class ActiveStereoConfig:
     second_side: int = 1
     focal_px: float = 640.0
     disparity_noise: bool = True
-    subpixel_px: float = 0.08
-    correlation_px: float = 1.5
+    subpixel_px: float = 0.12
+    correlation_px: float = 4.0
     occlusion: bool = True
     occlusion_tol_px: float = 0.5
+    occlusion_baseline_m: float | None = None
     edge_fattening: bool = True
     edge_jump_m: float = 0.02
     fatten_px: int = 2
@@ -252,6 +275,10 @@ class ActiveStereoConfig:
 
 def _check_common(cfg: StructuredLightConfig | ActiveStereoConfig, where: str) -> None:
     _check(cfg.baseline_m > 0, where, f"baseline_m must be positive, got {cfg.baseline_m}")
+    extra = cfg.shadow_baseline_m if isinstance(cfg, StructuredLightConfig) else \
+        cfg.occlusion_baseline_m
+    _check(extra is None or extra > 0, where,
+           f"the occluding view's baseline must be positive or null, got {extra}")
     _check(cfg.focal_px > 0, where, f"focal_px must be positive, got {cfg.focal_px}")
     sigma = cfg.disparity_sigma_px if isinstance(cfg, StructuredLightConfig) else cfg.subpixel_px
     _check(sigma >= 0, where, f"the disparity sigma must be >= 0, got {sigma}")
@@ -416,8 +443,13 @@ def structured_light_depth(
     z = np.where(render.void, np.nan, render.depth_m).astype(np.float64)
     lost = np.zeros(z.shape, dtype=bool)
     if cfg.shadows:
-        lost |= second_view_occluded(z, camera.intrinsics.fx, cfg.baseline_m,
-                                     cfg.projector_side, cfg.shadow_tol_px)
+        b = cfg.baseline_m if cfg.shadow_baseline_m is None else cfg.shadow_baseline_m
+        lost |= second_view_occluded(z, camera.intrinsics.fx, b, cfg.projector_side,
+                                     cfg.shadow_tol_px)
+    if cfg.registration_offset_m:
+        lost |= second_view_occluded(z, camera.intrinsics.fx, abs(cfg.registration_offset_m),
+                                     1 if cfg.registration_offset_m > 0 else -1,
+                                     cfg.shadow_tol_px)
     if cfg.edge_holes:
         near_edge = _depth_jump(z.astype(np.float32), cfg.edge_jump_m, cfg.edge_band_px)
         lost |= near_edge & (r_edge.random(z.shape, dtype=np.float32) < cfg.edge_prob)
@@ -451,7 +483,8 @@ def active_stereo_depth(
     z = np.where(render.void, np.nan, render.depth_m).astype(np.float64)
     lost = np.zeros(z.shape, dtype=bool)
     if cfg.occlusion:
-        lost |= second_view_occluded(z, camera.intrinsics.fx, cfg.baseline_m, cfg.second_side,
+        b = cfg.baseline_m if cfg.occlusion_baseline_m is None else cfg.occlusion_baseline_m
+        lost |= second_view_occluded(z, camera.intrinsics.fx, b, cfg.second_side,
                                      cfg.occlusion_tol_px, outside=True)
     if cfg.edge_fattening and cfg.fatten_px > 0:
         size = 2 * cfg.fatten_px + 1

@@ -136,6 +136,11 @@ class CameraPreset:
         matching_focal_px: the focal length (pixels) at which disparity is matched, where it
             differs from the output image's (registered or aligned streams); None for time of
             flight.
+        occluder_baseline_m: the distance along x, from the output (colour) camera, of the
+            projector or second imager whose occlusion leaves holes beside near objects
+            (None = ``baseline_m``).
+        registration_offset_m: the depth camera's x in the output camera's frame where depth
+            is registered to colour (0 = none).
         sources: where the numbers come from.
     """
 
@@ -147,6 +152,8 @@ class CameraPreset:
     principle: str
     baseline_m: float | None = None
     matching_focal_px: float | None = None
+    occluder_baseline_m: float | None = None
+    registration_offset_m: float = 0.0
     sources: str = ""
 
     def __post_init__(self) -> None:
@@ -167,6 +174,8 @@ class CameraPreset:
             "principle": self.principle,
             "baseline_m": self.baseline_m,
             "matching_focal_px": self.matching_focal_px,
+            "occluder_baseline_m": self.occluder_baseline_m,
+            "registration_offset_m": self.registration_offset_m,
             "sources": self.sources,
         }
 
@@ -192,9 +201,13 @@ CAMERA_PRESETS: dict[str, CameraPreset] = {
         principle="structured_light",
         baseline_m=0.075,
         matching_focal_px=570.3,
+        occluder_baseline_m=0.05,
+        registration_offset_m=-0.025,
         sources="intrinsics: OpenNI defaults (colour 525 px, infrared 570.3 px); baseline 7.5 cm "
-        "and 1/8 px disparity: Konolige & Mihelich 2011; range: returns from about 0.45 m "
-        "(the spec's 0.8-3.5 m is the recommended range)",
+        "and 1/8 px disparity: Konolige & Mihelich 2011; projector 5 cm and infrared camera "
+        "2.5 cm either side of the colour camera (holes 42 mm / 'left', narrower 'right' on a "
+        "real frame, bench/sensor_realism.py); range: returns from about 0.45 m (the spec's "
+        "0.8-3.5 m is the recommended range)",
     ),
     "d435": CameraPreset(
         name="d435",
@@ -206,8 +219,11 @@ CAMERA_PRESETS: dict[str, CameraPreset] = {
         principle="active_stereo",
         baseline_m=0.050,
         matching_focal_px=640.0,
+        occluder_baseline_m=0.077,
         sources="baseline 50 mm, ideal range 0.3-3 m, min-z ~0.28 m at 1280 x 720: Intel D400 "
-        "datasheet; colour intrinsics of one unit (6-DOF GraspNet demo captures)",
+        "datasheet; colour intrinsics of one unit (6-DOF GraspNet demo captures); holes beside "
+        "near objects as an occluder 77 mm away makes them, measured on those captures aligned "
+        "to colour (74-84 mm, bench/sensor_realism.py)",
     ),
 }
 """The cameras ``posevox generate --camera`` knows, by name (see :func:`camera_preset`)."""
