@@ -281,3 +281,19 @@ def test_answer_stages_and_the_grasp_planner(run_dir: Path, tmp_path: Path) -> N
     no_b2r.write_text(yaml.safe_dump({"T_c2b": camera_T_c2b().tolist()}))
     assert main(["run", f"mug={run_dir}", "--source", str(src), "--calib", str(no_b2r),
                  "--grasp", "--quiet"]) == 2
+
+
+def test_run_refine_adds_the_refinement_stage(run_dir: Path, tmp_path: Path) -> None:
+    src = tmp_path / "in.bag"
+    _bag(src, "ros1", 2)
+    out = tmp_path / "r.jsonl"
+    argv = ["run", str(run_dir), "--source", str(src), "--calib", str(_calib(tmp_path)),
+            "--out", str(out), "--min-confidence", "0", "--refine", "--quiet"]
+    if not (run_dir / "reference.ply").exists():
+        assert main(argv) == 2
+        return
+    assert main(argv) == 0
+    rows = [json.loads(s) for s in out.read_text().splitlines()]
+    assert len(rows) == 2
+    for r in rows:
+        assert "refine" in r["ms"] and isinstance(r["refined"], bool) and "refine_note" in r

@@ -32,6 +32,7 @@ def register(sub: Any) -> None:
     n.add_argument("--min-confidence", type=float, default=None)
     n.add_argument("--threads", type=int, default=1)
     n.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto")
+    n.add_argument("--refine", action="store_true", help="as posevox run --refine")
     n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
     n.set_defaults(func=_ros_node)
 
@@ -66,6 +67,9 @@ def register(sub: Any) -> None:
     p.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
                    help="auto: ONNX Runtime where installed and the run is exported, else torch")
     p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
+    p.add_argument("--refine", action="store_true",
+                   help="refine each pose by model-free ICP against the run's reference cloud "
+                   "(kept only where it fits better; needs RUN/reference.ply)")
     p.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer (the paper's last stage): each "
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
@@ -100,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
         if T is None:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
         chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
-                           backend=args.backend)
+                           backend=args.backend, refine=args.refine)
         if args.grasp:
             if calib is None or calib.T_b2r is None:
                 raise InputError(
@@ -148,7 +152,7 @@ def _ros_node(args: argparse.Namespace) -> int:
     import_rospy()  # fail before loading the runs where ROS 1 is missing
     T = load_T_c2b(args.calib)
     chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
-                       backend=args.backend)
+                       backend=args.backend, refine=args.refine)
     Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
     return 0
 

@@ -85,8 +85,9 @@ class Answer:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON line: stamp_ns, object, x_m, y_m, yaw_deg, confidence, skipped, ms first,
-        then ok, threshold, reason, n_points, yaw_candidates_deg, frame, source and, where
-        known, the truth and the errors against it (err_xy_m, err_yaw_deg)."""
+        then ok, threshold, reason, n_points, yaw_candidates_deg, frame, source, the
+        Prediction's other fields (e.g. refined, refine_note) and, where known, the truth and
+        the errors against it (err_xy_m, err_yaw_deg)."""
         p = self.prediction.to_json() if self.prediction is not None else {}
         out: dict[str, Any] = {
             "stamp_ns": self.stamp_ns,
@@ -105,6 +106,8 @@ class Answer:
             "frame": self.index,
             "source": self.name,
         }
+        # the Prediction's other fields (e.g. refined, refine_note), as it writes them
+        out.update({k: v for k, v in p.items() if k not in out and k != "ok"})
         if self.truth is not None:
             x, y, yaw = self.truth
             out["truth"] = {"x_m": round(x, 6), "y_m": round(y, 6), "yaw_deg": round(yaw, 3)}
