@@ -11,7 +11,8 @@ beyond the view, and the same statistics are computed on real and simulated fram
 * ``plane_sigma_mm``: robust sigma (1.4826 MAD) of the table pixels' distance to the fitted plane,
   and ``plane_rms_mm``;
 * ``level_mm_per_m2``: the median spacing of the distinct depth values near the table's median
-  depth, divided by z^2 (a quantised disparity gives a constant; 1 mm steps give 1 / z^2);
+  depth, divided by z^2 (a quantised disparity gives a constant; 1 mm steps give 1 / z^2); and
+  ``kinect_levels_mm_per_m2``, the same on the real Kinect v1 frames from 0.6 to 5 m;
 * ``neighbour_corr``: correlation of the plane residuals of horizontally adjacent table pixels
   (white noise 0, noise smoothed over a matching window near 1);
 * ``step_sigma_mm``: RMS of the difference of horizontally adjacent residuals (those under
@@ -70,6 +71,23 @@ CAPTURES = {
                            0.001),
     "kinect/frame_142255": ("kinect_pcd/frame_20121214T142255.814212.pcd", "025_mug", 0.001),
 }
+# Organised Kinect v1 frames whose depth levels are measured from 0.6 to 5 m.
+LEVEL_FRAMES = ("kinect_pcd/frame_20121214T142255.814212.pcd",
+                "kinect_pcd/milk_cartoon_all_small_clorox.pcd", "kinect_pcd/office1.pcd")
+LEVEL_DEPTHS_M = (0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 3.0, 4.0, 5.0)
+
+
+def level_spacing(depth_m: np.ndarray) -> dict[str, float]:
+    """Median spacing of the distinct depth values within 3 % of each depth, over z^2
+    (mm / m^2), where at least 4 levels are there: a disparity quantum gives a constant."""
+    z = depth_m[np.isfinite(depth_m)]
+    levels = np.unique(z)
+    out = {}
+    for z0 in LEVEL_DEPTHS_M:
+        sel = levels[np.abs(levels - z0) < 0.03 * z0]
+        if len(sel) > 3:
+            out[f"{z0:g}"] = round(float(np.median(np.diff(sel))) * 1e3 / z0**2, 3)
+    return out
 
 
 def _depth_of(path: Path) -> tuple[np.ndarray, Intrinsics]:
@@ -231,6 +249,8 @@ def main() -> None:
             entry[m]["frames"] = rows
         result["captures"][key] = entry
         print(f"[{time.perf_counter() - t0:6.0f} s] {key} done", file=sys.stderr, flush=True)
+    result["kinect_levels_mm_per_m2"] = {
+        f: level_spacing(_depth_of(REAL / f)[0]) for f in LEVEL_FRAMES if (REAL / f).is_file()}
     result["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_json(args.out, result)
     print(json.dumps(result, indent=1, default=float))
