@@ -14,6 +14,7 @@ __all__ = [
     "DatasetError",
     "InputError",
     "LabellingError",
+    "LockError",
     "MissingExtraError",
     "PoseVoxError",
     "RunError",
@@ -42,6 +43,10 @@ class ConfigError(InputError):
 
 class RunError(InputError):
     """A training run folder is missing files or does not match its data."""
+
+
+class LockError(PoseVoxError):
+    """A folder is being written by another process (the message names the holder)."""
 
 
 class CalibrationError(PoseVoxError):

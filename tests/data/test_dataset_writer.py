@@ -246,9 +246,11 @@ def test_bad_samples_are_refused_before_anything_is_written(tmp_path: Path) -> N
         w.add_cloud(_cloud(rng), 0.1, 0.1, 0.0, fmt="xyz")
     with pytest.raises(DatasetError, match="no points"):
         w.add_cloud(np.zeros((0, 6), np.float32), 0.1, 0.1, 0.0)
-    assert w.n_done == 0 and sorted(os.listdir(root)) == ["dataset.json"]
+    # the open writer holds the folder's lock; closing lets go of it (and removes the file)
+    assert w.n_done == 0 and sorted(os.listdir(root)) == [".posevox.lock", "dataset.json"]
     w.close()
     w.close()
+    assert sorted(os.listdir(root)) == ["dataset.json"]
     with pytest.raises(DatasetError, match="writer is closed"):
         w.add_image_pair(rgb, depth, 0.1, 0.1, 0.0)
     no_intr = DatasetWriter(tmp_path / "d2", _info(intrinsics=None))

@@ -81,6 +81,7 @@ def register(sub: Any) -> None:
 
 
 def _generate(args: argparse.Namespace) -> int:
+    from posevox._io import check_writable
     from posevox.errors import InputError
     from posevox.lab.generate import GenerateConfig, generate_dataset
     from posevox.lab.lab import LabConfig
@@ -89,6 +90,7 @@ def _generate(args: argparse.Namespace) -> int:
         raise InputError(f"--n must be a positive number of samples, got {args.n}")
     if not 0.0 <= args.negatives < 1.0:
         raise InputError(f"--negatives must be a share in [0, 1), got {args.negatives}")
+    check_writable(args.out, "--out", folder=True)
     mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
     n_distractors = args.distractors
     if n_distractors is None:
@@ -111,10 +113,12 @@ def _generate(args: argparse.Namespace) -> int:
     report = _placement(out)
     neg = f" ({report['negatives']} without the object)" if report["negatives"] else ""
     redraws = report["redraws"]
-    print(f"wrote {cfg.n} samples{neg} of {args.object!r} to {out}; placements drawn again: "
+    many = f"{cfg.n} sample" + ("s" if cfg.n != 1 else "")
+    print(f"wrote {many}{neg} of {args.object!r} to {out}; placements drawn again: "
           f"{redraws.get('out_of_view', 0)} out of view, "
           f"{redraws.get('no_visible_pixel', 0)} without a visible pixel "
-          f"({report['samples_redrawn']} samples)", file=sys.stderr)
+          f"({report['samples_redrawn']} sample{'' if report['samples_redrawn'] == 1 else 's'})",
+          file=sys.stderr)
     return 0
 
 
@@ -178,8 +182,10 @@ def _randomisation(spec: str) -> Any:
 
 
 def _show(args: argparse.Namespace) -> int:
+    from posevox._io import check_writable
     from posevox.viz.show import show_dataset
 
+    check_writable(args.out, "--out")
     out = show_dataset(args.dir, samples=args.samples, out=args.out, seed=args.seed)
     print(out)
     return 0

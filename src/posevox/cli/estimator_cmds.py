@@ -28,13 +28,23 @@ def register(sub: Any) -> None:
         help="posevox-dataset/1 folders (several: e.g. other cameras; one workspace, each its "
         "own T_c2b, splits concatenated)",
     )
-    p.add_argument("--out", type=Path, required=True, help="the run folder to write")
-    p.add_argument("--preset", choices=("fast", "paper"), default="fast")
+    p.add_argument("--out", type=Path, required=True, metavar="RUN",
+                   help="the run folder to write")
+    p.add_argument("--preset", choices=("fast", "paper"), default="fast",
+                   help="fast: the CPU recipe (default, minutes); paper: the paper's nets and "
+                   "recipe (100 epochs, meant for a GPU); see docs/estimator.md")
     p.add_argument(
         "--epochs", type=int, default=None, help="epochs of each stage (default: the preset's)"
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="seed of every random draw (initial weights, batches, augmentations); "
+                   "the same seed and data give the same weights on CPU (default 0)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue a killed run in RUN from its last finished epoch")
+    again.add_argument("--restart", action="store_true",
+                       help="train again in RUN although it holds a run (finished, killed or "
+                       "damaged): its files are moved into RUN/restarted-<time>/, not deleted")
     p.add_argument(
         "--weight",
         action="append",
@@ -76,8 +86,10 @@ def register(sub: Any) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from posevox._io import check_writable
     from posevox.training import train
 
+    check_writable(args.out, "--out", folder=True)
     weights: dict[str | Path, float] | None = None
     for spec in args.weight:
         data, sep, w = spec.rpartition("=")
@@ -96,6 +108,7 @@ def _train(args: argparse.Namespace) -> int:
         resume=args.resume,
         weights=weights,
         finetune=args.finetune,
+        restart=args.restart,
     )
     print(f"run written to {run}")
     return 0

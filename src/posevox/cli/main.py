@@ -1,7 +1,8 @@
 """The ``posevox`` command: each subcommand parses its arguments and calls one library function.
 
 Errors a user can cause (:class:`posevox.errors.PoseVoxError`) are printed as one line, without a
-traceback, and the command exits with status 2.
+traceback, and the command exits with status 2; so are the file system's (an output path that
+cannot be written, a full disk: :class:`OSError`, naming the path).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from posevox import __version__
+from posevox._io import os_error_message
 from posevox.errors import PoseVoxError
 
 __all__ = ["build_parser", "main"]
@@ -51,6 +53,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except PoseVoxError as err:
         print(f"posevox {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        # the file system refused (an unwritable --out, a full disk): one line, the path named
+        print(f"posevox {args.command}: error: {os_error_message(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"posevox {args.command}: interrupted", file=sys.stderr)

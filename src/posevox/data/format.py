@@ -352,6 +352,9 @@ def parse_labels(
         raise DatasetError(f"{where}:1: missing column 'cloud' (or 'rgb' and 'depth')")
     col = {h: i for i, h in enumerate(header)}
     records: list[SampleRecord] = []
+    # Every file belongs to one row: a file named twice (two writers appending the same samples)
+    # would put one capture into two samples, and across the split into train and test.
+    named: dict[str, int] = {}
     try:
         for row in reader:
             line = reader.line_num
@@ -378,6 +381,16 @@ def parse_labels(
                 what = "cloud" if has_cloud and not has_pair else (
                     "rgb and depth" if not has_cloud else "cloud or rgb and depth")
                 raise DatasetError(f"{at}: no {what} path")
+            for column, rel in (("cloud", cloud), ("rgb", rgb), ("depth", depth)):
+                if rel is None:
+                    continue
+                if rel in named:
+                    raise DatasetError(
+                        f"{at}: {column} file {_short(rel)} is already named on line "
+                        f"{named[rel]}: each sample needs its own files (two writers at once, "
+                        "or a row copied?)"
+                    )
+                named[rel] = line
             split = get("split") or None
             if split is not None and split not in SPLITS:
                 raise DatasetError(f"{at}: split = {_short(split)} is not one of train, val, test")

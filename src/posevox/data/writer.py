@@ -2,7 +2,10 @@
 
 Each sample's files are written atomically first, then its labels.csv row is appended, flushed
 and fsynced: a job killed at any moment leaves a valid dataset holding every finished sample, and
-loses at most the sample in flight (whose stray files the next resume overwrites).
+loses at most the sample in flight (whose stray files the next resume overwrites). A writer holds
+an exclusive lock on the folder (:class:`posevox._io.FolderLock`) from its construction to
+:meth:`DatasetWriter.close`, so that a second writer (two ``generate --resume`` at once) is refused
+with the name of the first instead of appending the same samples twice.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from posevox._io import atomic_write_text
+from posevox._io import LOCK_FILE, FolderLock, atomic_write_text
 from posevox.data.format import (
     FORMAT,
     INFO_FILE,
@@ -61,6 +64,11 @@ class DatasetWriter:
 
     Attributes:
         n_done: the number of samples in labels.csv (the index the next sample gets).
+
+    Raises:
+        LockError: another writer holds the folder (the message names its pid, host, command
+            and start time).
+        DatasetError: see ``mode``.
     """
 
     def __init__(self, root: str | os.PathLike[str], info: DatasetInfo, *, mode: str = "new"):
@@ -71,31 +79,39 @@ class DatasetWriter:
         self._header: list[str] | None = None
         self._with_split: bool | None = None
         self._closed = False
+        self._lock: FolderLock | None = None
         if mode not in MODES:
             raise DatasetError(f"{self.root}: writer mode must be one of {MODES}, got {mode!r}")
         if not isinstance(info, DatasetInfo):
             raise DatasetError(
                 f"{self.root}: info must be a DatasetInfo, got {type(info).__name__}"
             )
+        if self.root.exists() and not self.root.is_dir():
+            raise DatasetError(f"{self.root}: exists and is not a folder")
+        if mode == "resume" and not (self.root / INFO_FILE).is_file():
+            raise DatasetError(f"{self.root / INFO_FILE}: missing; no dataset to resume in "
+                               f"{self.root}")
+        self._lock = FolderLock(self.root, "dataset")
+        try:
+            self._start(mode, info)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self, mode: str, info: DatasetInfo) -> None:
         if mode == "resume":
             self._resume()
             return
         if mode == "overwrite":
             remove_dataset_files(self.root)
-        elif self.root.exists():
-            if not self.root.is_dir():
-                raise DatasetError(f"{self.root}: exists and is not a folder")
-            if any(self.root.iterdir()):
-                raise DatasetError(f"{self.root}: not empty; use --resume or --overwrite")
-        self.root.mkdir(parents=True, exist_ok=True)
+        elif any(p.name != LOCK_FILE for p in self.root.iterdir()):
+            raise DatasetError(f"{self.root}: not empty; use --resume or --overwrite")
         atomic_write_text(self.root / INFO_FILE, info.to_text())
 
     # ----------------------------------------------------------------------------- resume
 
     def _resume(self) -> None:
         info_path = self.root / INFO_FILE
-        if not info_path.is_file():
-            raise DatasetError(f"{info_path}: missing; no dataset to resume in {self.root}")
         try:
             text = info_path.read_text(encoding="utf-8-sig")
         except (OSError, UnicodeDecodeError) as err:
@@ -379,11 +395,15 @@ class DatasetWriter:
     # ---------------------------------------------------------------------------- closing
 
     def close(self) -> None:
-        """Close labels.csv; safe to call more than once."""
+        """Close labels.csv and let go of the folder's lock; safe to call more than once."""
         self._closed = True
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+        try:
+            if self._fh is not None:
+                self._fh.close()
+                self._fh = None
+        finally:
+            if self._lock is not None:
+                self._lock.release()
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -441,7 +461,7 @@ def remove_dataset_files(root: str | os.PathLike[str]) -> None:
         return
     if not r.is_dir():
         raise DatasetError(f"{r}: exists and is not a folder")
-    if not any(r.iterdir()):
+    if not any(p.name != LOCK_FILE for p in r.iterdir()):
         return
     info = r / INFO_FILE
     try:
@@ -465,6 +485,7 @@ def remove_dataset_files(root: str | os.PathLike[str]) -> None:
                 f in listed
                 or (here == r and (fn in (INFO_FILE, LABELS_FILE)
                                    or (fn.endswith(".tmp") and _OWN_FILE.match(fn) is not None)))
+                or (here == r and fn == LOCK_FILE)
                 or (here in own_dirs and _OWN_FILE.match(fn) is not None)
             ):
                 ours.append(f)
@@ -478,7 +499,7 @@ def remove_dataset_files(root: str | os.PathLike[str]) -> None:
             "overwrite: move them away or choose another folder"
         )
     for f in ours:
-        if f.name != INFO_FILE or f.parent != r:
+        if f.parent != r or f.name not in (INFO_FILE, LOCK_FILE):
             f.unlink()
     for d in sorted(own_dirs, key=lambda p: len(p.parts), reverse=True):
         while d != r and d.is_dir() and r in d.parents and not any(d.iterdir()):

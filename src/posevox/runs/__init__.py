@@ -8,6 +8,7 @@ from posevox.runs.folder import (
     RUN_FILES,
     RunFolder,
     build_nets,
+    set_aside_run,
 )
 from posevox.runs.weights import load_weights, save_weights
 
@@ -24,4 +25,5 @@ __all__ = [
     "build_nets",
     "load_weights",
     "save_weights",
+    "set_aside_run",
 ]

@@ -11,13 +11,16 @@ runtime never imports training code.
 
 from __future__ import annotations
 
+import datetime
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from posevox._io import LOCK_FILE
 from posevox.config import load_config
 from posevox.errors import ConfigError, RunError
 from posevox.nets import RotationNet, TranslationNet, build_rotation_net, build_translation_net
@@ -25,7 +28,14 @@ from posevox.runs.config import TrainConfig
 from posevox.runs.weights import load_weights
 from posevox.voxels import workspace_grid
 
-__all__ = ["DEFAULT_THRESHOLD", "REFERENCE_FILE", "RUN_FILES", "RunFolder", "build_nets"]
+__all__ = [
+    "DEFAULT_THRESHOLD",
+    "REFERENCE_FILE",
+    "RUN_FILES",
+    "RunFolder",
+    "build_nets",
+    "set_aside_run",
+]
 
 RUN_FILES = ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json")
 
@@ -35,6 +45,38 @@ REFERENCE_FILE = "reference.ply"
 DEFAULT_THRESHOLD = 0.5
 """Below this confidence an answer is not trusted (``Prediction.ok`` False), unless the run
 chose its own threshold on validation (``stats.json`` ``confidence_threshold``)."""
+
+
+_KEPT_ON_RESTART = ("cache", LOCK_FILE)
+
+
+def set_aside_run(run_dir: str | Path) -> Path | None:
+    """Move what a run folder holds into ``RUN/restarted-YYYYmmdd-HHMMSS/`` (a fresh run can
+    then start in it); nothing is deleted. The point cache (``cache/``, rebuilt at will and
+    checked by its key), the folder's lock and earlier ``restarted-*`` folders stay.
+
+    Returns:
+        The folder the files went to, or None when there was nothing to move.
+    """
+    root = Path(run_dir)
+    if not root.is_dir():
+        return None
+    moving = sorted(
+        p for p in root.iterdir()
+        if p.name not in _KEPT_ON_RESTART and not p.name.startswith("restarted-")
+    )
+    if not moving:
+        return None
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    aside = root / f"restarted-{stamp}"
+    k = 1
+    while aside.exists():
+        k += 1
+        aside = root / f"restarted-{stamp}-{k}"
+    aside.mkdir()
+    for p in moving:
+        os.replace(p, aside / p.name)
+    return aside
 
 
 def build_nets(cfg: TrainConfig) -> tuple[TranslationNet, RotationNet]:

@@ -58,7 +58,10 @@ def load_checkpoint(
         meta = json.loads(md["meta"])
         groups = json.loads(md["param_groups"])
     except (SafetensorError, OSError, ValueError, KeyError) as err:
-        raise RunError(f"{path}: unreadable checkpoint ({err}); start without --resume") from err
+        raise RunError(
+            f"{path}: unreadable checkpoint ({err}); use --restart to train the run again "
+            "(the damaged files are kept aside)"
+        ) from err
     model_sd = {k[6:]: v for k, v in sd.items() if k.startswith("model.")}
     best = {k[5:]: v for k, v in sd.items() if k.startswith("best.")}
     state: dict[int, dict[str, torch.Tensor]] = {}
@@ -70,6 +73,9 @@ def load_checkpoint(
         model.load_state_dict(model_sd, strict=True)
         optimizer.load_state_dict({"state": state, "param_groups": groups})
     except (RuntimeError, ValueError, KeyError) as err:
-        raise RunError(f"{path}: checkpoint does not match the run's config ({err})") from err
+        raise RunError(
+            f"{path}: checkpoint does not match the run's config ({err}); use --restart to "
+            "train the run again (its files are kept aside)"
+        ) from err
     torch.set_rng_state(sd["rng.torch"])
     return best, meta

@@ -40,12 +40,12 @@ from numpy.typing import NDArray
 from torch import nn
 from tqdm import tqdm
 
-from posevox._io import atomic_write_json, atomic_write_text
+from posevox._io import FolderLock, atomic_write_json, atomic_write_text
 from posevox.config import config_to_dict, save_config
-from posevox.errors import DatasetError, RunError
+from posevox.errors import ConfigError, DatasetError, RunError
 from posevox.frames import angle_diff_deg
 from posevox.nets import RotationNet, TranslationNet
-from posevox.runs import RUN_FILES, build_nets, save_weights
+from posevox.runs import RUN_FILES, build_nets, save_weights, set_aside_run
 from posevox.runs.config import StageConfig, TrainConfig
 from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
 from posevox.training import fewshot
@@ -395,7 +395,10 @@ def _check_run_dir(run_dir: Path, cfg_dict: dict[str, Any], resume: bool) -> Non
         try:
             saved = json.loads(cfg_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as err:
-            raise RunError(f"{cfg_path}: unreadable ({err})") from err
+            raise RunError(
+                f"{cfg_path}: unreadable ({err}); use --restart to start the run again (its "
+                "files are kept aside)"
+            ) from err
         # refine_passes is chosen on validation after stage 2 and written back
         saved.pop("refine_passes", None)
         cfg_dict = {k: v for k, v in cfg_dict.items() if k != "refine_passes"}
@@ -404,7 +407,8 @@ def _check_run_dir(run_dir: Path, cfg_dict: dict[str, Any], resume: bool) -> Non
             raise RunError(f"{cfg_path}: --resume with a different config (fields {diff})")
     elif any((run_dir / f).exists() for f in (*RUN_FILES, "checkpoint")):
         raise RunError(
-            f"{run_dir}: holds a run already; use --resume to continue it or another --out"
+            f"{run_dir}: holds a run already; use --resume to continue it, --restart to start "
+            "again (its files are kept aside in RUN/restarted-*), or another --out"
         )
 
 
@@ -440,6 +444,7 @@ def train(
     seed: int = 0,
     resume: bool = False,
     *,
+    restart: bool = False,
     config: TrainConfig | None = None,
     progress: bool = True,
     weights: Mapping[str | Path, float] | Sequence[float] | None = None,
@@ -457,6 +462,8 @@ def train(
         epochs: overrides both stages' epochs.
         seed: seed of every random draw.
         resume: continue a killed run in ``run_dir`` from its last finished epoch.
+        restart: start again in a ``run_dir`` that holds a run (finished, killed or damaged):
+            its files are moved into ``run_dir/restarted-<time>/`` first, never deleted.
         config: a full :class:`TrainConfig` instead of ``preset`` / ``epochs`` / ``seed``.
         progress: show progress bars and per-epoch lines.
         weights: each dataset's sampling weight (``{folder: w}``, the others weighing 1, or one
@@ -470,9 +477,13 @@ def train(
     Raises:
         DatasetError: a dataset is unreadable or has no train / val samples, or the datasets'
             workspaces differ (the message names both).
-        RunError: ``run_dir`` holds another run (without ``resume``) or a different config.
+        RunError: ``run_dir`` holds another run (without ``resume`` or ``restart``) or a
+            different config.
+        LockError: another process is writing ``run_dir`` (named in the message).
     """
     run_dir = Path(run_dir)
+    if resume and restart:
+        raise ConfigError("train: resume and restart exclude each other")
     sets = _open_datasets(data_dirs)
     cfg = config if config is not None else preset_config(preset, seed=seed, epochs=epochs)
     if weights is not None or finetune is not None:
@@ -514,8 +525,17 @@ def train(
     if fs is not None:
         fewshot.check_splits([ds.root for ds in sets], splits, fine_tuning=parent is not None)
     dist = _Dist()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = None
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        # one writer per run folder (only rank 0 writes)
+        lock = FolderLock(run_dir, "run") if dist.main else None
+        if restart:
+            if dist.main:
+                aside = set_aside_run(run_dir)
+                if aside is not None and progress:
+                    tqdm.write(f"{run_dir}: restarting; the earlier files are kept in {aside}")
+            dist.barrier()
         cache = run_dir / "cache"
         train_ps = concat_point_sets(
             [
@@ -535,7 +555,9 @@ def train(
         cfg_dict = config_to_dict(cfg)
         _check_run_dir(run_dir, cfg_dict, resume)
         dist.barrier()  # every rank has checked the folder before rank 0 writes into it
-        if dist.main:
+        # a resumed run keeps its config.json (equal but for refine_passes, chosen at the end):
+        # a --resume that fails must not change a finished run
+        if dist.main and not (resume and (run_dir / "config.json").exists()):
             save_config(cfg, run_dir / "config.json")
         torch.manual_seed(cfg.seed)  # the initial weights
         net1, net2 = build_nets(cfg)
@@ -686,6 +708,8 @@ def train(
                     f"within 1 cm & 5 deg {100 * val2['val_within']:.1f}%"
                 )
     finally:
+        if lock is not None:
+            lock.release()
         dist.close()
     return run_dir
 
