@@ -127,15 +127,18 @@ def test_prediction_carries_threshold_ok_candidates_and_stage_times(
     P = scene_points_c(np.random.default_rng(0), 0.5, 0.25, 30.0, T)
     est = Estimator.load(run)
     p = est.predict(P, T)
-    assert p.threshold == est.threshold == 0.5  # the run chose none: the default
-    assert p.ok == (p.confidence >= 0.5)
+    # training chose the run's threshold on validation (posevox.training.verdict)
+    chosen = json.loads((run / "stats.json").read_text())["confidence_threshold"]
+    assert p.threshold == est.threshold == chosen >= 0.3
+    assert p.ok == (p.confidence >= chosen)
     assert p.yaw_candidates_deg and p.yaw_candidates_deg[0][0] == p.yaw_deg
     masses = [m for _, m in p.yaw_candidates_deg]
     assert masses[1:] == sorted(masses[1:], reverse=True) and all(0 < m <= 1 for m in masses)
     assert set(p.ms) == {"to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2"}
     assert all(v >= 0 for v in p.ms.values())
     js = p.to_json()
-    assert js["ok"] == p.ok and js["threshold"] == 0.5 and len(js["yaw_candidates_deg"]) >= 1
+    assert js["ok"] == p.ok and js["threshold"] == round(chosen, 4)
+    assert len(js["yaw_candidates_deg"]) >= 1
     strict = Estimator.load(run, min_confidence=1.0).predict(P, T)
     lax = Estimator.load(run, min_confidence=0.0).predict(P, T)
     assert not strict.ok and lax.ok and strict.confidence == lax.confidence

@@ -64,10 +64,23 @@ def register(sub: Any) -> None:
     )
     p.set_defaults(func=_train)
 
-    p = sub.add_parser("evaluate", help="Table I metrics of a run on a dataset split")
-    p.add_argument("run", type=Path)
-    p.add_argument("data", type=Path)
-    p.add_argument("--split", choices=("train", "val", "test"), default="test")
+    p = sub.add_parser(
+        "evaluate",
+        help="Table I metrics and confidence calibration of a run on a dataset split",
+        description="Predict every sample of a split of a labelled dataset and compare with the "
+        "labels: the paper's Table I metrics, error histograms, and whether the confidence can "
+        "be trusted (reliability diagram, calibration error, share right above the threshold, "
+        "share declined). Writes RUN/eval_<DATA>_<split>.json and .png files.",
+    )
+    p.add_argument("run", type=Path, metavar="RUN", help="a trained run folder (posevox train)")
+    p.add_argument("data", type=Path, metavar="DATA",
+                   help="a labelled posevox-dataset/1 folder of the same object and workspace")
+    p.add_argument("--split", choices=("train", "val", "test"), default="test",
+                   help="which split (default test; the split column, else the seeded split)")
+    p.add_argument("--min-confidence", type=float, default=None, metavar="C",
+                   help="the threshold of the calibration figures (default: the run's)")
+    p.add_argument("--force", action="store_true",
+                   help="evaluate although DATA names another object than the run was trained on")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     p.set_defaults(func=_evaluate)
@@ -117,13 +130,14 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from posevox.training.evaluate import evaluate, format_table
 
-    res = evaluate(args.run, args.data, args.split, progress=not args.json, refine=args.refine)
+    res = evaluate(args.run, args.data, args.split, progress=not args.json, refine=args.refine,
+                   min_confidence=args.min_confidence, force=args.force)
     if args.json:
         slim = {k: v for k, v in res.items() if k != "per_sample"}
         print(json.dumps(slim))
     else:
         print(format_table(res))
-        print(f"written: {res['files']['json']}, {res['files']['png']}")
+        print(f"written: {', '.join(res['files'].values())}")
     return 0
 
 

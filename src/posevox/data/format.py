@@ -381,16 +381,16 @@ def parse_labels(
                 what = "cloud" if has_cloud and not has_pair else (
                     "rgb and depth" if not has_cloud else "cloud or rgb and depth")
                 raise DatasetError(f"{at}: no {what} path")
-            for column, rel in (("cloud", cloud), ("rgb", rgb), ("depth", depth)):
-                if rel is None:
-                    continue
-                if rel in named:
+            row_files = [(c, v) for c, v in (("cloud", cloud), ("rgb", rgb), ("depth", depth))
+                         if v is not None]
+            for kind, name in row_files:
+                if name in named:
                     raise DatasetError(
-                        f"{at}: {column} file {_short(rel)} is already named on line "
-                        f"{named[rel]}: each sample needs its own files (two writers at once, "
+                        f"{at}: {kind} file {_short(name)} is already named on line "
+                        f"{named[name]}: each sample needs its own files (two writers at once, "
                         "or a row copied?)"
                     )
-                named[rel] = line
+            named.update((name, line) for _, name in row_files)
             split = get("split") or None
             if split is not None and split not in SPLITS:
                 raise DatasetError(f"{at}: split = {_short(split)} is not one of train, val, test")

@@ -135,6 +135,35 @@ class RunFolder:
         obj = self.stats.get("dataset", {}).get("object")
         return obj if isinstance(obj, (str, list)) else None
 
+    def check_object(self, obj: str, where: str) -> None:
+        """Refuse data of another object than the run was trained on.
+
+        Args:
+            obj: the object a dataset names (its dataset.json ``object``).
+            where: the dataset, for the message.
+
+        A name that is a mesh path compares by file stem (``025_mug.ply`` wherever it lies).
+        A run without the record (an old stats.json) accepts anything.
+
+        Raises:
+            RunError: the objects differ; the message says how to go on anyway (``--force``).
+        """
+        mine = self.object
+        if mine is None:
+            return
+        names = [mine] if isinstance(mine, str) else list(mine)
+
+        def key(name: str) -> str:
+            p = Path(name)
+            return p.stem if p.suffix or "/" in name or "\\" in name else name
+
+        if key(obj) not in {key(n) for n in names}:
+            trained = repr(mine) if isinstance(mine, str) else ", ".join(map(repr, names))
+            raise RunError(
+                f"{where}: holds object {obj!r}, but the run {self.root} was trained on "
+                f"{trained}: its answers would be meaningless; use --force to go on anyway"
+            )
+
     @property
     def threshold(self) -> float:
         """The run's confidence threshold (``stats.json``, else :data:`DEFAULT_THRESHOLD`)."""

@@ -13,6 +13,11 @@
 * refine, refined_share, ms_refine: whether the poses were refined against the run's reference
   cloud (``refine=True``), the share of samples whose refined pose was kept, and the mean time
   of the refinement stage (0 without it). The keys are the same either way.
+* calibration (:func:`posevox.training.verdict.calibration`): the expected calibration error
+  of the confidence read as the probability of being right (within 1 cm and 5 degrees), a
+  reliability diagram, and at the run's threshold (or ``min_confidence``) the share right among
+  the answers above it and the share declined. Scenes without the object count here (every
+  answer on them is wrong) and not in the Table I metrics.
 
 A sample without prediction (no point in the workspace) counts with the workspace centre and
 yaw 0 as its answer, so that failures weigh in the means; ``n_no_prediction`` says how many.
@@ -31,6 +36,7 @@ from tqdm import tqdm
 from posevox._io import atomic_write_json
 from posevox.errors import DatasetError
 from posevox.frames import angle_diff_deg, sector_distance, yaw_to_sector
+from posevox.training.verdict import Answers, calibration, plot_reliability
 
 __all__ = ["evaluate", "format_table", "metrics"]
 
@@ -88,8 +94,12 @@ def _plot(
     axes[2].set_xlabel("sector distance (5 degree classes)")
     axes[3].hist(eyaw, bins=30, color="C3")
     axes[3].set_xlabel("yaw error (degrees)")
+    from matplotlib.ticker import MaxNLocator
+
     for ax in axes:
         ax.set_ylabel("samples")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: no half samples
+    axes[2].xaxis.set_major_locator(MaxNLocator(integer=True))
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -107,6 +117,7 @@ def format_table(result: dict[str, Any]) -> str:
         ("within 1 cm and 5 deg (%)", 100 * result["within_1cm_5deg"], None),
         ("ms per sample (mean)", result["ms_per_sample"], None),
         ("mean confidence", result["mean_confidence"], None),
+        ("calibration error (ECE)", result["calibration"]["ece"], None),
     ]
     if result.get("refine"):
         rows += [
@@ -120,6 +131,14 @@ def format_table(result: dict[str, Any]) -> str:
     for name, ours, theirs in rows:
         t = f"{theirs:>10.3f}" if theirs is not None else f"{'-':>10}"
         lines.append(f"{name:<30}{ours:>10.3f}{t}")
+    cal = result["calibration"]
+    above = cal["share_right_above"]
+    lines.append(
+        f"confidence threshold {cal['threshold']:.2f}: "
+        + ("no answer above it" if above is None else
+           f"{100 * above:.1f} % right among the {cal['n_above']} answers above it")
+        + f", {100 * cal['share_declined']:.1f} % declined"
+    )
     return "\n".join(lines)
 
 
@@ -131,30 +150,40 @@ def evaluate(
     out_dir: str | Path | None = None,
     progress: bool = True,
     refine: bool = False,
+    min_confidence: float | None = None,
+    force: bool = False,
 ) -> dict[str, Any]:
-    """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json`` and
-    ``.png`` (the paper's Fig. 5: error distributions) into ``out_dir`` (default: the run).
+    """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json``,
+    ``.png`` (the paper's Fig. 5: error distributions) and ``_reliability.png`` (the confidence's
+    reliability diagram) into ``out_dir`` (default: the run).
 
     Returns a dict with n, e_x_cm, e_y_cm, e_psi_deg, yaw_err_deg, within_1cm_5deg (fraction),
-    ms_per_sample and more (see the module docstring). ``refine``: refine each pose against the
-    run's reference cloud (:class:`posevox.runtime.Estimator`); the files are then named
-    ``eval_<dataset>_<split>_refine``.
+    ms_per_sample, calibration and more (see the module docstring). ``refine``: refine each pose
+    against the run's reference cloud (:class:`posevox.runtime.Estimator`); the files are then
+    named ``eval_<dataset>_<split>_refine``. ``min_confidence``: the threshold of the
+    calibration figures (default: the run's). ``force``: evaluate although the dataset names
+    another object than the run's.
 
     Raises:
-        RunError: the run is incomplete, or the dataset's workspace differs from the run's, or
-            ``refine`` on a run without a reference cloud.
+        RunError: the run is incomplete, the dataset's workspace differs from the run's, its
+            object does (without ``force``), or ``refine`` on a run without a reference cloud.
         DatasetError: the dataset is unreadable or the split empty.
     """
     from posevox.data import Dataset
     from posevox.runtime import Estimator
 
     run, data = Path(run_dir), Path(data_dir)
-    est = Estimator.load(run, refine=refine)
+    est = Estimator.load(run, refine=refine, min_confidence=min_confidence)
     ds = Dataset.open(data)
     est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
+    if not force:
+        est.run.check_object(ds.info.object, str(data / "dataset.json"))
     idx = np.asarray(ds.split_indices(split, seed=0), np.int64)
     if len(idx) == 0:
         raise DatasetError(f"{data}: split {split!r} has no samples")
+    present = np.array([ds.samples[i].present for i in idx], bool)
+    if not present.any():
+        raise DatasetError(f"{data}: split {split!r} has no sample with the object")
     T = ds.info.T_c2b
     xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
     yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
@@ -181,6 +210,14 @@ def evaluate(
         conf[j] = p.confidence
         refined[j] = p.refined
         ms_refine[j] = p.ms.get("refine", 0.0)
+    # (no prediction: the centre and yaw 0 with confidence 0, wrong but never trusted)
+    answers = Answers.from_predictions(xy_pred, yaw_pred, conf, xy_true, yaw_true, present)
+    cal = calibration(answers.confidence, answers.right, est.threshold)
+    negatives = int((~present).sum())
+    # the Table I metrics are of scenes with the object
+    idx, xy_true, yaw_true = idx[present], xy_true[present], yaw_true[present]
+    xy_pred, yaw_pred, conf, ms = xy_pred[present], yaw_pred[present], conf[present], ms[present]
+    refined, ms_refine = refined[present], ms_refine[present]
     m = metrics(xy_true, yaw_true, xy_pred, yaw_pred)
     eyaw = np.abs(angle_diff_deg(yaw_pred, yaw_true))
     exy = np.hypot(*(np.abs(xy_pred - xy_true).T * 100.0))
@@ -201,6 +238,12 @@ def evaluate(
         "flip_share": float(flip.mean()),
         "mean_confidence_flipped": float(conf[flip].mean()) if flip.any() else None,
         "mean_confidence_not_flipped": float(conf[~flip].mean()) if (~flip).any() else None,
+        "calibration": cal,
+        "threshold": cal["threshold"],
+        "ece": cal["ece"],
+        "share_right_above_threshold": cal["share_right_above"],
+        "share_declined": cal["share_declined"],
+        "n_negatives": negatives,
         "object": ds.info.object,
         "split": split,
         "dataset": str(data.resolve()),
@@ -220,7 +263,11 @@ def evaluate(
         "confidence": conf.round(4).tolist(),
         "refined": refined.tolist(),
     }
-    result["files"] = {"json": str(out / f"{stem}.json"), "png": str(out / f"{stem}.png")}
+    result["files"] = {
+        "json": str(out / f"{stem}.json"),
+        "png": str(out / f"{stem}.png"),
+        "reliability_png": str(out / f"{stem}_reliability.png"),
+    }
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / f"{stem}.json", result)
     _plot(
@@ -231,5 +278,9 @@ def evaluate(
         eyaw,
         f"{ds.info.object} {split}: e_x {m['e_x_cm']:.3f} cm, e_y {m['e_y_cm']:.3f} cm, "
         f"e_psi {m['e_psi_deg']:.2f} deg, yaw {m['yaw_err_deg']:.2f} deg",
+    )
+    plot_reliability(
+        out / f"{stem}_reliability.png", cal,
+        f"{ds.info.object} {split}: is the confidence the chance of being right?",
     )
     return result

@@ -59,6 +59,7 @@ from posevox.training.samples import (
     concat_point_sets,
     load_point_set,
 )
+from posevox.training.verdict import judge_trained
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
 
@@ -697,6 +698,8 @@ def train(
                     zip(sets, splits)]
             stats["reference"] = write_run_reference(run_dir, train_ps, np.concatenate(cams))
             save_weights(run_dir / "stage2.safetensors", net2)
+            # the run's confidence threshold and verdict, on validation through the runtime
+            stats.update(judge_trained(run_dir, cfg, stats, net1, net2, sets, splits))
             atomic_write_json(run_dir / "stats.json", stats)
             _write_log(run_dir, rows)
             _plot_curves(run_dir, rows)
@@ -707,6 +710,8 @@ def train(
                     f"{val2['val_e_xy_cm']:.3f} cm, yaw {val2['val_yaw_err_deg']:.2f} deg, "
                     f"within 1 cm & 5 deg {100 * val2['val_within']:.1f}%"
                 )
+                tqdm.write(f"verdict: {stats['verdict']['text']}")
+                tqdm.write(stats["verdict"]["threshold"])
     finally:
         if lock is not None:
             lock.release()
