@@ -101,10 +101,11 @@ def test_cli_evaluate_and_predict(
     write_ply(cloud, scene_points_c(np.random.default_rng(2), 0.4, 0.2, 100.0, T))
     calib = tmp_path / "calib.yaml"
     calib.write_text("T_c2b: " + json.dumps(T.tolist()) + "\n")
-    assert main(["predict", str(run), str(cloud), "--calib", str(calib), "--json"]) == 0
+    rc = main(["predict", str(run), str(cloud), "--calib", str(calib), "--json"])
     out = json.loads(capsys.readouterr().out)
     assert out[0]["file"] == str(cloud) and set(out[0]) >= {"x_m", "y_m", "yaw_deg", "confidence"}
-    assert main(["predict", str(run), str(cloud), "--dataset", str(data)]) == 0
+    assert rc == (0 if out[0]["ok"] else 1)  # 1: no confident pose
+    assert main(["predict", str(run), str(cloud), "--dataset", str(data)]) == rc
     assert "yaw" in capsys.readouterr().out
     calib.write_text("T_c2b: [[1, 0], [0, 1]]\n")
     assert main(["predict", str(run), str(cloud), "--calib", str(calib)]) == 2

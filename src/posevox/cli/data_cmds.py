@@ -75,7 +75,8 @@ def register(sub: Any) -> None:
     show.add_argument("dir", metavar="DIR", help="a posevox-dataset/1 folder")
     show.add_argument("--samples", type=int, default=6, metavar="K",
                       help="how many samples (default 6)")
-    show.add_argument("--out", required=True, metavar="PNG", help="the picture to write")
+    show.add_argument("--out", required=True, metavar="PICTURE",
+                      help="the picture to write: .png, .jpg, .pdf or .svg")
     show.add_argument("--seed", type=int, default=0, help="which samples are picked (default 0)")
     show.set_defaults(func=_show)
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -85,15 +87,48 @@ def register(sub: Any) -> None:
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     p.set_defaults(func=_evaluate)
 
-    p = sub.add_parser("predict", help="pose of the object in PLY / PCD clouds (camera frame)")
-    p.add_argument("run", type=Path)
-    p.add_argument("clouds", type=Path, nargs="+")
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--calib", type=Path, help="a YAML file with T_c2b (4x4 nested list, metres)")
-    g.add_argument(
-        "--dataset", type=Path, help="take T_c2b (and check the workspace) from DIR/dataset.json"
+    p = sub.add_parser(
+        "predict",
+        help="pose of the object in clouds, RGB-D captures, recordings or dataset samples",
+        description="Predict the object's pose (x, y, yaw in the base frame) in each frame of "
+        "each INPUT, and say whether to trust it: below the run's confidence threshold (chosen "
+        "on validation at the end of training) the answer is 'no confident pose'. One bad "
+        "input gets its own error and the others go on. Exit status: 0 every answer "
+        "confident, 1 some without a confident pose, 2 some input could not be read.",
     )
-    p.add_argument("--json", action="store_true", help="print a JSON list on stdout")
+    p.add_argument("run", type=Path, metavar="RUN", help="a trained run folder (posevox train)")
+    p.add_argument(
+        "inputs", nargs="*", metavar="INPUT",
+        help="PLY / PCD clouds (camera frame, metres), .npz captures (rgb, depth_m, K), depth "
+        "PNGs with their colour image (NAME_depth.png + NAME_rgb.png, NAME-depth.png + "
+        "NAME-color.png, depth/NAME.png + rgb/NAME.png), folders of any of these, ROS 1 / ROS 2 "
+        "bags and MCAP files (--topic)",
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--calib", type=Path, metavar="FILE",
+                   help="calibration YAML with T_c2b (4x4 nested list, metres) and, for depth "
+                   "PNGs, the intrinsics")
+    g.add_argument("--dataset", type=Path, metavar="DIR",
+                   help="take T_c2b (and intrinsics, depth scale) from DIR/dataset.json and "
+                   "check its workspace and object against the run's")
+    p.add_argument("--sample", action="append", default=[], metavar="I",
+                   help="predict sample(s) I of --dataset, drawn and printed with their label: "
+                   "3, 0,4,7, 10-19 or all (repeatable)")
+    p.add_argument("--topic", help="the PointCloud2 topic of recordings (default: the only one)")
+    p.add_argument("--depth-scale", type=float, default=None, metavar="M",
+                   help="metres per unit of depth PNGs (default: the folder's, else 0.001; "
+                   "YCB-Video's 16-bit PNGs: 0.0001)")
+    p.add_argument("--min-confidence", type=float, default=None, metavar="C",
+                   help="trust answers from this confidence on (default: the run's threshold)")
+    p.add_argument("--force", action="store_true",
+                   help="predict although --dataset names another object than the run's")
+    p.add_argument("--draw", type=Path, default=None, metavar="PICTURE",
+                   help="draw each prediction (the cloud from above and the camera's view, "
+                   "the pose, its confidence and the label): PICTURE for one answer, "
+                   "PICTURE_0000.png, ... for several (.png, .jpg, .pdf, .svg)")
+    p.add_argument("--json", action="store_true",
+                   help="print a JSON list on stdout: per frame the pose, ok, confidence, "
+                   "threshold, reason (and label), or an error field")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     p.set_defaults(func=_predict)
 
@@ -141,40 +176,159 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _single_input(args: argparse.Namespace, n_samples: int) -> bool:
+    """Whether the inputs are exactly one frame (then --draw writes PICTURE itself)."""
+    files = [Path(i) for i in args.inputs]
+    if any(not f.is_file() or f.suffix.lower() in (".bag", ".mcap", ".db3", ".yaml")
+           for f in files):
+        return False
+    return len(files) + n_samples == 1
+
+
+def _numbered(path: Path, k: int) -> Path:
+    return path.with_name(f"{path.stem}_{k:04d}{path.suffix}")
+
+
 def _predict(args: argparse.Namespace) -> int:
-    from posevox.calibration import load_T_c2b
+    from posevox._io import check_writable
+    from posevox.calibration import load_calibration
+    from posevox.data import Dataset, read_info
     from posevox.runtime import Estimator
-    from posevox.sensing.files import read_cloud
+    from posevox.runtime.inputs import dataset_frames, parse_samples, source_frames
+    from posevox.viz.common import check_figure_path
 
-    est = Estimator.load(args.run, refine=args.refine)
+    if not args.inputs and not args.sample:
+        raise InputError("predict: give INPUT files or folders, or --dataset DIR --sample I")
+    if args.sample and args.dataset is None:
+        raise InputError("predict: --sample needs --dataset DIR")
+    if args.depth_scale is not None and not args.depth_scale > 0:
+        raise InputError(f"predict: --depth-scale must be > 0 metres per unit, got "
+                         f"{args.depth_scale}")
+    if args.draw is not None:
+        check_figure_path(args.draw)
+        check_writable(args.draw, "--draw")
+    est = Estimator.load(args.run, refine=args.refine, min_confidence=args.min_confidence)
+    T = None
+    intrinsics = None
+    depth_scale = args.depth_scale
+    samples: list[int] = []
+    ds = None
     if args.calib is not None:
-        T = load_T_c2b(args.calib)
-    else:
-        from posevox.data import read_info
-
-        info = read_info(args.dataset)
-        est.check_workspace(info.workspace, str(args.dataset / "dataset.json"))
-        T = info.T_c2b
-    out = []
-    for path in args.clouds:
-        cloud = read_cloud(path)
-        try:
-            p = est.predict(cloud.points, T)
-        except InputError as err:
-            raise InputError(f"{path}: {err}") from err
-        out.append({"file": str(path), **p.to_json()})
+        calib = load_calibration(args.calib)
+        T, intrinsics = calib.T_c2b, calib.intrinsics
+    elif args.dataset is not None:
+        where = str(args.dataset / "dataset.json")
+        if args.sample:
+            ds = Dataset.open(args.dataset)
+            info = ds.info
+            for text in args.sample:
+                samples += parse_samples(text, len(ds))
+        else:
+            info = read_info(args.dataset)
+        est.check_workspace(info.workspace, where)
+        if not args.force:
+            est.run.check_object(info.object, where)
+        T, intrinsics = info.T_c2b, info.intrinsics
+        if depth_scale is None and info.intrinsics is not None:
+            depth_scale = info.depth_scale_m
+    frames = itertools.chain(
+        dataset_frames(ds, samples) if ds is not None else (),
+        source_frames(args.inputs, topic=args.topic, intrinsics=intrinsics,
+                      depth_scale_m=depth_scale),
+    )
+    single = args.draw is not None and _single_input(args, len(samples))
+    out: list[dict[str, Any]] = []
+    counts = {"ok": 0, "doubt": 0, "error": 0}
+    drawn: list[Path] = []
+    for f in frames:
+        entry: dict[str, Any] = {"input": f.name, "file": f.name, "frame": f.index}
+        if f.label is not None:
+            entry["label"] = {"x_m": f.label[0], "y_m": f.label[1], "yaw_deg": f.label[2]}
+        elif f.present is False:
+            entry["label"] = {"present": False}
+        T_f = T if T is not None else f.T_c2b
+        error = f.error
+        if error is None and T_f is None:
+            error = (f"{f.name}: no camera pose: give --calib FILE (with T_c2b) or --dataset DIR")
+        pred = None
+        if error is None:
+            assert f.cloud is not None and T_f is not None
+            try:
+                pred = est.predict(f.cloud.points, T_f)
+            except InputError as err:
+                error = str(err) if f.name in str(err) else f"{f.name}: {err}"
+        if error is not None or pred is None:
+            counts["error"] += 1
+            entry["error"] = error
+            out.append(entry)
+            if not args.json:
+                print(f"posevox predict: error: {error}", file=sys.stderr)
+            continue
+        counts["ok" if pred.ok else "doubt"] += 1
+        entry.update(pred.to_json())
+        out.append(entry)
         if not args.json:
-            v = out[-1]
-            if v["x_m"] is None:
-                print(f"{path}: no prediction (confidence 0): {p.reason}")
-            else:
-                line = (
-                    f"{path}: x {p.x_m:.4f} m  y {p.y_m:.4f} m  yaw {p.yaw_deg:.1f} deg  "
-                    f"confidence {p.confidence:.2f}"
-                )
-                line += f"  ({p.reason})" if p.reason else ""
-                print(line + (f"  [{p.refine_note}]" if p.refine_note else ""))
+            print(_line(f.name, pred, f.label, f.present))
+        if args.draw is not None:
+            assert f.cloud is not None and T_f is not None
+            target = args.draw if single else _numbered(args.draw, len(drawn))
+            _draw(target, f, pred, T_f, est)
+            drawn.append(target)
+            entry["drawing"] = str(target)
     if args.json:
         json.dump(out, sys.stdout)
         print()
-    return 0
+    else:
+        if drawn:
+            print(f"drawn: {drawn[0]}" + (f" ... {drawn[-1]} ({len(drawn)})"
+                                           if len(drawn) > 1 else ""), file=sys.stderr)
+        if len(out) > 1:
+            print(f"{len(out)} frames: {counts['ok']} confident poses, {counts['doubt']} without "
+                  f"a confident pose, {counts['error']} unreadable", file=sys.stderr)
+    if counts["error"]:
+        return 2
+    return 1 if counts["doubt"] else 0
+
+
+def _line(name: str, p: Any, label: Any, present: bool | None) -> str:
+    """One line for a prediction: "no confident pose" first where it is not trusted."""
+    if not p.found:
+        text = f"{name}: no confident pose: {p.reason}"
+    else:
+        pose = f"x {p.x_m:.4f} m  y {p.y_m:.4f} m  yaw {p.yaw_deg:.1f} deg"
+        if p.ok:
+            text = f"{name}: {pose}  confidence {p.confidence:.2f}"
+        else:
+            text = (f"{name}: no confident pose (confidence {p.confidence:.2f} < "
+                    f"{p.threshold:.2f}{': ' + p.reason if p.reason else ''}); best guess {pose}")
+    if label is not None:
+        x, y, yaw = label
+        text += f"  [label x {x:.4f} m  y {y:.4f} m  yaw {yaw:.1f} deg"
+        if p.found:
+            e = 100 * math.hypot(p.x_m - x, p.y_m - y)
+            dyaw = abs((p.yaw_deg - yaw + 180.0) % 360.0 - 180.0)
+            text += f": off by {e:.2f} cm, {dyaw:.1f} deg"
+        text += "]"
+    elif present is False:
+        text += "  [label: no object in this scene]"
+    return text + (f"  [{p.refine_note}]" if p.refine_note else "")
+
+
+def _draw(target: Path, f: Any, p: Any, T: Any, est: Any) -> None:
+    from posevox.viz.prediction import Drawn, draw_prediction
+
+    draw_prediction(
+        target,
+        f.cloud.points,
+        T,
+        shape=f.cloud.shape,
+        estimate=Drawn(p.x_m, p.y_m, p.yaw_deg) if p.found else None,
+        confidence=p.confidence,
+        threshold=p.threshold,
+        ok=p.ok,
+        reason=p.reason,
+        label=None if f.label is None else Drawn(*f.label),
+        absent=f.present is False,
+        workspace=est.workspace,
+        title=f"{f.name}  (run {est.run_dir})",
+    )

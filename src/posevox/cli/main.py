@@ -22,6 +22,7 @@ __all__ = ["build_parser", "main"]
 # ``set_defaults(func=...)`` where ``func(args) -> int`` is the exit status.
 _COMMAND_MODULES = (
     "posevox.cli.data_cmds",
+    "posevox.cli.cloud_cmds",
     "posevox.cli.estimator_cmds",
     "posevox.cli.reference_cmd",
     "posevox.cli.calib_cmds",

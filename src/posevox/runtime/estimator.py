@@ -4,7 +4,7 @@ call."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ from posevox.nets import RotationNet, TranslationNet, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
 from posevox.runtime.pipeline import ChainResult, run_nets, stage_timer, to_base, workspace_batch
 from posevox.runtime.refine import RefineConfig, Refiner, RefineResult
-from posevox.sensing.cloud import check_xyzrgb
+from posevox.sensing.cloud import check_xyzrgb, units_hint
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
 
@@ -254,7 +254,12 @@ class Estimator:
         Pb = to_base(P, T, ws.min_m, ws.max_m, times_ms=times)
         if len(Pb) == 0 and not np.isfinite(P[:, :3]).any():
             return _none(NO_VALID_POINT, 0, self.threshold)
-        return self.predict_base([Pb], times_ms=times)[0]
+        pred = self.predict_base([Pb], times_ms=times)[0]
+        if not pred.found:
+            hint = units_hint(P[:, :3])  # a cloud in millimetres misses the workspace
+            if hint is not None:
+                pred = replace(pred, reason=f"{pred.reason}; {hint}")
+        return pred
 
     @property
     def grid_key(self) -> tuple[Any, ...]:

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from posevox.errors import CloudError
 
-__all__ = ["PointCloud", "check_xyzrgb"]
+__all__ = ["PointCloud", "check_xyzrgb", "units_hint"]
 
 
 def check_xyzrgb(points: NDArray[np.floating], where: str = "cloud") -> NDArray[np.float32]:
@@ -31,6 +31,31 @@ def check_xyzrgb(points: NDArray[np.floating], where: str = "cloud") -> NDArray[
     if P.shape[0] == 0:
         raise CloudError(f"{where}: the cloud has no points")
     return P
+
+
+def units_hint(xyz: NDArray[np.floating]) -> str | None:
+    """Why a cloud may have missed the workspace because of its units, or None.
+
+    RGB-D sensors see from about 0.1 m to 10 m: where the median distance of the finite points
+    from the camera is above 20 (a typical tabletop scene in millimetres reads 500-2000), the
+    cloud is most likely in millimetres (PCL tools and some drivers write them); above 2e4,
+    micrometres or a wrong scale.
+
+    Args:
+        xyz: (N, 3) camera-frame coordinates as given (NaN allowed).
+    """
+    P = np.asarray(xyz, np.float64).reshape(-1, 3)
+    P = P[np.isfinite(P).all(axis=1)]
+    if len(P) == 0:
+        return None
+    d = float(np.median(np.linalg.norm(P, axis=1)))
+    if d <= 20.0:
+        return None
+    if d <= 2e4:
+        return (f"the points lie a median {d:.0f} units from the camera: this cloud looks like "
+                "millimetres; posevox takes metres (scale it by 0.001)")
+    return (f"the points lie a median {d:.3g} units from the camera: far too far for metres; "
+            "check the cloud's units (posevox takes metres)")
 
 
 @dataclass

@@ -9,7 +9,11 @@ iterable of :class:`SourceFrame` in capture order:
 ``rec.mcap``                               a bare MCAP file (ROS 2 CDR messages)
 a folder of ``.ply`` / ``.pcd`` files      sorted by name, numbers compared as numbers
 a folder with ``rgb/`` and ``depth/``      RGB-D PNG pairs matched by file stem (the dataset
-                                           format's layout; ``color/`` or ``colour/`` also do)
+                                           format's layout; ``color/`` or ``colour/`` also do),
+                                           or flat ``NAME_depth.png`` / ``NAME-depth.png``
+                                           beside ``NAME_rgb.png`` / ``NAME-color.png``
+                                           (YCB-Video's layout)
+one depth ``.png`` file                    that pair alone (its colour image found as above)
 a folder of ``.npz`` captures              RealSense-style ``rgb``, ``depth_m``, ``K``
 one ``.ply``, ``.pcd`` or ``.npz`` file    a single frame
 ``sim:OBJECT``                             the simulated lab's camera, the lab moving the object
@@ -520,10 +524,12 @@ def _folder_intrinsics(folder: Path) -> tuple[Intrinsics | None, float | None]:
 
 class RGBDFolderSource(Source):
     """Colour and depth PNG pairs of a folder: ``rgb/`` (or ``color/``, ``colour/``) and
-    ``depth/`` subfolders matched by file stem, or flat ``NAME_rgb.png`` / ``NAME_depth.png``.
+    ``depth/`` subfolders matched by file stem, or flat ``NAME_rgb.png`` / ``NAME_depth.png``
+    (``-`` for ``_`` and ``color`` / ``colour`` for ``rgb`` too: YCB-Video writes
+    ``000001-color.png`` / ``000001-depth.png``); or one depth PNG and its colour image.
 
     Args:
-        path: the folder.
+        path: the folder, or one depth PNG.
         intrinsics: the depth camera's intrinsics; None reads ``intrinsics.json`` or
             ``camera.json`` in the folder (an ``intrinsics`` object or the bare keys) or a posevox
             dataset's ``dataset.json``.
@@ -543,7 +549,14 @@ class RGBDFolderSource(Source):
     ) -> None:
         p = Path(path)
         super().__init__(str(p))
-        self.pairs = _rgbd_pairs(p)
+        self.pairs = _rgbd_pairs(p) if p.is_dir() else _pair_of_depth(p)
+        if p.is_file() and not self.pairs:
+            raise InputError(
+                f"{p}: no colour image for this depth PNG (expected NAME_rgb.png, "
+                "NAME-color.png or ../rgb/NAME.png beside it)"
+            )
+        if p.is_file():
+            p = p.parent  # the folder's intrinsics.json / dataset.json apply
         if not self.pairs:
             raise InputError(
                 f"{p}: no RGB-D pair (expected rgb/ and depth/ PNGs with matching names, or "
@@ -588,16 +601,27 @@ def _rgbd_pairs(p: Path) -> list[tuple[Path, Path]]:
             key=_natural_key,
         )
         return [(rgbs[d.stem], d) for d in depths if d.stem in rgbs]
-    depths = sorted(p.glob("*_depth.png"), key=_natural_key)
-    pairs = []
-    for d in depths:
-        stem = d.name.removesuffix("_depth.png")
-        for tag in ("rgb", "color", "colour"):
-            c = p / f"{stem}_{tag}.png"
+    depths = sorted({*p.glob("*_depth.png"), *p.glob("*-depth.png")}, key=_natural_key)
+    return [pair for d in depths for pair in _pair_of_depth(d)]
+
+
+def _pair_of_depth(d: Path) -> list[tuple[Path, Path]]:
+    """``[(colour, depth)]`` for one depth PNG (flat ``NAME_depth.png`` / ``NAME-depth.png``
+    beside its colour image, or ``depth/NAME.png`` beside ``rgb/NAME.png``), else ``[]``."""
+    for sep in ("_", "-"):
+        if d.name.endswith(f"{sep}depth.png"):
+            stem = d.name.removesuffix(f"{sep}depth.png")
+            for tag in _RGB_DIRS:
+                c = d.parent / f"{stem}{sep}{tag}.png"
+                if c.is_file():
+                    return [(c, d)]
+            return []
+    if d.parent.name == "depth":
+        for tag in _RGB_DIRS:
+            c = d.parent.parent / tag / d.name
             if c.is_file():
-                pairs.append((c, d))
-                break
-    return pairs
+                return [(c, d)]
+    return []
 
 
 class NpzSource(Source):
@@ -676,10 +700,13 @@ def open_source(
             return CloudFolderSource(p)
         if suffix == ".npz":
             return NpzSource(p)
+        if suffix == ".png":
+            return RGBDFolderSource(p, intrinsics, depth_scale_m)
         if suffix in (".db3", ".yaml"):
             return BagSource(p.parent, topic)
         raise InputError(
-            f"{p}: unknown source file type {p.suffix!r} (a .bag, .mcap, .ply, .pcd or .npz)"
+            f"{p}: unknown source file type {p.suffix!r} (a .bag, .mcap, .ply, .pcd, .npz or a "
+            "depth .png)"
         )
     if (p / "metadata.yaml").exists() or any(p.glob("*.db3")) or any(p.glob("*.mcap")):
         return BagSource(p, topic)

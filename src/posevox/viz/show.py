@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from posevox._io import atomic_path
 from posevox.data import Dataset
 from posevox.errors import InputError
 from posevox.frames import apply_T
+from posevox.viz.common import check_figure_path, over_no_data, save_figure
 from posevox.workspace import BENCH_SIZE_M
 
 __all__ = ["show_dataset"]
@@ -21,6 +21,7 @@ __all__ = ["show_dataset"]
 _CELL_M = 0.003
 _MARGIN_M = 0.08
 _ARROW_M = 0.09
+_CHECK_CELLS = 4  # no-data checks of 4 raster cells (1.2 cm)
 
 
 def _top_view(
@@ -31,7 +32,7 @@ def _top_view(
 ) -> NDArray[np.float32]:
     """An RGBA image of points seen from above: each cell takes the colour of its highest point.
 
-    Cells without points are transparent (the panel background shows the camera's shadows),
+    Cells without points are transparent (alpha 0: drawn as "no data", the camera's shadows),
     except small gaps in a surface, filled from their neighbours.
     """
     nx = max(1, round((xlim[1] - xlim[0]) / _CELL_M))
@@ -82,7 +83,8 @@ def show_dataset(
     Args:
         root: a ``posevox-dataset/1`` folder.
         samples: how many samples (all of them if the dataset has fewer).
-        out: the PNG to write (atomically; parent folders are created).
+        out: the picture to write (atomically; parent folders are created), PNG, JPEG, PDF or
+            SVG by its suffix (:data:`posevox.viz.common.FIGURE_FORMATS`).
         seed: picks which samples (a seeded choice without replacement, shown in index order).
 
     Returns:
@@ -90,11 +92,19 @@ def show_dataset(
 
     Raises:
         DatasetError, CloudError: the dataset or a sample's file is malformed (named).
-        InputError: ``samples`` < 1.
+        InputError: ``samples`` < 1, an unknown picture suffix, or ``root`` is a file.
     """
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise InputError(f"show: samples must be a positive integer, got {samples!r}")
-    ds = Dataset.open(root)
+    check_figure_path(out)
+    r = Path(root)
+    if r.is_file():
+        raise InputError(
+            f"{r}: a file, not a dataset folder; show draws a posevox-dataset/1 folder (to see "
+            f"one cloud and a run's answer on it: posevox predict RUN {r} --calib CALIB "
+            "--draw PICTURE.png)"
+        )
+    ds = Dataset.open(r)
     n = len(ds)
     if samples >= n:
         picked = np.arange(n)
@@ -135,9 +145,8 @@ def show_dataset(
             & (xyz_b[:, 1] >= ylim[0]) & (xyz_b[:, 1] <= ylim[1])
             & (xyz_b[:, 2] >= lo[2]) & (xyz_b[:, 2] <= hi[2])
         )
-        image = _top_view(xyz_b[keep], P[keep, 3:6], xlim, ylim)
+        image = over_no_data(_top_view(xyz_b[keep], P[keep, 3:6], xlim, ylim), _CHECK_CELLS)
         ax = fig.add_subplot(nrows, ncols, k + 1)
-        ax.set_facecolor("#2b2b2b")
         ax.imshow(image, origin="lower", extent=(*xlim, *ylim), interpolation="nearest")
         ax.add_patch(Rectangle((0.0, 0.0), BENCH_SIZE_M[0], BENCH_SIZE_M[1], fill=False,
                                edgecolor="#ff9f1c", linewidth=1.2))
@@ -167,7 +176,4 @@ def show_dataset(
         ax.set_xlabel("x (m)", fontsize=8)
         ax.set_ylabel("y (m)", fontsize=8)
     fig.tight_layout()
-    target = Path(out)
-    with atomic_path(target) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    return target
+    return save_figure(fig, out, dpi=100)

@@ -1,0 +1,146 @@
+"""What ``posevox predict`` answers: every frame of every input a user names, each with its own
+error where it cannot be read, so that one bad file does not end the batch.
+
+An input is anything :func:`posevox.sensing.sources.open_source` opens (a PLY / PCD / .npz file,
+a depth PNG with its colour image, a folder of them, a ROS bag or MCAP with ``topic``), and a
+sample of a posevox dataset (:func:`dataset_frames`, with its label).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from posevox.errors import PoseVoxError
+from posevox.sensing.camera import Intrinsics
+from posevox.sensing.cloud import PointCloud
+
+__all__ = ["InputFrame", "dataset_frames", "parse_samples", "source_frames"]
+
+
+@dataclass
+class InputFrame:
+    """One cloud to answer, or why it could not be read.
+
+    Attributes:
+        name: what the user calls it (a file, ``BAG TOPIC #i``, ``DATASET sample I``).
+        source: the input as given.
+        index: the frame's index in its input (0 for a single file).
+        cloud: the camera-frame cloud, or None where ``error`` says why not.
+        error: one line, or None.
+        T_c2b: the camera pose the input itself knows (a dataset's), else None.
+        label: (x_m, y_m, yaw_deg) where known (a dataset sample with its object).
+        present: False for a dataset sample known to hold no object, else None / True.
+        stamp_ns: the capture time where known.
+    """
+
+    name: str
+    source: str
+    index: int
+    cloud: PointCloud | None = None
+    error: str | None = None
+    T_c2b: NDArray[np.float64] | None = None
+    label: tuple[float, float, float] | None = None
+    present: bool | None = None
+    stamp_ns: int | None = None
+
+
+def parse_samples(text: str, n: int, where: str = "--sample") -> list[int]:
+    """Sample indices from ``"3"``, ``"0,4,7"``, ``"10-19"`` (inclusive), ``"-1"`` (from the
+    end) or ``"all"``, for a dataset of ``n`` samples.
+
+    Raises:
+        InputError: not indices, or out of ``range(n)``.
+    """
+    from posevox.errors import InputError
+
+    if text.strip() == "all":
+        return list(range(n))
+    out: list[int] = []
+    for part in text.split(","):
+        one = re.fullmatch(r"\s*(-?\d+)\s*", part)
+        span = re.fullmatch(r"\s*(\d+)\s*-\s*(\d+)\s*", part)
+        if one:
+            out.append(int(one.group(1)))
+        elif span and int(span.group(2)) >= int(span.group(1)):
+            out += range(int(span.group(1)), int(span.group(2)) + 1)
+        else:
+            raise InputError(f"{where} {text!r}: expected indices like 3, 0,4,7, 10-19 or all")
+    bad = [i for i in out if not -n <= i < n]
+    if bad:
+        raise InputError(f"{where} {bad[0]}: out of range (the dataset has {n} samples)")
+    return [i % n for i in out]
+
+
+def dataset_frames(ds: Any, indices: Iterable[int]) -> Iterator[InputFrame]:
+    """The samples ``indices`` of a :class:`posevox.data.Dataset`, with their labels and the
+    dataset's ``T_c2b``; a damaged sample file gives its frame an ``error``."""
+    for i in indices:
+        s = ds.samples[i]
+        name = f"{ds.root} sample {i}"
+        label = (s.x_m, s.y_m, s.yaw_deg) if s.present else None
+        try:
+            cloud = ds.load_cloud(i)
+        except PoseVoxError as err:
+            yield InputFrame(name, str(ds.root), i, error=str(err), T_c2b=ds.info.T_c2b,
+                             label=label, present=s.present, stamp_ns=s.stamp_ns)
+            continue
+        yield InputFrame(name, str(ds.root), i, cloud=cloud, T_c2b=ds.info.T_c2b, label=label,
+                         present=s.present, stamp_ns=s.stamp_ns)
+
+
+def source_frames(
+    inputs: Sequence[str | os.PathLike[str]],
+    *,
+    topic: str | None = None,
+    intrinsics: Intrinsics | None = None,
+    depth_scale_m: float | None = None,
+) -> Iterator[InputFrame]:
+    """Every frame of every input, in order, through the readers of ``posevox run``
+    (:func:`posevox.sensing.sources.open_source`).
+
+    An input that cannot be opened gives one frame with its ``error``; a frame that cannot be
+    read (a damaged file in a folder, a bad message) its own; neither stops the others.
+
+    Args:
+        inputs: files and folders (see the module docstring).
+        topic: the PointCloud2 topic of recordings (None: each one's only cloud topic).
+        intrinsics, depth_scale_m: for RGB-D PNG pairs (else read beside them; depth 1 mm).
+    """
+    from posevox.sensing.sources import open_source
+
+    for spec in inputs:
+        text = os.fspath(spec)
+        try:
+            source = open_source(text, topic=topic, intrinsics=intrinsics,
+                                 depth_scale_m=depth_scale_m)
+        except PoseVoxError as err:
+            yield InputFrame(text, text, 0, error=str(err))
+            continue
+        single = Path(text).is_file() and source.kind in ("clouds", "npz", "rgbd")
+        try:
+            for frame in source:
+                if single:
+                    name = text
+                elif source.kind in ("clouds", "npz", "rgbd"):
+                    name = str(Path(text) / frame.name)
+                else:
+                    name = f"{text} {frame.name}"
+                if frame.error is not None or frame.cloud is None:
+                    yield InputFrame(name, text, frame.index,
+                                     error=frame.error or "unreadable frame",
+                                     T_c2b=source.T_c2b, stamp_ns=frame.stamp_ns)
+                else:
+                    yield InputFrame(name, text, frame.index, cloud=frame.cloud,
+                                     T_c2b=source.T_c2b, stamp_ns=frame.stamp_ns)
+        except PoseVoxError as err:
+            yield InputFrame(text, text, 0, error=str(err))
+        finally:
+            source.close()
