@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pytest
@@ -76,3 +77,33 @@ def test_atomic_write_gives_ordinary_permissions(tmp_path: Path) -> None:
     atomic = tmp_path / "atomic.txt"
     atomic_write_text(atomic, "x")
     assert atomic.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777
+
+
+def test_a_bad_field_of_a_run_config_is_named_once(tmp_path: Path) -> None:
+    from posevox.runs.config import TrainConfig
+
+    p = tmp_path / "config.json"
+    base = config_to_dict(TrainConfig())
+    cases = [
+        (("stage1", "lr"), -1.0, "stage1.lr must be positive, got -1.0"),
+        (("stage2", "epochs"), 0, "stage2.epochs must be >= 1, got 0"),
+        (("augment", "dropout_max"), 3.0, "augment.dropout_max must be in [0, 1), got 3.0"),
+        (("stage1", "lr"), "x", "stage1.lr: expected a number, got 'x'"),
+        (("seed",), -3, "seed must be >= 0, got -3"),
+    ]
+    for keys, value, expect in cases:
+        data = json.loads(json.dumps(base))
+        node = data
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = value
+        p.write_text(json.dumps(data))
+        with pytest.raises(ConfigError) as err:
+            load_config(TrainConfig, p)
+        msg = str(err.value)
+        assert msg.startswith(f"{p}: ") and expect in msg, msg
+        assert msg.count(str(p)) == 1 and "Config(" not in msg  # no dump of a whole config
+    p.write_text("{broken")
+    with pytest.raises(ConfigError) as err:
+        load_config(TrainConfig, p)
+    assert str(err.value).count(str(p)) == 1

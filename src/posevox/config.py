@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import types
 import typing
 from pathlib import Path
@@ -40,31 +41,40 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def config_from_dict(cls: type[C], data: Any, *, where: str = "config") -> C:
+def config_from_dict(cls: type[C], data: Any, *, where: str = "config", _field: str = "") -> C:
     """Build a dataclass ``cls`` from a dict made by :func:`config_to_dict`.
 
     Unknown keys are refused and missing keys take the field's default, so an old config still
-    loads after a field is added. Raises :class:`ConfigError` naming ``where`` and the field.
+    loads after a field is added. Raises :class:`ConfigError` naming ``where`` (the file) and the
+    field as a dotted path, e.g. ``run/config.json: stage1.lr must be positive, got -1.0``.
     """
+    at = f"{where}: {_field}" if _field else where
     if not isinstance(data, dict):
         got = type(data).__name__
-        raise ConfigError(f"{where}: expected an object for {cls.__name__}, got {got}")
+        raise ConfigError(f"{at}: expected an object for {cls.__name__}, got {got}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = set(data) - names
     if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {sorted(unknown)} for {cls.__name__}")
+        raise ConfigError(f"{at}: unknown field(s) {sorted(unknown)} for {cls.__name__}")
     kwargs = {}
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         if f.name in data:
-            kwargs[f.name] = _typed(hints[f.name], data[f.name], f"{where}.{f.name}")
+            path = f"{_field}.{f.name}" if _field else f.name
+            kwargs[f.name] = _typed(hints[f.name], data[f.name], where, path)
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{where}: {err}") from err
+        msg = str(err)
+        if _field:
+            # the class names its own section ("stage: lr ..."); here the path says which
+            m = re.match(r"[a-z_0-9]+: ", msg)
+            msg = f"{_field}.{msg[m.end():]}" if m else f"{_field}: {msg}"
+        raise ConfigError(f"{where}: {msg}") from err
 
 
-def _typed(tp: Any, value: Any, where: str) -> Any:
+def _typed(tp: Any, value: Any, where: str, path: str = "") -> Any:
+    at = f"{where}: {path}" if path else where
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
@@ -74,39 +84,41 @@ def _typed(tp: Any, value: Any, where: str) -> Any:
             if arg is type(None):
                 continue
             try:
-                return _typed(arg, value, where)
+                return _typed(arg, value, where, path)
             except (ConfigError, TypeError, ValueError):
                 continue
-        raise ConfigError(f"{where}: {value!r} does not fit {tp}")
+        raise ConfigError(f"{at}: {value!r} does not fit {tp}")
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
-        return config_from_dict(tp, value, where=where)
+        return config_from_dict(tp, value, where=where, _field=path)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{at}: expected a list, got {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_typed(args[0], v, where) for v in value)
+            return tuple(_typed(args[0], v, where, path) for v in value)
         if args and len(args) != len(value):
-            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(_typed(a, v, where) for a, v in zip(args, value)) if args else tuple(value)
+            raise ConfigError(f"{at}: expected {len(args)} values, got {len(value)}")
+        if not args:
+            return tuple(value)
+        return tuple(_typed(a, v, where, path) for a, v in zip(args, value))
     if origin is list:
-        return [_typed(args[0], v, where) for v in value] if args else list(value)
+        return [_typed(args[0], v, where, path) for v in value] if args else list(value)
     if origin is dict:
         return dict(value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{at}: expected a number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{at}: expected an integer, got {value!r}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{at}: expected true or false, got {value!r}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{at}: expected a string, got {value!r}")
         return value
     return value
 

@@ -96,7 +96,7 @@ def test_label_bad_inputs_leave_no_dataset(
 
     _one_line(capsys, label("/points"), "mocap.csv: line 1: missing column(s) qw")
     mocap.write_text("stamp_ns,x,y,z,qx,qy,qz,qw\n1,0,0,0,0,0,0,1\n2,0,0,0,0,0,0,1\n")
-    _one_line(capsys, label("/nope"), "rec.bag: no topic '/nope' (topics: /points)")
+    _one_line(capsys, label("/nope"), "rec.bag: no topic '/nope' (topics: /points")
     _one_line(capsys, label("/points"), "rec.bag", "2 clouds; at least 10 are needed")
     assert _files(tmp_path) == before
 

@@ -115,3 +115,16 @@ def test_no_shared_motion_is_a_clear_error() -> None:
         estimate_clock_offset(tr, stamps, noise, where="rec.bag")
     with pytest.raises(LabellingError, match="no motion"):
         estimate_clock_offset(tr, stamps, np.zeros((stamps.size, 3)))
+
+
+def test_a_cut_mocap_stream_is_named_not_the_recording() -> None:
+    t_m = np.arange(0, 0.2, 1 / RATE)  # what a MoCap export cut after 0.2 s leaves
+    tr = _track(t_m, _steps(np.random.default_rng(2), t_m), np.zeros(t_m.size))
+    tr.source = "take.csv"
+    stamps = np.round(np.arange(0, 6, 0.25) * 1e9).astype(np.int64)
+    centroids = np.random.default_rng(4).normal(0, 0.01, (stamps.size, 3))
+    with pytest.raises(LabellingError) as err:
+        estimate_clock_offset(tr, stamps, centroids, where="rec.bag")
+    msg = str(err.value)
+    assert msg.startswith("take.csv: the MoCap stream covers 0.19 s") and "rec.bag" not in msg
+    assert "truncated" in msg and "--clock-offset-s" in msg

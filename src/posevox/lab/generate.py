@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from posevox._io import atomic_write_text
 from posevox.config import config_to_dict
@@ -36,6 +35,7 @@ from posevox.data.format import read_labels
 from posevox.errors import ConfigError, DatasetError
 from posevox.lab.lab import REDRAW_REASONS, Lab, LabConfig
 from posevox.lab.objects import object_names
+from posevox.progress import tqdm
 
 __all__ = [
     "SPLIT_POLICIES",

@@ -16,8 +16,8 @@ The built-ins are sized for a parallel gripper (handles 1.2-2.4 cm thick, every 
 =================  ==================================================================
 
 A user mesh (PLY, OBJ, GLB, ... anything trimesh reads, with vertex, face or texture colour) is
-taken in its own frame unchanged; the YCB scans in ``../shared/assets/ycb`` already follow the
-convention (z up, resting on z = 0).
+taken in its own frame unchanged: z up, resting on z = 0 (the YCB object set's scans,
+https://www.ycbbenchmarks.com, CC BY 4.0, may need a translation to rest on z = 0).
 """
 
 from __future__ import annotations

@@ -22,9 +22,10 @@ follows from that:
 2. **Disparity quantisation** (structured light): the Kinect v1 reports disparity in 1/8 pixel
    steps (Konolige & Mihelich 2011, "Technical description of Kinect calibration", ROS wiki), so
    depth comes in levels ``step = z^2 / (8 f b)`` apart: 2.9 mm at 1 m, 11.7 mm at 2 m. On a
-   slanted plane this gives the terraces ("stripes") of Kinect v1 clouds. The real frames in
-   ``../shared/real/kinect_pcd`` show it: level spacing / z^2 = 2.7-3.1 mm / m^2 from 0.6 to 5 m
-   (``bench/sensor_realism.py``), which is what ``focal_px`` 570.3 and ``baseline_m`` 0.075 give.
+   slanted plane this gives the terraces ("stripes") of Kinect v1 clouds. Real Kinect frames
+   (the Point Cloud Library's test data) show it: level spacing / z^2 = 2.7-3.1 mm / m^2 from
+   0.6 to 5 m (``bench/sensor_realism.py``), which is what ``focal_px`` 570.3 and
+   ``baseline_m`` 0.075 give.
 3. **Spatially correlated noise.** The disparity of a pixel is found by correlating a window of
    the pattern (9 x 9 for the Kinect v1, Konolige & Mihelich 2011; the census/aggregation window
    of the D4 ASIC for the D435), so neighbouring pixels share their error: the noise is a

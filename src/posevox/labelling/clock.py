@@ -149,7 +149,18 @@ def estimate_clock_offset(
     v_c = np.interp(grid_c, mid[ok], d[ok] / dt[ok])
     grid_m = np.arange(ts[0] + typical, ts[-1] - typical, _COARSE_NS)
     if grid_m.size < 10 or grid_c.size < 10:
-        raise LabellingError(f"{where}: the streams are too short to align ({hint})")
+        # name the stream that is short: a truncated MoCap export is not the bag's fault
+        short = []
+        if grid_m.size < 10:
+            need = (2 * typical + 10 * _COARSE_NS) / 1e9
+            short.append(f"{track.source}: the MoCap stream covers {(ts[-1] - ts[0]) / 1e9:.2f} s "
+                         f"({len(ts)} rows; at least {need:.2f} s needed)")
+        if grid_c.size < 10:
+            short.append(f"{where}: the clouds cover {(t[-1] - t[0]) / 1e9:.2f} s (at least "
+                         f"{10 * _COARSE_NS / 1e9:.2f} s needed)")
+        raise LabellingError(
+            f"{'; '.join(short)}: too short to align the clocks (a truncated file?); {hint}"
+        )
     half = typical / 2
     v_m = (
         np.linalg.norm(_p_at(ts, P, grid_m + half) - _p_at(ts, P, grid_m - half), axis=1) / typical

@@ -16,7 +16,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,7 @@ from posevox.labelling.clock import ClockOffset, cloud_centroid_b, estimate_cloc
 from posevox.labelling.interpolate import DROP_REASONS, MotionLimits, PoseLabels, label_poses
 from posevox.labelling.mocap import MocapTrack, read_mocap
 from posevox.sensing.camera import Intrinsics
+from posevox.sensing.cloud import PointCloud
 from posevox.workspace import DEFAULT_WORKSPACE, Workspace
 
 __all__ = ["LabelConfig", "LabelSummary", "label_recording"]
@@ -114,9 +115,22 @@ class LabelSummary:
 
 
 def _clouds(path: Path, topic: str) -> Callable[[], Any]:
-    from posevox.sensing.bags import iter_bag_clouds
+    """The clouds of ``topic``, read afresh at each call, through the readers ``posevox run``
+    and ``predict`` use: a half-written MCAP (a killed recorder) is read up to its cut."""
+    from posevox.sensing.sources import BagSource
 
-    return lambda: iter_bag_clouds(path, topic)
+    def clouds() -> Iterator[PointCloud]:
+        source = BagSource(path, topic)
+        try:
+            for frame in source:
+                if frame.error is not None or frame.cloud is None:
+                    raise InputError(frame.error or f"{path}: {topic} message {frame.index}: "
+                                     "unreadable")
+                yield frame.cloud
+        finally:
+            source.close()
+
+    return clouds
 
 
 def label_recording(

@@ -87,12 +87,14 @@ class StageConfig:
     def __post_init__(self) -> None:
         if self.net not in ("paper", "fast"):
             raise ConfigError(f"stage: net must be 'paper' or 'fast', got {self.net!r}")
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ConfigError(
-                f"stage: epochs and batch_size must be >= 1, got {self.epochs}, {self.batch_size}"
-            )
-        if not (self.lr > 0 and self.eps > 0 and self.weight_decay >= 0 and self.width > 0):
-            raise ConfigError(f"stage: lr, eps, width must be positive, weight_decay >= 0: {self}")
+        for name in ("epochs", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"stage: {name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr", "eps", "width"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"stage: {name} must be positive, got {getattr(self, name)}")
+        if not self.weight_decay >= 0:
+            raise ConfigError(f"stage: weight_decay must be >= 0, got {self.weight_decay}")
         if self.schedule not in ("constant", "cosine"):
             raise ConfigError(
                 f"stage: schedule must be 'constant' or 'cosine', got {self.schedule!r}"
@@ -134,17 +136,16 @@ class AugmentConfig:
     jitter_max_m: float = 0.05
 
     def __post_init__(self) -> None:
-        vals = (
-            self.colour_gain,
-            self.colour_offset,
-            self.xyz_noise_m,
-            self.shift_m,
-            self.jitter_scale,
-        )
-        if any(v < 0 for v in vals) or not (0.0 <= self.dropout_max < 1.0):
-            raise ConfigError(f"augment: values must be >= 0 and dropout_max in [0, 1): {self}")
+        for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"augment: {name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.dropout_max < 1.0:
+            raise ConfigError(f"augment: dropout_max must be in [0, 1), got {self.dropout_max}")
         if not (0 <= self.jitter_min_m <= self.jitter_max_m):
-            raise ConfigError(f"augment: need 0 <= jitter_min_m <= jitter_max_m: {self}")
+            raise ConfigError(
+                f"augment: jitter_min_m must be in [0, jitter_max_m], got {self.jitter_min_m} "
+                f"and jitter_max_m {self.jitter_max_m}"
+            )
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise ConfigError(f"train: preset must be one of {PRESETS}, got {self.preset!r}")
-        if self.refine_passes < 0 or self.num_threads < 1 or self.min_points < 1:
-            raise ConfigError(
-                f"train: refine_passes >= 0, num_threads >= 1, min_points >= 1: {self}"
-            )
+        for name, low in (("seed", 0), ("refine_passes", 0), ("num_threads", 1),
+                          ("min_points", 1)):
+            if getattr(self, name) < low:
+                raise ConfigError(f"train: {name} must be >= {low}, got {getattr(self, name)}")

@@ -117,8 +117,8 @@ class RunFolder:
             raise RunError(f"{run}: not a finished run, missing {', '.join(missing)}")
         try:
             cfg = load_config(TrainConfig, run / "config.json")
-        except ConfigError as err:
-            raise RunError(f"{run / 'config.json'}: {err}") from err
+        except ConfigError as err:  # its message names the file and the field
+            raise RunError(str(err)) from err
         if cfg.voxel.crop_box_m is None:
             raise RunError(f"{run / 'config.json'}: voxel.crop_box_m is not resolved")
         try:

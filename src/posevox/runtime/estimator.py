@@ -192,8 +192,8 @@ class Estimator:
 
         ``num_threads``: torch (and ONNX Runtime) CPU threads for prediction. One by default: a
         batch of one through these small nets gains little from a second thread, and loses
-        badly (10x measured) when another process holds a core (see ../shared/FACTS.md on
-        torch threads).
+        badly (10x measured) when another process holds a core (measured on a shared
+        2-core machine).
         ``min_confidence``, ``refine``, ``refine_config``: see the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see

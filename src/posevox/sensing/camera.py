@@ -109,13 +109,13 @@ KINECT_V2_DEPTH = Intrinsics(width=512, height=424, fx=365.456, fy=365.456, cx=2
 
 # Kinect v1 / Asus Xtion / PrimeSense depth registered to the colour camera, as openni_launch's
 # and openni2_launch's depth_registered/points publish XYZRGB: the colour camera's OpenNI default
-# projection (fx = fy = 525 at 640 x 480). The real Kinect frames in ../shared/real/kinect_pcd
-# re-project exactly with it (bench/sensor_realism.py fits fx 525.0, cx 319.5-320).
+# projection (fx = fy = 525 at 640 x 480). Real Kinect frames (the Point Cloud Library's test
+# data) re-project exactly with it (bench/sensor_realism.py fits fx 525.0, cx 319.5-320).
 XTION_REGISTERED_640 = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
 
 # RealSense D435 depth aligned to its colour camera at 640 x 480 (rs2 align_to color, or
 # realsense-ros align_depth): one unit's factory colour intrinsics, those of NVlabs' 6-DOF
-# GraspNet demo captures (../shared/real/realsense_tabletop).
+# GraspNet demo captures.
 D435_COLOUR_640 = Intrinsics(width=640, height=480, fx=616.4, fy=616.2, cx=310.3, cy=236.6)
 
 DEPTH_PRINCIPLES = ("time_of_flight", "structured_light", "active_stereo")

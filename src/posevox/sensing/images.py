@@ -44,8 +44,8 @@ class RGBDFrame:
         rgb: (H, W, 3) uint8 colour.
         depth_m: (H, W) float32 depth along the optical axis in metres, NaN = no return.
         intrinsics: the depth camera's pinhole intrinsics (H, W must match).
-        arrays: any other arrays the source held (e.g. ``object_points_cam_m`` of the RealSense
-            captures in ``../shared/real/realsense_tabletop``), by name.
+        arrays: any other arrays the source held (e.g. ``object_points_cam_m`` of NVlabs'
+            6-DOF GraspNet RealSense demo captures), by name.
     """
 
     rgb: NDArray[np.uint8]
@@ -228,7 +228,7 @@ def write_depth_png(
 def read_rgbd_npz(path: str | os.PathLike[str]) -> RGBDFrame:
     """Read an RGB-D capture stored as ``.npz`` with ``rgb``, ``depth_m`` and ``K``.
 
-    The layout of ``../shared/real/realsense_tabletop/*.npz``: ``rgb`` (H, W, 3) uint8,
+    The layout of NVlabs' 6-DOF GraspNet RealSense demo captures: ``rgb`` (H, W, 3) uint8,
     ``depth_m`` (H, W) float metres (NaN or 0 = no return), ``K`` the 3x3 camera matrix; every
     other array is kept in :attr:`RGBDFrame.arrays`.
 

@@ -31,11 +31,11 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from tqdm import tqdm
 
 from posevox._io import atomic_write_json
 from posevox.errors import DatasetError
 from posevox.frames import angle_diff_deg, sector_distance, yaw_to_sector
+from posevox.progress import tqdm
 from posevox.training.verdict import Answers, calibration, plot_reliability
 
 __all__ = ["evaluate", "format_table", "metrics"]

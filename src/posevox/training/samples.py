@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from tqdm import tqdm
 
 from posevox._io import atomic_path
 from posevox.errors import DatasetError
+from posevox.progress import tqdm
 from posevox.training.config import AugmentConfig
 from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace

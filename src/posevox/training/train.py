@@ -38,13 +38,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 from torch import nn
-from tqdm import tqdm
 
 from posevox._io import FolderLock, atomic_write_json, atomic_write_text
 from posevox.config import config_to_dict, save_config
 from posevox.errors import ConfigError, DatasetError, RunError
 from posevox.frames import angle_diff_deg
 from posevox.nets import RotationNet, TranslationNet
+from posevox.progress import tqdm
 from posevox.runs import RUN_FILES, build_nets, save_weights, set_aside_run
 from posevox.runs.config import StageConfig, TrainConfig
 from posevox.runtime.pipeline import crop_batch, run_chain, workspace_batch
@@ -255,8 +255,10 @@ def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    plain = FuncFormatter(lambda v, _: f"{v:g}")  # 0.3, not 3 x 10^-1
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for ax, stage, metric, label in (
         (axes[0], 1, "val_e_xy_cm", "validation mean |error| x, y (cm)"),
         (axes[1], 2, "val_score", "validation score (e_xy/0.5 cm + e_yaw/2.5 deg)"),
@@ -265,13 +267,25 @@ def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
         if not r:
             continue
         ep = [row["epoch"] for row in r]
-        ax.plot(ep, [row["train_loss"] for row in r], label="train loss")
-        if all(metric in row for row in r):  # a fine-tuning run may have no validation split
-            ax.plot(ep, [row[metric] for row in r], label=label)
-        ax.set_yscale("log")
+        # the loss and the validation figure have their own units: one axis each
+        ax.plot(ep, [row["train_loss"] for row in r], color="C0", marker=".")
+        ax.set_ylabel("train loss", color="C0")
+        ax.tick_params(axis="y", colors="C0", which="both", labelsize=7)
         ax.set_xlabel("epoch")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(f"stage {stage}")
-        ax.legend(fontsize=8)
+        axes_used = [ax]
+        if all(metric in row for row in r):  # a fine-tuning run may have no validation split
+            ax2 = ax.twinx()
+            ax2.plot(ep, [row[metric] for row in r], color="C1", marker=".")
+            ax2.set_ylabel(label, color="C1", fontsize=8)
+            ax2.tick_params(axis="y", colors="C1", which="both", labelsize=7)
+            axes_used.append(ax2)
+        for a in axes_used:
+            a.set_yscale("log")
+            a.yaxis.set_major_formatter(plain)
+            a.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+            a.yaxis.set_minor_formatter(plain)
     fig.tight_layout()
     fig.savefig(run_dir / "curves.png", dpi=90)
     plt.close(fig)

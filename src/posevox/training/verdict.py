@@ -496,7 +496,7 @@ def calibration(
         if nk:
             assert mc is not None and sr is not None
             ece += nk / len(c) * abs(sr - mc)
-        bins.append({"lo": float(edges[k]), "hi": float(edges[k + 1]), "n": nk,
+        bins.append({"lo": round(float(edges[k]), 6), "hi": round(float(edges[k + 1]), 6), "n": nk,
                      "mean_confidence": mc, "share_right": sr})
     above = c >= threshold
     return {
