@@ -539,14 +539,16 @@ def plot_reliability(path: str | os.PathLike[str], cal: dict[str, Any], title: s
     for a in (ax, axn):
         a.axvline(t, color="#e45756", lw=1.5)
     above = cal["share_right_above"]
-    ax.text(t, 1.02, f" threshold {t:.2f}: "
-            + ("-" if above is None else f"{100 * above:.1f} % right above")
-            + f", {100 * cal['share_declined']:.0f} % declined",
-            color="#e45756", fontsize=8, va="bottom", ha="left" if t < 0.5 else "right")
+    ax.plot([], [], color="#e45756", lw=1.5, label=f"threshold {t:.2f}")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("share right")
-    ax.set_title(f"{title}\nECE {cal['ece']:.3f}, n = {cal['n']}", fontsize=9)
+    ax.set_title(
+        f"{title}\nECE {cal['ece']:.3f}, n = {cal['n']}; above the threshold: "
+        + ("no answer" if above is None else f"{100 * above:.1f} % right")
+        + f", {100 * cal['share_declined']:.1f} % declined",
+        fontsize=9,
+    )
     ax.legend(fontsize=7, loc="upper left")
     axn.bar(centres, [b["n"] for b in bins], width=width * 0.9, color="0.6")
     axn.set_ylabel("answers")
