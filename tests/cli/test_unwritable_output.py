@@ -37,10 +37,17 @@ def test_generate_show_train_refuse_an_unwritable_out(
             "generate": ["generate", "--object", "mug", "--n", "2", "--out", str(bad), "--quiet"],
             "show": ["show", str(data), "--out", str(bad / "s.png")],
             "train": ["train", str(data), "--out", str(bad)],
+            "export-cloud": ["export-cloud", str(data), "--sample", "0", "--out",
+                             str(bad / "c.ply")],
+            # refused before the run is even opened
+            "predict": ["predict", str(tmp_path / "run"), "--dataset", str(data), "--sample", "0",
+                        "--draw", str(bad / "p.png")],
         }
         for name, argv in commands.items():
             assert main(argv) == 2, name
-            _one_line(capsys.readouterr().err, name, bad if name != "show" else bad / "s.png")
+            target = {"show": bad / "s.png", "export-cloud": bad / "c.ply",
+                      "predict": bad / "p.png"}.get(name, bad)
+            _one_line(capsys.readouterr().err, name, target)
         assert not bad.exists()
 
 
