@@ -455,6 +455,16 @@ def judge_trained(
     from posevox.runs import RunFolder
     from posevox.runtime import Estimator
 
+    if not any(len(va) for _, va in splits):
+        # e.g. fine-tuning on a few labels with no val split: nothing to judge on; the
+        # threshold stays the one the caller set (the parent run's) or the default
+        t = stats.get("confidence_threshold")
+        kept = f"{t:.2f}, the parent run's" if isinstance(t, (int, float)) else "the default 0.5"
+        return {"verdict": {
+            "level": "unjudged",
+            "text": "not judged: no validation split (keep labelled scenes aside to judge a run)",
+            "threshold": f"confidence threshold {kept} (no validation split to choose it on)",
+        }}
     est = Estimator(RunFolder(Path(run_dir), cfg, dict(stats)), net1, net2)
     return judge_run(est, sets, [tr for tr, _ in splits], [va for _, va in splits])
 
