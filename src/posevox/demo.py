@@ -125,8 +125,9 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, progress: bool = True) -> dict
         )
         print(
             f"  scene {k}: truth x={s.x_m:.3f} m y={s.y_m:.3f} m yaw={s.yaw_deg:6.1f} deg | "
-            f"predicted x={p.x_m:.3f} y={p.y_m:.3f} yaw={p.yaw_deg:6.1f} "
-            f"conf={p.confidence:.2f} | error {err_xy_cm:.2f} cm, {err_yaw:.1f} deg, {ms:.0f} ms",
+            f"{'predicted' if p.ok else 'no confident pose, best guess'} x={p.x_m:.3f} "
+            f"y={p.y_m:.3f} yaw={p.yaw_deg:6.1f} conf={p.confidence:.2f} (threshold "
+            f"{p.threshold:.2f}) | error {err_xy_cm:.2f} cm, {err_yaw:.1f} deg, {ms:.0f} ms",
             flush=True,
         )
     timings["total_s"] = time.perf_counter() - t0
