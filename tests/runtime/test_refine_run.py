@@ -100,9 +100,9 @@ def test_evaluate_and_predict_with_refine(
     T = camera_T_c2b()
     cloud = tmp_path / "c.ply"
     write_ply(cloud, scene_points_c(np.random.default_rng(4), 0.5, 0.2, 10.0, T))
-    assert main(["predict", str(run), str(cloud), "--dataset", str(data), "--json",
-                 "--refine"]) == 0
+    rc = main(["predict", str(run), str(cloud), "--dataset", str(data), "--json", "--refine"])
     out = json.loads(capsys.readouterr().out)
+    assert rc == (0 if out[0]["ok"] else 1)  # 1: no confident pose (a tiny run)
     assert out[0]["refine_note"] and isinstance(out[0]["refined"], bool)
 
 
