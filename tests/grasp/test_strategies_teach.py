@@ -124,3 +124,15 @@ def test_teaching_then_planning_gives_the_taught_pose_and_moves_rigidly(tmp_path
         add_strategy(tmp_path / "m.yaml", "mug", s)
     with pytest.raises(InputError, match="not 'ladle'"):
         add_strategy(tmp_path / "m.yaml", "ladle", s)
+
+
+def test_a_missing_grasp_extra_names_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from posevox.errors import MissingExtraError
+    from posevox.lab.physics import CellConfig, PandaCell
+
+    for mod in ("pybullet", "pybullet_utils", "pybullet_utils.bullet_client", "coacd"):
+        monkeypatch.setitem(sys.modules, mod, None)  # import of it raises ImportError
+    with pytest.raises(MissingExtraError, match=r"pip install 'posevox\[grasp\]'"):
+        PandaCell(CellConfig(object="mug"))

@@ -396,10 +396,11 @@ def run_trials(
     plan_cfg = PlanConfig(lift_m=cfg.lift_m)
     footprint = footprint_xy(lab.object_mesh)
     home = np.asarray(HOME_Q)
-    extra: dict[str, Any] = {"strategies": strategies.names(), "strategy_file": strategies.source,
-             "calibration": calib_path if calib is not None else "cell truth",
-             "run": str(run_dir) if run_dir is not None else None,
-             "mass_kg": round(cell.mass_kg, 3)}
+    extra: dict[str, Any] = {
+        "strategies": strategies.names(), "strategy_file": strategies.source,
+        "calibration": calib_path if calib is not None else "cell truth",
+        "run": str(run_dir) if run_dir is not None else None,
+        "mass_kg": round(cell.mass_kg, 3)}
     strip_saved = (root / "success_strip.png").exists()
     max_k = cfg.max_placements or 10 * cfg.attempts
     k = len(rows)
