@@ -159,3 +159,13 @@ def test_run_threshold_comes_from_stats(run_and_data: tuple[Path, Path], tmp_pat
     (copy / "stats.json").write_text("[1, 2]")
     with pytest.raises(RunError, match=r"stats\.json"):
         Estimator.load(copy)
+
+
+def test_confidence_splits_into_position_and_yaw(run_and_data: tuple[Path, Path]) -> None:
+    run, _ = run_and_data
+    T = camera_T_c2b()
+    p = Estimator.load(run).predict(scene_points_c(np.random.default_rng(2), 0.4, 0.2, 80.0, T), T)
+    assert 0 <= p.position_confidence <= 1 and 0 <= p.yaw_confidence <= 1
+    assert p.confidence == pytest.approx(p.position_confidence * p.yaw_confidence, abs=1e-6)
+    js = p.to_json()
+    assert js["position_confidence"] == round(p.position_confidence, 4)

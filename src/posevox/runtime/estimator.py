@@ -48,6 +48,11 @@ class Prediction:
             :data:`posevox.runtime.pipeline.STAGES`).
         refined: the pose is the networks' refined by ICP against the run's reference cloud
             (``Estimator(..., refine=True)``); False without refinement or where it was refused.
+        position_confidence: the position's own factors of ``confidence`` (stage 1's peak mass x
+            the crop's point-count factor): a planner whose grasp does not depend on yaw (a
+            mug's rim) may trust the position where the yaw is ambiguous.
+        yaw_confidence: the yaw's own factor of ``confidence`` (stage 2's peak window mass minus
+            its best rival's); ``confidence = position_confidence x yaw_confidence``.
         refine_note: what the refinement did (the move and the fit), or why the networks'
             pose was kept; empty without refinement.
     """
@@ -63,6 +68,8 @@ class Prediction:
     ms: dict[str, float] = field(default_factory=dict, compare=False)
     refined: bool = False
     refine_note: str = ""
+    position_confidence: float = 0.0
+    yaw_confidence: float = 0.0
 
     @property
     def found(self) -> bool:
@@ -93,6 +100,8 @@ class Prediction:
             "ms": {k: round(v, 3) for k, v in self.ms.items()},
             "refined": self.refined,
             "refine_note": self.refine_note,
+            "position_confidence": round(float(self.position_confidence), 4),
+            "yaw_confidence": round(float(self.yaw_confidence), 4),
         }
 
 
@@ -434,4 +443,6 @@ class Estimator:
             ms,
             refined.refined if refined is not None else False,
             refined.note if refined is not None else "",
+            position_confidence=float(np.clip(c1 * c3, 0.0, 1.0)),
+            yaw_confidence=float(np.clip(c2, 0.0, 1.0)),
         )
