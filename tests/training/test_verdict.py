@@ -147,3 +147,18 @@ def test_training_writes_threshold_and_verdict(tmp_path: Path,
     t = stats["confidence_threshold"]
     assert 0.3 <= t <= 1.0 and stats["threshold"]["n"] == stats["dataset"]["n_val"]
     assert Estimator.load(run).threshold == t
+
+
+def test_share_lower_bound_is_clopper_pearson() -> None:
+    from posevox.training.verdict import share_lower_bound
+
+    for n in (10, 89, 300):  # all right: the bound is 0.05 ** (1 / n)
+        assert share_lower_bound(n, n) == pytest.approx(0.05 ** (1 / n))
+    assert share_lower_bound(0, 10) == 0.0 and share_lower_bound(5, 0) == 0.0
+    rng = np.random.default_rng(3)  # covers the true share about 95 % of the time
+    hits = sum(share_lower_bound(int((rng.random(100) < 0.9).sum()), 100) <= 0.9
+               for _ in range(400))
+    assert 0.92 <= hits / 400 <= 0.99
+    ch = choose_threshold(np.linspace(0.3, 1.0, 89), np.ones(89, bool))
+    assert ch.share_right_low95 == pytest.approx(0.05 ** (1 / 89))
+    assert "at least 96.7 % with 95 % confidence" in ch.describe()

@@ -52,6 +52,7 @@ __all__ = [
     "judge_run",
     "judge_trained",
     "plot_reliability",
+    "share_lower_bound",
     "validation_figures",
 ]
 
@@ -181,6 +182,10 @@ class ThresholdChoice:
         share_declined: the share of validation scenes below the threshold (no confident pose).
         n: validation scenes; n_accepted: those at or above the threshold.
         target, floor: what was asked (:data:`TARGET_PRECISION`, :data:`THRESHOLD_FLOOR`).
+        share_right_low95: a one-sided 95 % lower bound of the share right above the threshold
+            on new scenes like the validation ones (Clopper-Pearson): how far a share measured
+            on ``n_accepted`` answers can be trusted (89 of 89 right gives 0.967: a 99 % promise
+            needs about 300 right answers above the threshold).
     """
 
     threshold: float
@@ -191,6 +196,7 @@ class ThresholdChoice:
     n_accepted: int
     target: float
     floor: float
+    share_right_low95: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -204,15 +210,27 @@ class ThresholdChoice:
                 f"(all {self.n} declined)"
             )
         else:
+            low = ("" if self.share_right_low95 is None
+                   else f", at least {100 * self.share_right_low95:.1f} % with 95 % confidence")
             head = (
                 f"confidence threshold {self.threshold:.2f}: on validation "
-                f"{100 * self.share_right:.1f} % of the answers above it are right (within "
-                f"{RIGHT_CM:g} cm and {RIGHT_DEG:g} deg), {100 * self.share_declined:.1f} % "
-                "declined"
+                f"{100 * self.share_right:.1f} % of the {self.n_accepted} answers above it are "
+                f"right (within {RIGHT_CM:g} cm and {RIGHT_DEG:g} deg{low}), "
+                f"{100 * self.share_declined:.1f} % declined"
             )
         if self.reached:
             return head
         return head + f" (the target {100 * self.target:.0f} % is not reached at any threshold)"
+
+
+def share_lower_bound(k: int, n: int, confidence: float = 0.95) -> float:
+    """One-sided Clopper-Pearson lower bound of a share from ``k`` successes in ``n`` trials: the
+    true share is at least this with probability ``confidence`` (0 for ``k = 0``)."""
+    if n <= 0 or k <= 0:
+        return 0.0
+    from scipy.stats import beta
+
+    return float(beta.ppf(1.0 - confidence, k, n - k + 1))
 
 
 def choose_threshold(
@@ -274,6 +292,7 @@ def choose_threshold(
             n_accepted=int(n_acc[i]),
             target=target,
             floor=floor,
+            share_right_low95=share_lower_bound(int(cum_right[n_acc[i]]), int(n_acc[i])),
         )
 
     if ok.any():
