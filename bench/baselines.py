@@ -73,6 +73,26 @@ from posevox.training.evaluate import metrics
 from posevox.voxels import points_to_base_in_box
 
 VERSION = 1
+SRC = Path(__file__).resolve().parents[1] / "src" / "posevox"
+
+
+def code_key(*parts: str) -> str:
+    """A hash of the sources a method runs (files or folders under src/posevox): a cached
+    result is reused only while they are unchanged."""
+    h = hashlib.sha1()
+    for part in parts:
+        p = SRC / part
+        for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+CODE = {
+    "fusion": code_key("geometry"),
+    "baselines": code_key("geometry", "baselines"),
+    "posevox": code_key("runtime", "nets", "voxels"),
+    "refine": code_key("runtime", "nets", "voxels", "geometry"),
+}
 METHODS = ("pca", "icp", "template", "posevox", "posevox_refine")
 LABEL = {
     "pca": "centroid + PCA",
@@ -127,16 +147,23 @@ def zoo_entry(work: Path, key: str, build: bool) -> dict[str, Any]:
         return {"skipped": str(err)}
 
 
-def ensure_reference(run: Path, data: Path) -> dict[str, Any]:
-    """Add the fused reference to a run trained before it existed (no retraining)."""
+def ensure_reference(out: Path, key: str, run: Path, data: Path) -> dict[str, Any]:
+    """Add the fused reference to a run trained before it existed (no retraining). A reference
+    this benchmark added is fused again when the fusion's code changed; one that training
+    wrote is the run's own and kept."""
     folder = RunFolder.open(run)
-    added = False
-    if not folder.reference_path.exists():
-        _log(f"{run}: no reference.ply, fusing one from the training views")
+    marker = out / "fits" / key / "run_reference.json"
+    path = folder.reference_path
+    mine = marker.exists() and path.exists() and json.loads(marker.read_text()).get(
+        "stamp") == _stamp(path)
+    if not path.exists() or (mine and json.loads(marker.read_text()).get("code")
+                             != CODE["fusion"]):
+        _log(f"{run}: fusing reference.ply from the training views")
         fuse_reference(run, data)
-        added = True
-    ref = read_reference(folder.reference_path)
-    return {"path": str(folder.reference_path), "points": len(ref), "added_here": added,
+        atomic_write_json(marker, {"stamp": _stamp(path), "code": CODE["fusion"]})
+        mine = True
+    ref = read_reference(path)
+    return {"path": str(path), "points": len(ref), "added_by_this_benchmark": mine,
             "n_views": ref.info.get("n_views")}
 
 
@@ -146,7 +173,7 @@ def fit_baselines(out: Path, key: str, data: Path, n_views: int) -> tuple[dict[s
     ds_key = _stamp(data / "labels.csv")
     fit_dir = out / "fits" / key
     marker = fit_dir / "fit.json"
-    want = _key({"data": ds_key, "n_views": n_views, "version": VERSION})
+    want = _key({"data": ds_key, "n_views": n_views, "code": CODE["baselines"]})
     views = None
     if marker.exists() and json.loads(marker.read_text()).get("key") == want:
         info = json.loads(marker.read_text())
@@ -276,16 +303,21 @@ def summarise(rec: dict[str, list[Any]], samples: Samples,
 
 
 def evaluate_condition(out: Path, key: str, cond: str, methods: dict[str, Any],
-                       samples: Samples, names: list[str], stamp: Any,
+                       samples: Samples, names: list[str], stamps: dict[str, Any],
                        centre: tuple[float, float]) -> dict[str, Any]:
-    """The methods on one object and condition: per-sample records cached in OUT/parts."""
+    """The methods on one object and condition: per-sample records cached in OUT/parts, each
+    method under its own key (its inputs and code, ``stamps``)."""
     part = out / "parts" / key / f"{cond}.json"
-    want = _key({"stamp": stamp, "cond": cond, "n": len(samples), "version": VERSION})
+    data = _stamp(Path(samples.ds.root) / "labels.csv")
+    want = {m: _key({"stamp": stamps[m], "cond": cond, "n": len(samples), "thin": samples.thin,
+                     "data": data, "version": VERSION}) for m in names}
     have: dict[str, Any] = {}
+    keys: dict[str, str] = {}
     if part.exists():
         old = json.loads(part.read_text())
-        if old.get("key") == want:
-            have = old["records"]
+        for m, rec in old.get("records", {}).items():
+            if old.get("keys", {}).get(m) == want.get(m):
+                have[m], keys[m] = rec, want[m]
     todo = [m for m in names if m not in have]
     if todo:
         # posevox_refine needs the networks' pose of the same sample to time the refinement
@@ -293,7 +325,8 @@ def evaluate_condition(out: Path, key: str, cond: str, methods: dict[str, Any],
             todo = [*todo, "posevox"]
         todo = [m for m in names if m in todo]
         have.update(run_methods(methods, samples, todo, f"{key} {cond}"))
-        atomic_write_json(part, {"key": want, "records": have})
+        keys.update({m: want[m] for m in todo})
+        atomic_write_json(part, {"keys": keys, "records": have})
     return {m: summarise(have[m], samples, centre) for m in names}
 
 
@@ -570,7 +603,7 @@ def main() -> None:
             continue
         data, run = Path(entry["data"]), Path(entry["run"])
         obj: dict[str, Any] = {"data": str(data), "run": str(run)}
-        obj["reference"] = ensure_reference(run, data)
+        obj["reference"] = ensure_reference(out, key, run, data)
         methods: dict[str, Any] = {}
         if {"pca", "icp", "template"} & set(names):
             bl, obj["fit"] = fit_baselines(out, key, data, args.fit_views)
@@ -579,14 +612,20 @@ def main() -> None:
             methods["posevox"] = Estimator.load(run)
             methods["posevox_refine"] = Estimator.load(run, refine=True)
         folder = RunFolder.open(run)
-        stamp = [_stamp(run / "stage1.safetensors"), _stamp(run / "stage2.safetensors"),
-                 _stamp(folder.reference_path), _stamp(data / "labels.csv"), args.fit_views]
+        nets = [_stamp(run / "stage1.safetensors"), _stamp(run / "stage2.safetensors"),
+                _stamp(data / "labels.csv")]
+        fit = [_stamp(out / "fits" / key / "fit.json")] if "fit" in obj else []
+        stamps = {
+            **{m: [*fit, CODE["baselines"]] for m in ("pca", "icp", "template")},
+            "posevox": [*nets, CODE["posevox"]],
+            "posevox_refine": [*nets, _stamp(folder.reference_path), CODE["refine"]],
+        }
         ws = Dataset.open(data).info.workspace
         assert ws is not None
         centre = ((ws.min_m[0] + ws.max_m[0]) / 2, (ws.min_m[1] + ws.max_m[1]) / 2)
         _log(f"{key}: table on {args.n_test} test samples")
         samples = Samples(data, args.n_test)
-        obj["table"] = evaluate_condition(out, key, "table", methods, samples, names, stamp,
+        obj["table"] = evaluate_condition(out, key, "table", methods, samples, names, stamps,
                                           centre)
         result["objects"][key] = obj
         if key in stress_keys:
@@ -595,13 +634,13 @@ def main() -> None:
             st: dict[str, Any] = {}
             for cond, root in sets.items():
                 smp = Samples(root, args.n_stress)
-                st[cond] = evaluate_condition(out, key, cond, methods, smp, names, stamp, centre)
+                st[cond] = evaluate_condition(out, key, cond, methods, smp, names, stamps, centre)
                 st[cond]["hidden_share"] = json.loads((root / "stress.json").read_text())[
                     "hidden_share"]
             for k in DENSITY[1:]:
                 smp = Samples(sets["noise_x1"], args.n_stress, thin=k)
                 st[f"density_{k}"] = evaluate_condition(out, key, f"density_{k}", methods, smp,
-                                                        names, stamp, centre)
+                                                        names, stamps, centre)
             result["stress"][key] = st
         atomic_write_json(out / "baselines.json", result)  # progress: what is done so far
     result["target_check"] = targets(result["objects"], names)

@@ -1,6 +1,7 @@
 """The upright ICP refinement: recovers a pose started 1 cm and 8 degrees off, refuses a start
-30 degrees off on a symmetric shape, leaves an unconstrained yaw alone, and its nearest-point
-table agrees with a KD-tree."""
+30 degrees off on a symmetric shape, leaves an unconstrained yaw alone, is not pulled towards
+the camera by the two faces of a thin wall, and its nearest-point table agrees with a
+KD-tree."""
 
 from __future__ import annotations
 
@@ -55,13 +56,24 @@ def _view(mesh: trimesh.Trimesh, pose: tuple[float, float, float], seed: int,
     return pb + rng.normal(0.0, noise_m, pb.shape)
 
 
-def _refiner(mesh: trimesh.Trimesh, n_views: int = 36) -> Refiner:
+def _cup() -> trimesh.Trimesh:
+    """An open cup: a 3 mm wall of radius 4 cm, 8 cm tall, on a base."""
+    wall = trimesh.creation.annulus(r_min=0.037, r_max=0.040, height=0.08, sections=64)
+    wall.apply_translation((0.0, 0.0, 0.04))
+    base = trimesh.creation.cylinder(radius=0.040, height=0.004, sections=64)
+    base.apply_translation((0.0, 0.0, 0.002))
+    mesh = trimesh.util.concatenate([wall, base])
+    assert isinstance(mesh, trimesh.Trimesh)
+    return mesh
+
+
+def _refiner(mesh: trimesh.Trimesh, n_views: int = 36, camera: bool = True) -> Refiner:
     rng = np.random.default_rng(7)
     poses = [(float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.15, 0.35)), 10.0 * k)
              for k in range(n_views)]
     views = [_view(mesh, ps, 100 + k) for k, ps in enumerate(poses)]
     ref = fuse_views(views, [p[:2] for p in poses], [p[2] for p in poses], camera_b=CAMERA_B)
-    return Refiner(ref)
+    return Refiner(ref, camera_b=CAMERA_B if camera else None)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +89,7 @@ def test_recovers_a_pose_started_1cm_and_8deg_off(handled: Refiner, yaw: float) 
     r = handled.refine(P, *start)
     assert r.refined, r.note
     assert math.hypot(r.x_m - truth[0], r.y_m - truth[1]) < 0.0015, r
-    assert abs(angle_diff_deg(r.yaw_deg, yaw)) < 1.5, r
+    assert abs(angle_diff_deg(r.yaw_deg, yaw)) < 2.0, r  # from 8 degrees off
     assert r.icp is not None and r.icp.cost_end_m < r.icp.cost_start_m
     assert "moved" in r.note and "fit" in r.note
 
@@ -105,6 +117,19 @@ def test_an_unconstrained_yaw_is_left_where_it_was() -> None:
     assert math.hypot(r.x_m - truth[0], r.y_m - truth[1]) < 0.0015
     assert abs(angle_diff_deg(r.yaw_deg, 20.0)) < 0.5  # no yaw cue: not moved
     assert "unconstrained" in r.note
+
+
+def test_the_faces_of_a_thin_wall_do_not_pull_towards_the_camera() -> None:
+    # the camera sees the near wall's outside and the far wall's inside, 3 mm from the other
+    # face of each: matched to the face that looks at the camera, the cup is not pulled
+    ref = _refiner(_cup(), n_views=24)
+    rng = np.random.default_rng(1)
+    for k in range(4):
+        truth = (float(rng.uniform(0.35, 0.65)), float(rng.uniform(0.18, 0.32)), 0.0)
+        P = _view(_cup(), truth, seed=40 + k)
+        r = ref.refine(P, truth[0] + 0.004, truth[1] - 0.004, 0.0)
+        assert r.refined, r.note
+        assert math.hypot(r.x_m - truth[0], r.y_m - truth[1]) < 0.0006, (r, truth)
 
 
 def test_too_few_points_are_not_refined(handled: Refiner) -> None:

@@ -70,11 +70,26 @@ class Reference:
         return cKDTree(self.points_o.astype(np.float64))
 
 
-def _voxel_keys(P: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
+_SIDES = 4
+"""Points are fused per voxel and per side: the azimuth of the direction they were seen from
+(object frame), in quarters. The two faces of a thin wall (a cup's rim, a jug's side seen from
+inside through its opening) are seen from opposite sides and lie closer than the depth noise;
+fused together they would make one sheet between them, which biases the registration by half
+the wall's thickness towards the camera (1.2 mm measured on the ladle)."""
+
+
+def _voxel_keys(
+    P: NDArray[np.float64], voxel_m: float, side: NDArray[np.int64]
+) -> NDArray[np.int64]:
     ijk = np.floor(P / voxel_m).astype(np.int64)
-    # 21 bits per axis: +-1 M voxels, far beyond any object at millimetre voxels
-    ijk += 1 << 20
-    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+    # 19 bits per axis (+-262k voxels, far beyond any object at millimetre voxels), 2 for the side
+    ijk += 1 << 18
+    return (ijk[:, 0] << 40) | (ijk[:, 1] << 21) | (ijk[:, 2] << 2) | side
+
+
+def _side(d: NDArray[np.float64]) -> NDArray[np.int64]:
+    az = np.arctan2(d[:, 1], d[:, 0])
+    return (np.floor((az + np.pi) / (2 * np.pi) * _SIDES).astype(np.int64)) % _SIDES
 
 
 def _group_sum(
@@ -90,12 +105,14 @@ def _normals(
     P: NDArray[np.float64], view_dir: NDArray[np.float64], k: int
 ) -> NDArray[np.float64]:
     """Unit normals from the covariance of each point's k nearest neighbours, each turned to
-    agree with ``view_dir`` (towards the cameras that saw it)."""
+    agree with ``view_dir`` (unit, towards the cameras that saw it). Neighbours are searched
+    with the view direction as three more coordinates (1 cm per unit), so that the two faces
+    of a thin wall, seen from opposite sides, do not mix."""
     n = len(P)
     if n < 3:
         return np.tile([0.0, 0.0, 1.0], (n, 1))
     k = min(k, n)
-    _, idx = cKDTree(P).query(P, k=k)
+    _, idx = cKDTree(np.hstack([P, 0.01 * view_dir])).query(np.hstack([P, 0.01 * view_dir]), k=k)
     Q = P[idx] - P[idx].mean(axis=1, keepdims=True)
     C = np.einsum("nki,nkj->nij", Q, Q)
     _, vecs = np.linalg.eigh(C)
@@ -186,7 +203,7 @@ def fuse_views(
             d = np.zeros_like(po)
             d[:, :2] = po[:, :2]
         rgb = Q[:, 3:6] if Q.shape[1] >= 6 else np.full((len(Q), 3), 0.5)
-        uk, inv = np.unique(_voxel_keys(po, voxel_m), return_inverse=True)
+        uk, inv = np.unique(_voxel_keys(po, voxel_m, _side(d)), return_inverse=True)
         vals = np.hstack([po, rgb, d, np.ones((len(po), 1))])
         keys_all.append(uk)
         sums_all.append(_group_sum(inv, vals, len(uk)))
@@ -195,10 +212,15 @@ def fuse_views(
     uk, inv = np.unique(np.concatenate(keys_all), return_inverse=True)
     S = np.concatenate(sums_all)
     m = len(uk)
-    support = np.bincount(inv, minlength=m)
+    support = np.bincount(inv, minlength=m)  # views per (voxel, side)
     tot = _group_sum(inv, S, m)
+    # the vote is on the voxel (all sides); a side of it is kept where a quarter as many views
+    # saw it from there (fewer: the noisy edge of its visibility)
+    _, vox = np.unique(uk >> 2, return_inverse=True)
+    vox_support = np.bincount(vox, weights=support)[vox]
     need = 1 if n == 1 else max(2, math.ceil(min_view_share * n))
-    keep = np.flatnonzero(support >= need)
+    need_side = 1 if n == 1 else max(2, math.ceil(need / 4))
+    keep = np.flatnonzero((vox_support >= need) & (support >= need_side))
     if len(keep) > max_points:
         keep = keep[np.argsort(-support[keep], kind="stable")[:max_points]]
     if len(keep) < 3:
@@ -210,7 +232,8 @@ def fuse_views(
     sums, csum, dsum = tot[:, 0:3], tot[:, 3:6], tot[:, 6:9]
     pts = sums[keep] / count[keep, None]
     rgb = np.clip(csum[keep] / count[keep, None], 0.0, 1.0)
-    normals = _normals(pts, dsum[keep], normal_k)
+    dirs = dsum[keep] / (np.linalg.norm(dsum[keep], axis=1, keepdims=True) + 1e-12)
+    normals = _normals(pts, dirs, normal_k)
     info = {
         "voxel_m": voxel_m,
         "radius_m": round(float(radius_m), 4),

@@ -163,7 +163,12 @@ class Estimator:
                        f"posevox reference {run.root}")
                     + ")"
                 )
-            self.refiner = Refiner(read_reference(path), refine_config)
+            # the training camera, for the refinement's normal check where a caller gives none
+            sets = run.stats.get("datasets")
+            cam = None
+            if isinstance(sets, list) and sets and isinstance(sets[0], dict) and "T_c2b" in sets[0]:
+                cam = np.asarray(sets[0]["T_c2b"], np.float64)[:3, 3]
+            self.refiner = Refiner(read_reference(path), refine_config, camera_b=cam)
 
     @property
     def run_dir(self) -> Path:
@@ -263,7 +268,7 @@ class Estimator:
         Pb = to_base(P, T, ws.min_m, ws.max_m, times_ms=times)
         if len(Pb) == 0 and not np.isfinite(P[:, :3]).any():
             return _none(NO_VALID_POINT, 0, self.threshold)
-        pred = self.predict_base([Pb], times_ms=times)[0]
+        pred = self.predict_base([Pb], times_ms=times, camera_b=T[:3, 3])[0]
         if not pred.found:
             hint = units_hint(P[:, :3])  # a cloud in millimetres misses the workspace
             if hint is not None:
@@ -296,16 +301,18 @@ class Estimator:
         points_b: list[NDArray[np.float32]],
         *,
         times_ms: dict[str, float] | None = None,
+        camera_b: ArrayLike | None = None,
     ) -> list[Prediction]:
         """Predictions for B base-frame (N_i, 6) clouds (batched); points outside the workspace
         are ignored.
 
         ``times_ms``: the stages' times are added to it (for a batch: the batch's); each
-        prediction's ``ms`` holds a copy.
+        prediction's ``ms`` holds a copy. ``camera_b``: (3,) the camera's position in the base
+        frame, for the refinement (default: the training camera's).
         """
         times = {} if times_ms is None else times_ms
         grid, n_ws = self.workspace_voxels(points_b, times_ms=times)
-        return self.predict_grid(grid, n_ws, points_b, times_ms=times)
+        return self.predict_grid(grid, n_ws, points_b, times_ms=times, camera_b=camera_b)
 
     def predict_grid(
         self,
@@ -314,6 +321,7 @@ class Estimator:
         points_b: list[NDArray[np.float32]],
         *,
         times_ms: dict[str, float] | None = None,
+        camera_b: ArrayLike | None = None,
     ) -> list[Prediction]:
         """Stages 1 and 2 on workspace grids already made (:meth:`workspace_voxels`, or another
         run's with the same :attr:`grid_key`): what several runs on one frame share.
@@ -322,7 +330,7 @@ class Estimator:
             grid: (B, 4, nz, ny, nx) stage-1 grids.
             n_ws: (B,) the points in each grid (fewer than ``min_points``: no prediction).
             points_b: the B base-frame clouds, for the crops.
-            times_ms: as :meth:`predict_base`.
+            times_ms, camera_b: as :meth:`predict_base`.
         """
         if len(points_b) != len(grid) or len(n_ws) != len(grid):
             raise InputError(
@@ -369,6 +377,7 @@ class Estimator:
                             float(res.xy_m[j, 0]),
                             float(res.xy_m[j, 1]),
                             float(res.yaw_deg[j]),
+                            camera_b,
                         )
             for j, i in enumerate(todo):
                 out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j])

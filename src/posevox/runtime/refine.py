@@ -163,14 +163,48 @@ def _to_object(
     return np.stack([c * dx + s * dy, -s * dx + c * dy, P[:, 2]], axis=1)
 
 
+def _query_facing(
+    tree: cKDTree,
+    po: NDArray[np.float64],
+    bound: float,
+    ref_n: NDArray[np.float64],
+    cam_o: NDArray[np.float64] | None,
+    k: int = 8,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The nearest reference point within ``bound`` whose normal faces the camera (normal
+    compatibility, Rusinkiewicz and Levoy 2001), among the ``k`` nearest: the near face of a
+    thin wall is matched to the near face, not to the far one a few millimetres behind it.
+    Answers like ``cKDTree.query`` (``inf`` and ``M`` where none); without a camera, the plain
+    nearest point."""
+    if cam_o is None:
+        d1, j1 = tree.query(po, distance_upper_bound=bound)
+        return d1, j1
+    d, j = tree.query(po, k=k, distance_upper_bound=bound)
+    ok = np.isfinite(d)
+    jj = np.where(ok, j, 0)
+    ok &= np.einsum("nkc,nkc->nk", ref_n[jj], cam_o - po[:, None, :]) > 0.0
+    first = np.argmax(ok, axis=1)
+    rows = np.arange(len(po))
+    found = ok[rows, first]
+    dist = np.where(found, d[rows, first], np.inf)
+    idx = np.where(found, j[rows, first], len(ref_n))
+    return dist, idx
+
+
+def _cam_o(cam_b: NDArray[np.float64] | None, x: float, y: float, a: float
+           ) -> NDArray[np.float64] | None:
+    return None if cam_b is None else _to_object(cam_b[None, :], x, y, a)[0]
+
+
 def _cost(
     po: NDArray[np.float64],
     tree: cKDTree,
     ref_p: NDArray[np.float64],
     ref_n: NDArray[np.float64],
     tau: float,
+    cam_o: NDArray[np.float64] | None = None,
 ) -> tuple[float, int]:
-    dist, j = tree.query(po, distance_upper_bound=tau)
+    dist, j = _query_facing(tree, po, tau, ref_n, cam_o)
     ok = np.isfinite(dist)
     r = np.einsum("ij,ij->i", ref_n[j[ok]], po[ok] - ref_p[j[ok]])
     tot = np.minimum(r * r, tau * tau).sum() + (len(po) - ok.sum()) * tau * tau
@@ -187,6 +221,7 @@ def upright_icp(
     *,
     scale_m: float = 0.1,
     grid: NearestGrid | None = None,
+    camera_b: ArrayLike | None = None,
 ) -> IcpResult:
     """Point-to-plane ICP over x, y and yaw only, from ``start``.
 
@@ -202,6 +237,9 @@ def upright_icp(
             object's radius).
         grid: a :class:`NearestGrid` of ``ref_points_o`` for the first iterations (look-ups
             instead of tree searches); None: the tree throughout.
+        camera_b: (3,) the camera's position (base frame): the exact steps and the cost match
+            each point to the nearest reference point whose normal faces it; None: the
+            nearest point.
 
     Returns:
         An :class:`IcpResult`.
@@ -210,7 +248,9 @@ def upright_icp(
     P = np.asarray(points_b, np.float64)[:, :3]
     x, y, a = float(start[0]), float(start[1]), math.radians(float(start[2]))
     tau = cfg.end_corr_m
-    cost0, m0 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau)
+    cam = None if camera_b is None else np.asarray(camera_b, np.float64).reshape(3)
+    cost0, m0 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau,
+                      _cam_o(cam, x, y, a))
     S = np.diag([1.0, 1.0, 1.0 / scale_m])  # step in (m, m, m of arc) units
     fixed = 0
     it = 0
@@ -219,9 +259,14 @@ def upright_icp(
         corr = cfg.start_corr_m + f * (cfg.end_corr_m - cfg.start_corr_m)
         po = _to_object(P, x, y, a)
         if grid is None or it > cfg.iterations - cfg.exact_iterations:
-            dist, j = tree.query(po, distance_upper_bound=corr)
-        else:
+            dist, j = _query_facing(tree, po, corr, ref_normals_o, _cam_o(cam, x, y, a))
+        else:  # coarse steps: the nearest point by look-up, dropped where it faces away
             dist, j = grid.query(po, distance_upper_bound=corr)
+            c_o = _cam_o(cam, x, y, a)
+            if c_o is not None:
+                k = np.flatnonzero(np.isfinite(dist))
+                away = np.einsum("ij,ij->i", ref_normals_o[j[k]], c_o - po[k]) <= 0.0
+                dist[k[away]] = np.inf
         ok = np.isfinite(dist)
         if ok.sum() < 3:
             break
@@ -249,7 +294,8 @@ def upright_icp(
         x, y, a = x + step[0], y + step[1], a + step[2]
         if abs(step[0]) + abs(step[1]) < 1e-6 and abs(step[2]) < 1e-5 and f >= 1.0:
             break
-    cost1, m1 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau)
+    cost1, m1 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau,
+                      _cam_o(cam, x, y, a))
     return IcpResult(
         x, y, math.degrees(a) % 360.0, cost0, cost1, m0, m1, it, fixed
     )
@@ -281,24 +327,33 @@ class Refiner:
     Args:
         reference: the object's fused cloud (object frame).
         cfg: see :class:`RefineConfig`.
+        camera_b: (3,) the camera's usual position in the base frame (e.g. the training
+            cameras'), for calls that do not give theirs; None: no normal check for those.
     """
 
-    def __init__(self, reference: Reference, cfg: RefineConfig | None = None) -> None:
+    def __init__(self, reference: Reference, cfg: RefineConfig | None = None,
+                 camera_b: ArrayLike | None = None) -> None:
         self.reference = reference
         self.cfg = cfg or RefineConfig()
+        self.camera_b = None if camera_b is None else np.asarray(camera_b, np.float64).reshape(3)
         self._p = reference.points_o.astype(np.float64)
         self._n = reference.normals_o.astype(np.float64)
         self._tree = cKDTree(self._p)
         self._grid = NearestGrid(self._p, margin_m=self.cfg.start_corr_m + 0.005)
         self._radius = reference.radius_m
 
-    def refine(self, points_b: ArrayLike, x_m: float, y_m: float, yaw_deg: float) -> RefineResult:
+    def refine(
+        self, points_b: ArrayLike, x_m: float, y_m: float, yaw_deg: float,
+        camera_b: ArrayLike | None = None,
+    ) -> RefineResult:
         """Refine the pose ``(x_m, y_m, yaw_deg)`` (base frame) on the points around it.
 
         Args:
             points_b: (N, 3+) base-frame points near the object, e.g. the crop's (metres);
                 those farther than the reference's radius plus ``margin_m`` are not used.
             x_m, y_m, yaw_deg: the networks' estimate.
+            camera_b: (3,) where the camera that saw the points is (base frame); None: the
+                refiner's ``camera_b``.
 
         Returns:
             A :class:`RefineResult`: the refined pose if it fits better and moved within
@@ -320,6 +375,7 @@ class Refiner:
         icp = upright_icp(
             P, self._tree, self._p, self._n, (x_m, y_m, yaw_deg), cfg,
             scale_m=max(self._radius, 0.03), grid=self._grid,
+            camera_b=self.camera_b if camera_b is None else camera_b,
         )
         shift = math.hypot(icp.x_m - x_m, icp.y_m - y_m)
         turn = abs((icp.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0)
