@@ -149,6 +149,30 @@ def lab_dataset(
     return root
 
 
+# TrainConfig fields added after the first zoo runs were trained, left out of a run's key while
+# they hold their defaults: the augmentations and the null answer default to off (the same
+# training as before they existed); re-levelling, on by default, moves the lab's frames, whose
+# bench is the base plane, by under 0.1 mm (bench/calib_sweep.py: 0.0 mm, 0.01 deg), so those
+# runs stay valid.
+_LATER_TRAIN_FIELDS = {
+    "config": ("level", "negatives", "fewshot"),
+    "augment": ("plane_dz_m", "plane_tilt_deg", "plane_prob", "bench_band_m",
+                "bench_max_points", "ray_noise_m", "ray_quant_m", "ray_quant_prob"),
+}
+
+
+def _train_key_dict(cfg: TrainConfig) -> dict[str, Any]:
+    d = config_to_dict(cfg)
+    ref = config_to_dict(TrainConfig())
+    for name in _LATER_TRAIN_FIELDS["config"]:
+        if d.get(name) == ref[name]:
+            d.pop(name)
+    for name in _LATER_TRAIN_FIELDS["augment"]:
+        if d["augment"].get(name) == ref["augment"][name]:
+            d["augment"].pop(name)
+    return d
+
+
 def trained_run(
     work: Path,
     name: str,
@@ -165,7 +189,7 @@ def trained_run(
     data_keys = [json.loads((Path(d) / "zoo.json").read_text())["key"]
                  if (Path(d) / "zoo.json").exists() else str(Path(d).resolve())
                  for d in data_dirs]
-    key = _key({"data": data_keys, "config": config_to_dict(cfg)})
+    key = _key({"data": data_keys, "config": _train_key_dict(cfg)})
     run = Path(work) / name
     marker = run / "zoo.json"
     if marker.exists():

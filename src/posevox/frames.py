@@ -33,6 +33,7 @@ __all__ = [
     "SECTOR_DEG",
     "T_from_Rt",
     "T_from_xyz_yaw",
+    "T_plane_to_xy",
     "angle_diff_deg",
     "apply_T",
     "check_T",
@@ -96,6 +97,38 @@ def rot_z(yaw_rad: float) -> NDArray[np.float64]:
 def T_from_xyz_yaw(x_m: float, y_m: float, z_m: float, yaw_rad: float) -> Mat4:
     """The pose of an upright object: a translation (metres) and a yaw about z (radians)."""
     return T_from_Rt(rot_z(yaw_rad), [x_m, y_m, z_m])
+
+
+def T_plane_to_xy(normal_b: ArrayLike, point_b: ArrayLike) -> Mat4:
+    """The rigid transform that lays a plane flat: the plane through ``point_b`` with normal
+    ``normal_b`` (base frame, any length, either sign) onto z = 0, normal up.
+
+    It is the smallest rotation taking the normal to +z, about ``point_b``, followed by the
+    vertical shift that puts ``point_b`` at ``(x, y, 0)`` (its x and y are kept): a point of the
+    plane at horizontal distance d from ``point_b`` moves sideways by only d (1 - cos tilt).
+    Its inverse stands the flat z = 0 plane on the tilted one (a bench tilted about
+    ``point_b``).
+
+    Raises:
+        InputError: the normal is zero or not finite, or lies in the xy plane (a vertical plane).
+    """
+    n = np.asarray(normal_b, dtype=np.float64).reshape(3)
+    c = np.asarray(point_b, dtype=np.float64).reshape(3)
+    norm = float(np.linalg.norm(n))
+    if not (np.isfinite(norm) and norm > 0 and np.all(np.isfinite(c))):
+        raise InputError(f"plane: normal {n.tolist()} and point {c.tolist()} must be finite, "
+                         "the normal non-zero")
+    n = n / norm
+    if n[2] < 0:
+        n = -n
+    if n[2] < 1e-6:
+        raise InputError(f"plane: normal {n.tolist()} is horizontal (a vertical plane)")
+    # Rodrigues for the rotation taking n to z: axis n x z, sin = |n x z|, cos = n . z
+    v = np.array([n[1], -n[0], 0.0])
+    s, co = float(np.linalg.norm(v)), float(n[2])
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    R = np.eye(3) + K + K @ K * (1.0 / (1.0 + co)) if s > 0 else np.eye(3)
+    return T_from_Rt(R, np.array([c[0], c[1], 0.0]) - R @ c)
 
 
 def yaw_deg_from_T(T_o2b: ArrayLike) -> float:

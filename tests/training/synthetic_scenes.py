@@ -33,16 +33,34 @@ def object_points_o(rng: np.random.Generator, n: int = 1500) -> np.ndarray:
     return np.concatenate([np.hstack([body, rgb_b]), np.hstack([handle, rgb_h])])
 
 
+def distractor_points_b(rng: np.random.Generator, x: float, y: float) -> np.ndarray:
+    """(n, 6) points of a green 5 x 5 x 8 cm box standing at (x, y), base frame: not the object."""
+    P = rng.uniform([x - 0.025, y - 0.025, 0.0], [x + 0.025, y + 0.025, 0.08], (800, 3))
+    return np.hstack([P, np.tile([0.1, 0.7, 0.2], (800, 1))])
+
+
 def scene_points_c(
-    rng: np.random.Generator, x: float, y: float, yaw_deg: float, T_c2b: np.ndarray
+    rng: np.random.Generator,
+    x: float | None,
+    y: float | None,
+    yaw_deg: float | None,
+    T_c2b: np.ndarray,
+    *,
+    distractor_xy: tuple[float, float] | None = None,
 ) -> np.ndarray:
-    """(N, 6) camera-frame cloud: the object at (x, y, yaw), a bench plane at z = 0, a few NaNs."""
-    P = object_points_o(rng)
-    a = np.radians(yaw_deg)
-    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-    P[:, :2] = P[:, :2] @ R.T + [x, y]
+    """(N, 6) camera-frame cloud: the object at (x, y, yaw) (None: no object), a bench plane at
+    z = 0, optionally a distractor, a few NaNs."""
+    parts = []
+    if x is not None and y is not None and yaw_deg is not None:
+        P = object_points_o(rng)
+        a = np.radians(yaw_deg)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        P[:, :2] = P[:, :2] @ R.T + [x, y]
+        parts.append(P)
+    if distractor_xy is not None:
+        parts.append(distractor_points_b(rng, *distractor_xy))
     bench = np.hstack([rng.uniform([0, 0, 0], [1.0, 0.5, 0.0], (800, 3)), np.full((800, 3), 0.9)])
-    Pb = np.vstack([P, bench]).astype(np.float32)
+    Pb = np.vstack([*parts, bench]).astype(np.float32)
     Pc = Pb.copy()
     T_b2c = invert(T_c2b)
     Pc[:, :3] = Pb[:, :3] @ T_b2c[:3, :3].T + T_b2c[:3, 3]
@@ -56,16 +74,29 @@ def write_dataset(
     seed: int = 0,
     splits: tuple[float, float] = (0.6, 0.8),
     T_c2b: np.ndarray | None = None,
+    *,
+    negatives: int = 0,
+    distractors: bool = False,
 ) -> Path:
     """Write ``n`` samples (train / val / test by position in the file) to ``root``, seen from
-    ``T_c2b`` (default :func:`camera_T_c2b`)."""
+    ``T_c2b`` (default :func:`camera_T_c2b`); ``negatives`` more scenes without the object (the
+    bench and, with ``distractors``, the green box: every sample then has one), split alike."""
     rng = np.random.default_rng(seed)
     T = camera_T_c2b() if T_c2b is None else T_c2b
     info = DatasetInfo(object="synthetic", T_c2b=T, workspace=DEFAULT_WORKSPACE)
+
+    def split_of(i: int, k: int) -> str:
+        return "train" if i < splits[0] * k else ("val" if i < splits[1] * k else "test")
+
     with DatasetWriter(root, info) as w:
         for i in range(n):
             x, y = rng.uniform([0.2, 0.15], [0.8, 0.35])
             yaw = float(rng.uniform(0, 360))
-            split = "train" if i < splits[0] * n else ("val" if i < splits[1] * n else "test")
-            w.add_cloud(scene_points_c(rng, x, y, yaw, T), float(x), float(y), yaw, split=split)
+            d = (float(x + (0.25 if x < 0.5 else -0.25)), 0.25) if distractors else None
+            w.add_cloud(scene_points_c(rng, x, y, yaw, T, distractor_xy=d), float(x), float(y),
+                        yaw, split=split_of(i, n))
+        for i in range(negatives):
+            d = tuple(rng.uniform([0.2, 0.15], [0.8, 0.35])) if distractors else None
+            w.add_cloud(scene_points_c(rng, None, None, None, T, distractor_xy=d),
+                        present=False, split=split_of(i, negatives))
     return root

@@ -62,13 +62,25 @@ class TranslationNet(nn.Module):
         self.spec = spec
         self.dhw = _dhw(spec.shape_xyz)
 
-    def loss(self, out: Outputs, xy_m: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """The training loss for true positions ``xy_m`` (B, 2), metres, base frame."""
+    has_null = False
+    """Whether the net can answer "the object is not here" (:meth:`absent_prob`)."""
+
+    def loss(
+        self, out: Outputs, xy_m: torch.Tensor, present: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The training loss for true positions ``xy_m`` (B, 2), metres, base frame;
+        ``present`` (B,) 1 where the object is in the scene, 0 for a scene without it (its
+        ``xy_m`` row is ignored); None: all present."""
         raise NotImplementedError
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """(xy_m (B, 2) metres base frame, confidence (B,) in [0, 1])."""
         raise NotImplementedError
+
+    def absent_prob(self, out: Outputs) -> torch.Tensor | None:
+        """(B,) the probability the net gives to "the object is not in this scene", or None for
+        a net without that answer."""
+        return None
 
 
 class RotationNet(nn.Module):
@@ -112,9 +124,17 @@ class PaperTranslationNet(TranslationNet):
         check_grid_batch(x, N_FEATURES, self.dhw, "translation net")
         return {"xy_m": self.head(self.backbone(self.collapse(self.conv3d(x))))}
 
-    def loss(self, out: Outputs, xy_m: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """The paper's L_trans = 1/(2N) sum (x - x^)^2 + (y - y^)^2 (metres squared)."""
-        loss = ((out["xy_m"] - xy_m) ** 2).sum(dim=1).mean() / 2.0
+    def loss(
+        self, out: Outputs, xy_m: torch.Tensor, present: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The paper's L_trans = 1/(2N) sum (x - x^)^2 + (y - y^)^2 (metres squared), over the
+        scenes with the object (the paper's regression has no answer for the others)."""
+        err = ((out["xy_m"] - torch.nan_to_num(xy_m)) ** 2).sum(dim=1)
+        if present is not None:
+            w = (present > 0.5).to(err.dtype)
+            loss = (err * w).sum() / w.sum().clamp_min(1.0) / 2.0
+        else:
+            loss = err.mean() / 2.0
         return loss, {"l2": float(loss.detach())}
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
@@ -264,7 +284,9 @@ class FastTranslationNet(TranslationNet):
 
     stride = 4
 
-    def __init__(self, spec: GridSpec, width: int = 16, heat_sigma_cells: float = 0.5) -> None:
+    def __init__(
+        self, spec: GridSpec, width: int = 16, heat_sigma_cells: float = 0.5, null: bool = False
+    ) -> None:
         super().__init__(spec)
         d, h, w = self.dhw
         if d % 4 != 0:
@@ -280,16 +302,30 @@ class FastTranslationNet(TranslationNet):
             Conv2dBlock(4 * c, 4 * c, 3, dilation=3),
         )
         self.head = nn.Conv2d(4 * c, 3, 1)
+        # The null answer ("the object is not in this scene"): a logit from the whole map (its
+        # max and mean features). It is a factor of the confidence, (1 - p_absent) x the peak's
+        # mass, rather than one more cell of the heatmap's softmax: in one softmax the cells'
+        # training signal shrinks by (1 - p_null) (measured: a tiny run's first steps went from
+        # 1.5 to 46 cm), while as a factor the positions learn exactly as without negatives.
+        self.has_null = null
+        self.null_head = nn.Linear(8 * c, 1) if null else None
         self.heat_sigma_cells = heat_sigma_cells
         self.out_hw = (math.ceil(math.ceil(h / 2) / 2), math.ceil(math.ceil(w / 2) / 2))
         cx, cy, _ = spec.cell_m
         self.out_cell_m = (cx * self.stride, cy * self.stride)
 
     def forward(self, x: torch.Tensor) -> Outputs:
-        """(B, 4, D, H, W) -> {"heat": (B, H/4, W/4) logits, "offset": (B, 2, H/4, W/4)}."""
+        """(B, 4, D, H, W) -> {"heat": (B, H/4, W/4) logits, "offset": (B, 2, H/4, W/4)} and,
+        with the null answer, "null": (B,) the logit of "the object is not here"."""
         check_grid_batch(x, N_FEATURES, self.dhw, "translation net")
-        y = self.head(self.body(self.collapse(self.patch3d(x))))
-        return {"heat": y[:, 0], "offset": y[:, 1:]}
+        f = self.body(self.collapse(self.patch3d(x)))
+        y = self.head(f)
+        out = {"heat": y[:, 0], "offset": y[:, 1:]}
+        if self.null_head is not None:
+            g = torch.cat([f.amax(dim=(2, 3)), f.mean(dim=(2, 3))], dim=1)
+            out["null"] = self.null_head(g)[:, 0]
+        return out
+
 
     def _cells(self, xy_m: torch.Tensor) -> torch.Tensor:
         """Continuous output-cell coordinates (B, 2) = (u along x / W, v along y / H)."""
@@ -297,12 +333,24 @@ class FastTranslationNet(TranslationNet):
         cell = torch.tensor(self.out_cell_m, dtype=xy_m.dtype, device=xy_m.device)
         return (xy_m - lo) / cell
 
-    def loss(self, out: Outputs, xy_m: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(
+        self, out: Outputs, xy_m: torch.Tensor, present: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """Soft-target cross-entropy over all cells (a Gaussian of ``heat_sigma_cells`` around
         the true position) plus an L1 loss on the offsets of the 3x3 cells around the true cell,
-        each relative to its own centre, so that a peak one cell off still decodes right."""
+        each relative to its own centre, so that a peak one cell off still decodes right; both
+        over the scenes with the object. With the null answer, plus the binary cross-entropy of
+        its logit against "absent" (every scene)."""
         heat, offset = out["heat"], out["offset"]
         b, h, w = heat.shape
+        pres = (
+            torch.ones(b, dtype=heat.dtype, device=heat.device)
+            if present is None
+            else (present > 0.5).to(heat.dtype)
+        )
+        if "null" not in out and bool((pres < 0.5).any()):
+            raise ConfigError("translation net: a scene without the object needs the null answer")
+        xy_m = torch.nan_to_num(xy_m)
         uv = self._cells(xy_m.to(heat.dtype))
         us = torch.arange(w, device=heat.device, dtype=heat.dtype) + 0.5
         vs = torch.arange(h, device=heat.device, dtype=heat.dtype) + 0.5
@@ -311,7 +359,8 @@ class FastTranslationNet(TranslationNet):
         target = torch.exp(-(du**2 + dv**2) / (2 * self.heat_sigma_cells**2))
         target = target / target.sum(dim=(1, 2), keepdim=True).clamp_min(1e-12)
         logp = torch.log_softmax(heat.reshape(b, -1), dim=1)
-        ce = -(target.reshape(b, -1) * logp).sum(dim=1).mean()
+        n_pres = pres.sum().clamp_min(1.0)
+        ce = -((target.reshape(b, -1) * logp).sum(dim=1) * pres).sum() / n_pres
         iu = uv[:, 0].floor().long().clamp(0, w - 1)
         iv = uv[:, 1].floor().long().clamp(0, h - 1)
         l1_terms = []
@@ -323,8 +372,14 @@ class FastTranslationNet(TranslationNet):
                 tgt = torch.stack([uv[:, 0] - ju - 0.5, uv[:, 1] - jv - 0.5], dim=1)
                 weight = 1.0 if (di == 0 and dj == 0) else 0.25
                 l1_terms.append(weight * (pred - tgt).abs().sum(dim=1))
-        l1 = torch.stack(l1_terms, 0).sum(0).mean() / 3.0
-        return ce + l1, {"heat_ce": float(ce.detach()), "offset_l1": float(l1.detach())}
+        l1 = (torch.stack(l1_terms, 0).sum(0) * pres).sum() / n_pres / 3.0
+        parts = {"heat_ce": float(ce.detach()), "offset_l1": float(l1.detach())}
+        total = ce + l1
+        if "null" in out:
+            bce = F.binary_cross_entropy_with_logits(out["null"], 1.0 - pres)
+            parts["absent_bce"] = float(bce.detach())
+            total = total + bce
+        return total, parts
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """The peak cell's centre plus its offset; confidence = softmax mass in its 3x3 cells."""
@@ -339,7 +394,15 @@ class FastTranslationNet(TranslationNet):
         cell = torch.tensor(self.out_cell_m, dtype=heat.dtype, device=heat.device)
         mass = F.avg_pool2d(p, 3, stride=1, padding=1, count_include_pad=True) * 9.0
         conf = mass.reshape(b, -1).gather(1, k[:, None])[:, 0].clamp(0.0, 1.0)
+        if "null" in out:  # an empty scene: the null answer takes the confidence away
+            conf = conf * (1.0 - torch.sigmoid(out["null"]))
         return lo + uv * cell, conf
+
+    def absent_prob(self, out: Outputs) -> torch.Tensor | None:
+        """(B,) the null answer's probability that the object is not here (None without it)."""
+        if "null" not in out:
+            return None
+        return torch.sigmoid(out["null"])
 
 
 class FastRotationNet(RotationNet):
@@ -453,12 +516,17 @@ class FastRotationNet(RotationNet):
 # ---------------------------------------------------------------- construction
 
 
-def build_translation_net(kind: str, spec: GridSpec, width: float) -> TranslationNet:
-    """The stage-1 net of a preset ``kind`` ("paper" or "fast") for the grid ``spec``."""
+def build_translation_net(
+    kind: str, spec: GridSpec, width: float, *, null: bool = False
+) -> TranslationNet:
+    """The stage-1 net of a preset ``kind`` ("paper" or "fast") for the grid ``spec``; ``null``
+    gives the fast net the "not here" answer (the paper's has none)."""
     if kind == "paper":
+        if null:
+            raise ConfigError("the paper's translation net has no null answer")
         return PaperTranslationNet(spec, width=width)
     if kind == "fast":
-        return FastTranslationNet(spec, width=int(width))
+        return FastTranslationNet(spec, width=int(width), null=null)
     raise ConfigError(f"net kind must be 'paper' or 'fast', got {kind!r}")
 
 

@@ -100,9 +100,12 @@ class FusedTranslationNet(TranslationNet):
         self.register_buffer("b_col", bc.reshape(1, -1, 1))
         self.body = _fused_2d(net.body)
         self.head = net.head
+        self.has_null = net.has_null
+        self.null_head = net.null_head
 
     def forward(self, x: torch.Tensor) -> Outputs:
-        """(B, 4, D, H, W) -> {"heat", "offset"} as :meth:`FastTranslationNet.forward`."""
+        """(B, 4, D, H, W) -> {"heat", "offset"} (and "null" where the net has the null answer)
+        as :meth:`FastTranslationNet.forward`."""
         check_grid_batch(x, N_FEATURES, self.dhw, "translation net")
         b, c, _, h, w = x.shape
         k, nd = self.kd, self.nd
@@ -111,12 +114,21 @@ class FusedTranslationNet(TranslationNet):
         y = torch.relu(torch.matmul(self.w_patch, y) + self.b_patch)  # (B, nd, C1, H * W)
         y = torch.relu(torch.matmul(self.w_col, y.reshape(b, -1, h * w)) + self.b_col)
         y = y.reshape(b, -1, h, w)
-        y = self.head(self.body(y))
-        return {"heat": y[:, 0], "offset": y[:, 1:]}
+        f = self.body(y)
+        y = self.head(f)
+        out = {"heat": y[:, 0], "offset": y[:, 1:]}
+        if self.null_head is not None:
+            g = torch.cat([f.amax(dim=(2, 3)), f.mean(dim=(2, 3))], dim=1)
+            out["null"] = self.null_head(g)[:, 0]
+        return out
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """As :meth:`FastTranslationNet.decode`."""
         return self.original.decode(out)
+
+    def absent_prob(self, out: Outputs) -> torch.Tensor | None:
+        """As :meth:`FastTranslationNet.absent_prob`."""
+        return self.original.absent_prob(out)
 
 
 class FusedRotationNet(RotationNet):

@@ -17,6 +17,8 @@ __all__ = [
     "TRAINABLE",
     "AugmentConfig",
     "FewShotConfig",
+    "LevelConfig",
+    "NegativesConfig",
     "StageConfig",
     "TrainConfig",
     "VoxelConfig",
@@ -122,6 +124,26 @@ class AugmentConfig:
         jitter_scale: stage 2 crop centres are the true position plus Gaussian noise of
             jitter_scale x stage 1's validation RMS error per axis ...
         jitter_min_m, jitter_max_m: ... clipped to [jitter_min_m, jitter_max_m].
+        plane_dz_m, plane_tilt_deg: the bench plane's error against the base frame: the
+            scene (labels with it) moved so that the bench lies at a height drawn from +-
+            plane_dz_m and tilted by up to plane_tilt_deg about a horizontal axis of random
+            direction through a random point of the workspace's middle half; a real base frame
+            is a few millimetres and degrees off (a table-plane fit, a MoCap ground plane, a
+            warped board, a camera mount that moved), which the nets otherwise see as the
+            object's slice above the floor moving (issue 7: 1 cm moved stage 1 by 8.7 cm).
+        plane_prob: share of samples given a plane error (the others keep the calibrated one).
+        bench_band_m: the cached points reach this far below z = 0, so that a raised or tilted
+            bench enters the workspace as it would in a real frame (0: only the workspace).
+        bench_max_points: the bench band below the workspace floor is cached at most this many
+            points per sample (every k-th); the points it lifts into the workspace are copied
+            k times (jittered 3 mm sideways), so that the bench keeps its density.
+        ray_noise_m: depth noise along each point's camera ray, sigma = s x depth^2 (depth in
+            m along the optical axis, from the dataset's T_c2b), s drawn per sample in [0, this]:
+            the axial noise of structured light and stereo grows with the square of the range
+            (Khoshelham and Elberink 2012, Sensors 12), which the Kinect v2 lab does not have.
+        ray_quant_m, ray_quant_prob: with probability ray_quant_prob a sample's depth is
+            quantised in disparity, depth step ray_quant_m x depth^2 (random phase): the
+            staircase of structured-light depth (Kinect v1 / Xtion: about 3 mm at 1 m).
     """
 
     colour_gain: float = 0.15
@@ -134,13 +156,32 @@ class AugmentConfig:
     jitter_scale: float = 1.5
     jitter_min_m: float = 0.005
     jitter_max_m: float = 0.05
+    plane_dz_m: float = 0.0
+    plane_tilt_deg: float = 0.0
+    plane_prob: float = 1.0
+    bench_band_m: float = 0.0
+    bench_max_points: int = 6000
+    ray_noise_m: float = 0.0
+    ray_quant_m: float = 0.0
+    ray_quant_prob: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale"):
+        for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale",
+                     "plane_dz_m", "plane_tilt_deg", "bench_band_m", "ray_noise_m",
+                     "ray_quant_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"augment: {name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.dropout_max < 1.0:
             raise ConfigError(f"augment: dropout_max must be in [0, 1), got {self.dropout_max}")
+        for name in ("plane_prob", "ray_quant_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"augment: {name} must be in [0, 1], got {getattr(self, name)}")
+        if not self.plane_tilt_deg < 30.0:
+            raise ConfigError(f"augment: plane_tilt_deg must be < 30, got {self.plane_tilt_deg}")
+        if self.bench_max_points < 1:
+            raise ConfigError(
+                f"augment: bench_max_points must be >= 1, got {self.bench_max_points}"
+            )
         if not (0 <= self.jitter_min_m <= self.jitter_max_m):
             raise ConfigError(
                 f"augment: jitter_min_m must be in [0, jitter_max_m], got {self.jitter_min_m} "
@@ -189,6 +230,81 @@ class FewShotConfig:
 
 
 @dataclass(frozen=True)
+class LevelConfig:
+    """Re-levelling of each frame (:mod:`posevox.runtime.level`): the bench plane fitted near
+    z = 0 and laid back on it before voxelising, in training (each cached sample) and at run
+    time.
+
+    Attributes:
+        enabled: fit and correct; False leaves every frame as its ``T_c2b`` puts it.
+        band_m: the bench is looked for within this height of z = 0 (base frame): the largest
+            height error plus tilt times the footprint's reach that is to be corrected.
+        inlier_m: a point within this distance of a plane is one of its inliers (a few sigma
+            of the depth noise on the bench).
+        max_tilt_deg, max_dz_m: a plane tilted or raised more is not corrected (the
+            calibration is wrong by more than re-levelling should hide).
+        max_points: band points used for the fit (a fixed stride over them).
+        iterations: RANSAC hypotheses.
+        min_inliers: fewer band points, or inliers (scaled to the subsample), refuse the fit.
+        min_spread_m: the inliers' spread (standard deviation along their narrowest
+            horizontal direction) below which the tilt is not measurable.
+    """
+
+    enabled: bool = True
+    band_m: float = 0.06
+    inlier_m: float = 0.006
+    max_tilt_deg: float = 8.0
+    max_dz_m: float = 0.05
+    max_points: int = 3000
+    iterations: int = 64
+    min_inliers: int = 300
+    min_spread_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (0 < self.inlier_m < self.band_m and 0 < self.max_tilt_deg < 45
+                and self.max_dz_m > 0 and self.min_spread_m >= 0):
+            raise ConfigError(
+                f"level: need 0 < inlier_m < band_m, 0 < max_tilt_deg < 45, max_dz_m > 0, "
+                f"min_spread_m >= 0: {self}"
+            )
+        if self.max_points < 10 or self.iterations < 1 or self.min_inliers < 3:
+            raise ConfigError(
+                f"level: max_points >= 10, iterations >= 1, min_inliers >= 3: {self}"
+            )
+
+
+@dataclass(frozen=True)
+class NegativesConfig:
+    """Learning "nothing here / not my object" (the fast preset's stage 1).
+
+    Attributes:
+        null_logit: stage 1 gets a learnt null answer, the probability that the object is not
+            in the scene (a logit from the whole map), trained on scenes without the object; the
+            confidence is multiplied by (1 - that). Without it the heatmap's softmax always
+            has a peak, and an empty or cluttered scene gets one too.
+        synthetic_share: share of stage-1 training samples turned into scenes without the
+            object by removing its points (those within the object's radius of the label,
+            above the bench): every cluttered training scene also teaches "clutter alone is
+            not the object". Scenes without the object in the dataset (``present`` = 0) are
+            used as they are.
+        object_radius_m: the radius removed; None measures it on the training samples
+            (:func:`posevox.training.samples.object_radius`).
+    """
+
+    null_logit: bool = False
+    synthetic_share: float = 0.0
+    object_radius_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.synthetic_share < 1.0:
+            raise ConfigError(f"negatives: synthetic_share must be in [0, 1): {self}")
+        if self.synthetic_share > 0 and not self.null_logit:
+            raise ConfigError("negatives: synthetic_share needs null_logit (an answer for them)")
+        if self.object_radius_m is not None and not 0.01 <= self.object_radius_m <= 0.5:
+            raise ConfigError(f"negatives: object_radius_m must be 0.01-0.5 m or null: {self}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on (saved as RUN/config.json).
 
@@ -197,6 +313,10 @@ class TrainConfig:
         seed: the seed of every random draw (same seed, same data -> same weights on CPU).
         workspace: the base-frame box of stage 1 (taken from the dataset where it has one).
         voxel, stage1, stage2, augment: see the classes.
+        level: re-levelling of every frame, at training (each cached sample, labels moved
+            with it) and at run time (:class:`~posevox.runtime.Estimator`'s default); a config
+            written before it existed loads with the default.
+        negatives: the null answer and the scenes without the object it learns from.
         refine_passes: stage-2 passes at run time; each re-crops at the refined position (fast).
         num_threads: torch CPU threads. One by default: on a shared 2-core machine two threads
             ran a stage-1 step 4x slower than one while another process held a core (OpenMP
@@ -213,6 +333,8 @@ class TrainConfig:
     stage1: StageConfig = field(default_factory=StageConfig)
     stage2: StageConfig = field(default_factory=StageConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    level: LevelConfig = field(default_factory=LevelConfig)
+    negatives: NegativesConfig = field(default_factory=NegativesConfig)
     refine_passes: int = 1
     num_threads: int = 1
     min_points: int = 20
@@ -221,6 +343,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise ConfigError(f"train: preset must be one of {PRESETS}, got {self.preset!r}")
+        if self.negatives.null_logit and self.stage1.net != "fast":
+            raise ConfigError(
+                "train: negatives.null_logit needs the fast stage-1 net (the paper's regresses "
+                "x, y and has no answer for an empty scene)"
+            )
         for name, low in (("seed", 0), ("refine_passes", 0), ("num_threads", 1),
                           ("min_points", 1)):
             if getattr(self, name) < low:

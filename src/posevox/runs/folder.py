@@ -82,7 +82,9 @@ def set_aside_run(run_dir: str | Path) -> Path | None:
 def build_nets(cfg: TrainConfig) -> tuple[TranslationNet, RotationNet]:
     """The two (untrained) networks of a resolved config (crop_box_m set)."""
     spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
-    net1 = build_translation_net(cfg.stage1.net, spec, cfg.stage1.width)
+    net1 = build_translation_net(
+        cfg.stage1.net, spec, cfg.stage1.width, null=cfg.negatives.null_logit
+    )
     net2 = build_rotation_net(cfg.stage2.net, cfg.voxel.crop_shape_xyz, cfg.stage2.width)
     return net1, net2
 

@@ -1,7 +1,18 @@
-"""Run time: a trained run as a cloud-to-pose call (:class:`Estimator`), optionally refined
-against the run's reference cloud (:class:`RefineConfig`)."""
+"""Run time: a trained run as a cloud-to-pose call (:class:`Estimator`), the per-frame
+re-levelling of the bench (:func:`level_frame`), optionally refined against the run's reference
+cloud (:class:`RefineConfig`)."""
 
 from posevox.runtime.estimator import Estimator, Prediction
+from posevox.runtime.level import LevelCorrection, fit_bench_plane, level_box, level_frame
 from posevox.runtime.refine import RefineConfig, Refiner
 
-__all__ = ["Estimator", "Prediction", "RefineConfig", "Refiner"]
+__all__ = [
+    "Estimator",
+    "LevelCorrection",
+    "Prediction",
+    "RefineConfig",
+    "Refiner",
+    "fit_bench_plane",
+    "level_box",
+    "level_frame",
+]

@@ -39,6 +39,11 @@ BACKENDS = ("auto", "torch", "onnx")
 _OUTPUTS = {1: ("heat", "offset"), 2: ("logits", "offset", "dxy_cm")}
 
 
+def _outputs(k: int, net: Any) -> tuple[str, ...]:
+    """The graph outputs of stage ``k``'s net: stage 1 adds its null answer where it has one."""
+    return (*_OUTPUTS[k], "null") if k == 1 and getattr(net, "has_null", False) else _OUTPUTS[k]
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -93,6 +98,7 @@ def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
     written = []
     for k, net in ((1, net1), (2, net2)):
         fused = for_inference(net)
+        keys = _outputs(k, net)
         d, h, w = fused.dhw
         x = torch.zeros(1, 4, d, h, w)
         target = out_dir / f"stage{k}.onnx"
@@ -100,12 +106,12 @@ def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
             # the TorchScript exporter warns of its own deprecation and of traced shape checks
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                _Outputs(fused, _OUTPUTS[k]).eval(),
+                _Outputs(fused, keys).eval(),
                 (x,),
                 str(tmp),
                 input_names=["grid"],
-                output_names=list(_OUTPUTS[k]),
-                dynamic_axes={"grid": {0: "batch"}, **{o: {0: "batch"} for o in _OUTPUTS[k]}},
+                output_names=list(keys),
+                dynamic_axes={"grid": {0: "batch"}, **{o: {0: "batch"} for o in keys}},
                 opset_version=opset,
                 dynamo=False,
             )
@@ -165,6 +171,13 @@ class _OrtNet:
     def decode(self, out: Outputs) -> Any:
         return self.net.decode(out)
 
+    def absent_prob(self, out: Outputs) -> Any:
+        return self.net.absent_prob(out)
+
+    @property
+    def has_null(self) -> bool:
+        return bool(getattr(self.net, "has_null", False))
+
     def parameters(self) -> Any:
         return self.net.parameters()
 
@@ -195,7 +208,7 @@ def load_nets(
                 f"{run.root}: no ONNX graphs of the current weights; run `posevox export "
                 f"{run.root} --onnx`"
             )
-        o1 = _OrtNet(run.root / "onnx" / "stage1.onnx", net1, _OUTPUTS[1], num_threads)
-        o2 = _OrtNet(run.root / "onnx" / "stage2.onnx", net2, _OUTPUTS[2], num_threads)
+        o1 = _OrtNet(run.root / "onnx" / "stage1.onnx", net1, _outputs(1, net1), num_threads)
+        o2 = _OrtNet(run.root / "onnx" / "stage2.onnx", net2, _outputs(2, net2), num_threads)
         return o1, o2, "onnx"  # type: ignore[return-value]
     return for_inference(net1), for_inference(net2), "torch"

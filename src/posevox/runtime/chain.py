@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from posevox.errors import ConfigError, InputError, PoseVoxError
 from posevox.frames import angle_diff_deg, check_T
 from posevox.runtime.estimator import NO_VALID_POINT, Estimator, Prediction
+from posevox.runtime.level import level_box
 from posevox.runtime.pipeline import STAGES, stage_timer, to_base
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.sensing.sources import SourceFrame
@@ -163,14 +164,16 @@ class Chain:
         self.T_c2b = None if T_c2b is None else check_T(T_c2b, "T_c2b")
         self.base_stages = list(base_stages)
         self.answer_stages = list(answer_stages)
-        lo = np.min([e.workspace.min_m for _, e in runs], axis=0)
+        # the box holds every workspace and, where a run re-levels, the bench band below it
+        lo = np.min([level_box(e.workspace, e.level)[0] for _, e in runs], axis=0)
         hi = np.max([e.workspace.max_m for _, e in runs], axis=0)
         self.box_min_m = tuple(float(v) for v in lo)
         self.box_max_m = tuple(float(v) for v in hi)
-        # runs grouped by what their workspace grid depends on: one grid per group and frame
+        # runs grouped by what their re-levelling and workspace grid depend on: one levelled
+        # frame and one grid per group and frame
         self.groups: dict[tuple[Any, ...], list[int]] = {}
         for i, (_, est) in enumerate(runs):
-            self.groups.setdefault(est.grid_key, []).append(i)
+            self.groups.setdefault((est.level_key, est.grid_key), []).append(i)
 
     @classmethod
     def load(
@@ -307,15 +310,17 @@ class Chain:
         out: list[Prediction | None] = [None] * len(self.runs)
         for members in self.groups.values():
             first = self.runs[members[0]][1]
-            ws = first.workspace
+            lo, hi = level_box(first.workspace, first.level)
             mine = Pb
-            if tuple(ws.min_m) != self.box_min_m or tuple(ws.max_m) != self.box_max_m:
-                mine = select_in_box(Pb, tuple(ws.min_m), tuple(ws.max_m))
+            if tuple(lo) != self.box_min_m or tuple(hi) != self.box_max_m:
+                mine = select_in_box(Pb, lo, hi)
             group_times: dict[str, float] = {}
+            mine, corr = first.level_frame(mine, times_ms=group_times)
             grid, n_ws = first.workspace_voxels([mine], times_ms=group_times)
             for i in members:
                 own = {**shared, **group_times}
-                out[i] = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]
+                p = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]
+                out[i] = first.unlevel(p, corr)
         return [p for p in out if p is not None]
 
 

@@ -17,6 +17,8 @@ from posevox.frames import check_T
 from posevox.geometry.reference import read_reference
 from posevox.nets import RotationNet, TranslationNet, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
+from posevox.runs.config import LevelConfig
+from posevox.runtime.level import LevelCorrection, level_box, level_frame
 from posevox.runtime.pipeline import ChainResult, run_nets, stage_timer, to_base, workspace_batch
 from posevox.runtime.refine import RefineConfig, Refiner, RefineResult
 from posevox.sensing.cloud import check_xyzrgb, units_hint
@@ -55,6 +57,10 @@ class Prediction:
             its best rival's); ``confidence = position_confidence x yaw_confidence``.
         refine_note: what the refinement did (the move and the fit), or why the networks'
             pose was kept; empty without refinement.
+        level: the frame's re-levelling (:class:`~posevox.runtime.level.LevelCorrection`: the
+            bench's height and tilt against the base frame, applied or why not); None where the
+            caller passed base-frame points (:meth:`Estimator.predict_base`). A calibration
+            drifting over days shows here first.
     """
 
     x_m: float
@@ -70,6 +76,7 @@ class Prediction:
     refine_note: str = ""
     position_confidence: float = 0.0
     yaw_confidence: float = 0.0
+    level: LevelCorrection | None = field(default=None, compare=False)
 
     @property
     def found(self) -> bool:
@@ -102,6 +109,7 @@ class Prediction:
             "refine_note": self.refine_note,
             "position_confidence": round(float(self.position_confidence), 4),
             "yaw_confidence": round(float(self.yaw_confidence), 4),
+            "level": None if self.level is None else self.level.to_json(),
         }
 
 
@@ -125,6 +133,8 @@ class Estimator:
             (:mod:`posevox.runtime.refine`); the refined pose is kept only where it fits better
             and stays within the networks' uncertainty (``Prediction.refined``, ``refine_note``).
         refine_config: the refinement's settings (default :class:`RefineConfig`).
+        level: re-levelling of each frame in :meth:`predict`; None takes the run's
+            (``config.level``), ``LevelConfig(enabled=False)`` turns it off.
 
     Raises:
         RunError: ``refine`` on a run without ``reference.ply`` (trained before the
@@ -140,6 +150,7 @@ class Estimator:
         min_confidence: float | None = None,
         refine: bool = False,
         refine_config: RefineConfig | None = None,
+        level: LevelConfig | None = None,
     ) -> None:
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
@@ -169,6 +180,7 @@ class Estimator:
             if isinstance(sets, list) and sets and isinstance(sets[0], dict) and "T_c2b" in sets[0]:
                 cam = np.asarray(sets[0]["T_c2b"], np.float64)[:3, 3]
             self.refiner = Refiner(read_reference(path), refine_config, camera_b=cam)
+        self.level = run.config.level if level is None else level
 
     @property
     def run_dir(self) -> Path:
@@ -201,6 +213,7 @@ class Estimator:
         backend: str = "auto",
         refine: bool = False,
         refine_config: RefineConfig | None = None,
+        level: LevelConfig | None = None,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
@@ -208,7 +221,7 @@ class Estimator:
         batch of one through these small nets gains little from a second thread, and loses
         badly (10x measured) when another process holds a core (measured on a shared
         2-core machine).
-        ``min_confidence``, ``refine``, ``refine_config``: see the class.
+        ``min_confidence``, ``refine``, ``refine_config``, ``level``: see the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
         :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
@@ -229,7 +242,7 @@ class Estimator:
         net1, net2, chosen = load_nets(run, dev, backend, num_threads)
         est = cls(
             run, net1, net2, min_confidence=min_confidence, refine=refine,
-            refine_config=refine_config,
+            refine_config=refine_config, level=level,
         )
         est.backend = chosen
         return est
@@ -254,8 +267,9 @@ class Estimator:
             T_c2b: (4, 4) camera pose in the base frame (metres).
 
         Returns:
-            A :class:`Prediction` (with each stage's time in ``ms``); no point in the workspace
-            (or all NaN) gives NaN values with confidence 0 and a reason.
+            A :class:`Prediction` in the base frame of ``T_c2b`` (with each stage's time in
+            ``ms`` and the frame's re-levelling in ``level``); no point in the workspace (or
+            all NaN) gives NaN values with confidence 0 and a reason.
 
         Raises:
             CloudError: the array has the wrong shape or is not numeric.
@@ -265,15 +279,47 @@ class Estimator:
         T = check_T(T_c2b, "T_c2b")
         ws = self.workspace
         times: dict[str, float] = {}
-        Pb = to_base(P, T, ws.min_m, ws.max_m, times_ms=times)
+        Pb = to_base(P, T, *level_box(ws, self.level), times_ms=times)
         if len(Pb) == 0 and not np.isfinite(P[:, :3]).any():
             return _none(NO_VALID_POINT, 0, self.threshold)
-        pred = self.predict_base([Pb], times_ms=times, camera_b=T[:3, 3])[0]
+        Pb, corr = self.level_frame(Pb, times_ms=times)
+        cam_b = corr.T[:3, :3] @ T[:3, 3] + corr.T[:3, 3]  # the camera, levelled with the frame
+        pred = self.unlevel(self.predict_base([Pb], times_ms=times, camera_b=cam_b)[0], corr)
         if not pred.found:
             hint = units_hint(P[:, :3])  # a cloud in millimetres misses the workspace
             if hint is not None:
                 pred = replace(pred, reason=f"{pred.reason}; {hint}")
         return pred
+
+    @property
+    def level_key(self) -> tuple[Any, ...]:
+        """What re-levelling depends on (workspace, options): runs with the same key can share
+        one :meth:`level_frame` per frame."""
+        ws = self.workspace
+        return (tuple(ws.min_m), tuple(ws.max_m), self.level)
+
+    def level_frame(
+        self, points_b: NDArray[np.float32], *, times_ms: dict[str, float] | None = None
+    ) -> tuple[NDArray[np.float32], LevelCorrection]:
+        """Stage ``level``: :func:`posevox.runtime.level.level_frame` with this run's workspace
+        and options, on a base-frame cloud cut to :func:`posevox.runtime.level.level_box`
+        (what :meth:`predict` does between ``to_base`` and ``workspace_voxels``)."""
+        with stage_timer(times_ms, "level"):
+            return level_frame(points_b, self.workspace, self.level)
+
+    @staticmethod
+    def unlevel(p: Prediction, corr: LevelCorrection) -> Prediction:
+        """A prediction made on a levelled frame, in the caller's base frame (the object on
+        the fitted bench: :meth:`LevelCorrection.to_base`), carrying ``corr``."""
+        if not corr.applied:
+            return replace(p, level=corr)
+        x, y, yaw = corr.to_base(p.x_m, p.y_m, p.yaw_deg)
+        d_yaw = yaw - p.yaw_deg if p.found else 0.0
+        cands = tuple(
+            (yaw if k == 0 else (y0 + d_yaw) % 360.0, m)
+            for k, (y0, m) in enumerate(p.yaw_candidates_deg)
+        )
+        return replace(p, x_m=x, y_m=y, yaw_deg=yaw, yaw_candidates_deg=cands, level=corr)
 
     @property
     def grid_key(self) -> tuple[Any, ...]:
@@ -426,7 +472,10 @@ class Estimator:
                     f"few points in the crop ({n_crop}, training median "
                     f"{self.median_crop_points:.0f}): object hidden or absent?"
                 )
-            if c1 < 0.7:
+            a1 = None if res.absent1 is None else float(res.absent1[j])
+            if a1 is not None and a1 >= 0.5:
+                parts.append(f"object not found: stage 1's 'not here' answer holds {a1:.2f}")
+            elif c1 < 0.7:
                 parts.append(f"no clear position peak (translation confidence {c1:.2f})")
             if c2 < 0.7:
                 parts.append(self._yaw_reason(res, j, c2))

@@ -32,12 +32,13 @@ __all__ = [
     "workspace_batch",
 ]
 
-STAGES = ("to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine")
+STAGES = ("to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine")
 """The stages of one frame, in order: the cloud to the base frame and cut to the workspace
-(:class:`~posevox.runtime.Estimator`), the workspace grid, the translation net, the crop grid
-(once per refining pass), the rotation net (once per pass), and where asked for
-(``Estimator(..., refine=True)``) the ICP refinement against the run's reference cloud
-(:mod:`posevox.runtime.refine`)."""
+(:class:`~posevox.runtime.Estimator`), the bench plane fitted and laid back on z = 0 and the
+points cut to the workspace (:func:`posevox.runtime.level.level_frame`), the workspace grid,
+the translation net, the crop grid (once per refining pass), the rotation net (once per pass),
+and where asked for (``Estimator(..., refine=True)``) the ICP refinement against the run's
+reference cloud (:mod:`posevox.runtime.refine`)."""
 
 
 @contextmanager
@@ -109,6 +110,8 @@ class ChainResult:
     # offsets (in sectors): what the candidate yaws of an ambiguous view are read from
     yaw_probs: NDArray[np.float64] | None = None
     yaw_offsets: NDArray[np.float64] | None = None
+    # (B,) stage 1's null answer ("the object is not in this scene"), where the net has one
+    absent1: NDArray[np.float64] | None = None
 
 
 def to_base(
@@ -206,9 +209,12 @@ def run_nets(
             xy1_t, conf1_t = net1.decode(out1)
             xy1 = xy1_t.double().cpu().numpy()
             conf1 = conf1_t.double().cpu().numpy()
+            a1 = net1.absent_prob(out1)
+            absent1 = None if a1 is None else a1.double().cpu().numpy()
     else:
         xy1 = np.asarray(xy1_m, np.float64)
         conf1 = np.ones(len(points_b))
+        absent1 = None
     z0 = workspace.min_m[2]
     centre = xy1.copy()
     xy = xy1.copy()
@@ -249,4 +255,5 @@ def run_nets(
         m.get("rival_offset_deg"),
         probs,
         offsets,
+        absent1,
     )

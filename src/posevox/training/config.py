@@ -12,12 +12,23 @@ from posevox.errors import ConfigError
 from posevox.runs.config import (
     PRESETS,
     AugmentConfig,
+    LevelConfig,
+    NegativesConfig,
     StageConfig,
     TrainConfig,
     VoxelConfig,
 )
 
-__all__ = ["PRESETS", "AugmentConfig", "StageConfig", "TrainConfig", "VoxelConfig", "preset_config"]
+__all__ = [
+    "PRESETS",
+    "AugmentConfig",
+    "LevelConfig",
+    "NegativesConfig",
+    "StageConfig",
+    "TrainConfig",
+    "VoxelConfig",
+    "preset_config",
+]
 
 
 def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> TrainConfig:
@@ -52,6 +63,8 @@ def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> Tra
                 rotate_stage1=False,
                 rotate_stage2=False,
             ),
+            # the paper's workspace trusts the base frame as calibrated
+            level=LevelConfig(enabled=False),
             refine_passes=0,
         )
     elif name == "fast":
@@ -62,6 +75,7 @@ def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> Tra
             stage1=StageConfig(net="fast", width=16, epochs=12, batch_size=32, lr=2e-3),
             stage2=StageConfig(net="fast", width=16, epochs=25, batch_size=32, lr=2e-3),
             augment=AugmentConfig(),
+            level=LevelConfig(),
             refine_passes=2,
         )
     else:

@@ -97,10 +97,15 @@ def fuse_reference(
                 f"{ws.to_json()} ({run.root})"
             )
         idx = np.asarray(ds.split_indices("train", seed=0), np.int64)
+        idx = idx[ds.present()[idx]]  # scenes without the object show nothing to fuse
         if len(idx) == 0:
             raise DatasetError(f"{d}: no train samples to fuse a reference from")
-        sets.append(load_point_set(ds, idx, ws, run.root / "cache", desc="reading train samples"))
-        cams.append(np.tile(np.asarray(ds.info.T_c2b, np.float64)[:3, 3], (len(idx), 1)))
+        # re-levelled as the run's training was (its labels and cameras moved with the bench)
+        ps = load_point_set(ds, idx, ws, run.root / "cache", desc="reading train samples",
+                            level=run.config.level)
+        sets.append(ps)
+        assert ps.camera_b is not None
+        cams.append(ps.camera_b)
     ref = reference_from_point_set(concat_point_sets(sets), np.concatenate(cams))
     write_reference(run.reference_path, ref)
     return run.reference_path

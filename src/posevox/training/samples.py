@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -12,24 +12,44 @@ import numpy as np
 from numpy.typing import NDArray
 
 from posevox._io import atomic_path
+from posevox.config import config_to_dict
 from posevox.errors import DatasetError
+from posevox.frames import T_plane_to_xy, invert
 from posevox.progress import tqdm
-from posevox.training.config import AugmentConfig
+from posevox.training.config import AugmentConfig, LevelConfig
 from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace
 
-__all__ = ["PointSet", "augment_points", "auto_crop_box", "concat_point_sets", "load_point_set"]
+__all__ = [
+    "PointSet",
+    "augment_points",
+    "auto_crop_box",
+    "concat_point_sets",
+    "load_point_set",
+    "move_label",
+    "object_radius",
+    "plane_error_T",
+    "remove_object",
+]
 
 
 @dataclass
 class PointSet:
-    """Base-frame points inside the workspace of a list of dataset samples.
+    """Base-frame points of a list of dataset samples: the workspace and, below its floor, the
+    bench band (see ``AugmentConfig.bench_band_m``).
 
     Attributes:
         indices: (n,) dataset sample indices.
         points: (M, 6) float32 base-frame XYZRGB, the samples' points one after the other.
         offsets: (n + 1,) sample i's points are ``points[offsets[i]:offsets[i + 1]]``.
-        xy_m: (n, 2) true x, y (metres, base frame); yaw_deg: (n,) true yaw (degrees).
+        xy_m: (n, 2) true x, y (metres, base frame); yaw_deg: (n,) true yaw (degrees); NaN for
+            a scene without the object.
+        present: (n,) whether the object is in the scene (None: all).
+        camera_b: (n, 3) the camera's optical centre, base frame (None: unknown).
+        axis_b: (n, 3) its optical axis (unit), base frame (None: unknown).
+        band_stride: (n,) the points below the workspace floor were kept every k-th (None: 1).
+        level_dz_m, level_tilt_deg: (n,) the re-levelling applied to each sample (NaN where
+            none was; None: not levelled).
     """
 
     indices: NDArray[np.int64]
@@ -37,6 +57,19 @@ class PointSet:
     offsets: NDArray[np.int64]
     xy_m: NDArray[np.float64]
     yaw_deg: NDArray[np.float64]
+    present: NDArray[np.bool_] | None = None
+    camera_b: NDArray[np.float64] | None = None
+    axis_b: NDArray[np.float64] | None = None
+    band_stride: NDArray[np.int64] | None = None
+    level_dz_m: NDArray[np.float64] | None = None
+    level_tilt_deg: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.indices)
+        if self.present is None:
+            self.present = np.asarray(np.isfinite(self.xy_m).all(axis=-1), bool)
+        if self.band_stride is None:
+            self.band_stride = np.ones(n, np.int64)
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -44,6 +77,41 @@ class PointSet:
     def cloud(self, i: int) -> NDArray[np.float32]:
         """(N_i, 6) points of the i-th sample of the set."""
         return self.points[self.offsets[i] : self.offsets[i + 1]]
+
+    @property
+    def positives(self) -> NDArray[np.int64]:
+        """Positions (into the set) of the samples with the object."""
+        assert self.present is not None
+        return np.flatnonzero(self.present).astype(np.int64)
+
+    def subset(self, rows: NDArray[np.int64]) -> PointSet:
+        """The samples at positions ``rows``, in that order (their points copied)."""
+        rows = np.asarray(rows, np.int64)
+        sizes = self.offsets[rows + 1] - self.offsets[rows]
+        offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        pts = (
+            np.concatenate([self.cloud(int(r)) for r in rows])
+            if len(rows)
+            else self.points[:0]
+        )
+
+        def take(a: Any) -> Any:
+            return None if a is None else a[rows]
+
+        return PointSet(
+            self.indices[rows], pts, offs, self.xy_m[rows], self.yaw_deg[rows],
+            take(self.present), take(self.camera_b), take(self.axis_b), take(self.band_stride),
+            take(self.level_dz_m), take(self.level_tilt_deg),
+        )
+
+
+    def above(self, z_m: float) -> PointSet:
+        """The same samples with only their points at or above ``z_m`` (base frame, metres):
+        the workspace without the cached bench band below its floor."""
+        keep = self.points[:, 2] >= z_m
+        c = np.concatenate([[0], np.cumsum(keep)])
+        offs = (c[self.offsets] - c[self.offsets[0]]).astype(np.int64)
+        return replace(self, points=self.points[keep], offsets=offs)
 
 
 def concat_point_sets(sets: list[PointSet]) -> PointSet:
@@ -57,16 +125,34 @@ def concat_point_sets(sets: list[PointSet]) -> PointSet:
     offsets = np.concatenate(
         [sets[0].offsets[:1]] + [s.offsets[1:] + st for s, st in zip(sets, starts)]
     ).astype(np.int64)
+
+    def cat(name: str, fill: float) -> Any:
+        parts = [getattr(s, name) for s in sets]
+        if all(p is None for p in parts):
+            return None
+        shape = {"camera_b": (3,), "axis_b": (3,)}.get(name, ())
+        return np.concatenate(
+            [p if p is not None else np.full((len(s), *shape), fill) for p, s in zip(parts, sets)]
+        )
+
     return PointSet(
         np.concatenate([s.indices for s in sets]),
         np.concatenate([s.points for s in sets]).astype(np.float32, copy=False),
         offsets,
         np.concatenate([s.xy_m for s in sets]),
         np.concatenate([s.yaw_deg for s in sets]),
+        np.concatenate([s.present for s in sets if s.present is not None]),
+        cat("camera_b", np.nan),
+        cat("axis_b", np.nan),
+        np.concatenate([s.band_stride for s in sets if s.band_stride is not None]),
+        cat("level_dz_m", np.nan),
+        cat("level_tilt_deg", np.nan),
     )
 
 
-def _cache_key(ds: Any, indices: NDArray[np.int64], workspace: Workspace) -> str:
+def _cache_key(
+    ds: Any, indices: NDArray[np.int64], workspace: Workspace, extra: dict[str, Any]
+) -> str:
     labels = Path(ds.root) / "labels.csv"
     st = labels.stat()
     blob = json.dumps(
@@ -76,7 +162,9 @@ def _cache_key(ds: Any, indices: NDArray[np.int64], workspace: Workspace) -> str
             "T_c2b": np.asarray(ds.info.T_c2b).round(9).tolist(),
             "workspace": workspace.to_json(),
             "indices": indices.tolist(),
-            "version": 1,
+            # 2: the bench band below the floor, re-levelling, labels and camera cached
+            "version": 2,
+            **extra,
         },
         sort_keys=True,
     )
@@ -90,40 +178,168 @@ def load_point_set(
     cache_dir: Path | None,
     *,
     desc: str = "cache",
+    bench_band_m: float = 0.0,
+    bench_max_points: int = 6000,
+    level: LevelConfig | None = None,
 ) -> PointSet:
-    """Read the samples ``indices`` of a :class:`posevox.data.Dataset`, move them to the base frame
-    and keep the points inside ``workspace``; cached as one npz in ``cache_dir`` (keyed by the
-    dataset path, labels.csv size and time, T_c2b, workspace and indices), so that epochs and
-    reruns do not decode images again. The cache is never the only copy: it is rebuilt at will.
+    """Read the samples ``indices`` of a :class:`posevox.data.Dataset`, move them to the base
+    frame, re-level them and keep the points of the workspace and of the bench band below it.
+
+    Args:
+        ds: the dataset.
+        indices: its samples to read.
+        workspace: the workspace (base frame).
+        cache_dir: where the result is cached as one npz (keyed by the dataset path, labels.csv
+            size and time, T_c2b, workspace, indices and the options below), so that epochs
+            and reruns do not decode images again; None: no cache. The cache is never the only
+            copy: it is rebuilt at will.
+        desc: the progress bar's label.
+        bench_band_m: also keep the points from this far below z = 0 up to the workspace
+            floor (the bench), at most ``bench_max_points`` of them per sample (every k-th;
+            ``band_stride`` records k).
+        level: re-level each sample (:func:`posevox.runtime.level.level_frame`'s fit) before
+            cutting: its points, labels (the object on the fitted plane) and camera pose move
+            with the correction; None or disabled: as ``T_c2b`` puts them.
+
+    Returns:
+        The :class:`PointSet`, labels in the (levelled) base frame, NaN for scenes without the
+        object.
     """
     indices = np.asarray(indices, np.int64)
-    key = _cache_key(ds, indices, workspace)
+    lv = level if level is not None and level.enabled else None
+    extra = {
+        "bench_band_m": bench_band_m,
+        "bench_max_points": bench_max_points,
+        "level": None if lv is None else config_to_dict(lv),
+    }
+    key = _cache_key(ds, indices, workspace, extra)
     path = None if cache_dir is None else Path(cache_dir) / f"points_{key}.npz"
-    xy = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in indices], np.float64).reshape(
-        -1, 2
-    )
-    yaw = np.array([ds.samples[i].yaw_deg for i in indices], np.float64)
+    present = np.array([ds.samples[i].present for i in indices], bool)
+    names = ("points", "offsets", "xy_m", "yaw_deg", "camera_b", "axis_b", "band_stride",
+             "level_dz_m", "level_tilt_deg")
     if path is not None and path.exists():
         try:
             with np.load(path) as z:
-                return PointSet(indices, z["points"], z["offsets"], xy, yaw)
+                arr = {k: z[k] for k in names}
+            return PointSet(indices, arr["points"], arr["offsets"], arr["xy_m"], arr["yaw_deg"],
+                            present, arr["camera_b"], arr["axis_b"], arr["band_stride"],
+                            arr["level_dz_m"] if lv else None,
+                            arr["level_tilt_deg"] if lv else None)
         except (OSError, ValueError, KeyError):
-            pass  # a damaged cache is rebuilt below
+            pass  # a damaged or older cache is rebuilt below
+    from posevox.runtime.level import fit_bench_plane
+
+    T0 = np.asarray(ds.info.T_c2b, np.float64)
+    floor = workspace.min_m[2]
+    z_lo = min(floor, -bench_band_m) if bench_band_m > 0 else floor
+    fit_lo = z_lo if lv is None else min(z_lo, -lv.band_m)
+    lo = (workspace.min_m[0], workspace.min_m[1], fit_lo)
+    hi = tuple(workspace.max_m)
+    n = len(indices)
+    xy = np.full((n, 2), np.nan)
+    yaw = np.full(n, np.nan)
+    cam = np.zeros((n, 3))
+    axis = np.zeros((n, 3))
+    stride = np.ones(n, np.int64)
+    ldz = np.full(n, np.nan)
+    ltilt = np.full(n, np.nan)
     chunks = []
     offsets = [0]
-    for i in tqdm(indices, desc=desc, leave=False, disable=len(indices) < 50):
+    for j, i in enumerate(tqdm(indices, desc=desc, leave=False, disable=n < 50)):
         cloud = ds.load_cloud(int(i))
-        P = points_to_base_in_box(cloud.points, ds.info.T_c2b, workspace.min_m, workspace.max_m)
-        chunks.append(P)
-        offsets.append(offsets[-1] + len(P))
+        P = points_to_base_in_box(cloud.points, T0, lo, hi)
+        s = ds.samples[int(i)]
+        T = T0
+        x, y, a = s.x_m, s.y_m, s.yaw_deg
+        if lv is not None:
+            corr = fit_bench_plane(P, workspace, lv)
+            if corr.applied:
+                P = points_to_base_in_box(P, corr.T, lo, hi)
+                T = corr.T @ T0
+                x, y, a = corr.from_base(x, y, a)
+                ldz[j], ltilt[j] = corr.dz_m, corr.tilt_deg
+        keep = P[:, 2] >= z_lo
+        below = np.flatnonzero(keep & (P[:, 2] < floor))
+        if len(below) > bench_max_points:
+            k = -(-len(below) // bench_max_points)
+            keep[below] = False
+            keep[below[::k]] = True
+            stride[j] = k
+        chunks.append(P[keep])
+        offsets.append(offsets[-1] + int(keep.sum()))
+        xy[j], yaw[j] = (x, y), a
+        cam[j], axis[j] = T[:3, 3], T[:3, 2]
     if not chunks:
         raise DatasetError(f"{ds.root}: no samples for {desc}")
     points = np.concatenate(chunks).astype(np.float32)
     offs = np.asarray(offsets, np.int64)
     if path is not None:
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez(f, points=points, offsets=offs)
-    return PointSet(indices, points, offs, xy, yaw)
+            np.savez(f, points=points, offsets=offs, xy_m=xy, yaw_deg=yaw, camera_b=cam,
+                     axis_b=axis, band_stride=stride, level_dz_m=ldz, level_tilt_deg=ltilt)
+    return PointSet(indices, points, offs, xy, yaw, present, cam, axis, stride,
+                    ldz if lv else None, ltilt if lv else None)
+
+
+def plane_error_T(
+    rng: np.random.Generator, aug: AugmentConfig, workspace: Workspace
+) -> NDArray[np.float64] | None:
+    """A random bench-plane error (:attr:`AugmentConfig.plane_dz_m`, ``plane_tilt_deg``): the
+    (4, 4) base-frame transform that lays the bench (z = 0) on a plane raised by up to
+    +-plane_dz_m and tilted by up to plane_tilt_deg about a horizontal axis of random direction
+    through a point of the workspace's middle half; None when the sample keeps the calibrated
+    plane (``plane_prob``) or the augmentation is off."""
+    if aug.plane_dz_m <= 0 and aug.plane_tilt_deg <= 0:
+        return None
+    if rng.random() >= aug.plane_prob:
+        return None
+    lo, hi = np.asarray(workspace.min_m[:2]), np.asarray(workspace.max_m[:2])
+    pivot = lo + (hi - lo) * rng.uniform(0.25, 0.75, 2)
+    dz = float(rng.uniform(-aug.plane_dz_m, aug.plane_dz_m))
+    tilt = np.radians(rng.uniform(0.0, aug.plane_tilt_deg))
+    az = rng.uniform(0.0, 2 * np.pi)
+    normal = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+    return invert(T_plane_to_xy(normal, (pivot[0], pivot[1], dz)))
+
+
+def move_label(
+    T: NDArray[np.float64] | None, xy_m: NDArray[np.float64], yaw_deg: float
+) -> tuple[NDArray[np.float64], float]:
+    """A label (x, y on the bench, yaw) moved by a base-frame transform ``T`` (the object's
+    origin at z = 0 and its x axis, the axis projected back on the xy plane)."""
+    if T is None or not np.isfinite(xy_m).all():
+        return xy_m, yaw_deg
+    p = T[:3, :3] @ np.array([xy_m[0], xy_m[1], 0.0]) + T[:3, 3]
+    a = np.radians(yaw_deg)
+    u = T[:3, :3] @ np.array([np.cos(a), np.sin(a), 0.0])
+    return p[:2].copy(), float(np.degrees(np.arctan2(u[1], u[0])) % 360.0)
+
+
+def _sensor_depth(
+    Q: NDArray[np.float32],
+    rng: np.random.Generator,
+    aug: AugmentConfig,
+    camera_b: NDArray[np.float64],
+    axis_b: NDArray[np.float64],
+) -> None:
+    """Depth noise and quantisation along each point's ray (in place)."""
+    d = Q[:, :3].astype(np.float64) - camera_b
+    z = d @ axis_b  # depth along the optical axis
+    ok = z > 0.05
+    if not ok.any():
+        return
+    z_new = z.copy()
+    if aug.ray_noise_m > 0:
+        s = rng.uniform(0.0, aug.ray_noise_m)
+        z_new[ok] += rng.normal(0.0, 1.0, int(ok.sum())) * s * z[ok] ** 2
+    if aug.ray_quant_m > 0 and rng.random() < aug.ray_quant_prob:
+        # the step in disparity (1 / depth) is constant: ray_quant_m x depth^2 in depth
+        phase = rng.random()
+        inv = 1.0 / np.maximum(z_new[ok], 0.05)
+        inv = (np.round(inv / aug.ray_quant_m + phase) - phase) * aug.ray_quant_m
+        z_new[ok] = 1.0 / np.maximum(inv, 1e-3)
+    scale = np.where(ok, z_new / np.where(ok, z, 1.0), 1.0)
+    Q[:, :3] = (camera_b + d * scale[:, None]).astype(np.float32)
 
 
 def augment_points(
@@ -134,13 +350,27 @@ def augment_points(
     *,
     rotate_deg: float = 0.0,
     shift_xy_m: NDArray[np.float64] | None = None,
+    plane_T: NDArray[np.float64] | None = None,
+    camera_b: NDArray[np.float64] | None = None,
+    axis_b: NDArray[np.float64] | None = None,
+    floor_m: float | None = None,
+    band_stride: int = 1,
 ) -> NDArray[np.float32]:
     """An augmented copy of (N, 6) base-frame points.
 
-    Rotates by ``rotate_deg`` about the vertical axis through ``centre_xy_m``, shifts by
-    ``shift_xy_m``, then drops a random share of points, adds xyz noise and jitters colour.
+    In order: depth noise and quantisation along the camera rays (``ray_noise_m``,
+    ``ray_quant_m``; where ``camera_b`` and ``axis_b``, the camera's centre and optical axis,
+    are known), the rotation by ``rotate_deg`` about the vertical axis through
+    ``centre_xy_m``, the shift by ``shift_xy_m``, the bench-plane error ``plane_T`` (see
+    :func:`plane_error_T`); the bench band's points (below ``floor_m``, kept every
+    ``band_stride``-th) that this lifts above ``floor_m`` are copied ``band_stride`` times; then
+    point dropout, xyz noise and the colour jitter.
     """
     Q = P.copy()
+    if camera_b is not None and axis_b is not None and np.isfinite(camera_b).all() and (
+        aug.ray_noise_m > 0 or aug.ray_quant_m > 0
+    ):
+        _sensor_depth(Q, rng, aug, camera_b, axis_b)
     if rotate_deg != 0.0:
         a = np.radians(rotate_deg)
         c, s = np.cos(a), np.sin(a)
@@ -151,6 +381,16 @@ def augment_points(
     if shift_xy_m is not None:
         Q[:, 0] += shift_xy_m[0]
         Q[:, 1] += shift_xy_m[1]
+    if plane_T is not None:
+        band = P[:, 2] < floor_m if floor_m is not None else None
+        Q[:, :3] = (Q[:, :3] @ plane_T[:3, :3].T.astype(np.float32)
+                    + plane_T[:3, 3].astype(np.float32))
+        if band is not None and floor_m is not None and band_stride > 1:
+            lifted = np.flatnonzero(band & (Q[:, 2] >= floor_m))
+            if len(lifted):
+                extra = np.repeat(Q[lifted], band_stride - 1, axis=0)
+                extra[:, :2] += rng.uniform(-0.003, 0.003, (len(extra), 2)).astype(np.float32)
+                Q = np.concatenate([Q, extra])
     if aug.dropout_max > 0 and len(Q):
         keep = rng.random(len(Q)) >= rng.uniform(0.0, aug.dropout_max)
         Q = Q[keep]
@@ -161,6 +401,33 @@ def augment_points(
         off = rng.uniform(-aug.colour_offset, aug.colour_offset)
         Q[:, 3:] = np.clip(Q[:, 3:] * gain.astype(np.float32) + np.float32(off), 0.0, 1.0)
     return Q
+
+
+def remove_object(
+    P: NDArray[np.float32], xy_m: NDArray[np.float64], radius_m: float, bench_m: float = 0.008
+) -> NDArray[np.float32]:
+    """The scene without the object: the points within ``radius_m`` of its position ``xy_m``
+    (base frame) above ``bench_m`` removed (a synthetic negative)."""
+    d2 = (P[:, 0] - xy_m[0]) ** 2 + (P[:, 1] - xy_m[1]) ** 2
+    return P[(d2 > radius_m**2) | (P[:, 2] <= bench_m)]
+
+
+def object_radius(ps: PointSet, floor_m: float) -> float:
+    """The object's horizontal radius in the training samples (metres), for removing it: the
+    per-sample 99th percentile of the distance from the label of the points above ``floor_m``
+    within 0.25 m, its 25th percentile over samples (clutter standing close inflates some
+    samples; a view hiding part of the object shrinks few), plus 1 cm; 0.15 m where no sample
+    has enough points. Too large removes some clutter with the object (still a scene without
+    it); too small would leave part of the object in a "negative", so it errs large."""
+    radii = []
+    for i in ps.positives:
+        P = ps.cloud(int(i))
+        P = P[P[:, 2] >= floor_m]
+        d = np.hypot(P[:, 0] - ps.xy_m[i, 0], P[:, 1] - ps.xy_m[i, 1])
+        near = d < 0.25
+        if near.sum() >= 10:
+            radii.append(np.percentile(d[near], 99))
+    return float(np.percentile(radii, 25) + 0.01) if radii else 0.15
 
 
 def auto_crop_box(
@@ -176,8 +443,9 @@ def auto_crop_box(
     """
     radii = []
     tops = []
-    for i in range(len(ps)):
-        P = ps.cloud(i)
+    for i in ps.positives:
+        P = ps.cloud(int(i))
+        P = P[P[:, 2] >= z_min_m]  # not the bench band below the workspace floor
         d = np.hypot(P[:, 0] - ps.xy_m[i, 0], P[:, 1] - ps.xy_m[i, 1])
         near = d < 0.25
         if near.sum() < 10:

@@ -58,6 +58,10 @@ from posevox.training.samples import (
     auto_crop_box,
     concat_point_sets,
     load_point_set,
+    move_label,
+    object_radius,
+    plane_error_T,
+    remove_object,
 )
 from posevox.training.verdict import judge_trained
 from posevox.voxels import workspace_grid
@@ -122,30 +126,61 @@ def _shard(n: int, epoch: int, seed: int, dist: _Dist) -> NDArray[np.int64]:
     return np.fromiter(iter(sampler), np.int64)
 
 
+def _sensor(ps: PointSet, i: int) -> dict[str, Any]:
+    """The keyword arguments of :func:`augment_points` that describe sample i's capture."""
+    assert ps.band_stride is not None
+    return {
+        "camera_b": None if ps.camera_b is None else ps.camera_b[i],
+        "axis_b": None if ps.axis_b is None else ps.axis_b[i],
+        "band_stride": int(ps.band_stride[i]),
+    }
+
+
 def _stage1_batch(
-    ps: PointSet, idx: NDArray[np.int64], cfg: TrainConfig, rng: np.random.Generator
-) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    ps: PointSet,
+    idx: NDArray[np.int64],
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    radius_m: float,
+) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.float64]]:
+    """Stage-1 inputs, true x, y (NaN rows for scenes without the object) and presence."""
+    assert ps.present is not None
     aug = cfg.augment
     ws = cfg.workspace
+    floor = ws.min_m[2]
     clouds = []
-    xy = np.zeros((len(idx), 2))
+    xy = np.full((len(idx), 2), np.nan)
+    present = np.zeros(len(idx))
     margin = 0.05
     for j, i in enumerate(idx):
+        i = int(i)
         c = ps.xy_m[i]
+        P = ps.cloud(i)
+        pres = bool(ps.present[i])
+        if pres and cfg.negatives.synthetic_share > 0 and rng.random() < (
+            cfg.negatives.synthetic_share
+        ):
+            P, pres = remove_object(P, c, radius_m), False
+        if not pres:  # turned about a random point of the bench: an empty scene has no centre
+            c = np.asarray(ws.min_m[:2]) + rng.random(2) * np.asarray(ws.size_m[:2])
         rot = float(rng.uniform(-180.0, 180.0)) if aug.rotate_stage1 else 0.0
         shift = None
-        if aug.shift_m > 0:
+        if aug.shift_m > 0 and pres:
             lo = np.array(ws.min_m[:2]) + margin - c
             hi = np.array(ws.max_m[:2]) - margin - c
             s = rng.uniform(-aug.shift_m, aug.shift_m, 2)
             shift = np.clip(s, np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+        plane = plane_error_T(rng, aug, ws)
         clouds.append(
-            augment_points(ps.cloud(int(i)), rng, aug, c, rotate_deg=rot, shift_xy_m=shift)
+            augment_points(P, rng, aug, c, rotate_deg=rot, shift_xy_m=shift, plane_T=plane,
+                           floor_m=floor, **_sensor(ps, i))
         )
-        xy[j] = c + (shift if shift is not None else 0.0)
+        if pres:
+            xy[j], _ = move_label(plane, c + (shift if shift is not None else 0.0), 0.0)
+            present[j] = 1.0
     spec = workspace_grid(ws, cfg.voxel.workspace_shape_xyz)
     grid, _ = workspace_batch(clouds, spec, cfg.voxel.count_mode)
-    return grid, xy
+    return grid, xy, present
 
 
 def _stage2_batch(
@@ -156,15 +191,20 @@ def _stage2_batch(
     jitter_sigma_m: NDArray[np.float64],
 ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.float64]]:
     aug = cfg.augment
+    floor = cfg.workspace.min_m[2]
     clouds = []
     yaw = np.zeros(len(idx))
     centres = np.zeros((len(idx), 2))
+    truth = np.zeros((len(idx), 2))
     for j, i in enumerate(idx):
+        i = int(i)
         c = ps.xy_m[i]
         rot = float(rng.uniform(-180.0, 180.0)) if aug.rotate_stage2 else 0.0
-        clouds.append(augment_points(ps.cloud(int(i)), rng, aug, c, rotate_deg=rot))
-        yaw[j] = (ps.yaw_deg[i] + rot) % 360.0
-        centres[j] = c + np.clip(
+        plane = plane_error_T(rng, aug, cfg.workspace)
+        clouds.append(augment_points(ps.cloud(i), rng, aug, c, rotate_deg=rot, plane_T=plane,
+                                     floor_m=floor, **_sensor(ps, i)))
+        truth[j], yaw[j] = move_label(plane, c, (ps.yaw_deg[i] + rot) % 360.0)
+        centres[j] = truth[j] + np.clip(
             rng.normal(0.0, 1.0, 2) * jitter_sigma_m, -aug.jitter_max_m, aug.jitter_max_m
         )
     assert cfg.voxel.crop_box_m is not None
@@ -172,27 +212,72 @@ def _stage2_batch(
         clouds,
         centres,
         cfg.voxel.crop_box_m,
-        cfg.workspace.min_m[2],
+        floor,
         cfg.voxel.crop_shape_xyz,
         cfg.voxel.count_mode,
     )
-    return crops, yaw, ps.xy_m[idx] - centres
+    return crops, yaw, truth - centres
 
 
 def _val_stage1(
     net1: TranslationNet, ps: PointSet, cfg: TrainConfig, device: torch.device
 ) -> NDArray[np.float64]:
     """(n, 2) stage-1 predictions on the validation set."""
+    return _val_stage1_full(net1, ps, cfg, device)[0]
+
+
+def _val_stage1_full(
+    net1: TranslationNet, ps: PointSet, cfg: TrainConfig, device: torch.device
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(n, 2) stage-1 predictions and (n,) their confidence on a set of samples."""
     net1.eval()
     spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
-    preds = []
+    preds, confs = [], []
     with torch.no_grad():
         for s in range(0, len(ps), 32):
             clouds = [ps.cloud(i) for i in range(s, min(s + 32, len(ps)))]
             grid, _ = workspace_batch(clouds, spec, cfg.voxel.count_mode)
-            xy, _ = net1.decode(net1(torch.from_numpy(grid).to(device)))
+            xy, conf = net1.decode(net1(torch.from_numpy(grid).to(device)))
             preds.append(xy.double().cpu().numpy())
-    return np.concatenate(preds) if preds else np.zeros((0, 2))
+            confs.append(conf.double().cpu().numpy())
+    if not preds:
+        return np.zeros((0, 2)), np.zeros(0)
+    return np.concatenate(preds), np.concatenate(confs)
+
+
+def _rows_of(
+    rows: NDArray[np.int64],
+    order: Callable[[int], NDArray[np.int64]] | None,
+    n_total: int,
+) -> tuple[Callable[[NDArray[np.int64]], NDArray[np.int64]], Any]:
+    """A stage trained on some rows of the train set (stage 2: the scenes with the object):
+    the batch's train-set rows from the indices its epoch order gives, and that order. The
+    default shuffle runs over positions in ``rows``; a weighted few-shot order (over every
+    train row) keeps only ``rows``."""
+    if order is None:
+        return (lambda idx: rows[idx]), None
+    if len(rows) == n_total:
+        return (lambda idx: idx), order
+    allowed = np.zeros(n_total, bool)
+    allowed[rows] = True
+
+    def kept(epoch: int) -> NDArray[np.int64]:
+        o = order(epoch)
+        return o[allowed[o]]
+
+    return (lambda idx: idx), kept
+
+
+def _negatives_set(ps_pos: PointSet, ps_neg: PointSet, radius_m: float) -> PointSet:
+    """The validation scenes without the object: the dataset's and, from every scene with it,
+    the same scene with its points removed (as the synthetic training negatives)."""
+    chunks = [remove_object(ps_pos.cloud(i), ps_pos.xy_m[i], radius_m) for i in range(len(ps_pos))]
+    chunks += [ps_neg.cloud(i) for i in range(len(ps_neg))]
+    offs = np.concatenate([[0], np.cumsum([len(c) for c in chunks])]).astype(np.int64)
+    n = len(chunks)
+    pts = np.concatenate(chunks) if chunks else np.zeros((0, 6), np.float32)
+    return PointSet(np.arange(n, dtype=np.int64), pts.astype(np.float32), offs,
+                    np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool))
 
 
 def _val_stage2(
@@ -552,18 +637,40 @@ def train(
                     tqdm.write(f"{run_dir}: restarting; the earlier files are kept in {aside}")
             dist.barrier()
         cache = run_dir / "cache"
+
+        def load(ds: Any, idx: NDArray[np.int64], desc: str) -> PointSet:
+            return load_point_set(
+                ds, idx, cfg.workspace, cache, desc=desc, bench_band_m=cfg.augment.bench_band_m,
+                bench_max_points=cfg.augment.bench_max_points, level=cfg.level,
+            )
+
         train_ps = concat_point_sets(
-            [
-                load_point_set(ds, tr, cfg.workspace, cache, desc="reading train samples")
-                for ds, (tr, _) in zip(sets, splits)
-            ]
+            [load(ds, tr, "reading train samples") for ds, (tr, _) in zip(sets, splits)]
         )
         val_parts = [
-            load_point_set(ds, va, cfg.workspace, cache, desc="reading val samples")
-            for ds, (_, va) in zip(sets, splits)
-            if len(va)
+            load(ds, va, "reading val samples") for ds, (_, va) in zip(sets, splits) if len(va)
         ]
-        val_ps = concat_point_sets(val_parts) if val_parts else fewshot.empty_point_set()
+        val_all = concat_point_sets(val_parts) if val_parts else fewshot.empty_point_set()
+        assert val_all.present is not None
+        val_ps = val_all.subset(val_all.positives)
+        val_neg = val_all.subset(np.flatnonzero(~val_all.present))
+        pos_rows = train_ps.positives
+        if len(pos_rows) < 1 or (fs is None and (len(pos_rows) < 2 or len(val_ps) < 1)):
+            raise DatasetError(
+                f"{sets[0].root}: need >= 2 train and >= 1 val samples with the object, got "
+                f"{len(pos_rows)} and {len(val_ps)}"
+            )
+        floor = cfg.workspace.min_m[2]
+        radius = cfg.negatives.object_radius_m or object_radius(train_ps, floor)
+        # the paper's stage 1 has no answer for a scene without the object: it never sees one
+        rows1 = (
+            np.arange(len(train_ps), dtype=np.int64) if cfg.negatives.null_logit else pos_rows
+        )
+        val_absent = (
+            _negatives_set(val_ps, val_neg, radius)
+            if cfg.negatives.null_logit and len(val_ps) + len(val_neg)
+            else None
+        )
         if cfg.voxel.crop_box_m is None:
             box = auto_crop_box(train_ps, cfg.workspace.min_m[2])
             cfg = replace(cfg, voxel=replace(cfg.voxel, crop_box_m=box))
@@ -601,9 +708,17 @@ def train(
                 "root": per_set[0]["root"] if len(sets) == 1 else [d["root"] for d in per_set],
                 "object": objects[0] if len(objects) == 1 else objects,
                 "n_train": len(train_ps),
-                "n_val": len(val_ps),
+                "n_val": len(val_all),
+                "n_train_negatives": int(len(train_ps) - len(pos_rows)),
+                "n_val_negatives": len(val_neg),
             },
             "datasets": per_set,
+            "negatives": {
+                "null_logit": cfg.negatives.null_logit,
+                "synthetic_share": cfg.negatives.synthetic_share,
+                "object_radius_m": round(float(radius), 4),
+            },
+            "level": _level_stats(train_ps),
         }
         if fs is not None:
             stats["fewshot"] = fewshot.stats_record(fs, per_set, parent, n_trainable)
@@ -612,22 +727,23 @@ def train(
         s1 = cfg.stage1
         res1: dict[str, Any] = {"trained": False, "seconds": 0.0}
         if fs is None or 1 in fs.stages:
+            batch1, order1 = _rows_of(rows1, order_of(1), len(train_ps))
             res1 = _train_stage(
                 1,
                 net1,
                 s1,
-                lambda idx, rng: _stage1_batch(train_ps, idx, cfg, rng),
+                lambda idx, rng: _stage1_batch(train_ps, batch1(idx), cfg, rng, radius),
                 net1.loss,
-                lambda: _metrics1(_val_stage1(net1, val_ps, cfg, dist.device), val_ps),
+                lambda: _validate1(net1, val_ps, val_absent, cfg, dist.device),
                 "val_e_xy_cm",
-                len(train_ps),
+                len(rows1),
                 cfg,
                 run_dir,
                 dist,
                 rows,
                 resume,
                 progress,
-                order_of(1),
+                order1,
                 keep_last,
             )
         if dist.main:
@@ -641,7 +757,7 @@ def train(
             jitter = np.asarray(parent.stats["stage1"]["jitter_sigma_m"], np.float64)
         stats["stage1"] = {
             **res1,
-            **_metrics1(xy1_val, val_ps),
+            **_validate1(net1, val_ps, val_absent, cfg, dist.device),
             "val_rms_m": rms.tolist(),
             "jitter_sigma_m": jitter.tolist(),
         }
@@ -651,22 +767,23 @@ def train(
         s2 = cfg.stage2
         res2: dict[str, Any] = {"trained": False, "seconds": 0.0}
         if fs is None or 2 in fs.stages:
+            batch2, order2 = _rows_of(pos_rows, order_of(2), len(train_ps))
             res2 = _train_stage(
                 2,
                 net2,
                 s2,
-                lambda idx, rng: _stage2_batch(train_ps, idx, cfg, rng, jitter),
+                lambda idx, rng: _stage2_batch(train_ps, batch2(idx), cfg, rng, jitter),
                 net2.loss,
                 lambda: _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device),
                 "val_score",
-                len(train_ps),
+                len(pos_rows),
                 cfg,
                 run_dir,
                 dist,
                 rows,
                 resume,
                 progress,
-                order_of(2),
+                order2,
                 keep_last,
             )
         # How many refining passes to run is chosen on validation (0 = stage 1's position), as a
@@ -691,8 +808,8 @@ def train(
         val2 = _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device)
         assert cfg.voxel.crop_box_m is not None
         _, n_crop = crop_batch(
-            [train_ps.cloud(i) for i in range(len(train_ps))],
-            train_ps.xy_m,
+            [train_ps.cloud(int(i)) for i in pos_rows],
+            train_ps.xy_m[pos_rows],
             cfg.voxel.crop_box_m,
             cfg.workspace.min_m[2],
             cfg.voxel.crop_shape_xyz,
@@ -708,9 +825,11 @@ def train(
             stats["confidence_threshold"] = parent.stats["confidence_threshold"]
         if dist.main:
             # the object fused from the training views, for the runtime's ICP refinement
-            cams = [np.tile(np.asarray(ds.info.T_c2b)[:3, 3], (len(tr), 1)) for ds, (tr, _) in
-                    zip(sets, splits)]
-            stats["reference"] = write_run_reference(run_dir, train_ps, np.concatenate(cams))
+            # (the scenes with the object, their points above the floor, each view's camera in
+            # the levelled base frame)
+            views = train_ps.subset(pos_rows).above(floor)
+            assert views.camera_b is not None
+            stats["reference"] = write_run_reference(run_dir, views, views.camera_b)
             save_weights(run_dir / "stage2.safetensors", net2)
             # the run's confidence threshold and verdict, on validation through the runtime
             stats.update(judge_trained(run_dir, cfg, stats, net1, net2, sets, splits))
@@ -731,6 +850,37 @@ def train(
             lock.release()
         dist.close()
     return run_dir
+
+
+def _validate1(
+    net1: TranslationNet,
+    val_ps: PointSet,
+    absent: PointSet | None,
+    cfg: TrainConfig,
+    device: torch.device,
+) -> dict[str, float]:
+    """Stage 1 on the validation scenes with the object (errors) and, with the null answer, on
+    those without it (its confidence there: how often it stays below 0.5, its 99th
+    percentile)."""
+    out = _metrics1(_val_stage1(net1, val_ps, cfg, device), val_ps)
+    if absent is not None and len(absent):
+        _, conf = _val_stage1_full(net1, absent, cfg, device)
+        out["val_absent_n"] = float(len(conf))
+        out["val_absent_conf1_below_0.5"] = float((conf < 0.5).mean())
+        out["val_absent_conf1_p99"] = float(np.percentile(conf, 99))
+    return out
+
+
+def _level_stats(ps: PointSet) -> dict[str, Any]:
+    """What re-levelling did to the training samples (None where it was off)."""
+    if ps.level_dz_m is None or ps.level_tilt_deg is None:
+        return {"enabled": False}
+    ok = np.isfinite(ps.level_dz_m)
+    out: dict[str, Any] = {"enabled": True, "applied_share": float(ok.mean()) if len(ok) else 0.0}
+    if ok.any():
+        out["dz_mm_median_abs"] = round(float(np.median(np.abs(ps.level_dz_m[ok]))) * 1e3, 3)
+        out["tilt_deg_median"] = round(float(np.median(ps.level_tilt_deg[ok])), 4)
+    return out
 
 
 def _metrics1(xy: NDArray[np.float64], ps: PointSet) -> dict[str, float]:
