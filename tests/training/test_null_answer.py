@@ -112,7 +112,7 @@ def test_negatives_train_a_tiny_run_end_to_end(tmp_path: Path) -> None:
                                    distractor_xy=(0.4, 0.2)), T)
     assert 0.0 <= p.confidence <= 1.0 and p.reason
     res = evaluate(run, data, "test", progress=False)  # negatives reported apart
-    assert res["n"] == 16 - 13 and res["negatives"]["n"] == 1
+    assert res["n"] == 16 - 13 and res["n_negatives"] == 1
     assert 0.0 <= res["negatives"]["below_threshold"] <= 1.0
     # without the null answer the scenes without the object are left out of training
     run2 = train(data, tmp_path / "run2", epochs=1, progress=False)

@@ -21,10 +21,6 @@
 
 A sample without prediction (no point in the workspace) counts with the workspace centre and
 yaw 0 as its answer, so that failures weigh in the means; ``n_no_prediction`` says how many.
-
-Scenes without the object (``present`` 0) are left out of those figures and reported apart
-under ``negatives``: how many, the share whose confidence stays below the run's threshold, and
-the largest and 99th-percentile confidence.
 """
 
 from __future__ import annotations
@@ -182,30 +178,13 @@ def evaluate(
     est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
     if not force:
         est.run.check_object(ds.info.object, str(data / "dataset.json"))
-    idx_all = np.asarray(ds.split_indices(split, seed=0), np.int64)
-    if len(idx_all) == 0:
+    idx = np.asarray(ds.split_indices(split, seed=0), np.int64)
+    if len(idx) == 0:
         raise DatasetError(f"{data}: split {split!r} has no samples")
     present = np.array([ds.samples[i].present for i in idx], bool)
     if not present.any():
         raise DatasetError(f"{data}: split {split!r} has no sample with the object")
     T = ds.info.T_c2b
-    present = ds.present()
-    neg_idx = idx_all[~present[idx_all]]
-    idx = idx_all[present[idx_all]]
-    negatives: dict[str, Any] | None = None
-    if len(neg_idx):
-        c = np.array([est.predict(ds.load_cloud(int(i)).points, T).confidence for i in tqdm(
-            neg_idx, desc=f"evaluating {split} negatives", leave=False, disable=not progress)])
-        negatives = {
-            "n": len(neg_idx),
-            "below_threshold": float((c < est.threshold).mean()),
-            "threshold": est.threshold,
-            "confidence_max": float(c.max()),
-            "confidence_p99": float(np.percentile(c, 99)),
-            "confidence_mean": float(c.mean()),
-        }
-    if len(idx) == 0:
-        raise DatasetError(f"{data}: split {split!r} has no samples with the object")
     xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
     yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
     xy_pred = np.zeros((len(idx), 2))
@@ -235,6 +214,14 @@ def evaluate(
     answers = Answers.from_predictions(xy_pred, yaw_pred, conf, xy_true, yaw_true, present)
     cal = calibration(answers.confidence, answers.right, est.threshold)
     negatives = int((~present).sum())
+    # scenes without the object: how often their confidence stays below the threshold
+    c_neg = conf[~present]
+    absent = None if not negatives else {
+        "below_threshold": float((c_neg < est.threshold).mean()),
+        "confidence_max": float(c_neg.max()),
+        "confidence_p99": float(np.percentile(c_neg, 99)),
+        "confidence_mean": float(c_neg.mean()),
+    }
     # the Table I metrics are of scenes with the object
     idx, xy_true, yaw_true = idx[present], xy_true[present], yaw_true[present]
     xy_pred, yaw_pred, conf, ms = xy_pred[present], yaw_pred[present], conf[present], ms[present]
@@ -265,12 +252,12 @@ def evaluate(
         "share_right_above_threshold": cal["share_right_above"],
         "share_declined": cal["share_declined"],
         "n_negatives": negatives,
+        "negatives": absent,
         "object": ds.info.object,
         "split": split,
         "dataset": str(data.resolve()),
         "run": str(run.resolve()),
         "preset": est.config.preset,
-        "negatives": negatives,
     }
     out = Path(out_dir) if out_dir is not None else run
     stem = f"eval_{data.name}_{split}" + ("_refine" if refine else "")
