@@ -34,7 +34,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import other_renderer as orr
-from calib_sweep import moved_label, perturbation
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
 YCB = SHARED / "assets" / "ycb"
@@ -174,163 +173,88 @@ def lab_dataset_after(root: Path, obj: str, *, seed: int = 0, n: int = 1250,
 # test data: written by the other tool's functions, json, csv and plyfile (no posevox)
 # ------------------------------------------------------------------------------------------
 
-# Clutter in the test scenes: real YCB scans, never the target. The lab's training distractors,
-# where they are real meshes, come from the other YCB scans (TRAIN_DISTRACTORS): disjoint.
+# Clutter in the test scenes: real YCB scans, never the target. The lab's training distractors
+# (real meshes) are the other YCB scans (TRAIN_DISTRACTORS): the two sets are disjoint.
 TEST_CLUTTER = ("006_mustard_bottle", "021_bleach_cleanser", "025_mug", "019_pitcher_base",
                 "035_power_drill")
 TRAIN_DISTRACTORS = ("003_cracker_box", "005_tomato_soup_can", "048_hammer")
-# The table of a real cell against its calibrated plane: height within +-OFFSET_DZ_M under the
-# workspace centre, tilt OFFSET_TILT_DEG (a few millimetres and degrees, issue 7).
+# The real table against its calibrated plane: height within +-OFFSET_DZ_M under the workspace
+# centre, tilted OFFSET_TILT_DEG about a horizontal axis of any direction (a few millimetres
+# and degrees, issue 7); each test set of offsets is N_TABLES tables of as many frames.
 OFFSET_DZ_M = 0.008
 OFFSET_TILT_DEG = (0.5, 3.0)
+N_TABLES = 5
 TEST_KINDS = ("clean", "offsets", "clutter", "absent")
 
 
-def table_error(rng: np.random.Generator) -> tuple[np.ndarray, dict[str, float]]:
-    """(4, 4) E: the real table's frame -> the calibrated base frame (the table lies raised by
-    dz and tilted about the workspace centre), and the drawn values."""
-    dz = float(rng.uniform(-OFFSET_DZ_M, OFFSET_DZ_M))
-    tilt = float(rng.uniform(*OFFSET_TILT_DEG))
-    az = float(rng.uniform(0.0, 360.0))
-    return perturbation(dz, tilt, az, (0.5, 0.25)), {"dz_m": dz, "tilt_deg": tilt,
-                                                      "azimuth_deg": az}
+def test_tables(kind: str, seed: int) -> list[orr.Table]:
+    """The tables of a test set: the calibrated plane for "clean", else N_TABLES drawn ones."""
+    if kind == "clean":
+        return [orr.Table()]
+    rng = np.random.default_rng([seed, 99, TEST_KINDS.index(kind)])
+    return [orr.Table(height_m=float(rng.uniform(-OFFSET_DZ_M, OFFSET_DZ_M)),
+                      tilt_deg=float(rng.uniform(*OFFSET_TILT_DEG)),
+                      tilt_axis_deg=float(rng.uniform(0.0, 360.0))) for _ in range(N_TABLES)]
 
 
-def composite(bodies: list[tuple[orr.Scan, np.ndarray]], cam: orr.Camera,
-              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact depth (H, W; inf = none), colour (H, W, 3) in [0, 1] and the first body's mask of
-    several scans on the other tool's table: each rendered alone by ``orr.render``, the
-    nearest surface per pixel kept."""
-    def one(scan: orr.Scan, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        d, c, m = orr.render(scan, T, cam, rng, noise=None)
-        return (np.where(np.isfinite(d), d, np.inf).astype(np.float64),
-                c.astype(np.float64) / 255.0, m)
-
-    depth, rgb, mask0 = one(*bodies[0])
-    for scan, T in bodies[1:]:
-        d, c, m = one(scan, T)
-        nearer = m & (d < depth)
-        depth = np.where(nearer, d, depth)
-        rgb = np.where(nearer[..., None], c, rgb)
-        mask0 &= ~nearer
-    return depth, rgb, mask0
-
-
-def structured_light(depth: np.ndarray, rgb: np.ndarray, cam: orr.Camera,
-                     rng: np.random.Generator, *, baseline_m: float = 0.075,
-                     sigma_px: float = 0.07, step_px: float = 0.125) -> tuple[np.ndarray,
-                                                                                np.ndarray]:
-    """A structured-light camera's depth (Kinect v1 / Xtion / PrimeSense style) from exact
-    depth: the projector ``baseline_m`` to the right casts shadows (a pixel whose projector
-    ray hits a nearer surface first gets no return), disparity noise of ``sigma_px`` correlated
-    over 3 x 3 blocks, disparity quantised to ``step_px`` (1/8 px: a depth step of
-    z^2 step / (f b), 2.7 mm at 1 m), holes at depth edges; per-frame colour gain and noise.
-    (Khoshelham and Elberink 2012, Sensors 12: z^2 noise and 1/8 px disparity steps.)"""
-    H, W = depth.shape
-    fb = cam.fx * baseline_m
-    ok = np.isfinite(depth) & (depth > 0.05)
-    disp = np.where(ok, fb / np.where(ok, depth, 1.0), 0.0)
-    # projector shadows: per row, the projector column u - d sees only its largest disparity
-    u = np.broadcast_to(np.arange(W)[None, :], (H, W))
-    up = np.round(u - disp).astype(np.int64)
-    off = int(np.ceil(disp.max())) + 1
-    key = (np.arange(H)[:, None] * (W + off) + up + off)[ok]
-    best = np.full(H * (W + off), -np.inf)
-    np.maximum.at(best, key, disp[ok])
-    shadow = np.zeros((H, W), bool)
-    shadow[ok] = disp[ok] < best[key] - 0.5
-    # disparity noise, correlated over 3 x 3 blocks, plus a little per pixel
-    coarse = rng.normal(0.0, sigma_px, (H // 3 + 1, W // 3 + 1))
-    noise = np.repeat(np.repeat(coarse, 3, 0), 3, 1)[:H, :W] + rng.normal(0.0, 0.3 * sigma_px,
-                                                                         (H, W))
-    dq = np.round((disp + noise) / step_px) * step_px
-    z = np.where(ok & (dq > 0), fb / np.where(dq > 0, dq, 1.0), np.nan)
-    big = np.where(np.isfinite(z), z, 10.0)
-    from scipy import ndimage
-
-    edge = (ndimage.maximum_filter(big, 3) - ndimage.minimum_filter(big, 3)) > 0.02
-    z[shadow | (edge & (rng.random((H, W)) < 0.5)) | (rng.random((H, W)) < 0.005)] = np.nan
-    gain = 1.0 + rng.uniform(-0.1, 0.1, 3)
-    col = np.clip(rgb * gain + rng.uniform(-0.03, 0.03) + rng.normal(0.0, 0.01, rgb.shape),
-                  0.0, 1.0)
-    z = np.where((z >= cam.min_range_m) & (z <= cam.max_range_m), z, np.nan)
-    return z.astype(np.float32), col
+def _scan_folder(root: Path, names: tuple[str, ...], skip: str) -> Path:
+    """A folder of links to the YCB scans ``names`` but ``skip`` (for ``--clutter``)."""
+    root.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        link = root / f"{name}.ply"
+        if name != skip and not link.exists():
+            link.symlink_to((YCB / f"{name}.ply").resolve())
+    return root
 
 
 def test_dataset(root: Path, obj: str, kind: str, n: int, *, seed: int = 1) -> Path:
-    """A test set written by the other tool (see the module doc): ``kind`` "clean" (its
-    renderer, structured-light depth, the calibrated table), "offsets" (the table off its
-    calibrated plane), "clutter" (offsets and three YCB scans around), "absent" (offsets and
-    clutter, no target: every row ``present`` 0)."""
-    import csv
-
-    if _complete(root, n):
+    """A test set written by ``bench/other_renderer.py`` (which imports nothing from posevox):
+    its splatting renderer and its structured-light depth (a Kinect v1 / Xtion: 1/8 px
+    disparity, window-correlated noise, projector shadows, edge and dark holes) through the
+    D435-like camera at the calibrated viewpoint, and by ``kind``: "clean" (the calibrated
+    table), "offsets" (N_TABLES tables off the calibrated plane), "clutter" (those tables and
+    three real YCB scans standing around), "absent" (the same, without the object: labels.csv
+    ``present`` 0). The sub-folders ``t0``, ``t1``, ... are one table each (of ``n`` frames in
+    all)."""
+    tables = test_tables(kind, seed)
+    subs = [root / f"t{k}" for k in range(len(tables))]
+    per = [n // len(tables) + (k < n % len(tables)) for k in range(len(tables))]
+    if all(_complete(d, m) for d, m in zip(subs, per)):
         return root
-    _log(f"{root}: rendering {n} other-tool frames ({obj}, {kind})")
-    root.mkdir(parents=True, exist_ok=True)
-    (root / "clouds").mkdir(exist_ok=True)
-    target = orr.load_scan(YCB / f"{OBJECTS[obj]}.ply", recentre=False)
-    others = [orr.load_scan(YCB / f"{c}.ply", recentre=False) for c in TEST_CLUTTER
-              if c != OBJECTS[obj]]
-    T_cal = calibrated_T_c2b()
-    t0 = time.perf_counter()
-    rows = []
-    for i in range(n):
-        rng = np.random.default_rng([seed, TEST_KINDS.index(kind), i])
-        E, off = table_error(rng) if kind != "clean" else (np.eye(4), {})
-        cam = orr.D435(np.linalg.inv(E) @ T_cal, min_range_m=0.2, max_range_m=3.0,
-                       model="D435-like geometry, structured-light depth (sim_to_real.py)")
-        bodies: list[tuple[orr.Scan, np.ndarray]] = []
-        placed: list[tuple[float, float, float]] = []
-        if kind != "absent":
-            x, y, yaw = orr.sample_pose(target, cam, rng)
-            bodies.append((target, orr.T_o2b_of(x, y, yaw)))
-            placed.append((x, y, target.radius_m))
-        if kind in ("clutter", "absent"):
-            for k in rng.permutation(len(others))[:3]:
-                sc = others[int(k)]
-                for _ in range(200):
-                    cx, cy = rng.uniform([0.05, 0.05], [0.95, 0.45])
-                    if all(np.hypot(cx - px, cy - py) > sc.radius_m + pr + 0.01
-                           for px, py, pr in placed):
-                        bodies.append((sc, orr.T_o2b_of(float(cx), float(cy),
-                                                        float(rng.uniform(0, 360)))))
-                        placed.append((float(cx), float(cy), sc.radius_m))
-                        break
-        if not bodies:
-            raise RuntimeError("no body to render")
-        depth, rgb, _ = composite(bodies, cam, rng)
-        z, col = structured_light(depth, rgb, cam, rng)
-        xyz, c8 = orr.cloud_from_depth(z, np.clip(np.round(col * 255), 0, 255).astype(np.uint8),
-                                       cam)
-        name = f"clouds/{i:06d}.ply"
-        orr.write_cloud_ply(root / name, xyz, c8)
-        if kind == "absent":
-            rows.append([name, "", "", "", "test", 0, off.get("dz_m", 0.0),
-                         off.get("tilt_deg", 0.0)])
-        else:
-            lx, ly, lyaw = moved_label(E, x, y, yaw)
-            rows.append([name, f"{lx:.6f}", f"{ly:.6f}", f"{lyaw:.4f}", "test", 1,
-                         off.get("dz_m", 0.0), off.get("tilt_deg", 0.0)])
-    with open(root / "labels.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["cloud", "x_m", "y_m", "yaw_deg", "split", "present", "table_dz_m",
-                    "table_tilt_deg"])
-        w.writerows(rows)
-    cam0 = orr.D435(T_cal)
-    info = {
-        "format": "posevox-dataset/1", "object": obj, "T_c2b": T_cal.tolist(),
-        "intrinsics": cam0.intrinsics_json(), "workspace": WORKSPACE,
-        "sensor": {"model": "D435-like geometry, structured-light depth (bench/sim_to_real.py "
-                            "on bench/other_renderer.py)"},
-        "generator": {"tool": "bench/sim_to_real.py test_dataset", "kind": kind, "seed": seed,
-                      "clutter": [c for c in TEST_CLUTTER if c != OBJECTS[obj]],
-                      "table_dz_m": OFFSET_DZ_M, "table_tilt_deg": list(OFFSET_TILT_DEG)},
-    }
-    (root / "dataset.json").write_text(json.dumps(info, indent=2))
-    (root / "s2r.json").write_text(json.dumps({"n": n, "seconds": round(
-        time.perf_counter() - t0, 1)}))
+    target = orr.load_scan(YCB / f"{OBJECTS[obj]}.ply", recentre=False)  # the lab's origin
+    clutter = None
+    if kind in ("clutter", "absent"):
+        clutter = orr.load_clutter(_scan_folder(root.parent / f"test_clutter_{obj}",
+                                                TEST_CLUTTER, OBJECTS[obj]))
+    cam = orr.D435(calibrated_T_c2b(), min_range_m=0.2, max_range_m=3.0,
+                   model="D435-like camera, structured-light depth (other renderer)")
+    for k, (d, table, m) in enumerate(zip(subs, tables, per)):
+        if _complete(d, m):
+            continue
+        _log(f"{d}: rendering {m} other-tool frames ({obj}, {kind}, table "
+             f"{table.height_m * 1e3:+.1f} mm, {table.tilt_deg:.1f} deg)")
+        if d.exists():
+            import shutil
+
+            shutil.rmtree(d)
+        t0 = time.perf_counter()
+        orr.write_dataset(d, target, cam, m, seed=seed * 100 + TEST_KINDS.index(kind) * 10 + k,
+                          split="test", noise=orr.StructuredLight(), table=table,
+                          clutter=clutter, n_clutter=3 if clutter else 0,
+                          negatives=1.0 if kind == "absent" else 0.0, workspace=WORKSPACE)
+        (d / "s2r.json").write_text(json.dumps({"n": m, "seconds": round(
+            time.perf_counter() - t0, 1)}))
     return root
+
+
+def test_parts(root: Path) -> list[Path]:
+    """The sub-folders (one table each) of a test set that are complete."""
+    out = []
+    for d in sorted(root.glob("t*")):
+        if (d / "s2r.json").exists() and _complete(d, json.loads((d / "s2r.json").read_text())
+                                                   ["n"]):
+            out.append(d)
+    return out
 
 
 # Training recipes (``--recipe``), as overrides of the ``fast`` preset: "before" is the preset
@@ -405,21 +329,25 @@ def _estimator(run: Path, level: bool | None) -> Any:
     return est
 
 
-def evaluate_case(est: Any, data: Path) -> dict[str, Any]:
-    """Predictions of one Estimator on every row of a test set, and their figures."""
+def evaluate_case(est: Any, parts: list[Path]) -> dict[str, Any]:
+    """Predictions of one Estimator on every row of a test set (its tables' folders), and
+    their figures."""
     from posevox.data import Dataset
 
-    ds = Dataset.open(data)
-    T = ds.info.T_c2b
     rows = []
-    for i, smp in enumerate(ds.samples):
-        p = est.predict(ds.load_cloud(i).points, T)
-        lv = getattr(p, "level", None)
-        rows.append({"present": smp.present, "x": smp.x_m, "y": smp.y_m, "yaw": smp.yaw_deg,
-                     "px": p.x_m, "py": p.y_m, "pyaw": p.yaw_deg, "conf": p.confidence,
-                     "reason": p.reason, "level_applied": bool(lv and lv.applied),
-                     "level_dz_m": None if not (lv and lv.applied) else lv.dz_m,
-                     "level_tilt_deg": None if not (lv and lv.applied) else lv.tilt_deg})
+    for data in parts:
+        ds = Dataset.open(data)
+        T = ds.info.T_c2b
+        for i, smp in enumerate(ds.samples):
+            p = est.predict(ds.load_cloud(i).points, T)
+            lv = getattr(p, "level", None)
+            rows.append({"table": data.name, "present": smp.present, "x": smp.x_m,
+                         "y": smp.y_m, "yaw": smp.yaw_deg, "px": p.x_m, "py": p.y_m,
+                         "pyaw": p.yaw_deg, "conf": p.confidence, "reason": p.reason,
+                         "level_applied": bool(lv and lv.applied),
+                         "level_dz_m": None if not (lv and lv.applied) else lv.dz_m,
+                         "level_tilt_deg": None if not (lv and lv.applied) else lv.tilt_deg})
+    data = parts[0].parent
     thr = float(est.threshold)
     pos = [r for r in rows if r["present"]]
     neg = [r for r in rows if not r["present"]]
@@ -483,11 +411,10 @@ def evaluate_variant(work: Path, obj: str, tag: str, levels: list[str]) -> dict[
             continue
         res["cases"][lv] = {}
         for kind in TEST_KINDS:
-            data = work / f"test_{obj}_{kind}"
-            if not _complete(data, json.loads((data / "s2r.json").read_text())["n"]
-                             if (data / "s2r.json").exists() else -1):
+            parts = test_parts(work / f"test_{obj}_{kind}")
+            if not parts:
                 continue
-            r = evaluate_case(est, data)
+            r = evaluate_case(est, parts)
             res["cases"][lv][kind] = r
             summary = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()
                        if k != "per_sample" and k != "data"}
