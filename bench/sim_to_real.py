@@ -161,9 +161,16 @@ def lab_dataset_after(root: Path, obj: str, *, seed: int = 0, n: int = 1250,
         workspace=Workspace(tuple(WORKSPACE["min_m"]), tuple(WORKSPACE["max_m"])),  # type: ignore[arg-type]
     )
     t0 = time.perf_counter()
-    generate_dataset(GenerateConfig(lab=lab, n=n, seed=seed, split="paper",
-                                    negatives=negatives), root, mode="overwrite",
-                     progress=False, nthreads=1)
+    # a killed job continues where it stopped (the samples are drawn from the seed)
+    from posevox.errors import DatasetError
+
+    gen = GenerateConfig(lab=lab, n=n, seed=seed, split="paper", negatives=negatives)
+    try:
+        generate_dataset(gen, root, mode="resume" if (root / "dataset.json").is_file()
+                         else "new", progress=False, nthreads=1)
+    except DatasetError as exc:  # made by other code: start again
+        _log(f"{root}: not resumable ({exc}); generating it again")
+        generate_dataset(gen, root, mode="overwrite", progress=False, nthreads=1)
     (root / "s2r.json").write_text(json.dumps({"n": n, "seconds": round(
         time.perf_counter() - t0, 1)}))
     return root
