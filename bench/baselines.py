@@ -272,7 +272,7 @@ def run_methods(methods: dict[str, Any], samples: Samples, names: list[str],
                 ws = est.workspace
                 Pb = points_to_base_in_box(P, T, ws.min_m, ws.max_m)
                 c2 = time.thread_time()
-                est.refiner.refine(Pb, *net_pose)
+                est.refiner.refine(Pb, *net_pose, camera_b=np.asarray(T)[:3, 3])
                 r["refine_cpu_ms"][-1] = (time.thread_time() - c2) * 1e3
     return rec
 

@@ -106,31 +106,28 @@ def test_evaluate_and_predict_with_refine(
     assert out[0]["refine_note"] and isinstance(out[0]["refined"], bool)
 
 
-def test_training_on_an_object_below_the_workspace_floor_writes_no_reference(
-    tmp_path: Path,
+def test_an_object_below_the_workspace_floor_gets_no_reference(
+    run_and_data: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    from posevox.data import DatasetInfo, DatasetWriter
-    from posevox.frames import invert
-    from posevox.workspace import DEFAULT_WORKSPACE
+    from posevox.training.reference import write_run_reference
+    from posevox.training.samples import PointSet
 
+    # a 3 cm high puck seen 4 times: nothing of it reaches the workspace (z >= 5 cm)
     rng = np.random.default_rng(0)
-    T = camera_T_c2b()
-    info = DatasetInfo(object="flat", T_c2b=T, workspace=DEFAULT_WORKSPACE)
-    with DatasetWriter(tmp_path / "data", info) as w:
-        for i in range(6):
-            # a 3 cm high puck and one stray point in the workspace: nothing to fuse
-            Pb = np.hstack([rng.uniform([0.4, 0.2, 0.0], [0.5, 0.3, 0.03], (300, 3)),
-                            np.full((300, 3), 0.5)])
-            Pb[0, :3] = [0.1, 0.1, 0.3]
-            Pc = Pb.copy()
-            Pc[:, :3] = Pb[:, :3] @ invert(T)[:3, :3].T + invert(T)[:3, 3]
-            w.add_cloud(Pc.astype(np.float32), 0.45, 0.25, 0.0,
-                        split="train" if i < 4 else "val")
-    from posevox.training import train
-
-    run = train(tmp_path / "data", tmp_path / "run", epochs=1, progress=False)
-    stats = json.loads((run / "stats.json").read_text())
-    assert stats["reference"]["written"] is False and "no point" in stats["reference"]["why_not"]
-    assert not (run / "reference.ply").exists()
-    with pytest.raises(RunError, match="training could not fuse one"):
-        Estimator.load(run, refine=True)
+    pts = np.hstack([rng.uniform([0.4, 0.2, 0.0], [0.5, 0.3, 0.03], (400, 3)),
+                     np.full((400, 3), 0.5)]).astype(np.float32)
+    ps = PointSet(np.arange(4), pts[pts[:, 2] >= 0.05], np.zeros(5, np.int64),
+                  np.tile([0.45, 0.25], (4, 1)), np.zeros(4))
+    info = write_run_reference(tmp_path, ps, camera_T_c2b()[:3, 3])
+    assert info["written"] is False and "no point" in info["why_not"]
+    assert not (tmp_path / "reference.ply").exists()
+    # a run that recorded why gets that reason, not the old-run advice
+    run, _ = run_and_data
+    flat = tmp_path / "flat_run"
+    shutil.copytree(run, flat)
+    (flat / "reference.ply").unlink()
+    stats = json.loads((flat / "stats.json").read_text())
+    stats["reference"] = info
+    (flat / "stats.json").write_text(json.dumps(stats))
+    with pytest.raises(RunError, match="training could not fuse one: fuse_views: no point"):
+        Estimator.load(flat, refine=True)
