@@ -56,6 +56,7 @@ def one(work: Path, obj: str, out_dir: Path) -> dict[str, Any]:
         "object": obj,
         "run": str(run),
         "data": str(data),
+        "backend": est.backend,
         "n_val": len(va),
         "n_test": res["n"],
         "threshold": t,
