@@ -373,7 +373,7 @@ def sim_run(w: Path, sim: Path) -> Path:
 
     cfg = preset_config("fast", seed=0)
     key = _key({"data": _data_key(sim), "cfg": config_to_dict(cfg)})
-    return _trained(w / "run_sim", key,
+    return _trained(w / f"run_{sim.name}", key,
                     lambda run: train(sim, run, config=cfg, resume=True, progress=False))
 
 
@@ -449,6 +449,68 @@ def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------------
+# report
+# ------------------------------------------------------------------------------------------
+
+
+def table(objs: dict[str, Any]) -> str:
+    """The learning curve as a terminal table: within 1 cm and 5 degrees (%) per K."""
+    ks = sorted({c["k"] for o in objs.values() for c in o["cells"]})
+    head = f"{'object':<9}{'variant':<14}" + "".join(f"{'K=' + str(k):>9}" for k in ks)
+    lines = [head, "-" * len(head)]
+    for key, o in objs.items():
+        by: dict[str, dict[int, dict[str, Any]]] = {}
+        for c in o["cells"]:
+            by.setdefault(c["variant"], {})[c["k"]] = c
+        sim0 = by.get("sim", {}).get(0)
+        for v, row in by.items():
+            if v == "sim":
+                continue
+            cells = []
+            for k in ks:
+                c = row.get(k) or (sim0 if k == 0 else None)
+                cells.append(f"{100 * c['within_1cm_5deg']:>8.1f}%" if c else f"{'-':>9}")
+            lines.append(f"{key:<9}{v:<14}" + "".join(cells))
+        if sim0 and len(by) == 1:
+            lines.append(f"{key:<9}{'sim':<14}{100 * sim0['within_1cm_5deg']:>8.1f}%")
+    return "\n".join(lines)
+
+
+def plot(objs: dict[str, Any], path: Path) -> None:
+    """The learning curve: within 1 cm and 5 degrees on the real test set against K, one panel
+    per object, one line per variant (K = 0, the simulation alone, on every line)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(objs), figsize=(5 * len(objs), 4), squeeze=False)
+    for ax, (key, o) in zip(axes[0], objs.items()):
+        sim0 = next((c for c in o["cells"] if c["variant"] == "sim"), None)
+        for v in dict.fromkeys(c["variant"] for c in o["cells"] if c["variant"] != "sim"):
+            cells = sorted((c for c in o["cells"] if c["variant"] == v), key=lambda c: c["k"])
+            if sim0 is not None and (VARIANTS[v]["finetune"] or VARIANTS[v].get("sim_data")):
+                cells = [sim0, *cells]
+            ks = [max(c["k"], 1) for c in cells]
+            ax.plot(ks, [100 * c["within_1cm_5deg"] for c in cells], "o-",
+                    label=VARIANTS[v]["what"])
+        if sim0 is not None:
+            ax.axhline(100 * sim0["within_1cm_5deg"], color="0.6", ls=":", lw=1,
+                       label="K = 0 (simulation only)")
+        for t in (80, 95):
+            ax.axhline(t, color="C3", lw=0.6, ls="--")
+        ax.set_xscale("log")
+        ax.set_xlabel("real labelled samples K (K = 0 drawn at 1)")
+        ax.set_ylabel("within 1 cm and 5 deg on 200 real test samples (%)")
+        ax.set_ylim(0, 100)
+        ax.set_title(key)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------
 
 
 def main() -> None:
@@ -494,7 +556,17 @@ def main() -> None:
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(json.dumps(out, indent=1))
         tmp.replace(args.out)
-    print(json.dumps(out, indent=1))
+    if args.data_only:
+        print(json.dumps(out, indent=1))
+        return
+    out["commit"] = _commit()
+    out["command"] = " ".join(sys.argv)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=1))
+    tmp.replace(args.out)
+    plot(out["objects"], args.out.with_suffix(".png"))
+    print(table(out["objects"]))
+    print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
 
 
 if __name__ == "__main__":
