@@ -65,6 +65,8 @@ MAX_RANGE_M = 0.9  # the captures' depth stops there
 WORKSPACE = {"min_m": [0.0, 0.0, 0.015], "max_m": [1.0, 0.5, 0.415]}
 N_SIM = {"train": 600, "val": 200}
 N_POOL, N_TEST = 600, 200
+# The mustard bottle is here for its yaw (bench/yaw_ambiguity.py), not for the learning curve.
+POOL = {"mustard": 100}
 
 
 def _log(msg: str) -> None:
@@ -130,18 +132,22 @@ def other_camera(T_c2b: np.ndarray) -> orr.Camera:
 # ------------------------------------------------------------------------------------------
 
 
-# The simulation's styles: "d435_sim2real" is what a user generates for their cell after
-# issue 7 (`generate --camera d435 --calib ... --workspace ... --randomise sim2real`); the
-# others are ablations: the lab's D435 model without randomisation, and the Kinect v2
-# time-of-flight noise with the D435's intrinsics (the lab before issue 7).
-SIM_STYLES = ("d435_sim2real", "d435", "kinect")
+# The simulation's styles. "d435_rand": the lab's D435 model at the calibrated pose with the
+# randomisation that does not move the scenery (each sample draws its depth model among the
+# three and its noise level, and the object leans up to 3 degrees): the other renderer's table
+# is flat and at z = 0, so the bench, camera, table-look and light draws of `--randomise
+# sim2real` change nothing it tests, and they cost 7x the generation time (the renderer's scene
+# is rebuilt per sample: 5.4 s against 0.73 s a sample measured here under load). Ablations:
+# "d435_sim2real" (all of issue 7's randomisation), "d435" (none), "kinect" (the Kinect v2
+# time-of-flight noise with the D435's intrinsics: the lab before issue 7).
+SIM_STYLES = ("d435_rand", "d435_sim2real", "d435", "kinect")
 
 
 def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray) -> Any:
     from posevox.lab.camera import CameraConfig
     from posevox.lab.lab import LabConfig
     from posevox.lab.randomise import RandomisationConfig
-    from posevox.sensing.camera import Intrinsics
+    from posevox.sensing.camera import DEPTH_PRINCIPLES, Intrinsics
     from posevox.workspace import Workspace
 
     lo, hi = WORKSPACE["min_m"], WORKSPACE["max_m"]
@@ -151,7 +157,11 @@ def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray) -> Any:
                            T_c2b=tuple(tuple(float(v) for v in r) for r in T_c2b),
                            min_range_m=0.2, max_range_m=MAX_RANGE_M)
         return LabConfig(object=str(mesh), camera=cam, markers=False, workspace=ws)
-    rnd = RandomisationConfig.sim2real() if style == "d435_sim2real" else RandomisationConfig()
+    rnd = {
+        "d435_sim2real": RandomisationConfig.sim2real(),
+        "d435_rand": replace(RandomisationConfig(), object_tilt_deg=3.0,
+                             depth_models=DEPTH_PRINCIPLES, noise_scale=(0.7, 1.5)),
+    }.get(style, RandomisationConfig())
     cfg = LabConfig.for_camera("d435", T_c2b=T_c2b, intrinsics=Intrinsics(*D435_K),
                                object=str(mesh), markers=False, workspace=ws, randomise=rnd)
     return replace(cfg, camera=replace(cfg.camera, max_range_m=MAX_RANGE_M))
@@ -276,7 +286,8 @@ def object_data(key: str, work: Path, T_c2b: np.ndarray, style: str = SIM_STYLES
         orr.write_scan_ply(scan, mesh)
     return {
         "sim": sim_dataset(w / f"sim_{style}", style, mesh, T_c2b, seed=100),
-        "real_pool": real_dataset(w / "real_pool", scan, T_c2b, N_POOL, seed=200, split="train"),
+        "real_pool": real_dataset(w / "real_pool", scan, T_c2b, POOL.get(key, N_POOL), seed=200,
+                                  split="train"),
         "real_test": real_dataset(w / "real_test", scan, T_c2b, N_TEST, seed=300, split="test"),
     }
 
@@ -521,6 +532,11 @@ def main() -> None:
     ap.add_argument("--ks", default="0,10,30,100,600", help="comma list of K (0 = sim only)")
     ap.add_argument("--variants", default="real,ft", help=f"comma list of {list(VARIANTS)}")
     ap.add_argument("--out", type=Path, default=Path("out/bench/few_shot.json"))
+    ap.add_argument("--yaw", action="store_true",
+                    help="also score yaw ambiguity (bench/yaw_ambiguity.py) of the K = 0 run and "
+                    "the K-shot runs of --yaw-k on the real test set, and of the K = 0 run on "
+                    "its own simulation's val split")
+    ap.add_argument("--yaw-k", default="30", help="comma list of K for --yaw")
     ap.add_argument("--strict", action="store_true",
                     help="retrain runs trained by other code (the figures to report)")
     args = ap.parse_args()
@@ -547,11 +563,25 @@ def main() -> None:
             res = evaluate_on(parent, data["real_test"], w)
             o["cells"].append({"variant": "sim", "k": 0, **res})
             _log(f"{key} K=0: {o['cells'][-1]}")
+        variants = [v.strip() for v in args.variants.split(",") if v.strip()]
         for k in [k for k in ks if k > 0]:
-            for v in [v.strip() for v in args.variants.split(",") if v.strip()]:
+            for v in variants:
                 run = k_shot_run(w, v, k, data, parent)
                 o["cells"].append({"variant": v, "k": k, **evaluate_on(run, data["real_test"], w)})
                 _log(f"{key} {v} K={k}: {o['cells'][-1]}")
+        if args.yaw:
+            import yaw_ambiguity as ya
+
+            cases = {f"{key} K=0 on sim val": (parent, data["sim"], "val"),
+                     f"{key} K=0 on real": (parent, data["real_test"], "test")}
+            for k in [int(k) for k in args.yaw_k.split(",") if k.strip()]:
+                for v in [v for v in variants if VARIANTS[v]["finetune"]]:
+                    cases[f"{key} {v} K={k} on real"] = (
+                        k_shot_run(w, v, k, data, parent), data["real_test"], "test")
+            o["yaw"] = {name: ya.analyse(r, d, sp) for name, (r, d, sp) in cases.items()}
+            for name, c in o["yaw"].items():
+                _log(f"{name}: " + ", ".join(f"{k}={v}" for k, v in c.items()
+                                             if k not in ("per_sample", "run", "data")))
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(json.dumps(out, indent=1))
@@ -566,6 +596,12 @@ def main() -> None:
     tmp.replace(args.out)
     plot(out["objects"], args.out.with_suffix(".png"))
     print(table(out["objects"]))
+    yaw = {n: c for o in out["objects"].values() for n, c in o.get("yaw", {}).items()}
+    if yaw:
+        import yaw_ambiguity as ya
+
+        ya.plot(yaw, args.out.with_name(args.out.stem + "_yaw.png"))
+        print(ya.table(yaw))
     print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
 
 

@@ -121,6 +121,10 @@ class AugmentConfig:
         rotate_stage2: stage 2 only: rotate the scene about the object's vertical axis by a
             uniform angle, yaw label rotated accordingly (72 sectors from 600 samples leave about
             8 samples per sector; this shows every sector every epoch).
+        rotate_stage2_deg: that angle is drawn from +- this (180: any). Rotating the scene about
+            the object moves the camera around it: beyond the spread of directions the camera
+            sees objects from over the workspace, the crop shows a side the camera cannot see
+            at that yaw (docs/few-shot.md measures what a narrower draw does).
         jitter_scale: stage 2 crop centres are the true position plus Gaussian noise of
             jitter_scale x stage 1's validation RMS error per axis ...
         jitter_min_m, jitter_max_m: ... clipped to [jitter_min_m, jitter_max_m].
@@ -153,6 +157,7 @@ class AugmentConfig:
     shift_m: float = 0.25
     rotate_stage1: bool = True
     rotate_stage2: bool = True
+    rotate_stage2_deg: float = 180.0
     jitter_scale: float = 1.5
     jitter_min_m: float = 0.005
     jitter_max_m: float = 0.05
@@ -178,6 +183,10 @@ class AugmentConfig:
                 raise ConfigError(f"augment: {name} must be in [0, 1], got {getattr(self, name)}")
         if not self.plane_tilt_deg < 30.0:
             raise ConfigError(f"augment: plane_tilt_deg must be < 30, got {self.plane_tilt_deg}")
+        if not 0.0 <= self.rotate_stage2_deg <= 180.0:
+            raise ConfigError(
+                f"augment: rotate_stage2_deg must be in [0, 180], got {self.rotate_stage2_deg}"
+            )
         if self.bench_max_points < 1:
             raise ConfigError(
                 f"augment: bench_max_points must be >= 1, got {self.bench_max_points}"

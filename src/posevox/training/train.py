@@ -199,7 +199,8 @@ def _stage2_batch(
     for j, i in enumerate(idx):
         i = int(i)
         c = ps.xy_m[i]
-        rot = float(rng.uniform(-180.0, 180.0)) if aug.rotate_stage2 else 0.0
+        r = aug.rotate_stage2_deg
+        rot = float(rng.uniform(-r, r)) if aug.rotate_stage2 else 0.0
         plane = plane_error_T(rng, aug, cfg.workspace)
         clouds.append(augment_points(ps.cloud(i), rng, aug, c, rotate_deg=rot, plane_T=plane,
                                      floor_m=floor, **_sensor(ps, i)))
