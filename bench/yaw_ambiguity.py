@@ -147,7 +147,7 @@ def main() -> None:
     args = ap.parse_args()
     cases = {}
     for spec in args.case:
-        name, _, rest = spec.partition("=")
+        name, _, rest = spec.rpartition("=")  # names may hold "=" (K=30), paths rarely
         run, _, data = rest.partition(":")
         if not (name and run and data):
             raise SystemExit(f"--case {spec}: expected NAME=RUN:DATA")
