@@ -10,6 +10,13 @@ strategies, this gripper and these objects.
         --out out/bench/grasp_budget.json --plot out/bench/grasp_budget.png
 
 prints one JSON object: per object, per error, the success rate and outcomes.
+``--per-strategy`` sweeps each strategy alone (``object/strategy``): the measurement behind a
+strategy's declared ``yaw: tolerance_deg`` (grasp-strategies/1), e.g.
+
+    nice -n 10 .venv/bin/python bench/grasp_budget.py --per-strategy --attempts 10 \
+        --position-cm 0 --yaw-deg 10 20 30 --objects detergent watering_pot ladle mug \
+        ycb_mug ycb_pitcher --out out/bench/grasp_budget_strategies.json \
+        --plot out/bench/grasp_budget_strategies.png
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ def main() -> None:
                     help="where bench/table2.py wrote the YCB scans' taught strategies")
     ap.add_argument("--work", type=Path, default=Path("out/bench/grasp_budget_work"))
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--per-strategy", action="store_true",
+                    help="sweep each strategy alone (those that hold at any yaw: position only)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/grasp_budget.json"))
     ap.add_argument("--plot", type=Path, default=Path("out/bench/grasp_budget.png"))
     args = ap.parse_args()
@@ -53,18 +62,24 @@ def main() -> None:
         obj = zoo.object_source(key)
         strategies = (load_strategies(args.strategies_dir / f"{key}.yaml") if key.startswith("ycb")
                       else find_strategies(obj))
-        sweep = [(p, 0.0) for p in args.position_cm] + [(0.0, y) for y in args.yaw_deg if y > 0]
-        res[key] = []
-        for cm, deg in sweep:
-            cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed,
-                               control=False, pose_noise=(cm, deg), pictures=False)
-            s = run_trials(cfg, args.work / key / f"{cm:g}cm_{deg:g}deg", strategies,
-                           mode="overwrite", progress=False)
-            res[key].append({"position_cm": cm, "yaw_deg": deg,
-                             "success_rate": s["success_rate"], "outcomes": s["outcomes"],
-                             "attempts": s["attempts"]})
-            print(f"[budget] {key} {cm:g} cm {deg:g} deg: {s['success_rate']:.2f}",
-                  file=sys.stderr, flush=True)
+        groups = ([(f"{key}/{n}", strategies.select([n])) for n in strategies.names()]
+                  if args.per_strategy else [(key, strategies)])
+        for label, group in groups:
+            free = all(st.yaw.free for st in group.strategies)
+            sweep = [(p, 0.0) for p in args.position_cm] + [
+                (0.0, y) for y in args.yaw_deg if y > 0 and not (args.per_strategy and free)]
+            res[label] = []
+            for cm, deg in sweep:
+                cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed,
+                                   control=False, pose_noise=(cm, deg), pictures=False)
+                s = run_trials(cfg, args.work / label / f"{cm:g}cm_{deg:g}deg", group,
+                               mode="overwrite", progress=False)
+                res[label].append({"position_cm": cm, "yaw_deg": deg,
+                                   "success_rate": s["success_rate"],
+                                   "outcomes": s["outcomes"], "attempts": s["attempts"],
+                                   "replaced": s["replaced"]})
+                print(f"[budget] {label} {cm:g} cm {deg:g} deg: {s['success_rate']:.2f}",
+                      file=sys.stderr, flush=True)
     report = {"command": " ".join(sys.argv), "attempts": args.attempts,
               "wall_s": round(time.perf_counter() - t0, 1), "objects": res,
               "plot": str(args.plot)}

@@ -41,23 +41,32 @@ from posevox.grasp.trials import TrialsConfig, format_table2, run_trials
 
 OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher")
 
-# Hand-chosen gripper poses on the YCB handles, object (scan) frame: (name, xyz_m, rpy_deg),
-# R = Rz(yaw) Ry(pitch) Rx(roll). Read off the scans: the mug's handle is a 9 x 13 mm bar at
-# +x of its axis (which stands at (-0.0175, 0.0156)), outer face 0.058-0.067 m out, z 0.02-0.05;
-# the pitcher's a 20 x 19 mm bar 42 degrees round from +x about its axis at (-0.0138, 0.0336),
-# 0.085-0.105 m out, z 0.11-0.19, bending back to the body at z 0.20-0.23. Fingers close across
-# the bar; the approach comes from outside horizontally ("side"; the Panda's wrist hits the
-# bench below about 10 cm, so not for the mug), 45 degrees from above ("tilted"), or from above
-# onto the handle's top bend ("top").
-YCB_TEACH: dict[str, list[tuple[str, list[float], list[float]]]] = {
+# Hand-chosen gripper poses on the YCB scans, object (scan) frame: (name, xyz_m, rpy_deg, yaw),
+# R = Rz(yaw) Ry(pitch) Rx(roll), yaw = the strategy's yaw dependence as `posevox teach` takes
+# it. Read off the scans: the mug's handle is a 9 x 13 mm bar at +x of its axis (which stands at
+# (-0.0207, 0.0173): the rim's circle, `_rim_axis`), outer face 0.058-0.067 m out, z 0.02-0.05,
+# its top at z 0.068, 13 mm under the rim (z 0.081, inner radius 39-40 mm, lip 47 mm); the
+# pitcher's a 20 x 19 mm bar 42 degrees round from +x about its axis at (-0.0138, 0.0336),
+# 0.085-0.105 m out, z 0.11-0.19, bending back to the body at z 0.20-0.23; its top is closed
+# and its body 9-15 cm across (wider than the hand opens), so it has no yaw-free grasp. Fingers
+# close across the bar; the approach comes from outside horizontally ("side"; the Panda's wrist
+# hits the bench below about 10 cm, so not for the mug), 45 degrees from above ("tilted"), or
+# from above onto the handle's top bend ("top"). The mug's rim grasp comes from above onto the
+# rim opposite the handle, one finger inside, the fingertips 3 mm over the handle's top: it
+# holds at every turn about the rim's axis, over the handle too (11 turns x 3 attempts, true
+# pose), so it is taught `any` about that axis. The handle grasps' tolerances are what
+# `bench/grasp_budget.py --per-strategy` measured (100 % at that yaw error, 10 attempts).
+RIM_TCP_Z_M = 0.078  # the fingertips (7 mm beyond the TCP) at z 0.071
+YCB_TEACH: dict[str, list[tuple[str, list[float], list[float], dict[str, Any]]]] = {
     "ycb_mug": [
-        ("handle_tilted", [0.0445, 0.0141, 0.040], [0.0, -135.0, 0.0]),
-        ("handle_top", [0.0375, 0.0141, 0.058], [180.0, 0.0, 180.0]),
+        ("handle_tilted", [0.0445, 0.0141, 0.040], [0.0, -135.0, 0.0], {"tolerance": 20.0}),
+        ("handle_top", [0.0375, 0.0141, 0.058], [180.0, 0.0, 180.0], {"tolerance": 20.0}),
+        ("rim", [], [180.0, 0.0, 90.0], {"symmetry": "any"}),  # xyz from the rim's axis
     ],
     "ycb_pitcher": [
-        ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0]),
-        ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0]),
-        ("handle_top", [0.0471, 0.0899, 0.212], [180.0, 0.0, 222.0]),
+        ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0], {"tolerance": 20.0}),
+        ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0], {"tolerance": 20.0}),
+        ("handle_top", [0.0471, 0.0899, 0.212], [180.0, 0.0, 222.0], {"tolerance": 20.0}),
     ],
 }
 TEACH_XY = (0.5, 0.25)  # the marked object mid-bench
@@ -69,6 +78,19 @@ def _pose_rpy(xyz: list[float], rpy_deg: list[float]) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     return T_from_Rt(Rotation.from_euler("xyz", rpy_deg, degrees=True).as_matrix(), xyz)
+
+
+def _rim_axis(mesh: Any, depth_m: float = 0.008) -> tuple[float, float, float]:
+    """The rim's circle of a cup-like mesh: (x, y) of its axis and its radius, metres, from a
+    least-squares circle through the surface within ``depth_m`` of the top (above any
+    handle), as a person measures a mug with a calliper."""
+    import trimesh
+
+    pts, _ = trimesh.sample.sample_surface(mesh, 100000, seed=0)
+    top = pts[pts[:, 2] > pts[:, 2].max() - depth_m]
+    A = np.c_[2 * top[:, 0], 2 * top[:, 1], np.ones(len(top))]
+    cx, cy, c = np.linalg.lstsq(A, (top[:, :2] ** 2).sum(axis=1), rcond=None)[0]
+    return float(cx), float(cy), float(np.sqrt(c + cx * cx + cy * cy))
 
 
 def _guide(kin: Any, aim_r: np.ndarray, home: Any) -> np.ndarray | None:
@@ -110,7 +132,13 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
         save_calibration(calib, Calibration(T_b2r=cell.T_b2r))
         lab = Lab(LabConfig(object=obj, markers=True), nthreads=1)
         kin = PandaKinematics(cell.T_b2r)
-        for name, xyz, rpy in YCB_TEACH[key]:
+        axis = _rim_axis(cell.object_mesh)
+        for name, xyz, rpy, dep in YCB_TEACH[key]:
+            yaw_args = ["--yaw-symmetry", str(dep.get("symmetry", 1)),
+                        "--yaw-tolerance", str(dep.get("tolerance", 0.0))]
+            if name == "rim":  # opposite the handle (+x), on the rim's circle
+                xyz = [axis[0] - axis[2], axis[1], RIM_TCP_Z_M]
+                yaw_args += ["--yaw-axis", f"{axis[0]:.5f}", f"{axis[1]:.5f}"]
             # the person turns the object until the robot can be guided onto the handle
             for yaw in TEACH_YAWS:
                 T_true = cell.place_object(upright_pose(*TEACH_XY, yaw))
@@ -128,7 +156,7 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
                           f"{mocap.x_m:.6f}", f"{mocap.y_m:.6f}", f"{mocap.yaw_deg:.4f}",
                           "--gripper-pose", *values, "--pre-offset", str(PRE_OFFSET_M),
                           "--name", name, "--note", "taught in the cell (bench/table2.py)",
-                          "--out", str(out)])
+                          *yaw_args, "--out", str(out)])
             if rc != 0:
                 raise RuntimeError(f"{key}: posevox teach failed for {name}")
         kin.close()

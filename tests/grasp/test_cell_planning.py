@@ -15,8 +15,14 @@ from scipy.spatial import Delaunay
 
 from posevox.frames import T_from_Rt, invert, transform_error
 from posevox.grasp.ik import IKSolver, PandaKinematics
-from posevox.grasp.planning import plan_grasp_motion, upright_pose
-from posevox.grasp.strategies import GraspStrategy, StrategySet, load_strategies
+from posevox.grasp.planning import PlanConfig, plan_grasp_motion, upright_pose
+from posevox.grasp.strategies import (
+    ANY,
+    GraspStrategy,
+    StrategySet,
+    YawDependence,
+    load_strategies,
+)
 from posevox.lab.collision import DecompositionConfig, collision_obj, convex_parts
 from posevox.lab.objects import load_mesh
 from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
@@ -87,6 +93,31 @@ def test_planning_drops_strategies_without_solution_and_takes_the_closest(
     assert flipped_first.plan is not None and flipped_first.plan.cost < 1e-2
     far = plan_grasp_motion(S, upright_pose(2.5, 0.3, 0.0), T_B2R, kin, np.asarray(HOME_Q))
     assert far.plan is None and "no IK solution" in far.reason and "out of reach" in far.reason
+    kin.close()
+
+
+def test_a_yaw_free_strategy_is_planned_at_its_turns_about_its_axis(
+    ring_strategies: Path,
+) -> None:
+    from dataclasses import replace
+
+    kin = PandaKinematics(T_B2R)
+    home = np.asarray(HOME_Q)
+    tube = load_strategies(ring_strategies).strategies[0]
+    free = replace(tube, yaw=YawDependence(ANY))  # the ring is round about its origin
+    T_o2b = upright_pose(0.45, 0.2, 30.0)
+    fixed = plan_grasp_motion(StrategySet("ring", (tube,)), T_o2b, T_B2R, kin, home)
+    turned = plan_grasp_motion(StrategySet("ring", (free,)), T_o2b, T_B2R, kin, home,
+                               PlanConfig(free_turn_step_deg=90.0))
+    assert turned.plan is not None and turned.n_solutions > fixed.n_solutions
+    # the turns include the taught one, so the closest solution is at least as close
+    assert fixed.plan is None or turned.plan.cost <= fixed.plan.cost + 1e-9
+    # the grasp stays on the ring's tube, turned about the axis as the plan says
+    T_g2o = invert(T_o2b) @ invert(T_B2R) @ turned.plan.T_g2r
+    assert np.hypot(*T_g2o[:2, 3]) == pytest.approx(np.hypot(*tube.T_g2o[:2, 3]), abs=1e-3)
+    ang = np.degrees(np.arctan2(T_g2o[1, 3], T_g2o[0, 3]))
+    assert (ang - turned.plan.turn_deg + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=0.5)
+    assert "turned" in turned.plan.label or turned.plan.turn_deg == 0.0
     kin.close()
 
 

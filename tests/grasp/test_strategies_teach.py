@@ -11,8 +11,10 @@ from posevox.errors import InputError
 from posevox.frames import T_from_Rt, T_from_xyz_yaw, compose, invert, plan_grasp
 from posevox.grasp.planning import upright_pose
 from posevox.grasp.strategies import (
+    ANY,
     GraspStrategy,
     StrategySet,
+    YawDependence,
     builtin_strategies_path,
     find_strategies,
     load_strategies,
@@ -88,6 +90,64 @@ def test_bad_strategy_files_are_refused_in_one_line(tmp_path: Path, body: str, n
         load_strategies(p)
     msg = str(e.value)
     assert str(p) in msg and needle in msg and "\n" not in msg
+
+
+def test_yaw_dependence_round_trips_and_old_files_read_as_before(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    deps = [YawDependence(ANY, (-0.0207, 0.0173)), YawDependence(2, (0.0, 0.01), 12.5),
+            YawDependence(1, (0.0, 0.0), 20.0), YawDependence()]
+    s = StrategySet("025_mug", tuple(GraspStrategy(f"s{i}", _random_T(rng), _random_T(rng),
+                                                   yaw=d) for i, d in enumerate(deps)))
+    save_strategies(tmp_path / "s.yaml", s)
+    text = (tmp_path / "s.yaml").read_text()
+    assert "symmetry: any" in text and text.count("yaw:") == 3  # the default is not written
+    back = load_strategies(tmp_path / "s.yaml")
+    assert [x.yaw for x in back.strategies] == deps
+    assert back.strategies[0].yaw.free and back.strategies[0].yaw.describe() == "any yaw"
+    assert back.strategies[1].yaw.describe() == "order 2 (+-12.5 deg)"
+    # a file without the field (as written before it existed): needs the yaw, no tolerance
+    (tmp_path / "old.yaml").write_text(
+        "format: grasp-strategies/1\nobject: ladle\nstrategies:\n- name: top\n"
+        "  T_g2o: {xyz_m: [0.1, 0, 0.08], rpy_deg: [180, 0, 0]}\n"
+        "  T_pre2o: {xyz_m: [0.1, 0, 0.18], rpy_deg: [180, 0, 0]}\n")
+    old = load_strategies(tmp_path / "old.yaml").strategies[0].yaw
+    assert old == YawDependence() and not old.declared and old.turns_deg(30.0) == [0.0]
+    # hand-written, flow style, 'any' in capitals
+    (tmp_path / "h.yaml").write_text(
+        "format: grasp-strategies/1\nobject: mug\nstrategies:\n- name: rim\n"
+        "  T_g2o: {xyz_m: [-0.039, 0, 0.088], rpy_deg: [180, 0, 90]}\n"
+        "  T_pre2o: {xyz_m: [-0.039, 0, 0.188], rpy_deg: [180, 0, 90]}\n"
+        "  yaw: {symmetry: ANY}\n")
+    assert load_strategies(tmp_path / "h.yaml").strategies[0].yaw == YawDependence(ANY)
+
+
+_HEAD = ("format: grasp-strategies/1\nobject: x\nstrategies:\n- name: rim\n"
+         "  T_g2o: {xyz_m: [0, 0, 0.1]}\n  T_pre2o: {xyz_m: [0, 0, 0.2]}\n")
+
+
+@pytest.mark.parametrize(
+    ("yaw", "needle"),
+    [
+        ("  yaw: {symmetry: two}\n", "symmetry 'two': expected a whole number >= 1 or any"),
+        ("  yaw: {symmetry: 0}\n", "symmetry 0"),
+        ("  yaw: {symmetry: 2.5}\n", "symmetry 2.5"),
+        ("  yaw: {symmetry: true}\n", "symmetry True"),
+        ("  yaw: {symmetry: any, axis_xy_m: [0.1]}\n", "axis_xy_m must be two finite"),
+        ("  yaw: {axis_xy_m: here}\n", "axis_xy_m 'here'"),
+        ("  yaw: {tolerance_deg: 200}\n", "tolerance_deg must be in [0, 180)"),
+        ("  yaw: {tolerance_deg: wide}\n", "tolerance_deg 'wide'"),
+        ("  yaw: {order: 2}\n", "unknown field order"),
+        ("  yaw: any\n", "expected a mapping"),
+    ],
+)
+def test_a_yaw_field_that_does_not_parse_is_refused_in_one_line(
+        tmp_path: Path, yaw: str, needle: str) -> None:
+    p = tmp_path / "bad.yaml"
+    p.write_text(_HEAD + yaw)
+    with pytest.raises(InputError) as e:
+        load_strategies(p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}: strategy 'rim': yaw") and needle in msg and "\n" not in msg
 
 
 def test_a_file_for_another_object_is_refused(tmp_path: Path) -> None:

@@ -16,7 +16,8 @@ from posevox.calibration.io import Calibration, save_calibration
 from posevox.cli.main import main
 from posevox.errors import InputError
 from posevox.frames import invert
-from posevox.grasp.strategies import load_strategies
+from posevox.grasp.decide import DECLINE_RULES, EXECUTE_RULES
+from posevox.grasp.strategies import ANY, YawDependence, load_strategies
 from posevox.grasp.trials import TrialsConfig, run_trials
 from posevox.lab.collision import DecompositionConfig
 from posevox.lab.physics import CellConfig
@@ -98,6 +99,10 @@ def test_cli_trials_with_a_run_and_bad_input(
     assert s["attempts"] == 1 and s["control_success_rate"] == 1.0
     row = json.loads((tmp_path / "g" / "attempts.jsonl").read_text().splitlines()[-1])
     assert "confidence" in row["estimate"]["prediction"]  # the run's estimate was used
+    # the trust rule that decided is recorded with the attempt and counted
+    assert row["estimate"]["rule"] in EXECUTE_RULES + DECLINE_RULES
+    assert row["estimate"]["decision"]["rule"] == row["estimate"]["rule"]
+    assert sum(v["attempts"] for v in s["rules"].values()) == 1
 
     def one_line(argv: list[str], needle: str) -> None:
         assert main(argv) == 2
@@ -125,3 +130,13 @@ def test_cli_trials_with_a_run_and_bad_input(
                  "--name", "t", "--out", str(tmp_path / "m.yaml")]) == 0
     t = load_strategies(tmp_path / "m.yaml").strategies[0]
     assert t.name == "t" and np.isclose(np.linalg.norm(t.T_pre2o[:3, 3] - t.T_g2o[:3, 3]), 0.1)
+    assert t.yaw == YawDependence()  # taught without a yaw dependence: it needs the yaw
+    teach = ["teach", "--object", "mug", "--calib", str(calib), "--object-pose", "0.5", "0.25",
+             "90", "--gripper-pose", "0.3", "0.2", "0.1", "180", "0", "0", "--out",
+             str(tmp_path / "m.yaml")]
+    assert main([*teach, "--name", "rim", "--yaw-symmetry", "any", "--yaw-axis", "0.01",
+                 "-0.02"]) == 0
+    rim = load_strategies(tmp_path / "m.yaml").strategies[1]
+    assert rim.yaw == YawDependence(ANY, (0.01, -0.02)) and "any yaw" in capsys.readouterr().out
+    one_line([*teach, "--name", "x", "--yaw-symmetry", "two"], "--yaw-symmetry 'two'")
+    one_line([*teach, "--name", "x", "--yaw-tolerance", "400"], "tolerance_deg must be in")

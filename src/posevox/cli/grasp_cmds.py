@@ -41,6 +41,16 @@ def register(sub: Any) -> None:
                    "pose when --pre-pose is not given (default 0.10)")
     p.add_argument("--name", default="grasp", help="the strategy's name (default: grasp)")
     p.add_argument("--note", default="", help="free text kept with the strategy")
+    p.add_argument("--yaw-symmetry", default="1", metavar="N|any",
+                   help="the grasp also holds with the object turned 360/N degrees about a "
+                   "vertical axis (any: at every turn, e.g. a rim grasp of a round cup); "
+                   "default 1: it needs the object's yaw")
+    p.add_argument("--yaw-axis", type=float, nargs=2, default=(0.0, 0.0),
+                   metavar=("X_M", "Y_M"), help="that axis in the object frame (default 0 0: "
+                   "the object frame's origin)")
+    p.add_argument("--yaw-tolerance", type=float, default=0.0, metavar="DEG",
+                   help="the grasp still holds with the yaw this far off (measured, e.g. by "
+                   "bench/grasp_budget.py); default 0: not declared")
     p.add_argument("--out", type=Path, required=True, help="the strategy file to add it to")
     p.add_argument("--replace", action="store_true", help="replace a strategy of that name")
     p.set_defaults(func=_teach)
@@ -127,6 +137,7 @@ def _teach(args: argparse.Namespace) -> int:
     from posevox.calibration import load_calibration
     from posevox.frames import T_from_Rt
     from posevox.grasp.planning import upright_pose
+    from posevox.grasp.strategies import parse_yaw
     from posevox.grasp.teach import add_strategy, teach_strategy
     from posevox.lab.objects import make_object
 
@@ -140,11 +151,20 @@ def _teach(args: argparse.Namespace) -> int:
     else:
         T_pre = T_g2r @ T_from_Rt(np.eye(3), [0.0, 0.0, -args.pre_offset])
     T_o2b = upright_pose(*args.object_pose)
-    s = teach_strategy(args.name, T_o2b, calib.T_b2r, T_g2r, T_pre, note=args.note)
+    sym: Any = args.yaw_symmetry
+    if sym.strip().lower() != "any":
+        try:
+            sym = int(sym)
+        except ValueError:
+            raise InputError(f"--yaw-symmetry {args.yaw_symmetry!r}: expected a whole number "
+                             f">= 1 or any") from None
+    yaw = parse_yaw({"symmetry": sym, "axis_xy_m": list(args.yaw_axis),
+                     "tolerance_deg": args.yaw_tolerance}, "teach")
+    s = teach_strategy(args.name, T_o2b, calib.T_b2r, T_g2r, T_pre, note=args.note, yaw=yaw)
     out = add_strategy(args.out, args.object, s, replace=args.replace)
     g = s.T_g2o[:3, 3]
     print(f"{args.out}: strategy {s.name!r} for {out.object} (gripper at "
-          f"[{g[0]:.4f}, {g[1]:.4f}, {g[2]:.4f}] m in the object frame); "
+          f"[{g[0]:.4f}, {g[1]:.4f}, {g[2]:.4f}] m in the object frame, {s.yaw.describe()}); "
           f"{len(out.strategies)} in the file")
     return 0
 

@@ -9,7 +9,10 @@ closest to the robot's current joint configuration is taken (:func:`plan_grasp_m
 
 A parallel two-finger gripper grasps the same way turned half a turn about its approach axis;
 with ``PlanConfig.symmetric_gripper`` each strategy is also tried that way (``T_g2o Rz(180)``),
-which often turns an unreachable wrist angle into a reachable one.
+which often turns an unreachable wrist angle into a reachable one. A strategy that declares a
+yaw symmetry (:class:`~posevox.grasp.strategies.YawDependence`) is also tried at each turn about
+its axis under which it is the same grasp (order n: every 360/n degrees; ``any``: every
+``PlanConfig.free_turn_step_deg``), so a rim grasp is taken where the arm reaches the rim best.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ class PlanConfig:
         symmetric_gripper: also try each strategy turned 180 degrees about the approach axis.
         max_joint_step_rad: a larger joint change between two waypoints is refused (the IK
             switched branch: the arm would swing between them).
+        free_turn_step_deg: a strategy that holds at any yaw about its axis is tried turned
+            about it in steps of this (degrees).
     """
 
     approach_steps: int = 5
@@ -59,6 +64,7 @@ class PlanConfig:
     lift_steps: int = 5
     symmetric_gripper: bool = True
     max_joint_step_rad: float = 0.6
+    free_turn_step_deg: float = 60.0
 
     def __post_init__(self) -> None:
         if self.approach_steps < 1 or self.lift_steps < 1:
@@ -67,6 +73,9 @@ class PlanConfig:
             raise ConfigError(f"plan: lift_m must be in [0, 0.5], got {self.lift_m}")
         if not self.max_joint_step_rad > 0:
             raise ConfigError("plan: max_joint_step_rad must be > 0")
+        if not 1.0 <= self.free_turn_step_deg <= 360.0:
+            raise ConfigError(f"plan: free_turn_step_deg must be in [1, 360], got "
+                              f"{self.free_turn_step_deg}")
 
 
 @dataclass(frozen=True)
@@ -76,6 +85,7 @@ class GraspPlan:
     Attributes:
         strategy: the strategy's name; ``flipped``: turned 180 degrees about the approach axis.
         T_pre2r, T_g2r: (4, 4) the intermediate and grasp gripper poses.
+        turn_deg: the strategy turned this far about its yaw axis (its declared symmetry).
         q_pre: (7,) the configuration at the intermediate pose.
         approach: (K, 7) waypoints from the intermediate pose to the grasp (last = grasp).
         lift: (L, 7) waypoints of the lift (last = lifted).
@@ -91,11 +101,17 @@ class GraspPlan:
     approach: NDArray[np.float64]
     lift: NDArray[np.float64]
     cost: float
+    turn_deg: float = 0.0
 
     @property
     def label(self) -> str:
-        """The strategy's name, with " (flipped)" when turned half a turn."""
-        return self.strategy + (" (flipped)" if self.flipped else "")
+        """The strategy's name, with " (turned 120)" and " (flipped)" where so."""
+        return _label(self.strategy, self.turn_deg, self.flipped)
+
+
+def _label(name: str, turn_deg: float, flipped: bool) -> str:
+    notes = ([f"turned {turn_deg:g}"] if turn_deg else []) + (["flipped"] if flipped else [])
+    return name + (f" ({', '.join(notes)})" if notes else "")
 
 
 @dataclass
@@ -168,6 +184,7 @@ class _Candidate:
     label: str
     strategy: str
     flipped: bool
+    turn_deg: float
     T_pre2r: NDArray[np.float64]
     T_g2r: NDArray[np.float64]
     T_lift2r: NDArray[np.float64]
@@ -178,6 +195,7 @@ class _Candidate:
 def _candidates(
     s: GraspStrategy,
     flipped: bool,
+    turn_deg: float,
     T_b2r: NDArray[np.float64],
     T_o2b: NDArray[np.float64],
     solver: IKSolver,
@@ -185,13 +203,14 @@ def _candidates(
     cfg: PlanConfig,
 ) -> tuple[list[_Candidate], str]:
     """The distinct collision-free IK solutions of a strategy's intermediate pose."""
+    s = s.turned(turn_deg)
     T_g2o = s.T_g2o @ _FLIP if flipped else s.T_g2o
     T_pre2o = s.T_pre2o @ _FLIP if flipped else s.T_pre2o
     T_pre2r = plan_grasp(T_b2r, T_o2b, T_pre2o)
     T_g2r = plan_grasp(T_b2r, T_o2b, T_g2o)
     lift_b = T_from_Rt(np.eye(3), [0.0, 0.0, cfg.lift_m])
     T_lift2r = compose(T_b2r, lift_b, T_o2b, T_g2o)
-    label = s.name + (" (flipped)" if flipped else "")
+    label = _label(s.name, turn_deg, flipped)
     out: list[_Candidate] = []
     reason = "the intermediate pose is out of reach or beyond the joint limits"
     for seed in _seeds(solver, q_current, T_pre2r):
@@ -202,7 +221,7 @@ def _candidates(
         if why:
             reason = f"at the intermediate pose {why}"
             continue
-        out.append(_Candidate(label, s.name, flipped, T_pre2r, T_g2r, T_lift2r, q_pre,
+        out.append(_Candidate(label, s.name, flipped, turn_deg, T_pre2r, T_g2r, T_lift2r, q_pre,
                               float(np.linalg.norm(q_pre - q_current))))
     return out, reason
 
@@ -216,6 +235,9 @@ def plan_grasp_motion(
     cfg: PlanConfig | None = None,
 ) -> PlanResult:
     """Plan every strategy at an object pose and keep the solution closest to ``q_current``.
+
+    Each strategy is tried as taught, at each turn of its declared yaw symmetry, and (with
+    ``cfg.symmetric_gripper``) each of these flipped about the approach axis.
 
     Args:
         strategies: the object's strategies.
@@ -235,11 +257,12 @@ def plan_grasp_motion(
     rejected: list[tuple[str, str]] = []
     candidates: list[_Candidate] = []
     for s in strategies.strategies:
-        for flipped in (False, True) if cfg.symmetric_gripper else (False,):
-            found, reason = _candidates(s, flipped, Tb, To, solver, q0, cfg)
-            if not found:
-                rejected.append((s.name + (" (flipped)" if flipped else ""), reason))
-            candidates += found
+        for turn in s.yaw.turns_deg(cfg.free_turn_step_deg):
+            for flipped in (False, True) if cfg.symmetric_gripper else (False,):
+                found, reason = _candidates(s, flipped, turn, Tb, To, solver, q0, cfg)
+                if not found:
+                    rejected.append((_label(s.name, turn, flipped), reason))
+                candidates += found
     # Closest first; the approach and lift are solved only until one candidate has both.
     failed: dict[str, str] = {}
     for c in sorted(candidates, key=lambda c: c.cost):
@@ -254,6 +277,6 @@ def plan_grasp_motion(
             failed.setdefault(c.label, f"lift: {why}")
             continue
         plan = GraspPlan(c.strategy, c.flipped, c.T_pre2r, c.T_g2r, c.q_pre, approach, lift,
-                         c.cost)
+                         c.cost, c.turn_deg)
         return PlanResult(plan, rejected + list(failed.items()), len(candidates))
     return PlanResult(None, rejected + list(failed.items()), len(candidates))

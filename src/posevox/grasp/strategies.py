@@ -19,6 +19,12 @@ The file format ``grasp-strategies/1`` (YAML; JSON is YAML too)::
       - [0.0, 0.0, 0.0, 1.0]
       T_pre2o: ...               # the intermediate (pre-grasp) pose, same form
       note: top-down on the loop # optional free text
+      yaw:                       # optional: how the grasp depends on the object's yaw
+        symmetry: 1              #   1 (the default: it needs the object's yaw), n >= 2 (it also
+                                 #   holds with the object turned k * 360/n degrees about the
+                                 #   axis), or any (a rim or body grasp of a round part: every yaw)
+        axis_xy_m: [0.0, 0.0]    #   that vertical axis in the object frame (default: its origin)
+        tolerance_deg: 20        #   the grasp still holds with the yaw this far off (default 0)
 
 Instead of a 4x4 list, a pose may be written by hand as ``{xyz_m: [x, y, z], rpy_deg: [roll,
 pitch, yaw]}`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, fixed axes), e.g. a top-down grasp is
@@ -26,14 +32,18 @@ pitch, yaw]}`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, fixed axes), e.g. a top-down
 tool centre point; for the Panda (the cell's robot) z points out of the hand along the approach
 and y along the fingers' closing direction (see :mod:`posevox.lab.physics`).
 
+A strategy without ``yaw`` needs the object's yaw as taught (order 1, no tolerance declared):
+files written before the field existed read as they did. See :class:`YawDependence`.
+
 Built-in objects carry their strategies as package data (``posevox/grasp/data/NAME.yaml``); a
 run folder may carry its object's file as ``grasp_strategies.yaml``.
 """
 
 from __future__ import annotations
 
+import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -49,19 +59,133 @@ from posevox.errors import InputError
 from posevox.frames import T_from_Rt, check_T
 
 __all__ = [
+    "ANY",
     "RUN_STRATEGIES",
     "STRATEGIES_FORMAT",
     "GraspStrategy",
     "StrategySet",
+    "YawDependence",
     "builtin_strategies_path",
     "find_strategies",
     "load_strategies",
     "object_key",
+    "parse_yaw",
     "save_strategies",
 ]
 
 STRATEGIES_FORMAT = "grasp-strategies/1"
 RUN_STRATEGIES = "grasp_strategies.yaml"
+
+
+ANY = 0
+"""``YawDependence.symmetry`` of a grasp that holds at every yaw about its axis (``any``)."""
+
+
+@dataclass(frozen=True)
+class YawDependence:
+    """How a grasp depends on the object's yaw (rotation about the base z axis).
+
+    Attributes:
+        symmetry: 1: the grasp needs the yaw it was taught at; n >= 2: it also holds with the
+            object turned by k * 360 / n degrees about ``axis_xy_m`` (a handle-less bottle
+            grasped across its body: 2); :data:`ANY` (0, written ``any``): it holds at every
+            turn about the axis (a rim grasp of a round cup, about the rim's axis).
+        axis_xy_m: (x, y) of that vertical axis in the object frame, metres. An object frame's
+            origin is seldom on its axis (a scanned mug's is 2.7 cm off): a rim grasp turned
+            about the origin would miss the rim.
+        tolerance_deg: the grasp still holds with the yaw this far off (measured, e.g. with
+            ``bench/grasp_budget.py``); 0: not declared.
+    """
+
+    symmetry: int = 1
+    axis_xy_m: tuple[float, float] = (0.0, 0.0)
+    tolerance_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.symmetry, int) or self.symmetry < 0:
+            raise InputError(f"yaw symmetry must be a whole number >= 1 or any, got "
+                             f"{self.symmetry!r}")
+        if len(self.axis_xy_m) != 2 or not all(math.isfinite(v) and abs(v) < 1.0
+                                               for v in self.axis_xy_m):
+            raise InputError(f"yaw axis_xy_m must be two finite numbers under 1 m, got "
+                             f"{self.axis_xy_m!r}")
+        if not (math.isfinite(self.tolerance_deg) and 0.0 <= self.tolerance_deg < 180.0):
+            raise InputError(f"yaw tolerance_deg must be in [0, 180), got {self.tolerance_deg!r}")
+
+    @property
+    def free(self) -> bool:
+        """The grasp holds at every yaw about its axis (``symmetry: any``)."""
+        return self.symmetry == ANY
+
+    @property
+    def declared(self) -> bool:
+        """Anything beyond the default (order 1, no tolerance)."""
+        return self != YawDependence()
+
+    def period_deg(self) -> float:
+        """The turn after which the grasp repeats: 360 / order (0 for ``any``)."""
+        return 0.0 if self.free else 360.0 / self.symmetry
+
+    def turns_deg(self, free_step_deg: float) -> list[float]:
+        """The turns about the axis under which the grasp is the same grasp: 0, 360/n, ...; for
+        ``any`` every ``free_step_deg``."""
+        step = free_step_deg if self.free else self.period_deg()
+        return [float(a) for a in np.arange(0.0, 360.0 - 1e-9, step)]
+
+    def turn(self, turn_deg: float) -> NDArray[np.float64]:
+        """(4, 4) the object-frame transform turning a grasp ``turn_deg`` about the axis."""
+        ax = np.array([self.axis_xy_m[0], self.axis_xy_m[1], 0.0])
+        R = Rotation.from_euler("z", turn_deg, degrees=True).as_matrix()
+        return T_from_Rt(R, ax - R @ ax)
+
+    def describe(self) -> str:
+        """One phrase: ``any yaw``, ``order 2 (+-20 deg)``, ``needs the yaw``."""
+        if self.free:
+            return "any yaw"
+        core = "needs the yaw" if self.symmetry == 1 else f"order {self.symmetry}"
+        return core + (f" (+-{self.tolerance_deg:g} deg)" if self.tolerance_deg else "")
+
+    def to_yaml(self) -> dict[str, Any]:
+        """The mapping written for it (``symmetry``, ``axis_xy_m``, ``tolerance_deg``)."""
+        return {"symmetry": "any" if self.free else self.symmetry,
+                "axis_xy_m": [round(float(v), 6) for v in self.axis_xy_m],
+                "tolerance_deg": round(float(self.tolerance_deg), 3)}
+
+
+def parse_yaw(value: Any, where: str) -> YawDependence:
+    """A :class:`YawDependence` from a strategy's ``yaw`` mapping (see the module docstring).
+
+    Raises:
+        InputError: not a mapping, an unknown key, or a field that does not parse (the message
+            starts with ``where``).
+    """
+    if value is None:
+        return YawDependence()
+    if not isinstance(value, dict):
+        raise InputError(f"{where}: expected a mapping with symmetry, axis_xy_m, tolerance_deg")
+    unknown = set(value) - {"symmetry", "axis_xy_m", "tolerance_deg"}
+    if unknown:
+        raise InputError(f"{where}: unknown field {', '.join(sorted(map(str, unknown)))} "
+                         f"(has symmetry, axis_xy_m, tolerance_deg)")
+    sym = value.get("symmetry", 1)
+    if isinstance(sym, str) and sym.strip().lower() == "any":
+        order = ANY
+    elif isinstance(sym, int) and not isinstance(sym, bool) and sym >= 1:
+        order = sym
+    else:
+        raise InputError(f"{where}: symmetry {sym!r}: expected a whole number >= 1 or any")
+    axis = value.get("axis_xy_m", [0.0, 0.0])
+    try:
+        ax = tuple(float(v) for v in axis)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{where}: axis_xy_m {axis!r}: expected [x, y] in metres") from err
+    tol = value.get("tolerance_deg", 0.0)
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)):
+        raise InputError(f"{where}: tolerance_deg {tol!r}: expected degrees")
+    try:
+        return YawDependence(order, ax, float(tol))  # type: ignore[arg-type]
+    except InputError as err:
+        raise InputError(f"{where}: {err}") from err
 
 
 @dataclass(frozen=True)
@@ -73,12 +197,14 @@ class GraspStrategy:
         T_g2o: (4, 4) the gripper (tool) pose in the object frame at the grasp, metres.
         T_pre2o: (4, 4) the intermediate (pre-grasp) gripper pose in the object frame.
         note: free text.
+        yaw: how the grasp depends on the object's yaw (default: it needs it).
     """
 
     name: str
     T_g2o: NDArray[np.float64]
     T_pre2o: NDArray[np.float64]
     note: str = ""
+    yaw: YawDependence = field(default_factory=YawDependence)
 
     def to_yaml(self) -> dict[str, Any]:
         """The mapping written for this strategy."""
@@ -89,7 +215,16 @@ class GraspStrategy:
         }
         if self.note:
             out["note"] = self.note
+        if self.yaw.declared:
+            out["yaw"] = self.yaw.to_yaml()
         return out
+
+    def turned(self, turn_deg: float) -> GraspStrategy:
+        """The same strategy with the grasp turned ``turn_deg`` about its yaw axis."""
+        if turn_deg == 0.0:
+            return self
+        D = self.yaw.turn(turn_deg)
+        return replace(self, T_g2o=D @ self.T_g2o, T_pre2o=D @ self.T_pre2o)
 
 
 @dataclass(frozen=True)
@@ -192,6 +327,7 @@ def load_strategies(path: str | os.PathLike[str]) -> StrategySet:
             T_g2o=_pose(item["T_g2o"], f"{p}: strategy {name!r}: T_g2o"),
             T_pre2o=_pose(item["T_pre2o"], f"{p}: strategy {name!r}: T_pre2o"),
             note=str(item.get("note") or ""),
+            yaw=parse_yaw(item.get("yaw"), f"{p}: strategy {name!r}: yaw"),
         ))
     extra = {k: v for k, v in data.items() if k not in ("format", "object", "gripper",
                                                           "strategies")}

@@ -18,6 +18,7 @@ from posevox.frames import check_T, grasp_from_teaching
 from posevox.grasp.strategies import (
     GraspStrategy,
     StrategySet,
+    YawDependence,
     load_strategies,
     object_key,
     save_strategies,
@@ -33,6 +34,7 @@ def teach_strategy(
     T_g2r: ArrayLike,
     T_pre_g2r: ArrayLike,
     note: str = "",
+    yaw: YawDependence | None = None,
 ) -> GraspStrategy:
     """A strategy from one teaching.
 
@@ -43,6 +45,8 @@ def teach_strategy(
         T_g2r: (4, 4) the gripper (tool) pose at the grasp, robot frame (the controller's).
         T_pre_g2r: (4, 4) the gripper pose at the intermediate pose, robot frame.
         note: free text kept with the strategy.
+        yaw: how the grasp depends on the object's yaw, as the person teaching it knows it
+            (default: it needs the yaw).
 
     Raises:
         InputError: a transform is not a rigid 4x4 (named).
@@ -52,7 +56,7 @@ def teach_strategy(
     To, Tb, Tg, Tp = (check_T(T, n) for T, n in ((T_o2b, "T_o2b"), (T_b2r, "T_b2r"),
                                                   (T_g2r, "T_g2r"), (T_pre_g2r, "T_pre_g2r")))
     return GraspStrategy(name, grasp_from_teaching(Tg, Tb, To), grasp_from_teaching(Tp, Tb, To),
-                         note)
+                         note, yaw or YawDependence())
 
 
 def add_strategy(

@@ -10,8 +10,11 @@ fingers.
 
 * A placement where no strategy has an IK solution at the object's **true** pose is placed again
   and not counted (``replaced``), as the paper re-placed the object when planning found none.
-* An estimate whose confidence is under the run's threshold (``Prediction.ok`` false) is not
-  executed: it is ``declined``, a failure.
+* Each estimate goes through the planner's trust rules (:func:`~posevox.grasp.decide.decide_grasp`):
+  a confident one (``Prediction.ok``) may use every strategy; one whose position is trusted but
+  whose yaw is not may use the strategies whose declared yaw symmetry or tolerance covers every
+  yaw candidate; otherwise it is not executed: ``declined``, a failure. The rule that decided is
+  recorded per attempt (``estimate.rule``) and counted in the summary (``rules``).
 * An estimate for which no strategy has a solution (while the true pose had one) is a failure
   (``no_plan``): the estimate sent the plan where the robot cannot go.
 * The control: the same placement, planned from the true pose (same calibration), so that
@@ -41,6 +44,7 @@ from posevox._io import atomic_write_json
 from posevox.calibration.io import Calibration
 from posevox.errors import ConfigError, InputError, RunError
 from posevox.frames import angle_diff_deg, invert, yaw_deg_from_T
+from posevox.grasp.decide import DecisionConfig, decide_grasp
 from posevox.grasp.ik import PandaKinematics
 from posevox.grasp.planning import GraspPlan, PlanConfig, plan_grasp_motion, upright_pose
 from posevox.grasp.strategies import StrategySet, object_key
@@ -66,6 +70,7 @@ class TrialsConfig:
         success_height_m: the object's height above its rest for a success.
         move_s, approach_s, grip_s, lift_s: durations of the motions (simulated seconds).
         pictures: save a picture of every failure and a strip of the first success.
+        decision: how far an estimate is trusted (:class:`~posevox.grasp.decide.DecisionConfig`).
     """
 
     object: str
@@ -82,6 +87,7 @@ class TrialsConfig:
     grip_s: float = 0.5
     lift_s: float = 0.8
     pictures: bool = True
+    decision: DecisionConfig = field(default_factory=DecisionConfig)
 
     def __post_init__(self) -> None:
         if self.attempts < 1:
@@ -112,10 +118,12 @@ class _Arm:
     seconds: float = 0.0
     reason: str = ""
     frames: list[NDArray[np.uint8]] = field(default_factory=list)
+    rule: str = ""  # the trust rule that decided (posevox.grasp.decide)
 
     def to_json(self) -> dict[str, Any]:
         return {"outcome": self.outcome, "success": self.outcome == "success",
-                "strategy": self.strategy, "lifted_m": round(self.lifted_m, 4),
+                "strategy": self.strategy, "rule": self.rule,
+                "lifted_m": round(self.lifted_m, 4),
                 "finger_contacts": self.contacts, "seconds": round(self.seconds, 3),
                 "reason": self.reason}
 
@@ -148,7 +156,8 @@ def _execute(cell: Any, plan: GraspPlan, cfg: TrialsConfig, z_rest: float, snap:
         outcome, why = "dropped", f"lifted {after_lift * 100:.1f} cm, then slipped out"
     else:
         outcome, why = "not_lifted", f"object {lifted * 100:.1f} cm above its rest"
-    return _Arm(outcome, plan.label, lifted, contacts, reason=why, frames=frames)
+    return _Arm(outcome, plan.label, lifted_m=lifted, contacts=contacts, reason=why,
+                frames=frames)
 
 
 def _noisy(T_true: NDArray[np.float64], noise: tuple[float, float],
@@ -242,8 +251,14 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
     succ = sum(r["estimate"]["success"] for r in counted)
     ctrl = [r["control"] for r in counted if r.get("control")]
     outcomes: dict[str, int] = {}
+    rules: dict[str, dict[str, int]] = {}
     for r in counted:
-        outcomes[r["estimate"]["outcome"]] = outcomes.get(r["estimate"]["outcome"], 0) + 1
+        e = r["estimate"]
+        outcomes[e["outcome"]] = outcomes.get(e["outcome"], 0) + 1
+        # per rule that decided: how many attempts, and how many of them lifted the object
+        by = rules.setdefault(e.get("rule") or "-", {"attempts": 0, "successes": 0})
+        by["attempts"] += 1
+        by["successes"] += int(e["success"])
     secs = [r["seconds"] for r in rows]
     e_xy = [r["error"]["xy_cm"] for r in counted if r.get("error")]
     e_yaw = [abs(r["error"]["yaw_deg"]) for r in counted if r.get("error")]
@@ -267,6 +282,7 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
                                               if k in r.get("timing", {})])), 4)
                      for k in sorted({k for r in counted for k in r.get("timing", {})})},
         "outcomes": outcomes,
+        "rules": rules,
         "control_outcomes": {k: sum(1 for c in ctrl if c["outcome"] == k)
                              for k in sorted({c["outcome"] for c in ctrl})},
         "median_e_xy_cm": round(float(np.median(e_xy)), 3) if e_xy else None,
@@ -437,9 +453,10 @@ def run_trials(
                 est: tuple[float, float, float] | None
                 pred_json: dict[str, Any] = {}
                 arm: _Arm
+                decision = None
                 if cfg.pose_noise is not None:
                     est = _noisy(T_true, cfg.pose_noise, r_noise)
-                    ok = True
+                    allowed, rules = strategies, dict.fromkeys(strategies.names(), "given_pose")
                 else:
                     assert estimator is not None
                     sample = lab.capture(T_true, r_cap)
@@ -450,25 +467,30 @@ def run_trials(
                     timing["estimate_s"] = time.perf_counter() - tq
                     pred_json = pred.to_json()
                     est = (pred.x_m, pred.y_m, pred.yaw_deg)
-                    ok = bool(pred.ok)
-                    if not ok:
-                        arm = _Arm("declined", reason=pred.reason or "low confidence")
-                if ok:
+                    decision = decide_grasp(pred, strategies, cfg.decision)
+                    allowed, rules = decision.strategy_set(strategies), decision.rules
+                    if not decision.execute:
+                        arm = _Arm("declined", rule=decision.rule, reason=decision.reason)
+                if decision is None or decision.execute:
                     assert est is not None
                     tq = time.perf_counter()
-                    res = plan_grasp_motion(strategies, upright_pose(*est), T_b2r, kin, home,
+                    res = plan_grasp_motion(allowed, upright_pose(*est), T_b2r, kin, home,
                                             plan_cfg)
                     timing["plan_s"] = time.perf_counter() - tq
                     if res.plan is None:
-                        arm = _Arm("no_plan", reason=res.reason)
+                        arm = _Arm("no_plan", rule=decision.rule if decision else "given_pose",
+                                   reason=res.reason)
                     else:
                         tq = time.perf_counter()
                         arm = _execute(cell, res.plan, cfg, float(T_true[2, 3]),
                                        snap=cfg.pictures and not strip_saved)
+                        arm.rule = rules[res.plan.strategy]
                         timing["execute_s"] = time.perf_counter() - tq
                 arm.seconds = time.perf_counter() - ta
                 view = cell.snapshot() if cfg.pictures and arm.outcome != "success" else None
                 row["estimate"] = {**arm.to_json(), "prediction": pred_json}
+                if decision is not None:
+                    row["estimate"]["decision"] = decision.to_json()
                 if est is not None and all(map(math.isfinite, est)):
                     row["error"] = {
                         "xy_cm": round(100 * math.hypot(est[0] - truth[0], est[1] - truth[1]), 3),
@@ -488,6 +510,7 @@ def run_trials(
                     tc = time.perf_counter()
                     cell.place_object(T_true, settle_s=0.05)
                     ctrl = _execute(cell, true_plan.plan, cfg, float(T_true[2, 3]), snap=False)
+                    ctrl.rule = "true_pose"
                     ctrl.seconds = time.perf_counter() - tc
                     timing["control_s"] = ctrl.seconds
                     row["control"] = ctrl.to_json()
