@@ -17,6 +17,14 @@ strategy's declared ``yaw: tolerance_deg`` (grasp-strategies/1), e.g.
         --position-cm 0 --yaw-deg 10 20 30 --objects detergent watering_pot ladle mug \
         ycb_mug ycb_pitcher --out out/bench/grasp_budget_strategies.json \
         --plot out/bench/grasp_budget_strategies.png
+
+``--turns A B ...`` grasps each strategy (of ``--strategy NAME`` or all) from the true pose but
+turned about its declared yaw axis by each angle (the object turned under the hand): whether a
+rim grasp holds at every turn (``symmetry: any``) or how far from its taught turn it holds, e.g.
+
+    nice -n 10 .venv/bin/python bench/grasp_budget.py --objects ycb_mug --strategy rim \
+        --turns 0 15 30 60 90 120 180 240 300 330 345 --attempts 3 \
+        --out out/bench/grasp_turns_ycb_mug.json
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import zoo
 from posevox._io import atomic_path, atomic_write_json
-from posevox.grasp.strategies import find_strategies, load_strategies
+from posevox.grasp.strategies import StrategySet, YawDependence, find_strategies, load_strategies
 from posevox.grasp.trials import TrialsConfig, run_trials
 
 POSITION_CM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0)
@@ -51,6 +60,10 @@ def main() -> None:
                     help="where bench/table2.py wrote the YCB scans' taught strategies")
     ap.add_argument("--work", type=Path, default=Path("out/bench/grasp_budget_work"))
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--turns", type=float, nargs="+", metavar="DEG",
+                    help="grasp each strategy turned about its yaw axis by these angles, from "
+                    "the true pose (no position or yaw sweep)")
+    ap.add_argument("--strategy", nargs="+", metavar="NAME", help="only these strategies")
     ap.add_argument("--per-strategy", action="store_true",
                     help="sweep each strategy alone (those that hold at any yaw: position only)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/grasp_budget.json"))
@@ -62,6 +75,10 @@ def main() -> None:
         obj = zoo.object_source(key)
         strategies = (load_strategies(args.strategies_dir / f"{key}.yaml") if key.startswith("ycb")
                       else find_strategies(obj))
+        strategies = strategies.select(args.strategy)
+        if args.turns:
+            res.update(_turns(key, obj, strategies, args))
+            continue
         groups = ([(f"{key}/{n}", strategies.select([n])) for n in strategies.names()]
                   if args.per_strategy else [(key, strategies)])
         for label, group in groups:
@@ -83,10 +100,35 @@ def main() -> None:
     report = {"command": " ".join(sys.argv), "attempts": args.attempts,
               "wall_s": round(time.perf_counter() - t0, 1), "objects": res,
               "plot": str(args.plot)}
-    _plot(res, args.plot)
+    if not args.turns:
+        _plot(res, args.plot)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out, report)
     print(json.dumps(report, indent=1))
+
+
+def _turns(key: str, obj: str, strategies: StrategySet,
+           args: argparse.Namespace) -> dict[str, Any]:
+    """Each strategy alone, turned about its yaw axis by each of ``args.turns`` (its declared
+    symmetry set aside, so the planner tries that turn only), from the true pose."""
+    out: dict[str, Any] = {}
+    for st in strategies.strategies:
+        label = f"{key}/{st.name}"
+        out[label] = []
+        for turn in args.turns:
+            fixed = replace(st.turned(turn), name=f"{st.name}_turned_{turn:g}",
+                            yaw=YawDependence(1, st.yaw.axis_xy_m))
+            group = StrategySet(strategies.object, (fixed,), strategies.gripper)
+            cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed + int(turn),
+                               control=False, pose_noise=(0.0, 0.0), pictures=False)
+            s = run_trials(cfg, args.work / label / f"turn_{turn:g}", group, mode="overwrite",
+                           progress=False)
+            out[label].append({"turn_deg": turn, "axis_xy_m": list(st.yaw.axis_xy_m),
+                               "success_rate": s["success_rate"], "outcomes": s["outcomes"],
+                               "attempts": s["attempts"], "replaced": s["replaced"]})
+            print(f"[budget] {label} turned {turn:g} deg: {s['success_rate']:.2f}",
+                  file=sys.stderr, flush=True)
+    return out
 
 
 def _plot(res: dict[str, Any], path: Path) -> None:

@@ -54,19 +54,20 @@ OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher")
 # from above onto the handle's top bend ("top"). The mug's rim grasp comes from above onto the
 # rim opposite the handle, one finger inside, the fingertips 3 mm over the handle's top: it
 # holds at every turn about the rim's axis, over the handle too (11 turns x 3 attempts, true
-# pose), so it is taught `any` about that axis. The handle grasps' tolerances are what
-# `bench/grasp_budget.py --per-strategy` measured (100 % at that yaw error, 10 attempts).
+# pose), so it is taught `any` about that axis. A handle grasp's tolerance is the largest yaw
+# error of 10, 20, 30 degrees at which `bench/grasp_budget.py --per-strategy` lifted the scan 10
+# times in 10 (the pitcher's side and tilted grasps: 9 of 10 at 10 degrees, so 0).
 RIM_TCP_Z_M = 0.078  # the fingertips (7 mm beyond the TCP) at z 0.071
 YCB_TEACH: dict[str, list[tuple[str, list[float], list[float], dict[str, Any]]]] = {
     "ycb_mug": [
         ("handle_tilted", [0.0445, 0.0141, 0.040], [0.0, -135.0, 0.0], {"tolerance": 20.0}),
-        ("handle_top", [0.0375, 0.0141, 0.058], [180.0, 0.0, 180.0], {"tolerance": 20.0}),
+        ("handle_top", [0.0375, 0.0141, 0.058], [180.0, 0.0, 180.0], {"tolerance": 30.0}),
         ("rim", [], [180.0, 0.0, 90.0], {"symmetry": "any"}),  # xyz from the rim's axis
     ],
     "ycb_pitcher": [
-        ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0], {"tolerance": 20.0}),
-        ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0], {"tolerance": 20.0}),
-        ("handle_top", [0.0471, 0.0899, 0.212], [180.0, 0.0, 222.0], {"tolerance": 20.0}),
+        ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0], {"tolerance": 0.0}),
+        ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0], {"tolerance": 0.0}),
+        ("handle_top", [0.0471, 0.0899, 0.212], [180.0, 0.0, 222.0], {"tolerance": 10.0}),
     ],
 }
 TEACH_XY = (0.5, 0.25)  # the marked object mid-bench

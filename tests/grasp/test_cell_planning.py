@@ -133,3 +133,10 @@ def test_cell_places_the_object_and_reports_its_pose(ring_mesh: Path, cache_dir:
         assert cell.finger_opening_m() == pytest.approx(0.08, abs=1e-4)
         img = cell.snapshot(width=64, height=48)
         assert img.shape == (48, 64, 3) and img.std() > 5
+        # a hold ends once nothing moves against the hand; without the window it runs out
+        assert cell.hold(1.0) == pytest.approx(1.0, abs=cell.cfg.time_step_s)
+        assert cell.hold(1.0, still_window_s=0.25) == pytest.approx(0.25, abs=0.01)
+        # the object dropped from 5 cm moves until it lies still: more than one window
+        cell.place_object(upright_pose(0.3, 0.2, 40.0) @ T_from_Rt(np.eye(3), [0, 0, 0.05]),
+                          settle_s=0.0)
+        assert cell.hold(1.0, still_window_s=0.1) > 0.15

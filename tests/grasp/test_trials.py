@@ -42,6 +42,11 @@ def test_true_pose_grasps_lift_the_ring_and_attempts_are_kept(
     counted = [r for r in rows if not r.get("replaced")]
     assert len(counted) == 2 and all(r["estimate"]["lifted_m"] > 0.1 for r in counted)
     assert all(r["error"]["xy_cm"] == 0.0 for r in counted)
+    # the grasp from a given pose is recorded as such; the hold ended once the ring was still
+    assert all(r["estimate"]["rule"] == "given_pose" for r in counted)
+    assert all(0.0 < r["estimate"]["held_s"] <= 2.0 for r in counted)
+    assert s["cpu_s_per_attempt"] > 0 and s["rules"] == {"given_pose": {"attempts": 2,
+                                                                         "successes": 2}}
     assert (out / "success_strip.png").stat().st_size > 1000
     assert json.loads((out / "summary.json").read_text())["successes"] == 2
     # a new run into the same folder is refused; resume adds only what is missing

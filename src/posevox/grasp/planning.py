@@ -64,7 +64,7 @@ class PlanConfig:
     lift_steps: int = 5
     symmetric_gripper: bool = True
     max_joint_step_rad: float = 0.6
-    free_turn_step_deg: float = 60.0
+    free_turn_step_deg: float = 90.0
 
     def __post_init__(self) -> None:
         if self.approach_steps < 1 or self.lift_steps < 1:

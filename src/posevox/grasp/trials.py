@@ -66,7 +66,12 @@ class TrialsConfig:
         control: also grasp each placement from its true pose.
         pose_noise: (cm, deg) use the true pose with this error instead of the estimate.
         max_placements: give up after this many placements (0: 10 x attempts).
-        lift_m, hold_s: the lift and how long the object is held.
+        lift_m, hold_s: the lift and how long the object is held (at most: see
+            ``hold_still_s``).
+        hold_still_s: the hold ends early once the object has been at rest in the hand (moved
+            under 0.2 mm and 0.2 degrees against the tool frame) for a window this long: the
+            arm is still, so the rest of the hold would change nothing; an object slipping or
+            turning in the fingers is held the whole ``hold_s``. 0: always the whole hold.
         success_height_m: the object's height above its rest for a success.
         move_s, approach_s, grip_s, lift_s: durations of the motions (simulated seconds).
         pictures: save a picture of every failure and a strip of the first success.
@@ -81,6 +86,7 @@ class TrialsConfig:
     max_placements: int = 0
     lift_m: float = 0.15
     hold_s: float = 2.0
+    hold_still_s: float = 0.25
     success_height_m: float = 0.05
     move_s: float = 1.0
     approach_s: float = 0.6
@@ -99,6 +105,8 @@ class TrialsConfig:
             raise ConfigError("success_height_m must be in (0, lift_m)")
         if min(self.move_s, self.approach_s, self.grip_s, self.lift_s) <= 0 or self.hold_s < 0:
             raise ConfigError("motion durations must be > 0 (hold_s >= 0)")
+        if not 0.0 <= self.hold_still_s <= self.hold_s:
+            raise ConfigError(f"hold_still_s must be in [0, hold_s], got {self.hold_still_s}")
 
     def to_json(self) -> dict[str, Any]:
         """The config as written to ``config.json``."""
@@ -119,12 +127,14 @@ class _Arm:
     reason: str = ""
     frames: list[NDArray[np.uint8]] = field(default_factory=list)
     rule: str = ""  # the trust rule that decided (posevox.grasp.decide)
+    held_s: float = 0.0  # simulated seconds of the hold (less than hold_s: at rest sooner)
 
     def to_json(self) -> dict[str, Any]:
         return {"outcome": self.outcome, "success": self.outcome == "success",
                 "strategy": self.strategy, "rule": self.rule,
                 "lifted_m": round(self.lifted_m, 4),
-                "finger_contacts": self.contacts, "seconds": round(self.seconds, 3),
+                "finger_contacts": self.contacts, "held_s": round(self.held_s, 3),
+                "seconds": round(self.seconds, 3),
                 "reason": self.reason}
 
 
@@ -146,7 +156,7 @@ def _execute(cell: Any, plan: GraspPlan, cfg: TrialsConfig, z_rest: float, snap:
     cell.follow(plan.lift, cfg.lift_s)
     after_lift = cell.object_pose()[2, 3] - z_rest
     shot()
-    cell.hold(cfg.hold_s)
+    held = cell.hold(cfg.hold_s, still_window_s=cfg.hold_still_s)
     shot()
     lifted = float(cell.object_pose()[2, 3] - z_rest)
     contacts = int(cell.finger_contacts())
@@ -157,7 +167,7 @@ def _execute(cell: Any, plan: GraspPlan, cfg: TrialsConfig, z_rest: float, snap:
     else:
         outcome, why = "not_lifted", f"object {lifted * 100:.1f} cm above its rest"
     return _Arm(outcome, plan.label, lifted_m=lifted, contacts=contacts, reason=why,
-                frames=frames)
+                frames=frames, held_s=held)
 
 
 def _noisy(T_true: NDArray[np.float64], noise: tuple[float, float],
@@ -278,6 +288,11 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
         # everything this command spent per counted attempt: re-placements, the true-pose
         # plan, the control grasp, the pictures
         "s_per_attempt_total": round(sum(secs) / n, 3) if n else None,
+        # the CPU seconds of those stages (this process, all its threads): what the attempt
+        # costs, whatever else the machine is running
+        "cpu_s_per_attempt": round(float(np.mean([r["timing"]["cpu_s"] for r in counted
+                                                  if "cpu_s" in r.get("timing", {})])), 3)
+        if any("cpu_s" in r.get("timing", {}) for r in counted) else None,
         "timing_s": {k: round(float(np.mean([r["timing"][k] for r in counted
                                               if k in r.get("timing", {})])), 4)
                      for k in sorted({k for r in counted for k in r.get("timing", {})})},
@@ -428,7 +443,7 @@ def run_trials(
                         f"{object_key(cfg.object)}: {k} placements and only "
                         f"{sum(not r.get('replaced') for r in rows)} reachable; the strategies "
                         f"{strategies.names()} do not suit this robot")
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 rng = np.random.default_rng([cfg.seed, k])
                 r_place, r_cap, r_noise = rng.spawn(3)
                 x, y, yaw = sample_upright_pose(footprint, r_place, 0.0)
@@ -437,7 +452,7 @@ def run_trials(
                 row: dict[str, Any] = {"placement": k, "truth": {
                     "x_m": round(truth[0], 5), "y_m": round(truth[1], 5),
                     "yaw_deg": round(truth[2], 3)}}
-                tp = time.perf_counter()
+                tp, cp = time.perf_counter(), time.process_time()
                 true_plan = plan_grasp_motion(strategies, T_true, T_b2r, kin, home, plan_cfg)
                 timing = {"place_s": tp - t0, "plan_true_s": time.perf_counter() - tp}
                 if true_plan.plan is None:
@@ -448,7 +463,7 @@ def run_trials(
                     k += 1
                     continue
                 # the estimate arm
-                ta = time.perf_counter()
+                ta, ca = time.perf_counter(), time.process_time()
                 rgb = None
                 est: tuple[float, float, float] | None
                 pred_json: dict[str, Any] = {}
@@ -487,6 +502,9 @@ def run_trials(
                         arm.rule = rules[res.plan.strategy]
                         timing["execute_s"] = time.perf_counter() - tq
                 arm.seconds = time.perf_counter() - ta
+                # the CPU time of the same stages: on a shared machine the wall time is mostly
+                # waiting for a core
+                timing["cpu_s"] = (cp - c0) + (time.process_time() - ca)
                 view = cell.snapshot() if cfg.pictures and arm.outcome != "success" else None
                 row["estimate"] = {**arm.to_json(), "prediction": pred_json}
                 if decision is not None:

@@ -366,9 +366,38 @@ class PandaCell:
         self._finger_target(FINGER_OPEN_M)
         self.step(self.steps(duration_s))
 
-    def hold(self, seconds: float) -> None:
-        """Keep every target and let ``seconds`` pass."""
-        self.step(self.steps(seconds))
+    def hold(self, seconds: float, *, still_window_s: float = 0.0, still_m: float = 2e-4,
+             still_deg: float = 0.2) -> float:
+        """Keep every target and let ``seconds`` pass; returns the simulated seconds held.
+
+        With ``still_window_s`` > 0 the hold ends early once the object has moved less than
+        ``still_m`` and ``still_deg`` against the tool frame over a whole window of that
+        length: the arm holds still, so the object is at rest in the hand and the rest of the
+        hold would change nothing; an object that slips, creeps or turns in the fingers keeps
+        moving against them and is held the whole time.
+        """
+        n = self.steps(seconds)
+        if still_window_s <= 0.0:
+            self.step(n)
+            return n * self.cfg.time_step_s
+        w = self.steps(still_window_s)
+        last = self._object_in_tool()
+        done = 0
+        while done < n:
+            k = min(w, n - done)
+            self.step(k)
+            done += k
+            now = self._object_in_tool()
+            D = invert(last) @ now
+            moved_deg = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1, 1)))
+            if k == w and np.linalg.norm(D[:3, 3]) < still_m and moved_deg < still_deg:
+                break
+            last = now
+        return done * self.cfg.time_step_s
+
+    def _object_in_tool(self) -> NDArray[np.float64]:
+        s = self.sim.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True)
+        return invert(_T_from_pq(s[4], s[5])) @ self.object_pose()
 
     # ---------------------------------------------------------------------------------------
     # pictures

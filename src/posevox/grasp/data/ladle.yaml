@@ -7,7 +7,9 @@
 # failed on it (3 attempts per turn), so the rim grasp opposite the handle keeps a tolerance of
 # 150 degrees, not `any`.
 # yaw: how the grasp depends on the object's yaw (grasp-strategies/1: symmetry 1 | n | any about
-# axis_xy_m, tolerance_deg measured by bench/grasp_budget.py --per-strategy, 10 attempts).
+# axis_xy_m; a handle grasp's tolerance_deg is the largest yaw error of 10, 20, 30 degrees at
+# which bench/grasp_budget.py --per-strategy lifted the object 10 times in 10; turns about the
+# axis: bench/grasp_budget.py --turns).
 format: grasp-strategies/1
 object: ladle
 gripper: franka_panda_tcp

@@ -7,7 +7,9 @@
 # (0-180 degrees from the handle, the handle's own included, 3 attempts each), so it holds at
 # any yaw about the origin.
 # yaw: how the grasp depends on the object's yaw (grasp-strategies/1: symmetry 1 | n | any about
-# axis_xy_m, tolerance_deg measured by bench/grasp_budget.py --per-strategy, 10 attempts).
+# axis_xy_m; a handle grasp's tolerance_deg is the largest yaw error of 10, 20, 30 degrees at
+# which bench/grasp_budget.py --per-strategy lifted the object 10 times in 10; turns about the
+# axis: bench/grasp_budget.py --turns).
 format: grasp-strategies/1
 object: mug
 gripper: franka_panda_tcp
@@ -16,7 +18,7 @@ strategies:
   note: horizontally onto the outer part of the handle, from +x
   T_g2o: {xyz_m: [0.068, 0.0, 0.05], rpy_deg: [0, -90, 0]}
   T_pre2o: {xyz_m: [0.168, 0.0, 0.05], rpy_deg: [0, -90, 0]}
-  yaw: {symmetry: 1, tolerance_deg: 20}
+  yaw: {symmetry: 1, tolerance_deg: 0}
 - name: rim
   note: from above onto the rim opposite the handle, one finger inside the mug
   T_g2o: {xyz_m: [-0.039, 0.0, 0.088], rpy_deg: [180, 0, 90]}

@@ -3,7 +3,9 @@
 # rpy_deg: R = Rz(yaw) Ry(pitch) Rx(roll), fixed axes. The back handle is a half loop in the
 # object's xz plane at -x (18 mm tube): its outer, vertical part is at (-0.095, 0, 0.085).
 # yaw: how the grasp depends on the object's yaw (grasp-strategies/1: symmetry 1 | n | any about
-# axis_xy_m, tolerance_deg measured by bench/grasp_budget.py --per-strategy, 10 attempts).
+# axis_xy_m; a handle grasp's tolerance_deg is the largest yaw error of 10, 20, 30 degrees at
+# which bench/grasp_budget.py --per-strategy lifted the object 10 times in 10; turns about the
+# axis: bench/grasp_budget.py --turns).
 format: grasp-strategies/1
 object: watering_pot
 gripper: franka_panda_tcp
@@ -17,4 +19,4 @@ strategies:
   note: horizontally onto the outer part of the handle, from -x
   T_g2o: {xyz_m: [-0.092, 0.0, 0.085], rpy_deg: [0, 90, 0]}
   T_pre2o: {xyz_m: [-0.192, 0.0, 0.085], rpy_deg: [0, 90, 0]}
-  yaw: {symmetry: 1, tolerance_deg: 20}
+  yaw: {symmetry: 1, tolerance_deg: 0}
