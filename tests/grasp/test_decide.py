@@ -43,6 +43,7 @@ def test_a_yaw_ambiguous_prediction_executes_a_yaw_free_strategy_only() -> None:
     assert d.execute and d.rule == "yaw_free"
     assert [s.name for s in d.strategies] == ["rim"] and d.rules == {"rim": "yaw_free"}
     np.testing.assert_allclose(d.strategies[0].T_g2o, RIM.T_g2o)  # planned as taught
+    assert d.yaw_deg == {"rim": pytest.approx(104.8)}
     assert "105 (0.28)" in d.reason and d.to_json()["allowed"] == {"rim": "yaw_free"}
 
 
@@ -83,6 +84,7 @@ def test_a_flip_folds_onto_an_order_2_strategy_and_is_planned_at_the_arc_middle(
     # folded modulo 180: 10 and 16; the middle, 13, is 3 degrees from the estimate
     turned = d.strategies[0]
     np.testing.assert_allclose(turned.T_g2o, BODY2.yaw.turn(3.0) @ BODY2.T_g2o, atol=1e-12)
+    assert d.yaw_deg == {"body": pytest.approx(13.0)}
     # the same modes with too little of the posterior in them: the rest is spread
     thin = _pred(10.0, ((10.0, 0.30), (196.0, 0.25)))
     d = decide_grasp(thin, StrategySet("bottle", (BODY2,)))

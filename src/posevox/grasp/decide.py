@@ -90,12 +90,15 @@ class GraspDecision:
         strategies: the strategies to plan at the estimated pose, each already turned to the
             yaw it is to be planned at (empty when declining).
         rules: the rule that allowed each strategy, by name.
+        yaw_deg: the object yaw each allowed strategy is planned for, by name (degrees, base
+            frame): the estimate's, or for ``yaw_tolerance`` the middle of the candidates' arc.
     """
 
     rule: str
     reason: str
     strategies: tuple[GraspStrategy, ...] = ()
     rules: dict[str, str] = field(default_factory=dict)
+    yaw_deg: dict[str, float] = field(default_factory=dict)
 
     @property
     def execute(self) -> bool:
@@ -107,8 +110,9 @@ class GraspDecision:
         return StrategySet(base.object, self.strategies, base.gripper, base.source, base.extra)
 
     def to_json(self) -> dict[str, Any]:
-        """``rule``, ``reason`` and the allowed strategies with their rules."""
-        return {"rule": self.rule, "reason": self.reason, "allowed": dict(self.rules)}
+        """``rule``, ``reason``, the allowed strategies with their rules and planned yaws."""
+        return {"rule": self.rule, "reason": self.reason, "allowed": dict(self.rules),
+                "yaw_deg": {k: round(v, 2) for k, v in self.yaw_deg.items()}}
 
 
 def fold_arc(yaws_deg: list[float], period_deg: float) -> tuple[float, float]:
@@ -151,8 +155,9 @@ def decide_grasp(pred: Any, strategies: StrategySet,
     every = tuple(strategies.strategies)
     if pred.ok:
         return GraspDecision("confident", f"confidence {pred.confidence:.2f} >= "
-                             f"{pred.threshold:.2f}", every, dict.fromkeys(
-                                 strategies.names(), "confident"))
+                             f"{pred.threshold:.2f}", every,
+                             dict.fromkeys(strategies.names(), "confident"),
+                             dict.fromkeys(strategies.names(), float(pred.yaw_deg)))
     min_pos = pred.threshold if cfg.min_position_confidence is None \
         else cfg.min_position_confidence
     if pred.position_confidence < min_pos:
@@ -167,12 +172,14 @@ def decide_grasp(pred: Any, strategies: StrategySet,
     mass = float(sum(m for _, m in cands))
     allowed: list[GraspStrategy] = []
     rules: dict[str, str] = {}
+    yaws: dict[str, float] = {}
     needs: list[str] = []
     for s in every:
         dep = s.yaw
         if dep.free:
             allowed.append(s)
             rules[s.name] = "yaw_free"
+            yaws[s.name] = float(pred.yaw_deg)
             continue
         mid, half = fold_arc([y for y, _ in cands], dep.period_deg())
         if half <= dep.tolerance_deg and mass >= cfg.min_candidate_mass:
@@ -181,6 +188,7 @@ def decide_grasp(pred: Any, strategies: StrategySet,
             delta = (mid - float(pred.yaw_deg) + period / 2.0) % period - period / 2.0
             allowed.append(s.turned(delta))
             rules[s.name] = "yaw_tolerance"
+            yaws[s.name] = float((pred.yaw_deg + delta) % 360.0)
             continue
         why = dep.describe()
         if half > dep.tolerance_deg:
@@ -193,4 +201,4 @@ def decide_grasp(pred: Any, strategies: StrategySet,
                              + "; ".join(needs) + ")")
     rule = next(r for r in EXECUTE_RULES if r in rules.values())
     text = ", ".join(f"{n} {r}" for n, r in rules.items())
-    return GraspDecision(rule, f"{head}; planned with {text}", tuple(allowed), rules)
+    return GraspDecision(rule, f"{head}; planned with {text}", tuple(allowed), rules, yaws)

@@ -308,9 +308,10 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
 
 
 def format_table2(summaries: list[dict[str, Any]]) -> str:
-    """Table II (and the control) as text, with the paper's row where it has one."""
+    """Table II (and the control) as text, with the paper's row where it has one; ``by rule``
+    counts the successes of the estimates executed on a rule other than ``confident``."""
     head = (f"{'object':<16}{'attempts':>9}{'successes':>10}{'rate':>8}{'declined':>9}"
-            f"{'replaced':>9}{'control':>9}{'s/attempt':>10}   paper")
+            f"{'replaced':>9}{'control':>9}{'s/attempt':>10}{'cpu s':>7}   by rule   paper")
     lines = [head, "-" * len(head)]
     for s in summaries:
         paper = PAPER_TABLE2.get(s["object"])
@@ -318,9 +319,12 @@ def format_table2(summaries: list[dict[str, Any]]) -> str:
         ctrl = f"{100 * s['control_success_rate']:.1f} %" if s.get("control_success_rate") \
             is not None else "-"
         rate = f"{100 * s['success_rate']:.1f} %" if s.get("success_rate") is not None else "-"
+        other = ", ".join(f"{k} {v['successes']}/{v['attempts']}"
+                          for k, v in (s.get("rules") or {}).items() if k != "confident") or "-"
         lines.append(f"{s['object']:<16}{s['attempts']:>9}{s['successes']:>10}{rate:>8}"
                      f"{s['declined']:>9}{s['replaced']:>9}{ctrl:>9}"
-                     f"{s['s_per_attempt'] or 0:>10.2f}   {ptxt}")
+                     f"{s['s_per_attempt'] or 0:>10.2f}{s.get('cpu_s_per_attempt') or 0:>7.2f}"
+                     f"   {other}   {ptxt}")
     return "\n".join(lines)
 
 
@@ -432,6 +436,7 @@ def run_trials(
         "calibration": calib_path if calib is not None else "cell truth",
         "run": str(run_dir) if run_dir is not None else None,
         "mass_kg": round(cell.mass_kg, 3)}
+    extra["load_average_start"] = [round(v, 2) for v in os.getloadavg()]
     strip_saved = (root / "success_strip.png").exists()
     max_k = cfg.max_placements or 10 * cfg.attempts
     k = len(rows)
