@@ -444,6 +444,9 @@ def main() -> None:
                     help="train: lab (the plain lab sets) or lab2 (this issue's lab sets)")
     ap.add_argument("--n-test", type=int, default=50, help="testdata: frames per test set")
     ap.add_argument("--n-absent", type=int, default=100, help="testdata: frames without it")
+    ap.add_argument("--name", default=None,
+                    help="eval: the result's name (eval_<obj>_<name>.json; default the tag), "
+                         "e.g. to keep the same run evaluated by another posevox apart")
     ap.add_argument("--level", nargs="+", default=["off", "on"], choices=("off", "on", "run"),
                     help="eval: re-levelling at run time")
     args = ap.parse_args()
@@ -461,7 +464,7 @@ def main() -> None:
                         for k in TEST_KINDS}
         elif args.stage == "eval":
             res = evaluate_variant(args.work, obj, args.tag, args.level)
-            path = args.work / f"eval_{obj}_{args.tag}.json"
+            path = args.work / f"eval_{obj}_{args.name or args.tag}.json"
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(res, indent=1))
             tmp.replace(path)
