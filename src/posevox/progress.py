@@ -44,14 +44,28 @@ class _Lines:
 
 
 class tqdm(_tqdm):  # noqa: N801 - a drop-in for tqdm.tqdm
-    """:class:`tqdm.tqdm`, rarely and line by line where the output is not a terminal."""
+    """:class:`tqdm.tqdm`, rarely and line by line where the output is not a terminal.
+
+    There a new postfix or description (a running loss per batch) is shown with the next
+    update, not written at once: tqdm's ``set_postfix`` would otherwise add a line per call."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         f = kwargs.get("file")
         f = sys.stderr if f is None else f
-        if not _is_terminal(f) and not isinstance(f, _Lines):
+        self._to_log = not _is_terminal(f)
+        if self._to_log and not isinstance(f, _Lines):
             kwargs["file"] = _Lines(f)
             kwargs.setdefault("mininterval", LOG_INTERVAL_S)
             kwargs.setdefault("maxinterval", 10 * LOG_INTERVAL_S)
             kwargs.setdefault("ncols", 100)
         super().__init__(*args, **kwargs)
+
+    def set_postfix(self, ordered_dict: Any = None, refresh: bool | None = True,
+                    **kwargs: Any) -> None:
+        super().set_postfix(ordered_dict, refresh and not self._to_log, **kwargs)
+
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
+        super().set_postfix_str(s, refresh and not self._to_log)
+
+    def set_description(self, desc: str | None = None, refresh: bool | None = True) -> None:
+        super().set_description(desc, refresh and not self._to_log)

@@ -122,6 +122,23 @@ def test_a_bag_topic_and_a_cloud_in_millimetres(
     assert rc == 1
     assert text.startswith(f"{mm}: no confident pose: no point in the workspace")
     assert "looks like millimetres" in text and "0.001" in text
+    # a half-written MCAP (a killed recorder): its whole messages answered, the cut said
+    pytest.importorskip("mcap")
+    # 12 scenes of 8 x 2675 points (each point eight times): 500 kB messages, several chunks
+    many = [PointCloud(np.tile(scene_points_c(rng, 0.3 + 0.04 * k, 0.25, 10.0 * k, T), (8, 1)),
+                       stamp_ns=1_700_000_000_000_000_000 + k) for k in range(12)]
+    write_bag_clouds(tmp_path / "rec2", "/cam/points", many, fmt="mcap")
+    whole = next((tmp_path / "rec2").glob("*.mcap")).read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(whole[: len(whole) * 2 // 3])
+    rc = main(["predict", str(run), str(cut), "--dataset", str(data), "--min-confidence", "0",
+               "--json"])
+    printed = capsys.readouterr()
+    out, err = json.loads(printed.out), printed.err
+    assert rc == 0 and 1 <= len(out) < 12 and all("error" not in e for e in out)
+    assert [e["frame"] for e in out] == list(range(len(out)))
+    assert f"posevox predict: note: {cut}: not a complete MCAP" in err
+    assert f"{cut}: cut at" in err
 
 
 def test_threshold_samples_labels_and_pictures(

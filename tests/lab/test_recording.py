@@ -277,3 +277,19 @@ def test_cli_label_plain_csv_mcap_json(tmp_path: Path, capsys: pytest.CaptureFix
     assert "use --overwrite" in capsys.readouterr().err
     assert main([*argv, "--overwrite"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calib.yaml", "ds", "rec"]
+    # What a killed recorder leaves: the MCAP without its summary and footer, a chunk cut in two.
+    # label reads every whole message before the cut, labels those, and says so.
+    whole = next(Path(truth["recording"]).rglob("*.mcap")).read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(whole[: len(whole) * 2 // 3])
+    argv_cut = [*argv[: argv.index("--clouds") + 1], str(cut),
+                *argv[argv.index("--clouds") + 2: argv.index("--out") + 1], str(tmp_path / "cut")]
+    assert main([a for a in argv_cut if a != "--json"]) == 0
+    printed = capsys.readouterr().out
+    assert "note: " in printed and "not a complete MCAP" in printed and "cut at" in printed
+    info = json.loads((tmp_path / "cut" / "dataset.json").read_text())["labelling"]
+    assert 0 < info["n_clouds"] < len(truth["frames"])
+    assert any("cut at" in n for n in info["notes"])
+    stamps_whole = {s.stamp_ns for s in Dataset.open(out).samples}
+    stamps_cut = [s.stamp_ns for s in Dataset.open(tmp_path / "cut").samples]
+    assert stamps_cut and set(stamps_cut) <= stamps_whole

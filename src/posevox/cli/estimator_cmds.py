@@ -231,10 +231,11 @@ def _predict(args: argparse.Namespace) -> int:
         T, intrinsics = info.T_c2b, info.intrinsics
         if depth_scale is None and info.intrinsics is not None:
             depth_scale = info.depth_scale_m
+    notes: list[str] = []
     frames = itertools.chain(
         dataset_frames(ds, samples) if ds is not None else (),
         source_frames(args.inputs, topic=args.topic, intrinsics=intrinsics,
-                      depth_scale_m=depth_scale),
+                      depth_scale_m=depth_scale, notes=notes),
     )
     single = args.draw is not None and _single_input(args, len(samples))
     out: list[dict[str, Any]] = []
@@ -285,6 +286,8 @@ def _predict(args: argparse.Namespace) -> int:
         if len(out) > 1:
             print(f"{len(out)} frames: {counts['ok']} confident poses, {counts['doubt']} without "
                   f"a confident pose, {counts['error']} unreadable", file=sys.stderr)
+    for note in notes:  # on stderr with --json too: a cut recording is worth hearing
+        print(f"posevox predict: note: {note}", file=sys.stderr)
     if counts["error"]:
         return 2
     return 1 if counts["doubt"] else 0

@@ -158,6 +158,8 @@ def _label(args: argparse.Namespace) -> int:
         print(f"  dropped {n:5d}  {reason}")
     if summary.dropped.get("tilted"):
         print(f"  (largest tilt {summary.max_tilt_deg:.1f} deg; the object must stand upright)")
+    for note in summary.notes:
+        print(f"  note: {note}")
     return 0
 
 

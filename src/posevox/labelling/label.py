@@ -89,6 +89,8 @@ class LabelSummary:
         stamps_ns: (n_clouds,) the clouds' stamps (camera clock).
         labels: the per-cloud decisions and poses (MoCap-clock interpolation).
         max_tilt_deg: the largest tilt among the clouds that had a pose (NaN if none).
+        notes: what the reader said about the recording (a half-written MCAP: where it was
+            cut, and that every whole message before the cut was read).
     """
 
     out: Path
@@ -99,6 +101,7 @@ class LabelSummary:
     stamps_ns: NDArray[np.int64]
     labels: PoseLabels
     max_tilt_deg: float
+    notes: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         """The ``--json`` object: ``kept``, ``dropped`` and what else a script may want."""
@@ -111,12 +114,14 @@ class LabelSummary:
             "clock_offset_estimated": self.clock.estimated,
             "clock_offset_score": None if np.isnan(self.clock.score) else self.clock.score,
             "max_tilt_deg": None if np.isnan(self.max_tilt_deg) else self.max_tilt_deg,
+            "notes": list(self.notes),
         }
 
 
-def _clouds(path: Path, topic: str) -> Callable[[], Any]:
+def _clouds(path: Path, topic: str, notes: list[str]) -> Callable[[], Any]:
     """The clouds of ``topic``, read afresh at each call, through the readers ``posevox run``
-    and ``predict`` use: a half-written MCAP (a killed recorder) is read up to its cut."""
+    and ``predict`` use: a half-written MCAP (a killed recorder) is read up to its cut. What the
+    reader notes on the way (where the file was cut) is added to ``notes``, once."""
     from posevox.sensing.sources import BagSource
 
     def clouds() -> Iterator[PointCloud]:
@@ -128,6 +133,7 @@ def _clouds(path: Path, topic: str) -> Callable[[], Any]:
                                      "unreadable")
                 yield frame.cloud
         finally:
+            notes.extend(n for n in source.notes if n not in notes)
             source.close()
 
     return clouds
@@ -180,7 +186,8 @@ def label_recording(
         if isinstance(mocap, MocapTrack)
         else read_mocap(mocap, fmt=cfg.mocap_format, rigid_body=cfg.rigid_body, up_axis=cfg.up_axis)
     )
-    clouds = _clouds(rec, topic)
+    notes: list[str] = []
+    clouds = _clouds(rec, topic, notes)
 
     # Pass 1: stamps and motion profile (the clouds are read again to write them).
     stamps: list[int] = []
@@ -222,6 +229,7 @@ def label_recording(
         "n_clouds": len(t),
         "kept": int(kept.sum()),
         "dropped": labels.counts(),
+        "notes": notes,
         "config": config_to_dict(cfg),
     }
     if intrinsics is not None and shape0 != (intrinsics.height, intrinsics.width):
@@ -275,4 +283,5 @@ def label_recording(
         stamps_ns=t,
         labels=labels,
         max_tilt_deg=float(tilts.max()) if tilts.size else float("nan"),
+        notes=notes,
     )

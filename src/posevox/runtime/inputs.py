@@ -102,6 +102,7 @@ def source_frames(
     topic: str | None = None,
     intrinsics: Intrinsics | None = None,
     depth_scale_m: float | None = None,
+    notes: list[str] | None = None,
 ) -> Iterator[InputFrame]:
     """Every frame of every input, in order, through the readers of ``posevox run``
     (:func:`posevox.sensing.sources.open_source`).
@@ -113,6 +114,8 @@ def source_frames(
         inputs: files and folders (see the module docstring).
         topic: the PointCloud2 topic of recordings (None: each one's only cloud topic).
         intrinsics, depth_scale_m: for RGB-D PNG pairs (else read beside them; depth 1 mm).
+        notes: where given, what the readers had to work around is added to it once each
+            input is read (a half-written MCAP: where it was cut), for the user to hear.
     """
     from posevox.sensing.sources import open_source
 
@@ -143,4 +146,6 @@ def source_frames(
         except PoseVoxError as err:
             yield InputFrame(text, text, 0, error=str(err))
         finally:
+            if notes is not None:
+                notes.extend(n for n in source.notes if n not in notes)
             source.close()

@@ -358,7 +358,10 @@ class _McapStream:
         self.typestore = stores.get_typestore(stores.Stores.ROS2_HUMBLE)
         self._channels: dict[int, tuple[str, str]] = {}
         self._files: list[Any] = []
-        self.notes: list[str] = [f"{path}: {_why(cause)}: read its MCAP record by record"]
+        self.notes: list[str] = [
+            f"{path}: not a complete MCAP ({_why(cause)}; what a killed recorder leaves): "
+            "read record by record"
+        ]
         self.topics = self._scan()
 
     def _records(self, f: Path) -> Iterator[Any]:
