@@ -56,8 +56,12 @@ def test_train_writes_run_and_is_deterministic(data: Path, tmp_path: Path) -> No
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)
     with pytest.raises(RunError, match="holds a run already"):
         train(data, a, epochs=EPOCHS, seed=1, progress=False)
-    with pytest.raises(RunError, match="different config"):
+    with pytest.raises(RunError, match="different config") as err:
         train(data, a, epochs=EPOCHS + 1, seed=1, resume=True, progress=False)
+    # the field named by its dotted path, both values, and the way out
+    assert (f"stage1.epochs: the run has {EPOCHS}, these arguments give {EPOCHS + 1}"
+            in str(err.value))
+    assert "--restart" in str(err.value) and "\n" not in str(err.value)
 
 
 def test_resume_after_a_kill_gives_the_same_weights(

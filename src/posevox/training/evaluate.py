@@ -79,6 +79,18 @@ def metrics(
 def _plot(
     path: Path, ex: NDArray[Any], ey: NDArray[Any], ds: NDArray[Any], eyaw: NDArray[Any], title: str
 ) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = _errors_figure(ex, ey, ds, eyaw, title)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _errors_figure(
+    ex: NDArray[Any], ey: NDArray[Any], ds: NDArray[Any], eyaw: NDArray[Any], title: str
+) -> Any:
+    """The paper's Fig. 5: histograms of the x, y, sector and yaw errors (whole samples on the
+    count axes)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -98,12 +110,12 @@ def _plot(
 
     for ax in axes:
         ax.set_ylabel("samples")
-        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: no half samples
-    axes[2].xaxis.set_major_locator(MaxNLocator(integer=True))
+        # counts: no half samples (min_n_ticks=1: also where one sample is the most in a bin)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+    axes[2].xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    return fig
 
 
 def format_table(result: dict[str, Any]) -> str:

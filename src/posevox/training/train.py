@@ -337,6 +337,16 @@ def _write_log(run_dir: Path, rows: list[dict[str, Any]]) -> None:
 
 
 def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = _curves_figure(rows)
+    fig.savefig(run_dir / "curves.png", dpi=90)
+    plt.close(fig)
+
+
+def _curves_figure(rows: list[dict[str, Any]]) -> Any:
+    """The figure of ``curves.png``: per stage the train loss and the validation figure over
+    the epochs (whole epochs on the x axis, even for a run of one epoch)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -358,7 +368,9 @@ def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
         ax.set_ylabel("train loss", color="C0")
         ax.tick_params(axis="y", colors="C0", which="both", labelsize=7)
         ax.set_xlabel("epoch")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        # min_n_ticks=1: one or two epochs give integer ticks too (the default falls back to
+        # 0.945, 0.960, ... where fewer than two integers are in view)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
         ax.set_title(f"stage {stage}")
         axes_used = [ax]
         if all(metric in row for row in r):  # a fine-tuning run may have no validation split
@@ -373,8 +385,7 @@ def _plot_curves(run_dir: Path, rows: list[dict[str, Any]]) -> None:
             a.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
             a.yaxis.set_minor_formatter(plain)
     fig.tight_layout()
-    fig.savefig(run_dir / "curves.png", dpi=90)
-    plt.close(fig)
+    return fig
 
 
 def _train_stage(
@@ -488,6 +499,16 @@ def _train_stage(
     return {"best_epoch": best_epoch + 1, "best_metric": best_metric, "seconds": round(seconds, 2)}
 
 
+def _config_diff(saved: Any, now: Any, path: str = "") -> list[tuple[str, Any, Any]]:
+    """The dotted fields (``stage1.lr``) where two config dicts differ, with both values."""
+    if isinstance(saved, dict) and isinstance(now, dict):
+        out: list[tuple[str, Any, Any]] = []
+        for k in sorted(set(saved) | set(now), key=str):
+            out += _config_diff(saved.get(k), now.get(k), f"{path}{k}.")
+        return out
+    return [] if saved == now else [(path.rstrip("."), saved, now)]
+
+
 def _check_run_dir(run_dir: Path, cfg_dict: dict[str, Any], resume: bool) -> None:
     cfg_path = run_dir / "config.json"
     if resume:
@@ -504,8 +525,15 @@ def _check_run_dir(run_dir: Path, cfg_dict: dict[str, Any], resume: bool) -> Non
         saved.pop("refine_passes", None)
         cfg_dict = {k: v for k, v in cfg_dict.items() if k != "refine_passes"}
         if saved != cfg_dict:
-            diff = sorted(k for k in set(saved) | set(cfg_dict) if saved.get(k) != cfg_dict.get(k))
-            raise RunError(f"{cfg_path}: --resume with a different config (fields {diff})")
+            diff = _config_diff(saved, cfg_dict)
+            shown = "; ".join(f"{k}: the run has {a!r}, these arguments give {b!r}"
+                              for k, a, b in diff[:3])
+            more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
+            raise RunError(
+                f"{cfg_path}: --resume with a different config ({shown}{more}); resume with the "
+                "arguments the run was started with, or --restart to start again (its files are "
+                "kept aside)"
+            )
     elif any((run_dir / f).exists() for f in (*RUN_FILES, "checkpoint")):
         raise RunError(
             f"{run_dir}: holds a run already; use --resume to continue it, --restart to start "
