@@ -44,9 +44,12 @@ def test_generate_resume_and_show(tmp_path: Path, capsys: pytest.CaptureFixture[
     rc, err = _run(capsys, *args[:-1], "4", "--resume")
     assert rc == 2
     _one_line_error(err, "generate", "does not match")
-    rc, _ = _run(capsys, *args, "--resume")
+    rc, err = _run(capsys, *args, "--resume")
     assert rc == 0
     assert (out / "labels.csv").read_text() == full  # the same samples as an unbroken run
+    assert err.startswith(f"wrote 1 sample after the 2 already there (3 in all) of 'mug' to {out}")
+    rc, err = _run(capsys, *args, "--resume")
+    assert rc == 0 and err.startswith("wrote nothing: all 3 samples were there")
     assert (out / "rgb" / "000002.png").read_bytes() == last_rgb
     rc = main(["show", str(out), "--samples", "2", "--out", str(tmp_path / "p.png")])
     assert rc == 0 and (tmp_path / "p.png").stat().st_size > 10_000

@@ -110,11 +110,19 @@ def _generate(args: argparse.Namespace) -> int:
                                **fields)
     cfg = GenerateConfig(lab=lab, n=args.n, seed=args.seed, split=args.split,
                          negatives=args.negatives)
-    out = generate_dataset(cfg, args.out, mode=mode, progress=not args.quiet)
+    done: dict[str, int] = {}
+    out = generate_dataset(cfg, args.out, mode=mode, progress=not args.quiet, done=done)
     report = _placement(out)
     neg = f" ({report['negatives']} without the object)" if report["negatives"] else ""
     redraws = report["redraws"]
-    many = f"{cfg.n} sample" + ("s" if cfg.n != 1 else "")
+
+    def samples(n: int) -> str:
+        return f"{n} sample" + ("s" if n != 1 else "")
+
+    many = samples(done["written"])
+    if done["start"]:  # resumed: what this run added, and the whole
+        many = (f"{many} after the {done['start']} already there ({cfg.n} in all)"
+                if done["written"] else f"nothing: all {samples(cfg.n)} were there")
     print(f"wrote {many}{neg} of {args.object!r} to {out}; placements drawn again: "
           f"{redraws.get('out_of_view', 0)} out of view, "
           f"{redraws.get('no_visible_pixel', 0)} without a visible pixel "

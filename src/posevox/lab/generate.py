@@ -154,6 +154,7 @@ def generate_dataset(
     mode: str = "new",
     progress: bool = True,
     nthreads: int = 0,
+    done: dict[str, int] | None = None,
 ) -> Path:
     """Write ``cfg.n`` simulated samples as image pairs (rgb/, depth/ PNGs) into ``out``.
 
@@ -165,6 +166,8 @@ def generate_dataset(
             uninterrupted run writes) or ``"overwrite"``.
         progress: show a tqdm progress bar on stderr.
         nthreads: Open3D ray-casting threads (0 = all cores).
+        done: where given, filled with ``start`` (the samples the folder held already: 0 unless
+            resumed) and ``written`` (the samples this call wrote).
 
     Returns:
         The dataset folder; its dataset.json holds the placement totals
@@ -189,6 +192,8 @@ def generate_dataset(
         start = writer.n_done
         if start > cfg.n:
             raise DatasetError(f"{root}: holds {start} samples, more than n = {cfg.n}")
+        if done is not None:
+            done.update(start=start, written=0)
         bar = tqdm(total=cfg.n, initial=start, disable=not progress, unit="sample",
                    desc=f"generate {Path(cfg.lab.object).stem}")
         try:
@@ -203,6 +208,8 @@ def generate_dataset(
                     writer.add_image_pair(s.rgb, s.depth_m, present=False, split=splits[i],
                                           notes=notes)
                 bar.update(1)
+                if done is not None:
+                    done["written"] += 1
         finally:
             bar.close()
     info.extra["placement"] = placement_report(root)
