@@ -324,6 +324,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
 # --strict: a run trained by other code (another hash of the sources its weights depend on) is
 # retrained; without it a finished run with the same data and config is reused (ablations).
 STRICT = {"on": False}
+# --keep-runs: every finished run is reused whatever config and code trained it (its
+# few_shot.json says which commit did; the report lists it), e.g. runs trained before the
+# config gained fields that are no-ops at their defaults. Datasets stay keyed.
+KEEP = {"on": False}
 
 
 def _trained(run: Path, key: str, make: Any) -> Path:
@@ -334,6 +338,9 @@ def _trained(run: Path, key: str, make: Any) -> Path:
     if m.exists():
         info = json.loads(m.read_text())
         same = info.get("key") == key and (info.get("src") == src or not STRICT["on"])
+        if info.get("done") and KEEP["on"] and not same:
+            _log(f"{run.name}: kept (trained by commit {info.get('commit')}, another key)")
+            return run
         if same and info.get("done"):
             return run
         if not same:
@@ -434,12 +441,13 @@ def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
     f = out / f"eval_{test.name}_test.json"
     run_key = json.loads((run / "few_shot.json").read_text())["key"]
     mark = out / "key.json"
-    if f.exists() and mark.exists() and json.loads(mark.read_text()) == {
-            "run": run_key, "test": _data_key(test)}:
+    # the runtime's code is in the key: a run evaluated by another chain is evaluated again
+    want = {"run": run_key, "test": _data_key(test), "src": _training_source()}
+    if f.exists() and mark.exists() and json.loads(mark.read_text()) == want:
         r = json.loads(f.read_text())
     else:
         r = evaluate(run, test, "test", out_dir=out, progress=False)
-        mark.write_text(json.dumps({"run": run_key, "test": _data_key(test)}))
+        mark.write_text(json.dumps({**want, "commit": _commit()}))
     ps = r["per_sample"]
     e = np.asarray(ps["yaw_err_deg"])
     conf = np.asarray(ps["confidence"])
@@ -456,6 +464,8 @@ def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
         "above_threshold": float((conf >= thr).mean()),
         "wrong_above_threshold": int((~ok & (conf >= thr)).sum()),
         "train_seconds": st.get("train_seconds"),
+        "trained_by_commit": json.loads((run / "few_shot.json").read_text()).get("commit"),
+        "evaluated_by_commit": _commit(),
     }
 
 
@@ -539,8 +549,13 @@ def main() -> None:
     ap.add_argument("--yaw-k", default="30", help="comma list of K for --yaw")
     ap.add_argument("--strict", action="store_true",
                     help="retrain runs trained by other code (the figures to report)")
+    ap.add_argument("--keep-runs", action="store_true",
+                    help="reuse every finished run whatever config or code trained it (the "
+                    "report names the commit that trained each); without it a run whose config "
+                    "key changed is trained again")
     args = ap.parse_args()
     STRICT["on"] = args.strict
+    KEEP["on"] = args.keep_runs
     if not YCB.exists():
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
     import posevox.lab  # noqa: F401  (its source hash keys the lab datasets)
