@@ -202,6 +202,9 @@ def _cached(root: Path, key: str, n: int, build: Any) -> Path:
     if _done(root, key):
         return root
     m = root / "few_shot.json"
+    if KEEP["data"] and m.exists() and (root / "labels.csv").exists():
+        _log(f"{root.name}: kept (made by other code: --keep-data)")
+        return root
     if m.exists() and (root / "labels.csv").exists():
         with open(root / "labels.csv", newline="") as f:
             rows = sum(1 for _ in f) - 1
@@ -327,7 +330,7 @@ STRICT = {"on": False}
 # --keep-runs: every finished run is reused whatever config and code trained it (its
 # few_shot.json says which commit did; the report lists it), e.g. runs trained before the
 # config gained fields that are no-ops at their defaults. Datasets stay keyed.
-KEEP = {"on": False}
+KEEP = {"on": False, "data": False}
 
 
 def _trained(run: Path, key: str, make: Any) -> Path:
@@ -553,9 +556,14 @@ def main() -> None:
                     help="reuse every finished run whatever config or code trained it (the "
                     "report names the commit that trained each); without it a run whose config "
                     "key changed is trained again")
+    ap.add_argument("--keep-data", action="store_true",
+                    help="reuse every finished dataset folder whatever code made it (without "
+                    "it one whose key changed is rebuilt unless its sample 0 is byte for byte "
+                    "what the code makes now)")
     args = ap.parse_args()
     STRICT["on"] = args.strict
     KEEP["on"] = args.keep_runs
+    KEEP["data"] = args.keep_data
     if not YCB.exists():
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
     import posevox.lab  # noqa: F401  (its source hash keys the lab datasets)
