@@ -321,6 +321,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
                     "sim_data": False, "finetune": True, "keep": "best", "val_share": 0.25},
     "joint": {"what": "from scratch on sim + real (real share 1/2)", "sim_data": True,
               "finetune": False, "real_weight": 1.0},
+    # with --parent (another object's K = 0 run, where this object's was not trained): its
+    # weights as the start at the preset's learning rate, the fine-tuning schedule
+    "xfer": {"what": "another object's sim run adapted on sim + real at the full learning "
+             "rate (real share 1/2)", "sim_data": True, "finetune": True, "real_weight": 1.0,
+             "lr_scale": 1.0},
 }
 
 
@@ -420,7 +425,7 @@ def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Pat
         dirs = [data["sim"], real] if v["sim_data"] else [real]
         pc = RunFolder.open(parent).config
         e1, e2 = fewshot.FINETUNE_EPOCHS
-        s = fewshot.FINETUNE_LR_SCALE
+        s = float(v.get("lr_scale", fewshot.FINETUNE_LR_SCALE))
         fs = replace(fewshot.FINETUNE, parent_run=str(parent),
                      trainable=v.get("trainable", fewshot.FINETUNE.trainable),
                      stages=v.get("stages", fewshot.FINETUNE.stages),
@@ -552,6 +557,9 @@ def main() -> None:
     ap.add_argument("--yaw-k", default="30", help="comma list of K for --yaw")
     ap.add_argument("--strict", action="store_true",
                     help="retrain runs trained by other code (the figures to report)")
+    ap.add_argument("--parent", type=Path, default=None, metavar="RUN",
+                    help="start the K-shot runs from this finished run (another object's K = 0 "
+                    "run) instead of training this object's own (no K = 0 cell then)")
     ap.add_argument("--keep-runs", action="store_true",
                     help="reuse every finished run whatever config or code trained it (the "
                     "report names the commit that trained each); without it a run whose config "
@@ -580,9 +588,9 @@ def main() -> None:
         if args.data_only:
             continue
         w = args.work / key
-        parent = sim_run(w, data["sim"])
+        parent = args.parent if args.parent is not None else sim_run(w, data["sim"])
         ks = [int(k) for k in args.ks.split(",") if k.strip()]
-        if 0 in ks:
+        if 0 in ks and args.parent is None:
             res = evaluate_on(parent, data["real_test"], w)
             o["cells"].append({"variant": "sim", "k": 0, **res})
             _log(f"{key} K=0: {o['cells'][-1]}")
@@ -595,8 +603,9 @@ def main() -> None:
         if args.yaw:
             import yaw_ambiguity as ya
 
-            cases = {f"{key} K=0 on sim val": (parent, data["sim"], "val"),
-                     f"{key} K=0 on real": (parent, data["real_test"], "test")}
+            cases = {} if args.parent is not None else {
+                f"{key} K=0 on sim val": (parent, data["sim"], "val"),
+                f"{key} K=0 on real": (parent, data["real_test"], "test")}
             for k in [int(k) for k in args.yaw_k.split(",") if k.strip()]:
                 for v in [v for v in variants if VARIANTS[v]["finetune"]]:
                     cases[f"{key} {v} K={k} on real"] = (
