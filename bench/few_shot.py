@@ -451,7 +451,8 @@ def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
     mark = out / "key.json"
     # the runtime's code is in the key: a run evaluated by another chain is evaluated again
     want = {"run": run_key, "test": _data_key(test), "src": _training_source()}
-    if f.exists() and mark.exists() and json.loads(mark.read_text()) == want:
+    if f.exists() and mark.exists() and all(
+            json.loads(mark.read_text()).get(k) == v for k, v in want.items()):
         r = json.loads(f.read_text())
     else:
         r = evaluate(run, test, "test", out_dir=out, progress=False)
