@@ -9,7 +9,12 @@ For a run and a dataset split, every sample is predicted with :class:`posevox.ru
   target: none), and ``above_threshold``: the share trusted at all (the mug target: >= 85 %);
 * ``truth_in_candidates``: of the answers more than 5 degrees off, the share whose true yaw lies
   within 10 degrees of one of ``Prediction.yaw_candidates_deg`` (the posterior held it), and
-  for the flips, within 10 degrees of a candidate other than the answer.
+  for the flips, within 10 degrees of a candidate other than the answer;
+* with ``--feature X,Y,R`` (object frame, metres: the part of the object farther than R from the
+  vertical axis through X, Y, e.g. the mug's handle beyond its body): the points of every cloud
+  on that part at the labelled pose, and the figures split by whether the view shows it
+  (``feature_seen``: at least ``--feature-min-points``) or hides it, so that the errors a view
+  cannot avoid are told from those it could.
 
     .venv/bin/python bench/yaw_ambiguity.py --case mustard=RUN:DATA --case mug=RUN:DATA \
         --out out/bench/yaw_ambiguity.json
@@ -29,11 +34,31 @@ from typing import Any
 import numpy as np
 
 
-def analyse(run: Path, data: Path, split: str = "test", limit: int | None = None
+def feature_points(points_b: np.ndarray, x_m: float, y_m: float, yaw_deg: float,
+                   feature: tuple[float, float, float], z_min_m: float = 0.01,
+                   reach_m: float = 0.15) -> int:
+    """How many of a cloud's base-frame points lie on the object's feature at its labelled pose:
+    in the object frame (x, y about the label, yaw undone) farther than ``feature[2]`` from the
+    vertical axis through ``feature[:2]``, within ``reach_m`` of the label and above ``z_min_m``
+    (not the table)."""
+    P = np.asarray(points_b, np.float64)
+    P = P[np.isfinite(P[:, :3]).all(axis=1)]
+    d = P[:, :2] - (x_m, y_m)
+    a = np.radians(-yaw_deg)
+    c, s = np.cos(a), np.sin(a)
+    o = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1)
+    near = (np.hypot(o[:, 0], o[:, 1]) <= reach_m) & (P[:, 2] > z_min_m)
+    r = np.hypot(o[:, 0] - feature[0], o[:, 1] - feature[1])
+    return int((near & (r > feature[2])).sum())
+
+
+def analyse(run: Path, data: Path, split: str = "test", limit: int | None = None,
+            feature: tuple[float, float, float] | None = None, feature_min_points: int = 20
             ) -> dict[str, Any]:
-    """Per-sample predictions of ``run`` on ``data``'s ``split`` and the yaw-ambiguity figures."""
+    """Per-sample predictions of ``run`` on ``data``'s ``split`` and the yaw-ambiguity figures
+    (``feature``: see the module docstring)."""
     from posevox.data import Dataset
-    from posevox.frames import angle_diff_deg
+    from posevox.frames import angle_diff_deg, apply_T
     from posevox.runtime import Estimator
 
     est = Estimator.load(run)
@@ -43,9 +68,16 @@ def analyse(run: Path, data: Path, split: str = "test", limit: int | None = None
     rows: list[dict[str, Any]] = []
     for i in idx:
         s = ds.samples[int(i)]
-        p = est.predict(ds.load_cloud(int(i)).points, ds.info.T_c2b)
+        pts_c = ds.load_cloud(int(i)).points
+        p = est.predict(pts_c, ds.info.T_c2b)
+        extra: dict[str, Any] = {}
+        if feature is not None:
+            pts_b = apply_T(ds.info.T_c2b, np.asarray(pts_c)[:, :3])
+            n_f = feature_points(pts_b, s.x_m, s.y_m, s.yaw_deg, feature)
+            extra = {"feature_points": n_f, "feature_seen": n_f >= feature_min_points}
         if not p.found:
-            rows.append({"index": int(i), "found": False, "confidence": 0.0, "ok": False})
+            rows.append({"index": int(i), "found": False, "confidence": 0.0, "ok": False,
+                         **extra})
             continue
         e = abs(float(angle_diff_deg(p.yaw_deg, s.yaw_deg)))
         cands = [(float(y), float(m)) for y, m in p.yaw_candidates_deg]
@@ -57,9 +89,16 @@ def analyse(run: Path, data: Path, split: str = "test", limit: int | None = None
             "candidates": [[round(y, 2), round(m, 4)] for y, m in cands],
             "truth_in_candidates": bool(min(d) <= 10.0) if d else False,
             "truth_in_other_candidates": bool(min(d[1:]) <= 10.0) if len(d) > 1 else False,
+            **extra,
         })
-    return {"run": str(run), "data": str(data), "split": split, "threshold": est.threshold,
-            **summary(rows), "per_sample": rows}
+    out = {"run": str(run), "data": str(data), "split": split, "threshold": est.threshold,
+           **summary(rows)}
+    if feature is not None:
+        out["feature"] = {"xy_m": list(feature[:2]), "radius_m": feature[2],
+                          "min_points": feature_min_points,
+                          "seen": summary([r for r in rows if r["feature_seen"]]),
+                          "hidden": summary([r for r in rows if not r["feature_seen"]])}
+    return {**out, "per_sample": rows}
 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -75,6 +114,9 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     other = np.array([r["truth_in_other_candidates"] for r in found], bool)
     anyc = np.array([r["truth_in_candidates"] for r in found], bool)
     ncand = np.array([len(r["candidates"]) for r in found])
+
+    if not found:
+        return {"n": n, "n_no_prediction": n}
 
     def share(mask: np.ndarray, of: np.ndarray | None = None) -> float | None:
         base = np.ones_like(mask) if of is None else of
@@ -138,25 +180,62 @@ def table(cases: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def feature_table(cases: dict[str, dict[str, Any]]) -> str:
+    """Per case: the views that show the feature and those that hide it, each with its share
+    within 5 degrees, answers more than 5 degrees off, trusted share and off5 trusted."""
+    head = (f"{'case':<34}{'feature':>9}{'n':>5}{'yaw<=5':>8}{'off5':>6}{'trusted%':>9}"
+            f"{'off5>thr':>9}")
+    lines = [head, "-" * len(head)]
+    for name, c in cases.items():
+        for part in ("seen", "hidden"):
+            f = c["feature"][part]
+            if f["n"] == 0 or "flip_share" not in f:
+                lines.append(f"{name:<34}{part:>9}{f['n']:>5}")
+                continue
+            rows = [r for r in c["per_sample"] if r.get("feature_seen") == (part == "seen")
+                    and r["found"]]
+            off5 = sum(r["yaw_err_deg"] > 5.0 for r in rows)
+            lines.append(
+                f"{name:<34}{part:>9}{f['n']:>5}{100 * (1 - off5 / f['n']):>7.1f}%{off5:>6}"
+                f"{100 * f['above_threshold']:>9.1f}{f['off5_above_threshold']:>9}")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", action="append", required=True, metavar="NAME=RUN:DATA",
                     help="a run and a dataset to score (repeatable)")
     ap.add_argument("--split", default="test")
+    ap.add_argument("--feature", default=None, metavar="X,Y,R",
+                    help="object-frame metres: count the points farther than R from the "
+                    "vertical axis through X, Y (the mug's handle) and split the figures by "
+                    "whether the view shows them")
+    ap.add_argument("--feature-min-points", type=int, default=20,
+                    help="points on the feature for a view to show it (default 20)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/yaw_ambiguity.json"))
     args = ap.parse_args()
+    feature = None
+    if args.feature:
+        try:
+            fx, fy, fr = (float(v) for v in args.feature.split(","))
+        except ValueError:
+            raise SystemExit(f"--feature {args.feature}: expected X,Y,R in metres") from None
+        feature = (fx, fy, fr)
     cases = {}
     for spec in args.case:
         name, _, rest = spec.rpartition("=")  # names may hold "=" (K=30), paths rarely
         run, _, data = rest.partition(":")
         if not (name and run and data):
             raise SystemExit(f"--case {spec}: expected NAME=RUN:DATA")
-        cases[name] = analyse(Path(run), Path(data), args.split)
+        cases[name] = analyse(Path(run), Path(data), args.split, feature=feature,
+                              feature_min_points=args.feature_min_points)
         print(f"{name}: done", file=sys.stderr)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"command": " ".join(sys.argv), "cases": cases}, indent=1))
     plot(cases, args.out.with_suffix(".png"))
     print(table(cases))
+    if feature is not None:
+        print(feature_table(cases))
     print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
 
 
