@@ -420,9 +420,14 @@ def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Pat
         parent_key = None
     else:
         vs = float(v.get("val_share", 0.0))
-        real = subset_dataset(w / (f"real_{k}_val25" if vs else f"real_{k}"), data["real_pool"],
-                              k, val_share=vs)
-        dirs = [data["sim"], real] if v["sim_data"] else [real]
+        if k == 0:  # another object's run adapted on this one's simulation alone (--parent)
+            if not v["sim_data"]:
+                raise SystemExit(f"variant {variant}: K = 0 needs the simulated data")
+            dirs = [data["sim"]]
+        else:
+            real = subset_dataset(w / (f"real_{k}_val25" if vs else f"real_{k}"),
+                                  data["real_pool"], k, val_share=vs)
+            dirs = [data["sim"], real] if v["sim_data"] else [real]
         pc = RunFolder.open(parent).config
         e1, e2 = fewshot.FINETUNE_EPOCHS
         s = float(v.get("lr_scale", fewshot.FINETUNE_LR_SCALE))
@@ -430,7 +435,7 @@ def k_shot_run(w: Path, variant: str, k: int, data: dict[str, Path], parent: Pat
                      trainable=v.get("trainable", fewshot.FINETUNE.trainable),
                      stages=v.get("stages", fewshot.FINETUNE.stages),
                      keep=v.get("keep", fewshot.FINETUNE.keep),
-                     weights=(1.0, v["real_weight"]) if v["sim_data"] else None)
+                     weights=(1.0, v["real_weight"]) if v["sim_data"] and k else None)
         cfg = replace(pc, seed=0, fewshot=fs,
                       stage1=replace(pc.stage1, epochs=e1, lr=pc.stage1.lr * s),
                       stage2=replace(pc.stage2, epochs=e2, lr=pc.stage2.lr * s))
@@ -596,8 +601,11 @@ def main() -> None:
             o["cells"].append({"variant": "sim", "k": 0, **res})
             _log(f"{key} K=0: {o['cells'][-1]}")
         variants = [v.strip() for v in args.variants.split(",") if v.strip()]
-        for k in [k for k in ks if k > 0]:
+        # with --parent, K = 0 is the parent adapted on this object's simulation alone
+        for k in [k for k in ks if k > 0 or args.parent is not None]:
             for v in variants:
+                if k == 0 and not (VARIANTS[v]["finetune"] and VARIANTS[v]["sim_data"]):
+                    continue
                 run = k_shot_run(w, v, k, data, parent)
                 o["cells"].append({"variant": v, "k": k, **evaluate_on(run, data["real_test"], w)})
                 _log(f"{key} {v} K={k}: {o['cells'][-1]}")
