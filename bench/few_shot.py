@@ -563,6 +563,9 @@ def main() -> None:
     ap.add_argument("--yaw-k", default="30", help="comma list of K for --yaw")
     ap.add_argument("--strict", action="store_true",
                     help="retrain runs trained by other code (the figures to report)")
+    ap.add_argument("--pool", type=int, default=None, metavar="N",
+                    help=f"real labelled samples to draw the K-shot sets from (default {N_POOL}; "
+                    "the largest K needs at most N)")
     ap.add_argument("--parent", type=Path, default=None, metavar="RUN",
                     help="start the K-shot runs from this finished run (another object's K = 0 "
                     "run) instead of training this object's own (no K = 0 cell then)")
@@ -588,6 +591,8 @@ def main() -> None:
     for key in [k.strip() for k in args.objects.split(",") if k.strip()]:
         if key not in OBJECTS:
             raise SystemExit(f"unknown object {key!r}: one of {list(OBJECTS)}")
+        if args.pool is not None:
+            POOL[key] = args.pool
         data = object_data(key, args.work, T_c2b)
         o: dict[str, Any] = {"data": {k: str(v) for k, v in data.items()}, "cells": []}
         out["objects"][key] = o
