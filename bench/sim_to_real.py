@@ -429,9 +429,57 @@ def evaluate_variant(work: Path, obj: str, tag: str, levels: list[str]) -> dict[
     return res
 
 
+TABLE_KINDS = ("clean", "offsets", "clutter")
+
+
+def results_table(work: Path, objects: list[str], variants: list[str] | None) -> str:
+    """The before / after table (markdown) from the ``eval_<obj>_<name>.json`` files in
+    ``work``: per object and variant (``name:level``), within 1 cm & 5 deg on each test set,
+    mean e_x / e_y and yaw error on the offsets set, the wrong answers (> 2 cm) above the
+    threshold, and the scenes without the object below it."""
+    head = ("| object | variant | " + " | ".join(f"within 1 cm & 5 deg, {k}" for k in TABLE_KINDS)
+            + " | offsets: e_x / e_y cm, yaw deg (median) | > 2 cm off above threshold "
+            "(all sets) | absent below threshold | threshold |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for obj in objects:
+        picks: list[tuple[str, str]] = []
+        if variants:
+            for v in variants:
+                name, _, lv = v.partition(":")
+                picks.append((name, lv or "off"))
+        else:
+            for f in sorted(work.glob(f"eval_{obj}_*.json")):
+                name = f.stem[len(f"eval_{obj}_"):]
+                for lv in json.loads(f.read_text())["cases"]:
+                    picks.append((name, lv))
+        for name, lv in picks:
+            f = work / f"eval_{obj}_{name}.json"
+            if not f.exists():
+                continue
+            case = json.loads(f.read_text())["cases"].get(lv)
+            if not isinstance(case, dict):
+                continue
+            cells = [f"{100 * case[k]['within_1cm_5deg']:.0f} %" if k in case else "-"
+                     for k in TABLE_KINDS]
+            o = case.get("offsets", {})
+            err = (f"{o['e_x_cm']:.2f} / {o['e_y_cm']:.2f}, {o['yaw_err_deg']:.1f} "
+                   f"({o['yaw_err_deg_median']:.1f})") if o else "-"
+            wrong = sum(case[k].get("n_wrong_2cm_above_threshold", 0) for k in TABLE_KINDS
+                        if k in case)
+            n_wrong = sum(case[k].get("n_wrong_2cm", 0) for k in TABLE_KINDS if k in case)
+            a = case.get("absent", {})
+            absent = f"{100 * a['absent_below_threshold']:.0f} %" if a else "-"
+            thr = next((case[k]["threshold"] for k in case if "threshold" in case[k]), None)
+            lines.append(f"| {obj} | {name}, level {lv} | " + " | ".join(cells)
+                         + f" | {err} | {wrong} of {n_wrong} | {absent} | "
+                         + (f"{thr:.2f}" if thr is not None else "-") + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("stage", choices=("data", "data_after", "train", "testdata", "eval"))
+    ap.add_argument("stage", choices=("data", "data_after", "train", "testdata", "eval",
+                                      "table"))
     ap.add_argument("--work", type=Path, default=Path("out/bench/sim_to_real"))
     ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS))
     ap.add_argument("--tag", default="after", help="train: the run variant's name")
@@ -447,12 +495,18 @@ def main() -> None:
     ap.add_argument("--name", default=None,
                     help="eval: the result's name (eval_<obj>_<name>.json; default the tag), "
                          "e.g. to keep the same run evaluated by another posevox apart")
+    ap.add_argument("--variants", nargs="+", default=None, metavar="NAME[:LEVEL]",
+                    help="table: eval names and re-levelling case to show, e.g. before:off "
+                         "before_newrt:on now:on (default: every eval_*.json, every case)")
     ap.add_argument("--level", nargs="+", default=["off", "on"], choices=("off", "on", "run"),
                     help="eval: re-levelling at run time")
     args = ap.parse_args()
     if not YCB.exists():
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
     out: dict[str, Any] = {}
+    if args.stage == "table":
+        print(results_table(args.work, args.objects, args.variants))
+        return
     for obj in args.objects:
         if args.stage == "data":
             out[obj] = str(lab_dataset(args.work / f"lab_{obj}", obj))
