@@ -104,6 +104,13 @@ def test_bad_frames_are_skipped_with_the_reason(run_dir: Path) -> None:
     assert (g.skipped is None) == g.prediction.ok
     if g.skipped is not None:
         assert g.skipped.startswith("low confidence")
+    # the run's summary counts like reasons together, in words a person reads
+    from posevox.runtime.live import _reason_key
+
+    assert _reason_key("low confidence 0.07 < 0.50") == _reason_key("low confidence 0.31 < 0.50")
+    assert _reason_key("low confidence 0.07 < 0.50") == "low confidence (below 0.50)"
+    assert _reason_key(got[3].skipped or "") == _reason_key(
+        (got[3].skipped or "").replace("1", "7"))
     for a in got:
         json.dumps(a.to_json(), allow_nan=False)  # every answer is a valid JSON line
     assert Chain.load([f"m={run_dir}"], None).process(frames[4])[0].skipped == (

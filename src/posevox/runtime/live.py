@@ -8,6 +8,7 @@ closed properly (a second Ctrl-C stops at once).
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import threading
@@ -65,7 +66,11 @@ class RunSummary:
 
 
 def _reason_key(text: str) -> str:
-    """A skip reason without its numbers, so that like reasons count together."""
+    """A skip reason without its numbers, so that like reasons count together: "low confidence
+    (below 0.50)" keeps the run's threshold (one per run) and drops the frame's confidence."""
+    low = re.match(r"low confidence [\d.]+ < ([\d.]+)", text)
+    if low:
+        return f"low confidence (below {low.group(1)})"
     head = text.split(":")[0] if "low confidence" in text else text
     return "".join("#" if c.isdigit() else c for c in head)[:120]
 
