@@ -21,8 +21,10 @@ def register(sub: Any) -> None:
                    help="a built-in object or a coloured mesh file")
     p.add_argument("--n", type=int, default=1000,
                    help="samples to generate (default 1000: the paper's 600/200/200)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--preset", default="fast", choices=["fast", "paper"])
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the samples and of training (default 0)")
+    p.add_argument("--preset", default="fast", choices=["fast", "paper"],
+                   help="fast: the CPU recipe (default); paper: the paper's nets and recipe")
     p.add_argument("--epochs", type=int, default=None, help="override both stages' epochs")
     p.add_argument("--markers", action=argparse.BooleanOptionalAction, default=True,
                    help="the MoCap markers are on the object (default: on)")

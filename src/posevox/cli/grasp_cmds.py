@@ -64,7 +64,8 @@ def register(sub: Any) -> None:
     )
     p.add_argument("run", type=Path, help="the trained run (for the object)")
     p.add_argument("--object", required=True, help="built-in object name or mesh file")
-    p.add_argument("--attempts", type=int, default=30)
+    p.add_argument("--attempts", type=int, default=30,
+                   help="random placements to grasp (default 30, the paper's)")
     p.add_argument("--strategies", type=Path, help="a grasp-strategies/1 file (default: the "
                    "run's grasp_strategies.yaml, else the built-in object's)")
     p.add_argument("--only", nargs="+", metavar="NAME", help="use only these strategies")
@@ -75,7 +76,7 @@ def register(sub: Any) -> None:
     p.add_argument("--camera-downscale", type=int, default=1, metavar="K",
                    help="the cell's Kinect at 1/K resolution, as simulate-session --downscale "
                    "recorded it (give the camera the run was trained on; default 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the placements (default 0)")
     p.add_argument("--out", type=Path, help="output folder (default RUN/grasp_OBJECT)")
     p.add_argument("--no-control", action="store_true", help="skip the true-pose control")
     p.add_argument("--no-pictures", action="store_true", help="no failure pictures or strip")

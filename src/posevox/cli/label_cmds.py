@@ -43,7 +43,9 @@ def register(sub: Any) -> None:
         metavar="S",
         help="cloud clock minus MoCap clock, seconds (default: estimated from motion)",
     )
-    p.add_argument("--mocap-format", choices=("auto", "motive", "plain"), default="auto")
+    p.add_argument("--mocap-format", choices=("auto", "motive", "plain"), default="auto",
+                   help="the MoCap CSV's layout: motive (OptiTrack Motive export), plain "
+                   "(stamp_ns, x, y, z, qx, qy, qz, qw) or auto (from its first line)")
     p.add_argument(
         "--rigid-body",
         default=None,
@@ -57,7 +59,8 @@ def register(sub: Any) -> None:
         help="Motive's up axis (default y, Motive's default export)",
     )
     p.add_argument("--max-speed-m-s", type=float, default=None, help="drop faster samples")
-    p.add_argument("--max-angular-speed-deg-s", type=float, default=None)
+    p.add_argument("--max-angular-speed-deg-s", type=float, default=None,
+                   help="drop samples turning faster (degrees per second)")
     p.add_argument(
         "--max-gap-s",
         type=float,
@@ -106,9 +109,11 @@ def register(sub: Any) -> None:
         help="K distractors standing still on the bench through the recording (default 0; "
         "with clutter give label the offset: --clock-offset-s, from recording/truth.json)",
     )
-    s.add_argument("--mocap-format", choices=("motive", "plain"), default="motive")
-    s.add_argument("--bag-format", choices=("ros1", "sqlite3", "mcap"), default="ros1")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--mocap-format", choices=("motive", "plain"), default="motive",
+                   help="the MoCap CSV to write: motive (as OptiTrack Motive exports) or plain")
+    s.add_argument("--bag-format", choices=("ros1", "sqlite3", "mcap"), default="ros1",
+                   help="the recording: a ROS 1 .bag, or a ROS 2 bag (sqlite3 or MCAP)")
+    s.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     s.set_defaults(func=_simulate)
 
 

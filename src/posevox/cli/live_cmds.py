@@ -15,7 +15,7 @@ __all__ = ["register"]
 def register(sub: Any) -> None:
     """Add ``run`` and ``export`` to ``sub``."""
     e = sub.add_parser("export", help="export a run's nets for another backend (ONNX Runtime)")
-    e.add_argument("run", type=Path)
+    e.add_argument("run", type=Path, help="a trained run folder (posevox train)")
     e.add_argument("--onnx", action="store_true", required=True,
                    help="write RUN/onnx/stage{1,2}.onnx (needs the onnx extra)")
     e.set_defaults(func=_export)
@@ -25,13 +25,16 @@ def register(sub: Any) -> None:
         help="the chain as a ROS 1 node: PointCloud2 in, PoseStamped per object and TF out",
     )
     n.add_argument("runs", nargs="*", metavar="RUN", help="run folders (or NAME=RUN)")
-    n.add_argument("--run", dest="named", action="append", default=[], metavar="NAME=RUN")
+    n.add_argument("--run", dest="named", action="append", default=[], metavar="NAME=RUN",
+                   help="a run answering as NAME (repeat for several objects)")
     n.add_argument("--topic", required=True, help="the sensor_msgs/PointCloud2 topic")
     n.add_argument("--calib", type=Path, required=True, help="calibration YAML with T_c2b")
     n.add_argument("--name", default="posevox", help="the ROS node name")
-    n.add_argument("--min-confidence", type=float, default=None)
-    n.add_argument("--threads", type=int, default=1)
-    n.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto")
+    n.add_argument("--min-confidence", type=float, default=None, metavar="C",
+                   help="answers below this are not published (default: each run's threshold)")
+    n.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    n.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
+                   help="auto: ONNX Runtime where installed and the run is exported, else torch")
     n.add_argument("--refine", action="store_true", help="as posevox run --refine")
     n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
     n.set_defaults(func=_ros_node)
@@ -55,7 +58,8 @@ def register(sub: Any) -> None:
                    help="calibration YAML with T_c2b (and intrinsics for RGB-D pairs); not "
                    "needed for sim: or a dataset folder")
     p.add_argument("--out", type=Path, help="write the lines here instead of stdout")
-    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl")
+    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
+                   help="jsonl: one JSON object per frame and run (default); csv: one row each")
     p.add_argument("--out-bag", type=Path,
                    help="for a recording: write a recording of its kind with the input, "
                    "PoseStamped per object and TF (base -> posevox/OBJECT)")

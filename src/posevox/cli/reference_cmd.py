@@ -18,7 +18,7 @@ def register(sub: Any) -> None:
         "and write RUN/reference.ply, which `predict --refine` and `evaluate --refine` register "
         "against. `posevox train` writes it itself; this adds it to an older run.",
     )
-    p.add_argument("run", type=Path)
+    p.add_argument("run", type=Path, help="a trained run folder (posevox train)")
     p.add_argument(
         "data", type=Path, nargs="*",
         help="the run's dataset folder(s) (default: those its stats.json names)",
