@@ -11,11 +11,12 @@ Methods, all model-free (the reference clouds are fused from the labelled traini
 
 Data: the zoo's lab sets (bench/zoo.py: the Table I objects and the YCB scans, default Kinect v2
 camera, paper's splits) and their ``fast`` runs; a run without ``reference.ply`` gets one with
-:func:`posevox.training.fuse_reference` (no retraining). Table: the first ``--n-test`` test
-samples of each object. Stress (``--stress-objects``): the first ``--n-stress`` test poses
-re-rendered by the same lab with depth noise x1 / x2 / x4, with a box in front hiding 10 / 30 /
-50 % of the object's visible pixels, and the x1 clouds thinned to 1/4 and 1/16 of the pixels
-(every 2nd / 4th row and column).
+:func:`posevox.training.fuse_reference` (no retraining); with ``--no-build`` an object whose
+dataset is finished but whose run is not gets the baselines alone. Table: the first
+``--n-test`` test samples of each object. Stress (``--stress-objects``): the first
+``--n-stress`` test poses re-rendered by the same lab with depth noise x1 / x2 / x4, with a box
+in front hiding 10 / 30 / 50 % of the object's visible pixels, and the x1 clouds thinned to 1/4
+and 1/16 of the pixels (every 2nd / 4th row and column).
 
 Every method runs on one core (OMP / BLAS / numba / torch threads set to 1 before any import);
 ``ms`` is wall time of ``predict`` on the camera-frame cloud, ``cpu_ms`` the thread's CPU time
@@ -94,6 +95,7 @@ CODE = {
     "refine": code_key("runtime", "nets", "voxels", "geometry"),
 }
 METHODS = ("pca", "icp", "template", "posevox", "posevox_refine")
+NEED_RUN = ("posevox", "posevox_refine")
 LABEL = {
     "pca": "centroid + PCA",
     "icp": "ICP, 12 starts",
@@ -134,13 +136,20 @@ def _key(obj: Any) -> str:
 
 
 def zoo_entry(work: Path, key: str, build: bool) -> dict[str, Any]:
-    """The zoo's dataset and run of an object (built where missing, unless ``build`` is off)."""
+    """The zoo's dataset and run of an object (built where missing, unless ``build`` is off).
+
+    With ``build`` off, a finished dataset without a finished run gives ``run`` None (the
+    baselines alone are measured on it: they need no training) and ``run_skipped`` says why.
+    """
     if not build:
-        run = work / f"{key}_run"
+        data, run = work / f"{key}_data", work / f"{key}_run"
         marker = run / "zoo.json"
-        if not (marker.exists() and json.loads(marker.read_text()).get("done")):
-            return {"skipped": f"{run}: no finished zoo run (--no-build)"}
-        return {"data": str(work / f"{key}_data"), "run": str(run)}
+        if marker.exists() and json.loads(marker.read_text()).get("done"):
+            return {"data": str(data), "run": str(run)}
+        why = f"{run}: no finished zoo run (--no-build)"
+        if (data / "zoo.json").exists():  # lab_dataset writes it once the set is complete
+            return {"data": str(data), "run": None, "run_skipped": why}
+        return {"skipped": f"{why}, and {data} is not a finished zoo dataset"}
     try:
         return zoo.object_entry(work, key)
     except FileNotFoundError as err:
@@ -440,6 +449,8 @@ def table(objects: dict[str, Any], names: list[str]) -> str:
         if "table" not in o:
             continue
         for m in names:
+            if m not in o["table"]:
+                continue
             r = o["table"][m]
             extra = f" ({100 * r['refined_share']:.0f} % refined)" if m == "posevox_refine" else ""
             lines.append(
@@ -498,10 +509,12 @@ def plot_table(path: Path, objects: dict[str, Any], names: list[str]) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(17, 4.6))
     x = np.arange(len(keys))
     wbar = 0.8 / len(names)
+    nan = {"yaw_err_deg": math.nan, "within_1cm_5deg": math.nan, "ms_median": math.nan}
     for j, m in enumerate(names):
-        t = [objects[k]["table"][m] for k in keys]
+        t = [objects[k]["table"].get(m, nan) for k in keys]  # no bar: not measured (no run)
         off = x + (j - (len(names) - 1) / 2) * wbar
-        axes[0].bar(off, [max(r["yaw_err_deg"], 1e-2) for r in t], wbar, label=LABEL[m])
+        axes[0].bar(off, [max(r["yaw_err_deg"], 1e-2) if math.isfinite(r["yaw_err_deg"])
+                          else math.nan for r in t], wbar, label=LABEL[m])
         axes[1].bar(off, [100 * r["within_1cm_5deg"] for r in t], wbar)
         axes[2].bar(off, [r["ms_median"] for r in t], wbar)
     axes[0].set_yscale("log")
@@ -542,7 +555,10 @@ def plot_stress(path: Path, stress: dict[str, Any], names: list[str]) -> None:
         for r, (metric, ylabel, scale, log) in enumerate(rows):
             ax = axes[r, c]
             for m in names:
-                ys = [scale * float(np.mean([stress[k][cd][m][metric] for k in keys]))
+                have = [k for k in keys if m in stress[k][conds[0]]]
+                if not have:
+                    continue
+                ys = [scale * float(np.mean([stress[k][cd][m][metric] for k in have]))
                       for cd in conds]
                 ax.plot(range(len(conds)), [max(y, 1e-2) for y in ys], "o-", label=LABEL[m])
             ax.set_xticks(range(len(conds)))
@@ -601,32 +617,40 @@ def main() -> None:
             _log(f"{key}: skipped: {entry['skipped']}")
             result["objects"][key] = entry
             continue
-        data, run = Path(entry["data"]), Path(entry["run"])
-        obj: dict[str, Any] = {"data": str(data), "run": str(run)}
-        obj["reference"] = ensure_reference(out, key, run, data)
+        data = Path(entry["data"])
+        run = Path(entry["run"]) if entry["run"] is not None else None
+        obj: dict[str, Any] = {"data": str(data), "run": None if run is None else str(run)}
+        obj_names = [m for m in names if run is not None or m not in NEED_RUN]
+        if run is None:
+            obj["posevox_skipped"] = entry["run_skipped"]
+            _log(f"{key}: baselines only: {entry['run_skipped']}")
+            if not obj_names:
+                result["objects"][key] = obj
+                continue
         methods: dict[str, Any] = {}
-        if {"pca", "icp", "template"} & set(names):
+        if {"pca", "icp", "template"} & set(obj_names):
             bl, obj["fit"] = fit_baselines(out, key, data, args.fit_views)
             methods.update(bl)
-        if "posevox" in names or "posevox_refine" in names:
-            methods["posevox"] = Estimator.load(run)
-            methods["posevox_refine"] = Estimator.load(run, refine=True)
-        folder = RunFolder.open(run)
-        nets = [_stamp(run / "stage1.safetensors"), _stamp(run / "stage2.safetensors"),
-                _stamp(data / "labels.csv")]
         fit = [_stamp(out / "fits" / key / "fit.json")] if "fit" in obj else []
-        stamps = {
-            **{m: [*fit, CODE["baselines"]] for m in ("pca", "icp", "template")},
-            "posevox": [*nets, CODE["posevox"]],
-            "posevox_refine": [*nets, _stamp(folder.reference_path), CODE["refine"]],
-        }
+        stamps: dict[str, Any] = {m: [*fit, CODE["baselines"]]
+                                  for m in ("pca", "icp", "template")}
+        if run is not None:
+            obj["reference"] = ensure_reference(out, key, run, data)
+            if set(NEED_RUN) & set(names):
+                methods["posevox"] = Estimator.load(run)
+                methods["posevox_refine"] = Estimator.load(run, refine=True)
+            folder = RunFolder.open(run)
+            nets = [_stamp(run / "stage1.safetensors"), _stamp(run / "stage2.safetensors"),
+                    _stamp(data / "labels.csv")]
+            stamps["posevox"] = [*nets, CODE["posevox"]]
+            stamps["posevox_refine"] = [*nets, _stamp(folder.reference_path), CODE["refine"]]
         ws = Dataset.open(data).info.workspace
         assert ws is not None
         centre = ((ws.min_m[0] + ws.max_m[0]) / 2, (ws.min_m[1] + ws.max_m[1]) / 2)
         _log(f"{key}: table on {args.n_test} test samples")
         samples = Samples(data, args.n_test)
-        obj["table"] = evaluate_condition(out, key, "table", methods, samples, names, stamps,
-                                          centre)
+        obj["table"] = evaluate_condition(out, key, "table", methods, samples, obj_names,
+                                          stamps, centre)
         result["objects"][key] = obj
         if key in stress_keys:
             _log(f"{key}: stress sets ({args.n_stress} samples each)")
@@ -634,13 +658,14 @@ def main() -> None:
             st: dict[str, Any] = {}
             for cond, root in sets.items():
                 smp = Samples(root, args.n_stress)
-                st[cond] = evaluate_condition(out, key, cond, methods, smp, names, stamps, centre)
+                st[cond] = evaluate_condition(out, key, cond, methods, smp, obj_names, stamps,
+                                              centre)
                 st[cond]["hidden_share"] = json.loads((root / "stress.json").read_text())[
                     "hidden_share"]
             for k in DENSITY[1:]:
                 smp = Samples(sets["noise_x1"], args.n_stress, thin=k)
                 st[f"density_{k}"] = evaluate_condition(out, key, f"density_{k}", methods, smp,
-                                                        names, stamps, centre)
+                                                        obj_names, stamps, centre)
             result["stress"][key] = st
         atomic_write_json(out / "baselines.json", result)  # progress: what is done so far
     result["target_check"] = targets(result["objects"], names)
