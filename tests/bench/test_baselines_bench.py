@@ -48,7 +48,7 @@ def test_no_build_takes_finished_runs_and_datasets_only(tmp_path: Path) -> None:
 def test_an_object_without_posevox_rows_is_tabled_and_plotted(tmp_path: Path) -> None:
     def summary(err: float) -> dict[str, Any]:
         rec, smp = _record(err)
-        return bb.summarise(rec, smp, (0.5, 0.25))  # type: ignore[arg-type]
+        return bb.summarise(rec, smp, (0.5, 0.25))
 
     full = {m: summary(e) for m, e in zip(bb.METHODS, (80.0, 3.0, 9.0, 1.0, 0.5))}
     only = {m: summary(e) for m, e in zip(("pca", "icp", "template"), (70.0, 2.0, 4.0))}
