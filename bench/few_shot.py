@@ -459,9 +459,11 @@ def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
     if f.exists() and mark.exists() and all(
             json.loads(mark.read_text()).get(k) == v for k, v in want.items()):
         r = json.loads(f.read_text())
+        evaluated_by = json.loads(mark.read_text()).get("commit")
     else:
         r = evaluate(run, test, "test", out_dir=out, progress=False)
-        mark.write_text(json.dumps({**want, "commit": _commit()}))
+        evaluated_by = _commit()
+        mark.write_text(json.dumps({**want, "commit": evaluated_by}))
     ps = r["per_sample"]
     e = np.asarray(ps["yaw_err_deg"])
     conf = np.asarray(ps["confidence"])
@@ -479,7 +481,7 @@ def evaluate_on(run: Path, test: Path, w: Path) -> dict[str, Any]:
         "wrong_above_threshold": int((~ok & (conf >= thr)).sum()),
         "train_seconds": st.get("train_seconds"),
         "trained_by_commit": json.loads((run / "few_shot.json").read_text()).get("commit"),
-        "evaluated_by_commit": _commit(),
+        "evaluated_by_commit": evaluated_by,
     }
 
 

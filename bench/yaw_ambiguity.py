@@ -231,7 +231,14 @@ def main() -> None:
                               feature_min_points=args.feature_min_points)
         print(f"{name}: done", file=sys.stderr)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"command": " ".join(sys.argv), "cases": cases}, indent=1))
+    import subprocess
+
+    commit = subprocess.run(["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"],
+                            capture_output=True, text=True).stdout.strip() or None
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"command": " ".join(sys.argv), "commit": commit, "cases": cases},
+                              indent=1))
+    tmp.replace(args.out)
     plot(cases, args.out.with_suffix(".png"))
     print(table(cases))
     if feature is not None:
