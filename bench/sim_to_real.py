@@ -75,8 +75,10 @@ def _in_view(V_o: np.ndarray, T_o2b: np.ndarray, T_c2b: np.ndarray, margin_px: f
 
 
 def lab_dataset(root: Path, obj: str, *, seed: int = 0, counts: dict[str, int] | None = None,
-                n_distractors: int = 3) -> Path:
-    """The lab training set of one object at the calibrated viewpoint (see the module doc).
+                n_distractors: int = 3, real_distractors: bool = False) -> Path:
+    """The lab training set of one object at the calibrated viewpoint (see the module doc);
+    ``real_distractors``: the distractors are the real YCB scans ``TRAIN_DISTRACTORS`` (none of
+    them test clutter) instead of the lab's coloured primitives.
 
     Sample i draws from ``default_rng([seed, i])``; poses whose object is not whole in the
     image are redrawn (the lab would label them all the same).
@@ -96,8 +98,9 @@ def lab_dataset(root: Path, obj: str, *, seed: int = 0, counts: dict[str, int] |
     T = calibrated_T_c2b()
     cam = CameraConfig(intrinsics=Intrinsics(*D435_K), T_c2b=tuple(map(tuple, T.tolist())),
                        min_range_m=0.2, max_range_m=3.0)
+    dis = _train_distractors(root.parent) if real_distractors else None
     cfg = LabConfig(object=str(YCB / f"{OBJECTS[obj]}.ply"), camera=cam, markers=False,
-                    n_distractors=n_distractors)
+                    n_distractors=n_distractors, distractors_from=dis)
     lab = Lab(cfg, seed=seed, nthreads=1)
     V = np.asarray(lab.object_mesh.vertices)
     fp = footprint_xy(lab.object_mesh)
@@ -106,7 +109,8 @@ def lab_dataset(root: Path, obj: str, *, seed: int = 0, counts: dict[str, int] |
         workspace=Workspace(tuple(WORKSPACE["min_m"]), tuple(WORKSPACE["max_m"])),  # type: ignore[arg-type]
         sensor=cfg.describe(),
         extra={"generator": {"tool": "bench/sim_to_real.py lab_dataset", "seed": seed,
-                             "object": cfg.object, "n_distractors": n_distractors}},
+                             "object": cfg.object, "n_distractors": n_distractors,
+                             "distractors_from": dis}},
     )
     splits = [s for s, k in counts.items() for _ in range(k)]
     t0 = time.perf_counter()
@@ -131,6 +135,17 @@ def lab_dataset(root: Path, obj: str, *, seed: int = 0, counts: dict[str, int] |
     return root
 
 
+def _train_distractors(work: Path) -> str:
+    """A folder of links to the real scans the lab's training sets take as distractors."""
+    dis = work / "train_distractors"
+    dis.mkdir(parents=True, exist_ok=True)
+    for name in TRAIN_DISTRACTORS:
+        link = dis / f"{name}.ply"
+        if not link.exists():
+            link.symlink_to((YCB / f"{name}.ply").resolve())
+    return str(dis)
+
+
 def lab_dataset_after(root: Path, obj: str, *, seed: int = 0, n: int = 1250,
                       negatives: float = 0.2) -> Path:
     """The lab training set of this issue at the calibrated viewpoint: the D435 preset's
@@ -148,16 +163,11 @@ def lab_dataset_after(root: Path, obj: str, *, seed: int = 0, n: int = 1250,
     if _complete(root, n):
         return root
     _log(f"{root}: generating {n} lab samples of {obj} (sim2real, real distractors)")
-    dis = root.parent / "train_distractors"
-    dis.mkdir(parents=True, exist_ok=True)
-    for name in TRAIN_DISTRACTORS:
-        link = dis / f"{name}.ply"
-        if not link.exists():
-            link.symlink_to((YCB / f"{name}.ply").resolve())
+    dis = _train_distractors(root.parent)
     lab = LabConfig.for_camera(
         "d435", T_c2b=calibrated_T_c2b(), intrinsics=Intrinsics(*D435_K),
         object=str(YCB / f"{OBJECTS[obj]}.ply"), markers=False, n_distractors=3,
-        distractors_from=str(dis), randomise=RandomisationConfig.sim2real(),
+        distractors_from=dis, randomise=RandomisationConfig.sim2real(),
         workspace=Workspace(tuple(WORKSPACE["min_m"]), tuple(WORKSPACE["max_m"])),  # type: ignore[arg-type]
     )
     t0 = time.perf_counter()
@@ -478,8 +488,8 @@ def results_table(work: Path, objects: list[str], variants: list[str] | None) ->
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("stage", choices=("data", "data_after", "train", "testdata", "eval",
-                                      "table"))
+    ap.add_argument("stage", choices=("data", "data_real", "data_after", "train", "testdata",
+                                      "eval", "table"))
     ap.add_argument("--work", type=Path, default=Path("out/bench/sim_to_real"))
     ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=list(OBJECTS))
     ap.add_argument("--tag", default="after", help="train: the run variant's name")
@@ -488,8 +498,9 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                     help="train: a config override, e.g. augment.plane_tilt_deg=4")
     ap.add_argument("--epochs", type=int, default=None, help="train: both stages' epochs")
-    ap.add_argument("--data", choices=("lab", "lab2"), default="lab",
-                    help="train: lab (the plain lab sets) or lab2 (this issue's lab sets)")
+    ap.add_argument("--data", choices=("lab", "lab2", "lab3"), default="lab",
+                    help="train: lab (the plain lab sets), lab2 (this issue's randomised lab "
+                         "sets) or lab3 (the plain lab with real-scan distractors)")
     ap.add_argument("--n-test", type=int, default=50, help="testdata: frames per test set")
     ap.add_argument("--n-absent", type=int, default=100, help="testdata: frames without it")
     ap.add_argument("--name", default=None,
@@ -510,6 +521,8 @@ def main() -> None:
     for obj in args.objects:
         if args.stage == "data":
             out[obj] = str(lab_dataset(args.work / f"lab_{obj}", obj))
+        elif args.stage == "data_real":
+            out[obj] = str(lab_dataset(args.work / f"lab3_{obj}", obj, real_distractors=True))
         elif args.stage == "data_after":
             out[obj] = str(lab_dataset_after(args.work / f"lab2_{obj}", obj))
         elif args.stage == "testdata":
