@@ -118,7 +118,7 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
             for k, v in a.ms.items():
                 if k in ("read", "to_base", "total"):
                     ms[k] = v
-                elif k == "workspace_voxels":
+                elif k in ("level", "workspace_voxels"):
                     ms[k] = max(ms.get(k, 0.0), v)  # shared: once per group (one here)
                 else:
                     ms[k] = ms.get(k, 0.0) + v
