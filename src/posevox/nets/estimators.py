@@ -273,6 +273,18 @@ def yaw_modes(
 # ---------------------------------------------------------------- the fast preset's networks
 
 
+def translation_outputs(f: torch.Tensor, head: nn.Module, null_head: nn.Module | None
+                        ) -> Outputs:
+    """The translation heads on the backbone's features ``f`` (B, C, H/4, W/4): "heat",
+    "offset" and, with a null head, "null" (its logit from the map's max and mean)."""
+    y = head(f)
+    out = {"heat": y[:, 0], "offset": y[:, 1:]}
+    if null_head is not None:
+        g = torch.cat([f.amax(dim=(2, 3)), f.mean(dim=(2, 3))], dim=1)
+        out["null"] = null_head(g)[:, 0]
+    return out
+
+
 class FastTranslationNet(TranslationNet):
     """Depth collapsed at once, a small 2D CNN at output stride 4 and a bird's-eye heatmap.
 
@@ -318,13 +330,8 @@ class FastTranslationNet(TranslationNet):
         """(B, 4, D, H, W) -> {"heat": (B, H/4, W/4) logits, "offset": (B, 2, H/4, W/4)} and,
         with the null answer, "null": (B,) the logit of "the object is not here"."""
         check_grid_batch(x, N_FEATURES, self.dhw, "translation net")
-        f = self.body(self.collapse(self.patch3d(x)))
-        y = self.head(f)
-        out = {"heat": y[:, 0], "offset": y[:, 1:]}
-        if self.null_head is not None:
-            g = torch.cat([f.amax(dim=(2, 3)), f.mean(dim=(2, 3))], dim=1)
-            out["null"] = self.null_head(g)[:, 0]
-        return out
+        return translation_outputs(self.body(self.collapse(self.patch3d(x))), self.head,
+                                   self.null_head)
 
 
     def _cells(self, xy_m: torch.Tensor) -> torch.Tensor:

@@ -31,6 +31,7 @@ from posevox.nets.estimators import (
     Outputs,
     RotationNet,
     TranslationNet,
+    translation_outputs,
 )
 from posevox.voxels import N_FEATURES
 
@@ -114,13 +115,7 @@ class FusedTranslationNet(TranslationNet):
         y = torch.relu(torch.matmul(self.w_patch, y) + self.b_patch)  # (B, nd, C1, H * W)
         y = torch.relu(torch.matmul(self.w_col, y.reshape(b, -1, h * w)) + self.b_col)
         y = y.reshape(b, -1, h, w)
-        f = self.body(y)
-        y = self.head(f)
-        out = {"heat": y[:, 0], "offset": y[:, 1:]}
-        if self.null_head is not None:
-            g = torch.cat([f.amax(dim=(2, 3)), f.mean(dim=(2, 3))], dim=1)
-            out["null"] = self.null_head(g)[:, 0]
-        return out
+        return translation_outputs(self.body(y), self.head, self.null_head)
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """As :meth:`FastTranslationNet.decode`."""
