@@ -67,6 +67,17 @@ N_SIM = {"train": 600, "val": 200}
 N_POOL, N_TEST = 600, 200
 # The mustard bottle is here for its yaw (bench/yaw_ambiguity.py), not for the learning curve.
 POOL = {"mustard": 100}
+# The viewpoints. "captures": the real RealSense captures' camera, 0.30 m above the table. The
+# 24 cm pitcher does not fit in that view (bench/other_renderer.py finds 2 poses in 4000 fully
+# in the image), so it has a cell of its own: "high", a D435 0.60 m above the table looking
+# 47 degrees down at the bench's middle (a camera on a pole; 33 % of the poses over the area
+# fully in view), its depth cut at 1.2 m. Each object's folders under --work are keyed on it
+# (``<object>`` at "captures", ``<object>_<viewpoint>`` elsewhere).
+VIEWPOINTS: dict[str, dict[str, Any]] = {
+    "captures": {"max_range_m": MAX_RANGE_M},
+    "high": {"eye_m": [-0.1, 0.25, 0.60], "target_m": [0.45, 0.25, 0.0], "max_range_m": 1.2},
+}
+OBJECT_VIEWPOINT = {"pitcher": "high"}
 
 
 def _log(msg: str) -> None:
@@ -108,23 +119,28 @@ def _set_workspace(root: Path) -> None:
 # ------------------------------------------------------------------------------------------
 
 
-def viewpoint() -> tuple[np.ndarray, dict[str, Any]]:
-    """T_c2b of the real captures' camera (table-plane fit of mustard.npz), and its description;
+def viewpoint(name: str = "captures") -> tuple[np.ndarray, dict[str, Any]]:
+    """T_c2b of the viewpoint ``name`` (:data:`VIEWPOINTS`) and its description (with
+    ``max_range_m``). "captures": the real captures' camera (table-plane fit of mustard.npz);
     without ../shared/real a camera of the same kind (0.3 m up, 28 degrees down)."""
+    vp = VIEWPOINTS[name]
+    if "eye_m" in vp:
+        return orr.look_at_T_c2b(vp["eye_m"], vp["target_m"]), {"name": name, **vp}
     from generalise import table_frame
 
     cap = REAL / "mustard.npz"
     if cap.exists():
         z = np.load(cap)
         T, info = table_frame(z["depth_m"], z["K"])
-        return T, {"from": str(cap), **info}
+        return T, {"name": name, "from": str(cap), **info, **vp}
     T = orr.look_at_T_c2b([-0.1, 0.25, 0.30], [0.46, 0.25, 0.0])
-    return T, {"from": "look-at (no real capture here)"}
+    return T, {"name": name, "from": "look-at (no real capture here)", **vp}
 
 
-def other_camera(T_c2b: np.ndarray) -> orr.Camera:
-    return orr.D435(T_c2b, max_range_m=MAX_RANGE_M,
-                    model="D435-like at the real captures' pose (other renderer)")
+def other_camera(T_c2b: np.ndarray, max_range_m: float = MAX_RANGE_M) -> orr.Camera:
+    model = ("D435-like at the real captures' pose (other renderer)" if max_range_m == MAX_RANGE_M
+             else "D435-like (other renderer)")
+    return orr.D435(T_c2b, max_range_m=max_range_m, model=model)
 
 
 # ------------------------------------------------------------------------------------------
@@ -143,7 +159,8 @@ def other_camera(T_c2b: np.ndarray) -> orr.Camera:
 SIM_STYLES = ("d435_rand", "d435_sim2real", "d435", "kinect")
 
 
-def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray) -> Any:
+def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray,
+                max_range_m: float = MAX_RANGE_M) -> Any:
     from posevox.lab.camera import CameraConfig
     from posevox.lab.lab import LabConfig
     from posevox.lab.randomise import RandomisationConfig
@@ -155,7 +172,7 @@ def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray) -> Any:
     if style == "kinect":
         cam = CameraConfig(intrinsics=Intrinsics(*D435_K),
                            T_c2b=tuple(tuple(float(v) for v in r) for r in T_c2b),
-                           min_range_m=0.2, max_range_m=MAX_RANGE_M)
+                           min_range_m=0.2, max_range_m=max_range_m)
         return LabConfig(object=str(mesh), camera=cam, markers=False, workspace=ws)
     rnd = {
         "d435_sim2real": RandomisationConfig.sim2real(),
@@ -164,7 +181,7 @@ def _lab_config(style: str, mesh: Path, T_c2b: np.ndarray) -> Any:
     }.get(style, RandomisationConfig())
     cfg = LabConfig.for_camera("d435", T_c2b=T_c2b, intrinsics=Intrinsics(*D435_K),
                                object=str(mesh), markers=False, workspace=ws, randomise=rnd)
-    return replace(cfg, camera=replace(cfg.camera, max_range_m=MAX_RANGE_M))
+    return replace(cfg, camera=replace(cfg.camera, max_range_m=max_range_m))
 
 
 def _write_sim(root: Path, lab_cfg: Any, seed: int, n: int) -> None:
@@ -227,12 +244,13 @@ def _cached(root: Path, key: str, n: int, build: Any) -> Path:
     return root
 
 
-def sim_dataset(root: Path, style: str, mesh: Path, T_c2b: np.ndarray, seed: int) -> Path:
+def sim_dataset(root: Path, style: str, mesh: Path, T_c2b: np.ndarray, seed: int,
+                max_range_m: float = MAX_RANGE_M) -> Path:
     """The lab at the real camera's viewpoint (``style``: :data:`SIM_STYLES`): N_SIM train / val
     samples, split column filled."""
     from posevox.config import config_to_dict
 
-    lab_cfg = _lab_config(style, mesh, T_c2b)
+    lab_cfg = _lab_config(style, mesh, T_c2b, max_range_m)
     n = sum(N_SIM.values())
     key = _key({"lab": config_to_dict(lab_cfg), "seed": seed, "counts": N_SIM,
                 "lab_src": _source_hash(Path(str(sys.modules["posevox.lab"].__file__)).parent)})
@@ -240,13 +258,16 @@ def sim_dataset(root: Path, style: str, mesh: Path, T_c2b: np.ndarray, seed: int
 
 
 def real_dataset(root: Path, scan: orr.Scan, T_c2b: np.ndarray, n: int, seed: int,
-                 split: str) -> Path:
-    """``n`` samples of the other tool at the real camera's pose, every row in ``split``."""
-    key = _key({"scan": scan.name, "T_c2b": np.round(T_c2b, 9).tolist(), "n": n, "seed": seed,
-                "split": split, "workspace": WORKSPACE, "tool": _source_hash(Path(orr.__file__))})
+                 split: str, max_range_m: float = MAX_RANGE_M) -> Path:
+    """``n`` samples of the other tool at the camera pose ``T_c2b``, every row in ``split``."""
+    spec = {"scan": scan.name, "T_c2b": np.round(T_c2b, 9).tolist(), "n": n, "seed": seed,
+            "split": split, "workspace": WORKSPACE, "tool": _source_hash(Path(orr.__file__))}
+    if max_range_m != MAX_RANGE_M:  # the captures' folders keep the key they were built with
+        spec["max_range_m"] = max_range_m
+    key = _key(spec)
 
     def build(r: Path, k: int) -> None:
-        orr.write_dataset(r, scan, other_camera(T_c2b), k, seed=seed, split=split)
+        orr.write_dataset(r, scan, other_camera(T_c2b, max_range_m), k, seed=seed, split=split)
         _set_workspace(r)
 
     return _cached(root, key, n, build)
@@ -279,19 +300,27 @@ def subset_dataset(root: Path, pool: Path, k: int, val_share: float = 0.0) -> Pa
     return root
 
 
-def object_data(key: str, work: Path, T_c2b: np.ndarray, style: str = SIM_STYLES[0]
+def object_folder(work: Path, key: str, vp_name: str) -> Path:
+    """Where one object's datasets, runs and evaluations at one viewpoint live."""
+    return work / (key if vp_name == "captures" else f"{key}_{vp_name}")
+
+
+def object_data(key: str, work: Path, vp_name: str = "captures", style: str = SIM_STYLES[0]
                 ) -> dict[str, Path]:
-    """The sim and real datasets of one object (built once)."""
+    """The sim and real datasets of one object at the viewpoint ``vp_name`` (built once)."""
+    T_c2b, vp = viewpoint(vp_name)
+    r_m = float(vp["max_range_m"])
     scan = orr.load_scan(YCB / f"{OBJECTS[key]}.ply")
-    w = work / key
+    w = object_folder(work, key, vp_name)
     mesh = w / "mesh" / f"{OBJECTS[key]}.ply"
     if not mesh.exists():
         orr.write_scan_ply(scan, mesh)
     return {
-        "sim": sim_dataset(w / f"sim_{style}", style, mesh, T_c2b, seed=100),
+        "sim": sim_dataset(w / f"sim_{style}", style, mesh, T_c2b, seed=100, max_range_m=r_m),
         "real_pool": real_dataset(w / "real_pool", scan, T_c2b, POOL.get(key, N_POOL), seed=200,
-                                  split="train"),
-        "real_test": real_dataset(w / "real_test", scan, T_c2b, N_TEST, seed=300, split="test"),
+                                  split="train", max_range_m=r_m),
+        "real_test": real_dataset(w / "real_test", scan, T_c2b, N_TEST, seed=300, split="test",
+                                  max_range_m=r_m),
     }
 
 
@@ -575,6 +604,9 @@ def main() -> None:
                     help="reuse every finished run whatever config or code trained it (the "
                     "report names the commit that trained each); without it a run whose config "
                     "key changed is trained again")
+    ap.add_argument("--viewpoint", choices=["auto", *VIEWPOINTS], default="auto",
+                    help="the cell's camera: auto = each object's own (the pitcher 'high', the "
+                    f"others 'captures'; {OBJECT_VIEWPOINT}), or one for every object")
     ap.add_argument("--keep-data", action="store_true",
                     help="reuse every finished dataset folder whatever code made it (without "
                     "it one whose key changed is rebuilt unless its sample 0 is byte for byte "
@@ -587,20 +619,23 @@ def main() -> None:
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
     import posevox.lab  # noqa: F401  (its source hash keys the lab datasets)
 
-    T_c2b, vp = viewpoint()
-    _log(f"viewpoint: {vp}")
-    out: dict[str, Any] = {"viewpoint": vp, "objects": {}}
+    out: dict[str, Any] = {"objects": {}}
     for key in [k.strip() for k in args.objects.split(",") if k.strip()]:
         if key not in OBJECTS:
             raise SystemExit(f"unknown object {key!r}: one of {list(OBJECTS)}")
         if args.pool is not None:
             POOL[key] = args.pool
-        data = object_data(key, args.work, T_c2b)
-        o: dict[str, Any] = {"data": {k: str(v) for k, v in data.items()}, "cells": []}
+        vp_name = (OBJECT_VIEWPOINT.get(key, "captures") if args.viewpoint == "auto"
+                   else args.viewpoint)
+        vp = viewpoint(vp_name)[1]
+        _log(f"{key}: viewpoint {vp}")
+        data = object_data(key, args.work, vp_name)
+        o: dict[str, Any] = {"viewpoint": vp, "data": {k: str(v) for k, v in data.items()},
+                             "cells": []}
         out["objects"][key] = o
         if args.data_only:
             continue
-        w = args.work / key
+        w = object_folder(args.work, key, vp_name)
         parent = args.parent if args.parent is not None else sim_run(w, data["sim"])
         ks = [int(k) for k in args.ks.split(",") if k.strip()]
         if 0 in ks and args.parent is None:
