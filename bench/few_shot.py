@@ -219,12 +219,14 @@ def _cached(root: Path, key: str, n: int, build: Any) -> Path:
     if _done(root, key):
         return root
     m = root / "few_shot.json"
-    if KEEP["data"] and m.exists() and (root / "labels.csv").exists():
-        _log(f"{root.name}: kept (made by other code: --keep-data)")
-        return root
+    rows = -1
     if m.exists() and (root / "labels.csv").exists():
         with open(root / "labels.csv", newline="") as f:
             rows = sum(1 for _ in f) - 1
+    if KEEP["data"] and rows == n:
+        _log(f"{root.name}: kept (made by other code: --keep-data)")
+        return root
+    if rows >= 0:
         tmp = root.parent / f".{root.name}.probe"
         shutil.rmtree(tmp, ignore_errors=True)
         build(tmp, 1)
@@ -608,9 +610,9 @@ def main() -> None:
                     help="the cell's camera: auto = each object's own (the pitcher 'high', the "
                     f"others 'captures'; {OBJECT_VIEWPOINT}), or one for every object")
     ap.add_argument("--keep-data", action="store_true",
-                    help="reuse every finished dataset folder whatever code made it (without "
-                    "it one whose key changed is rebuilt unless its sample 0 is byte for byte "
-                    "what the code makes now)")
+                    help="reuse every finished dataset folder with the asked sample count "
+                    "whatever code made it (without it one whose key changed is rebuilt unless "
+                    "its sample 0 is byte for byte what the code makes now)")
     args = ap.parse_args()
     STRICT["on"] = args.strict
     KEEP["on"] = args.keep_runs
