@@ -535,8 +535,9 @@ def table(objs: dict[str, Any]) -> str:
             if v == "sim":
                 continue
             cells = []
+            uses_sim = VARIANTS[v]["finetune"] or VARIANTS[v].get("sim_data")
             for k in ks:
-                c = row.get(k) or (sim0 if k == 0 else None)
+                c = row.get(k) or (sim0 if k == 0 and uses_sim else None)
                 cells.append(f"{100 * c['within_1cm_5deg']:>8.1f}%" if c else f"{'-':>9}")
             lines.append(f"{key:<9}{v:<14}" + "".join(cells))
         if sim0 and len(by) == 1:
@@ -552,16 +553,17 @@ def plot(objs: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(objs), figsize=(5 * len(objs), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(objs), figsize=(5 * len(objs), 5.5), squeeze=False)
     for ax, (key, o) in zip(axes[0], objs.items()):
         sim0 = next((c for c in o["cells"] if c["variant"] == "sim"), None)
         for v in dict.fromkeys(c["variant"] for c in o["cells"] if c["variant"] != "sim"):
             cells = sorted((c for c in o["cells"] if c["variant"] == v), key=lambda c: c["k"])
-            if sim0 is not None and (VARIANTS[v]["finetune"] or VARIANTS[v].get("sim_data")):
+            if (sim0 is not None and (VARIANTS[v]["finetune"] or VARIANTS[v].get("sim_data"))
+                    and not any(c["k"] == 0 for c in cells)):
                 cells = [sim0, *cells]
             ks = [max(c["k"], 1) for c in cells]
             ax.plot(ks, [100 * c["within_1cm_5deg"] for c in cells], "o-",
-                    label=VARIANTS[v]["what"])
+                    color=f"C{list(VARIANTS).index(v) % 10}", label=VARIANTS[v]["what"])
         if sim0 is not None:
             ax.axhline(100 * sim0["within_1cm_5deg"], color="0.6", ls=":", lw=1,
                        label="K = 0 (simulation only)")
@@ -570,12 +572,34 @@ def plot(objs: dict[str, Any], path: Path) -> None:
         ax.set_xscale("log")
         ax.set_xlabel("real labelled samples K (K = 0 drawn at 1)")
         ax.set_ylabel("within 1 cm and 5 deg on 200 real test samples (%)")
-        ax.set_ylim(0, 100)
+        ax.set_ylim(-4, 104)
         ax.set_title(key)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16))
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def merge(paths: list[Path]) -> dict[str, Any]:
+    """The objects of several reports as one (``--merge``): per object its cells from every
+    file, a later file's (variant, K) cell replacing an earlier one's; each cell names its file."""
+    objs: dict[str, Any] = {}
+    for path in paths:
+        try:
+            rep = json.loads(path.read_text())
+            items = rep["objects"].items()
+        except (OSError, ValueError, KeyError, AttributeError) as e:
+            raise SystemExit(f"{path}: not a bench/few_shot.py report ({e})") from None
+        for key, o in items:
+            m = objs.setdefault(key, {"cells": {}, "yaw": {}, "viewpoint": o.get("viewpoint")})
+            for c in o.get("cells", []):
+                m["cells"][(c["variant"], c["k"])] = {**c, "report": str(path)}
+            m["yaw"].update(o.get("yaw", {}))
+    for m in objs.values():
+        m["cells"] = sorted(m["cells"].values(), key=lambda c: (c["variant"], c["k"]))
+        if not m["yaw"]:
+            del m["yaw"]
+    return objs
 
 
 # ------------------------------------------------------------------------------------------
@@ -613,7 +637,22 @@ def main() -> None:
                     help="reuse every finished dataset folder with the asked sample count "
                     "whatever code made it (without it one whose key changed is rebuilt unless "
                     "its sample 0 is byte for byte what the code makes now)")
+    ap.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
+                    help="train nothing: merge these reports (e.g. one per object) into one "
+                    "table, JSON (--out) and learning-curve PNG")
     args = ap.parse_args()
+    if args.merge:
+        objs = merge(args.merge)
+        merged = {"objects": objs, "merged_from": [str(p) for p in args.merge],
+                  "commit": _commit(), "command": " ".join(sys.argv)}
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(merged, indent=1))
+        tmp.replace(args.out)
+        plot(objs, args.out.with_suffix(".png"))
+        print(table(objs))
+        print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
+        return
     STRICT["on"] = args.strict
     KEEP["on"] = args.keep_runs
     KEEP["data"] = args.keep_data
