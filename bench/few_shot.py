@@ -588,8 +588,8 @@ def merge(paths: list[Path]) -> dict[str, Any]:
         try:
             rep = json.loads(path.read_text())
             items = rep["objects"].items()
-        except (OSError, ValueError, KeyError, AttributeError) as e:
-            raise SystemExit(f"{path}: not a bench/few_shot.py report ({e})") from None
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            raise SystemExit(f"{path}: not a bench/few_shot.py report ({e!r})") from None
         for key, o in items:
             m = objs.setdefault(key, {"cells": {}, "yaw": {}, "viewpoint": o.get("viewpoint")})
             for c in o.get("cells", []):
