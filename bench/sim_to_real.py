@@ -330,15 +330,20 @@ def train_variant(work: Path, obj: str, tag: str, sets: list[str], *, epochs: in
     return run
 
 
-def _estimator(run: Path, level: bool | None) -> Any:
-    """The run's Estimator with re-levelling on / off (None: the run's default); None where the
-    posevox in use has no re-levelling and ``level`` is True."""
+def _estimator(run: Path, level: bool | None, peaks: int | None = None) -> Any:
+    """The run's Estimator with re-levelling on / off (None: the run's default) and ``peaks``
+    stage-1 candidates (None: the posevox's default); None where the posevox in use has no
+    re-levelling and ``level`` is True."""
     import inspect
     from dataclasses import replace
 
     from posevox.runtime import Estimator
 
     est = Estimator.load(run)
+    if peaks is not None:
+        if not hasattr(est, "stage1_peaks"):
+            raise SystemExit("--peaks: this posevox has no stage1_peaks")
+        est.stage1_peaks = peaks
     if "level" not in inspect.signature(Estimator.load).parameters:
         return None if level else est
     if level is not None:
@@ -414,15 +419,16 @@ def evaluate_case(est: Any, parts: list[Path]) -> dict[str, Any]:
     return out
 
 
-def evaluate_variant(work: Path, obj: str, tag: str, levels: list[str]) -> dict[str, Any]:
+def evaluate_variant(work: Path, obj: str, tag: str, levels: list[str],
+                     peaks: int | None = None) -> dict[str, Any]:
     """Every test set of ``obj`` through the run ``run_<obj>_<tag>``, re-levelling off / on."""
     import posevox
 
     run = work / f"run_{obj}_{tag}"
     res: dict[str, Any] = {"run": str(run), "posevox": str(Path(posevox.__file__).parent),
-                           "cases": {}}
+                           "peaks": peaks, "cases": {}}
     for lv in levels:
-        est = _estimator(run, {"off": False, "on": True, "run": None}[lv])
+        est = _estimator(run, {"off": False, "on": True, "run": None}[lv], peaks)
         if est is None:
             res["cases"][lv] = "re-levelling not in this posevox"
             continue
@@ -511,6 +517,9 @@ def main() -> None:
                          "before_newrt:on now:on (default: every eval_*.json, every case)")
     ap.add_argument("--level", nargs="+", default=["off", "on"], choices=("off", "on", "run"),
                     help="eval: re-levelling at run time")
+    ap.add_argument("--peaks", type=int, default=None,
+                    help="eval: stage-1 candidates stage 2 checks (Estimator stage1_peaks; "
+                         "default the posevox's own)")
     args = ap.parse_args()
     if not YCB.exists():
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
@@ -530,7 +539,7 @@ def main() -> None:
                                             args.n_absent if k == "absent" else args.n_test))
                         for k in TEST_KINDS}
         elif args.stage == "eval":
-            res = evaluate_variant(args.work, obj, args.tag, args.level)
+            res = evaluate_variant(args.work, obj, args.tag, args.level, args.peaks)
             path = args.work / f"eval_{obj}_{args.name or args.tag}.json"
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(res, indent=1))

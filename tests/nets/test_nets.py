@@ -55,6 +55,32 @@ def test_fast_translation_decode_inverts_the_target() -> None:
     assert conf_flat.item() < 0.05  # nothing there: a flat heatmap has no confidence
 
 
+def test_fast_translation_decode_peaks_are_the_local_maxima_best_first() -> None:
+    spec = workspace_grid(DEFAULT_WORKSPACE)
+    net = FastTranslationNet(spec)
+    h, w = net.out_hw
+    heat = torch.full((1, h, w), -20.0, dtype=torch.float64)
+    offset = torch.zeros(1, 2, h, w, dtype=torch.float64)
+    heat[0, 3, 5], heat[0, 4, 5] = 10.0, 9.0  # one blob: a single maximum
+    heat[0, 10, 20] = 9.5  # a second object
+    out = {"heat": heat, "offset": offset}
+    xy, conf = net.decode_peaks(out, 3)
+    assert xy.shape == (1, 3, 2) and conf.shape == (1, 3)
+    xy1, conf1 = net.decode(out)
+    torch.testing.assert_close(xy[:, 0], xy1)  # the first is decode's answer
+    torch.testing.assert_close(conf[:, 0], conf1)
+    cell = torch.tensor(net.out_cell_m, dtype=torch.float64)
+    lo = torch.tensor(spec.min_m[:2], dtype=torch.float64)
+    torch.testing.assert_close(xy[0, 1], lo + torch.tensor([20.5, 10.5], dtype=torch.float64) * cell)
+    assert conf[0, 0] > conf[0, 1] > 0.3 and conf[0, 2] < 1e-6  # nothing else there
+    one_xy, one_conf = net.decode_peaks(out, 1)
+    torch.testing.assert_close(one_xy[:, 0], xy1)
+    # the paper's regression net has one answer whatever k
+    paper = PaperTranslationNet(spec, width=0.25, fc=32)
+    p_xy, p_conf = paper.decode_peaks({"xy_m": torch.zeros(2, 2)}, 3)
+    assert p_xy.shape == (2, 1, 2) and p_conf.shape == (2, 1)
+
+
 def test_fast_rotation_decode_continuous_yaw() -> None:
     net = FastRotationNet((60, 60, 40))
     logits = torch.full((1, 72), -10.0)

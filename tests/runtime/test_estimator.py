@@ -16,9 +16,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
 from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
 
 from posevox.cli.main import main
-from posevox.errors import CloudError, InputError, RunError
+from posevox.errors import CloudError, ConfigError, InputError, RunError
 from posevox.runtime import Estimator
-from posevox.runtime.pipeline import STAGES
+from posevox.runtime.pipeline import STAGES, run_nets
 from posevox.sensing.files import write_ply
 
 
@@ -47,6 +47,37 @@ def test_predict_gives_a_pose_and_refuses_bad_input(run_and_data: tuple[Path, Pa
         est.predict(np.zeros((10, 5)), T)
     with pytest.raises(InputError, match="T_c2b"):
         est.predict(P, np.ones((4, 4)))
+
+
+def test_stage1_peaks_choose_the_candidate_stage2_is_surest_of(
+    run_and_data: tuple[Path, Path],
+) -> None:
+    run, _ = run_and_data
+    with pytest.raises(ConfigError, match="stage1_peaks"):
+        Estimator.load(run, stage1_peaks=0)
+    one, three = Estimator.load(run, stage1_peaks=1), Estimator.load(run, stage1_peaks=3)
+    T = camera_T_c2b()
+    rng = np.random.default_rng(4)
+    clouds = [scene_points_c(rng, x, 0.25, 40.0, T, distractor_xy=(d, 0.3))
+              for x, d in ((0.3, 0.7), (0.7, 0.3))]
+    cfg = one.config
+    assert cfg.voxel.crop_box_m is not None
+    for P in clouds:
+        Pb = P[np.isfinite(P[:, 0])].copy()
+        Pb[:, :3] = Pb[:, :3] @ T[:3, :3].T + T[:3, 3]
+        grid, n_ws = one.workspace_voxels([Pb])
+        res = {k: run_nets(est.net1, est.net2, grid, n_ws, [Pb], workspace=cfg.workspace,
+                           crop_box_m=cfg.voxel.crop_box_m,
+                           crop_shape_xyz=cfg.voxel.crop_shape_xyz,
+                           count_mode=cfg.voxel.count_mode, refine_passes=cfg.refine_passes,
+                           device=est.device, peaks=k)
+               for k, est in ((1, one), (3, three))}
+        score = {k: float(np.sqrt(r.conf1[0]) * r.conf2[0]) for k, r in res.items()}
+        assert score[3] >= score[1] - 1e-9  # stage 1's own peak is among the three
+        assert res[3].xy_m.shape == (1, 2) and res[3].yaw_probs is not None
+        assert res[3].yaw_probs.shape == (1, 72)
+        p = three.predict(P, T)
+        assert math.isfinite(p.x_m) and 0.0 <= p.confidence <= 1.0
 
 
 def test_bare_bench_has_low_confidence(run_and_data: tuple[Path, Path]) -> None:
@@ -108,6 +139,13 @@ def test_cli_evaluate_and_predict(
     assert rc == (0 if out[0]["ok"] else 1)  # 1: no confident pose
     assert main(["predict", str(run), str(cloud), "--dataset", str(data)]) == rc
     assert "yaw" in capsys.readouterr().out
+    # --peaks 1: stage 1's highest peak alone; an impossible count is a one-line error
+    assert main(["predict", str(run), str(cloud), "--calib", str(calib), "--json",
+                 "--peaks", "1"]) in (0, 1)
+    one = json.loads(capsys.readouterr().out)
+    assert set(one[0]) >= {"x_m", "y_m", "yaw_deg", "confidence"}
+    assert main(["predict", str(run), str(cloud), "--calib", str(calib), "--peaks", "0"]) == 2
+    assert "stage1_peaks" in capsys.readouterr().err
     calib.write_text("T_c2b: [[1, 0], [0, 1]]\n")
     assert main(["predict", str(run), str(cloud), "--calib", str(calib)]) == 2
     assert "T_c2b" in capsys.readouterr().err

@@ -20,6 +20,14 @@ _REFINE_HELP = (
 )
 
 
+def add_peaks_argument(p: argparse.ArgumentParser) -> None:
+    """``--peaks N``: the Estimator's ``stage1_peaks``."""
+    p.add_argument("--peaks", type=int, default=None, metavar="N",
+                   help="stage 1's highest heatmap peaks that stage 2 checks, the answer the one "
+                   "it is surest of (1-16; default 3; 1: the highest peak alone). Finds the "
+                   "object where another one took stage 1's highest peak")
+
+
 def register(sub: Any) -> None:
     """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
     p = sub.add_parser("train", help="train both stages on one or several datasets")
@@ -85,6 +93,7 @@ def register(sub: Any) -> None:
                    help="evaluate although DATA names another object than the run was trained on")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
+    add_peaks_argument(p)
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser(
@@ -130,6 +139,7 @@ def register(sub: Any) -> None:
                    help="print a JSON list on stdout: per frame the pose, ok, confidence, "
                    "threshold, reason (and label), or an error field")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
+    add_peaks_argument(p)
     p.set_defaults(func=_predict)
 
 
@@ -166,7 +176,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     from posevox.training.evaluate import evaluate, format_table
 
     res = evaluate(args.run, args.data, args.split, progress=not args.json, refine=args.refine,
-                   min_confidence=args.min_confidence, force=args.force)
+                   min_confidence=args.min_confidence, force=args.force,
+                   stage1_peaks=args.peaks)
     if args.json:
         slim = {k: v for k, v in res.items() if k != "per_sample"}
         print(json.dumps(slim))
@@ -207,7 +218,8 @@ def _predict(args: argparse.Namespace) -> int:
     if args.draw is not None:
         check_figure_path(args.draw)
         check_writable(args.draw, "--draw")
-    est = Estimator.load(args.run, refine=args.refine, min_confidence=args.min_confidence)
+    est = Estimator.load(args.run, refine=args.refine, min_confidence=args.min_confidence,
+                         stage1_peaks=args.peaks)
     T = None
     intrinsics = None
     depth_scale = args.depth_scale

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from posevox.cli.estimator_cmds import add_peaks_argument
 from posevox.errors import InputError
 
 __all__ = ["register"]
@@ -36,6 +37,7 @@ def register(sub: Any) -> None:
     n.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
                    help="auto: ONNX Runtime where installed and the run is exported, else torch")
     n.add_argument("--refine", action="store_true", help="as posevox run --refine")
+    add_peaks_argument(n)
     n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
     n.set_defaults(func=_ros_node)
 
@@ -74,6 +76,7 @@ def register(sub: Any) -> None:
     p.add_argument("--refine", action="store_true",
                    help="refine each pose by model-free ICP against the run's reference cloud "
                    "(kept only where it fits better; needs RUN/reference.ply)")
+    add_peaks_argument(p)
     p.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer (the paper's last stage): each "
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
@@ -108,7 +111,8 @@ def _run(args: argparse.Namespace) -> int:
         if T is None:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
         chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
-                           backend=args.backend, refine=args.refine)
+                           backend=args.backend, refine=args.refine,
+                           stage1_peaks=args.peaks)
         if args.grasp:
             if calib is None or calib.T_b2r is None:
                 raise InputError(
@@ -156,7 +160,8 @@ def _ros_node(args: argparse.Namespace) -> int:
     import_rospy()  # fail before loading the runs where ROS 1 is missing
     T = load_T_c2b(args.calib)
     chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
-                       backend=args.backend, refine=args.refine)
+                       backend=args.backend, refine=args.refine,
+                       stage1_peaks=args.peaks)
     Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
     return 0
 

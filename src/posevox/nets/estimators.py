@@ -82,6 +82,12 @@ class TranslationNet(nn.Module):
         a net without that answer."""
         return None
 
+    def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Up to ``k`` candidate positions, best first: (xy_m (B, k', 2), confidence (B, k')).
+        A net with one answer gives it alone (k' = 1)."""
+        xy, conf = self.decode(out)
+        return xy[:, None], conf[:, None]
+
 
 class RotationNet(nn.Module):
     """Stage 2: a crop grid batch -> yaw (degrees) and, where the net refines, the residual
@@ -410,6 +416,31 @@ class FastTranslationNet(TranslationNet):
         if "null" not in out:
             return None
         return torch.sigmoid(out["null"])
+
+    def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``k`` highest local maxima of the heatmap (3 x 3 cells), best first, each as
+        :meth:`decode` reads its peak: (xy_m (B, k, 2), confidence (B, k)). The first is
+        :meth:`decode`'s answer; where the map has fewer maxima the rest have confidence 0."""
+        heat, offset = out["heat"], out["offset"]
+        b, h, w = heat.shape
+        k = max(1, min(int(k), h * w))
+        p = torch.softmax(heat.reshape(b, -1), dim=1).reshape(b, 1, h, w)
+        local = p == F.max_pool2d(p, 3, stride=1, padding=1)
+        score = torch.where(local, p, torch.full_like(p, -1.0)).reshape(b, -1)
+        score[torch.arange(b), p.reshape(b, -1).argmax(dim=1)] = 2.0  # decode's peak first
+        top, idx = torch.topk(score, k, dim=1)
+        iv, iu = idx // w, idx % w
+        rows = torch.arange(b, device=heat.device)[:, None].expand(b, k)
+        off = offset.permute(0, 2, 3, 1)[rows, iv, iu]  # (B, k, 2)
+        uv = torch.stack([iu + 0.5 + off[..., 0], iv + 0.5 + off[..., 1]], dim=-1)
+        lo = torch.tensor(self.spec.min_m[:2], dtype=heat.dtype, device=heat.device)
+        cell = torch.tensor(self.out_cell_m, dtype=heat.dtype, device=heat.device)
+        mass = F.avg_pool2d(p, 3, stride=1, padding=1, count_include_pad=True) * 9.0
+        conf = mass.reshape(b, -1).gather(1, idx).clamp(0.0, 1.0)
+        conf = torch.where(top >= 0.0, conf, torch.zeros_like(conf))
+        if "null" in out:
+            conf = conf * (1.0 - torch.sigmoid(out["null"]))[:, None]
+        return lo + uv * cell, conf
 
 
 class FastRotationNet(RotationNet):

@@ -125,6 +125,10 @@ class FusedTranslationNet(TranslationNet):
         """As :meth:`FastTranslationNet.absent_prob`."""
         return self.original.absent_prob(out)
 
+    def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """As :meth:`FastTranslationNet.decode_peaks`."""
+        return self.original.decode_peaks(out, k)
+
 
 class FusedRotationNet(RotationNet):
     """:class:`FastRotationNet` for inference (see the module docstring); ``decode`` is the

@@ -174,6 +174,9 @@ class _OrtNet:
     def absent_prob(self, out: Outputs) -> Any:
         return self.net.absent_prob(out)
 
+    def decode_peaks(self, out: Outputs, k: int) -> Any:
+        return self.net.decode_peaks(out, k)
+
     @property
     def has_null(self) -> bool:
         return bool(getattr(self.net, "has_null", False))

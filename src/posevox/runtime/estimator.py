@@ -117,6 +117,10 @@ NO_VALID_POINT = "no valid point: every coordinate is NaN or infinite"
 NO_POINT_IN_WORKSPACE = "no point in the workspace"
 
 
+# Stage-1 candidates that stage 2 checks (bench/stage1_peaks.py, docs/sim-to-real.md).
+DEFAULT_STAGE1_PEAKS = 3
+
+
 def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Prediction:
     return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n, threshold)
 
@@ -135,6 +139,11 @@ class Estimator:
         refine_config: the refinement's settings (default :class:`RefineConfig`).
         level: re-levelling of each frame in :meth:`predict`; None takes the run's
             (``config.level``), ``LevelConfig(enabled=False)`` turns it off.
+        stage1_peaks: stage 1's highest heatmap peaks that stage 2 is run at (1 to 16); the
+            answer is the one stage 2 is surest of, weighed by the peak (see
+            :func:`posevox.runtime.pipeline.run_nets`). 1: stage 1's highest peak alone (the
+            paper's chain); None: :data:`DEFAULT_STAGE1_PEAKS`. Where another object takes
+            stage 1's highest peak, stage 2 tells them apart.
 
     Raises:
         RunError: ``refine`` on a run without ``reference.ply`` (trained before the
@@ -151,9 +160,15 @@ class Estimator:
         refine: bool = False,
         refine_config: RefineConfig | None = None,
         level: LevelConfig | None = None,
+        stage1_peaks: int | None = None,
     ) -> None:
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
+        if stage1_peaks is None:
+            stage1_peaks = DEFAULT_STAGE1_PEAKS
+        if int(stage1_peaks) != stage1_peaks or not 1 <= stage1_peaks <= 16:
+            raise ConfigError(f"stage1_peaks must be an integer in [1, 16], got {stage1_peaks}")
+        self.stage1_peaks = int(stage1_peaks)
         self.run = run
         self.net1 = net1
         self.net2 = net2
@@ -214,6 +229,7 @@ class Estimator:
         refine: bool = False,
         refine_config: RefineConfig | None = None,
         level: LevelConfig | None = None,
+        stage1_peaks: int | None = None,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
@@ -221,7 +237,8 @@ class Estimator:
         batch of one through these small nets gains little from a second thread, and loses
         badly (10x measured) when another process holds a core (measured on a shared
         2-core machine).
-        ``min_confidence``, ``refine``, ``refine_config``, ``level``: see the class.
+        ``min_confidence``, ``refine``, ``refine_config``, ``level``, ``stage1_peaks``: see
+        the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
         :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
@@ -242,7 +259,7 @@ class Estimator:
         net1, net2, chosen = load_nets(run, dev, backend, num_threads)
         est = cls(
             run, net1, net2, min_confidence=min_confidence, refine=refine,
-            refine_config=refine_config, level=level,
+            refine_config=refine_config, level=level, stage1_peaks=stage1_peaks,
         )
         est.backend = chosen
         return est
@@ -413,6 +430,7 @@ class Estimator:
                 refine_passes=cfg.refine_passes,
                 device=self.device,
                 times_ms=times,
+                peaks=self.stage1_peaks,
             )
             refs: list[RefineResult | None] = [None] * len(todo)
             if self.refiner is not None:

@@ -90,6 +90,13 @@ def crop_batch(
     return out, n
 
 
+# A stage-1 peak below this confidence is not checked by stage 2 (run_nets(peaks > 1)): on
+# single-object frames the second peak's median is 1e-4 and its 90th percentile 1e-3, while
+# peaks that held the object beside a distractor had 2e-3 and more (bench/stage1_peaks.py on
+# the drill's frames from bench/other_renderer.py).
+PEAK_FLOOR = 1e-3
+
+
 @dataclass
 class ChainResult:
     """Per-sample results of :func:`run_chain` (B rows each; metres, degrees, base frame)."""
@@ -192,6 +199,7 @@ def run_nets(
     device: torch.device,
     xy1_m: NDArray[np.floating] | None = None,
     times_ms: dict[str, float] | None = None,
+    peaks: int = 1,
 ) -> ChainResult:
     """Stages ``stage1``, ``crop_voxels`` and ``stage2`` on a voxelised batch.
 
@@ -200,21 +208,36 @@ def run_nets(
             several runs whose workspace, grid and count mode agree.
         n_ws: (B,) points that fell in each grid.
         points_b: the B base-frame clouds the crops are cut from.
+        peaks: stage-1 candidates per cloud (:meth:`TranslationNet.decode_peaks`). With more
+            than one, stage 2 runs at each and the answer is the candidate with the highest
+            ``sqrt(peak confidence) x stage-2 confidence``: stage 2 has only seen the object
+            in its crops, so it tells the object from another thing that took stage 1's
+            highest peak (``bench/stage1_peaks.py``). ``conf1`` is then the peaks' summed
+            confidence times the chosen one's share of ``peak x stage-2`` confidence (at least
+            its own peak's): a clear single peak keeps its confidence, two peaks of which
+            stage 2 vouches for one give that one the mass of both.
 
     The rest as :func:`run_chain`.
     """
+    n_b = len(points_b)
     if xy1_m is None:
         with stage_timer(times_ms, "stage1"):
             out1 = net1(torch.from_numpy(grid).to(device))
-            xy1_t, conf1_t = net1.decode(out1)
-            xy1 = xy1_t.double().cpu().numpy()
-            conf1 = conf1_t.double().cpu().numpy()
+            xy1_t, conf1_t = net1.decode_peaks(out1, peaks) if peaks > 1 else net1.decode(out1)
+            xy1 = xy1_t.double().cpu().numpy().reshape(-1, 2)
+            conf1 = conf1_t.double().cpu().numpy().reshape(-1)
             a1 = net1.absent_prob(out1)
             absent1 = None if a1 is None else a1.double().cpu().numpy()
     else:
         xy1 = np.asarray(xy1_m, np.float64)
-        conf1 = np.ones(len(points_b))
+        conf1 = np.ones(len(xy1))
         absent1 = None
+    k = len(xy1) // n_b  # candidates per cloud, row i * k + j
+    cand_conf1 = conf1
+    if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
+        rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
+        points_b = [points_b[int(r) // k] for r in rows]
+        xy1 = xy1[rows]
     z0 = workspace.min_m[2]
     centre = xy1.copy()
     xy = xy1.copy()
@@ -241,7 +264,26 @@ def run_nets(
             xy = centre + dxy_t.double().cpu().numpy()
             if p + 1 < passes:
                 centre = xy.copy()
-    m = {k: v.cpu().numpy() for k, v in modes.items()}
+    m = {name: v.cpu().numpy() for name, v in modes.items()}
+    if k > 1:  # the best candidate of each cloud
+        c2_all = np.zeros(n_b * k)
+        c2_all[rows] = conf2
+        mass, c2 = np.clip(cand_conf1, 0.0, 1.0).reshape(n_b, k), c2_all.reshape(n_b, k)
+        best = (np.sqrt(mass) * c2).argmax(axis=1)  # a skipped peak scores 0: never chosen
+        at = np.full(n_b * k, -1)
+        at[rows] = np.arange(len(rows))
+        pick = at[np.arange(n_b) * k + best]
+        # its position confidence: the peaks' mass, shared among them as stage 2 vouches for
+        # each (one peak, or peaks stage 2 cannot tell apart: the chosen peak's own mass)
+        w = mass * c2
+        chosen = w[np.arange(n_b), best]
+        share = np.where(w.sum(axis=1) > 0, chosen / np.maximum(w.sum(axis=1), 1e-12), 1.0)
+        own = mass[np.arange(n_b), best]
+        conf1 = np.clip(np.maximum(own, share * mass.sum(axis=1)), 0.0, 1.0)
+        xy1, xy, yaw, conf2, n_crop = (a[pick] for a in (xy1, xy, yaw, conf2, n_crop))
+        m = {name: v[pick] for name, v in m.items()}
+        probs = None if probs is None else probs[pick]
+        offsets = None if offsets is None else offsets[pick]
     return ChainResult(
         xy1,
         conf1,

@@ -164,6 +164,7 @@ def evaluate(
     refine: bool = False,
     min_confidence: float | None = None,
     force: bool = False,
+    stage1_peaks: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json``,
     ``.png`` (the paper's Fig. 5: error distributions) and ``_reliability.png`` (the confidence's
@@ -174,7 +175,7 @@ def evaluate(
     against the run's reference cloud (:class:`posevox.runtime.Estimator`); the files are then
     named ``eval_<dataset>_<split>_refine``. ``min_confidence``: the threshold of the
     calibration figures (default: the run's). ``force``: evaluate although the dataset names
-    another object than the run's.
+    another object than the run's. ``stage1_peaks``: the Estimator's (None: its default).
 
     Raises:
         RunError: the run is incomplete, the dataset's workspace differs from the run's, its
@@ -185,7 +186,8 @@ def evaluate(
     from posevox.runtime import Estimator
 
     run, data = Path(run_dir), Path(data_dir)
-    est = Estimator.load(run, refine=refine, min_confidence=min_confidence)
+    est = Estimator.load(run, refine=refine, min_confidence=min_confidence,
+                         stage1_peaks=stage1_peaks)
     ds = Dataset.open(data)
     est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
     if not force:
