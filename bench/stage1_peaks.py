@@ -10,6 +10,8 @@ confidence there), to say whether choosing the peak as ``run_nets(peaks=K)`` doe
     .venv/bin/python bench/stage1_peaks.py RUN DATA [DATA ...] --k 3 --out out/bench/peaks.json
 
 Reports the shares by rank, the "re-ranked" share, and the confidences of each kind of peak.
+``--latency``: also the median ``Estimator.predict`` time (and its crop + stage-2 part) on the
+same frames with ``stage1_peaks`` 1 and K, the two interleaved, twice over (default backend).
 It measures what ``Estimator(stage1_peaks=K)`` relies on: that stage 2 is sure on the object
 and unsure elsewhere.
 """
@@ -91,6 +93,33 @@ def analyse(run: Path, datas: list[Path], split: str, k: int) -> dict[str, Any]:
     }
 
 
+def latency(run: Path, datas: list[Path], k: int, reps: int = 2) -> dict[str, Any]:
+    """Median predict times (ms) with 1 and ``k`` stage-1 peaks on the frames of ``datas``."""
+    import time
+
+    from posevox.data import Dataset
+    from posevox.runtime import Estimator
+
+    ests = {n: Estimator.load(run, stage1_peaks=n) for n in (1, k)}
+    frames = []
+    for data in datas:
+        ds = Dataset.open(data)
+        frames += [(ds.load_cloud(i).points, ds.info.T_c2b) for i in range(len(ds.samples))]
+    out: dict[str, Any] = {"backend": ests[1].backend, "frames": len(frames)}
+    for r in range(reps):
+        for n, est in ests.items():
+            est.predict(*frames[0])  # warm-up
+            tot, s2 = [], []
+            for P, T in frames:
+                t0 = time.perf_counter()
+                p = est.predict(P, T)
+                tot.append((time.perf_counter() - t0) * 1e3)
+                s2.append(p.ms.get("crop_voxels", 0.0) + p.ms.get("stage2", 0.0))
+            out[f"peaks_{n}_rep_{r}"] = {"chain_ms_median": float(np.median(tot)),
+                                         "crop_stage2_ms_median": float(np.median(s2))}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
@@ -98,8 +127,12 @@ def main() -> None:
     ap.add_argument("--split", default="test")
     ap.add_argument("--k", type=int, default=3, help="peaks per sample")
     ap.add_argument("--out", type=Path, default=Path("out/bench/stage1_peaks.json"))
+    ap.add_argument("--latency", action="store_true",
+                    help="also time the chain with 1 and K peaks on the same frames")
     args = ap.parse_args()
     r = analyse(args.run, args.data, args.split, args.k)
+    if args.latency:
+        r["latency"] = latency(args.run, args.data, args.k)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".tmp")
     tmp.write_text(json.dumps(r, indent=1))
