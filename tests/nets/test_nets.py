@@ -71,10 +71,12 @@ def test_fast_translation_decode_peaks_are_the_local_maxima_best_first() -> None
     torch.testing.assert_close(conf[:, 0], conf1)
     cell = torch.tensor(net.out_cell_m, dtype=torch.float64)
     lo = torch.tensor(spec.min_m[:2], dtype=torch.float64)
-    torch.testing.assert_close(xy[0, 1], lo + torch.tensor([20.5, 10.5], dtype=torch.float64) * cell)
+    second = lo + torch.tensor([20.5, 10.5], dtype=torch.float64) * cell
+    torch.testing.assert_close(xy[0, 1], second)
     assert conf[0, 0] > conf[0, 1] > 0.3 and conf[0, 2] < 1e-6  # nothing else there
     one_xy, one_conf = net.decode_peaks(out, 1)
     torch.testing.assert_close(one_xy[:, 0], xy1)
+    torch.testing.assert_close(one_conf[:, 0], conf1)
     # the paper's regression net has one answer whatever k
     paper = PaperTranslationNet(spec, width=0.25, fc=32)
     p_xy, p_conf = paper.decode_peaks({"xy_m": torch.zeros(2, 2)}, 3)
