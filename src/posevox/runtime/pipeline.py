@@ -232,7 +232,7 @@ def run_nets(
         xy1 = np.asarray(xy1_m, np.float64)
         conf1 = np.ones(len(xy1))
         absent1 = None
-    k = len(xy1) // n_b  # candidates per cloud, row i * k + j
+    k = len(xy1) // n_b if n_b else 1  # candidates per cloud, row i * k + j
     cand_conf1 = conf1
     if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
         rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
