@@ -5,7 +5,8 @@ base frame, re-levelled, voxelised), then stage 1's heatmap; its K highest local
 cells; each at its cell centre plus offset) with their 3 x 3 softmax mass; which of them lies
 within 2 cm of the labelled position (its rank, or none); and stage 2 run at each peak (its
 confidence there), to say whether choosing the peak as ``run_nets(peaks=K)`` does
-(sqrt(peak confidence) x stage-2 confidence) finds the object where the highest peak does not.
+(sqrt(peak confidence) x stage-2 confidence; here every peak is checked, without the runtime's
+``PEAK_FLOOR``) finds the object where the highest peak does not.
 
     .venv/bin/python bench/stage1_peaks.py RUN DATA [DATA ...] --k 3 --out out/bench/peaks.json
 
@@ -38,6 +39,8 @@ def analyse(run: Path, datas: list[Path], split: str, k: int) -> dict[str, Any]:
 
     est = Estimator.load(run, backend="torch")
     cfg = est.config
+    box = cfg.voxel.crop_box_m
+    assert box is not None  # a trained run's config has its crop box
     rows: list[dict[str, Any]] = []
     for data in datas:
         ds = Dataset.open(data)
@@ -56,7 +59,7 @@ def analyse(run: Path, datas: list[Path], split: str, k: int) -> dict[str, Any]:
             truth = np.array([s.x_m, s.y_m])
             res = run_nets(est.net1, est.net2, np.repeat(grid, len(xy), 0),
                            np.repeat(n_ws, len(xy)), [Pb] * len(xy), workspace=cfg.workspace,
-                           crop_box_m=cfg.voxel.crop_box_m,  # type: ignore[arg-type]
+                           crop_box_m=box,
                            crop_shape_xyz=cfg.voxel.crop_shape_xyz,
                            count_mode=cfg.voxel.count_mode, refine_passes=cfg.refine_passes,
                            device=torch.device("cpu"), xy1_m=xy)
@@ -130,9 +133,14 @@ def main() -> None:
     ap.add_argument("--latency", action="store_true",
                     help="also time the chain with 1 and K peaks on the same frames")
     args = ap.parse_args()
-    r = analyse(args.run, args.data, args.split, args.k)
-    if args.latency:
-        r["latency"] = latency(args.run, args.data, args.k)
+    from posevox.errors import PoseVoxError
+
+    try:
+        r = analyse(args.run, args.data, args.split, args.k)
+        if args.latency:
+            r["latency"] = latency(args.run, args.data, args.k)
+    except PoseVoxError as e:  # a run or dataset folder that cannot be read: one line
+        raise SystemExit(f"stage1_peaks: {e}") from None
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".tmp")
     tmp.write_text(json.dumps(r, indent=1))
