@@ -20,6 +20,7 @@ from posevox.training.samples import (
     load_point_set,
     move_label,
     object_radius,
+    occlude,
     plane_error_T,
     remove_object,
 )
@@ -185,3 +186,41 @@ def test_cache_keeps_the_bench_band_and_relevels(tmp_path: Path) -> None:
         assert lev.camera_b[i] == pytest.approx(T_true[:3, 3], abs=1e-3)
     again = load_point_set(ds, idx, ws, tmp_path / "c", bench_band_m=0.03, level=LevelConfig())
     assert np.array_equal(again.points, lev.points) and np.array_equal(again.xy_m, lev.xy_m)
+
+
+def test_occluder_hides_what_stands_behind_it_and_shows_its_face() -> None:
+    rng = np.random.default_rng(0)
+    # a 6 cm cylinder of points at (0.5, 0.25), 12 cm high, camera 1 m in front of it, 0.8 m up
+    a = rng.uniform(0, 2 * np.pi, 4000)
+    h = rng.uniform(0, 0.12, 4000)
+    obj = np.stack([0.5 + 0.03 * np.cos(a), 0.25 + 0.03 * np.sin(a), h], 1)
+    P = np.hstack([obj, np.full((4000, 3), 0.5)]).astype(np.float32)
+    cam = np.array([-0.5, 0.25, 0.8])
+    hidden_share, added = [], []
+    for k in range(40):
+        Q = occlude(P, np.random.default_rng(k), np.array([0.5, 0.25]), cam, 0.04)
+        kept = np.isin(Q[:, 0], P[:, 0]) & np.isin(Q[:, 2], P[:, 2])
+        hidden_share.append(1.0 - kept.sum() / len(P))
+        face = Q[~kept]
+        added.append(len(face))
+        # the board stands between the object and the camera, on the bench, one colour
+        assert np.all(face[:, 0] < 0.5 - 0.03) and np.all(face[:, 2] >= 0.0)
+        assert len(np.unique(face[:, 3:], axis=0)) == 1
+    hs = np.array(hidden_share)
+    assert hs.min() == 0.0 and hs.max() > 0.3  # from standing beside it to hiding much of it
+    assert min(added) > 0
+    # no camera in front of the object (straight above): nothing to do
+    same = occlude(P, rng, np.array([0.5, 0.25]), np.array([0.5, 0.25, 1.0]), 0.04)
+    assert same is P
+
+
+def test_occluder_prob_zero_draws_nothing() -> None:
+    P = np.zeros((50, 6), np.float32)
+    P[:, 2] = np.linspace(0.0, 0.1, 50)
+    aug = AugmentConfig(colour_gain=0, colour_offset=0, dropout_max=0, xyz_noise_m=0)
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    augment_points(P, r1, aug, np.zeros(2), camera_b=np.array([-1.0, 0.0, 1.0]),
+                   object_radius_m=0.05)
+    assert r1.random() == r2.random()  # off by default: the draws (and old runs) unchanged
+    with pytest.raises(Exception, match="occluder_prob"):
+        AugmentConfig(occluder_prob=1.5)

@@ -148,6 +148,11 @@ class AugmentConfig:
         ray_quant_m, ray_quant_prob: with probability ray_quant_prob a sample's depth is
             quantised in disparity, depth step ray_quant_m x depth^2 (random phase): the
             staircase of structured-light depth (Kinect v1 / Xtion: about 3 mm at 1 m).
+        occluder_prob: share of samples given a synthetic occluder (0: off): a vertical board
+            standing between the camera and the object, slid sideways by a random amount, that
+            hides the points behind it from the camera and shows its own face (where the
+            sample's camera position is known). The lab's scenes have nothing in front of the
+            object; real tables do.
     """
 
     colour_gain: float = 0.15
@@ -169,6 +174,7 @@ class AugmentConfig:
     ray_noise_m: float = 0.0
     ray_quant_m: float = 0.0
     ray_quant_prob: float = 0.5
+    occluder_prob: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale",
@@ -178,7 +184,7 @@ class AugmentConfig:
                 raise ConfigError(f"augment: {name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.dropout_max < 1.0:
             raise ConfigError(f"augment: dropout_max must be in [0, 1), got {self.dropout_max}")
-        for name in ("plane_prob", "ray_quant_prob"):
+        for name in ("plane_prob", "ray_quant_prob", "occluder_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"augment: {name} must be in [0, 1], got {getattr(self, name)}")
         if not self.plane_tilt_deg < 30.0:

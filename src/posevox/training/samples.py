@@ -355,6 +355,7 @@ def augment_points(
     axis_b: NDArray[np.float64] | None = None,
     floor_m: float | None = None,
     band_stride: int = 1,
+    object_radius_m: float | None = None,
 ) -> NDArray[np.float32]:
     """An augmented copy of (N, 6) base-frame points.
 
@@ -364,7 +365,8 @@ def augment_points(
     ``centre_xy_m``, the shift by ``shift_xy_m``, the bench-plane error ``plane_T`` (see
     :func:`plane_error_T`); the bench band's points (below ``floor_m``, kept every
     ``band_stride``-th) that this lifts above ``floor_m`` are copied ``band_stride`` times; then
-    point dropout, xyz noise and the colour jitter.
+    a synthetic occluder (``occluder_prob``, :func:`occlude`; with ``camera_b`` and the
+    object's ``object_radius_m``); then point dropout, xyz noise and the colour jitter.
     """
     Q = P.copy()
     if camera_b is not None and axis_b is not None and np.isfinite(camera_b).all() and (
@@ -391,6 +393,10 @@ def augment_points(
                 extra = np.repeat(Q[lifted], band_stride - 1, axis=0)
                 extra[:, :2] += rng.uniform(-0.003, 0.003, (len(extra), 2)).astype(np.float32)
                 Q = np.concatenate([Q, extra])
+    if (aug.occluder_prob > 0 and camera_b is not None and object_radius_m is not None
+            and np.isfinite(camera_b).all() and rng.random() < aug.occluder_prob):
+        at = np.asarray(centre_xy_m, np.float64) + (0.0 if shift_xy_m is None else shift_xy_m)
+        Q = occlude(Q, rng, at, np.asarray(camera_b, np.float64), object_radius_m)
     if aug.dropout_max > 0 and len(Q):
         keep = rng.random(len(Q)) >= rng.uniform(0.0, aug.dropout_max)
         Q = Q[keep]
@@ -401,6 +407,53 @@ def augment_points(
         off = rng.uniform(-aug.colour_offset, aug.colour_offset)
         Q[:, 3:] = np.clip(Q[:, 3:] * gain.astype(np.float32) + np.float32(off), 0.0, 1.0)
     return Q
+
+
+def occlude(
+    P: NDArray[np.float32],
+    rng: np.random.Generator,
+    object_xy_m: NDArray[np.float64],
+    camera_b: NDArray[np.float64],
+    radius_m: float,
+    spacing_m: float = 0.005,
+) -> NDArray[np.float32]:
+    """(N, 6) base-frame points with a board standing between the camera and the object.
+
+    The board is vertical, faces the camera, stands 2-6 cm in front of the object's radius,
+    is 0.5-1.2 object radii wide on either side of its centre, 0.3-1.2 times the object's top
+    high, and is slid sideways by up to its half-width plus the radius (from covering the
+    object to standing beside it). Points whose ray to the camera crosses it are removed; its
+    face is added as a grid of ``spacing_m`` in one random colour.
+    """
+    d = camera_b[:2] - object_xy_m
+    n = float(np.hypot(d[0], d[1]))
+    if n < 1e-6 or len(P) == 0:
+        return P
+    u = d / n
+    v = np.array([-u[1], u[0]])
+    near = np.hypot(P[:, 0] - object_xy_m[0], P[:, 1] - object_xy_m[1]) <= radius_m
+    top = float(np.percentile(P[near, 2], 99)) if near.sum() >= 10 else 2.0 * radius_m
+    gap = radius_m + rng.uniform(0.02, 0.06)
+    half_w = rng.uniform(0.5, 1.2) * radius_m
+    slide = rng.uniform(-(half_w + radius_m), half_w + radius_m)
+    height = rng.uniform(0.3, 1.2) * max(top, 0.02)
+    w0 = object_xy_m + u * gap + v * slide
+    C = camera_b
+    # where each point's ray from the camera crosses the board's plane (x, y: (X - w0) . u = 0)
+    den = (P[:, 0] - C[0]) * u[0] + (P[:, 1] - C[1]) * u[1]
+    num = (w0[0] - C[0]) * u[0] + (w0[1] - C[1]) * u[1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = num / den
+    X = C[None, :] + t[:, None] * (P[:, :3].astype(np.float64) - C[None, :])
+    along = (X[:, 0] - w0[0]) * v[0] + (X[:, 1] - w0[1]) * v[1]
+    hidden = (t > 0) & (t < 1) & (np.abs(along) <= half_w) & (X[:, 2] >= 0) & (X[:, 2] <= height)
+    a, z = np.meshgrid(np.arange(-half_w, half_w, spacing_m), np.arange(0.0, height, spacing_m))
+    face = np.zeros((a.size, 6), np.float32)
+    face[:, 0] = w0[0] + a.ravel() * v[0]
+    face[:, 1] = w0[1] + a.ravel() * v[1]
+    face[:, 2] = z.ravel()
+    face[:, 3:] = rng.uniform(0.1, 0.9, 3).astype(np.float32)
+    return np.concatenate([P[~hidden], face])
 
 
 def remove_object(

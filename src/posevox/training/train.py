@@ -173,7 +173,8 @@ def _stage1_batch(
         plane = plane_error_T(rng, aug, ws)
         clouds.append(
             augment_points(P, rng, aug, c, rotate_deg=rot, shift_xy_m=shift, plane_T=plane,
-                           floor_m=floor, **_sensor(ps, i))
+                           floor_m=floor, object_radius_m=radius_m if pres else None,
+                           **_sensor(ps, i))
         )
         if pres:
             xy[j], _ = move_label(plane, c + (shift if shift is not None else 0.0), 0.0)
@@ -189,6 +190,7 @@ def _stage2_batch(
     cfg: TrainConfig,
     rng: np.random.Generator,
     jitter_sigma_m: NDArray[np.float64],
+    radius_m: float | None = None,
 ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.float64]]:
     aug = cfg.augment
     floor = cfg.workspace.min_m[2]
@@ -203,7 +205,8 @@ def _stage2_batch(
         rot = float(rng.uniform(-r, r)) if aug.rotate_stage2 else 0.0
         plane = plane_error_T(rng, aug, cfg.workspace)
         clouds.append(augment_points(ps.cloud(i), rng, aug, c, rotate_deg=rot, plane_T=plane,
-                                     floor_m=floor, **_sensor(ps, i)))
+                                     floor_m=floor, object_radius_m=radius_m,
+                                     **_sensor(ps, i)))
         truth[j], yaw[j] = move_label(plane, c, (ps.yaw_deg[i] + rot) % 360.0)
         centres[j] = truth[j] + np.clip(
             rng.normal(0.0, 1.0, 2) * jitter_sigma_m, -aug.jitter_max_m, aug.jitter_max_m
@@ -801,7 +804,7 @@ def train(
                 2,
                 net2,
                 s2,
-                lambda idx, rng: _stage2_batch(train_ps, batch2(idx), cfg, rng, jitter),
+                lambda idx, rng: _stage2_batch(train_ps, batch2(idx), cfg, rng, jitter, radius),
                 net2.loss,
                 lambda: _val_stage2(net1, net2, val_ps, xy1_val, cfg, dist.device),
                 "val_score",
