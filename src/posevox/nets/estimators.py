@@ -395,21 +395,10 @@ class FastTranslationNet(TranslationNet):
         return total, parts
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
-        """The peak cell's centre plus its offset; confidence = softmax mass in its 3x3 cells."""
-        heat, offset = out["heat"], out["offset"]
-        b, h, w = heat.shape
-        p = torch.softmax(heat.reshape(b, -1), dim=1).reshape(b, 1, h, w)
-        k = p.reshape(b, -1).argmax(dim=1)
-        iv, iu = k // w, k % w
-        off = offset[torch.arange(b), :, iv, iu]
-        uv = torch.stack([iu + 0.5 + off[:, 0], iv + 0.5 + off[:, 1]], dim=1)
-        lo = torch.tensor(self.spec.min_m[:2], dtype=heat.dtype, device=heat.device)
-        cell = torch.tensor(self.out_cell_m, dtype=heat.dtype, device=heat.device)
-        mass = F.avg_pool2d(p, 3, stride=1, padding=1, count_include_pad=True) * 9.0
-        conf = mass.reshape(b, -1).gather(1, k[:, None])[:, 0].clamp(0.0, 1.0)
-        if "null" in out:  # an empty scene: the null answer takes the confidence away
-            conf = conf * (1.0 - torch.sigmoid(out["null"]))
-        return lo + uv * cell, conf
+        """The peak cell's centre plus its offset; confidence = softmax mass in its 3x3 cells
+        (times 1 - the null answer's probability, where the net has one: an empty scene)."""
+        xy, conf = self.decode_peaks(out, 1)
+        return xy[:, 0], conf[:, 0]
 
     def absent_prob(self, out: Outputs) -> torch.Tensor | None:
         """(B,) the null answer's probability that the object is not here (None without it)."""
@@ -418,9 +407,11 @@ class FastTranslationNet(TranslationNet):
         return torch.sigmoid(out["null"])
 
     def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The ``k`` highest local maxima of the heatmap (3 x 3 cells), best first, each as
-        :meth:`decode` reads its peak: (xy_m (B, k, 2), confidence (B, k)). The first is
-        :meth:`decode`'s answer; where the map has fewer maxima the rest have confidence 0."""
+        """The ``k`` highest local maxima of the heatmap (3 x 3 cells), best first, each read as
+        its cell centre plus its offset, with the softmax mass in its 3 x 3 cells as confidence
+        (times 1 - the null answer's probability): (xy_m (B, k, 2), confidence (B, k)). The
+        first is the heatmap's maximum, :meth:`decode`'s answer; where the map has fewer maxima
+        the rest have confidence 0."""
         heat, offset = out["heat"], out["offset"]
         b, h, w = heat.shape
         k = max(1, min(int(k), h * w))

@@ -223,7 +223,7 @@ def run_nets(
     if xy1_m is None:
         with stage_timer(times_ms, "stage1"):
             out1 = net1(torch.from_numpy(grid).to(device))
-            xy1_t, conf1_t = net1.decode_peaks(out1, peaks) if peaks > 1 else net1.decode(out1)
+            xy1_t, conf1_t = net1.decode_peaks(out1, peaks)  # (B, k, 2), (B, k)
             xy1 = xy1_t.double().cpu().numpy().reshape(-1, 2)
             conf1 = conf1_t.double().cpu().numpy().reshape(-1)
             a1 = net1.absent_prob(out1)
@@ -233,7 +233,6 @@ def run_nets(
         conf1 = np.ones(len(xy1))
         absent1 = None
     k = len(xy1) // n_b if n_b else 1  # candidates per cloud, row i * k + j
-    cand_conf1 = conf1
     if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
         rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
         points_b = [points_b[int(r) // k] for r in rows]
@@ -268,7 +267,7 @@ def run_nets(
     if k > 1:  # the best candidate of each cloud
         c2_all = np.zeros(n_b * k)
         c2_all[rows] = conf2
-        mass, c2 = np.clip(cand_conf1, 0.0, 1.0).reshape(n_b, k), c2_all.reshape(n_b, k)
+        mass, c2 = np.clip(conf1, 0.0, 1.0).reshape(n_b, k), c2_all.reshape(n_b, k)
         best = (np.sqrt(mass) * c2).argmax(axis=1)  # a skipped peak scores 0: never chosen
         at = np.full(n_b * k, -1)
         at[rows] = np.arange(len(rows))
