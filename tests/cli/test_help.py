@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from posevox.cli.main import build_parser
+import pytest
+
+from posevox.cli.main import build_parser, main
 
 
 def _missing(parser: argparse.ArgumentParser, name: str) -> list[str]:
@@ -25,3 +27,14 @@ def _missing(parser: argparse.ArgumentParser, name: str) -> list[str]:
 
 def test_every_argument_has_help() -> None:
     assert _missing(build_parser(), "posevox") == []
+
+
+def test_predict_help_says_its_exit_statuses(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["predict", "--help"])
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    tail = text[text.index("exit status"):].splitlines()
+    assert [ln.split()[0] for ln in tail[1:]] == ["0", "1", "2"]
+    assert "every answer confident" in tail[1] and "without a confident pose" in tail[2]
+    assert "could not be read" in tail[3]

@@ -235,8 +235,12 @@ def test_prefetch_keeps_order_and_raises_where_the_reader_failed() -> None:
 
 def test_sim_source_moves_the_object_and_knows_the_truth() -> None:
     from posevox.lab.stream import LabSource
+    from posevox.runtime.inputs import open_input
 
-    assert isinstance(open_source("sim:mug", sim_frames=3), LabSource)
+    sim = open_input("sim:mug", sim_frames=3)
+    assert isinstance(sim, LabSource) and len(sim) == 3
+    with pytest.raises(InputError, match="sim:mug: the lab's camera is opened by posevox"):
+        open_source("sim:mug")  # the sensing layer does not know the lab
     src = LabSource("mug", n_frames=12, rate_hz=10.0, rest_s=0.4, move_s=0.4)
     assert src.kind == "sim" and src.T_c2b is not None and len(src) == 12
     frames = list(src)
@@ -250,4 +254,4 @@ def test_sim_source_moves_the_object_and_knows_the_truth() -> None:
     c = frames[0].cloud
     assert c is not None and c.shape == (424, 512) and np.isfinite(c.points[:, 2]).sum() > 50_000
     with pytest.raises(InputError, match="sim: name an object"):
-        open_source("sim:")
+        open_input("sim:")

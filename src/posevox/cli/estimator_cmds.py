@@ -28,6 +28,23 @@ def add_peaks_argument(p: argparse.ArgumentParser) -> None:
                    "object where another one took stage 1's highest peak")
 
 
+PREDICT_EXIT_STATUS = """\
+exit status (for scripts: 1 is an answer, not a failure):
+  0  every answer confident
+  1  some answer without a confident pose (below the threshold), none unreadable
+  2  some input could not be read (its error on stderr, or in --json)"""
+
+
+class KeepLinesFormatter(argparse.HelpFormatter):
+    """argparse's formatter, except that a text laid out in lines (an exit-status table) keeps
+    them; one-line texts are wrapped as usual."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if "\n" in text:
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
 def register(sub: Any) -> None:
     """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
     p = sub.add_parser("train", help="train both stages on one or several datasets")
@@ -102,8 +119,9 @@ def register(sub: Any) -> None:
         description="Predict the object's pose (x, y, yaw in the base frame) in each frame of "
         "each INPUT, and say whether to trust it: below the run's confidence threshold (chosen "
         "on validation at the end of training) the answer is 'no confident pose'. One bad "
-        "input gets its own error and the others go on. Exit status: 0 every answer "
-        "confident, 1 some without a confident pose, 2 some input could not be read.",
+        "input gets its own error and the others go on.",
+        epilog=PREDICT_EXIT_STATUS,
+        formatter_class=KeepLinesFormatter,
     )
     p.add_argument("run", type=Path, metavar="RUN", help="a trained run folder (posevox train)")
     p.add_argument(

@@ -88,9 +88,9 @@ def register(sub: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     from posevox.calibration import load_calibration
     from posevox.runtime.chain import Chain
+    from posevox.runtime.inputs import open_input
     from posevox.runtime.live import print_summary, run_source
     from posevox.runtime.sinks import BagSink, CsvSink, JsonlSink, Sink
-    from posevox.sensing.sources import open_source
 
     runs = [*args.runs, *args.named]
     if not runs:
@@ -98,7 +98,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.frames is not None and args.frames < 1:
         raise InputError(f"run: --frames must be >= 1, got {args.frames}")
     calib = load_calibration(args.calib) if args.calib is not None else None
-    source = open_source(
+    source = open_input(
         args.source,
         topic=args.topic,
         intrinsics=None if calib is None else calib.intrinsics,

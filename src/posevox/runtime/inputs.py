@@ -1,9 +1,10 @@
 """What ``posevox predict`` answers: every frame of every input a user names, each with its own
 error where it cannot be read, so that one bad file does not end the batch.
 
-An input is anything :func:`posevox.sensing.sources.open_source` opens (a PLY / PCD / .npz file,
-a depth PNG with its colour image, a folder of them, a ROS bag or MCAP with ``topic``), and a
-sample of a posevox dataset (:func:`dataset_frames`, with its label).
+An input is anything :func:`open_input` opens: what :func:`posevox.sensing.sources.open_source`
+opens (a PLY / PCD / .npz file, a depth PNG with its colour image, a folder of them, a ROS bag
+or MCAP with ``topic``) and ``sim:OBJECT``, the simulated lab's camera; or a sample of a posevox
+dataset (:func:`dataset_frames`, with its label).
 """
 
 from __future__ import annotations
@@ -18,11 +19,49 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from posevox.errors import PoseVoxError
+from posevox.errors import InputError, PoseVoxError
 from posevox.sensing.camera import Intrinsics
 from posevox.sensing.cloud import PointCloud
+from posevox.sensing.sources import Source, open_source
 
-__all__ = ["InputFrame", "dataset_frames", "parse_samples", "source_frames"]
+__all__ = ["InputFrame", "dataset_frames", "open_input", "parse_samples", "source_frames"]
+
+
+def open_input(
+    spec: str | os.PathLike[str],
+    *,
+    topic: str | None = None,
+    intrinsics: Intrinsics | None = None,
+    depth_scale_m: float | None = None,
+    sim_frames: int = 100,
+    seed: int = 0,
+) -> Source:
+    """Open what ``posevox run --source`` or an input of ``posevox predict`` names.
+
+    ``sim:OBJECT`` is the simulated lab's camera (:class:`posevox.lab.stream.LabSource`, the
+    lab moving a built-in object or a mesh file now and then); anything else is a recording, a
+    capture or a folder (:func:`posevox.sensing.sources.open_source`). The lab is opened here,
+    above both layers, so that sensing never imports it.
+
+    Args:
+        spec: a path, or ``sim:OBJECT``.
+        topic: the cloud topic of a recording (None: its only PointCloud2 topic).
+        intrinsics, depth_scale_m: for a folder of RGB-D pairs (else read from the folder).
+        sim_frames: frames the lab gives (``sim:``).
+        seed: the lab's seed (``sim:``).
+
+    Raises:
+        InputError: the source cannot be opened at all (one line naming it).
+    """
+    text = os.fspath(spec)
+    if not text.startswith("sim:"):
+        return open_source(text, topic=topic, intrinsics=intrinsics, depth_scale_m=depth_scale_m)
+    obj = text[4:]
+    if not obj:
+        raise InputError("sim: name an object, e.g. sim:mug or sim:path/to/mesh.ply")
+    from posevox.lab.stream import LabSource  # here: Open3D, which the lab needs, is slow to load
+
+    return LabSource(obj, n_frames=sim_frames, seed=seed)
 
 
 @dataclass
@@ -59,8 +98,6 @@ def parse_samples(text: str, n: int, where: str = "--sample") -> list[int]:
     Raises:
         InputError: not indices, or out of ``range(n)``.
     """
-    from posevox.errors import InputError
-
     if text.strip() == "all":
         return list(range(n))
     out: list[int] = []
@@ -105,7 +142,7 @@ def source_frames(
     notes: list[str] | None = None,
 ) -> Iterator[InputFrame]:
     """Every frame of every input, in order, through the readers of ``posevox run``
-    (:func:`posevox.sensing.sources.open_source`).
+    (:func:`open_input`).
 
     An input that cannot be opened gives one frame with its ``error``; a frame that cannot be
     read (a damaged file in a folder, a bad message) its own; neither stops the others.
@@ -117,12 +154,10 @@ def source_frames(
         notes: where given, what the readers had to work around is added to it once each
             input is read (a half-written MCAP: where it was cut), for the user to hear.
     """
-    from posevox.sensing.sources import open_source
-
     for spec in inputs:
         text = os.fspath(spec)
         try:
-            source = open_source(text, topic=topic, intrinsics=intrinsics,
+            source = open_input(text, topic=topic, intrinsics=intrinsics,
                                  depth_scale_m=depth_scale_m)
         except PoseVoxError as err:
             yield InputFrame(text, text, 0, error=str(err))

@@ -1,4 +1,4 @@
-"""Where clouds come from, one frame at a time: recordings, folders, captures and the lab.
+"""Where clouds come from, one frame at a time: recordings, folders and captures.
 
 :func:`open_source` turns what a user types after ``--source`` into a :class:`Source`, an
 iterable of :class:`SourceFrame` in capture order:
@@ -16,9 +16,11 @@ a folder with ``rgb/`` and ``depth/``      RGB-D PNG pairs matched by file stem 
 one depth ``.png`` file                    that pair alone (its colour image found as above)
 a folder of ``.npz`` captures              RealSense-style ``rgb``, ``depth_m``, ``K``
 one ``.ply``, ``.pcd`` or ``.npz`` file    a single frame
-``sim:OBJECT``                             the simulated lab's camera, the lab moving the object
-                                           now and then (:mod:`posevox.lab.stream`)
 =========================================  ==================================================
+
+``sim:OBJECT``, the simulated lab's camera (:mod:`posevox.lab.stream`), is a source too, but the
+lab is a layer above sensing: :func:`posevox.runtime.inputs.open_input` opens it, and hands
+everything else to :func:`open_source`.
 
 Readers are those of :mod:`posevox.sensing.bags`, :mod:`~posevox.sensing.files` and
 :mod:`~posevox.sensing.images`; this module only walks the inputs.
@@ -668,30 +670,22 @@ def open_source(
     topic: str | None = None,
     intrinsics: Intrinsics | None = None,
     depth_scale_m: float | None = None,
-    sim_frames: int = 100,
-    seed: int = 0,
 ) -> Source:
-    """Open what ``--source`` names (see the module docstring for the kinds).
+    """Open a recording, a capture or a folder of them (see the module docstring for the kinds).
 
     Args:
-        spec: a path, or ``sim:OBJECT`` (a built-in object or a mesh file).
+        spec: a path.
         topic: the cloud topic of a recording (None: its only PointCloud2 topic).
         intrinsics, depth_scale_m: for a folder of RGB-D pairs (else read from the folder).
-        sim_frames: frames the lab gives (``sim:``).
-        seed: the lab's seed (``sim:``).
 
     Raises:
-        InputError: the source cannot be opened at all (one line naming it).
+        InputError: the source cannot be opened at all (one line naming it); ``sim:OBJECT``,
+            which :func:`posevox.runtime.inputs.open_input` opens.
     """
     text = os.fspath(spec)
     if text.startswith("sim:"):
-        obj = text[4:]
-        if not obj:
-            raise InputError("sim: name an object, e.g. sim:mug or sim:path/to/mesh.ply")
-        # imported here: the lab is a layer above sensing, and Open3D is slow to import
-        from posevox.lab.stream import LabSource
-
-        return LabSource(obj, n_frames=sim_frames, seed=seed)
+        raise InputError(f"{text}: the lab's camera is opened by posevox.runtime.inputs."
+                         "open_input (posevox run --source), not by the sensing layer")
     p = Path(text)
     if not p.exists():
         raise InputError(f"{p}: no such file or folder")
