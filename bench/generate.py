@@ -32,7 +32,7 @@ import numpy as np
 from posevox.frames import T_from_xyz_yaw, invert
 from posevox.lab import GenerateConfig, Lab, LabConfig, camera_pose, generate_dataset, make_object
 from posevox.lab.camera import pixel_directions_c
-from posevox.lab.lab import scenery_bodies
+from posevox.lab.cell import cell_depth, scenery_bodies
 from posevox.lab.randomise import RandomisationConfig
 from posevox.lab.render import Body, Renderer, o3d_tensor
 from posevox.sensing.images import write_depth_png, write_rgb_png
@@ -109,7 +109,7 @@ def _cameras_compare(obj: str, cameras: list[str], n: int, threads: int, rounds:
         times = []
         for k in range(10):
             a = time.perf_counter()
-            lab._depth(result, lab._nominal, np.random.default_rng(k))
+            cell_depth(lab.cfg, result, lab._nominal, np.random.default_rng(k))
             times.append(time.perf_counter() - a)
         total = per_round * rounds
         rows[key] = {"samples_per_s": round(total / spent[key], 2),

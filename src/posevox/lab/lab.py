@@ -24,513 +24,53 @@ and for any other scene (a calibration chessboard with per-face colours, say)::
 
     frame = lab.render([(board_mesh, T_board2b)])      # bench and floor included
     frame = render_meshes([(board_mesh, T_board2b)], CameraConfig(...), scenery=False)
+
+A :class:`Lab` is a scene, a sensor and a writer:
+
+* the scene: the object and its MoCap markers (``objects``, ``mocap``), where it and the
+  clutter stand on the bench (``scene``), and the cell of each sample, its bench, camera,
+  light and depth model drawn under the randomisation (``cell``);
+* the sensor: ray casting (``render``) and the depth model's effects (``sensor`` for time of
+  flight, ``triangulation`` for structured light and active stereo), giving a
+  :class:`~posevox.lab.sample.LabSample`;
+* the writers: datasets (``generate``), recordings and sessions (``recording``, ``session``).
+
+What defines a lab is its :class:`~posevox.lab.config.LabConfig`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import trimesh
 from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError, InputError
-from posevox.frames import T_from_Rt, T_from_xyz_yaw, check_T, invert, yaw_deg_from_T
-from posevox.lab.camera import CameraConfig, LightConfig, camera_pose
-from posevox.lab.mocap import MARKER_LAYOUTS, marker_mesh, mocap_pose, place_markers
+from posevox.frames import T_from_xyz_yaw, check_T, invert, yaw_deg_from_T
+from posevox.lab.cell import Cell, cell_depth, draw_cell, scenery_bodies
+from posevox.lab.config import LabConfig
+from posevox.lab.mocap import marker_mesh, mocap_pose, place_markers
 from posevox.lab.objects import load_mesh, make_object
-from posevox.lab.randomise import (
-    RandomisationConfig,
-    Stance,
-    axis_angle_R,
-    table_albedo,
-    tilt_on_bench,
-)
-from posevox.lab.render import Body, Renderer, RenderResult, StaticPlane
+from posevox.lab.randomise import Stance, tilt_on_bench
+from posevox.lab.render import Body, Renderer, RenderResult
+from posevox.lab.sample import REDRAW_REASONS, DistractorLayout, LabSample
 from posevox.lab.scene import (
-    BENCH_AREA_M,
-    BENCH_RGB,
-    FLOOR_RGB,
-    bench_mesh,
     distractor_meshes,
-    floor_mesh,
     footprint_xy,
     place_distractors,
     sample_upright_pose,
 )
-from posevox.lab.sensor import NoiseConfig, sensor_depth, sensor_rgb
-from posevox.lab.triangulation import (
-    ActiveStereoConfig,
-    StructuredLightConfig,
-    active_stereo_depth,
-    structured_light_depth,
-)
-from posevox.sensing.camera import DEPTH_PRINCIPLES, Intrinsics, camera_preset, points_from_depth
-from posevox.workspace import DEFAULT_WORKSPACE, Workspace
+from posevox.lab.sensor import NoiseConfig, sensor_rgb
+from posevox.lab.snapshot import DepthFn, Frame, render_frame, tof_depth
+from posevox.sensing.camera import Intrinsics
 
-__all__ = [
-    "REDRAW_REASONS",
-    "DistractorLayout",
-    "Frame",
-    "Lab",
-    "LabConfig",
-    "LabSample",
-    "mesh_files",
-    "render_meshes",
-    "scenery_bodies",
-]
+__all__ = ["Lab", "mesh_files"]
 
 _N_DISTRACTOR_SHAPES = 8
 _MESH_FILES = (".ply", ".obj")
-
-REDRAW_REASONS = ("out_of_view", "no_visible_pixel")
-"""Why a drawn placement was refused and drawn again (:attr:`LabSample.redraws`):
-``out_of_view``: part of the object would fall outside the image or the camera's range;
-``no_visible_pixel``: rendered, no pixel of the object had a depth return (hidden behind
-distractors, or every return lost)."""
-
-
-@dataclass(frozen=True)
-class LabConfig:
-    """Everything that defines a simulated lab, saved beside every generated dataset.
-
-    Attributes:
-        object: a built-in object name (``posevox.lab.object_names()``) or a mesh file path.
-        camera: the RGB-D camera (intrinsics, placement, range).
-        light: the scene light.
-        noise: the Kinect v2 time-of-flight depth effects, and the colour effects of every
-            depth model (``NoiseConfig.off()`` for exact depth and colour).
-        depth_model: ``"time_of_flight"`` (Kinect v2, ``noise``), ``"structured_light"``
-            (Kinect v1 / Xtion / PrimeSense, ``structured_light``) or ``"active_stereo"``
-            (RealSense D435, ``active_stereo``).
-        structured_light, active_stereo: those models' effects (``posevox.lab.triangulation``).
-        markers: draw the MoCap markers (voids in depth): the paper's marked object. False
-            gives the unmarked object (labels are still MoCap-style).
-        n_markers: markers on the object (3-8).
-        marker_radius_m: marker sphere radius (the paper's markers are small: 3-4 mm).
-        marker_layout: "spread" over the object, or "back" = opposite the +x feature.
-        marker_seed: seeds where the markers go (one marked object per seed).
-        mocap_noise_m: standard deviation of each measured marker coordinate (the paper's
-            "0.2 mm error per marker").
-        n_distractors: distractors placed on the bench, clear of the object.
-        distractors_from: a folder of PLY / OBJ meshes (real scans, in their own colours) to
-            draw the distractors from, instead of coloured primitives; the object's own file is
-            left out.
-        bench_margin_m: the object footprint stays this far inside the placement area.
-        bench_thickness_m: board thickness (its top is z = 0).
-        floor_z_m: height of the floor under the bench, base frame; None = no floor.
-        workspace: the box of the base frame the dataset looks at (dataset.json's
-            ``workspace``); objects and distractors are placed over its x, y footprint, and the
-            bench covers the paper's 1 x 0.5 m board and that footprint.
-        randomise: per-sample randomisation of the cell (``posevox.lab.randomise``); the
-            default draws nothing.
-        max_redraws: placements drawn per sample before giving up (the camera sees no place
-            where the object fits, or it is always hidden).
-    """
-
-    object: str = "detergent"
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    light: LightConfig = field(default_factory=LightConfig)
-    noise: NoiseConfig = field(default_factory=NoiseConfig)
-    depth_model: str = "time_of_flight"
-    structured_light: StructuredLightConfig = field(default_factory=StructuredLightConfig)
-    active_stereo: ActiveStereoConfig = field(default_factory=ActiveStereoConfig)
-    markers: bool = True
-    n_markers: int = 4
-    marker_radius_m: float = 0.004
-    marker_layout: str = "spread"
-    marker_seed: int = 0
-    mocap_noise_m: float = 0.0002
-    n_distractors: int = 0
-    distractors_from: str | None = None
-    bench_margin_m: float = 0.0
-    bench_thickness_m: float = 0.02
-    floor_z_m: float | None = -0.75
-    workspace: Workspace = DEFAULT_WORKSPACE
-    randomise: RandomisationConfig = field(default_factory=RandomisationConfig)
-    max_redraws: int = 200
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.object, str) or not self.object:
-            raise ConfigError(f"lab.object must be an object name or a mesh path: {self.object!r}")
-        if self.depth_model not in DEPTH_PRINCIPLES:
-            raise ConfigError(f"lab.depth_model must be one of {DEPTH_PRINCIPLES}, got "
-                              f"{self.depth_model!r}")
-        if not 3 <= self.n_markers <= 8:
-            raise ConfigError(f"lab.n_markers must be 3-8, got {self.n_markers}")
-        if not 0.0005 <= self.marker_radius_m <= 0.02:
-            raise ConfigError(f"lab.marker_radius_m must be 0.5-20 mm, got {self.marker_radius_m}")
-        if self.marker_layout not in MARKER_LAYOUTS:
-            raise ConfigError(
-                f"lab.marker_layout must be one of {MARKER_LAYOUTS}, got {self.marker_layout!r}"
-            )
-        if not 0.0 <= self.mocap_noise_m <= 0.01:
-            raise ConfigError(f"lab.mocap_noise_m must be in [0, 0.01] m, got {self.mocap_noise_m}")
-        if not 0 <= self.n_distractors <= 20:
-            raise ConfigError(f"lab.n_distractors must be 0-20, got {self.n_distractors}")
-        x0, y0, x1, y1 = self.placement_area_m
-        if not 0.0 <= self.bench_margin_m < min(x1 - x0, y1 - y0) / 2:
-            raise ConfigError(f"lab.bench_margin_m out of range, got {self.bench_margin_m}")
-        if not self.bench_thickness_m > 0:
-            raise ConfigError(f"lab.bench_thickness_m must be > 0, got {self.bench_thickness_m}")
-        if self.floor_z_m is not None and not self.floor_z_m < -self.bench_thickness_m:
-            raise ConfigError(f"lab.floor_z_m must be below the bench, got {self.floor_z_m}")
-        if isinstance(self.max_redraws, bool) or not 1 <= self.max_redraws <= 100_000:
-            raise ConfigError(f"lab.max_redraws must be 1-100000, got {self.max_redraws}")
-
-    @classmethod
-    def for_camera(
-        cls,
-        name: str,
-        *,
-        T_c2b: ArrayLike | None = None,
-        intrinsics: Intrinsics | None = None,
-        **fields: Any,
-    ) -> LabConfig:
-        """A lab seen through a real camera's preset (``posevox.sensing.camera_preset``).
-
-        Args:
-            name: ``kinect_v2``, ``xtion`` (also ``kinect_v1``, ``primesense``) or ``d435``.
-            T_c2b: (4, 4) the camera pose in the base frame (metres), e.g. from a calibration
-                file; default the paper's placement (1 m from the bench centre, 45 degrees down).
-            intrinsics: the image's intrinsics instead of the preset's (a calibration's); the
-                depth model keeps the preset's matching focal length and baseline.
-            fields: any other :class:`LabConfig` field.
-
-        Raises:
-            InputError: an unknown camera name.
-        """
-        preset = camera_preset(name)
-        T = None if T_c2b is None else tuple(tuple(float(v) for v in row)
-                                             for row in check_T(T_c2b, "T_c2b"))
-        camera = CameraConfig(
-            intrinsics=intrinsics or preset.intrinsics, T_c2b=T, model=preset.name,
-            min_range_m=preset.min_range_m, max_range_m=preset.max_range_m,
-        )
-        extra: dict[str, Any] = {"camera": camera, "depth_model": preset.principle}
-        if preset.principle == "structured_light":
-            assert preset.baseline_m is not None and preset.matching_focal_px is not None
-            extra["structured_light"] = StructuredLightConfig(
-                baseline_m=preset.baseline_m, focal_px=preset.matching_focal_px,
-                shadow_baseline_m=preset.occluder_baseline_m,
-                registration_offset_m=preset.registration_offset_m)
-        elif preset.principle == "active_stereo":
-            assert preset.baseline_m is not None and preset.matching_focal_px is not None
-            extra["active_stereo"] = ActiveStereoConfig(
-                baseline_m=preset.baseline_m, focal_px=preset.matching_focal_px,
-                occlusion_baseline_m=preset.occluder_baseline_m)
-        extra.update(fields)
-        return cls(**extra)
-
-    @property
-    def placement_area_m(self) -> tuple[float, float, float, float]:
-        """(x0, y0, x1, y1): where objects and distractors stand, the workspace's footprint
-        (base frame, metres); the paper's board for the default workspace."""
-        lo, hi = self.workspace.min_m, self.workspace.max_m
-        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-
-    @property
-    def bench_area_m(self) -> tuple[float, float, float, float]:
-        """(x0, y0, x1, y1) of the board drawn without randomisation: the paper's board and the
-        placement area together."""
-        a, b = BENCH_AREA_M, self.placement_area_m
-        return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
-
-    def depth_config(self, model: str | None = None) -> dict[str, Any]:
-        """The JSON description of a depth model's effects (default the lab's own)."""
-        m = model or self.depth_model
-        if m == "structured_light":
-            return self.structured_light.to_json()
-        if m == "active_stereo":
-            return self.active_stereo.to_json()
-        return self.noise.to_json()
-
-    def describe(self) -> dict[str, Any]:
-        """The sensor description for dataset.json: camera, depth model and noise (with
-        sources), MoCap, the randomisation."""
-        out: dict[str, Any] = {
-            "camera": self.camera.to_json(),
-            "depth_model": self.depth_model,
-            "noise": self.noise.to_json(),
-        }
-        if self.depth_model != "time_of_flight":
-            out[self.depth_model] = self.depth_config()
-        out["mocap"] = {
-            "markers_visible": self.markers,
-            "n_markers": self.n_markers,
-            "marker_radius_m": self.marker_radius_m,
-            "marker_layout": self.marker_layout,
-            "noise_m_per_marker_axis": self.mocap_noise_m,
-        }
-        if self.randomise.active:
-            out["randomise"] = self.randomise.to_json()
-        return out
-
-
-@dataclass
-class LabSample:
-    """One labelled capture. Images are (H, W) in the depth camera's pixel grid.
-
-    Attributes:
-        rgb: (H, W, 3) uint8 registered colour.
-        depth_m: (H, W) float32 depth along the optical axis (camera frame), metres, NaN = no
-            return; what the sensor reports, with every effect switched on in the config.
-        x_m, y_m, yaw_deg: the MoCap label: the fitted pose of the object frame in the base
-            frame (metres, degrees in [0, 360)); NaN for a scene without the object.
-        T_o2b_true: (4, 4) the exact object pose; T_o2b_mocap: (4, 4) the MoCap's fit (all NaN
-            for a scene without the object).
-        T_c2b: (4, 4) the exact camera pose the frame was rendered from (with
-            ``randomise.camera_*`` off, ``Lab.T_c2b``; on, a jittered copy of it).
-        intrinsics: the depth image intrinsics.
-        object_mask: (H, W) bool, pixels whose ray first hits the object (markers excluded).
-        marker_mask: (H, W) bool, pixels whose ray first hits a marker (voids in depth).
-        depth_exact_m: (H, W) float32 noise-free depth (markers and out-of-range are NaN).
-        distractors_T: poses (4, 4) of the distractors placed, base frame.
-        present: False for a scene without the object (:meth:`Lab.sample` ``present=False``).
-        redraws: placements refused before this one, by reason (:data:`REDRAW_REASONS`).
-        T_bench2b: (4, 4) the pose of the rendered bench's top (its z = 0 plane) in the base
-            frame: the identity unless ``randomise.bench_*`` moved it.
-        depth_model, noise_scale: the depth model and noise multiplier the frame was made with.
-    """
-
-    rgb: NDArray[np.uint8]
-    depth_m: NDArray[np.float32]
-    x_m: float
-    y_m: float
-    yaw_deg: float
-    T_o2b_true: NDArray[np.float64]
-    T_o2b_mocap: NDArray[np.float64]
-    T_c2b: NDArray[np.float64]
-    intrinsics: Intrinsics
-    object_mask: NDArray[np.bool_]
-    marker_mask: NDArray[np.bool_]
-    depth_exact_m: NDArray[np.float32]
-    distractors_T: list[NDArray[np.float64]]
-    present: bool = True
-    redraws: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REDRAW_REASONS, 0))
-    T_bench2b: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
-    depth_model: str = "time_of_flight"
-    noise_scale: float = 1.0
-
-    @property
-    def n_object_px(self) -> int:
-        """Object pixels with a depth return."""
-        return int((self.object_mask & np.isfinite(self.depth_m)).sum())
-
-    @property
-    def label(self) -> tuple[float, float, float]:
-        """(x_m, y_m, yaw_deg), the MoCap label."""
-        return (self.x_m, self.y_m, self.yaw_deg)
-
-    def points_c(self) -> NDArray[np.float32]:
-        """The organised cloud, (H * W, 6) float32 XYZRGB in the camera frame (NaN = no return)."""
-        return points_from_depth(self.depth_m, self.intrinsics, self.rgb)
-
-
-@dataclass
-class Frame:
-    """A rendered frame of arbitrary meshes (:meth:`Lab.render`, :func:`render_meshes`).
-
-    Attributes:
-        rgb: (H, W, 3) uint8.
-        depth_m: (H, W) float32 camera-frame depth, metres, NaN = no return.
-        body_index: (H, W) int16: k = the k-th mesh passed, -2 = bench or floor, -1 = nothing.
-        T_c2b: (4, 4) the camera pose.
-        intrinsics: the image intrinsics.
-    """
-
-    rgb: NDArray[np.uint8]
-    depth_m: NDArray[np.float32]
-    body_index: NDArray[np.int16]
-    T_c2b: NDArray[np.float64]
-    intrinsics: Intrinsics
-
-
-@dataclass(frozen=True)
-class DistractorLayout:
-    """Distractors standing on the bench (:meth:`Lab.place_distractors`), reusable across frames.
-
-    Attributes:
-        bodies: the distractor shapes, each painted its colour.
-        T_d2b: (4, 4) pose of each in the base frame (upright, on z = 0), metres.
-        radii_m: radius of each one's footprint about its vertical axis, metres.
-    """
-
-    bodies: tuple[Body, ...] = ()
-    T_d2b: tuple[NDArray[np.float64], ...] = ()
-    radii_m: tuple[float, ...] = ()
-
-    def __len__(self) -> int:
-        return len(self.bodies)
-
-    def clear_of(self, x_m: float, y_m: float, radius_m: float, gap_m: float = 0.01) -> bool:
-        """Whether a circle (base frame, metres) keeps ``gap_m`` from every distractor."""
-        return all(
-            np.hypot(x_m - T[0, 3], y_m - T[1, 3]) >= radius_m + r + gap_m
-            for T, r in zip(self.T_d2b, self.radii_m)
-        )
-
-
-def scenery_bodies(cfg: LabConfig) -> list[Body]:
-    """The static bodies of a lab: the bench and, unless disabled, the floor (base frame)."""
-    bodies = [Body(bench_mesh(cfg.bench_thickness_m, cfg.bench_area_m), name="bench")]
-    if cfg.floor_z_m is not None:
-        bodies.append(Body(floor_mesh(cfg.floor_z_m), name="floor"))
-    return bodies
-
-
-DepthFn = Callable[[RenderResult, np.random.Generator], NDArray[np.float32]]
-
-
-def _frame(
-    result: RenderResult,
-    light: LightConfig,
-    noise: NoiseConfig,
-    depth: DepthFn,
-    rng: np.random.Generator,
-    colour_result: RenderResult | None = None,
-) -> Frame:
-    r_depth, r_rgb = rng.spawn(2)
-    return Frame(
-        rgb=sensor_rgb(colour_result or result, light, noise, r_rgb),
-        depth_m=depth(result, r_depth),
-        body_index=result.body_index,
-        T_c2b=result.T_c2b,
-        intrinsics=result.intrinsics,
-    )
-
-
-def _tof(camera: CameraConfig, noise: NoiseConfig) -> DepthFn:
-    return lambda result, rng: sensor_depth(result, camera, noise, rng)
-
-
-def render_meshes(
-    meshes_with_poses: Sequence[tuple[trimesh.Trimesh, ArrayLike]],
-    camera: CameraConfig | None = None,
-    light: LightConfig | None = None,
-    *,
-    scenery: bool = True,
-    noise: NoiseConfig | None = None,
-    rng: np.random.Generator | None = None,
-    supersample: int = 1,
-    nthreads: int = 0,
-) -> Frame:
-    """Render any coloured meshes at any poses through a camera (for calibration and tests).
-
-    Args:
-        meshes_with_poses: ``(mesh, T_x2b)`` pairs: a trimesh in its own frame x (metres; face,
-            vertex or texture colour; per-face colour keeps edges sharp) and its (4, 4) pose in
-            the base frame.
-        camera: the camera; default the lab's Kinect v2 placement.
-        light: the light; default :class:`LightConfig`.
-        scenery: include the bench (top at z = 0) and the floor.
-        noise: sensor effects to apply (with ``rng``); None = exact depth and colour.
-        rng: the generator for the noise (default seed 0).
-        supersample: an odd k >= 1; colour is averaged over k x k rays per pixel (anti-aliased
-            edges); depth stays the centre ray's.
-        nthreads: Open3D ray-casting threads (0 = all).
-
-    Returns:
-        A :class:`Frame` (rgb, depth_m, body_index, T_c2b, intrinsics).
-    """
-    camera = camera or CameraConfig()
-    light = light or LightConfig()
-    bodies = [(Body(m, name=f"mesh {k}"), T) for k, (m, T) in enumerate(meshes_with_poses)]
-    static = scenery_bodies(LabConfig()) if scenery else []
-    noise = noise or NoiseConfig.off()
-    return _render(bodies, camera, light, static, noise, _tof(camera, noise),
-                   rng or np.random.default_rng(0), supersample, nthreads)
-
-
-def _render(
-    bodies: Sequence[tuple[Body, ArrayLike]],
-    camera: CameraConfig,
-    light: LightConfig,
-    static: Sequence[Body],
-    noise: NoiseConfig,
-    depth: DepthFn,
-    rng: np.random.Generator,
-    supersample: int,
-    nthreads: int,
-    renderer: Renderer | None = None,
-) -> Frame:
-    if supersample < 1 or supersample % 2 == 0:
-        raise ConfigError(f"supersample must be an odd integer >= 1, got {supersample}")
-    if supersample == 1:
-        renderer = renderer or Renderer(camera, light, static, nthreads=nthreads)
-        return _frame(renderer.render(bodies), light, noise, depth, rng)
-    k = supersample
-    intr = camera.intrinsics
-    # Pixel (u, v) of the fine grid has its centre at ((u + 0.5) / k - 0.5) of the coarse grid,
-    # so the middle ray of each k x k block is the coarse pixel's centre ray.
-    fine = intr.scaled(k)
-    big = Renderer(dataclasses.replace(camera, intrinsics=fine), light, static,
-                   nthreads=nthreads).render(bodies)
-    colour = big.colour
-    colour[big.body_index == -1] = np.asarray(light.background_rgb, np.float32) / 255.0
-    h, w = intr.height, intr.width
-    mean = colour.reshape(h, k, w, k, 3).mean(axis=(1, 3)).astype(np.float32)
-    c = slice(k // 2, None, k)
-    centre = RenderResult(
-        depth_m=big.depth_m[c, c], void=big.void[c, c], body_index=big.body_index[c, c],
-        albedo=big.albedo[c, c], shade=big.shade[c, c], cos_incidence=big.cos_incidence[c, c],
-        T_c2b=big.T_c2b, intrinsics=intr,
-    )
-    smooth = dataclasses.replace(centre, albedo=mean, shade=np.ones((h, w), np.float32),
-                                 body_index=np.zeros((h, w), np.int16))
-    return _frame(centre, light, noise, depth, rng, colour_result=smooth)
-
-
-def _rows(T: NDArray[np.float64]) -> tuple[tuple[float, ...], ...]:
-    return tuple(tuple(float(v) for v in row) for row in T)
-
-
-def _rgb01(rgb: tuple[int, int, int]) -> tuple[float, float, float]:
-    return (rgb[0] / 255.0, rgb[1] / 255.0, rgb[2] / 255.0)
-
-
-def mesh_files(folder: str | Path, *, exclude: str | Path | None = None) -> list[Path]:
-    """The PLY and OBJ meshes of a folder (sorted by name), without ``exclude``.
-
-    Raises:
-        InputError: the folder is missing or holds no mesh (other than ``exclude``).
-    """
-    d = Path(folder)
-    if not d.is_dir():
-        raise InputError(f"{d}: no such folder of distractor meshes")
-    skip = Path(exclude).resolve() if exclude is not None else None
-    files = sorted(p for p in d.iterdir()
-                   if p.is_file() and p.suffix.lower() in _MESH_FILES and p.resolve() != skip)
-    if not files:
-        other = " other than the object's own" if skip is not None and skip.parent == d.resolve() \
-            else ""
-        raise InputError(f"{d}: holds no PLY or OBJ mesh{other} to draw distractors from")
-    return files
-
-
-@dataclass
-class _Scene:
-    """One sample's cell: where the bench and camera are, how it is lit and sensed."""
-
-    renderer: Renderer
-    camera: CameraConfig
-    light: LightConfig
-    T_bench2b: NDArray[np.float64]
-    depth_model: str
-    noise_scale: float = 1.0
-    table_look: str | None = None
-    table_area_m: tuple[float, float, float, float] = BENCH_AREA_M
-    lean_dir_rad: float = 0.0
-    lean_u: float = 0.0
-
-    @property
-    def moved_bench(self) -> bool:
-        return not np.array_equal(self.T_bench2b, np.eye(4))
 
 
 class Lab:
@@ -590,7 +130,7 @@ class Lab:
         self._distractor_radii = [float(np.linalg.norm(footprint_xy(m), axis=1).max())
                                   for m in shapes]
         self._stance = Stance(self.object_mesh) if cfg.randomise.object_tilt_deg > 0 else None
-        self._nominal = _Scene(renderer=self._renderer, camera=cfg.camera, light=cfg.light,
+        self._nominal = Cell(renderer=self._renderer, camera=cfg.camera, light=cfg.light,
                                T_bench2b=np.eye(4), depth_model=cfg.depth_model)
 
     @property
@@ -605,75 +145,7 @@ class Lab:
 
     # ------------------------------------------------------------------------------ scenes
 
-    def _draw_scene(self, rng: np.random.Generator) -> _Scene:
-        """The cell of one sample under ``cfg.randomise`` (the nominal one where it is off)."""
-        cfg, rc = self.cfg, self.cfg.randomise
-        r_bench, r_cam, r_model, r_table, r_light, r_lean = rng.spawn(6)
-        T_bench2b = np.eye(4)
-        if rc.bench_height_m or rc.bench_tilt_deg:
-            h = float(r_bench.uniform(-rc.bench_height_m, rc.bench_height_m))
-            tilt = math.radians(float(r_bench.uniform(0.0, rc.bench_tilt_deg)))
-            az = float(r_bench.uniform(0.0, 2 * np.pi))
-            R = axis_angle_R(np.array([math.cos(az), math.sin(az), 0.0]), tilt)
-            x0, y0, x1, y1 = cfg.placement_area_m
-            pivot = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
-            T_bench2b = T_from_Rt(R, pivot + np.array([0.0, 0.0, h]) - R @ pivot)
-        camera = cfg.camera
-        if rc.camera_shift_m or rc.camera_turn_deg:
-            T_nom = camera_pose(cfg.camera)
-            shift = r_cam.uniform(-rc.camera_shift_m, rc.camera_shift_m, 3)
-            axis = r_cam.standard_normal(3)
-            turn = axis_angle_R(axis, math.radians(float(r_cam.uniform(0, rc.camera_turn_deg))))
-            T = T_from_Rt(turn @ T_nom[:3, :3], T_nom[:3, 3] + shift)
-            camera = dataclasses.replace(cfg.camera, T_c2b=tuple(tuple(float(v) for v in row)
-                                                                 for row in T))
-        model = str(r_model.choice(rc.depth_models)) if rc.depth_models else cfg.depth_model
-        lo, hi = rc.noise_scale
-        scale = float(np.exp(r_model.uniform(np.log(lo), np.log(hi)))) if hi > lo else lo
-        light = cfg.light
-        if rc.light:
-            el = math.radians(float(r_light.uniform(30.0, 90.0)))
-            az = float(r_light.uniform(0.0, 2 * np.pi))
-            light = dataclasses.replace(
-                cfg.light,
-                towards_light_b=(math.cos(el) * math.cos(az), math.cos(el) * math.sin(az),
-                                 math.sin(el)),
-                ambient=float(r_light.uniform(0.25, 0.6)), diffuse=float(r_light.uniform(0.4, 0.9)),
-            )
-        look = str(r_table.choice(rc.table_looks)) if rc.table_looks else None
-        area = cfg.bench_area_m
-        if rc.table_looks or rc.table_margin_m[1] > 0:
-            m = r_table.uniform(*rc.table_margin_m, 4)
-            a = cfg.placement_area_m
-            area = (a[0] - m[0], a[1] - m[1], a[2] + m[2], a[3] + m[3])
-        lean_dir, lean_u = float(r_lean.uniform(0.0, 2 * np.pi)), float(r_lean.random())
-        renderer = self._renderer
-        if rc.moves_scenery:
-            # The moved table and the floor as analytic planes: a full-frame mesh cast of each
-            # would cost more than the rest of the sample. The table has no edge thickness then.
-            albedo = None
-            if look is not None:
-                r_look = r_table.spawn(1)[0]
-
-                def albedo(xy: NDArray[np.float64], look: str = look,
-                           r: np.random.Generator = r_look) -> NDArray[np.float32]:
-                    return table_albedo(look, xy, r)
-
-            planes = [StaticPlane(T_p2b=_rows(T_bench2b), area_m=area, name="bench",
-                                  rgb=_rgb01(BENCH_RGB), albedo=albedo)]
-            if cfg.floor_z_m is not None:
-                f = 4.0
-                cx, cy = (area[0] + area[2]) / 2, (area[1] + area[3]) / 2
-                planes.append(StaticPlane(
-                    T_p2b=_rows(T_from_Rt(np.eye(3), [0.0, 0.0, cfg.floor_z_m])),
-                    area_m=(cx - f, cy - f, cx + f, cy + f), name="floor",
-                    rgb=_rgb01(FLOOR_RGB)))
-            renderer = Renderer(camera, light, nthreads=self._nthreads, planes=planes)
-        return _Scene(renderer=renderer, camera=camera, light=light, T_bench2b=T_bench2b,
-                      depth_model=model, noise_scale=scale, table_look=look, table_area_m=area,
-                      lean_dir_rad=lean_dir, lean_u=lean_u)
-
-    def _object_T(self, x: float, y: float, yaw_deg: float, scene: _Scene
+    def _object_T(self, x: float, y: float, yaw_deg: float, scene: Cell
                   ) -> NDArray[np.float64]:
         """The object's pose in the base frame standing at (x, y, yaw) on the scene's bench."""
         rc = self.cfg.randomise
@@ -687,7 +159,7 @@ class Lab:
         T_on_bench[:2, 3] = (x, y)
         return scene.T_bench2b @ T_on_bench
 
-    def _in_view(self, T_o2b: NDArray[np.float64], scene: _Scene) -> bool:
+    def _in_view(self, T_o2b: NDArray[np.float64], scene: Cell) -> bool:
         """Whether the whole object (its convex hull) projects inside the image, within range."""
         T_o2c = invert(scene.renderer.T_c2b) @ T_o2b
         P = self._hull_o @ T_o2c[:3, :3].T + T_o2c[:3, 3]
@@ -699,17 +171,6 @@ class Lab:
         v = intr.fy * P[:, 1] / z + intr.cy
         return bool(np.all((u >= -0.5) & (u <= intr.width - 0.5)
                            & (v >= -0.5) & (v <= intr.height - 0.5)))
-
-    def _depth(self, result: RenderResult, scene: _Scene, rng: np.random.Generator
-               ) -> NDArray[np.float32]:
-        cfg, cam, k = self.cfg, scene.camera, scene.noise_scale
-        if scene.depth_model == "structured_light":
-            return structured_light_depth(result, cam, cfg.structured_light, rng, k)
-        if scene.depth_model == "active_stereo":
-            return active_stereo_depth(result, cam, cfg.active_stereo, rng, k)
-        noise = cfg.noise if k == 1.0 else dataclasses.replace(
-            cfg.noise, axial_scale=cfg.noise.axial_scale * k)
-        return sensor_depth(result, cam, noise, rng)
 
     # ------------------------------------------------------------------------- distractors
 
@@ -800,7 +261,7 @@ class Lab:
         # Children 0-3 are drawn exactly as before randomisation existed: a lab without it
         # writes the same samples, byte for byte.
         scene = self._nominal if not self.cfg.randomise.active else \
-            self._draw_scene(rng.spawn(1)[0])
+            draw_cell(self.cfg, rng.spawn(1)[0], self._renderer, self._nthreads)
         redraws = dict.fromkeys(REDRAW_REASONS, 0)
         if not present:
             layout = distractors if distractors is not None else self.place_distractors(
@@ -873,7 +334,7 @@ class Lab:
         distractors: DistractorLayout,
         r_mocap: np.random.Generator,
         r_sensor: np.random.Generator,
-        scene: _Scene,
+        scene: Cell,
         redraws: dict[str, int],
     ) -> LabSample:
         bodies: list[tuple[Body, NDArray[np.float64]]] = []
@@ -894,7 +355,7 @@ class Lab:
             np.zeros(result.body_index.shape, dtype=bool)
         return LabSample(
             rgb=sensor_rgb(result, scene.light, self.cfg.noise, r_rgb),
-            depth_m=self._depth(result, scene, r_depth),
+            depth_m=cell_depth(self.cfg, result, scene, r_depth),
             x_m=float(T_fit[0, 3]),
             y_m=float(T_fit[1, 3]),
             yaw_deg=yaw_deg_from_T(T_fit) if T_o2b is not None else math.nan,
@@ -937,11 +398,30 @@ class Lab:
         """
         cfg = self.cfg
         bodies = [(Body(m, name=f"mesh {k}"), T) for k, (m, T) in enumerate(meshes_with_poses)]
-        depth: DepthFn = _tof(cfg.camera, NoiseConfig.off())
+        depth: DepthFn = tof_depth(cfg.camera, NoiseConfig.off())
         if noise:
             def depth(result: RenderResult, r: np.random.Generator) -> NDArray[np.float32]:
-                return self._depth(result, self._nominal, r)
-        return _render(bodies, cfg.camera, cfg.light, self._static_bodies,
+                return cell_depth(cfg, result, self._nominal, r)
+        return render_frame(bodies, cfg.camera, cfg.light, self._static_bodies,
                        cfg.noise if noise else NoiseConfig.off(), depth,
                        rng or np.random.default_rng(0), supersample, self._nthreads,
                        renderer=self._renderer)
+
+
+def mesh_files(folder: str | Path, *, exclude: str | Path | None = None) -> list[Path]:
+    """The PLY and OBJ meshes of a folder (sorted by name), without ``exclude``.
+
+    Raises:
+        InputError: the folder is missing or holds no mesh (other than ``exclude``).
+    """
+    d = Path(folder)
+    if not d.is_dir():
+        raise InputError(f"{d}: no such folder of distractor meshes")
+    skip = Path(exclude).resolve() if exclude is not None else None
+    files = sorted(p for p in d.iterdir()
+                   if p.is_file() and p.suffix.lower() in _MESH_FILES and p.resolve() != skip)
+    if not files:
+        other = " other than the object's own" if skip is not None and skip.parent == d.resolve() \
+            else ""
+        raise InputError(f"{d}: holds no PLY or OBJ mesh{other} to draw distractors from")
+    return files
