@@ -208,3 +208,51 @@ def test_confidence_splits_into_position_and_yaw(run_and_data: tuple[Path, Path]
     assert p.confidence == pytest.approx(p.position_confidence * p.yaw_confidence, abs=1e-6)
     js = p.to_json()
     assert js["position_confidence"] == round(p.position_confidence, 4)
+
+
+def test_kept_maps_are_what_the_stages_saw(run_and_data: tuple[Path, Path]) -> None:
+    from posevox.runtime.pipeline import crop_batch
+
+    run, _ = run_and_data
+    plain, kept = Estimator.load(run), Estimator.load(run, keep_maps=True)
+    T = camera_T_c2b()
+    P = scene_points_c(np.random.default_rng(6), 0.35, 0.2, 70.0, T, distractor_xy=(0.7, 0.3))
+    Pb = P[np.isfinite(P[:, 0])].copy()
+    Pb[:, :3] = Pb[:, :3] @ T[:3, :3].T + T[:3, 3]
+    a, b = plain.predict_base([Pb])[0], kept.predict_base([Pb])[0]
+    assert a.maps is None and b.maps is not None
+    for k in ("x_m", "y_m", "yaw_deg", "confidence", "reason", "yaw_candidates_deg"):
+        assert getattr(a, k) == getattr(b, k), k  # keeping the maps changes no answer
+    m = b.maps
+    assert m.heat is not None and abs(float(m.heat.sum()) - 1.0) < 1e-4 and m.heat.min() >= 0
+    # its cells tile the workspace from its corner
+    ws = kept.workspace
+    assert m.heat_min_xy_m == pytest.approx(ws.min_m[:2])
+    for axis, n in ((0, m.heat.shape[1]), (1, m.heat.shape[0])):
+        size = ws.max_m[axis] - ws.min_m[axis]
+        assert (n - 1) * m.heat_cell_m[axis] < size <= n * m.heat_cell_m[axis] + 1e-9
+    # the first peak is the heatmap's maximum, its confidence the mass of its 3 x 3 cells
+    v, u = np.unravel_index(int(m.heat.argmax()), m.heat.shape)
+    mass = float(m.heat[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].sum())
+    assert m.peaks_xy_m.shape == (kept.stage1_peaks, 2)
+    assert m.peaks_conf[0] == pytest.approx(mass, abs=1e-5)
+    assert np.all((m.peaks_conf >= 0.0) & (m.peaks_conf <= 1.0))
+    # stage 2's last crop stands where the maps say: re-cut there (among clutter everywhere,
+    # so that any crop holds points) it holds the points stage 2 saw
+    cfg = kept.config
+    assert cfg.voxel.crop_box_m is not None
+    rng = np.random.default_rng(7)
+    clutter = np.hstack([rng.uniform(ws.min_m, ws.max_m, (4000, 3)), np.full((4000, 3), 0.5)])
+    Q = np.vstack([Pb, clutter]).astype(np.float32)
+    grid, n_ws = kept.workspace_voxels([Q])
+    res = run_nets(kept.net1, kept.net2, grid, n_ws, [Q], workspace=ws,
+                   crop_box_m=cfg.voxel.crop_box_m, crop_shape_xyz=cfg.voxel.crop_shape_xyz,
+                   count_mode=cfg.voxel.count_mode, refine_passes=cfg.refine_passes,
+                   device=kept.device, peaks=3, keep_maps=True)
+    assert res.maps is not None
+    c = res.maps[0]
+    _, n_crop = crop_batch([Q], c.crop_centre_xy_m[None], c.crop_box_m, c.crop_z_min_m,
+                           cfg.voxel.crop_shape_xyz, cfg.voxel.count_mode)
+    assert n_crop[0] == res.n_crop[0] > 0 and c.crop_z_min_m == ws.min_m[2]
+    half = np.asarray(c.crop_box_m[:2]) / 2
+    assert np.all(np.abs(res.xy_m[0] - c.crop_centre_xy_m) <= half)  # the answer is in it

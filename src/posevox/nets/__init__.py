@@ -4,6 +4,7 @@ from posevox.nets.blocks import AlexNet2d, Collapse3d2d, Conv2dBlock, Conv3dBloc
 from posevox.nets.estimators import (
     FastRotationNet,
     FastTranslationNet,
+    Heatmap,
     PaperRotationNet,
     PaperTranslationNet,
     RotationNet,
@@ -21,6 +22,7 @@ __all__ = [
     "Conv3dBlock",
     "FastRotationNet",
     "FastTranslationNet",
+    "Heatmap",
     "PaperRotationNet",
     "PaperTranslationNet",
     "RotationNet",

@@ -21,6 +21,7 @@ rival window at least 30 degrees away. A flat heatmap (nothing there), a spread 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -36,6 +37,7 @@ from posevox.voxels import N_FEATURES, GridSpec
 __all__ = [
     "FastRotationNet",
     "FastTranslationNet",
+    "Heatmap",
     "PaperRotationNet",
     "PaperTranslationNet",
     "RotationNet",
@@ -47,6 +49,17 @@ __all__ = [
 ]
 
 Outputs = dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Heatmap:
+    """Stage 1's heatmap on a batch: ``probs`` (B, H, W) softmax probabilities (each map sums
+    to 1); cell (row v, column u) covers x from ``min_xy_m[0] + u * cell_m[0]`` and y from
+    ``min_xy_m[1] + v * cell_m[1]`` (metres, the frame of the grid: the base frame)."""
+
+    probs: torch.Tensor
+    min_xy_m: tuple[float, float]
+    cell_m: tuple[float, float]
 
 
 def _dhw(spec_shape_xyz: tuple[int, int, int]) -> tuple[int, int, int]:
@@ -87,6 +100,11 @@ class TranslationNet(nn.Module):
         A net with one answer gives it alone (k' = 1)."""
         xy, conf = self.decode(out)
         return xy[:, None], conf[:, None]
+
+    def heatmap(self, out: Outputs) -> Heatmap | None:
+        """Stage 1's bird's-eye heatmap as probabilities, where the net has one (None: a net
+        that regresses x, y directly, as the paper's)."""
+        return None
 
 
 class RotationNet(nn.Module):
@@ -405,6 +423,14 @@ class FastTranslationNet(TranslationNet):
         if "null" not in out:
             return None
         return torch.sigmoid(out["null"])
+
+    def heatmap(self, out: Outputs) -> Heatmap:
+        """The heatmap's softmax over the workspace's cells (what :meth:`decode_peaks` reads)."""
+        heat = out["heat"]
+        b = heat.shape[0]
+        probs = torch.softmax(heat.reshape(b, -1), dim=1).reshape(heat.shape)
+        lo = self.spec.min_m
+        return Heatmap(probs, (float(lo[0]), float(lo[1])), self.out_cell_m)
 
     def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``k`` highest local maxima of the heatmap (3 x 3 cells), best first, each read as

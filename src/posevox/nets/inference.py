@@ -28,6 +28,7 @@ from posevox.nets.blocks import check_grid_batch
 from posevox.nets.estimators import (
     FastRotationNet,
     FastTranslationNet,
+    Heatmap,
     Outputs,
     RotationNet,
     TranslationNet,
@@ -128,6 +129,10 @@ class FusedTranslationNet(TranslationNet):
     def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         """As :meth:`FastTranslationNet.decode_peaks`."""
         return self.original.decode_peaks(out, k)
+
+    def heatmap(self, out: Outputs) -> Heatmap | None:
+        """As :meth:`FastTranslationNet.heatmap`."""
+        return self.original.heatmap(out)
 
 
 class FusedRotationNet(RotationNet):

@@ -4,6 +4,7 @@ cloud (:class:`RefineConfig`)."""
 
 from posevox.runtime.estimator import Estimator, Prediction
 from posevox.runtime.level import LevelCorrection, fit_bench_plane, level_box, level_frame
+from posevox.runtime.pipeline import StageMaps
 from posevox.runtime.refine import RefineConfig, Refiner
 
 __all__ = [
@@ -12,6 +13,7 @@ __all__ = [
     "Prediction",
     "RefineConfig",
     "Refiner",
+    "StageMaps",
     "fit_bench_plane",
     "level_box",
     "level_frame",

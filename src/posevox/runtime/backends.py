@@ -177,6 +177,9 @@ class _OrtNet:
     def decode_peaks(self, out: Outputs, k: int) -> Any:
         return self.net.decode_peaks(out, k)
 
+    def heatmap(self, out: Outputs) -> Any:
+        return self.net.heatmap(out)
+
     @property
     def has_null(self) -> bool:
         return bool(getattr(self.net, "has_null", False))

@@ -19,7 +19,14 @@ from posevox.nets import RotationNet, TranslationNet, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
 from posevox.runs.config import LevelConfig
 from posevox.runtime.level import LevelCorrection, level_box, level_frame
-from posevox.runtime.pipeline import ChainResult, run_nets, stage_timer, to_base, workspace_batch
+from posevox.runtime.pipeline import (
+    ChainResult,
+    StageMaps,
+    run_nets,
+    stage_timer,
+    to_base,
+    workspace_batch,
+)
 from posevox.runtime.refine import RefineConfig, Refiner, RefineResult
 from posevox.sensing.cloud import check_xyzrgb, units_hint
 from posevox.voxels import workspace_grid
@@ -61,6 +68,9 @@ class Prediction:
             bench's height and tilt against the base frame, applied or why not); None where the
             caller passed base-frame points (:meth:`Estimator.predict_base`). A calibration
             drifting over days shows here first.
+        maps: what the stages looked at (stage 1's heatmap and peaks, stage 2's crop; in the
+            levelled frame, :class:`~posevox.runtime.pipeline.StageMaps`) where the estimator
+            keeps them (``Estimator(..., keep_maps=True)``, for a viewer), else None.
     """
 
     x_m: float
@@ -77,6 +87,7 @@ class Prediction:
     position_confidence: float = 0.0
     yaw_confidence: float = 0.0
     level: LevelCorrection | None = field(default=None, compare=False)
+    maps: StageMaps | None = field(default=None, compare=False, repr=False)
 
     @property
     def found(self) -> bool:
@@ -144,6 +155,9 @@ class Estimator:
             :func:`posevox.runtime.pipeline.run_nets`). 1: stage 1's highest peak alone (the
             paper's chain); None: :data:`DEFAULT_STAGE1_PEAKS`. Where another object takes
             stage 1's highest peak, stage 2 tells them apart.
+        keep_maps: keep what the stages looked at in each prediction (``Prediction.maps``:
+            the heatmap, the peaks, the crop) for a viewer; off by default, at no cost. It may
+            be set on a loaded estimator (:attr:`keep_maps`).
 
     Raises:
         RunError: ``refine`` on a run without ``reference.ply`` (trained before the
@@ -161,7 +175,9 @@ class Estimator:
         refine_config: RefineConfig | None = None,
         level: LevelConfig | None = None,
         stage1_peaks: int | None = None,
+        keep_maps: bool = False,
     ) -> None:
+        self.keep_maps = bool(keep_maps)
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
         if stage1_peaks is None:
@@ -230,6 +246,7 @@ class Estimator:
         refine_config: RefineConfig | None = None,
         level: LevelConfig | None = None,
         stage1_peaks: int | None = None,
+        keep_maps: bool = False,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
@@ -237,8 +254,8 @@ class Estimator:
         batch of one through these small nets gains little from a second thread, and loses
         badly (10x measured) when another process holds a core (measured on a shared
         2-core machine).
-        ``min_confidence``, ``refine``, ``refine_config``, ``level``, ``stage1_peaks``: see
-        the class.
+        ``min_confidence``, ``refine``, ``refine_config``, ``level``, ``stage1_peaks``,
+        ``keep_maps``: see the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
         :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
@@ -260,6 +277,7 @@ class Estimator:
         est = cls(
             run, net1, net2, min_confidence=min_confidence, refine=refine,
             refine_config=refine_config, level=level, stage1_peaks=stage1_peaks,
+            keep_maps=keep_maps,
         )
         est.backend = chosen
         return est
@@ -431,6 +449,7 @@ class Estimator:
                 device=self.device,
                 times_ms=times,
                 peaks=self.stage1_peaks,
+                keep_maps=self.keep_maps,
             )
             refs: list[RefineResult | None] = [None] * len(todo)
             if self.refiner is not None:
@@ -521,4 +540,5 @@ class Estimator:
             refined.note if refined is not None else "",
             position_confidence=float(np.clip(c1 * c3, 0.0, 1.0)),
             yaw_confidence=float(np.clip(c2, 0.0, 1.0)),
+            maps=None if res.maps is None else res.maps[j],
         )

@@ -24,6 +24,7 @@ from posevox.workspace import Workspace
 __all__ = [
     "STAGES",
     "ChainResult",
+    "StageMaps",
     "crop_batch",
     "run_chain",
     "run_nets",
@@ -119,6 +120,33 @@ class ChainResult:
     yaw_offsets: NDArray[np.float64] | None = None
     # (B,) stage 1's null answer ("the object is not in this scene"), where the net has one
     absent1: NDArray[np.float64] | None = None
+    # per sample, what the stages looked at (run_nets(keep_maps=True) only)
+    maps: list[StageMaps] | None = None
+
+
+@dataclass(frozen=True)
+class StageMaps:
+    """What stages 1 and 2 looked at on one cloud, in the frame of the grids they saw (the
+    levelled base frame where the frame was re-levelled: see ``Prediction.level``; metres).
+
+    Attributes:
+        peaks_xy_m: (k, 2) stage 1's candidates, best first (one for a net without peaks).
+        peaks_conf: (k,) their confidence (the softmax mass in their 3 x 3 cells).
+        crop_centre_xy_m: (2,) the centre of stage 2's last crop (the chosen candidate's, moved
+            by the refining passes).
+        crop_box_m: the crop's (x, y, z) size; it stands on ``crop_z_min_m``.
+        heat: (H, W) stage 1's heatmap as probabilities (:class:`posevox.nets.Heatmap`), None
+            for a net that regresses x, y; ``heat_min_xy_m``, ``heat_cell_m``: its cells.
+    """
+
+    peaks_xy_m: NDArray[np.float64]
+    peaks_conf: NDArray[np.float64]
+    crop_centre_xy_m: NDArray[np.float64]
+    crop_box_m: tuple[float, float, float]
+    crop_z_min_m: float
+    heat: NDArray[np.float32] | None = None
+    heat_min_xy_m: tuple[float, float] = (0.0, 0.0)
+    heat_cell_m: tuple[float, float] = (0.0, 0.0)
 
 
 def to_base(
@@ -200,6 +228,7 @@ def run_nets(
     xy1_m: NDArray[np.floating] | None = None,
     times_ms: dict[str, float] | None = None,
     peaks: int = 1,
+    keep_maps: bool = False,
 ) -> ChainResult:
     """Stages ``stage1``, ``crop_voxels`` and ``stage2`` on a voxelised batch.
 
@@ -216,6 +245,8 @@ def run_nets(
             confidence times the chosen one's share of ``peak x stage-2`` confidence (at least
             its own peak's): a clear single peak keeps its confidence, two peaks of which
             stage 2 vouches for one give that one the mass of both.
+        keep_maps: also return what the stages looked at (``ChainResult.maps``: the heatmap,
+            the peaks, the crop) for a viewer; off, nothing more is computed.
 
     The rest as :func:`run_chain`.
     """
@@ -228,11 +259,14 @@ def run_nets(
             conf1 = conf1_t.double().cpu().numpy().reshape(-1)
             a1 = net1.absent_prob(out1)
             absent1 = None if a1 is None else a1.double().cpu().numpy()
+        heat = net1.heatmap(out1) if keep_maps else None
     else:
         xy1 = np.asarray(xy1_m, np.float64)
         conf1 = np.ones(len(xy1))
-        absent1 = None
+        absent1 = heat = None
     k = len(xy1) // n_b if n_b else 1  # candidates per cloud, row i * k + j
+    peaks_xy, peaks_conf = xy1.reshape(n_b, k, 2), conf1.reshape(n_b, k)
+    rows = np.arange(len(xy1))
     if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
         rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
         points_b = [points_b[int(r) // k] for r in rows]
@@ -265,24 +299,24 @@ def run_nets(
                 centre = xy.copy()
     m = {name: v.cpu().numpy() for name, v in modes.items()}
     if k > 1:  # the best candidate of each cloud
-        c2_all = np.zeros(n_b * k)
-        c2_all[rows] = conf2
-        mass, c2 = np.clip(conf1, 0.0, 1.0).reshape(n_b, k), c2_all.reshape(n_b, k)
-        best = (np.sqrt(mass) * c2).argmax(axis=1)  # a skipped peak scores 0: never chosen
-        at = np.full(n_b * k, -1)
-        at[rows] = np.arange(len(rows))
-        pick = at[np.arange(n_b) * k + best]
-        # its position confidence: the peaks' mass, shared among them as stage 2 vouches for
-        # each (one peak, or peaks stage 2 cannot tell apart: the chosen peak's own mass)
-        w = mass * c2
-        chosen = w[np.arange(n_b), best]
-        share = np.where(w.sum(axis=1) > 0, chosen / np.maximum(w.sum(axis=1), 1e-12), 1.0)
-        own = mass[np.arange(n_b), best]
-        conf1 = np.clip(np.maximum(own, share * mass.sum(axis=1)), 0.0, 1.0)
-        xy1, xy, yaw, conf2, n_crop = (a[pick] for a in (xy1, xy, yaw, conf2, n_crop))
+        pick, conf1 = _best_candidates(conf1, conf2, rows, n_b, k)
+        xy1, xy, yaw, conf2, centre = (a[pick] for a in (xy1, xy, yaw, conf2, centre))
+        n_crop = n_crop[pick]
         m = {name: v[pick] for name, v in m.items()}
         probs = None if probs is None else probs[pick]
         offsets = None if offsets is None else offsets[pick]
+    maps = None
+    if keep_maps:
+        box = (float(crop_box_m[0]), float(crop_box_m[1]), float(crop_box_m[2]))
+        maps = [
+            StageMaps(
+                peaks_xy[i], peaks_conf[i], centre[i], box, float(z0),
+                None if heat is None else heat.probs[i].float().cpu().numpy(),
+                heat.min_xy_m if heat is not None else (0.0, 0.0),
+                heat.cell_m if heat is not None else (0.0, 0.0),
+            )
+            for i in range(n_b)
+        ]
     return ChainResult(
         xy1,
         conf1,
@@ -297,4 +331,31 @@ def run_nets(
         probs,
         offsets,
         absent1,
+        maps,
     )
+
+
+def _best_candidates(
+    conf1: NDArray[np.float64],
+    conf2: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    n_b: int,
+    k: int,
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Of ``k`` stage-1 candidates per cloud (``conf1`` (n_b * k,)), stage 2 having run on
+    ``rows`` (``conf2`` in that order), the row of ``conf2`` to answer with per cloud and its
+    position confidence (see :func:`run_nets`)."""
+    c2_all = np.zeros(n_b * k)
+    c2_all[rows] = conf2
+    mass, c2 = np.clip(conf1, 0.0, 1.0).reshape(n_b, k), c2_all.reshape(n_b, k)
+    best = (np.sqrt(mass) * c2).argmax(axis=1)  # a skipped peak scores 0: never chosen
+    at = np.full(n_b * k, -1)
+    at[rows] = np.arange(len(rows))
+    pick = at[np.arange(n_b) * k + best]
+    # its position confidence: the peaks' mass, shared among them as stage 2 vouches for
+    # each (one peak, or peaks stage 2 cannot tell apart: the chosen peak's own mass)
+    w = mass * c2
+    chosen = w[np.arange(n_b), best]
+    share = np.where(w.sum(axis=1) > 0, chosen / np.maximum(w.sum(axis=1), 1e-12), 1.0)
+    own = mass[np.arange(n_b), best]
+    return pick, np.clip(np.maximum(own, share * mass.sum(axis=1)), 0.0, 1.0)
