@@ -18,6 +18,7 @@ _EXTRA_OF = {
     "mcap": "ros",
     "onnx": "onnx",
     "onnxruntime": "onnx",
+    "rerun": "view",
 }
 
 

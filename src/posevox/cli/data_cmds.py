@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from posevox.cli.view_opts import add_view_argument, finish_view, open_view
+
 __all__ = ["register"]
 
 
@@ -73,11 +75,12 @@ def register(sub: Any) -> None:
         "base frame, the labelled position and yaw drawn on it.",
     )
     show.add_argument("dir", metavar="DIR", help="a posevox-dataset/1 folder")
-    show.add_argument("--samples", type=int, default=6, metavar="K",
-                      help="how many samples (default 6)")
-    show.add_argument("--out", required=True, metavar="PICTURE",
+    show.add_argument("--samples", type=int, default=None, metavar="K",
+                      help="how many samples (default 6 in the picture, all in the viewer)")
+    show.add_argument("--out", metavar="PICTURE",
                       help="the picture to write: .png, .jpg, .pdf or .svg")
     show.add_argument("--seed", type=int, default=0, help="which samples are picked (default 0)")
+    add_view_argument(show, "each sample's cloud in the base frame with its label")
     show.set_defaults(func=_show)
 
 
@@ -192,9 +195,37 @@ def _randomisation(spec: str) -> Any:
 
 def _show(args: argparse.Namespace) -> int:
     from posevox._io import check_writable
+    from posevox.errors import InputError
     from posevox.viz.show import show_dataset
 
-    check_writable(args.out, "--out")
-    out = show_dataset(args.dir, samples=args.samples, out=args.out, seed=args.seed)
-    print(out)
+    if args.out is None and args.view is None:
+        raise InputError("show: give --out PICTURE, --view, or both")
+    if args.out is not None:
+        check_writable(args.out, "--out")
+        k = 6 if args.samples is None else args.samples
+        out = show_dataset(args.dir, samples=k, out=args.out, seed=args.seed)
+        print(out)
+    if args.view is not None:
+        _show_view(args)
     return 0
+
+
+def _show_view(args: argparse.Namespace) -> None:
+    from posevox.data import Dataset
+    from posevox.errors import InputError
+    from posevox.viz.show import pick_samples
+    from posevox.viz.view_runs import view_dataset
+    from posevox.viz.viewer import eye_from_camera
+
+    if args.samples is not None and args.samples < 1:
+        raise InputError(f"show: --samples must be a positive integer, got {args.samples}")
+    ds = Dataset.open(args.dir)
+    picked = pick_samples(len(ds), args.samples or len(ds), args.seed)
+    ws = ds.info.workspace
+    viewer = open_view(args, eye=None if ws is None else eye_from_camera(ds.info.T_c2b, ws))
+    try:
+        n = view_dataset(viewer, ds, picked.tolist())
+    finally:
+        viewer.close()
+    print(f"{n} samples sent to the viewer", file=sys.stderr)
+    finish_view(viewer)

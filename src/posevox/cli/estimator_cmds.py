@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from posevox.cli.view_opts import add_view_argument, finish_view, open_view
 from posevox.errors import InputError
 
 __all__ = ["register"]
@@ -111,6 +112,7 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     add_peaks_argument(p)
+    add_view_argument(p, "each sample's cloud, pose and label (errors as scalars)")
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser(
@@ -158,6 +160,7 @@ def register(sub: Any) -> None:
                    "threshold, reason (and label), or an error field")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
     add_peaks_argument(p)
+    add_view_argument(p, "each frame's cloud, the stages' maps, the pose and the label")
     p.set_defaults(func=_predict)
 
 
@@ -193,16 +196,41 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from posevox.training.evaluate import evaluate, format_table
 
-    res = evaluate(args.run, args.data, args.split, progress=not args.json, refine=args.refine,
-                   min_confidence=args.min_confidence, force=args.force,
-                   stage1_peaks=args.peaks)
+    viewer, on_sample = _evaluate_view(args)
+    try:
+        res = evaluate(args.run, args.data, args.split, progress=not args.json,
+                       refine=args.refine, min_confidence=args.min_confidence, force=args.force,
+                       stage1_peaks=args.peaks, on_sample=on_sample)
+    finally:
+        if viewer is not None:
+            viewer.close()
     if args.json:
         slim = {k: v for k, v in res.items() if k != "per_sample"}
         print(json.dumps(slim))
     else:
         print(format_table(res))
         print(f"written: {', '.join(res['files'].values())}")
+    finish_view(viewer)
     return 0
+
+
+def _evaluate_view(args: argparse.Namespace) -> tuple[Any, Any]:
+    """With ``--view``: the viewer, its scene logged, and evaluate's ``on_sample`` for it."""
+    if args.view is None:
+        return None, None
+    from posevox.data import read_info
+    from posevox.viz.view_runs import view_sample
+    from posevox.viz.viewer import eye_from_camera
+
+    info = read_info(args.data)
+    ws = info.workspace
+    viewer = open_view(args, eye=None if ws is None else eye_from_camera(info.T_c2b, ws))
+    viewer.scene({} if ws is None else {info.object: ws}, info.T_c2b)
+
+    def on_sample(i: int, points_c: Any, T_c2b: Any, p: Any, sample: Any) -> None:
+        view_sample(viewer, info.object, i, points_c, T_c2b, p, sample)
+
+    return viewer, on_sample
 
 
 def _single_input(args: argparse.Namespace, n_samples: int) -> bool:
@@ -261,6 +289,7 @@ def _predict(args: argparse.Namespace) -> int:
         T, intrinsics = info.T_c2b, info.intrinsics
         if depth_scale is None and info.intrinsics is not None:
             depth_scale = info.depth_scale_m
+    viewer = _predict_view(args, est, T)
     notes: list[str] = []
     frames = itertools.chain(
         dataset_frames(ds, samples) if ds is not None else (),
@@ -292,12 +321,14 @@ def _predict(args: argparse.Namespace) -> int:
             counts["error"] += 1
             entry["error"] = error
             out.append(entry)
+            _view(viewer, len(out) - 1, f, None, T_f, est, error)
             if not args.json:
                 print(f"posevox predict: error: {error}", file=sys.stderr)
             continue
         counts["ok" if pred.ok else "doubt"] += 1
         entry.update(pred.to_json())
         out.append(entry)
+        _view(viewer, len(out) - 1, f, pred, T_f, est)
         if not args.json:
             print(_line(f.name, pred, f.label, f.present))
         if args.draw is not None:
@@ -318,9 +349,34 @@ def _predict(args: argparse.Namespace) -> int:
                   f"a confident pose, {counts['error']} unreadable", file=sys.stderr)
     for note in notes:  # on stderr with --json too: a cut recording is worth hearing
         print(f"posevox predict: note: {note}", file=sys.stderr)
+    finish_view(viewer)
     if counts["error"]:
         return 2
     return 1 if counts["doubt"] else 0
+
+
+def _predict_view(args: argparse.Namespace, est: Any, T: Any) -> Any:
+    """With ``--view``: the viewer, the run's workspace logged and its maps kept."""
+    if args.view is None:
+        return None
+    from posevox.viz.viewer import eye_from_camera
+
+    est.keep_maps = True
+    viewer = open_view(args, eye=None if T is None else eye_from_camera(T, est.workspace))
+    viewer.scene({_name(est): est.workspace})
+    return viewer
+
+
+def _name(est: Any) -> str:
+    obj = est.run.object
+    return obj if isinstance(obj, str) and obj else est.run_dir.name
+
+
+def _view(viewer: Any, k: int, f: Any, p: Any, T: Any, est: Any, error: str | None = None) -> None:
+    if viewer is not None:
+        from posevox.viz.view_runs import view_input
+
+        view_input(viewer, k, f, p, T, _name(est), error)
 
 
 def _line(name: str, p: Any, label: Any, present: bool | None) -> str:

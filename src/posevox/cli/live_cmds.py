@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from posevox.cli.estimator_cmds import add_peaks_argument
+from posevox.cli.view_opts import add_view_argument, finish_view, open_view
 from posevox.errors import InputError
 
 __all__ = ["register"]
@@ -82,6 +83,8 @@ def register(sub: Any) -> None:
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
                    "object's), the Panda's IK, T_b2r from --calib; adds 'grasp' to the lines")
     p.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
+    add_view_argument(p, "every frame (the cloud, the workspace, stage 1's heatmap and peaks, "
+                      "the crop, the poses, the grasp, confidences and stage times) live")
     p.set_defaults(func=_run)
 
 
@@ -128,6 +131,7 @@ def _run(args: argparse.Namespace) -> int:
             bag = BagSink(args.out_bag, source.kind, chain.names, chain.T_c2b)
             source.passthrough = bag.copy
             sinks.append(bag)
+        viewer = _view_sink(args, chain, calib, sinks)
     except BaseException:
         for s in sinks:
             s.close()
@@ -138,7 +142,21 @@ def _run(args: argparse.Namespace) -> int:
     )
     if not args.quiet:
         print_summary(summary)
+    finish_view(viewer)
     return 130 if summary.interrupted else 0
+
+
+def _view_sink(args: argparse.Namespace, chain: Any, calib: Any, sinks: list[Any]) -> Any:
+    """With ``--view``: the viewer, its sink appended to ``sinks`` (else None)."""
+    if args.view is None:
+        return None
+    from posevox.viz.view_runs import ViewSink
+    from posevox.viz.viewer import eye_from_camera
+
+    viewer = open_view(args, eye=eye_from_camera(chain.T_c2b, chain.runs[0][1].workspace))
+    T_b2r = calib.T_b2r if calib is not None and args.grasp else None
+    sinks.append(ViewSink(viewer, chain, T_b2r=T_b2r))
+    return viewer
 
 
 def _export(args: argparse.Namespace) -> int:

@@ -26,8 +26,9 @@ yaw 0 as its answer, so that failures weigh in the means; ``n_no_prediction`` sa
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,6 +38,9 @@ from posevox.errors import DatasetError
 from posevox.frames import angle_diff_deg, sector_distance, yaw_to_sector
 from posevox.progress import tqdm
 from posevox.training.verdict import Answers, calibration, plot_reliability
+
+if TYPE_CHECKING:
+    from posevox.runtime import Prediction
 
 __all__ = ["evaluate", "format_table", "metrics"]
 
@@ -165,6 +169,8 @@ def evaluate(
     min_confidence: float | None = None,
     force: bool = False,
     stage1_peaks: int | None = None,
+    on_sample: Callable[[int, NDArray[np.float32], NDArray[np.float64], Prediction, Any], None]
+    | None = None,
 ) -> dict[str, Any]:
     """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json``,
     ``.png`` (the paper's Fig. 5: error distributions) and ``_reliability.png`` (the confidence's
@@ -176,6 +182,9 @@ def evaluate(
     named ``eval_<dataset>_<split>_refine``. ``min_confidence``: the threshold of the
     calibration figures (default: the run's). ``force``: evaluate although the dataset names
     another object than the run's. ``stage1_peaks``: the Estimator's (None: its default).
+    ``on_sample``: called after each sample's prediction (outside its timing) with the sample's
+    index, its camera-frame cloud, ``T_c2b``, the :class:`Prediction` (with the stages' maps)
+    and its :class:`~posevox.data.SampleRecord`, e.g. to show it in a viewer.
 
     Raises:
         RunError: the run is incomplete, the dataset's workspace differs from the run's, its
@@ -187,7 +196,7 @@ def evaluate(
 
     run, data = Path(run_dir), Path(data_dir)
     est = Estimator.load(run, refine=refine, min_confidence=min_confidence,
-                         stage1_peaks=stage1_peaks)
+                         stage1_peaks=stage1_peaks, keep_maps=on_sample is not None)
     ds = Dataset.open(data)
     est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
     if not force:
@@ -216,6 +225,8 @@ def evaluate(
         t0 = time.perf_counter()
         p = est.predict(pts, T)
         ms[j] = (time.perf_counter() - t0) * 1e3
+        if on_sample is not None:
+            on_sample(int(i), pts, T, p, ds.samples[i])
         if np.isnan(p.x_m):
             none += 1
             xy_pred[j], yaw_pred[j] = centre, 0.0

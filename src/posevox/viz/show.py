@@ -15,7 +15,7 @@ from posevox.frames import apply_T
 from posevox.viz.common import check_figure_path, over_no_data, save_figure
 from posevox.workspace import BENCH_SIZE_M
 
-__all__ = ["show_dataset"]
+__all__ = ["pick_samples", "show_dataset"]
 
 # Top view raster: about the Kinect's footprint of one pixel at 1 m, so the bench reads solid.
 _CELL_M = 0.003
@@ -66,6 +66,14 @@ def _top_view(
     return image
 
 
+def pick_samples(n: int, samples: int, seed: int = 0) -> NDArray[np.int64]:
+    """Which ``samples`` of ``n`` samples :func:`show_dataset` shows: a seeded choice without
+    replacement, in index order (all of them where there are fewer)."""
+    if samples >= n:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, size=samples, replace=False))
+
+
 def show_dataset(
     root: str | os.PathLike[str],
     samples: int = 6,
@@ -106,10 +114,7 @@ def show_dataset(
         )
     ds = Dataset.open(r)
     n = len(ds)
-    if samples >= n:
-        picked = np.arange(n)
-    else:
-        picked = np.sort(np.random.default_rng(seed).choice(n, size=samples, replace=False))
+    picked = pick_samples(n, samples, seed)
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

@@ -1,0 +1,216 @@
+"""Check: the live viewer in a real headless browser, offline, with a screenshot of each way in.
+
+1. live: ``posevox run RUN --source sim:OBJECT --frames N --view --view-port W`` (the real
+   command, a child process) serves Rerun's web viewer from the installed package and streams
+   every frame to it; Debian's Chromium, driven by Playwright (``pip install playwright``; its
+   own browser download is never used), opens the printed address, waits, and saves
+   ``OUT/live.png``;
+2. recording: ``posevox run ... --view OUT/run.rrd`` writes a recording, ``rerun OUT/run.rrd
+   --web-viewer`` (the binary in the rerun-sdk wheel) serves it, and the browser saves
+   ``OUT/recording.png``.
+
+Every request the page makes to anything but this machine is refused (Playwright routes), so
+the screenshots show what the viewer does offline; the refused addresses are listed in the
+JSON. Each screenshot is checked for the cloud (enough pixels of the bench's and the object's
+colours inside the 3D view) and the pose (pixels of the trusted pose's green ring): the counts
+are in the JSON, and ``ok`` is false where either is missing. Look at the PNGs too.
+
+    apt-get install chromium        # Debian's; /usr/bin/chromium
+    .venv/bin/pip install playwright
+    .venv/bin/python bench/viewer_screenshot.py RUN --object detergent --frames 20 \\
+        --out out/bench/viewer
+
+RUN must be trained on OBJECT in the lab's default cell (e.g. ``posevox generate --object
+detergent --n 400 --out data/detergent && posevox train data/detergent --out RUN``). Nothing is
+left running: the child is stopped with Ctrl-C (SIGINT), the browser closed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync",
+]
+TRUSTED_RGB = (29, 185, 84)  # posevox.viz.viewer's ring of a trusted pose
+
+
+def free_port() -> int:
+    """A TCP port no one listens on now (bound and released: a small race, fine here)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _posevox(args: list[str]) -> list[str]:
+    return [sys.executable, "-m", "posevox", *args]
+
+
+def _wait_line(proc: subprocess.Popen[str], needle: str, timeout_s: float) -> list[str]:
+    """stderr lines of ``proc`` up to the first holding ``needle``."""
+    assert proc.stderr is not None
+    seen: list[str] = []
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        line = proc.stderr.readline()
+        if not line:
+            if proc.poll() is not None:
+                raise RuntimeError(f"{proc.args!r}: ended ({proc.returncode}): {''.join(seen)}")
+            continue
+        seen.append(line)
+        if needle in line:
+            return seen
+    raise RuntimeError(f"no {needle!r} within {timeout_s} s: {''.join(seen)}")
+
+
+def _stop(proc: subprocess.Popen[str]) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.wait()
+
+
+def screenshot(url: str, out: Path, chromium: str, wait_s: float) -> dict[str, Any]:
+    """Open ``url`` in headless Chromium with every request off this machine refused, wait
+    ``wait_s`` seconds, save ``out``; the refused and served addresses."""
+    from playwright.sync_api import sync_playwright
+
+    refused: list[str] = []
+    served: list[str] = []
+
+    def route(r: Any) -> None:
+        host = r.request.url.split("/")[2].split(":")[0] if "://" in r.request.url else ""
+        if host in ("127.0.0.1", "localhost"):
+            served.append(r.request.url.split("?")[0])
+            r.continue_()
+        else:
+            refused.append(r.request.url.split("?")[0])
+            r.abort()
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1600, "height": 900})
+            page.route("**/*", route)
+            t0 = time.monotonic()
+            page.goto(url)
+            page.wait_for_selector("canvas", timeout=60_000)
+            page.wait_for_timeout(wait_s * 1e3)
+            page.screenshot(path=str(out))
+            seconds = time.monotonic() - t0
+        finally:
+            browser.close()
+    return {"png": str(out), "seconds": round(seconds, 1), "refused": sorted(set(refused)),
+            "served": sorted(set(served))}
+
+
+def check_png(path: Path) -> dict[str, Any]:
+    """Pixels of the pose's green ring and of coloured points in the 3D view (the left 3/4 of
+    the page, below the top bar and above the time panel)."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB")).astype(np.int32)
+    h, w, _ = img.shape
+    view = img[int(0.06 * h):int(0.72 * h), int(0.0 * w):int(0.72 * w)]
+    ring = (np.abs(view - np.array(TRUSTED_RGB)).sum(axis=2) < 60).sum()
+    grey = view.max(axis=2) - view.min(axis=2)
+    coloured = (grey > 40).sum()  # saturated pixels: the bench, the bottle, the heatmap
+    return {"ring_px": int(ring), "coloured_px": int(coloured),
+            "ok": bool(ring >= 30 and coloured >= 2000)}
+
+
+def live(args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    port = free_port()
+    cmd = _posevox(["run", str(args.run), "--source", f"sim:{args.object}", "--frames",
+                    str(args.frames), "--view", "--view-port", str(port), "--out",
+                    str(out / "live.jsonl"), "--quiet"])
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        head = _wait_line(proc, "viewer: http", 300)
+        url = head[-1].split("viewer: ", 1)[1].split()[0]
+        _wait_line(proc, "serves until Ctrl-C", 600)  # every frame sent
+        shot = screenshot(url, out / "live.png", args.chromium, args.wait)
+    finally:
+        rc = _stop(proc)
+    return {"command": " ".join(cmd), "url": url, "exit": rc, **shot,
+            **check_png(out / "live.png")}
+
+
+def recording(args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    rrd = out / "run.rrd"
+    rrd.unlink(missing_ok=True)
+    cmd = _posevox(["run", str(args.run), "--source", f"sim:{args.object}", "--frames",
+                    str(args.frames), "--view", str(rrd), "--out", str(out / "rec.jsonl"),
+                    "--quiet"])
+    subprocess.run(cmd, check=True)
+    import rerun_cli  # the rerun-sdk wheel's viewer binary
+
+    binary = Path(rerun_cli.__file__).parent / "rerun"
+    web, grpc = free_port(), free_port()
+    serve = [str(binary), str(rrd), "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port",
+             str(web), "--port", str(grpc)]
+    proc = subprocess.Popen(serve, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "BROWSER": "true"})
+    try:
+        time.sleep(3.0)
+        from urllib.parse import quote
+
+        url = f"http://127.0.0.1:{web}/?url={quote(f'rerun+http://127.0.0.1:{grpc}/proxy')}"
+        shot = screenshot(url, out / "recording.png", args.chromium, args.wait)
+    finally:
+        rc = _stop(proc)
+    return {"command": " ".join(cmd), "serve": " ".join(serve), "url": url,
+            "rrd_bytes": rrd.stat().st_size, "exit": rc, **shot,
+            **check_png(out / "recording.png")}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", type=Path, help="a run trained on --object in the lab")
+    ap.add_argument("--object", default="detergent")
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--out", type=Path, default=Path("out/bench/viewer"))
+    ap.add_argument("--chromium", default="/usr/bin/chromium")
+    ap.add_argument("--wait", type=float, default=20.0,
+                    help="seconds the page is given to load and draw (software WebGL)")
+    ap.add_argument("--only", choices=("live", "recording"), default=None)
+    args = ap.parse_args()
+    if not Path(args.chromium).exists():
+        print(f"{args.chromium}: no such browser (apt-get install chromium)", file=sys.stderr)
+        return 2
+    try:
+        import playwright  # noqa: F401
+    except ImportError:
+        print("playwright is not installed: pip install playwright (it drives Debian's "
+              "chromium; never run 'playwright install')", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {}
+    if args.only in (None, "live"):
+        report["live"] = live(args, args.out)
+    if args.only in (None, "recording"):
+        report["recording"] = recording(args, args.out)
+    report["ok"] = all(r["ok"] for r in report.values() if isinstance(r, dict))
+    (args.out / "viewer.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report, indent=2))
+    return 0 if report["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
