@@ -106,10 +106,16 @@ def test_run_view_writes_a_recording_the_sdk_reads_back(run_dir: Path, tmp_path:
     conf = sorted(got["/confidence/mug/total"], key=lambda r: r["frame"])
     np.testing.assert_allclose([r["Scalars:scalars"][0] for r in conf],
                                [a["confidence"] for a in answers], atol=1e-4)
-    # stage 1's heatmap lies on the workspace floor, from its corner
+    # stage 1's heatmap: tiles on the workspace floor, within its footprint, its peak there
     ws = yaml.safe_load((run_dir / "config.json").read_text())["workspace"]
-    heat = got["/base/mug/stages/heatmap"][0]
-    np.testing.assert_allclose(heat["GridMap:translation"][0], ws["min_m"], atol=1e-6)
+    lo, hi = np.asarray(ws["min_m"]), np.asarray(ws["max_m"])
+    for r in got["/base/mug/stages/heatmap"]:
+        v = np.asarray(r["Mesh3D:vertex_positions"])
+        assert len(v) >= 4 and len(v) % 4 == 0
+        assert np.all(v[:, :2] >= lo[:2] - 1e-6) and np.all(v[:, :2] <= hi[:2] + 0.05)
+        assert np.all((v[:, 2] > lo[2]) & (v[:, 2] <= lo[2] + 0.033))
+    peaks = got["/base/mug/stages/peaks"][0]["Points3D:positions"]
+    assert np.all(np.asarray(peaks)[:, :2] >= lo[:2] - 0.05)
     assert RrdReader(rec).blueprints(), "the default layout travels with the recording"
     assert not list(tmp_path.glob(".rec.rrd.*")), "the recording is moved into place"
     assert main(["run", f"mug={run_dir}", "--source", str(src), "--calib",
