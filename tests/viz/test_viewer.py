@@ -185,3 +185,35 @@ def test_without_the_extra_the_message_names_it(
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == ("posevox run: error: rerun is not installed: "
                        "pip install 'posevox[view]'")
+
+
+def test_the_planned_grasp_is_drawn_under_the_robot(run_dir: Path, tmp_path: Path) -> None:
+    pytest.importorskip("pybullet", reason="the grasp extra (pybullet) is not installed")
+    from posevox.frames import invert
+    from posevox.lab.robot_cell import RobotCellConfig
+
+    src = tmp_path / "in.bag"
+    _bag(src, 4)
+    T_b2r = invert(RobotCellConfig().T_r2b)
+    calib = tmp_path / "calib.yaml"
+    calib.write_text(yaml.safe_dump({"T_c2b": camera_T_c2b().tolist(), "T_b2r": T_b2r.tolist()}))
+    lines, rec = tmp_path / "g.jsonl", tmp_path / "g.rrd"
+    assert main(["run", f"mug={run_dir}", "--source", str(src), "--calib", str(calib), "--out",
+                 str(lines), "--min-confidence", "0", "--grasp", "--view", str(rec),
+                 "--quiet"]) == 0
+    rows = [json.loads(s) for s in lines.read_text().splitlines()]
+    got = _read(rec)
+    robot = got["/base/robot"][0]
+    R = np.asarray(robot["Transform3D:mat3x3"][0]).reshape(3, 3).T
+    np.testing.assert_allclose(R, invert(T_b2r)[:3, :3], atol=1e-6)
+    np.testing.assert_allclose(robot["Transform3D:translation"][0], invert(T_b2r)[:3, 3],
+                               atol=1e-6)
+    gripper = {r["frame"]: r for r in got["/base/robot/mug/gripper"]}
+    assert sorted(gripper) == list(range(4))  # a plan or a clear on every frame
+    for r in rows:
+        g, shown = r["grasp"], gripper[r["frame"]]
+        if g.get("T_g2r") is None:
+            assert shown.get("Transform3D:translation") is None  # cleared: no stale grasp
+        else:
+            np.testing.assert_allclose(shown["Transform3D:translation"][0],
+                                       np.asarray(g["T_g2r"])[:3, 3], atol=1e-5)

@@ -54,9 +54,10 @@ from numpy.typing import ArrayLike, NDArray
 from posevox._io import atomic_path
 from posevox.errors import ConfigError, InputError
 from posevox.extras import require
-from posevox.frames import T_from_xyz_yaw, angle_diff_deg, apply_T, invert
+from posevox.frames import T_from_xyz_yaw, angle_diff_deg, invert
 from posevox.runtime.estimator import Prediction
 from posevox.runtime.pipeline import PEAK_FLOOR, StageMaps
+from posevox.voxels import points_to_base_in_box
 from posevox.workspace import BENCH_SIZE_M, Workspace
 
 __all__ = ["APP_ID", "RECORDING_SUFFIX", "ViewConfig", "Viewer", "open_viewer"]
@@ -210,25 +211,24 @@ class Viewer:
 
     def cloud(self, points_c: ArrayLike, T_c2b: ArrayLike) -> int:
         """Log a camera-frame (N, 6) XYZRGB cloud (metres, colour in [0, 1]; NaN: no return)
-        in the base frame, at most ``config.max_points`` of its valid points near the bench;
-        returns how many were sent."""
-        P = np.asarray(points_c, np.float32).reshape(-1, np.shape(points_c)[-1])
-        if P.shape[1] not in (3, 6):
-            raise InputError(f"view: a cloud must be (N, 3) or (N, 6), got {P.shape}")
-        P = P[np.isfinite(P[:, :3]).all(axis=1)]
-        xyz = apply_T(np.asarray(T_c2b, np.float64), P[:, :3]) if len(P) else np.zeros((0, 3))
-        if self._box is not None and len(xyz):
-            lo, hi = self._box
-            keep = ((xyz >= lo) & (xyz <= hi)).all(axis=1)
-            xyz, P = xyz[keep], P[keep]
+        in the base frame, at most ``config.max_points`` of its valid points near the bench
+        (an even stride); returns how many were sent."""
+        P = np.asarray(points_c, np.float32)
+        P = P.reshape(-1, P.shape[-1]) if P.ndim >= 2 else P
+        if P.ndim != 2 or P.shape[1] not in (3, 6):
+            raise InputError(f"view: a cloud must be (N, 3) or (N, 6), got {np.shape(points_c)}")
+        if P.shape[1] == 3:
+            P = np.hstack([P, np.full((len(P), 3), 0.5, np.float32)])
+        lo, hi = self._box if self._box is not None else (np.full(3, -np.inf), np.full(3, np.inf))
+        # one pass (the chain's own to_base): a Kinect frame is 217,088 points
+        Pb = points_to_base_in_box(P, np.asarray(T_c2b, np.float64), tuple(lo), tuple(hi))
         n = self.config.max_points
-        if len(xyz) > n:
-            pick = np.linspace(0, len(xyz) - 1, n).astype(np.int64)
-            xyz, P = xyz[pick], P[pick]
-        rgb = (np.clip(P[:, 3:6], 0.0, 1.0) * 255).astype(np.uint8) if P.shape[1] == 6 else None
-        self.stream.log("base/cloud", self.rr.Points3D(xyz.astype(np.float32), colors=rgb,
-                                                       radii=0.002))
-        return len(xyz)
+        if len(Pb) > n:
+            Pb = Pb[np.linspace(0, len(Pb) - 1, n).astype(np.int64)]
+        rgb = (np.clip(Pb[:, 3:6], 0.0, 1.0) * 255).astype(np.uint8)
+        self.stream.log("base/cloud", self.rr.Points3D(np.ascontiguousarray(Pb[:, :3]),
+                                                       colors=rgb, radii=0.002))
+        return len(Pb)
 
     def prediction(
         self,

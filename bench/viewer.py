@@ -9,6 +9,15 @@
    --web-viewer`` (the binary in the rerun-sdk wheel) serves it, and the browser saves
    ``OUT/recording.png``.
 
+``--cost``: instead, what viewing costs the chain, on the same frames in one process: each
+frame through the chain as ``posevox run`` runs it without ``--view`` and with the stages' maps
+kept (as ``--view`` asks), interleaved (which goes first alternates), and the viewer's own time
+per frame (a recording file;
+Rerun encodes and writes in its own threads), medians in milliseconds, and the bytes a frame
+adds to the recording::
+
+    .venv/bin/python bench/viewer.py RUN --object detergent --frames 60 --cost
+
 Every request the page makes to anything but this machine is refused (Playwright routes), so
 the screenshots show what the viewer does offline; the refused addresses are listed in the
 JSON. Each screenshot is checked for the cloud (enough pixels of the bench's and the object's
@@ -17,7 +26,7 @@ are in the JSON, and ``ok`` is false where either is missing. Look at the PNGs t
 
     apt-get install chromium        # Debian's; /usr/bin/chromium
     .venv/bin/pip install playwright
-    .venv/bin/python bench/viewer_screenshot.py RUN --object detergent --frames 20 \\
+    .venv/bin/python bench/viewer.py RUN --object detergent --frames 20 \\
         --out out/bench/viewer
 
 RUN must be trained on OBJECT in the lab's default cell (e.g. ``posevox generate --object
@@ -180,6 +189,48 @@ def recording(args: argparse.Namespace, out: Path) -> dict[str, Any]:
             **check_png(out / "recording.png")}
 
 
+def cost(args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    """Median chain time without and with kept maps (interleaved) and the viewer's time."""
+    from posevox.runtime.chain import Chain
+    from posevox.runtime.inputs import open_input
+    from posevox.viz.view_runs import ViewSink
+    from posevox.viz.viewer import open_viewer
+
+    source = open_input(f"sim:{args.object}", sim_frames=args.frames)
+    frames = list(source)
+    source.close()
+    plain = Chain.load([str(args.run)], source.T_c2b)
+    kept = Chain.load([str(args.run)], source.T_c2b)
+    rrd = out / "cost.rrd"
+    rrd.unlink(missing_ok=True)
+    viewer = open_viewer(rrd)
+    sink = ViewSink(viewer, kept)  # sets keep_maps on kept's runs
+    t: dict[str, list[float]] = {"chain": [], "chain_keep_maps": [], "view": []}
+    same = 0
+    for k, f in enumerate(frames):
+        if k % 2:  # which goes first alternates: neither gets the warmer caches throughout
+            b = kept.process(f)
+            a = plain.process(f)
+        else:
+            a = plain.process(f)
+            b = kept.process(f)
+        t0 = time.perf_counter()
+        sink.write(f, b)
+        t["view"].append((time.perf_counter() - t0) * 1e3)
+        t["chain"].append(a[0].ms["total"])
+        t["chain_keep_maps"].append(b[0].ms["total"])
+        pa, pb = a[0].prediction, b[0].prediction
+        same += int(pa is not None and pb is not None and (pa.x_m, pa.y_m, pa.yaw_deg) ==
+                    (pb.x_m, pb.y_m, pb.yaw_deg))
+    sink.close()
+    skip = 1  # the first frame pays for first calls (numba, allocations)
+    med = {f"{k}_ms_median": round(float(np.median(v[skip:])), 2) for k, v in t.items()}
+    p95 = {f"{k}_ms_p95": round(float(np.percentile(v[skip:], 95)), 2) for k, v in t.items()}
+    return {"frames": len(frames), "backend": plain.runs[0][1].backend, **med, **p95,
+            "same_answers": same, "rrd_bytes_per_frame": rrd.stat().st_size // len(frames),
+            "max_points": viewer.config.max_points}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a run trained on --object in the lab")
@@ -190,7 +241,13 @@ def main() -> int:
     ap.add_argument("--wait", type=float, default=20.0,
                     help="seconds the page is given to load and draw (software WebGL)")
     ap.add_argument("--only", choices=("live", "recording"), default=None)
+    ap.add_argument("--cost", action="store_true",
+                    help="measure what viewing costs the chain instead (no browser)")
     args = ap.parse_args()
+    if args.cost:
+        args.out.mkdir(parents=True, exist_ok=True)
+        print(json.dumps({"cost": cost(args, args.out)}, indent=2))
+        return 0
     if not Path(args.chromium).exists():
         print(f"{args.chromium}: no such browser (apt-get install chromium)", file=sys.stderr)
         return 2
