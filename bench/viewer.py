@@ -20,9 +20,10 @@ adds to the recording::
 
 Every request the page makes to anything but this machine is refused (Playwright routes), so
 the screenshots show what the viewer does offline; the refused addresses are listed in the
-JSON. Each screenshot is checked for the cloud (enough pixels of the bench's and the object's
-colours inside the 3D view) and the pose (pixels of the trusted pose's green ring): the counts
-are in the JSON, and ``ok`` is false where either is missing. Look at the PNGs too.
+JSON. Each screenshot is checked for the cloud (at least 5 % of the 3D view drawn darker than
+its light background: the points of the bench and the object) and the pose (pixels of the
+trusted pose's green ring and stem): the counts are in the JSON, and ``ok`` is false where
+either is missing. Look at the PNGs too.
 
     apt-get install chromium        # Debian's; /usr/bin/chromium
     .venv/bin/pip install playwright
@@ -129,18 +130,20 @@ def screenshot(url: str, out: Path, chromium: str, wait_s: float) -> dict[str, A
 
 
 def check_png(path: Path) -> dict[str, Any]:
-    """Pixels of the pose's green ring and of coloured points in the 3D view (the left 3/4 of
-    the page, below the top bar and above the time panel)."""
+    """Pixels of the pose's green ring and stem, and of the cloud, in the 3D view (the left 72 %
+    of the page, below the top bar and above the time panel). The cloud is the only large
+    drawn area there (the bench's points alone cover about a sixth of the view); the boxes
+    and axes are thin lines."""
     from PIL import Image
 
     img = np.asarray(Image.open(path).convert("RGB")).astype(np.int32)
     h, w, _ = img.shape
-    view = img[int(0.06 * h):int(0.72 * h), int(0.0 * w):int(0.72 * w)]
-    ring = (np.abs(view - np.array(TRUSTED_RGB)).sum(axis=2) < 60).sum()
-    grey = view.max(axis=2) - view.min(axis=2)
-    coloured = (grey > 40).sum()  # saturated pixels: the bench, the bottle, the heatmap
-    return {"ring_px": int(ring), "coloured_px": int(coloured),
-            "ok": bool(ring >= 30 and coloured >= 2000)}
+    view = img[int(0.06 * h):int(0.72 * h), :int(0.72 * w)]
+    ring = int((np.abs(view - np.array(TRUSTED_RGB)).sum(axis=2) < 60).sum())
+    cloud = int((view.max(axis=2) < 200).sum())  # drawn: darker than the light background
+    share = cloud / (view.shape[0] * view.shape[1])
+    return {"ring_px": ring, "cloud_px": cloud, "cloud_share": round(share, 3),
+            "ok": bool(ring >= 30 and share >= 0.05)}
 
 
 def live(args: argparse.Namespace, out: Path) -> dict[str, Any]:

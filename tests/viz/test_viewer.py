@@ -217,3 +217,29 @@ def test_the_planned_grasp_is_drawn_under_the_robot(run_dir: Path, tmp_path: Pat
         else:
             np.testing.assert_allclose(shown["Transform3D:translation"][0],
                                        np.asarray(g["T_g2r"])[:3, 3], atol=1e-5)
+
+
+def test_bad_settings_and_clouds_are_refused(tmp_path: Path) -> None:
+    from posevox.errors import ConfigError, InputError
+    from posevox.viz.viewer import ViewConfig, open_viewer
+
+    for bad in ({"max_points": 0}, {"margin_m": -1.0}, {"web_port": 0}, {"grpc_port": 70000}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            ViewConfig(**bad)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"x\.txt: a viewer recording is a \.rrd file"):
+        open_viewer(tmp_path / "x.txt")
+    v = open_viewer(tmp_path / "c.rrd", ViewConfig(max_points=50))
+    v.scene({})
+    v.frame(0)
+    with pytest.raises(InputError, match=r"\(N, 3\) or \(N, 6\)"):
+        v.cloud(np.zeros((10, 4)), np.eye(4))
+    # an (N, 3) cloud is grey; NaN rows and points far from the bench are left out
+    P = np.vstack([np.random.default_rng(0).uniform(0, 0.5, (500, 3)), [[np.nan] * 3],
+                   [[5.0, 5.0, 5.0]]])
+    assert v.cloud(P, np.eye(4)) == 50  # an even stride down to max_points
+    v.close()
+    assert (tmp_path / "c.rrd").is_file()
+    w = open_viewer(tmp_path / "d.rrd")
+    w.scene({})
+    assert w.cloud(P, np.eye(4)) == 500
+    w.close()
