@@ -225,7 +225,7 @@ def test_bad_settings_and_clouds_are_refused(tmp_path: Path) -> None:
 
     for bad in ({"max_points": 0}, {"margin_m": -1.0}, {"web_port": 0}, {"grpc_port": 70000}):
         with pytest.raises(ConfigError, match=next(iter(bad))):
-            ViewConfig(**bad)  # type: ignore[arg-type]
+            ViewConfig(**bad)
     with pytest.raises(InputError, match=r"x\.txt: a viewer recording is a \.rrd file"):
         open_viewer(tmp_path / "x.txt")
     v = open_viewer(tmp_path / "c.rrd", ViewConfig(max_points=50))

@@ -175,7 +175,8 @@ class Viewer:
         log("base/bench", rr.Boxes3D(centers=[[bx / 2, by / 2, -0.005]],
                                      half_sizes=[[bx / 2, by / 2, 0.005]],
                                      colors=[_rgb(_BENCH)]), static=True)
-        lo, hi = np.array([0.0, 0.0, 0.0]), np.array([bx, by, 0.0])
+        # the bench and what stands on it (as posevox show draws: up to 0.6 m), each workspace
+        lo, hi = np.array([0.0, 0.0, 0.0]), np.array([bx, by, 0.6])
         for name, ws in workspaces.items():
             a, b = np.asarray(ws.min_m, np.float64), np.asarray(ws.max_m, np.float64)
             log(f"base/workspace/{_part(name)}", rr.Boxes3D(
