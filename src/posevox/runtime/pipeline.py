@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from posevox.nets import RotationNet, TranslationNet, yaw_confidence
+from posevox.nets import Heatmap, RotationNet, TranslationNet, yaw_confidence
 from posevox.voxels import GridSpec, crop_grid, points_to_base_in_box, voxelise, workspace_grid
 from posevox.workspace import Workspace
 
@@ -305,34 +305,33 @@ def run_nets(
         m = {name: v[pick] for name, v in m.items()}
         probs = None if probs is None else probs[pick]
         offsets = None if offsets is None else offsets[pick]
-    maps = None
-    if keep_maps:
-        box = (float(crop_box_m[0]), float(crop_box_m[1]), float(crop_box_m[2]))
-        maps = [
-            StageMaps(
-                peaks_xy[i], peaks_conf[i], centre[i], box, float(z0),
-                None if heat is None else heat.probs[i].float().cpu().numpy(),
-                heat.min_xy_m if heat is not None else (0.0, 0.0),
-                heat.cell_m if heat is not None else (0.0, 0.0),
-            )
-            for i in range(n_b)
-        ]
+    maps = _stage_maps(peaks_xy, peaks_conf, centre, crop_box_m, z0, heat) if keep_maps else None
     return ChainResult(
-        xy1,
-        conf1,
-        xy,
-        yaw % 360.0,
-        conf2,
-        n_ws,
-        n_crop,
-        m.get("peak_mass"),
-        m.get("rival_mass"),
-        m.get("rival_offset_deg"),
-        probs,
-        offsets,
-        absent1,
-        maps,
+        xy1, conf1, xy, yaw % 360.0, conf2, n_ws, n_crop, m.get("peak_mass"),
+        m.get("rival_mass"), m.get("rival_offset_deg"), probs, offsets, absent1, maps,
     )
+
+
+def _stage_maps(
+    peaks_xy: NDArray[np.float64],
+    peaks_conf: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    crop_box_m: tuple[float, float, float],
+    z0: float,
+    heat: Heatmap | None,
+) -> list[StageMaps]:
+    """Per cloud, what the stages looked at: its (k, 2) peaks and (k,) confidences, the (2,)
+    centre of its last crop, the crop's box and floor, and its heatmap where there is one."""
+    box = (float(crop_box_m[0]), float(crop_box_m[1]), float(crop_box_m[2]))
+    return [
+        StageMaps(
+            peaks_xy[i], peaks_conf[i], centre[i], box, float(z0),
+            None if heat is None else heat.probs[i].float().cpu().numpy(),
+            heat.min_xy_m if heat is not None else (0.0, 0.0),
+            heat.cell_m if heat is not None else (0.0, 0.0),
+        )
+        for i in range(len(peaks_xy))
+    ]
 
 
 def _best_candidates(
