@@ -1,0 +1,554 @@
+"""Benchmark (issue 16): where do lab-trained runs lose the object in real camera frames?
+
+Input: folders of real frames with ground truth, one per frame, each holding ``scene.ply`` (the
+whole frame as an XYZRGB cloud, camera frame, metres), ``calib.yaml`` (``T_c2b`` and the
+intrinsics, as ``posevox calibrate`` writes it) and ``gt_<object>.json`` (the object's pose in
+that base frame: ``gt`` with ``x_m``, ``y_m``, ``yaw_deg``, and ``T_ply2b``, the pose of the
+object's scan). ``../shared/real/ycbv_dev/`` holds six YCB-Video frames of that layout; the
+scans are read from ``../shared/assets/ycb/<object>.ply`` (or ``--scans DIR``).
+
+Frames are grouped into *cases*: one object in one scene (frames whose names share the part
+before the last ``_``). Each case gets one lab run, trained at the calibration of its first
+frame with a named recipe (:data:`RECIPES`), and every frame of the case is predicted on:
+
+* ``whole``: the real frame as the camera gave it;
+* ``object``: the real object's own points (within 1.5 cm of its scan at the ground truth) and
+  the table around it, nothing else;
+* ``twin``: the lab rendering that frame's calibration with the object at its ground truth (the
+  same depth model the run trained on; no clutter);
+* ``sim_in_real``: the real frame with the real object's points replaced by the twin's,
+  composited with a z-buffer in the real image;
+* ``real_in_sim``: the twin with its object's pixels replaced by the real object's points.
+
+Beside the errors it writes what the nets see, real against twin, for the object's points:
+the count per 2 cm of height, holes (the share of the object's silhouette without a return),
+the distance of the points to the scan's surface, the mean colour and a hue histogram; and one
+picture per frame (real and twin from above, each with stage 1's heatmap).
+
+Stages (each reused when its output is complete, so a killed job resumes):
+
+    python bench/real_frames.py data  --work W [--recipe plain]      # lab sets per case
+    python bench/real_frames.py train --work W [--recipe plain]      # fast runs on them
+    python bench/real_frames.py eval  --work W [--recipe plain] --out W/report_plain.json
+    python bench/real_frames.py table --work W                       # every recipe's report
+
+``--frames DIR`` (default ``../shared/real/ycbv_dev``) takes any folder of such frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
+FRAMES = SHARED / "real" / "ycbv_dev"
+SCANS = SHARED / "assets" / "ycb"
+
+# Objects whose yaw is only defined modulo 180 degrees (a box looks the same turned half way).
+YAW_PERIOD_DEG = {"003_cracker_box": 180.0, "004_sugar_box": 180.0, "008_pudding_box": 180.0,
+                  "009_gelatin_box": 180.0, "036_wood_block": 90.0, "061_foam_brick": 180.0}
+OBJECT_TOL_M = 0.015  # a real point within this of the scan at the ground truth is the object's
+TABLE_BAND_M = 0.01  # ... and one within this of z = 0 near it is the table's
+VARIANTS = ("whole", "object", "twin", "sim_in_real", "real_in_sim")
+
+# A recipe is what a user runs: `posevox generate` options at the frame's calibration, then
+# `posevox train` options. Each is measured on the dev frames and documented in
+# docs/sim-to-real.md; the README names the one that measured best.
+RECIPES: dict[str, dict[str, Any]] = {
+    "plain": {
+        "doc": "the lab at the frame's calibration: structured light, 4 real-scan distractors",
+        "generate": {"camera": "xtion", "n_distractors": 4, "real_distractors": True},
+        "train": {},
+    },
+}
+
+
+def _log(msg: str) -> None:
+    print(f"[real {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------- frames and cases
+
+
+@dataclass
+class RealFrame:
+    """One real frame with the ground truth of one object in it."""
+
+    name: str  # the frame folder's name
+    folder: Path
+    obj: str  # the object's name, e.g. 006_mustard_bottle
+    T_c2b: np.ndarray  # (4, 4)
+    intrinsics: Any  # posevox.sensing.Intrinsics
+    T_o2b: np.ndarray  # (4, 4) the scan's pose in the base frame (ground truth)
+    gt: tuple[float, float, float]  # x_m, y_m, yaw_deg
+
+    @property
+    def case(self) -> str:
+        scene = self.name.rsplit("_", 1)[0]
+        return f"{scene}_{self.obj}"
+
+    @property
+    def yaw_period_deg(self) -> float:
+        return YAW_PERIOD_DEG.get(self.obj, 360.0)
+
+
+def find_frames(root: Path) -> list[RealFrame]:
+    """Every (frame, object) under ``root`` with ``scene.ply``, ``calib.yaml`` and
+    ``gt_<object>.json``, sorted by case and frame."""
+    from posevox.calibration.io import load_calibration
+    from posevox.errors import InputError
+
+    out = []
+    for folder in sorted(p for p in root.iterdir() if (p / "scene.ply").is_file()):
+        calib = load_calibration(folder / "calib.yaml")
+        if calib.intrinsics is None:
+            raise InputError(f"{folder / 'calib.yaml'}: no intrinsics (the twin needs them)")
+        for g in sorted(folder.glob("gt_*.json")):
+            d = json.loads(g.read_text())
+            if "T_ply2b" not in d or "gt" not in d:
+                raise InputError(f"{g}: needs 'gt' (x_m, y_m, yaw_deg) and 'T_ply2b'")
+            gt = d["gt"]
+            out.append(RealFrame(
+                name=folder.name, folder=folder, obj=str(d.get("object", g.stem[3:])),
+                T_c2b=np.asarray(calib.T_c2b, np.float64), intrinsics=calib.intrinsics,
+                T_o2b=np.asarray(d["T_ply2b"], np.float64),
+                gt=(float(gt["x_m"]), float(gt["y_m"]), float(gt["yaw_deg"])),
+            ))
+    if not out:
+        raise InputError(f"{root}: no frame folder with scene.ply, calib.yaml and gt_*.json")
+    return sorted(out, key=lambda f: (f.case, f.name))
+
+
+def cases(frames: list[RealFrame]) -> dict[str, list[RealFrame]]:
+    """The frames grouped by case (one object in one scene), in order."""
+    out: dict[str, list[RealFrame]] = {}
+    for f in frames:
+        out.setdefault(f.case, []).append(f)
+    return out
+
+
+def scan_path(scans: Path, obj: str) -> Path:
+    p = scans / f"{obj}.ply"
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: the scan of {obj} is not here (see ../shared/README.md)")
+    return p
+
+
+# ---------------------------------------------------------------- lab data and runs
+
+
+def _complete(root: Path, n: int) -> bool:
+    marker = root / "real_frames.json"
+    return marker.exists() and json.loads(marker.read_text()).get("n") == n
+
+
+def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: Path,
+                n: int = 1000, seed: int = 0, progress: bool = False) -> Path:
+    """The recipe's lab training set of one case, at the calibration of its first frame
+    (reused when complete; resumed when stopped)."""
+    from posevox.lab import GenerateConfig, LabConfig, generate_dataset
+
+    spec = RECIPES[recipe]["generate"]
+    root = work / "data" / recipe / case
+    if _complete(root, n):
+        return root
+    obj = scan_path(scans, frame.obj)
+    fields: dict[str, Any] = {"object": str(obj), "markers": False,
+                              "n_distractors": int(spec.get("n_distractors", 0))}
+    if spec.get("real_distractors"):
+        fields["distractors_from"] = str(scans)
+    for key, value in spec.get("lab", {}).items():
+        fields[key] = value
+    lab = LabConfig.for_camera(spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
+                               intrinsics=frame.intrinsics, **fields)
+    cfg = GenerateConfig(lab=lab, n=n, seed=seed, negatives=float(spec.get("negatives", 0.0)))
+    mode = "resume" if (root / "labels.csv").exists() else "new"
+    _log(f"data {recipe}/{case}: {n} samples ({mode})")
+    generate_dataset(cfg, root, mode=mode, progress=progress)
+    (root / "real_frames.json").write_text(json.dumps({"n": n, "recipe": recipe}))
+    return root
+
+
+def train_run(work: Path, case: str, recipe: str, data: Path, *, progress: bool = False,
+              epochs: int | None = None) -> Path:
+    """The recipe's run of one case (reused when finished, resumed when killed)."""
+    from dataclasses import replace
+
+    from posevox.training import train
+    from posevox.training.config import preset_config
+
+    root = work / "runs" / recipe / case
+    if (root / "stats.json").exists():
+        return root
+    cfg = preset_config("fast", seed=0)
+    if epochs is not None:
+        cfg = replace(cfg, stage1=replace(cfg.stage1, epochs=epochs),
+                      stage2=replace(cfg.stage2, epochs=epochs))
+    for section, values in RECIPES[recipe]["train"].items():
+        cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values)})
+    _log(f"train {recipe}/{case}")
+    train(data, root, config=cfg, progress=progress, resume=(root / "config.json").exists())
+    return root
+
+
+# ---------------------------------------------------------------- the clouds of each variant
+
+
+def _to_base(P: np.ndarray, T: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(P[:, :3]).all(axis=1)
+    Q = P[ok]
+    return np.c_[Q[:, :3] @ T[:3, :3].T + T[:3, 3], Q[:, 3:]].astype(np.float32)
+
+
+def _surface_tree(mesh: Any, T_o2b: np.ndarray, n: int = 60_000) -> Any:
+    from scipy.spatial import cKDTree
+
+    pts, _ = __import__("trimesh").sample.sample_surface_even(mesh, n, seed=0)
+    return cKDTree(np.asarray(pts) @ T_o2b[:3, :3].T + T_o2b[:3, 3])
+
+
+def object_mask(points_c: np.ndarray, frame: RealFrame, mesh: Any, tol_m: float = OBJECT_TOL_M
+                ) -> np.ndarray:
+    """(N,) bool: the camera-frame points within ``tol_m`` of the scan at the ground truth."""
+    tree = _surface_tree(mesh, frame.T_o2b)
+    ok = np.isfinite(points_c[:, :3]).all(axis=1)
+    Pb = points_c[:, :3] @ frame.T_c2b[:3, :3].T + frame.T_c2b[:3, 3]
+    d = np.full(len(points_c), np.inf)
+    d[ok] = tree.query(Pb[ok], distance_upper_bound=tol_m * 2)[0]
+    return d <= tol_m
+
+
+def near_table_mask(points_c: np.ndarray, frame: RealFrame, radius_m: float = 0.25
+                    ) -> np.ndarray:
+    """(N,) bool: the points within ``TABLE_BAND_M`` of z = 0 and ``radius_m`` of the object."""
+    Pb = points_c[:, :3] @ frame.T_c2b[:3, :3].T + frame.T_c2b[:3, 3]
+    x, y, _ = frame.gt
+    with np.errstate(invalid="ignore"):
+        return (np.abs(Pb[:, 2]) < TABLE_BAND_M) & (np.hypot(Pb[:, 0] - x, Pb[:, 1] - y)
+                                                    < radius_m)
+
+
+def project(points_c: np.ndarray, K: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel (row, col) of each finite camera-frame point, and the finite mask."""
+    ok = np.isfinite(points_c[:, :3]).all(axis=1) & (points_c[:, 2] > 0)
+    z = np.where(ok, points_c[:, 2], 1.0)
+    u = np.round(points_c[:, 0] / z * K.fx + K.cx).astype(np.int64)
+    v = np.round(points_c[:, 1] / z * K.fy + K.cy).astype(np.int64)
+    ok &= (u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)
+    return np.c_[v, u], ok
+
+
+def zbuffer(layers: list[np.ndarray], K: Any) -> np.ndarray:
+    """Camera-frame clouds composited through one image: per pixel, the nearest point wins."""
+    P = np.concatenate(layers)
+    px, ok = project(P, K)
+    P, px = P[ok], px[ok]
+    flat = px[:, 0] * K.width + px[:, 1]
+    order = np.lexsort((P[:, 2], flat))
+    flat, P = flat[order], P[order]
+    first = np.r_[True, flat[1:] != flat[:-1]]
+    return P[first]
+
+
+@dataclass
+class Variants:
+    """The camera-frame clouds of one frame's variants and the object's points in each."""
+
+    clouds: dict[str, np.ndarray]
+    object_points: dict[str, np.ndarray]  # "real", "twin": the object's own points
+    twin_silhouette_px: int  # the object's pixels in the twin without sensor effects
+    real_on_silhouette_px: int  # of those, the pixels the real frame has an object point on
+
+
+def build_variants(frame: RealFrame, mesh: Any, lab_cfg: Any) -> Variants:
+    """The five clouds of :data:`VARIANTS` for one frame (camera frame, XYZRGB)."""
+    from posevox.lab import Lab
+    from posevox.sensing.files import read_cloud
+
+    real = read_cloud(frame.folder / "scene.ply").points.astype(np.float32)
+    real = real[np.isfinite(real[:, :3]).all(axis=1)]
+    is_obj = object_mask(real, frame, mesh)
+    table = near_table_mask(real, frame)
+    lab = Lab(lab_cfg, seed=0, nthreads=1)
+    s = lab.capture(frame.T_o2b, np.random.default_rng(0))
+    twin = s.points_c()
+    twin_obj = s.object_mask.reshape(-1) & np.isfinite(twin[:, 2])
+    exact = lab.render([(mesh, frame.T_o2b)]).body_index.reshape(-1) == 0
+    twin_fin = twin[np.isfinite(twin[:, 2])]
+    px, ok = project(real[is_obj], frame.intrinsics)
+    hit = np.zeros(frame.intrinsics.height * frame.intrinsics.width, bool)
+    hit[px[ok, 0] * frame.intrinsics.width + px[ok, 1]] = True
+    clouds = {
+        "whole": real,
+        "object": real[is_obj | table],
+        "twin": twin_fin,
+        "sim_in_real": zbuffer([real[~is_obj], twin[twin_obj]], frame.intrinsics),
+        "real_in_sim": zbuffer([twin[~twin_obj & np.isfinite(twin[:, 2])], real[is_obj]],
+                               frame.intrinsics),
+    }
+    return Variants(clouds, {"real": real[is_obj], "twin": twin[twin_obj]},
+                    int(exact.sum()), int((hit & exact).sum()))
+
+
+def twin_lab_config(frame: RealFrame, recipe: str, scans: Path) -> Any:
+    """The lab of the recipe at this frame's calibration, without distractors (the twin)."""
+    from posevox.lab import LabConfig
+
+    spec = RECIPES[recipe]["generate"]
+    fields = {k: v for k, v in spec.get("lab", {}).items() if k != "randomise"}
+    return LabConfig.for_camera(spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
+                                intrinsics=frame.intrinsics,
+                                object=str(scan_path(scans, frame.obj)), markers=False,
+                                n_distractors=0, **fields)
+
+
+# ---------------------------------------------------------------- what the nets see
+
+
+def hue_hist(rgb: np.ndarray, bins: int = 12) -> list[float]:
+    """The share of points per hue sector (saturated points only; grey ones in a last bin)."""
+    import matplotlib.colors as mc
+
+    if len(rgb) == 0:
+        return [0.0] * (bins + 1)
+    hsv = mc.rgb_to_hsv(np.clip(rgb, 0, 1))
+    sat = (hsv[:, 1] > 0.2) & (hsv[:, 2] > 0.15)
+    h = np.histogram(hsv[sat, 0], bins=bins, range=(0, 1))[0]
+    return [round(float(v), 4) for v in np.r_[h, (~sat).sum()] / len(rgb)]
+
+
+def object_stats(points_c: np.ndarray, frame: RealFrame, mesh: Any) -> dict[str, Any]:
+    """Height profile, surface distance and colour of one cloud of the object's points."""
+    Pb = _to_base(points_c, frame.T_c2b)
+    tree = _surface_tree(mesh, frame.T_o2b)
+    d = tree.query(Pb[:, :3])[0] if len(Pb) else np.zeros(0)
+    top = float(np.max(np.asarray(mesh.vertices)[:, 2]))
+    edges = np.arange(0.0, top + 0.02, 0.02)
+    return {
+        "n": len(Pb),
+        "per_2cm_of_height": np.histogram(Pb[:, 2], bins=edges)[0].tolist(),
+        "z_m_p1_p50_p99": np.round(np.percentile(Pb[:, 2], [1, 50, 99]), 4).tolist()
+        if len(Pb) else [],
+        "surface_dist_mm_median_p90": np.round(np.percentile(d, [50, 90]) * 1000, 2).tolist()
+        if len(d) else [],
+        "rgb_mean": np.round(Pb[:, 3:6].mean(axis=0), 3).tolist() if len(Pb) else [],
+        "hue_hist": hue_hist(Pb[:, 3:6]),
+    }
+
+
+# ---------------------------------------------------------------- predicting
+
+
+def _wrap(d: float, period: float) -> float:
+    d = abs((d + period / 2) % period - period / 2)
+    return float(d)
+
+
+def score(pred: Any, frame: RealFrame) -> dict[str, Any]:
+    """The prediction against the ground truth: errors (cm, degrees modulo the object's
+    symmetry), confidence, trusted or not, the reason."""
+    x, y, yaw = frame.gt
+    out: dict[str, Any] = {"confidence": round(float(pred.confidence), 4), "ok": bool(pred.ok),
+                           "reason": pred.reason, "threshold": round(float(pred.threshold), 3)}
+    if not math.isfinite(pred.x_m):
+        return {**out, "err_xy_cm": None, "err_yaw_deg": None, "within": False}
+    dx, dy = 100 * (pred.x_m - x), 100 * (pred.y_m - y)
+    e_yaw = _wrap(pred.yaw_deg - yaw, frame.yaw_period_deg)
+    exy = math.hypot(dx, dy)
+    return {**out, "pred": [round(pred.x_m, 4), round(pred.y_m, 4), round(pred.yaw_deg, 2)],
+            "err_x_cm": round(dx, 2), "err_y_cm": round(dy, 2), "err_xy_cm": round(exy, 2),
+            "err_yaw_deg": round(e_yaw, 2), "within": bool(exy <= 1.0 and e_yaw <= 10.0),
+            "level": None if pred.level is None else {
+                "applied": bool(pred.level.applied), "dz_mm": round(1000 * pred.level.dz_m, 2),
+                "tilt_deg": round(pred.level.tilt_deg, 3)}}
+
+
+def heatmap(est: Any, points_c: np.ndarray, T_c2b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stage 1's softmax heatmap (H/4, W/4) and the top view (max count over z, (ny, nx)) of
+    the levelled workspace grid of one cloud."""
+    import torch
+
+    from posevox.runtime.level import level_box
+    from posevox.runtime.pipeline import to_base
+
+    Pb = to_base(points_c.astype(np.float32), T_c2b, *level_box(est.workspace, est.level))
+    Pb, _ = est.level_frame(Pb)
+    grid, _ = est.workspace_voxels([Pb])
+    with torch.no_grad():
+        out = est.net1(torch.from_numpy(grid))
+    heat = torch.softmax(out["heat"].flatten(1), 1).reshape(out["heat"].shape)[0].numpy()
+    return heat, grid[0, 0].max(axis=0)
+
+
+def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
+            results: dict[str, dict[str, Any]]) -> None:
+    """Real and twin from above, each with stage 1's heatmap, the truth and the answer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ws = est.workspace
+    ext = (ws.min_m[0], ws.max_m[0], ws.min_m[1], ws.max_m[1])
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7))
+    for col, name in enumerate(("whole", "twin")):
+        heat, top = heatmap(est, var.clouds[name], frame.T_c2b)
+        Pb = _to_base(var.clouds[name], frame.T_c2b)
+        inside = (Pb[:, 2] > ws.min_m[2]) & (Pb[:, 2] < ws.max_m[2])
+        ax = axes[0, col]
+        ax.scatter(Pb[inside, 0], Pb[inside, 1], c=np.clip(Pb[inside, 3:6], 0, 1), s=0.2)
+        ax.set_title(f"{frame.name} {name}: points above the floor")
+        ax2 = axes[1, col]
+        ax2.imshow(top, origin="lower", extent=ext, cmap="gray_r", alpha=0.6)
+        ax2.imshow(heat, origin="lower", extent=ext, cmap="magma", alpha=0.6)
+        ax2.set_title(f"stage-1 heatmap (max {heat.max():.2f})")
+        r = results[name]
+        for a in (ax, ax2):
+            a.plot(*frame.gt[:2], "c+", ms=18, mew=2, label="truth")
+            if r.get("pred"):
+                a.plot(*r["pred"][:2], "rx", ms=14, mew=2,
+                       label=f"answer {r['err_xy_cm']} cm, conf {r['confidence']:.2f}")
+            a.set_xlim(ext[0], ext[1])
+            a.set_ylim(ext[2], ext[3])
+            a.set_aspect("equal")
+            a.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
+                  scans: Path, pictures: Path | None = None) -> list[dict[str, Any]]:
+    """Every frame of a case through its run, in every variant; stats and pictures."""
+    from posevox.lab.objects import load_mesh
+    from posevox.runtime import Estimator
+
+    est = Estimator.load(run, backend="torch")
+    out = []
+    for frame in frames:
+        mesh = load_mesh(scan_path(scans, frame.obj))
+        var = build_variants(frame, mesh, twin_lab_config(frame, recipe, scans))
+        results = {name: score(est.predict(var.clouds[name], frame.T_c2b), frame)
+                   for name in VARIANTS}
+        row = {
+            "frame": frame.name, "case": frame.case, "object": frame.obj, "recipe": recipe,
+            "gt": [round(v, 4) for v in frame.gt], "variants": results,
+            "seen": {k: object_stats(v, frame, mesh) for k, v in var.object_points.items()},
+            "holes": {"twin_silhouette_px": var.twin_silhouette_px,
+                      "real_share_with_points": round(var.real_on_silhouette_px
+                                                      / max(var.twin_silhouette_px, 1), 3)},
+        }
+        if pictures is not None:
+            pictures.mkdir(parents=True, exist_ok=True)
+            png = pictures / f"{recipe}_{frame.name}_{frame.obj}.png"
+            picture(png, est, frame, var, results)
+            row["picture"] = str(png)
+        _log(f"{recipe} {frame.name} {frame.obj}: " + ", ".join(
+            f"{k} {r['err_xy_cm']} cm {r['err_yaw_deg']} deg c={r['confidence']:.2f}"
+            for k, r in results.items()))
+        out.append(row)
+    return out
+
+
+# ---------------------------------------------------------------- tables
+
+
+def table(reports: list[dict[str, Any]]) -> str:
+    """One markdown row per (recipe, frame): each variant's error and confidence."""
+    head = "| recipe | frame | object | " + " | ".join(VARIANTS) + " |"
+    lines = [head, "|" + "---|" * (3 + len(VARIANTS))]
+    for rep in reports:
+        for row in rep["frames"]:
+            cells = []
+            for v in VARIANTS:
+                r = row["variants"][v]
+                if r["err_xy_cm"] is None:
+                    cells.append(f"none ({r['confidence']:.2f})")
+                else:
+                    mark = "**" if r["within"] else ""
+                    cells.append(f"{mark}{r['err_xy_cm']:.1f} cm {r['err_yaw_deg']:.0f} deg"
+                                 f"{mark} ({r['confidence']:.2f}{', ok' if r['ok'] else ''})")
+            lines.append(f"| {row['recipe']} | {row['frame']} | {row['object']} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per variant: frames within 1 cm & 10 deg, answers > 2 cm off above the threshold."""
+    out = {}
+    for v in VARIANTS:
+        rs = [r["variants"][v] for r in rows]
+        far_ok = [r for r in rs if r["ok"] and (r["err_xy_cm"] is None or r["err_xy_cm"] > 2)]
+        out[v] = {"within": sum(r["within"] for r in rs), "of": len(rs),
+                  "far_but_trusted": len(far_ok)}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("stage", choices=("data", "train", "eval", "table"))
+    ap.add_argument("--work", type=Path, required=True, help="datasets, runs and reports")
+    ap.add_argument("--frames", type=Path, default=FRAMES, help="folder of real frames")
+    ap.add_argument("--scans", type=Path, default=SCANS, help="folder of the objects' scans")
+    ap.add_argument("--recipe", default="plain", choices=sorted(RECIPES))
+    ap.add_argument("--cases", nargs="*", help="only these cases (default all)")
+    ap.add_argument("--n", type=int, default=1000, help="lab samples per case")
+    ap.add_argument("--epochs", type=int, help="both stages' epochs (default the preset's)")
+    ap.add_argument("--out", type=Path, help="the eval report (default WORK/report_RECIPE.json)")
+    ap.add_argument("--no-pictures", action="store_true")
+    ap.add_argument("--progress", action="store_true")
+    a = ap.parse_args(argv)
+    if a.stage == "table":
+        reports = [json.loads(p.read_text()) for p in sorted(a.work.glob("report_*.json"))]
+        print(table(reports))
+        return 0
+    if not a.frames.is_dir():
+        print(f"{a.frames}: no real frames here (../shared/real/ycbv_dev holds the dev set)",
+              file=sys.stderr)
+        return 2
+    by_case = cases(find_frames(a.frames))
+    if a.cases:
+        by_case = {k: v for k, v in by_case.items() if k in a.cases}
+    rows: list[dict[str, Any]] = []
+    for case, frames in by_case.items():
+        data = lab_dataset(a.work, case, frames[0], a.recipe, scans=a.scans, n=a.n,
+                           progress=a.progress)
+        if a.stage == "data":
+            continue
+        run = train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs)
+        if a.stage == "eval":
+            pics = None if a.no_pictures else a.work / "pictures"
+            rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans, pictures=pics)
+    if a.stage == "eval":
+        report = {"recipe": a.recipe, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
+                  "summary": summary(rows), "commit": _commit()}
+        out = a.out or a.work / f"report_{a.recipe}.json"
+        tmp = out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(report, indent=1))
+        tmp.replace(out)
+        print(table([report]))
+        print(json.dumps(report["summary"]))
+    return 0
+
+
+def _commit() -> str | None:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=Path(__file__).parent, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

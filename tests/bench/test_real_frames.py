@@ -1,0 +1,130 @@
+"""bench/real_frames.py on tiny data: a "real" frame folder written from the lab itself (so its
+object, twin and hybrids must agree), a 16-sample lab set at its calibration, a one-epoch run,
+and the report with every variant, the statistics and the picture."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
+
+from synthetic_scenes import camera_T_c2b
+
+import real_frames as rf
+from posevox.calibration.io import Calibration, save_calibration
+from posevox.frames import T_from_xyz_yaw
+from posevox.lab import Lab, LabConfig
+from posevox.sensing.camera import Intrinsics
+from posevox.sensing.files import write_ply
+
+K = Intrinsics(width=160, height=120, fx=140.0, fy=140.0, cx=80.0, cy=60.0)
+
+
+def _scan(path: Path) -> Path:
+    """A red 6 x 4 x 12 cm box with a blue handle on +x, resting on z = 0."""
+    body = trimesh.creation.box([0.06, 0.04, 0.12])
+    body.apply_translation([0, 0, 0.06])
+    handle = trimesh.creation.box([0.04, 0.015, 0.04])
+    handle.apply_translation([0.05, 0, 0.08])
+    body.visual.vertex_colors = [200, 30, 30, 255]
+    handle.visual.vertex_colors = [30, 30, 200, 255]
+    mesh = trimesh.util.concatenate([body, handle])
+    mesh.export(path)
+    return path
+
+
+def _frame(root: Path, scans: Path, name: str, pose: tuple[float, float, float]) -> None:
+    T_c2b = camera_T_c2b()
+    folder = root / name
+    folder.mkdir(parents=True)
+    lab = Lab(LabConfig.for_camera("xtion", T_c2b=T_c2b, intrinsics=K,
+                                   object=str(scans / "box.ply"), markers=False), nthreads=1)
+    T_o2b = T_from_xyz_yaw(pose[0], pose[1], 0.0, np.radians(pose[2]))
+    s = lab.capture(T_o2b, np.random.default_rng(5))
+    P = s.points_c()
+    write_ply(folder / "scene.ply", P[np.isfinite(P[:, 2])])
+    save_calibration(folder / "calib.yaml", Calibration(T_c2b=T_c2b, intrinsics=K))
+    gt = {"object": "box", "T_ply2b": T_o2b.tolist(),
+          "gt": {"x_m": pose[0], "y_m": pose[1], "yaw_deg": pose[2]}}
+    (folder / "gt_box.json").write_text(json.dumps(gt))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    base = tmp_path_factory.mktemp("real_frames")
+    scans = base / "scans"
+    scans.mkdir()
+    _scan(scans / "box.ply")
+    can = trimesh.creation.cylinder(radius=0.03, height=0.1)
+    can.apply_translation([0, 0, 0.05])
+    can.visual.vertex_colors = [30, 180, 40, 255]
+    can.export(scans / "can.ply")  # the distractors' folder holds another object
+    _frame(base / "frames", scans, "s_000001", (0.45, 0.3, 40.0))
+    _frame(base / "frames", scans, "s_000002", (0.55, 0.25, 200.0))
+    return base
+
+
+def test_frames_are_found_and_grouped(tiny: Path) -> None:
+    frames = rf.find_frames(tiny / "frames")
+    assert [(f.name, f.obj) for f in frames] == [("s_000001", "box"), ("s_000002", "box")]
+    assert list(rf.cases(frames)) == ["s_box"]
+    assert frames[0].gt == (0.45, 0.3, 40.0)
+
+
+def test_missing_pose_is_refused_with_the_file(tmp_path: Path) -> None:
+    folder = tmp_path / "f_1"
+    folder.mkdir()
+    (folder / "scene.ply").write_bytes(b"")
+    save_calibration(folder / "calib.yaml", Calibration(T_c2b=camera_T_c2b(), intrinsics=K))
+    (folder / "gt_box.json").write_text(json.dumps({"gt": {"x_m": 0, "y_m": 0, "yaw_deg": 0}}))
+    with pytest.raises(Exception, match="gt_box.json"):
+        rf.find_frames(tmp_path)
+
+
+def test_object_points_and_hybrids_of_a_lab_frame(tiny: Path) -> None:
+    """A frame the lab wrote: its object selection holds the object's pixels, and the twin
+    (the same lab at the truth) sees the same object."""
+    from posevox.lab.objects import load_mesh
+
+    frame = rf.find_frames(tiny / "frames")[0]
+    mesh = load_mesh(tiny / "scans" / "box.ply")
+    var = rf.build_variants(frame, mesh, rf.twin_lab_config(frame, "plain", tiny / "scans"))
+    assert set(var.clouds) == set(rf.VARIANTS)
+    assert var.real_on_silhouette_px / var.twin_silhouette_px > 0.8
+    n_real, n_twin = len(var.object_points["real"]), len(var.object_points["twin"])
+    assert 0.8 < n_real / n_twin < 1.25
+    stats = rf.object_stats(var.object_points["real"], frame, mesh)
+    assert stats["surface_dist_mm_median_p90"][0] < 5.0
+    assert stats["z_m_p1_p50_p99"][2] == pytest.approx(0.12, abs=0.01)
+    # the z-buffer keeps one point per pixel: no more points than pixels
+    assert len(var.clouds["sim_in_real"]) <= K.width * K.height
+
+
+def test_eval_writes_the_report_table_and_pictures(tiny: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    work = tiny / "work"
+    args = ["--work", str(work), "--frames", str(tiny / "frames"), "--scans",
+            str(tiny / "scans"), "--n", "16", "--epochs", "1"]
+    assert rf.main(["eval", *args]) == 0
+    rep = json.loads((work / "report_plain.json").read_text())
+    assert rep["recipe"] == "plain" and len(rep["frames"]) == 2
+    row = rep["frames"][0]
+    assert set(row["variants"]) == set(rf.VARIANTS)
+    for r in row["variants"].values():
+        assert 0.0 <= r["confidence"] <= 1.0 and isinstance(r["reason"], str)
+    assert Path(row["picture"]).is_file()
+    assert rep["summary"]["whole"]["of"] == 2
+    out = capsys.readouterr().out
+    assert "| plain | s_000001 | box |" in out
+    # a second call reuses the data and the run
+    mtime = (work / "runs" / "plain" / "s_box" / "stats.json").stat().st_mtime
+    assert rf.main(["eval", *args, "--no-pictures"]) == 0
+    assert (work / "runs" / "plain" / "s_box" / "stats.json").stat().st_mtime == mtime
+    assert rf.main(["table", "--work", str(work)]) == 0
