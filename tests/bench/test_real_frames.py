@@ -19,6 +19,7 @@ from synthetic_scenes import camera_T_c2b
 
 import real_frames as rf
 from posevox.calibration.io import Calibration, save_calibration
+from posevox.errors import InputError
 from posevox.frames import T_from_xyz_yaw
 from posevox.lab import Lab, LabConfig
 from posevox.sensing.camera import Intrinsics
@@ -84,7 +85,7 @@ def test_missing_pose_is_refused_with_the_file(tmp_path: Path) -> None:
     (folder / "scene.ply").write_bytes(b"")
     save_calibration(folder / "calib.yaml", Calibration(T_c2b=camera_T_c2b(), intrinsics=K))
     (folder / "gt_box.json").write_text(json.dumps({"gt": {"x_m": 0, "y_m": 0, "yaw_deg": 0}}))
-    with pytest.raises(Exception, match="gt_box.json"):
+    with pytest.raises(InputError, match=r"gt_box\.json"):
         rf.find_frames(tmp_path)
 
 
