@@ -4,6 +4,7 @@ does not fool it, a frame without enough bench is refused with the reason."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -76,6 +77,41 @@ def test_a_known_plane_is_recovered_and_undone(tilt: float, az: float, dz: float
     assert js["applied"] and len(js["T_fix"]) == 4
 
 
+@pytest.mark.parametrize(("tilt", "az", "dz", "pivot", "leaves"), [
+    (6.0, 0.0, 0.0, (0.5, 0.25), False), (8.0, 180.0, 0.02, (0.5, 0.25), True),
+    (6.0, 0.0, 0.0, (0.1, 0.25), True), (7.0, 0.0, -0.02, (0.5, 0.25), True)])
+def test_a_steep_or_high_bench_is_fitted_over_the_whole_footprint(
+        tilt: float, az: float, dz: float, pivot: tuple[float, float], leaves: bool) -> None:
+    """Issue 16: a bench whose far end leaves the band around z = 0 (a hand-measured mount 6-8
+    degrees off, or 2 cm low as well) is fitted again around the plane found, so the far end
+    counts; without ``widen`` the band alone sees part of it."""
+    P = _scene(np.random.default_rng(2))
+    Q, _ = _tilted(P, tilt, az, pivot, dz)
+    cfg = LevelConfig()
+    lo, hi = level_box(WS, cfg)
+    assert lo[2] < -0.15  # the box reaches the lowest corner of a correctable bench
+    corr = fit_bench_plane(select_in_box(Q, lo, hi), WS, cfg)
+    assert corr.applied, corr.reason
+    assert corr.tilt_deg == pytest.approx(tilt, abs=0.05)
+    # every bench point within the footprint took part (40k, less the box's and tray's feet)
+    assert corr.n_band > 0.9 * 40_000
+    narrow = replace(cfg, widen=False)
+    lo_n, hi_n = level_box(WS, narrow)
+    assert lo_n[2] == -cfg.band_m
+    corr_n = fit_bench_plane(select_in_box(Q, lo_n, hi_n), WS, narrow)
+    # where the bench stays in the band, nothing changes; where it leaves, the band alone
+    # holds only part of it
+    assert (corr_n.n_band < 0.9 * corr.n_band) if leaves else (corr_n == corr)
+
+
+def test_the_bound_itself_is_corrected() -> None:
+    """8 degrees, the tilt issue 16 asks for, is inside the default bound (10)."""
+    Q, _ = _tilted(_scene(np.random.default_rng(3)), 8.0, 45.0, (0.5, 0.25), 0.0)
+    cfg = LevelConfig()
+    corr = fit_bench_plane(select_in_box(Q, *level_box(WS, cfg)), WS, cfg)
+    assert corr.applied and corr.tilt_deg == pytest.approx(8.0, abs=0.05)
+
+
 def test_frames_without_enough_bench_are_refused() -> None:
     rng = np.random.default_rng(1)
     P = _scene(rng)
@@ -104,7 +140,7 @@ def test_level_off_and_bad_input() -> None:
     assert not corr.applied and corr.reason == "off"
     assert np.array_equal(out, select_in_box(P, WS.min_m, WS.max_m))
     assert level_box(WS, LevelConfig(enabled=False)) == (WS.min_m, WS.max_m)
-    assert level_box(WS, LevelConfig(band_m=0.05))[0][2] == -0.05
+    assert level_box(WS, LevelConfig(band_m=0.05, widen=False))[0][2] == -0.05
     with pytest.raises(CloudError, match="XYZRGB"):
         level_frame(P[:, :4], WS, LevelConfig())
     with pytest.raises(ConfigError, match="inlier_m"):

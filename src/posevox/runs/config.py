@@ -257,7 +257,12 @@ class LevelConfig:
         inlier_m: a point within this distance of a plane is one of its inliers (a few sigma
             of the depth noise on the bench).
         max_tilt_deg, max_dz_m: a plane tilted or raised more is not corrected (the
-            calibration is wrong by more than re-levelling should hide).
+            calibration is wrong by more than re-levelling should hide). 10 degrees: a camera
+            mount measured by hand can be 8 degrees off (issue 16).
+        widen: where the plane found leaves the band inside the footprint (a steep or high
+            bench), it is fitted again on the points within ``band_m`` of that plane, so that
+            the bench's far end takes part (with only the band around z = 0, a 6 degree tilt
+            about y lost the far end and the fit; issue 16).
         max_points: band points used for the fit (a fixed stride over them).
         iterations: RANSAC hypotheses.
         min_inliers: fewer band points, or inliers (scaled to the subsample), refuse the fit.
@@ -268,12 +273,13 @@ class LevelConfig:
     enabled: bool = True
     band_m: float = 0.06
     inlier_m: float = 0.006
-    max_tilt_deg: float = 8.0
+    max_tilt_deg: float = 10.0
     max_dz_m: float = 0.05
     max_points: int = 3000
     iterations: int = 64
     min_inliers: int = 300
     min_spread_m: float = 0.05
+    widen: bool = True
 
     def __post_init__(self) -> None:
         if not (0 < self.inlier_m < self.band_m and 0 < self.max_tilt_deg < 45

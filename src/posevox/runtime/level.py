@@ -147,20 +147,33 @@ def level_box(
     workspace when levelling is off)."""
     lo = workspace.min_m
     if cfg.enabled:
-        lo = (lo[0], lo[1], min(lo[2], -cfg.band_m))
+        lo = (lo[0], lo[1], min(lo[2], -_reach_m(workspace, cfg)))
     return tuple(lo), tuple(workspace.max_m)
+
+
+def _reach_m(workspace: Workspace, cfg: LevelConfig) -> float:
+    """How far below z = 0 the bench can lie in the footprint: the band, or with ``widen`` the
+    lowest corner of the steepest and lowest plane that is still corrected."""
+    if not cfg.widen:
+        return cfg.band_m
+    lo, hi = workspace.min_m, workspace.max_m
+    half_diag = 0.5 * math.hypot(hi[0] - lo[0], hi[1] - lo[1])
+    return cfg.max_dz_m + math.tan(math.radians(cfg.max_tilt_deg)) * half_diag + cfg.inlier_m
 
 
 @numba.njit(cache=True, nogil=True)
 def _band_subsample_nb(
     P: NDArray[np.floating], lo: NDArray[np.float64], hi: NDArray[np.float64], band: float,
-    max_points: int,
+    max_points: int, plane: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], int]:
+    # the band is |n . p - d| <= band for plane = (n_x, n_y, n_z, d); (0, 0, 1, 0): |z| <= band
+    a, b, c, d = plane[0], plane[1], plane[2], plane[3]
     n_band = 0
     for i in range(P.shape[0]):
         x, y, z = P[i, 0], P[i, 1], P[i, 2]
         # NaN fails every comparison: no-return rows are skipped
-        if abs(z) <= band and x >= lo[0] and x < hi[0] and y >= lo[1] and y < hi[1]:
+        if abs(a * x + b * y + c * z - d) <= band and x >= lo[0] and x < hi[0] \
+                and y >= lo[1] and y < hi[1]:
             n_band += 1
     stride = max(1, (n_band + max_points - 1) // max_points)
     out = np.empty(((n_band + stride - 1) // stride, 3), np.float64)
@@ -168,7 +181,8 @@ def _band_subsample_nb(
     j = 0
     for i in range(P.shape[0]):
         x, y, z = P[i, 0], P[i, 1], P[i, 2]
-        if abs(z) <= band and x >= lo[0] and x < hi[0] and y >= lo[1] and y < hi[1]:
+        if abs(a * x + b * y + c * z - d) <= band and x >= lo[0] and x < hi[0] \
+                and y >= lo[1] and y < hi[1]:
             if k % stride == 0:
                 out[j, 0] = x
                 out[j, 1] = y
@@ -185,6 +199,39 @@ def _plane_lsq(Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.
     _, vecs = np.linalg.eigh(D.T @ D)
     n = vecs[:, 0]
     return (n if n[2] >= 0 else -n), c
+
+
+def _refit(
+    Q: NDArray[np.float64], normal: NDArray[np.float64], centre: NDArray[np.float64],
+    inlier_m: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Least-squares refits of a plane hypothesis on its inliers among ``Q``: (normal, centre,
+    the last inliers)."""
+    inl = np.abs((Q - centre) @ normal) <= inlier_m
+    thr = inlier_m
+    for k in range(3):
+        if inl.sum() < 3:
+            break
+        normal, centre = _plane_lsq(Q[inl])
+        r = (Q - centre) @ normal
+        if k == 1:
+            # the last refit keeps 3 robust sigma of the bench's own noise (at most inlier_m):
+            # the bottoms of objects and flying pixels just above it no longer pull it up
+            sig = 1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl]))))
+            thr = min(inlier_m, max(0.001, 3.0 * sig))
+        inl = np.abs(r) <= thr
+    return normal, centre, inl
+
+
+def _leaves_band(normal: NDArray[np.float64], centre: NDArray[np.float64],
+                 lo: tuple[float, ...], hi: tuple[float, ...], band_m: float) -> bool:
+    """Whether the plane lies farther than ``band_m`` from z = 0 at a corner of the footprint."""
+    for x in (lo[0], hi[0]):
+        for y in (lo[1], hi[1]):
+            z = centre[2] - (normal[0] * (x - centre[0]) + normal[1] * (y - centre[1])) / normal[2]
+            if abs(z) > band_m:
+                return True
+    return False
 
 
 def _refuse(reason: str, n_band: int = 0, **kw: Any) -> LevelCorrection:
@@ -213,14 +260,14 @@ def fit_bench_plane(
     if not cfg.enabled:
         return _refuse("off")
     lo, hi = workspace.min_m, workspace.max_m
-    Q, n_band = _band_subsample_nb(
-        np.ascontiguousarray(P, dtype=np.float32), np.asarray(lo[:2], np.float64),
-        np.asarray(hi[:2], np.float64), float(cfg.band_m), int(cfg.max_points))
+    P32 = np.ascontiguousarray(P, dtype=np.float32)
+    lo2, hi2 = np.asarray(lo[:2], np.float64), np.asarray(hi[:2], np.float64)
+    Q, n_band = _band_subsample_nb(P32, lo2, hi2, float(cfg.band_m), int(cfg.max_points),
+                                   np.array([0.0, 0.0, 1.0, 0.0]))
     if n_band < cfg.min_inliers:
         return _refuse(
             f"no bench: {n_band} points within {cfg.band_m * 100:g} cm of z = 0 in the "
             f"workspace footprint (< {cfg.min_inliers})", n_band)
-    stride = -(-n_band // cfg.max_points)
     m = len(Q)
     # RANSAC: plane hypotheses from point triples, scored by their inlier count
     rng = np.random.default_rng(0)  # deterministic: the same frame gives the same correction
@@ -243,20 +290,17 @@ def fit_bench_plane(
     S = Q[:: max(1, m // 500)]
     dist = np.abs(S @ nrm.T - np.einsum("hd,hd->h", nrm, a)[None, :])
     best = int((dist <= cfg.inlier_m).sum(axis=0).argmax())
-    normal, centre = nrm[best], a[best]
-    inl = np.abs((Q - centre) @ normal) <= cfg.inlier_m
-    thr = cfg.inlier_m
-    for k in range(3):  # least-squares refits on the inliers
-        if inl.sum() < 3:
-            break
-        normal, centre = _plane_lsq(Q[inl])
-        r = (Q - centre) @ normal
-        if k == 1:
-            # the last refit keeps 3 robust sigma of the bench's own noise (at most inlier_m):
-            # the bottoms of objects and flying pixels just above it no longer pull it up
-            sig = 1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl]))))
-            thr = min(cfg.inlier_m, max(0.001, 3.0 * sig))
-        inl = np.abs(r) <= thr
+    normal, centre, inl = _refit(Q, nrm[best], a[best], cfg.inlier_m)
+    if cfg.widen and _leaves_band(normal, centre, lo, hi, cfg.band_m - cfg.inlier_m):
+        # a steep or high bench: look again around the plane found, over the whole footprint
+        plane = np.r_[normal, float(normal @ centre)]
+        Q2, n2 = _band_subsample_nb(P32, lo2, hi2, float(cfg.band_m), int(cfg.max_points),
+                                    plane)
+        if len(Q2) >= 3:
+            Q, n_band = Q2, n2
+            normal, centre, inl = _refit(Q, normal, centre, cfg.inlier_m)
+    stride = -(-n_band // cfg.max_points)
+    m = len(Q)
     n_in = int((np.abs((Q - centre) @ normal) <= cfg.inlier_m).sum())
     r = (Q[inl] - centre) @ normal
     resid_mm = float(1.4826 * np.median(np.abs(r - np.median(r)))) * 1e3 if len(r) else math.nan
