@@ -27,9 +27,9 @@ picture per frame (real and twin from above, each with stage 1's heatmap).
 
 Stages (each reused when its output is complete, so a killed job resumes):
 
-    python bench/real_frames.py data  --work W [--recipe plain]      # lab sets per case
-    python bench/real_frames.py train --work W [--recipe plain]      # fast runs on them
-    python bench/real_frames.py eval  --work W [--recipe plain] --out W/report_plain.json
+    python bench/real_frames.py data  --work W [--recipe R]      # lab sets per case
+    python bench/real_frames.py train --work W [--recipe R]      # fast runs on them
+    python bench/real_frames.py eval  --work W [--recipe R]      # W/report_R.json
     python bench/real_frames.py table --work W                       # every recipe's report
 
 ``--frames DIR`` (default ``../shared/real/ycbv_dev``) takes any folder of such frames.
@@ -63,9 +63,12 @@ VARIANTS = ("whole", "object", "twin", "sim_in_real", "real_in_sim")
 # `posevox train` options. Each is measured on the dev frames and documented in
 # docs/sim-to-real.md; the README names the one that measured best.
 RECIPES: dict[str, dict[str, Any]] = {
-    "plain": {
-        "doc": "the lab at the frame's calibration: structured light, 4 real-scan distractors",
-        "generate": {"camera": "xtion", "n_distractors": 4, "real_distractors": True},
+    "baseline": {
+        "doc": "`posevox generate --camera xtion --calib CALIB --distractors-from SCANS "
+               "--distractors 4` (its defaults: MoCap markers on) and `posevox train`, as "
+               "the issue measured it",
+        "generate": {"camera": "xtion", "n_distractors": 4, "real_distractors": True,
+                     "markers": True},
         "train": {},
     },
 }
@@ -161,7 +164,7 @@ def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: 
     if _complete(root, n):
         return root
     obj = scan_path(scans, frame.obj)
-    fields: dict[str, Any] = {"object": str(obj), "markers": False,
+    fields: dict[str, Any] = {"object": str(obj), "markers": bool(spec.get("markers", False)),
                               "n_distractors": int(spec.get("n_distractors", 0))}
     if spec.get("real_distractors"):
         fields["distractors_from"] = str(scans)
@@ -499,7 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, required=True, help="datasets, runs and reports")
     ap.add_argument("--frames", type=Path, default=FRAMES, help="folder of real frames")
     ap.add_argument("--scans", type=Path, default=SCANS, help="folder of the objects' scans")
-    ap.add_argument("--recipe", default="plain", choices=sorted(RECIPES))
+    ap.add_argument("--recipe", default="baseline", choices=sorted(RECIPES))
     ap.add_argument("--cases", nargs="*", help="only these cases (default all)")
     ap.add_argument("--n", type=int, default=1000, help="lab samples per case")
     ap.add_argument("--epochs", type=int, help="both stages' epochs (default the preset's)")

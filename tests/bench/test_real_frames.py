@@ -96,7 +96,7 @@ def test_object_points_and_hybrids_of_a_lab_frame(tiny: Path) -> None:
 
     frame = rf.find_frames(tiny / "frames")[0]
     mesh = load_mesh(tiny / "scans" / "box.ply")
-    var = rf.build_variants(frame, mesh, rf.twin_lab_config(frame, "plain", tiny / "scans"))
+    var = rf.build_variants(frame, mesh, rf.twin_lab_config(frame, "baseline", tiny / "scans"))
     assert set(var.clouds) == set(rf.VARIANTS)
     assert var.real_on_silhouette_px / var.twin_silhouette_px > 0.8
     n_real, n_twin = len(var.object_points["real"]), len(var.object_points["twin"])
@@ -114,8 +114,8 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     args = ["--work", str(work), "--frames", str(tiny / "frames"), "--scans",
             str(tiny / "scans"), "--n", "16", "--epochs", "1"]
     assert rf.main(["eval", *args]) == 0
-    rep = json.loads((work / "report_plain.json").read_text())
-    assert rep["recipe"] == "plain" and len(rep["frames"]) == 2
+    rep = json.loads((work / "report_baseline.json").read_text())
+    assert rep["recipe"] == "baseline" and len(rep["frames"]) == 2
     row = rep["frames"][0]
     assert set(row["variants"]) == set(rf.VARIANTS)
     for r in row["variants"].values():
@@ -123,9 +123,9 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     assert Path(row["picture"]).is_file()
     assert rep["summary"]["whole"]["of"] == 2
     out = capsys.readouterr().out
-    assert "| plain | s_000001 | box |" in out
+    assert "| baseline | s_000001 | box |" in out
     # a second call reuses the data and the run
-    mtime = (work / "runs" / "plain" / "s_box" / "stats.json").stat().st_mtime
+    mtime = (work / "runs" / "baseline" / "s_box" / "stats.json").stat().st_mtime
     assert rf.main(["eval", *args, "--no-pictures"]) == 0
-    assert (work / "runs" / "plain" / "s_box" / "stats.json").stat().st_mtime == mtime
+    assert (work / "runs" / "baseline" / "s_box" / "stats.json").stat().st_mtime == mtime
     assert rf.main(["table", "--work", str(work)]) == 0
