@@ -46,6 +46,12 @@ CASES: tuple[tuple[str, float, float, float], ...] = (
     ("tilted 2 deg (about y)", 0.0, 2.0, 0.0),
     ("tilted 4 deg (about y)", 0.0, 4.0, 0.0),
     ("1 cm low and tilted 3 deg", 0.01, 3.0, 45.0),
+    # issue 16: a camera mount measured by hand, up to the re-levelling's bound
+    ("base 2 cm high", -0.02, 0.0, 0.0),
+    ("tilted 6 deg (about y)", 0.0, 6.0, 0.0),
+    ("tilted 8 deg (about x)", 0.0, 8.0, 90.0),
+    ("tilted 8 deg (about y)", 0.0, 8.0, 180.0),
+    ("2 cm low and tilted 6 deg", 0.02, 6.0, 225.0),
 )
 
 
@@ -81,9 +87,10 @@ def moved_label(E: np.ndarray, x_m: float, y_m: float, yaw_deg: float
     return float(p[0]), float(p[1]), math.degrees(math.atan2(u[1], u[0])) % 360.0
 
 
-def _load(run: Path, level: bool | None) -> Any:
-    """The Estimator with levelling on / off (None: the run's default); None where this posevox
-    has no re-levelling and ``level`` asks for it."""
+def _load(run: Path, level: bool | None, options: dict[str, Any] | None = None) -> Any:
+    """The Estimator with levelling on / off (None: the run's default) and ``options`` (other
+    LevelConfig fields); None where this posevox has no re-levelling and ``level`` asks for
+    it."""
     from posevox.runtime import Estimator
 
     if "level" not in inspect.signature(Estimator.load).parameters:
@@ -91,13 +98,14 @@ def _load(run: Path, level: bool | None) -> Any:
     est = Estimator.load(run)
     if level is None:
         return est
-    est.level = replace(est.config.level, enabled=level)
+    est.level = replace(est.config.level, enabled=level, **(options or {}))
     return est
 
 
 def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40,
           cases: tuple[tuple[str, float, float, float], ...] = CASES,
-          levels: tuple[bool, ...] = (False, True), progress: bool = False) -> dict[str, Any]:
+          levels: tuple[bool, ...] = (False, True), progress: bool = False,
+          level_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the sweep; returns the JSON-ready result (see the module doc)."""
     from posevox.data import Dataset
     from posevox.frames import angle_diff_deg
@@ -111,7 +119,7 @@ def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40
     out: dict[str, Any] = {"run": str(Path(run).resolve()), "data": str(Path(data).resolve()),
                            "split": split, "n": len(idx), "cases": []}
     for level in levels:
-        est = _load(Path(run), level)
+        est = _load(Path(run), level, level_options if level else None)
         if est is None:
             out.setdefault("skipped", []).append("re-levelling on: not in this posevox")
             continue
@@ -201,12 +209,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", default="test")
     ap.add_argument("--n", type=int, default=40, help="test clouds (the first n of the split)")
     ap.add_argument("--level", choices=("both", "off", "on"), default="both")
+    ap.add_argument("--level-options", type=json.loads, default=None, metavar="JSON",
+                    help='other re-levelling settings, e.g. \'{"widen": false, "max_tilt_deg": 8}\''
+                         " (the settings before issue 16)")
     ap.add_argument("--out", type=Path, default=None, help="JSON file (else stdout only)")
     args = ap.parse_args(argv)
     levels = {"both": (False, True), "off": (False,), "on": (True,)}[args.level]
     import posevox
 
-    res = sweep(args.run, args.data, split=args.split, n=args.n, levels=levels, progress=True)
+    res = sweep(args.run, args.data, split=args.split, n=args.n, levels=levels, progress=True,
+                level_options=args.level_options)
+    res["level_options"] = args.level_options
     res["command"] = " ".join(["bench/calib_sweep.py", *(argv or sys.argv[1:])])
     res["posevox"] = str(Path(posevox.__file__).resolve().parent)
     print(table(res))

@@ -224,3 +224,34 @@ def test_occluder_prob_zero_draws_nothing() -> None:
     assert r1.random() == r2.random()  # off by default: the draws (and old runs) unchanged
     with pytest.raises(Exception, match="occluder_prob"):
         AugmentConfig(occluder_prob=1.5)
+
+
+def test_the_object_changes_size_and_height_and_the_rest_stays() -> None:
+    """Issue 16: the object's points (within its radius, above the bench) are scaled about the
+    label and lifted; the bench and a neighbour beyond the radius stay where they were."""
+    rng = np.random.default_rng(0)
+    box = _object(rng, 0.5, 0.25)
+    other = _object(rng, 0.8, 0.25, n=500)
+    P = np.vstack([box, other])
+    aug = AugmentConfig(colour_gain=0, colour_offset=0, dropout_max=0, xyz_noise_m=0,
+                        object_scale=0.1, object_lift_m=0.01)
+    tops, widths = [], []
+    for k in range(30):
+        Q = augment_points(P, np.random.default_rng(k), aug, np.array([0.5, 0.25]),
+                           object_radius_m=0.06)
+        body = Q[: len(box)]
+        up = box[:, 2] > 0.008  # the object (the change selects it before moving it)
+        tops.append(float(body[up, 2].max()))
+        widths.append(float(np.ptp(body[up, 0])))
+        assert np.array_equal(Q[len(box):], other)  # beyond the radius: untouched
+        assert np.array_equal(body[~up], box[~up])  # the base on the bench: untouched
+        lift_and_scale = body[up, 2] - box[up, 2]
+        assert np.abs(lift_and_scale).max() <= 0.1 * 0.1 + 0.01 + 1e-6
+    assert 0.089 - 0.011 < min(tops) < 0.095 and 0.105 < max(tops) < 0.1 + 0.01 + 0.011
+    assert min(widths) < 0.06 * 0.95 and max(widths) > 0.06 * 1.05
+    # off by default: nothing drawn
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    augment_points(P, r1, OFF, np.array([0.5, 0.25]), object_radius_m=0.06)
+    assert r1.random() == r2.random()
+    with pytest.raises(Exception, match="object_scale"):
+        AugmentConfig(object_scale=0.6)

@@ -153,6 +153,14 @@ class AugmentConfig:
             hides the points behind it from the camera and shows its own face (where the
             sample's camera position is known). The lab's scenes have nothing in front of the
             object; real tables do.
+        object_scale: the object differs from its scan: its points (those within the object's
+            radius of the label, above the bench) scaled about the label by factors drawn from
+            1 +- this, horizontally and vertically apart (real products come in sizes a few
+            per cent apart: a real cracker box 19.4 cm tall against its 21.3 cm scan; issue 16).
+        object_lift_m: those points raised or lowered by up to +- this against the bench (an
+            object standing on a cloth or a lip, a depth bias between the object and the table
+            behind it; the real YCB-Video objects sit 5-10 mm below their fitted table).
+        object_prob: share of samples given the object change (scale and lift).
     """
 
     colour_gain: float = 0.15
@@ -175,16 +183,22 @@ class AugmentConfig:
     ray_quant_m: float = 0.0
     ray_quant_prob: float = 0.5
     occluder_prob: float = 0.0
+    object_scale: float = 0.0
+    object_lift_m: float = 0.0
+    object_prob: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale",
                      "plane_dz_m", "plane_tilt_deg", "bench_band_m", "ray_noise_m",
-                     "ray_quant_m"):
+                     "ray_quant_m", "object_lift_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"augment: {name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.dropout_max < 1.0:
             raise ConfigError(f"augment: dropout_max must be in [0, 1), got {self.dropout_max}")
-        for name in ("plane_prob", "ray_quant_prob", "occluder_prob"):
+        if not 0.0 <= self.object_scale < 0.5:
+            raise ConfigError(f"augment: object_scale must be in [0, 0.5), got "
+                              f"{self.object_scale}")
+        for name in ("plane_prob", "ray_quant_prob", "occluder_prob", "object_prob"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"augment: {name} must be in [0, 1], got {getattr(self, name)}")
         if not self.plane_tilt_deg < 30.0:

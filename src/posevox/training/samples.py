@@ -24,6 +24,7 @@ __all__ = [
     "PointSet",
     "augment_points",
     "auto_crop_box",
+    "change_object",
     "concat_point_sets",
     "load_point_set",
     "move_label",
@@ -362,9 +363,11 @@ def augment_points(
     In order: depth noise and quantisation along the camera rays (``ray_noise_m``,
     ``ray_quant_m``; where ``camera_b`` and ``axis_b``, the camera's centre and optical axis,
     are known), the rotation by ``rotate_deg`` about the vertical axis through
-    ``centre_xy_m``, the shift by ``shift_xy_m``, the bench-plane error ``plane_T`` (see
-    :func:`plane_error_T`); the bench band's points (below ``floor_m``, kept every
-    ``band_stride``-th) that this lifts above ``floor_m`` are copied ``band_stride`` times; then
+    ``centre_xy_m``, the shift by ``shift_xy_m``, the object's change (``object_scale``,
+    ``object_lift_m``, :func:`change_object`; where ``object_radius_m`` is given), the
+    bench-plane error ``plane_T`` (see :func:`plane_error_T`); the bench band's points (below
+    ``floor_m``, kept every ``band_stride``-th) that this lifts above ``floor_m`` are copied
+    ``band_stride`` times; then
     a synthetic occluder (``occluder_prob``, :func:`occlude`; with ``camera_b`` and the
     object's ``object_radius_m``); then point dropout, xyz noise and the colour jitter.
     """
@@ -383,6 +386,10 @@ def augment_points(
     if shift_xy_m is not None:
         Q[:, 0] += shift_xy_m[0]
         Q[:, 1] += shift_xy_m[1]
+    if object_radius_m is not None and (aug.object_scale > 0 or aug.object_lift_m > 0) \
+            and rng.random() < aug.object_prob:
+        at = np.asarray(centre_xy_m, np.float64) + (0.0 if shift_xy_m is None else shift_xy_m)
+        change_object(Q, rng, aug, at, object_radius_m)
     if plane_T is not None:
         band = P[:, 2] < floor_m if floor_m is not None else None
         Q[:, :3] = (Q[:, :3] @ plane_T[:3, :3].T.astype(np.float32)
@@ -407,6 +414,32 @@ def augment_points(
         off = rng.uniform(-aug.colour_offset, aug.colour_offset)
         Q[:, 3:] = np.clip(Q[:, 3:] * gain.astype(np.float32) + np.float32(off), 0.0, 1.0)
     return Q
+
+
+def change_object(
+    Q: NDArray[np.float32],
+    rng: np.random.Generator,
+    aug: AugmentConfig,
+    object_xy_m: NDArray[np.float64],
+    radius_m: float,
+    bench_m: float = 0.008,
+) -> None:
+    """The object made to differ from its scan, in place (:attr:`AugmentConfig.object_scale`,
+    ``object_lift_m``): the points within ``radius_m`` of ``object_xy_m`` (base frame) above
+    ``bench_m`` scaled about the label (horizontally by one factor, vertically by another,
+    each from 1 +- object_scale) and raised by U(-object_lift_m, object_lift_m)."""
+    d2 = (Q[:, 0] - object_xy_m[0]) ** 2 + (Q[:, 1] - object_xy_m[1]) ** 2
+    sel = (d2 <= radius_m**2) & (Q[:, 2] > bench_m)
+    if not sel.any():
+        return
+    a = aug.object_scale
+    s_xy, s_z = (rng.uniform(1.0 - a, 1.0 + a, 2) if a > 0 else (1.0, 1.0))
+    lift = rng.uniform(-aug.object_lift_m, aug.object_lift_m) if aug.object_lift_m > 0 else 0.0
+    obj = Q[sel]
+    obj[:, 0] = object_xy_m[0] + s_xy * (obj[:, 0] - object_xy_m[0])
+    obj[:, 1] = object_xy_m[1] + s_xy * (obj[:, 1] - object_xy_m[1])
+    obj[:, 2] = obj[:, 2] * s_z + lift
+    Q[sel] = obj
 
 
 def occlude(
