@@ -165,12 +165,12 @@ def test_a_killed_job_leaves_a_valid_dataset(tmp_path: Path) -> None:
     script = tmp_path / "job.py"
     script.write_text(_KILLED_JOB)
     proc = subprocess.Popen([sys.executable, str(script), str(root), "new"])
+    labels = root / "labels.csv"
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            labels = root / "labels.csv"
-            if labels.exists() and labels.read_text().count("\n") > 8:
-                break
+        # killed once it wrote 8 rows, however long that takes; the limit only stops a hang
+        deadline = time.monotonic() + 600
+        while not (labels.exists() and labels.read_text().count("\n") > 8):
+            assert proc.poll() is None and time.monotonic() < deadline, "the job wrote no rows"
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
     finally:

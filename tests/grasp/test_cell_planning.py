@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -43,9 +42,11 @@ def test_decomposition_keeps_the_hole_open_and_is_cached(ring_mesh: Path, cache_
     assert not _inside(parts, [0.0, 0.0, 0.012])  # the hole's centre is free
     assert _inside(parts, [0.04, 0.0, 0.012])  # the tube's centre is solid
     path = collision_obj(mesh, FAST, cache_dir=cache_dir)
-    t0 = time.perf_counter()
+    before = path.stat()
     again = convex_parts(mesh, FAST, cache_dir=cache_dir)
-    assert time.perf_counter() - t0 < 0.5 and len(again) == len(parts)  # read, not recomputed
+    after = path.stat()  # read, not recomputed: a decomposition writes its file anew
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
+    assert len(again) == len(parts) and all(np.array_equal(a, b) for a, b in zip(again, parts))
     assert path.parent == cache_dir and path.suffix == ".obj"
     # the convex hull (what a physics engine makes of the mesh as it is) fills the hole
     assert _inside([np.asarray(mesh.convex_hull.vertices)], [0.0, 0.0, 0.012])

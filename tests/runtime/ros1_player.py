@@ -1,11 +1,21 @@
 """The test's side of the ROS 1 node test, run as its own process (rospy allows one node per
 process): publish a recorded cloud stream, record the poses and TF frames the node publishes.
 
-    python ros1_player.py BAG TOPIC OUT.json RATE_HZ BURST OBJECT [OBJECT ...]
+    python ros1_player.py BAG TOPIC OUT.json BURST OBJECT [OBJECT ...]
 
-After a warm-up (the first cloud again until the node answers), publishes every cloud of
-BAG's TOPIC on /cloud at RATE_HZ, then BURST more clouds (the last
-ones again, fresh stamps) as fast as it can, and writes what came back to OUT.json.
+Nothing here depends on how fast the machine is: every wait is for an answer, with a limit
+only to fail instead of hanging (WAIT_S, generous for a loaded machine).
+
+1. warm-up: the first cloud of BAG's TOPIC, under stamps of its own, until the node answers
+   one (its first cloud pays for compiling);
+2. steady: every cloud of the bag on /cloud, each sent once the node answered the one before;
+3. burst: BURST more clouds (the bag's again, fresh stamps) as fast as they can be sent, then
+   a wait for the newest one's answer;
+4. last: one more cloud, sent after that answer; its answer closes the record, so that any
+   answer of an older cloud the node still held would have come before it.
+
+Writes OUT.json: the stamps sent in each phase, the bag stamp each burst cloud repeats, every
+pose in the order it arrived and the TF child frames.
 """
 
 from __future__ import annotations
@@ -14,14 +24,17 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from posevox.runtime.ros1_node import import_rospy
 from posevox.runtime.sinks import pose_topic
 
+WAIT_S = 1200.0
+
 
 def main() -> None:
-    bag, topic, out, rate_hz, burst = sys.argv[1:6]
-    objects = sys.argv[6:]
+    bag, topic, out, burst = sys.argv[1:5]
+    objects = sys.argv[5:]
     m = import_rospy()
     rospy, sm, gm, tf2 = m["rospy"], m["sensor_msgs"], m["geometry_msgs"], m["tf2_msgs"]
     from rosbags.highlevel import AnyReader
@@ -45,46 +58,57 @@ def main() -> None:
     rospy.Subscriber("/tf", tf2.TFMessage,
                      lambda msg: children.extend(t.child_frame_id for t in msg.transforms))
     pub = rospy.Publisher("/cloud", sm.PointCloud2, queue_size=100)
-    t0 = time.time()
-    while pub.get_num_connections() < 1 or any(s.get_num_connections() < 1 for s in subs):
-        if time.time() - t0 > 120:
-            raise SystemExit("the node never connected")
-        time.sleep(0.1)
-    # warm-up: the node's first cloud pays for loading and compiling; send until one is answered
-    t0 = time.time()
-    k = 0
-    while not poses:
-        if time.time() - t0 > 120:
-            raise SystemExit("the node never answered")
-        msg = sm.PointCloud2()
-        msg.deserialize(raws[0])
-        msg.header.stamp = rospy.Time.from_sec(msg.header.stamp.to_sec() - 1000 + k)
-        pub.publish(msg)
-        k += 1
-        time.sleep(0.5)
-    time.sleep(2.0)
-    poses.clear()
-    sent = []
-    for raw in raws:
+
+    def wait_for(done: Any, limit_s: float = WAIT_S) -> bool:
+        t0 = time.monotonic()
+        while not done():
+            if time.monotonic() - t0 > limit_s:
+                return False
+            time.sleep(0.02)
+        return True
+
+    def send(raw: bytes, shift_s: float = 0.0) -> int:
         msg = sm.PointCloud2()
         msg.deserialize(raw)
+        if shift_s:
+            msg.header.stamp = rospy.Time.from_sec(msg.header.stamp.to_sec() + shift_s)
         pub.publish(msg)
-        sent.append(msg.header.stamp.to_nsec())
-        time.sleep(1.0 / float(rate_hz))
-    time.sleep(3.0)  # the last steady cloud answered before the burst
-    n_steady = len(poses)
+        return int(msg.header.stamp.to_nsec())
+
+    def answered(stamp: int) -> bool:
+        return {str(p["object"]) for p in poses if p["stamp_ns"] == stamp} >= set(objects)
+
+    if not wait_for(lambda: pub.get_num_connections() >= 1
+                    and all(s.get_num_connections() >= 1 for s in subs)):
+        raise SystemExit("the node never connected")
+    warm: list[int] = []
+    t0 = time.monotonic()
+    while not any(answered(s) for s in warm):  # a cloud sent before the link is up is lost
+        if time.monotonic() - t0 > WAIT_S:
+            raise SystemExit("the node never answered a warm-up cloud")
+        warm.append(send(raws[0], -1000.0 + len(warm)))
+        wait_for(lambda: any(answered(s) for s in warm), 20.0)
+    steady = []
+    for k, raw in enumerate(raws):
+        steady.append(send(raw))
+        if not wait_for(lambda: answered(steady[-1])):
+            raise SystemExit(f"steady cloud {k} was not answered in {WAIT_S:.0f} s")
+    sent_burst, repeats = [], {}
     for k in range(int(burst)):
-        msg = sm.PointCloud2()
-        msg.deserialize(raws[k % len(raws)])
-        msg.header.stamp = rospy.Time.from_sec(msg.header.stamp.to_sec() + 1000 + k)
-        pub.publish(msg)
-        sent.append(msg.header.stamp.to_nsec())
-    t1 = time.time()
-    while time.time() - t1 < 20 and not any(p["stamp_ns"] == sent[-1] for p in poses):
-        time.sleep(0.1)
-    time.sleep(0.5)
-    Path(out).write_text(json.dumps({"sent": sent, "poses": poses, "n_steady": n_steady,
-                                     "tf_children": children}))
+        raw = raws[k % len(raws)]
+        stamp = send(raw, 1000.0 + k)
+        sent_burst.append(stamp)
+        repeats[stamp] = steady[k % len(raws)]
+    if not wait_for(lambda: answered(sent_burst[-1])):
+        raise SystemExit(f"the burst's newest cloud was not answered in {WAIT_S:.0f} s")
+    last = send(raws[0], 2000.0)
+    if not wait_for(lambda: answered(last)):
+        raise SystemExit(f"the last cloud was not answered in {WAIT_S:.0f} s")
+    Path(out).write_text(json.dumps({
+        "warm": warm, "steady": steady, "burst": sent_burst, "last": last,
+        "repeats": {str(k): v for k, v in repeats.items()}, "poses": poses,
+        "tf_children": children,
+    }))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ object a ``geometry_msgs/PoseStamped`` on ``/posevox/OBJECT/pose`` (frame ``base
 stamp) and one ``tf2_msgs/TFMessage`` on ``/tf`` (``base`` -> ``posevox/OBJECT``); skipped
 answers are not published (their reason goes to the log at debug level). When clouds come faster
 than the chain, only the newest waits: a cloud that arrives while another waits replaces it (no
-growing queue), and the count of dropped clouds is logged with the rate every few seconds.
+growing queue), and the count of dropped clouds is logged with the rate every few seconds, and
+once more, with the counts of clouds received and processed and poses published, when the node
+stops.
 
 ROS 1 is not on PyPI: rospy comes from the system (Debian ``python3-rospy``,
 ``python3-sensor-msgs``, ``python3-geometry-msgs``, ``python3-tf2-msgs``, ``ros-core`` for
@@ -98,13 +100,24 @@ class Ros1Node:
         self.processed = 0
         self.published = 0
 
-    def _on_cloud(self, msg: Any) -> None:
+    def on_cloud(self, msg: Any) -> None:
+        """What the subscriber calls with each cloud message: it waits for the chain, in place
+        of any older one still waiting."""
         with self._cond:
             if self._latest is not None:
                 self.dropped += 1  # the waiting cloud is older than this one: newest wins
             self._latest = msg
             self.received += 1
             self._cond.notify()
+
+    def take(self, timeout_s: float) -> Any:
+        """The newest cloud message waiting (it is no longer waiting then), or None where none
+        came within ``timeout_s`` seconds. Older ones it replaced count in :attr:`dropped`."""
+        with self._cond:
+            if self._latest is None:
+                self._cond.wait(timeout_s)
+            msg, self._latest = self._latest, None
+        return msg
 
     def _publish(self, answers: list[Answer], stamp: Any) -> None:
         gm = self.m["geometry_msgs"]
@@ -145,17 +158,14 @@ class Ros1Node:
         }
         self._tf_pub = rospy.Publisher("/tf", self.m["tf2_msgs"].TFMessage, queue_size=10)
         # buff_size beyond a full Kinect cloud (7 MB): a smaller one makes rospy lag behind
-        rospy.Subscriber(self.topic, self.m["sensor_msgs"].PointCloud2, self._on_cloud,
+        rospy.Subscriber(self.topic, self.m["sensor_msgs"].PointCloud2, self.on_cloud,
                          queue_size=1, buff_size=1 << 26, tcp_nodelay=True)
         rospy.loginfo(f"posevox: {', '.join(self.chain.names)} on {self.topic}")
         t_log = time.perf_counter()
         n_log = 0
         chain_ms: list[float] = []
         while not rospy.is_shutdown():
-            with self._cond:
-                if self._latest is None:
-                    self._cond.wait(0.1)
-                msg, self._latest = self._latest, None
+            msg = self.take(0.1)
             now = time.perf_counter()
             if now - t_log >= self.rate_log_s:
                 rate = (self.processed - n_log) / (now - t_log)
@@ -180,3 +190,7 @@ class Ros1Node:
             self.processed += 1
             if max_clouds is not None and self.processed >= max_clouds:
                 break
+        rospy.loginfo(
+            f"posevox: stopped: {self.received} received, {self.processed} processed, "
+            f"{self.dropped} dropped (newest kept), {self.published} poses published"
+        )
