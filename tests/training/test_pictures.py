@@ -9,8 +9,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+from posevox.training.curves import curves_figure
 from posevox.training.evaluate import _errors_figure
-from posevox.training.train import _curves_figure
 
 
 def _ticks_in_view(axis: Any, lim: tuple[float, float]) -> np.ndarray:
@@ -23,7 +23,7 @@ def test_curves_have_whole_epochs_and_one_unit_per_axis(epochs: int) -> None:
     rows = [{"stage": st, "epoch": e, "train_loss": 8.0 / e,
              "val_e_xy_cm": 30.0 / e, "val_score": 90.0 / e}
             for st in (1, 2) for e in range(1, epochs + 1)]
-    fig = _curves_figure(rows)
+    fig = curves_figure(rows)
     try:
         fig.canvas.draw()
         mains = [ax for ax in fig.axes if ax.get_xlabel() == "epoch"]

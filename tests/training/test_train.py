@@ -68,7 +68,7 @@ def test_resume_after_a_kill_gives_the_same_weights(
     data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     full = train(data, tmp_path / "full", epochs=EPOCHS, seed=2, progress=False)
-    real = train_mod._val_stage2
+    real = train_mod.val_stage2
     calls = {"n": 0}
 
     def killed(
@@ -79,10 +79,10 @@ def test_resume_after_a_kill_gives_the_same_weights(
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(train_mod, "_val_stage2", killed)
+    monkeypatch.setattr(train_mod, "val_stage2", killed)
     with pytest.raises(KeyboardInterrupt):
         train(data, tmp_path / "cut", epochs=EPOCHS, seed=2, progress=False)
-    monkeypatch.setattr(train_mod, "_val_stage2", real)
+    monkeypatch.setattr(train_mod, "val_stage2", real)
     assert not (tmp_path / "cut" / "stage2.safetensors").exists()
     cut = train(data, tmp_path / "cut", epochs=EPOCHS, seed=2, resume=True, progress=False)
     wf, wc = _weights(full), _weights(cut)

@@ -290,9 +290,10 @@ def parent_record(parent: RunFolder) -> dict[str, Any]:
 def epoch_order_of(
     cfg: TrainConfig, sizes: Sequence[int]
 ) -> Callable[[int], Callable[[int], NDArray[np.int64]] | None]:
-    """``order_of(stage)``: the epoch-order function of a stage for ``train``'s
-    ``_train_stage`` (None: the ordinary shuffle of every sample once), from ``cfg.fewshot``'s
-    weights and ``epoch_draws`` and the datasets' train sizes in order."""
+    """``order_of(stage)``: the epoch-order function of a stage for
+    :func:`posevox.training.loop.train_stage` (None: the ordinary shuffle of every sample
+    once), from ``cfg.fewshot``'s weights and ``epoch_draws`` and the datasets' train sizes in
+    order."""
     fs = cfg.fewshot
     n_total = int(sum(sizes))
 
