@@ -15,7 +15,8 @@ __all__ = ["load_intrinsics", "register"]
 
 
 def register(sub: Any) -> None:
-    """Add ``calibrate`` (with ``camera`` and ``robot``) to the ``posevox`` subcommands."""
+    """Add ``calibrate`` (with ``camera``, ``robot`` and ``plane``) to the ``posevox``
+    subcommands."""
     cal = sub.add_parser(
         "calibrate",
         help="camera-to-base (chessboard + MoCap) or base-to-robot (device + ICP) calibration",
@@ -23,7 +24,13 @@ def register(sub: Any) -> None:
         "residuals, date) that every --calib option reads.",
     )
     which = cal.add_subparsers(dest="which", metavar="WHICH", required=True)
+    _register_camera(which)
+    _register_robot(which)
+    _register_plane(which)
 
+
+def _register_camera(which: Any) -> None:
+    """``calibrate camera``: T_c2b by PnP on the chessboard's central corner."""
     cam = which.add_parser(
         "camera",
         help="T_c2b from chessboard images and the MoCap centroids of its 4 markers",
@@ -67,6 +74,9 @@ def register(sub: Any) -> None:
     cam.add_argument("--json", action="store_true", help="print the result as one JSON object")
     cam.set_defaults(func=_camera)
 
+
+def _register_robot(which: Any) -> None:
+    """``calibrate robot``: T_b2r by a rough alignment and ICP."""
     rob = which.add_parser(
         "robot",
         help="T_b2r from device points in the robot frame and the same points seen by the MoCap",
@@ -115,6 +125,9 @@ def register(sub: Any) -> None:
     rob.add_argument("--json", action="store_true", help="print the result as one JSON object")
     rob.set_defaults(func=_robot)
 
+
+def _register_plane(which: Any) -> None:
+    """``calibrate plane``: T_c2b from a table-plane fit."""
     pl = which.add_parser(
         "plane",
         help="T_c2b from a RANSAC plane fit to one cloud of the table (no chessboard, no MoCap)",

@@ -332,105 +332,16 @@ def parse_labels(
         raise DatasetError(f"{where}:1: empty file (expected a header with x_m, y_m, yaw_deg and "
                            "cloud or rgb, depth)")
     reader = csv.reader(io.StringIO(text, newline=""))
-    try:
-        header = [h.strip() for h in next(reader)]
-    except csv.Error as err:
-        raise DatasetError(f"{where}:1: malformed CSV header ({err})") from err
-    dup = sorted({h for h in header if header.count(h) > 1 and h})
-    if dup:
-        raise DatasetError(f"{where}:1: column(s) {_short(dup)} appear more than once")
-    missing = [c for c in _REQUIRED_COLUMNS if c not in header]
-    if missing:
-        raise DatasetError(
-            f"{where}:1: missing column(s) {missing} (header: {_short(header, 160)})"
-        )
-    has_cloud = "cloud" in header
-    has_pair = "rgb" in header and "depth" in header
-    if ("rgb" in header) != ("depth" in header):
-        raise DatasetError(f"{where}:1: an image pair needs both 'rgb' and 'depth' columns")
-    if not (has_cloud or has_pair):
-        raise DatasetError(f"{where}:1: missing column 'cloud' (or 'rgb' and 'depth')")
-    col = {h: i for i, h in enumerate(header)}
+    header = _header(reader, where)
     records: list[SampleRecord] = []
     # Every file belongs to one row: a file named twice (two writers appending the same samples)
     # would put one capture into two samples, and across the split into train and test.
     named: dict[str, int] = {}
     try:
         for row in reader:
-            line = reader.line_num
             if not row or (len(row) == 1 and not row[0].strip()):
                 continue
-            at = f"{where}:{line}"
-            if len(row) != len(header):
-                raise DatasetError(f"{at}: {len(row)} fields, the header has {len(header)}")
-
-            def get(name: str, row: list[str] = row) -> str:
-                return row[col[name]].strip() if name in col else ""
-
-            cloud = get("cloud") or None
-            rgb = get("rgb") or None
-            depth = get("depth") or None
-            if cloud and (rgb or depth):
-                raise DatasetError(f"{at}: give either cloud or rgb and depth, not both")
-            if cloud:
-                cloud = _rel_path(cloud, "cloud", at)
-            elif rgb or depth:
-                rgb = _rel_path(rgb or "", "rgb", at)
-                depth = _rel_path(depth or "", "depth", at)
-            else:
-                what = "cloud" if has_cloud and not has_pair else (
-                    "rgb and depth" if not has_cloud else "cloud or rgb and depth")
-                raise DatasetError(f"{at}: no {what} path")
-            row_files = [(c, v) for c, v in (("cloud", cloud), ("rgb", rgb), ("depth", depth))
-                         if v is not None]
-            for kind, name in row_files:
-                if name in named:
-                    raise DatasetError(
-                        f"{at}: {kind} file {_short(name)} is already named on line "
-                        f"{named[name]}: each sample needs its own files (two writers at once, "
-                        "or a row copied?)"
-                    )
-            named.update((name, line) for _, name in row_files)
-            split = get("split") or None
-            if split is not None and split not in SPLITS:
-                raise DatasetError(f"{at}: split = {_short(split)} is not one of train, val, test")
-            stamp_s = get("stamp_ns")
-            stamp_ns = None
-            if stamp_s:
-                try:
-                    stamp_ns = int(stamp_s)
-                except ValueError:
-                    raise DatasetError(
-                        f"{at}: stamp_ns = {_short(stamp_s)} is not an integer"
-                    ) from None
-            present = _present(get("present"), at)
-            if present:
-                x_m = _number(get("x_m"), "x_m", at)
-                y_m = _number(get("y_m"), "y_m", at)
-                yaw_deg = _yaw_mod(_number(get("yaw_deg"), "yaw_deg", at))
-            else:
-                given = [c for c in _REQUIRED_COLUMNS if get(c)]
-                if given:
-                    raise DatasetError(
-                        f"{at}: present = 0 (no object in the scene) but {', '.join(given)} "
-                        "given; leave x_m, y_m and yaw_deg empty on such a row"
-                    )
-                x_m = y_m = yaw_deg = math.nan
-            records.append(
-                SampleRecord(
-                    index=len(records),
-                    x_m=x_m,
-                    y_m=y_m,
-                    yaw_deg=yaw_deg,
-                    cloud=cloud,
-                    rgb=rgb,
-                    depth=depth,
-                    split=split,
-                    stamp_ns=stamp_ns,
-                    line=line,
-                    present=present,
-                )
-            )
+            records.append(_record(row, header, len(records), reader.line_num, where, named))
     except csv.Error as err:
         raise DatasetError(f"{where}:{reader.line_num}: malformed CSV ({err})") from err
     if not records and not allow_empty:
@@ -443,17 +354,115 @@ def parse_labels(
             "empty for posevox's seeded random split"
         )
     if root is not None:
-        for r in records:
-            for column, rel in (("cloud", r.cloud), ("rgb", r.rgb), ("depth", r.depth)):
-                if rel is not None and not (root / rel).is_file():
-                    raise DatasetError(
-                        f"{where}:{r.line}: {column} file {_short(rel)} does not exist"
-                    )
-            if r.cloud is not None and PurePosixPath(r.cloud).suffix.lower() not in _CLOUD_EXT:
-                raise DatasetError(
-                    f"{where}:{r.line}: cloud {_short(r.cloud)} is not a .ply or .pcd"
-                )
+        _check_files(records, root, where)
     return header, records
+
+
+def _header(reader: Any, where: str) -> list[str]:
+    """The header's column names: no column twice, the pose columns and a cloud or an image
+    pair's columns."""
+    try:
+        header = [h.strip() for h in next(reader)]
+    except csv.Error as err:
+        raise DatasetError(f"{where}:1: malformed CSV header ({err})") from err
+    dup = sorted({h for h in header if header.count(h) > 1 and h})
+    if dup:
+        raise DatasetError(f"{where}:1: column(s) {_short(dup)} appear more than once")
+    missing = [c for c in _REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise DatasetError(
+            f"{where}:1: missing column(s) {missing} (header: {_short(header, 160)})"
+        )
+    if ("rgb" in header) != ("depth" in header):
+        raise DatasetError(f"{where}:1: an image pair needs both 'rgb' and 'depth' columns")
+    if not ("cloud" in header or "rgb" in header):
+        raise DatasetError(f"{where}:1: missing column 'cloud' (or 'rgb' and 'depth')")
+    return header
+
+
+def _record(row: list[str], header: list[str], index: int, line: int, where: str,
+            named: dict[str, int]) -> SampleRecord:
+    """Row ``index`` (on ``line``) of labels.csv; the files it names are added to ``named``
+    (file -> line), and one named before is refused."""
+    at = f"{where}:{line}"
+    if len(row) != len(header):
+        raise DatasetError(f"{at}: {len(row)} fields, the header has {len(header)}")
+    col = {h: i for i, h in enumerate(header)}
+
+    def get(name: str) -> str:
+        return row[col[name]].strip() if name in col else ""
+
+    cloud, rgb, depth = _files(get, header, at)
+    row_files = [(c, v) for c, v in (("cloud", cloud), ("rgb", rgb), ("depth", depth))
+                 if v is not None]
+    for kind, name in row_files:
+        if name in named:
+            raise DatasetError(
+                f"{at}: {kind} file {_short(name)} is already named on line "
+                f"{named[name]}: each sample needs its own files (two writers at once, "
+                "or a row copied?)"
+            )
+    named.update((name, line) for _, name in row_files)
+    split = get("split") or None
+    if split is not None and split not in SPLITS:
+        raise DatasetError(f"{at}: split = {_short(split)} is not one of train, val, test")
+    stamp_s = get("stamp_ns")
+    stamp_ns = None
+    if stamp_s:
+        try:
+            stamp_ns = int(stamp_s)
+        except ValueError:
+            raise DatasetError(f"{at}: stamp_ns = {_short(stamp_s)} is not an integer") from None
+    present = _present(get("present"), at)
+    if present:
+        x_m = _number(get("x_m"), "x_m", at)
+        y_m = _number(get("y_m"), "y_m", at)
+        yaw_deg = _yaw_mod(_number(get("yaw_deg"), "yaw_deg", at))
+    else:
+        given = [c for c in _REQUIRED_COLUMNS if get(c)]
+        if given:
+            raise DatasetError(
+                f"{at}: present = 0 (no object in the scene) but {', '.join(given)} "
+                "given; leave x_m, y_m and yaw_deg empty on such a row"
+            )
+        x_m = y_m = yaw_deg = math.nan
+    return SampleRecord(index=index, x_m=x_m, y_m=y_m, yaw_deg=yaw_deg, cloud=cloud, rgb=rgb,
+                        depth=depth, split=split, stamp_ns=stamp_ns, line=line, present=present)
+
+
+def _files(get: Any, header: list[str], at: str) -> tuple[str | None, str | None, str | None]:
+    """A row's cloud, or its rgb and depth: relative paths inside the dataset folder."""
+    has_cloud = "cloud" in header
+    has_pair = "rgb" in header and "depth" in header
+    cloud = get("cloud") or None
+    rgb = get("rgb") or None
+    depth = get("depth") or None
+    if cloud and (rgb or depth):
+        raise DatasetError(f"{at}: give either cloud or rgb and depth, not both")
+    if cloud:
+        cloud = _rel_path(cloud, "cloud", at)
+    elif rgb or depth:
+        rgb = _rel_path(rgb or "", "rgb", at)
+        depth = _rel_path(depth or "", "depth", at)
+    else:
+        what = "cloud" if has_cloud and not has_pair else (
+            "rgb and depth" if not has_cloud else "cloud or rgb and depth")
+        raise DatasetError(f"{at}: no {what} path")
+    return cloud, rgb, depth
+
+
+def _check_files(records: list[SampleRecord], root: Path, where: str) -> None:
+    """Every file a row names exists under ``root``; every cloud is a .ply or .pcd."""
+    for r in records:
+        for column, rel in (("cloud", r.cloud), ("rgb", r.rgb), ("depth", r.depth)):
+            if rel is not None and not (root / rel).is_file():
+                raise DatasetError(
+                    f"{where}:{r.line}: {column} file {_short(rel)} does not exist"
+                )
+        if r.cloud is not None and PurePosixPath(r.cloud).suffix.lower() not in _CLOUD_EXT:
+            raise DatasetError(
+                f"{where}:{r.line}: cloud {_short(r.cloud)} is not a .ply or .pcd"
+            )
 
 
 def read_labels(

@@ -173,40 +173,18 @@ def fuse_views(
         cams = np.broadcast_to(np.asarray(camera_b, np.float64).reshape(-1, 3), (n, 3))
     clouds = [np.asarray(P, np.float64) for P in points_b]
     if radius_m is None:
-        r95 = []
-        for P, c in zip(clouds, xy):
-            d = np.hypot(P[:, 0] - c[0], P[:, 1] - c[1])
-            d = d[np.isfinite(d) & (d < 0.25)]
-            if len(d) >= 10:
-                r95.append(np.percentile(d, 95))
-        radius_m = float(np.median(r95)) + 0.01 if r95 else 0.15
+        radius_m = _object_radius(clouds, xy)
     # per view: its voxels and their sums (x, y, z, r, g, b, view direction, count), so that
     # each view counts once per voxel in the support
     keys_all, sums_all = [], []
     for v, (P, c, a) in enumerate(zip(clouds, xy, np.radians(yaw))):
         if P.ndim != 2 or P.shape[1] < 3:
             raise InputError(f"fuse_views: view {v} is not an (N, 3+) array: {P.shape}")
-        ok = np.all(np.isfinite(P[:, :3]), axis=1)
-        ok &= np.hypot(P[:, 0] - c[0], P[:, 1] - c[1]) <= radius_m
-        Q = P[ok]
-        if not len(Q):
-            continue
-        ca, sa = math.cos(a), math.sin(a)
-        dx, dy = Q[:, 0] - c[0], Q[:, 1] - c[1]
-        po = np.stack([ca * dx + sa * dy, -sa * dx + ca * dy, Q[:, 2]], axis=1)
-        if cams is not None:
-            e = cams[v] - [c[0], c[1], 0.0]
-            cam_o = np.array([ca * e[0] + sa * e[1], -sa * e[0] + ca * e[1], e[2]])
-            d = cam_o - po
-            d /= np.linalg.norm(d, axis=1, keepdims=True) + 1e-12
-        else:
-            d = np.zeros_like(po)
-            d[:, :2] = po[:, :2]
-        rgb = Q[:, 3:6] if Q.shape[1] >= 6 else np.full((len(Q), 3), 0.5)
-        uk, inv = np.unique(_voxel_keys(po, voxel_m, _side(d)), return_inverse=True)
-        vals = np.hstack([po, rgb, d, np.ones((len(po), 1))])
-        keys_all.append(uk)
-        sums_all.append(_group_sum(inv, vals, len(uk)))
+        view = _view_voxels(P, c, float(a), None if cams is None else cams[v], radius_m,
+                            voxel_m)
+        if view is not None:
+            keys_all.append(view[0])
+            sums_all.append(view[1])
     if not keys_all:
         raise InputError(f"fuse_views: no point within {radius_m:.3f} m of any label")
     uk, inv = np.unique(np.concatenate(keys_all), return_inverse=True)
@@ -244,6 +222,51 @@ def fuse_views(
     return Reference(
         pts.astype(np.float32), normals.astype(np.float32), rgb.astype(np.float32), info
     )
+
+
+def _object_radius(clouds: Sequence[NDArray[np.float64]], xy: NDArray[np.float64]) -> float:
+    """The median over views of the 95th percentile horizontal distance from the label of
+    the points within 0.25 m, plus 1 cm (metres); 0.15 m where no view has 10 such points."""
+    r95 = []
+    for P, c in zip(clouds, xy):
+        d = np.hypot(P[:, 0] - c[0], P[:, 1] - c[1])
+        d = d[np.isfinite(d) & (d < 0.25)]
+        if len(d) >= 10:
+            r95.append(np.percentile(d, 95))
+    return float(np.median(r95)) + 0.01 if r95 else 0.15
+
+
+def _view_voxels(
+    P: NDArray[np.float64],
+    c: NDArray[np.float64],
+    yaw_rad: float,
+    camera_b: NDArray[np.float64] | None,
+    radius_m: float,
+    voxel_m: float,
+) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
+    """One view's points within ``radius_m`` of its label ``c`` (x, y; yaw ``yaw_rad``), in the
+    object frame: the keys of the (voxel, side) cells they fall in and per cell the sums of
+    x, y, z, r, g, b, view direction and the count; None where no point is near."""
+    ok = np.all(np.isfinite(P[:, :3]), axis=1)
+    ok &= np.hypot(P[:, 0] - c[0], P[:, 1] - c[1]) <= radius_m
+    Q = P[ok]
+    if not len(Q):
+        return None
+    ca, sa = math.cos(yaw_rad), math.sin(yaw_rad)
+    dx, dy = Q[:, 0] - c[0], Q[:, 1] - c[1]
+    po = np.stack([ca * dx + sa * dy, -sa * dx + ca * dy, Q[:, 2]], axis=1)
+    if camera_b is not None:
+        e = camera_b - [c[0], c[1], 0.0]
+        cam_o = np.array([ca * e[0] + sa * e[1], -sa * e[0] + ca * e[1], e[2]])
+        d = cam_o - po
+        d /= np.linalg.norm(d, axis=1, keepdims=True) + 1e-12
+    else:
+        d = np.zeros_like(po)
+        d[:, :2] = po[:, :2]
+    rgb = Q[:, 3:6] if Q.shape[1] >= 6 else np.full((len(Q), 3), 0.5)
+    uk, inv = np.unique(_voxel_keys(po, voxel_m, _side(d)), return_inverse=True)
+    vals = np.hstack([po, rgb, d, np.ones((len(po), 1))])
+    return uk, _group_sum(inv, vals, len(uk))
 
 
 def write_reference(path: str | os.PathLike[str], ref: Reference) -> None:

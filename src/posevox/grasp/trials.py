@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -377,35 +378,78 @@ def run_trials(
         InputError: the calibration has no ``T_b2r`` or no ``T_c2b``; ``out`` holds attempts and
             ``mode`` is "new".
     """
-    import sys
-
     from posevox.lab import Lab, LabConfig
     from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
-    from posevox.lab.scene import footprint_xy, sample_upright_pose
+    from posevox.lab.scene import footprint_xy
 
     if mode not in ("new", "resume", "overwrite"):
         raise ConfigError(f"mode must be new, resume or overwrite, got {mode!r}")
     root = Path(out)
-    rows_path = root / "attempts.jsonl"
-    estimator = None
-    if cfg.pose_noise is None:
-        if run_dir is None:
-            raise RunError("grasp trials need a trained run (or pose_noise for the true pose)")
-        from posevox.runtime import Estimator
-
-        estimator = Estimator.load(Path(run_dir))
-        trained = estimator.run.object
-        names = trained if isinstance(trained, list) else [trained]
-        if trained is not None and object_key(cfg.object) not in {object_key(str(n))
-                                                                  for n in names}:
-            raise RunError(f"{run_dir}: trained for {trained!r}, not for "
-                           f"{object_key(cfg.object)!r}")
+    estimator = _estimator(cfg, run_dir)
     if calib is not None:
         if calib.T_b2r is None:
             raise InputError(f"{calib_path}: no T_b2r; run `posevox calibrate robot` first")
         if calib.T_c2b is None:
             raise InputError(f"{calib_path}: no T_c2b; run `posevox calibrate camera` first")
+    rows = _start_rows(root, cfg, mode)
+    atomic_write_json(root / "config.json", cfg.to_json())
+    cell = PandaCell(cell_cfg or CellConfig(object=cfg.object))
+    T_b2r = calib.T_b2r if calib is not None and calib.T_b2r is not None else cell.T_b2r
+    lab = Lab(lab_cfg or LabConfig(object=cfg.object, markers=False), seed=cfg.seed, nthreads=1)
+    T_c2b = calib.T_c2b if calib is not None and calib.T_c2b is not None else lab.T_c2b
+    kin = PandaKinematics(T_b2r)
+    trial = _Trial(cfg, root, strategies, estimator, cell, lab, T_b2r, T_c2b, kin,
+                   PlanConfig(lift_m=cfg.lift_m), footprint_xy(lab.object_mesh),
+                   np.asarray(HOME_Q), strip_saved=(root / "success_strip.png").exists())
+    extra: dict[str, Any] = {
+        "strategies": strategies.names(), "strategy_file": strategies.source,
+        "calibration": calib_path if calib is not None else "cell truth",
+        "run": str(run_dir) if run_dir is not None else None,
+        "mass_kg": round(cell.mass_kg, 3)}
+    extra["load_average_start"] = [round(v, 2) for v in os.getloadavg()]
+    try:
+        _attempts(trial, rows, extra, progress)
+    finally:
+        cell.close()
+        kin.close()
+    # the machine's load while the trials ran: timings on a shared machine need it
+    extra["load_average_1_5_15"] = [round(v, 2) for v in os.getloadavg()]
+    extra["cpu_count"] = os.cpu_count()
+    summary = _summary(rows, cfg, extra)
+    atomic_write_json(root / "summary.json", summary)
+    return summary
 
+
+def _estimator(cfg: TrialsConfig, run_dir: str | os.PathLike[str] | None) -> Any:
+    """The run's :class:`~posevox.runtime.Estimator` (None with ``cfg.pose_noise``).
+
+    Raises:
+        RunError: no run, or a run trained for another object.
+    """
+    if cfg.pose_noise is not None:
+        return None
+    if run_dir is None:
+        raise RunError("grasp trials need a trained run (or pose_noise for the true pose)")
+    from posevox.runtime import Estimator
+
+    estimator = Estimator.load(Path(run_dir))
+    trained = estimator.run.object
+    names = trained if isinstance(trained, list) else [trained]
+    if trained is not None and object_key(cfg.object) not in {object_key(str(n))
+                                                              for n in names}:
+        raise RunError(f"{run_dir}: trained for {trained!r}, not for "
+                       f"{object_key(cfg.object)!r}")
+    return estimator
+
+
+def _start_rows(root: Path, cfg: TrialsConfig, mode: str) -> list[dict[str, Any]]:
+    """The attempts already in ``root`` to go on from (``mode`` "resume"), else none, the
+    folder made ready (``attempts.jsonl`` emptied, old failure pictures removed).
+
+    Raises:
+        InputError: ``root`` holds attempts and ``mode`` is "new", or other settings.
+    """
+    rows_path = root / "attempts.jsonl"
     rows: list[dict[str, Any]] = []
     if rows_path.exists() and mode == "new" and rows_path.stat().st_size > 0:
         raise InputError(f"{root}: holds attempts already; use --resume or --overwrite")
@@ -421,150 +465,190 @@ def run_trials(
         rows_path.write_text("", encoding="utf-8")
         for old_png in (root / "failures").glob("*.png") if (root / "failures").exists() else []:
             old_png.unlink()
-    atomic_write_json(root / "config.json", cfg.to_json())
+    return rows
 
-    cell = PandaCell(cell_cfg or CellConfig(object=cfg.object))
-    T_b2r = calib.T_b2r if calib is not None and calib.T_b2r is not None else cell.T_b2r
-    lab = Lab(lab_cfg or LabConfig(object=cfg.object, markers=False), seed=cfg.seed, nthreads=1)
-    T_c2b = calib.T_c2b if calib is not None and calib.T_c2b is not None else lab.T_c2b
-    kin = PandaKinematics(T_b2r)
-    plan_cfg = PlanConfig(lift_m=cfg.lift_m)
-    footprint = footprint_xy(lab.object_mesh)
-    home = np.asarray(HOME_Q)
-    extra: dict[str, Any] = {
-        "strategies": strategies.names(), "strategy_file": strategies.source,
-        "calibration": calib_path if calib is not None else "cell truth",
-        "run": str(run_dir) if run_dir is not None else None,
-        "mass_kg": round(cell.mass_kg, 3)}
-    extra["load_average_start"] = [round(v, 2) for v in os.getloadavg()]
-    strip_saved = (root / "success_strip.png").exists()
+
+@dataclass
+class _Trial:
+    """What every attempt of one object's trials uses."""
+
+    cfg: TrialsConfig
+    root: Path
+    strategies: StrategySet
+    estimator: Any  # None: the true pose with cfg.pose_noise
+    cell: Any  # posevox.lab.physics.PandaCell
+    lab: Any  # posevox.lab.Lab, the camera that sees the cell
+    T_b2r: NDArray[np.float64]
+    T_c2b: NDArray[np.float64]
+    kin: PandaKinematics
+    plan_cfg: PlanConfig
+    footprint: NDArray[np.float64]
+    home: NDArray[np.float64]
+    strip_saved: bool
+
+
+def _attempts(t: _Trial, rows: list[dict[str, Any]], extra: dict[str, Any], progress: bool
+              ) -> None:
+    """Placements from ``len(rows)`` on until ``cfg.attempts`` count, each appended to
+    ``attempts.jsonl`` (synced) and to ``rows``, ``summary.json`` rewritten after each.
+
+    Raises:
+        InputError: ``cfg.max_placements`` were drawn and too few reachable.
+    """
+    cfg, strategies = t.cfg, t.strategies
     max_k = cfg.max_placements or 10 * cfg.attempts
     k = len(rows)
-    try:
-        with open(rows_path, "a", encoding="utf-8") as log:
-            while sum(not r.get("replaced") for r in rows) < cfg.attempts:
-                if k >= max_k:
-                    raise InputError(
-                        f"{object_key(cfg.object)}: {k} placements and only "
-                        f"{sum(not r.get('replaced') for r in rows)} reachable; the strategies "
-                        f"{strategies.names()} do not suit this robot")
-                t0, c0 = time.perf_counter(), time.process_time()
-                rng = np.random.default_rng([cfg.seed, k])
-                r_place, r_cap, r_noise = rng.spawn(3)
-                x, y, yaw = sample_upright_pose(footprint, r_place, 0.0)
-                T_true = cell.place_object(upright_pose(x, y, yaw))
-                truth = (float(T_true[0, 3]), float(T_true[1, 3]), yaw_deg_from_T(T_true))
-                row: dict[str, Any] = {"placement": k, "truth": {
-                    "x_m": round(truth[0], 5), "y_m": round(truth[1], 5),
-                    "yaw_deg": round(truth[2], 3)}}
-                tp, cp = time.perf_counter(), time.process_time()
-                true_plan = plan_grasp_motion(strategies, T_true, T_b2r, kin, home, plan_cfg)
-                timing = {"place_s": tp - t0, "plan_true_s": time.perf_counter() - tp}
-                if true_plan.plan is None:
-                    row.update(replaced=True, reason=true_plan.reason,
-                               seconds=round(time.perf_counter() - t0, 3))
-                    _append(log, row)
-                    rows.append(row)
-                    k += 1
-                    continue
-                # the estimate arm
-                ta, ca = time.perf_counter(), time.process_time()
-                rgb = None
-                est: tuple[float, float, float] | None
-                pred_json: dict[str, Any] = {}
-                arm: _Arm
-                decision = None
-                if cfg.pose_noise is not None:
-                    est = _noisy(T_true, cfg.pose_noise, r_noise)
-                    allowed, rules = strategies, dict.fromkeys(strategies.names(), "given_pose")
-                else:
-                    assert estimator is not None
-                    sample = lab.capture(T_true, r_cap)
-                    rgb = sample.rgb
-                    tq = time.perf_counter()
-                    timing["camera_s"] = tq - ta
-                    pred = estimator.predict(sample.points_c(), T_c2b)
-                    timing["estimate_s"] = time.perf_counter() - tq
-                    pred_json = pred.to_json()
-                    est = (pred.x_m, pred.y_m, pred.yaw_deg)
-                    decision = decide_grasp(pred, strategies, cfg.decision)
-                    allowed, rules = decision.strategy_set(strategies), decision.rules
-                    if not decision.execute:
-                        arm = _Arm("declined", rule=decision.rule, reason=decision.reason)
-                if decision is None or decision.execute:
-                    assert est is not None
-                    tq = time.perf_counter()
-                    res = plan_grasp_motion(allowed, upright_pose(*est), T_b2r, kin, home,
-                                            plan_cfg)
-                    timing["plan_s"] = time.perf_counter() - tq
-                    if res.plan is None:
-                        arm = _Arm("no_plan", rule=decision.rule if decision else "given_pose",
-                                   reason=res.reason)
-                    else:
-                        tq = time.perf_counter()
-                        arm = _execute(cell, res.plan, cfg, float(T_true[2, 3]),
-                                       snap=cfg.pictures and not strip_saved)
-                        arm.rule = rules[res.plan.strategy]
-                        timing["execute_s"] = time.perf_counter() - tq
-                arm.seconds = time.perf_counter() - ta
-                # the CPU time of the same stages: on a shared machine the wall time is mostly
-                # waiting for a core
-                timing["cpu_s"] = (cp - c0) + (time.process_time() - ca)
-                view = cell.snapshot() if cfg.pictures and arm.outcome != "success" else None
-                row["estimate"] = {**arm.to_json(), "prediction": pred_json}
-                if decision is not None:
-                    row["estimate"]["decision"] = decision.to_json()
-                if est is not None and all(map(math.isfinite, est)):
-                    row["error"] = {
-                        "xy_cm": round(100 * math.hypot(est[0] - truth[0], est[1] - truth[1]), 3),
-                        "yaw_deg": round(float(angle_diff_deg(est[2], truth[2])), 3)}
-                if arm.outcome == "success" and arm.frames and not strip_saved:
-                    _save_strip(root / "success_strip.png", arm.frames)
-                    strip_saved = True
-                if view is not None and rgb is None:  # the true-pose path saw nothing yet
-                    rgb = lab.capture(T_true, r_cap).rgb
-                if view is not None:
-                    _failure_picture(root / "failures" / f"attempt_{k:03d}.png", rgb, lab,
-                                     footprint, truth, est, view,
-                                     f"{object_key(cfg.object)} placement {k}: "
-                                     f"{arm.outcome} ({arm.reason[:90]})")
-                # the control arm: the same placement from its true pose
-                if cfg.control:
-                    tc = time.perf_counter()
-                    cell.place_object(T_true, settle_s=0.05)
-                    ctrl = _execute(cell, true_plan.plan, cfg, float(T_true[2, 3]), snap=False)
-                    ctrl.rule = "true_pose"
-                    ctrl.seconds = time.perf_counter() - tc
-                    timing["control_s"] = ctrl.seconds
-                    row["control"] = ctrl.to_json()
-                    if cfg.pictures and ctrl.outcome != "success":
-                        if rgb is None:
-                            rgb = lab.capture(T_true, r_cap).rgb
-                        _failure_picture(root / "failures" / f"control_{k:03d}.png", rgb, lab,
-                                         footprint, truth, None, cell.snapshot(),
-                                         f"{object_key(cfg.object)} placement {k}, true pose: "
-                                         f"{ctrl.outcome} ({ctrl.reason[:90]})")
-                row["seconds"] = round(time.perf_counter() - t0, 3)
-                row["timing"] = {k: round(v, 4) for k, v in timing.items()}
-                _append(log, row)
-                rows.append(row)
-                k += 1
-                summary = _summary(rows, cfg, extra)
-                atomic_write_json(root / "summary.json", summary)
-                if progress:
-                    c = row.get("control", {}).get("outcome", "-")
-                    print(f"[{object_key(cfg.object)}] attempt {summary['attempts']}/"
-                          f"{cfg.attempts} (placement {k - 1}): {arm.outcome}, control {c}, "
-                          f"{row['seconds']:.2f} s", file=sys.stderr, flush=True)
-    finally:
-        cell.close()
-        kin.close()
-    # the machine's load while the trials ran: timings on a shared machine need it
-    extra["load_average_1_5_15"] = [round(v, 2) for v in os.getloadavg()]
-    extra["cpu_count"] = os.cpu_count()
-    summary = _summary(rows, cfg, extra)
-    atomic_write_json(root / "summary.json", summary)
-    return summary
+    with open(t.root / "attempts.jsonl", "a", encoding="utf-8") as log:
+        while sum(not r.get("replaced") for r in rows) < cfg.attempts:
+            if k >= max_k:
+                raise InputError(
+                    f"{object_key(cfg.object)}: {k} placements and only "
+                    f"{sum(not r.get('replaced') for r in rows)} reachable; the strategies "
+                    f"{strategies.names()} do not suit this robot")
+            row, arm = _attempt(t, k)
+            _append(log, row)
+            rows.append(row)
+            k += 1
+            if arm is None:
+                continue  # placed again: no strategy reaches the true pose
+            summary = _summary(rows, cfg, extra)
+            atomic_write_json(t.root / "summary.json", summary)
+            if progress:
+                c = row.get("control", {}).get("outcome", "-")
+                print(f"[{object_key(cfg.object)}] attempt {summary['attempts']}/"
+                      f"{cfg.attempts} (placement {k - 1}): {arm.outcome}, control {c}, "
+                      f"{row['seconds']:.2f} s", file=sys.stderr, flush=True)
+
+
+def _attempt(t: _Trial, k: int) -> tuple[dict[str, Any], _Arm | None]:
+    """Placement k: its row, and the estimate arm's result (None: placed again, no strategy
+    reaches the true pose)."""
+    from posevox.lab.scene import sample_upright_pose
+
+    cfg = t.cfg
+    t0, c0 = time.perf_counter(), time.process_time()
+    rng = np.random.default_rng([cfg.seed, k])
+    r_place, r_cap, r_noise = rng.spawn(3)
+    x, y, yaw = sample_upright_pose(t.footprint, r_place, 0.0)
+    T_true = t.cell.place_object(upright_pose(x, y, yaw))
+    truth = (float(T_true[0, 3]), float(T_true[1, 3]), yaw_deg_from_T(T_true))
+    row: dict[str, Any] = {"placement": k, "truth": {
+        "x_m": round(truth[0], 5), "y_m": round(truth[1], 5), "yaw_deg": round(truth[2], 3)}}
+    tp, cp = time.perf_counter(), time.process_time()
+    true_plan = plan_grasp_motion(t.strategies, T_true, t.T_b2r, t.kin, t.home, t.plan_cfg)
+    timing = {"place_s": tp - t0, "plan_true_s": time.perf_counter() - tp}
+    if true_plan.plan is None:
+        row.update(replaced=True, reason=true_plan.reason,
+                   seconds=round(time.perf_counter() - t0, 3))
+        return row, None
+    ta, ca = time.perf_counter(), time.process_time()
+    arm, est, rgb, pred_json, decision = _estimate_arm(t, T_true, r_cap, r_noise, timing)
+    arm.seconds = time.perf_counter() - ta
+    # the CPU time of the same stages: on a shared machine the wall time is mostly waiting
+    # for a core
+    timing["cpu_s"] = (cp - c0) + (time.process_time() - ca)
+    view = t.cell.snapshot() if cfg.pictures and arm.outcome != "success" else None
+    row["estimate"] = {**arm.to_json(), "prediction": pred_json}
+    if decision is not None:
+        row["estimate"]["decision"] = decision.to_json()
+    if est is not None and all(map(math.isfinite, est)):
+        row["error"] = {
+            "xy_cm": round(100 * math.hypot(est[0] - truth[0], est[1] - truth[1]), 3),
+            "yaw_deg": round(float(angle_diff_deg(est[2], truth[2])), 3)}
+    if arm.outcome == "success" and arm.frames and not t.strip_saved:
+        _save_strip(t.root / "success_strip.png", arm.frames)
+        t.strip_saved = True
+    if view is not None and rgb is None:  # the true-pose path saw nothing yet
+        rgb = t.lab.capture(T_true, r_cap).rgb
+    if view is not None:
+        _failure_picture(t.root / "failures" / f"attempt_{k:03d}.png", rgb, t.lab, t.footprint,
+                         truth, est, view, f"{object_key(cfg.object)} placement {k}: "
+                         f"{arm.outcome} ({arm.reason[:90]})")
+    if cfg.control:
+        row["control"] = _control_arm(t, k, true_plan.plan, T_true, truth, rgb, r_cap, timing)
+    row["seconds"] = round(time.perf_counter() - t0, 3)
+    row["timing"] = {k: round(v, 4) for k, v in timing.items()}
+    return row, arm
+
+
+def _estimate_arm(
+    t: _Trial,
+    T_true: NDArray[np.float64],
+    r_cap: np.random.Generator,
+    r_noise: np.random.Generator,
+    timing: dict[str, float],
+) -> tuple[_Arm, tuple[float, float, float] | None, NDArray[np.uint8] | None, dict[str, Any],
+           Any]:
+    """The grasp from the estimate (or the true pose moved by ``cfg.pose_noise``): its result,
+    the estimate, the camera's image where it looked, the prediction and the planner's
+    decision (None for a given pose); the stages' times added to ``timing``."""
+    cfg, strategies = t.cfg, t.strategies
+    ta = time.perf_counter()
+    rgb = None
+    est: tuple[float, float, float] | None
+    pred_json: dict[str, Any] = {}
+    arm: _Arm
+    decision = None
+    if cfg.pose_noise is not None:
+        est = _noisy(T_true, cfg.pose_noise, r_noise)
+        allowed, rules = strategies, dict.fromkeys(strategies.names(), "given_pose")
+    else:
+        assert t.estimator is not None
+        sample = t.lab.capture(T_true, r_cap)
+        rgb = sample.rgb
+        tq = time.perf_counter()
+        timing["camera_s"] = tq - ta
+        pred = t.estimator.predict(sample.points_c(), t.T_c2b)
+        timing["estimate_s"] = time.perf_counter() - tq
+        pred_json = pred.to_json()
+        est = (pred.x_m, pred.y_m, pred.yaw_deg)
+        decision = decide_grasp(pred, strategies, cfg.decision)
+        allowed, rules = decision.strategy_set(strategies), decision.rules
+        if not decision.execute:
+            arm = _Arm("declined", rule=decision.rule, reason=decision.reason)
+    if decision is None or decision.execute:
+        assert est is not None
+        tq = time.perf_counter()
+        res = plan_grasp_motion(allowed, upright_pose(*est), t.T_b2r, t.kin, t.home, t.plan_cfg)
+        timing["plan_s"] = time.perf_counter() - tq
+        if res.plan is None:
+            arm = _Arm("no_plan", rule=decision.rule if decision else "given_pose",
+                       reason=res.reason)
+        else:
+            tq = time.perf_counter()
+            arm = _execute(t.cell, res.plan, cfg, float(T_true[2, 3]),
+                           snap=cfg.pictures and not t.strip_saved)
+            arm.rule = rules[res.plan.strategy]
+            timing["execute_s"] = time.perf_counter() - tq
+    return arm, est, rgb, pred_json, decision
+
+
+def _control_arm(
+    t: _Trial,
+    k: int,
+    plan: GraspPlan,
+    T_true: NDArray[np.float64],
+    truth: tuple[float, float, float],
+    rgb: NDArray[np.uint8] | None,
+    r_cap: np.random.Generator,
+    timing: dict[str, float],
+) -> dict[str, Any]:
+    """The control: the same placement grasped with the plan from its true pose."""
+    cfg = t.cfg
+    tc = time.perf_counter()
+    t.cell.place_object(T_true, settle_s=0.05)
+    ctrl = _execute(t.cell, plan, cfg, float(T_true[2, 3]), snap=False)
+    ctrl.rule = "true_pose"
+    ctrl.seconds = time.perf_counter() - tc
+    timing["control_s"] = ctrl.seconds
+    if cfg.pictures and ctrl.outcome != "success":
+        if rgb is None:
+            rgb = t.lab.capture(T_true, r_cap).rgb
+        _failure_picture(t.root / "failures" / f"control_{k:03d}.png", rgb, t.lab, t.footprint,
+                         truth, None, t.cell.snapshot(),
+                         f"{object_key(cfg.object)} placement {k}, true pose: "
+                         f"{ctrl.outcome} ({ctrl.reason[:90]})")
+    return ctrl.to_json()
 
 
 def _append(log: Any, row: dict[str, Any]) -> None:

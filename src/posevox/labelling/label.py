@@ -173,7 +173,7 @@ def label_recording(
         InputError: bad MoCap CSV or recording (named file, line or message index).
         LabellingError: the clock offset cannot be estimated, or no cloud could be labelled.
     """
-    from posevox.data import DatasetInfo, DatasetWriter
+    from posevox.data import DatasetInfo
 
     cfg = cfg if cfg is not None else LabelConfig()
     T_c2b = check_T(T_c2b, "T_c2b")
@@ -188,37 +188,10 @@ def label_recording(
     )
     notes: list[str] = []
     clouds = _clouds(rec, topic, notes)
-
-    # Pass 1: stamps and motion profile (the clouds are read again to write them).
-    stamps: list[int] = []
-    centroids: list[NDArray[np.float64]] = []
-    shape0: tuple[int, int] | None = None
-    for k, cloud in enumerate(clouds()):
-        if k == 0:
-            shape0 = cloud.shape
-        if cloud.stamp_ns is None:
-            raise InputError(f"{rec}: {topic} message {k}: no stamp")
-        stamps.append(int(cloud.stamp_ns))
-        if cfg.clock_offset_s is None:
-            centroids.append(cloud_centroid_b(cloud, T_c2b, cfg.workspace))
-    if not stamps:
-        raise LabellingError(f"{rec}: topic {topic!r} has no clouds")
-    t = np.asarray(stamps, dtype=np.int64)
-    if cfg.clock_offset_s is None:
-        clock = estimate_clock_offset(
-            track, t, np.asarray(centroids), where=str(rec), min_score=cfg.min_offset_score
-        )
-    else:
-        clock = ClockOffset(offset_ns=round(cfg.clock_offset_s * 1e9), estimated=False)
-    labels = label_poses(track, t - clock.offset_ns, cfg.limits)
+    # pass 1: stamps and motion profile (the clouds are read again to write them)
+    t, centroids, shape0 = _stamps_and_centroids(clouds, rec, topic, T_c2b, cfg)
+    clock, labels = _label_stamps(track, t, centroids, rec, cfg)
     kept = labels.kept
-    if not kept.any():
-        counts = ", ".join(f"{r} {n}" for r, n in labels.counts().items() if n)
-        raise LabellingError(
-            f"{rec}: none of the {len(t)} clouds could be labelled ({counts}); "
-            "check the clock offset and the limits"
-        )
-
     summary_json = {
         "mocap": getattr(track, "source", "mocap"),
         "recording": str(rec),
@@ -242,14 +215,100 @@ def label_recording(
         sensor={"source": "ros recording", "topic": topic},
         extra={"labelling": summary_json},
     )
+    # pass 2: the labelled clouds, into a dataset that replaces ``dest`` once complete
+    _write_dataset(dest, info, clouds, t, labels, f"{rec}: {topic}", cfg, progress)
+    tilts = labels.tilt_deg[np.isfinite(labels.tilt_deg)]
+    return LabelSummary(
+        out=dest,
+        n_clouds=len(t),
+        kept=int(kept.sum()),
+        dropped={r: labels.counts()[r] for r in DROP_REASONS},
+        clock=clock,
+        stamps_ns=t,
+        labels=labels,
+        max_tilt_deg=float(tilts.max()) if tilts.size else float("nan"),
+        notes=notes,
+    )
+
+
+def _stamps_and_centroids(
+    clouds: Callable[[], Any], rec: Path, topic: str, T_c2b: NDArray[np.float64],
+    cfg: LabelConfig,
+) -> tuple[NDArray[np.int64], list[NDArray[np.float64]], tuple[int, int] | None]:
+    """Every cloud's stamp (ns), its centroid in the workspace (base frame, metres; only to
+    estimate the clock offset) and the first cloud's organised shape.
+
+    Raises:
+        InputError: a cloud without a stamp. LabellingError: no cloud.
+    """
+    stamps: list[int] = []
+    centroids: list[NDArray[np.float64]] = []
+    shape0: tuple[int, int] | None = None
+    for k, cloud in enumerate(clouds()):
+        if k == 0:
+            shape0 = cloud.shape
+        if cloud.stamp_ns is None:
+            raise InputError(f"{rec}: {topic} message {k}: no stamp")
+        stamps.append(int(cloud.stamp_ns))
+        if cfg.clock_offset_s is None:
+            centroids.append(cloud_centroid_b(cloud, T_c2b, cfg.workspace))
+    if not stamps:
+        raise LabellingError(f"{rec}: topic {topic!r} has no clouds")
+    return np.asarray(stamps, dtype=np.int64), centroids, shape0
+
+
+def _label_stamps(track: MocapTrack, t: NDArray[np.int64],
+                  centroids: list[NDArray[np.float64]], rec: Path, cfg: LabelConfig
+                  ) -> tuple[ClockOffset, PoseLabels]:
+    """The clock offset (estimated from the clouds' motion, or ``cfg``'s) and the MoCap pose
+    of every cloud stamp, or why it is dropped.
+
+    Raises:
+        LabellingError: the offset cannot be estimated, or no cloud can be labelled.
+    """
+    if cfg.clock_offset_s is None:
+        clock = estimate_clock_offset(
+            track, t, np.asarray(centroids), where=str(rec), min_score=cfg.min_offset_score
+        )
+    else:
+        clock = ClockOffset(offset_ns=round(cfg.clock_offset_s * 1e9), estimated=False)
+    labels = label_poses(track, t - clock.offset_ns, cfg.limits)
+    if not labels.kept.any():
+        counts = ", ".join(f"{r} {n}" for r, n in labels.counts().items() if n)
+        raise LabellingError(
+            f"{rec}: none of the {len(t)} clouds could be labelled ({counts}); "
+            "check the clock offset and the limits"
+        )
+    return clock, labels
+
+
+def _write_dataset(
+    dest: Path,
+    info: Any,
+    clouds: Callable[[], Any],
+    t: NDArray[np.int64],
+    labels: PoseLabels,
+    where: str,
+    cfg: LabelConfig,
+    progress: Callable[[int], None] | None,
+) -> None:
+    """Write the kept clouds with their labels into a new dataset beside ``dest`` and put it in
+    ``dest``'s place once complete (an old ``dest`` is removed only then; a failure leaves
+    nothing behind).
+
+    Raises:
+        InputError: the recording changed between its two reads (``where`` names it).
+    """
+    from posevox.data import DatasetWriter
+
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent))
     try:
         with DatasetWriter(tmp, info, mode="new") as writer:
             for k, cloud in enumerate(clouds()):
                 if k >= len(t) or cloud.stamp_ns != t[k]:
-                    raise InputError(f"{rec}: {topic} message {k} changed between two reads")
-                if kept[k]:
+                    raise InputError(f"{where} message {k} changed between two reads")
+                if labels.kept[k]:
                     T = labels.T_o2b[k]
                     writer.add_cloud(
                         cloud.points,
@@ -273,15 +332,3 @@ def label_recording(
         with contextlib.suppress(OSError):
             shutil.rmtree(tmp)
         raise
-    tilts = labels.tilt_deg[np.isfinite(labels.tilt_deg)]
-    return LabelSummary(
-        out=dest,
-        n_clouds=len(t),
-        kept=int(kept.sum()),
-        dropped={r: labels.counts()[r] for r in DROP_REASONS},
-        clock=clock,
-        stamps_ns=t,
-        labels=labels,
-        max_tilt_deg=float(tilts.max()) if tilts.size else float("nan"),
-        notes=notes,
-    )

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -191,12 +192,71 @@ def evaluate(
             object does (without ``force``), or ``refine`` on a run without a reference cloud.
         DatasetError: the dataset is unreadable or the split empty.
     """
-    from posevox.data import Dataset
     from posevox.runtime import Estimator
 
     run, data = Path(run_dir), Path(data_dir)
     est = Estimator.load(run, refine=refine, min_confidence=min_confidence,
                          stage1_peaks=stage1_peaks, keep_maps=on_sample is not None)
+    ds, idx, present = _split_samples(est, data, split, force)
+    xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
+    yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
+    pred = _predict_split(est, ds, idx, split, progress, on_sample)
+    answers = Answers.from_predictions(pred.xy, pred.yaw, pred.conf, xy_true, yaw_true, present)
+    cal = calibration(answers.confidence, answers.right, est.threshold)
+    absent = _absent(pred.conf[~present], est.threshold)
+    # the Table I metrics are of scenes with the object
+    idx, xy_true, yaw_true, pred = idx[present], xy_true[present], yaw_true[present], \
+        pred.subset(present)
+    result: dict[str, Any] = {
+        **_scores(xy_true, yaw_true, pred, bool(refine)),
+        "calibration": cal,
+        "threshold": cal["threshold"],
+        "ece": cal["ece"],
+        "share_right_above_threshold": cal["share_right_above"],
+        "share_declined": cal["share_declined"],
+        "n_negatives": int((~present).sum()),
+        "negatives": absent,
+        "object": ds.info.object,
+        "split": split,
+        "dataset": str(data.resolve()),
+        "run": str(run.resolve()),
+        "preset": est.config.preset,
+    }
+    out = Path(out_dir) if out_dir is not None else run
+    stem = f"eval_{data.name}_{split}" + ("_refine" if refine else "")
+    _write(out, stem, result, idx, xy_true, yaw_true, pred, f"{ds.info.object} {split}")
+    return result
+
+
+@dataclass
+class _Predicted:
+    """The run's answers on samples of a split: x, y (n, 2) metres and yaw (n,) degrees (no
+    answer: the workspace centre and yaw 0, with confidence 0), the confidence, the time of
+    each prediction and of its refinement (ms), whether the refined pose was kept."""
+
+    xy: NDArray[np.float64]
+    yaw: NDArray[np.float64]
+    conf: NDArray[np.float64]
+    ms: NDArray[np.float64]
+    ms_refine: NDArray[np.float64]
+    refined: NDArray[np.bool_]
+    n_none: int
+
+    def subset(self, keep: NDArray[np.bool_]) -> _Predicted:
+        return _Predicted(self.xy[keep], self.yaw[keep], self.conf[keep], self.ms[keep],
+                          self.ms_refine[keep], self.refined[keep], self.n_none)
+
+
+def _split_samples(est: Any, data: Path, split: str, force: bool
+                   ) -> tuple[Any, NDArray[np.int64], NDArray[np.bool_]]:
+    """The dataset, the split's sample indices and which of them hold the object.
+
+    Raises:
+        RunError: the workspace or (without ``force``) the object differs from the run's.
+        DatasetError: the split is empty or holds no sample with the object.
+    """
+    from posevox.data import Dataset
+
     ds = Dataset.open(data)
     est.check_workspace(ds.info.workspace, str(data / "dataset.json"))
     if not force:
@@ -207,15 +267,16 @@ def evaluate(
     present = np.array([ds.samples[i].present for i in idx], bool)
     if not present.any():
         raise DatasetError(f"{data}: split {split!r} has no sample with the object")
+    return ds, idx, present
+
+
+def _predict_split(est: Any, ds: Any, idx: NDArray[np.int64], split: str, progress: bool,
+                   on_sample: Callable[..., None] | None) -> _Predicted:
+    """Predict every sample ``idx`` of ``ds``, timing each :meth:`Estimator.predict` alone."""
+    n = len(idx)
     T = ds.info.T_c2b
-    xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
-    yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
-    xy_pred = np.zeros((len(idx), 2))
-    yaw_pred = np.zeros(len(idx))
-    conf = np.zeros(len(idx))
-    ms = np.zeros(len(idx))
-    ms_refine = np.zeros(len(idx))
-    refined = np.zeros(len(idx), bool)
+    xy_pred, yaw_pred, conf = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
+    ms, ms_refine, refined = np.zeros(n), np.zeros(n), np.zeros(n, bool)
     none = 0
     ws = est.workspace
     centre = np.array([(ws.min_m[0] + ws.max_m[0]) / 2, (ws.min_m[1] + ws.max_m[1]) / 2])
@@ -235,35 +296,38 @@ def evaluate(
         conf[j] = p.confidence
         refined[j] = p.refined
         ms_refine[j] = p.ms.get("refine", 0.0)
-    # (no prediction: the centre and yaw 0 with confidence 0, wrong but never trusted)
-    answers = Answers.from_predictions(xy_pred, yaw_pred, conf, xy_true, yaw_true, present)
-    cal = calibration(answers.confidence, answers.right, est.threshold)
-    negatives = int((~present).sum())
-    # scenes without the object: how often their confidence stays below the threshold
-    c_neg = conf[~present]
-    absent = None if not negatives else {
-        "below_threshold": float((c_neg < est.threshold).mean()),
+    return _Predicted(xy_pred, yaw_pred, conf, ms, ms_refine, refined, none)
+
+
+def _absent(c_neg: NDArray[np.float64], threshold: float) -> dict[str, float] | None:
+    """Scenes without the object: how often their confidence stays below the threshold."""
+    if not len(c_neg):
+        return None
+    return {
+        "below_threshold": float((c_neg < threshold).mean()),
         "confidence_max": float(c_neg.max()),
         "confidence_p99": float(np.percentile(c_neg, 99)),
         "confidence_mean": float(c_neg.mean()),
     }
-    # the Table I metrics are of scenes with the object
-    idx, xy_true, yaw_true = idx[present], xy_true[present], yaw_true[present]
-    xy_pred, yaw_pred, conf, ms = xy_pred[present], yaw_pred[present], conf[present], ms[present]
-    refined, ms_refine = refined[present], ms_refine[present]
-    m = metrics(xy_true, yaw_true, xy_pred, yaw_pred)
-    eyaw = np.abs(angle_diff_deg(yaw_pred, yaw_true))
-    exy = np.hypot(*(np.abs(xy_pred - xy_true).T * 100.0))
+
+
+def _scores(xy_true: NDArray[np.float64], yaw_true: NDArray[np.float64], p: _Predicted,
+            refine: bool) -> dict[str, Any]:
+    """The Table I metrics, the times and what the confidence says about right, wrong and
+    flipped answers, on the scenes with the object."""
+    eyaw = np.abs(angle_diff_deg(p.yaw, yaw_true))
+    exy = np.hypot(*(np.abs(p.xy - xy_true).T * 100.0))
     ok = (exy <= 1.0) & (eyaw <= 5.0)
     flip = eyaw > 90.0
-    result: dict[str, Any] = {
-        **m,
-        "ms_per_sample": float(ms.mean()),
-        "ms_per_sample_median": float(np.median(ms)),
-        "n_no_prediction": none,
-        "refine": bool(refine),
-        "refined_share": float(refined.mean()),
-        "ms_refine": float(ms_refine.mean()),
+    conf = p.conf
+    return {
+        **metrics(xy_true, yaw_true, p.xy, p.yaw),
+        "ms_per_sample": float(p.ms.mean()),
+        "ms_per_sample_median": float(np.median(p.ms)),
+        "n_no_prediction": p.n_none,
+        "refine": refine,
+        "refined_share": float(p.refined.mean()),
+        "ms_refine": float(p.ms_refine.mean()),
         "mean_confidence": float(conf.mean()),
         "mean_confidence_within": float(conf[ok].mean()) if ok.any() else None,
         "mean_confidence_outside": float(conf[~ok].mean()) if (~ok).any() else None,
@@ -271,31 +335,26 @@ def evaluate(
         "flip_share": float(flip.mean()),
         "mean_confidence_flipped": float(conf[flip].mean()) if flip.any() else None,
         "mean_confidence_not_flipped": float(conf[~flip].mean()) if (~flip).any() else None,
-        "calibration": cal,
-        "threshold": cal["threshold"],
-        "ece": cal["ece"],
-        "share_right_above_threshold": cal["share_right_above"],
-        "share_declined": cal["share_declined"],
-        "n_negatives": negatives,
-        "negatives": absent,
-        "object": ds.info.object,
-        "split": split,
-        "dataset": str(data.resolve()),
-        "run": str(run.resolve()),
-        "preset": est.config.preset,
     }
-    out = Path(out_dir) if out_dir is not None else run
-    stem = f"eval_{data.name}_{split}" + ("_refine" if refine else "")
-    ex = np.abs(xy_pred[:, 0] - xy_true[:, 0]) * 100
-    ey = np.abs(xy_pred[:, 1] - xy_true[:, 1]) * 100
-    dsec = sector_distance(yaw_to_sector(yaw_true), yaw_to_sector(yaw_pred))
+
+
+def _write(out: Path, stem: str, result: dict[str, Any], idx: NDArray[np.int64],
+           xy_true: NDArray[np.float64], yaw_true: NDArray[np.float64], p: _Predicted,
+           title: str) -> None:
+    """Add the per-sample errors and the file names to ``result``; write ``STEM.json``, the
+    error histograms ``STEM.png`` and the reliability diagram ``STEM_reliability.png``."""
+    m, cal = result, result["calibration"]
+    eyaw = np.abs(angle_diff_deg(p.yaw, yaw_true))
+    ex = np.abs(p.xy[:, 0] - xy_true[:, 0]) * 100
+    ey = np.abs(p.xy[:, 1] - xy_true[:, 1]) * 100
+    dsec = sector_distance(yaw_to_sector(yaw_true), yaw_to_sector(p.yaw))
     result["per_sample"] = {
         "index": idx.tolist(),
         "e_x_cm": ex.round(4).tolist(),
         "e_y_cm": ey.round(4).tolist(),
         "yaw_err_deg": eyaw.round(3).tolist(),
-        "confidence": conf.round(4).tolist(),
-        "refined": refined.tolist(),
+        "confidence": p.conf.round(4).tolist(),
+        "refined": p.refined.tolist(),
     }
     result["files"] = {
         "json": str(out / f"{stem}.json"),
@@ -310,11 +369,8 @@ def evaluate(
         ey,
         dsec,
         eyaw,
-        f"{ds.info.object} {split}: e_x {m['e_x_cm']:.3f} cm, e_y {m['e_y_cm']:.3f} cm, "
+        f"{title}: e_x {m['e_x_cm']:.3f} cm, e_y {m['e_y_cm']:.3f} cm, "
         f"e_psi {m['e_psi_deg']:.2f} deg, yaw {m['yaw_err_deg']:.2f} deg",
     )
-    plot_reliability(
-        out / f"{stem}_reliability.png", cal,
-        f"{ds.info.object} {split}: is the confidence the chance of being right?",
-    )
-    return result
+    plot_reliability(out / f"{stem}_reliability.png", cal,
+                     f"{title}: is the confidence the chance of being right?")

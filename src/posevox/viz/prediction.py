@@ -7,6 +7,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -165,24 +166,8 @@ def draw_prediction(
 
     T = np.asarray(T_c2b, np.float64)
     P = np.asarray(points_c, np.float32).reshape(-1, 6)
-    good = np.isfinite(P[:, :3]).all(axis=1)
-    xyz_b = apply_T(T, P[good, :3])
-    lo = [0.0, 0.0]
-    hi = list(BENCH_SIZE_M)
-    if workspace is not None:
-        lo = [min(lo[0], workspace.min_m[0]), min(lo[1], workspace.min_m[1])]
-        hi = [max(hi[0], workspace.max_m[0]), max(hi[1], workspace.max_m[1])]
-    xlim = (lo[0] - _MARGIN_M, hi[0] + _MARGIN_M)
-    ylim = (lo[1] - _MARGIN_M, hi[1] + _MARGIN_M)
-    keep = (
-        (xyz_b[:, 0] >= xlim[0]) & (xyz_b[:, 0] <= xlim[1])
-        & (xyz_b[:, 1] >= ylim[0]) & (xyz_b[:, 1] <= ylim[1])
-        & (xyz_b[:, 2] >= -0.03) & (xyz_b[:, 2] <= 0.6)
-    )
-    top = over_no_data(_top_view(xyz_b[keep], P[good][keep, 3:6], xlim, ylim), 4)
+    xyz_b, top, xlim, ylim = _from_above(P, T, workspace)
     image, pin = camera_view(P, shape)
-
-    colour = _OK if ok else _DOUBT
     fig = Figure(figsize=(13.0, 5.6), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax_top, ax_cam = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.25, 1.0]})
@@ -193,33 +178,11 @@ def draw_prediction(
         ax_top.add_patch(Rectangle(
             (workspace.min_m[0], workspace.min_m[1]), workspace.size_m[0], workspace.size_m[1],
             fill=False, edgecolor="#3d7ab8", linewidth=0.8, linestyle="--"))
-    T_b2c = invert(T)
-
-    def pose(d: Drawn, c: str, style: str, name: str) -> None:
-        yaw = math.radians(d.yaw_deg)
-        tip = (d.x_m + _ARROW_M * math.cos(yaw), d.y_m + _ARROW_M * math.sin(yaw))
-        ax_top.annotate("", xy=tip, xytext=(d.x_m, d.y_m), arrowprops={
-            "arrowstyle": "-|>", "color": c, "lw": 2.2, "linestyle": style,
-            "mutation_scale": 15})
-        ax_top.plot([d.x_m], [d.y_m], marker="o", ms=9, mfc="none", mec=c, mew=2.2, label=name)
-        # on the camera image: the ring on the bench under the object, a stem up to the
-        # object's top (its highest point within 5 cm), and the arrow on the bench
-        near = np.hypot(xyz_b[:, 0] - d.x_m, xyz_b[:, 1] - d.y_m) < 0.05
-        z_top = float(np.percentile(xyz_b[near, 2], 98)) if near.sum() > 5 else 0.1
-        px = _project(T_b2c, pin, np.array([
-            [d.x_m, d.y_m, 0.0], [d.x_m, d.y_m, max(z_top, 0.02)], [tip[0], tip[1], 0.0]]))
-        if px is None:
-            return
-        ax_cam.plot(px[:2, 0], px[:2, 1], color=c, lw=1.6, linestyle=style)
-        ax_cam.annotate("", xy=tuple(px[2]), xytext=tuple(px[0]), arrowprops={
-            "arrowstyle": "-|>", "color": c, "lw": 2.0, "linestyle": style,
-            "mutation_scale": 14})
-        ax_cam.plot([px[0, 0]], [px[0, 1]], marker="o", ms=8, mfc="none", mec=c, mew=2.0)
-
+    views = (ax_top, ax_cam, xyz_b, invert(T), pin)
     if label is not None:
-        pose(label, _LABEL, "--", "label")
+        _draw_pose(views, label, _LABEL, "--", "label")
     if estimate is not None:
-        pose(estimate, colour, "-", "estimate")
+        _draw_pose(views, estimate, _OK if ok else _DOUBT, "-", "estimate")
     ax_cam.imshow(image, interpolation="nearest")
     ax_cam.set_xlim(-0.5, image.shape[1] - 0.5)
     ax_cam.set_ylim(image.shape[0] - 0.5, -0.5)
@@ -235,7 +198,66 @@ def draw_prediction(
     ax_top.set_title("from above (base frame, x right, y up)", fontsize=9)
     if label is not None or estimate is not None:
         ax_top.legend(fontsize=7, loc="upper right")
+    caption = _caption(title, estimate, confidence, threshold, ok, reason, label, absent)
+    fig.suptitle(caption, fontsize=9.5, color="black")
+    return save_figure(fig, out, dpi=100)
 
+
+def _from_above(P: NDArray[np.float32], T_c2b: NDArray[np.float64], workspace: Workspace | None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float32], tuple[float, float],
+                           tuple[float, float]]:
+    """The valid points in the base frame, the picture of those over the bench and the
+    workspace (with a margin) seen from above, and its x and y limits (metres)."""
+    good = np.isfinite(P[:, :3]).all(axis=1)
+    xyz_b = apply_T(T_c2b, P[good, :3])
+    lo = [0.0, 0.0]
+    hi = list(BENCH_SIZE_M)
+    if workspace is not None:
+        lo = [min(lo[0], workspace.min_m[0]), min(lo[1], workspace.min_m[1])]
+        hi = [max(hi[0], workspace.max_m[0]), max(hi[1], workspace.max_m[1])]
+    xlim = (lo[0] - _MARGIN_M, hi[0] + _MARGIN_M)
+    ylim = (lo[1] - _MARGIN_M, hi[1] + _MARGIN_M)
+    keep = (
+        (xyz_b[:, 0] >= xlim[0]) & (xyz_b[:, 0] <= xlim[1])
+        & (xyz_b[:, 1] >= ylim[0]) & (xyz_b[:, 1] <= ylim[1])
+        & (xyz_b[:, 2] >= -0.03) & (xyz_b[:, 2] <= 0.6)
+    )
+    top = over_no_data(_top_view(xyz_b[keep], P[good][keep, 3:6], xlim, ylim), 4)
+    return xyz_b, top, xlim, ylim
+
+
+def _draw_pose(views: tuple[Any, Any, NDArray[np.float64], NDArray[np.float64],
+                            tuple[float, float, float, float]],
+               d: Drawn, c: str, style: str, name: str) -> None:
+    """One pose on both pictures (``views``: the top and camera axes, the base-frame points,
+    ``T_b2c`` and the camera's pinhole): a ring and a yaw arrow from above; on the camera
+    image the ring on the bench under the object, a stem up to the object's top (its highest
+    point within 5 cm) and the arrow on the bench."""
+    ax_top, ax_cam, xyz_b, T_b2c, pin = views
+    yaw = math.radians(d.yaw_deg)
+    tip = (d.x_m + _ARROW_M * math.cos(yaw), d.y_m + _ARROW_M * math.sin(yaw))
+    ax_top.annotate("", xy=tip, xytext=(d.x_m, d.y_m), arrowprops={
+        "arrowstyle": "-|>", "color": c, "lw": 2.2, "linestyle": style,
+        "mutation_scale": 15})
+    ax_top.plot([d.x_m], [d.y_m], marker="o", ms=9, mfc="none", mec=c, mew=2.2, label=name)
+    near = np.hypot(xyz_b[:, 0] - d.x_m, xyz_b[:, 1] - d.y_m) < 0.05
+    z_top = float(np.percentile(xyz_b[near, 2], 98)) if near.sum() > 5 else 0.1
+    px = _project(T_b2c, pin, np.array([
+        [d.x_m, d.y_m, 0.0], [d.x_m, d.y_m, max(z_top, 0.02)], [tip[0], tip[1], 0.0]]))
+    if px is None:
+        return
+    ax_cam.plot(px[:2, 0], px[:2, 1], color=c, lw=1.6, linestyle=style)
+    ax_cam.annotate("", xy=tuple(px[2]), xytext=tuple(px[0]), arrowprops={
+        "arrowstyle": "-|>", "color": c, "lw": 2.0, "linestyle": style,
+        "mutation_scale": 14})
+    ax_cam.plot([px[0, 0]], [px[0, 1]], marker="o", ms=8, mfc="none", mec=c, mew=2.0)
+
+
+def _caption(title: str, estimate: Drawn | None, confidence: float | None,
+             threshold: float | None, ok: bool | None, reason: str, label: Drawn | None,
+             absent: bool) -> str:
+    """The picture's caption: the input, the pose ("no confident pose" first where it is not
+    trusted) with its confidence, the reason, and the label with the error where known."""
     lines = [title] if title else []
     conf = "" if confidence is None else f"confidence {confidence:.2f}"
     if threshold is not None and confidence is not None:
@@ -257,5 +279,4 @@ def draw_prediction(
         lines.append(txt)
     elif absent:
         lines.append("label: no object in this scene")
-    fig.suptitle("\n".join(lines), fontsize=9.5, color="black")
-    return save_figure(fig, out, dpi=100)
+    return "\n".join(lines)
