@@ -71,6 +71,14 @@ RECIPES: dict[str, dict[str, Any]] = {
                      "markers": True},
         "train": {},
     },
+    "robust": {
+        "doc": "the baseline's lab sets; training with the object changed against its scan "
+               "(scale +-5 %, lift +-1.2 cm, lean up to 3 deg) and a board in front of it in "
+               "30 % of the samples",
+        "data_from": "baseline",
+        "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
+                              "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
+    },
 }
 
 
@@ -159,6 +167,9 @@ def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: 
     (reused when complete; resumed when stopped)."""
     from posevox.lab import GenerateConfig, LabConfig, generate_dataset
 
+    if "data_from" in RECIPES[recipe]:  # a training-only recipe: another recipe's lab sets
+        return lab_dataset(work, case, frame, RECIPES[recipe]["data_from"], scans=scans, n=n,
+                           seed=seed, progress=progress)
     spec = RECIPES[recipe]["generate"]
     root = work / "data" / recipe / case
     if _complete(root, n):
@@ -305,7 +316,7 @@ def twin_lab_config(frame: RealFrame, recipe: str, scans: Path) -> Any:
     """The lab of the recipe at this frame's calibration, without distractors (the twin)."""
     from posevox.lab import LabConfig
 
-    spec = RECIPES[recipe]["generate"]
+    spec = RECIPES[RECIPES[recipe].get("data_from", recipe)]["generate"]
     fields = {k: v for k, v in spec.get("lab", {}).items() if k != "randomise"}
     return LabConfig.for_camera(spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
                                 intrinsics=frame.intrinsics,

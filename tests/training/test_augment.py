@@ -255,3 +255,25 @@ def test_the_object_changes_size_and_height_and_the_rest_stays() -> None:
     assert r1.random() == r2.random()
     with pytest.raises(Exception, match="object_scale"):
         AugmentConfig(object_scale=0.6)
+
+
+def test_the_object_leans_about_its_foot() -> None:
+    """object_tilt_deg: the object's top moves sideways by about height x tan(tilt), its foot
+    at the label stays on the bench."""
+    P = _object(np.random.default_rng(1), 0.5, 0.25)
+    aug = AugmentConfig(colour_gain=0, colour_offset=0, dropout_max=0, xyz_noise_m=0,
+                        object_tilt_deg=5.0)
+    up = P[:, 2] > 0.008
+    top = up & (P[:, 2] > 0.095)
+    moves = []
+    for k in range(40):
+        Q = augment_points(P, np.random.default_rng(k), aug, np.array([0.5, 0.25]),
+                           object_radius_m=0.06)
+        d = np.hypot(*(Q[top, :2].mean(0) - P[top, :2].mean(0)))
+        moves.append(d)
+        # rigid: distances to the foot are kept
+        foot = np.array([0.5, 0.25, 0.0])
+        assert np.allclose(np.linalg.norm(Q[up, :3] - foot, axis=1),
+                           np.linalg.norm(P[up, :3] - foot, axis=1), atol=1e-5)
+    assert max(moves) <= 0.1 * math.tan(math.radians(5.0)) + 1e-3
+    assert max(moves) > 0.1 * math.tan(math.radians(3.0))

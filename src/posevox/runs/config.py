@@ -160,7 +160,10 @@ class AugmentConfig:
         object_lift_m: those points raised or lowered by up to +- this against the bench (an
             object standing on a cloth or a lip, a depth bias between the object and the table
             behind it; the real YCB-Video objects sit 5-10 mm below their fitted table).
-        object_prob: share of samples given the object change (scale and lift).
+        object_tilt_deg: those points tilted by up to this about a horizontal axis of random
+            direction through the label on the bench (a real object leans a degree or two: the
+            YCB-Video annotations tilt 1-3 degrees; upright-trained runs moved by centimetres).
+        object_prob: share of samples given the object change (scale, lift and tilt).
     """
 
     colour_gain: float = 0.15
@@ -185,12 +188,13 @@ class AugmentConfig:
     occluder_prob: float = 0.0
     object_scale: float = 0.0
     object_lift_m: float = 0.0
+    object_tilt_deg: float = 0.0
     object_prob: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale",
                      "plane_dz_m", "plane_tilt_deg", "bench_band_m", "ray_noise_m",
-                     "ray_quant_m", "object_lift_m"):
+                     "ray_quant_m", "object_lift_m", "object_tilt_deg"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"augment: {name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.dropout_max < 1.0:

@@ -386,8 +386,9 @@ def augment_points(
     if shift_xy_m is not None:
         Q[:, 0] += shift_xy_m[0]
         Q[:, 1] += shift_xy_m[1]
-    if object_radius_m is not None and (aug.object_scale > 0 or aug.object_lift_m > 0) \
-            and rng.random() < aug.object_prob:
+    if object_radius_m is not None and (
+        aug.object_scale > 0 or aug.object_lift_m > 0 or aug.object_tilt_deg > 0
+    ) and rng.random() < aug.object_prob:
         at = np.asarray(centre_xy_m, np.float64) + (0.0 if shift_xy_m is None else shift_xy_m)
         change_object(Q, rng, aug, at, object_radius_m)
     if plane_T is not None:
@@ -425,9 +426,11 @@ def change_object(
     bench_m: float = 0.008,
 ) -> None:
     """The object made to differ from its scan, in place (:attr:`AugmentConfig.object_scale`,
-    ``object_lift_m``): the points within ``radius_m`` of ``object_xy_m`` (base frame) above
-    ``bench_m`` scaled about the label (horizontally by one factor, vertically by another,
-    each from 1 +- object_scale) and raised by U(-object_lift_m, object_lift_m)."""
+    ``object_lift_m``, ``object_tilt_deg``): the points within ``radius_m`` of ``object_xy_m``
+    (base frame) above ``bench_m`` scaled about the label (horizontally by one factor,
+    vertically by another, each from 1 +- object_scale), tilted by U(0, object_tilt_deg) about
+    a horizontal axis of random direction through the label on the bench, and raised by
+    U(-object_lift_m, object_lift_m)."""
     d2 = (Q[:, 0] - object_xy_m[0]) ** 2 + (Q[:, 1] - object_xy_m[1]) ** 2
     sel = (d2 <= radius_m**2) & (Q[:, 2] > bench_m)
     if not sel.any():
@@ -438,7 +441,17 @@ def change_object(
     obj = Q[sel]
     obj[:, 0] = object_xy_m[0] + s_xy * (obj[:, 0] - object_xy_m[0])
     obj[:, 1] = object_xy_m[1] + s_xy * (obj[:, 1] - object_xy_m[1])
-    obj[:, 2] = obj[:, 2] * s_z + lift
+    obj[:, 2] = obj[:, 2] * s_z
+    if aug.object_tilt_deg > 0:
+        t = np.radians(rng.uniform(0.0, aug.object_tilt_deg))
+        az = rng.uniform(0.0, 2 * np.pi)
+        axis = np.array([np.cos(az), np.sin(az), 0.0])
+        K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                      [-axis[1], axis[0], 0.0]])
+        R = (np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K).astype(np.float32)
+        c = np.array([object_xy_m[0], object_xy_m[1], 0.0], np.float32)
+        obj[:, :3] = (obj[:, :3] - c) @ R.T + c
+    obj[:, 2] += lift
     Q[sel] = obj
 
 
