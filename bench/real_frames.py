@@ -79,6 +79,15 @@ RECIPES: dict[str, dict[str, Any]] = {
         "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
                               "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
     },
+    "clutter": {
+        "doc": "`generate --no-markers --distractors-from SCANS --distractors 5 "
+               "--distractors-near 3` (real scans against the object, as on a real table) and "
+               "the robust recipe's training",
+        "generate": {"camera": "xtion", "n_distractors": 5, "real_distractors": True,
+                     "markers": False, "lab": {"distractors_near": 3}},
+        "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
+                              "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
+    },
 }
 
 

@@ -89,7 +89,7 @@ def _key(obj: Any) -> str:
 _LATER_FIELDS = {
     "generate": ("negatives",),
     "lab": ("depth_model", "structured_light", "active_stereo", "distractors_from", "workspace",
-            "randomise", "max_redraws"),
+            "randomise", "max_redraws", "distractors_near"),
     "camera": ("model",),
 }
 
@@ -157,7 +157,8 @@ def lab_dataset(
 _LATER_TRAIN_FIELDS = {
     "config": ("level", "negatives", "fewshot"),
     "augment": ("plane_dz_m", "plane_tilt_deg", "plane_prob", "bench_band_m",
-                "bench_max_points", "ray_noise_m", "ray_quant_m", "ray_quant_prob"),
+                "bench_max_points", "ray_noise_m", "ray_quant_m", "ray_quant_prob",
+                "object_scale", "object_lift_m", "object_tilt_deg", "object_prob"),
 }
 
 

@@ -159,3 +159,34 @@ def test_distractors_stand_clear_of_the_object() -> None:
         for T in s.distractors_T:
             assert np.hypot(T[0, 3] - s.x_m, T[1, 3] - s.y_m) > lab.object_radius_m
         assert s.object_mask.sum() > 100
+
+
+def test_distractors_near_stand_against_the_object() -> None:
+    """Issue 16: ``distractors_near`` puts that many distractors right beside the object (their
+    footprint circles within -1..+2 cm of its own), the others anywhere; none overlap each
+    other; 0 leaves the placement as it was, draw for draw."""
+    from posevox.lab.scene import place_distractors
+
+    obj = (0.5, 0.25, 0.06)
+    for k in range(20):
+        out = place_distractors([0.04, 0.05, 0.03, 0.04], [obj], np.random.default_rng(k),
+                                area_m=(0.0, 0.0, 1.0, 0.5), near=2)
+        near = [(x, y) for j, x, y, _ in out if j < 2]
+        radii = {j: r for j, r in enumerate([0.04, 0.05, 0.03, 0.04])}
+        for j, x, y, _ in out:
+            d = np.hypot(x - obj[0], y - obj[1]) - obj[2] - radii[j]
+            assert (-0.0101 <= d <= 0.0201) if j < 2 else d >= 0.01
+        assert len(near) == 2
+        for a in range(len(out)):
+            for b in range(a + 1, len(out)):
+                ja, xa, ya, _ = out[a]
+                jb, xb, yb, _ = out[b]
+                assert np.hypot(xa - xb, ya - yb) >= radii[ja] + radii[jb] + 0.01 - 1e-9
+    same = place_distractors([0.04, 0.05], [obj], np.random.default_rng(3))
+    assert same == place_distractors([0.04, 0.05], [obj], np.random.default_rng(3), near=0)
+    lab = Lab(LabConfig(object="mug", n_distractors=3, distractors_near=2, noise=EXACT))
+    s = lab.sample(np.random.default_rng([5, 0]))
+    gaps = sorted(np.hypot(T[0, 3] - s.x_m, T[1, 3] - s.y_m) for T in s.distractors_T)
+    assert gaps[1] < lab.object_radius_m + 0.12  # two stand beside it
+    with pytest.raises(Exception, match="distractors_near"):
+        LabConfig(object="mug", n_distractors=1, distractors_near=2)

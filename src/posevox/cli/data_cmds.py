@@ -32,6 +32,9 @@ def register(sub: Any) -> None:
     gen.add_argument("--distractors", type=int, default=None, metavar="K",
                      help="number of distractor objects on the bench (default 0, or 3 with "
                      "--distractors-from)")
+    gen.add_argument("--distractors-near", type=int, default=0, metavar="K",
+                     help="of the distractors, K stand right beside the object (touching it or "
+                     "a few cm away, on any side), as on a real cluttered table (default 0)")
     gen.add_argument("--distractors-from", metavar="DIR", default=None,
                      help="draw the distractors from the PLY / OBJ meshes (real scans, z up, "
                      "resting on z = 0) in DIR instead of coloured primitives; the object's own "
@@ -103,6 +106,7 @@ def _generate(args: argparse.Namespace) -> int:
         "object": args.object,
         "markers": args.markers,
         "n_distractors": n_distractors,
+        "distractors_near": args.distractors_near,
         "distractors_from": args.distractors_from,
         "randomise": _randomisation(args.randomise),
     }

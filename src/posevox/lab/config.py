@@ -49,6 +49,9 @@ class LabConfig:
         mocap_noise_m: standard deviation of each measured marker coordinate (the paper's
             "0.2 mm error per marker").
         n_distractors: distractors placed on the bench, clear of the object.
+        distractors_near: of those, how many stand right beside the object (touching it or a
+            couple of centimetres away, on any side: in front of it, they hide part of it), as
+            on a real cluttered table; the others anywhere on the bench.
         distractors_from: a folder of PLY / OBJ meshes (real scans, in their own colours) to
             draw the distractors from, instead of coloured primitives; the object's own file is
             left out.
@@ -78,6 +81,7 @@ class LabConfig:
     marker_seed: int = 0
     mocap_noise_m: float = 0.0002
     n_distractors: int = 0
+    distractors_near: int = 0
     distractors_from: str | None = None
     bench_margin_m: float = 0.0
     bench_thickness_m: float = 0.02
@@ -104,6 +108,9 @@ class LabConfig:
             raise ConfigError(f"lab.mocap_noise_m must be in [0, 0.01] m, got {self.mocap_noise_m}")
         if not 0 <= self.n_distractors <= 20:
             raise ConfigError(f"lab.n_distractors must be 0-20, got {self.n_distractors}")
+        if not 0 <= self.distractors_near <= self.n_distractors:
+            raise ConfigError(f"lab.distractors_near must be 0-{self.n_distractors} (the "
+                              f"distractors), got {self.distractors_near}")
         x0, y0, x1, y1 = self.placement_area_m
         if not 0.0 <= self.bench_margin_m < min(x1 - x0, y1 - y0) / 2:
             raise ConfigError(f"lab.bench_margin_m out of range, got {self.bench_margin_m}")

@@ -210,7 +210,8 @@ class Lab:
         bodies, poses, placed_radii = [], [], []
         T_bench = None if T_bench2b is None else check_T(T_bench2b, "T_bench2b")
         for k, dx, dy, dyaw in place_distractors(radii, keep_out, rng,
-                                                 area_m=self.cfg.placement_area_m):
+                                                 area_m=self.cfg.placement_area_m,
+                                                 near=self.cfg.distractors_near):
             body = self._distractors[choice[k]]
             if not self._real_distractors:
                 body = body.recoloured(rng.uniform(0.1, 0.9, 3))

@@ -126,6 +126,8 @@ def place_distractors(
     gap_m: float = 0.01,
     tries: int = 50,
     area_m: tuple[float, float, float, float] = BENCH_AREA_M,
+    near: int = 0,
+    near_gap_m: tuple[float, float] = (-0.01, 0.02),
 ) -> list[tuple[int, float, float, float]]:
     """Non-overlapping bench positions for distractors, clear of the object.
 
@@ -133,6 +135,12 @@ def place_distractors(
     circles (x, y, radius) to stay clear of, e.g. the object's (empty: anywhere). A distractor that
     finds no free place in ``tries`` draws is left out, so a crowded bench simply holds fewer.
     Centres are drawn over ``area_m`` = (x0, y0, x1, y1) with the circle inside.
+
+    The first ``near`` distractors stand right beside the first ``keep_out`` circle (the
+    object), their circles ``near_gap_m`` apart from its (a drawn range; circles enclose the
+    footprints, so a slightly negative gap still leaves the bodies apart or touching): the
+    clutter of a real table, where things stand against each other, in front of the object and
+    behind it.
 
     Returns:
         (k, x_m, y_m, yaw_deg) for each distractor placed.
@@ -143,7 +151,20 @@ def place_distractors(
     for k, r in enumerate(radii_m):
         if 2 * r > min(x1 - x0, y1 - y0):
             continue
+        beside = k < near and len(placed) > 0 and len(keep_out) > 0
         for _ in range(tries):
+            if beside:
+                ox, oy, o_r = placed[0]
+                d = o_r + r + float(rng.uniform(*near_gap_m))
+                a = float(rng.uniform(0.0, 2 * np.pi))
+                x, y = ox + d * np.cos(a), oy + d * np.sin(a)
+                if not (x0 + r <= x <= x1 - r and y0 + r <= y <= y1 - r):
+                    continue
+                if all(np.hypot(x - px, y - py) >= r + pr + gap_m for px, py, pr in placed[1:]):
+                    placed.append((x, y, r))
+                    out.append((k, x, y, float(rng.uniform(0.0, 360.0))))
+                    break
+                continue
             x, y = float(rng.uniform(x0 + r, x1 - r)), float(rng.uniform(y0 + r, y1 - r))
             if all(np.hypot(x - px, y - py) >= r + pr + gap_m for px, py, pr in placed):
                 placed.append((x, y, r))
