@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -184,9 +185,28 @@ def test_distractors_near_stand_against_the_object() -> None:
                 assert np.hypot(xa - xb, ya - yb) >= radii[ja] + radii[jb] + 0.01 - 1e-9
     same = place_distractors([0.04, 0.05], [obj], np.random.default_rng(3))
     assert same == place_distractors([0.04, 0.05], [obj], np.random.default_rng(3), near=0)
-    lab = Lab(LabConfig(object="mug", n_distractors=3, distractors_near=2, noise=EXACT))
-    s = lab.sample(np.random.default_rng([5, 0]))
-    gaps = sorted(np.hypot(T[0, 3] - s.x_m, T[1, 3] - s.y_m) for T in s.distractors_T)
-    assert gaps[1] < lab.object_radius_m + 0.12  # two stand beside it
+    # in the lab: the bodies themselves stand against the object (footprint outlines)
+    from posevox.frames import T_from_xyz_yaw
+    from posevox.lab.scene import distractor_meshes, footprint_xy
+
+    def outline(hull: np.ndarray, T: np.ndarray) -> np.ndarray:
+        ring = np.vstack([hull, hull[:1]])
+        pts = np.vstack([np.linspace(a, b, 40) for a, b in itertools.pairwise(ring)])
+        return pts @ T[:2, :2].T + T[:2, 3]
+
+    lab = Lab(LabConfig(object="watering_pot", n_distractors=3, distractors_near=2, noise=EXACT))
+    shapes = distractor_meshes(np.random.default_rng([0, 1]), len(lab._distractors))
+    x, y, yaw = 0.5, 0.25, 30.0
+    obj = outline(footprint_xy(lab.object_mesh), T_from_xyz_yaw(x, y, 0.0, np.radians(yaw)))
+    for k in range(5):
+        layout = lab.place_distractors(np.random.default_rng(k), object_pose=(x, y, yaw),
+                                       keep_out=[(x, y, lab.object_radius_m)])
+        gaps = sorted(
+            float(np.min(np.linalg.norm(
+                obj[:, None] - outline(footprint_xy(shapes[int(b.name.split()[-1])]), T)[None],
+                axis=2)))
+            for b, T in zip(layout.bodies, layout.T_d2b))
+        assert len(gaps) == 3
+        assert gaps[0] > -0.002 and gaps[1] < 0.05  # two against the body, none inside it
     with pytest.raises(Exception, match="distractors_near"):
         LabConfig(object="mug", n_distractors=1, distractors_near=2)

@@ -129,6 +129,7 @@ class Lab:
         self._distractors = [Body(m, name=n) for m, n in zip(shapes, names)]
         self._distractor_radii = [float(np.linalg.norm(footprint_xy(m), axis=1).max())
                                   for m in shapes]
+        self._distractor_hulls = [footprint_xy(m) for m in shapes]
         self._stance = Stance(self.object_mesh) if cfg.randomise.object_tilt_deg > 0 else None
         self._nominal = Cell(renderer=self._renderer, camera=cfg.camera, light=cfg.light,
                                T_bench2b=np.eye(4), depth_model=cfg.depth_model)
@@ -181,6 +182,7 @@ class Lab:
         keep_out: Sequence[tuple[float, float, float]] = (),
         n: int | None = None,
         T_bench2b: ArrayLike | None = None,
+        object_pose: tuple[float, float, float] | None = None,
     ) -> DistractorLayout:
         """Draw a distractor layout: shapes, bench positions, yaws and colours.
 
@@ -189,6 +191,8 @@ class Lab:
             keep_out: circles (x_m, y_m, radius_m) on the bench to stay clear of, base frame.
             n: how many (default ``cfg.n_distractors``); fewer stand where the bench is full.
             T_bench2b: (4, 4) the bench's pose (a randomised bench); default the identity.
+            object_pose: (x_m, y_m, yaw_deg) of the object, where ``cfg.distractors_near``
+                places distractors against its body (else against its ``keep_out`` circle).
 
         Returns:
             A :class:`DistractorLayout`, to pass to :meth:`capture` or :meth:`sample` for every
@@ -209,9 +213,15 @@ class Lab:
         radii = [self._distractor_radii[i] for i in choice]
         bodies, poses, placed_radii = [], [], []
         T_bench = None if T_bench2b is None else check_T(T_bench2b, "T_bench2b")
-        for k, dx, dy, dyaw in place_distractors(radii, keep_out, rng,
-                                                 area_m=self.cfg.placement_area_m,
-                                                 near=self.cfg.distractors_near):
+        near_hull = None
+        if object_pose is not None:
+            t = np.radians(object_pose[2])
+            R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+            near_hull = self._footprint @ R.T + np.asarray(object_pose[:2])
+        for k, dx, dy, dyaw in place_distractors(
+                radii, keep_out, rng, area_m=self.cfg.placement_area_m,
+                near=self.cfg.distractors_near, near_hull=near_hull,
+                hulls=[self._distractor_hulls[i] for i in choice]):
             body = self._distractors[choice[k]]
             if not self._real_distractors:
                 body = body.recoloured(rng.uniform(0.1, 0.9, 3))
@@ -289,7 +299,7 @@ class Lab:
                 continue
             layout = distractors if distractors is not None else self.place_distractors(
                 r_distractors, keep_out=[(x, y, self.object_radius_m)],
-                T_bench2b=scene.T_bench2b)
+                T_bench2b=scene.T_bench2b, object_pose=(x, y, yaw))
             s = self._capture(T_o2b, layout, r_mocap, r_sensor, scene, redraws)
             if pose is not None or s.n_object_px > 0:
                 return s

@@ -127,7 +127,9 @@ def place_distractors(
     tries: int = 50,
     area_m: tuple[float, float, float, float] = BENCH_AREA_M,
     near: int = 0,
-    near_gap_m: tuple[float, float] = (-0.01, 0.02),
+    near_gap_m: tuple[float, float] = (0.0, 0.02),
+    near_hull: NDArray[np.float64] | None = None,
+    hulls: Sequence[NDArray[np.float64]] | None = None,
 ) -> list[tuple[int, float, float, float]]:
     """Non-overlapping bench positions for distractors, clear of the object.
 
@@ -136,11 +138,14 @@ def place_distractors(
     finds no free place in ``tries`` draws is left out, so a crowded bench simply holds fewer.
     Centres are drawn over ``area_m`` = (x0, y0, x1, y1) with the circle inside.
 
-    The first ``near`` distractors stand right beside the first ``keep_out`` circle (the
-    object), their circles ``near_gap_m`` apart from its (a drawn range; circles enclose the
-    footprints, so a slightly negative gap still leaves the bodies apart or touching): the
-    clutter of a real table, where things stand against each other, in front of the object and
-    behind it.
+    The first ``near`` distractors stand right beside the object, on a side drawn at random:
+    with the footprints' convex hulls (``near_hull``: the object's, (K, 2) base frame;
+    ``hulls[k]``: distractor k's, its own frame) a gap drawn from ``near_gap_m`` separates them
+    along that side's direction (two slabs of support planes, so the bodies never overlap and
+    touch at a zero gap); without hulls, their circles (``keep_out[0]``'s and ``radii_m``) are
+    that gap apart. The clutter of a real table, where things stand against each other, in
+    front of the object and behind it. They keep clear of the other distractors by their
+    circles.
 
     Returns:
         (k, x_m, y_m, yaw_deg) for each distractor placed.
@@ -151,18 +156,29 @@ def place_distractors(
     for k, r in enumerate(radii_m):
         if 2 * r > min(x1 - x0, y1 - y0):
             continue
-        beside = k < near and len(placed) > 0 and len(keep_out) > 0
+        beside = k < near and len(keep_out) > 0
         for _ in range(tries):
             if beside:
-                ox, oy, o_r = placed[0]
-                d = o_r + r + float(rng.uniform(*near_gap_m))
+                yaw = float(rng.uniform(0.0, 360.0))
                 a = float(rng.uniform(0.0, 2 * np.pi))
-                x, y = ox + d * np.cos(a), oy + d * np.sin(a)
+                g = float(rng.uniform(*near_gap_m))
+                u = np.array([np.cos(a), np.sin(a)])
+                ox, oy, o_r = placed[0]
+                if near_hull is not None and hulls is not None:
+                    t = np.radians(yaw)
+                    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+                    reach_o = float(np.max((near_hull - [ox, oy]) @ u))
+                    reach_d = float(np.max(-(hulls[k] @ R.T) @ u))
+                    x, y = np.array([ox, oy]) + (reach_o + reach_d + g) * u
+                else:
+                    x, y = np.array([ox, oy]) + (o_r + r + g) * u
+                x, y = float(x), float(y)
                 if not (x0 + r <= x <= x1 - r and y0 + r <= y <= y1 - r):
                     continue
-                if all(np.hypot(x - px, y - py) >= r + pr + gap_m for px, py, pr in placed[1:]):
+                if all(np.hypot(x - px, y - py) >= r + pr + gap_m
+                       for px, py, pr in placed[len(keep_out):]):
                     placed.append((x, y, r))
-                    out.append((k, x, y, float(rng.uniform(0.0, 360.0))))
+                    out.append((k, x, y, yaw))
                     break
                 continue
             x, y = float(rng.uniform(x0 + r, x1 - r)), float(rng.uniform(y0 + r, y1 - r))
