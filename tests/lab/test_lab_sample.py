@@ -197,13 +197,13 @@ def test_distractors_near_stand_against_the_object() -> None:
     lab = Lab(LabConfig(object="watering_pot", n_distractors=3, distractors_near=2, noise=EXACT))
     shapes = distractor_meshes(np.random.default_rng([0, 1]), len(lab._distractors))
     x, y, yaw = 0.5, 0.25, 30.0
-    obj = outline(footprint_xy(lab.object_mesh), T_from_xyz_yaw(x, y, 0.0, np.radians(yaw)))
+    body = outline(footprint_xy(lab.object_mesh), T_from_xyz_yaw(x, y, 0.0, np.radians(yaw)))
     for k in range(5):
         layout = lab.place_distractors(np.random.default_rng(k), object_pose=(x, y, yaw),
                                        keep_out=[(x, y, lab.object_radius_m)])
         gaps = sorted(
             float(np.min(np.linalg.norm(
-                obj[:, None] - outline(footprint_xy(shapes[int(b.name.split()[-1])]), T)[None],
+                body[:, None] - outline(footprint_xy(shapes[int(b.name.split()[-1])]), T)[None],
                 axis=2)))
             for b, T in zip(layout.bodies, layout.T_d2b))
         assert len(gaps) == 3
