@@ -605,7 +605,8 @@ def merge(paths: list[Path]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
+    """The benchmark's options."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("out/bench/few_shot_work"))
     ap.add_argument("--objects", default="mug,pitcher,drill", help=f"comma list of {list(OBJECTS)}")
@@ -640,18 +641,27 @@ def main() -> None:
     ap.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
                     help="train nothing: merge these reports (e.g. one per object) into one "
                     "table, JSON (--out) and learning-curve PNG")
-    args = ap.parse_args()
+    return ap
+
+
+def write_merged(args: argparse.Namespace) -> None:
+    """``--merge``: several reports in one table, JSON (``--out``) and learning-curve PNG."""
+    objs = merge(args.merge)
+    merged = {"objects": objs, "merged_from": [str(p) for p in args.merge],
+              "commit": _commit(), "command": " ".join(sys.argv)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(merged, indent=1))
+    tmp.replace(args.out)
+    plot(objs, args.out.with_suffix(".png"))
+    print(table(objs))
+    print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
+
+
+def main() -> None:
+    args = parser().parse_args()
     if args.merge:
-        objs = merge(args.merge)
-        merged = {"objects": objs, "merged_from": [str(p) for p in args.merge],
-                  "commit": _commit(), "command": " ".join(sys.argv)}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(merged, indent=1))
-        tmp.replace(args.out)
-        plot(objs, args.out.with_suffix(".png"))
-        print(table(objs))
-        print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
+        write_merged(args)
         return
     STRICT["on"] = args.strict
     KEEP["on"] = args.keep_runs

@@ -368,6 +368,42 @@ def eval_case(name: str, run: Path, data: Path, what: str, out_dir: Path) -> dic
 # ------------------------------------------------------------------------------------------
 
 
+def ablation_cases(w: Path, runs: dict[str, Any], lab_train: Path, other_train: Path,
+                   other_short: Path, T_lab: np.ndarray, n: int, n_test: int,
+                   epochs: tuple[int | None, int | None]) -> list[tuple[str, Path, Path, str]]:
+    """The ablations' runs (trained into ``w``, recorded in ``runs``) and their cases."""
+    # The other-tool run again, with point dropout up to 90% instead of the preset's 40%:
+    # does density augmentation fix the dense -> sparse direction (C_other_to_lab)?
+    run_d = w / "run_other_dropout09"
+    runs["other_dropout09"] = train_run(other_train, run_d, epochs, {"dropout_max": 0.9})
+    cases: list[tuple[str, Path, Path, str]] = [
+        ("X_other_drop09_in_domain", run_d, other_train,
+         "ablation: other-tool run trained with dropout_max 0.9 -> its test split"),
+        ("X_other_drop09_short_side", run_d, other_short,
+         "ablation: dropout_max 0.9 run -> other tool, D435 from the short side"),
+        ("X_other_drop09_to_lab", run_d, lab_train,
+         "ablation: dropout_max 0.9 run -> lab test split (sparse Kinect clouds)"),
+    ]
+    # Two viewpoints in one training set (lab Kinect at 45 deg / 1 m, other tool's D435 at
+    # 28 deg / 0.45 m), half of each: does viewpoint variety remove the cross-domain bias?
+    mixed = mixed_dataset(w / f"mixed_lab_other_{n}", [lab_train, other_train], T_lab,
+                          n // 2)
+    run_m = w / "run_mixed"
+    runs["mixed"] = train_run(mixed, run_m, epochs)
+    cases += [
+        ("X_mixed_to_lab", run_m, lab_train, "ablation: mixed-camera run -> lab test split"),
+        ("X_mixed_to_other_realpose", run_m, other_train,
+         "ablation: mixed-camera run -> other tool at the real pose, test split"),
+        ("X_mixed_to_lab_short_side", run_m, w / f"lab_cam_d435_short_side_{n_test}",
+         "ablation: mixed-camera run -> lab, D435 from the short side (unseen camera)"),
+        ("X_mixed_to_other_short_side", run_m, other_short,
+         "ablation: mixed-camera run -> other tool, D435 from the short side (unseen)"),
+        ("X_mixed_to_lab_low_oblique", run_m, w / f"lab_cam_low_oblique_{n_test}",
+         "ablation: mixed-camera run -> lab, 30 deg oblique placement (unseen)"),
+    ]
+    return cases
+
+
 def run_object(key: str, work: Path, n: int, n_test: int,
                epochs: tuple[int | None, int | None], real: bool,
                ablate: bool = False) -> dict[str, Any]:
@@ -456,36 +492,8 @@ def run_object(key: str, work: Path, n: int, n_test: int,
          "other-tool-trained -> lab test split (Kinect, default pose)"),
     ]
     if ablate:
-        # The other-tool run again, with point dropout up to 90% instead of the preset's 40%:
-        # does density augmentation fix the dense -> sparse direction (C_other_to_lab)?
-        run_d = w / "run_other_dropout09"
-        out["runs"]["other_dropout09"] = train_run(other_train, run_d, epochs,
-                                                   {"dropout_max": 0.9})
-        cases += [
-            ("X_other_drop09_in_domain", run_d, other_train,
-             "ablation: other-tool run trained with dropout_max 0.9 -> its test split"),
-            ("X_other_drop09_short_side", run_d, other_short,
-             "ablation: dropout_max 0.9 run -> other tool, D435 from the short side"),
-            ("X_other_drop09_to_lab", run_d, lab_train,
-             "ablation: dropout_max 0.9 run -> lab test split (sparse Kinect clouds)"),
-        ]
-        # Two viewpoints in one training set (lab Kinect at 45 deg / 1 m, other tool's D435 at
-        # 28 deg / 0.45 m), half of each: does viewpoint variety remove the cross-domain bias?
-        mixed = mixed_dataset(w / f"mixed_lab_other_{n}", [lab_train, other_train], T_lab,
-                              n // 2)
-        run_m = w / "run_mixed"
-        out["runs"]["mixed"] = train_run(mixed, run_m, epochs)
-        cases += [
-            ("X_mixed_to_lab", run_m, lab_train, "ablation: mixed-camera run -> lab test split"),
-            ("X_mixed_to_other_realpose", run_m, other_train,
-             "ablation: mixed-camera run -> other tool at the real pose, test split"),
-            ("X_mixed_to_lab_short_side", run_m, w / f"lab_cam_d435_short_side_{n_test}",
-             "ablation: mixed-camera run -> lab, D435 from the short side (unseen camera)"),
-            ("X_mixed_to_other_short_side", run_m, other_short,
-             "ablation: mixed-camera run -> other tool, D435 from the short side (unseen)"),
-            ("X_mixed_to_lab_low_oblique", run_m, w / f"lab_cam_low_oblique_{n_test}",
-             "ablation: mixed-camera run -> lab, 30 deg oblique placement (unseen)"),
-        ]
+        cases += ablation_cases(w, out["runs"], lab_train, other_train, other_short, T_lab, n,
+                                n_test, epochs)
     for name, run, data, what in cases:
         c = eval_case(name, run, data, what, ev)
         out["cases"].append(c)

@@ -11,6 +11,10 @@ samples of the unmarked object. Prints a table beside the paper's Table I and wr
 Targets (issue 3): e_x, e_y <= 0.5 cm; e_psi <= 2 deg; continuous yaw error <= 2.5 deg; >= 95 %
 within 1 cm and 5 deg; training of both stages <= 10 min on 2 CPU cores; median cloud-to-pose
 latency <= 30 ms for a full Kinect v2 cloud (512 x 424 = 217,088 points).
+
+``calibration --work ZOO``: whether the confidence of the zoo's runs of these objects can be
+trusted (their threshold from validation, the share right above it on test; no training;
+:data:`CALIBRATION_DOC`).
 """
 
 from __future__ import annotations
@@ -24,15 +28,18 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from posevox._io import atomic_write_json
-from posevox.data import DatasetWriter
+from posevox.data import Dataset, DatasetWriter
 from posevox.lab.generate import GenerateConfig, dataset_info
 from posevox.lab.lab import Lab, LabConfig
+from posevox.runtime import Estimator
 from posevox.training import evaluate, preset_config, train
 from posevox.training.evaluate import PAPER_TABLE1
+from posevox.training.verdict import TARGET_PRECISION, THRESHOLD_FLOOR, judge_run
 
 OBJECTS = ("detergent", "watering_pot", "mug", "ladle")
 TARGETS = {
@@ -66,6 +73,8 @@ def slim(res: dict) -> dict:
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["calibration"]:  # the Table I objects' zoo runs, none trained here
+        raise SystemExit(calibration_main(sys.argv[2:]))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="+", default=list(OBJECTS), choices=OBJECTS)
     ap.add_argument("--quick", action="store_true", help="200/50/50 samples (same epochs)")
@@ -173,6 +182,116 @@ def print_table(results: dict) -> None:
         for o, r in results["objects"].items()
     }
     print("targets missed:", json.dumps(missed))
+
+
+# --------------------------------------------- calibration: can the confidence be trusted?
+
+CALIBRATION_DOC = """Can the confidence be trusted? Its threshold from validation, checked on test.
+
+For each object of a zoo (``bench/zoo.py``: ``WORK/<object>_run`` trained on
+``WORK/<object>_data``), this computes what training now writes into a run at its end, without
+retraining: the confidence threshold and the verdict, from the run's validation split with the
+function training uses (:func:`posevox.training.verdict.judge_run`); then it evaluates the test
+split at that threshold (:func:`posevox.training.evaluate`): the share right (within 1 cm and 5
+degrees) among the answers above the threshold (target: >= 99 %), the share declined, the
+expected calibration error, and the reliability diagram. Nothing is written into the runs: the
+figures and pictures go to ``--out-dir``.
+
+    nice -n 10 .venv/bin/python bench/table1.py calibration --work /work/cache/zoo \
+        --objects detergent watering_pot mug ladle --out out/bench/calibration.json
+
+prints a table on stderr and one JSON object (also written to ``--out``).
+"""
+
+
+def calibration_of(work: Path, obj: str, out_dir: Path) -> dict[str, Any]:
+    """One zoo run's threshold (from validation, as training chooses it) and its test
+    evaluation at that threshold and at 0.5 (see :data:`CALIBRATION_DOC`)."""
+    run, data = work / f"{obj}_run", work / f"{obj}_data"
+    if not (run / "stats.json").is_file():
+        return {"object": obj, "skipped": f"{run}: no finished run"}
+    t0 = time.perf_counter()
+    est = Estimator.load(run)
+    ds = Dataset.open(data)
+    tr = np.asarray(ds.split_indices("train"), np.int64)
+    va = np.asarray(ds.split_indices("val"), np.int64)
+    judged = judge_run(est, [ds], [tr], [va])
+    t = judged["confidence_threshold"]
+    res = evaluate(run, data, "test", out_dir=out_dir / obj, progress=False, min_confidence=t)
+    cal = res["calibration"]
+    # the same test answers at the old fixed threshold 0.5, for comparison
+    conf = np.asarray(res["per_sample"]["confidence"])
+    right = (np.hypot(res["per_sample"]["e_x_cm"], res["per_sample"]["e_y_cm"]) <= 1.0) & (
+        np.asarray(res["per_sample"]["yaw_err_deg"]) <= 5.0
+    )
+    at_half = conf >= 0.5
+    return {
+        "object": obj,
+        "run": str(run),
+        "data": str(data),
+        "backend": est.backend,
+        "n_val": len(va),
+        "n_test": res["n"],
+        "threshold": t,
+        "threshold_on_val": judged["threshold"],
+        "verdict": judged["verdict"],
+        "test": {
+            "within_1cm_5deg": res["within_1cm_5deg"],
+            "ece": cal["ece"],
+            "share_right_above_threshold": cal["share_right_above"],
+            "n_above": cal["n_above"],
+            "share_declined": cal["share_declined"],
+            "share_right_declined": cal["share_right_declined"],
+            "mean_confidence": res["mean_confidence"],
+            "at_0.5": {
+                "share_right_above": float(right[at_half].mean()) if at_half.any() else None,
+                "share_declined": float((~at_half).mean()),
+            },
+            "bins": cal["bins"],
+        },
+        "files": res["files"],
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+
+
+def calibration_main(argv: list[str]) -> int:
+    """``table1.py calibration --work ZOO``: can the confidence be trusted?"""
+    ap = argparse.ArgumentParser(prog="table1.py calibration",
+                                 description=CALIBRATION_DOC.split("\n\n")[0])
+    ap.add_argument("--work", type=Path, required=True, help="the zoo folder (bench/zoo.py)")
+    ap.add_argument("--objects", nargs="+", default=["detergent", "watering_pot", "mug", "ladle"])
+    ap.add_argument("--out", type=Path, default=None, help="write the JSON here too")
+    ap.add_argument("--out-dir", type=Path, default=Path("out/bench/calibration"),
+                    help="evaluation JSON and pictures (default out/bench/calibration)")
+    args = ap.parse_args(argv)
+    rows = [calibration_of(args.work, obj, args.out_dir) for obj in args.objects]
+    result = {
+        "target_share_right_above": TARGET_PRECISION,
+        "threshold_floor": THRESHOLD_FLOOR,
+        "objects": rows,
+    }
+    head = (f"{'object':<14}{'thresh':>7}{'val right':>10}{'test within':>12}"
+            f"{'right above':>12}{'declined':>9}{'ECE':>7}{'@0.5 right':>11}{'@0.5 decl':>10}")
+    print(head, file=sys.stderr)
+    for r in rows:
+        if "skipped" in r:
+            print(f"{r['object']:<14}skipped: {r['skipped']}", file=sys.stderr)
+            continue
+        t = r["test"]
+        v = r["threshold_on_val"]["share_right"]
+
+        def pc(x: float | None) -> str:
+            return "-" if x is None else f"{100 * x:.1f}%"
+
+        print(f"{r['object']:<14}{r['threshold']:>7.3f}{pc(v):>10}{pc(t['within_1cm_5deg']):>12}"
+              f"{pc(t['share_right_above_threshold']):>12}{pc(t['share_declined']):>9}"
+              f"{t['ece']:>7.3f}{pc(t['at_0.5']['share_right_above']):>11}"
+              f"{pc(t['at_0.5']['share_declined']):>10}", file=sys.stderr)
+    if args.out is not None:
+        atomic_write_json(args.out, result)
+    json.dump(result, sys.stdout)
+    print()
+    return 0
 
 
 if __name__ == "__main__":

@@ -21,13 +21,24 @@ For a run and a dataset split, every sample is predicted with :class:`posevox.ru
 
 writes the JSON and a PNG (confidence against yaw error per case, the threshold drawn) beside it;
 ``bench/few_shot.py --yaw`` calls :func:`analyse` on its own runs.
+
+``--against-peak-mass``: does the confidence flag front/back flips better than the term it
+replaced? Each case's split is evaluated twice with the same predictions (:func:`posevox.
+training.evaluate`), stage 2's yaw confidence taken once as the mass of the peak sector and its
+two neighbours (the term before :func:`posevox.nets.yaw_confidence`) and once as the current
+peak window minus the best rival window at least 30 degrees away; the Table I metrics are the
+same for both (only the confidence differs), the mean confidences on flipped and not flipped
+samples are not (``against_peak_mass`` of each case; docs/estimator.md has the figures).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -201,6 +212,52 @@ def feature_table(cases: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+PEAK_MASS_KEYS = ("n", "e_x_cm", "e_y_cm", "e_psi_deg", "yaw_err_deg", "within_1cm_5deg",
+                  "flip_share", "mean_confidence", "mean_confidence_flipped",
+                  "mean_confidence_not_flipped", "mean_confidence_within",
+                  "mean_confidence_outside")
+
+
+@contextlib.contextmanager
+def peak_mass_confidence() -> Iterator[None]:
+    """Within it, the fast preset's stage 2 reports as its yaw confidence the mass of the peak
+    sector and its two neighbours (the term before ``yaw_confidence``); its yaw and offsets
+    are unchanged."""
+    import torch
+
+    from posevox.nets.estimators import N_SECTORS, FastRotationNet
+
+    current = FastRotationNet.decode
+
+    def peak_mass(self: FastRotationNet, out: dict[str, torch.Tensor]) -> Any:
+        yaw, dxy, _ = current(self, out)
+        p = torch.softmax(out["logits"], dim=1)
+        k = p.argmax(dim=1)
+        idx = torch.remainder(k[:, None] + torch.tensor([-1, 0, 1], device=k.device), N_SECTORS)
+        return yaw, dxy, p.gather(1, idx).sum(dim=1).clamp(0.0, 1.0)
+
+    setattr(FastRotationNet, "decode", peak_mass)  # noqa: B010 (mypy: no method assignment)
+    try:
+        yield
+    finally:
+        setattr(FastRotationNet, "decode", current)  # noqa: B010
+
+
+def against_peak_mass(run: Path, data: Path, split: str) -> dict[str, Any]:
+    """The evaluation figures of ``run`` on ``data``'s ``split`` with the peak-mass yaw
+    confidence (``peak_mass``) and the current one (``current``)."""
+    from posevox.training.evaluate import evaluate
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        with peak_mass_confidence():
+            old = evaluate(run, data, split, out_dir=Path(tmp) / "old", progress=False)
+        new = evaluate(run, data, split, out_dir=Path(tmp) / "new", progress=False)
+    for name, r in (("peak_mass", old), ("current", new)):
+        out[name] = {k: r[k] for k in PEAK_MASS_KEYS}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case", action="append", required=True, metavar="NAME=RUN:DATA",
@@ -212,6 +269,9 @@ def main() -> None:
                     "whether the view shows them")
     ap.add_argument("--feature-min-points", type=int, default=20,
                     help="points on the feature for a view to show it (default 20)")
+    ap.add_argument("--against-peak-mass", action="store_true",
+                    help="also evaluate each case with the yaw confidence it replaced (the peak "
+                    "sector's mass): does the current one flag flips better?")
     ap.add_argument("--out", type=Path, default=Path("out/bench/yaw_ambiguity.json"))
     args = ap.parse_args()
     feature = None
@@ -229,6 +289,9 @@ def main() -> None:
             raise SystemExit(f"--case {spec}: expected NAME=RUN:DATA")
         cases[name] = analyse(Path(run), Path(data), args.split, feature=feature,
                               feature_min_points=args.feature_min_points)
+        if args.against_peak_mass:
+            cases[name]["against_peak_mass"] = against_peak_mass(Path(run), Path(data),
+                                                                 args.split)
         print(f"{name}: done", file=sys.stderr)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     import subprocess
@@ -243,6 +306,13 @@ def main() -> None:
     print(table(cases))
     if feature is not None:
         print(feature_table(cases))
+    for name, c in cases.items():
+        if "against_peak_mass" in c:
+            a, b = c["against_peak_mass"]["peak_mass"], c["against_peak_mass"]["current"]
+            print(f"{name}: mean confidence flipped {a['mean_confidence_flipped']} -> "
+                  f"{b['mean_confidence_flipped']}, not flipped "
+                  f"{a['mean_confidence_not_flipped']} -> {b['mean_confidence_not_flipped']} "
+                  "(peak mass -> current)")
     print(f"JSON: {args.out}  PNG: {args.out.with_suffix('.png')}")
 
 

@@ -3,7 +3,9 @@
 * Layers (``docs/dev/architecture.md``, its ``layers`` block): every import of a posevox module,
   at the top of a module or inside a function, goes to its own layer or one below; no modules
   import each other in a circle; every part of ``src/posevox`` has a layer.
-* Size: :func:`long_functions` finds the functions over a length.
+* Size: a function (in ``src``, ``bench`` or ``tests``) over 80 lines is listed as a warning,
+  one over 120 fails: a function should fit a screen, and a long one reads better as named
+  steps.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import ast
 import functools
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -207,6 +210,18 @@ def test_imports_go_down_the_layers() -> None:
 def test_no_modules_import_each_other_in_a_circle() -> None:
     found = circles(imports(SRC))
     assert found == [], "\n".join(" <-> ".join(g) for g in found)
+
+
+def test_functions_fit_a_screen() -> None:
+    roots = [SRC, ROOT / "bench", ROOT / "tests"]
+    near = [f"  {where}: {n} lines" for n, where in long_functions(roots, SIZE_WARN)
+            if n <= SIZE_MAX]
+    if near:
+        warnings.warn(f"{len(near)} functions over {SIZE_WARN} lines (split them into named "
+                      "steps):\n" + "\n".join(near), stacklevel=1)
+    too_long = [f"{where}: {n} lines" for n, where in long_functions(roots, SIZE_MAX)]
+    assert too_long == [], f"over {SIZE_MAX} lines:\n" + "\n".join(too_long)
+
 
 
 # --------------------------------------------------------------------------- the checks' own

@@ -128,7 +128,7 @@ NO_VALID_POINT = "no valid point: every coordinate is NaN or infinite"
 NO_POINT_IN_WORKSPACE = "no point in the workspace"
 
 
-# Stage-1 candidates that stage 2 checks (bench/stage1_peaks.py, docs/sim-to-real.md).
+# Stage-1 candidates that stage 2 checks (bench/sim_to_real.py peaks, docs/sim-to-real.md).
 DEFAULT_STAGE1_PEAKS = 3
 
 

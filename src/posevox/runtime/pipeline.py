@@ -93,7 +93,7 @@ def crop_batch(
 
 # A stage-1 peak below this confidence is not checked by stage 2 (run_nets(peaks > 1)): on
 # single-object frames the second peak's median is 1e-4 and its 90th percentile 1e-3, while
-# peaks that held the object beside a distractor had 2e-3 and more (bench/stage1_peaks.py on
+# peaks that held the object beside a distractor had 2e-3 and more (bench/sim_to_real.py peaks on
 # the drill's frames from bench/other_renderer.py).
 PEAK_FLOOR = 1e-3
 
@@ -241,7 +241,7 @@ def run_nets(
             than one, stage 2 runs at each and the answer is the candidate with the highest
             ``sqrt(peak confidence) x stage-2 confidence``: stage 2 has only seen the object
             in its crops, so it tells the object from another thing that took stage 1's
-            highest peak (``bench/stage1_peaks.py``). ``conf1`` is then the peaks' summed
+            highest peak (``bench/sim_to_real.py peaks``). ``conf1`` is then the peaks' summed
             confidence times the chosen one's share of ``peak x stage-2`` confidence (at least
             its own peak's): a clear single peak keeps its confidence, two peaks of which
             stage 2 vouches for one give that one the mass of both.
