@@ -304,3 +304,21 @@ def test_run_refine_adds_the_refinement_stage(run_dir: Path, tmp_path: Path) -> 
     assert len(rows) == 2
     for r in rows:
         assert "refine" in r["ms"] and isinstance(r["refined"], bool) and "refine_note" in r
+
+
+def test_the_chain_reuses_the_bench_fit_and_says_so(run_dir: Path) -> None:
+    from posevox.runtime.level_reuse import LevelReuse
+
+    T = camera_T_c2b()
+    alone = Estimator.load(run_dir)
+    chain = Chain([("a", Estimator.load(run_dir))], T, level_reuse=LevelReuse(every=3))
+    P = scene_points_c(np.random.default_rng(4), 0.45, 0.2, 40.0, T)
+    lines = []
+    for k in range(4):
+        ans = chain.process(SourceFrame(k, f"f{k}", T0 + k, cloud=PointCloud(P)))[0]
+        assert ans.prediction is not None
+        # the same cloud: the kept fit is its own, so every answer is the one it gets alone
+        _same(ans.prediction, alone.predict(P, T))
+        lines.append(ans.to_json()["level"]["reuse"])
+    assert [s.split(":")[0] for s in lines] == ["fitted", "reused", "reused", "fitted"]
+    assert lines[3] == "fitted: every 3 frames"

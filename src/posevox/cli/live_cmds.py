@@ -39,6 +39,7 @@ def register(sub: Any) -> None:
                    help="auto: ONNX Runtime where installed and the run is exported, else torch")
     n.add_argument("--refine", action="store_true", help="as posevox run --refine")
     add_peaks_argument(n)
+    add_level_refit_argument(n)
     n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
     n.set_defaults(func=_ros_node)
 
@@ -78,6 +79,7 @@ def register(sub: Any) -> None:
                    help="refine each pose by model-free ICP against the run's reference cloud "
                    "(kept only where it fits better; needs RUN/reference.ply)")
     add_peaks_argument(p)
+    add_level_refit_argument(p)
     p.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer (the paper's last stage): each "
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
@@ -86,6 +88,23 @@ def register(sub: Any) -> None:
     add_view_argument(p, "every frame (the cloud, the workspace, stage 1's heatmap and peaks, "
                       "the crop, the poses, the grasp, confidences and stage times) live")
     p.set_defaults(func=_run)
+
+
+def add_level_refit_argument(p: Any) -> None:
+    """``--level-refit N``: how often the chain fits the bench plane afresh."""
+    p.add_argument("--level-refit", type=int, default=30, metavar="N",
+                   help="fit the bench plane afresh at least every N frames and whenever the "
+                   "kept plane no longer fits the frame (moved by 1 mm or 0.1 deg, its inliers' "
+                   "spread or share changed); the line's level.reuse says which (default 30; "
+                   "1: every frame, each run answering exactly as posevox predict does)")
+
+
+def _level_reuse(args: argparse.Namespace) -> Any:
+    from posevox.runtime.level_reuse import LevelReuse
+
+    if args.level_refit < 1:
+        raise InputError(f"--level-refit must be >= 1, got {args.level_refit}")
+    return None if args.level_refit == 1 else LevelReuse(every=args.level_refit)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -115,7 +134,7 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
         chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
                            backend=args.backend, refine=args.refine,
-                           stage1_peaks=args.peaks)
+                           stage1_peaks=args.peaks, level_reuse=_level_reuse(args))
         if args.grasp:
             if calib is None or calib.T_b2r is None:
                 raise InputError(
@@ -179,7 +198,7 @@ def _ros_node(args: argparse.Namespace) -> int:
     T = load_T_c2b(args.calib)
     chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
                        backend=args.backend, refine=args.refine,
-                       stage1_peaks=args.peaks)
+                       stage1_peaks=args.peaks, level_reuse=_level_reuse(args))
     Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
     return 0
 

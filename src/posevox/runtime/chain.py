@@ -35,6 +35,7 @@ from posevox.errors import ConfigError, InputError, PoseVoxError
 from posevox.frames import angle_diff_deg, check_T
 from posevox.runtime.estimator import NO_VALID_POINT, Estimator, Prediction
 from posevox.runtime.level import level_box
+from posevox.runtime.level_reuse import LevelReuse, LevelTracker
 from posevox.runtime.pipeline import STAGES, stage_timer, to_base
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.sensing.sources import SourceFrame
@@ -139,6 +140,10 @@ class Chain:
             (:data:`BaseStage`).
         answer_stages: stages on each trusted answer after stage 2, in order
             (:data:`AnswerStage`), e.g. the grasp planner.
+        level_reuse: reuse each group's bench-plane fit over the frames while the camera and
+            the bench stay put (:class:`~posevox.runtime.level_reuse.LevelTracker`; the line's
+            ``level.reuse`` says which); None fits every frame afresh, so that every run
+            answers exactly as :meth:`Estimator.predict` does alone.
 
     Raises:
         ConfigError: no run, or two runs of one name.
@@ -151,6 +156,7 @@ class Chain:
         *,
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
+        level_reuse: LevelReuse | None = None,
     ) -> None:
         if not runs:
             raise ConfigError("chain: at least one run")
@@ -174,6 +180,12 @@ class Chain:
         self.groups: dict[tuple[Any, ...], list[int]] = {}
         for i, (_, est) in enumerate(runs):
             self.groups.setdefault((est.level_key, est.grid_key), []).append(i)
+        self.level_reuse = level_reuse
+        self.trackers: dict[tuple[Any, ...], LevelTracker] = {}
+        if level_reuse is not None:
+            for key, members in self.groups.items():
+                first = self.runs[members[0]][1]
+                self.trackers[key] = LevelTracker(first.workspace, first.level, level_reuse)
 
     @classmethod
     def load(
@@ -185,10 +197,12 @@ class Chain:
         min_confidence: float | None = None,
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
+        level_reuse: LevelReuse | None = None,
         **load_kwargs: Any,
     ) -> Chain:
         """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
         name answers as its object (``stats.json``), else as its folder's name.
+        ``level_reuse``: see the class.
 
         ``num_threads``: torch threads (one: see :meth:`Estimator.load`); ``load_kwargs`` go to
         :meth:`Estimator.load`.
@@ -203,7 +217,8 @@ class Chain:
                 obj = est.run.object
                 name = obj if isinstance(obj, str) and obj else Path(path).name
             pairs.append((name, est))
-        return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages)
+        return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages,
+                   level_reuse=level_reuse)
 
     @property
     def names(self) -> list[str]:
@@ -308,14 +323,19 @@ class Chain:
             with stage_timer(shared, stage_name):
                 Pb = fn(Pb)
         out: list[Prediction | None] = [None] * len(self.runs)
-        for members in self.groups.values():
+        for key, members in self.groups.items():
             first = self.runs[members[0]][1]
             lo, hi = level_box(first.workspace, first.level)
             mine = Pb
             if tuple(lo) != self.box_min_m or tuple(hi) != self.box_max_m:
                 mine = select_in_box(Pb, lo, hi)
             group_times: dict[str, float] = {}
-            mine, corr = first.level_frame(mine, times_ms=group_times)
+            tracker = self.trackers.get(key)
+            if tracker is None:
+                mine, corr = first.level_frame(mine, times_ms=group_times)
+            else:
+                with stage_timer(group_times, "level"):
+                    mine, corr = tracker(mine)
             grid, n_ws = first.workspace_voxels([mine], times_ms=group_times)
             for i in members:
                 own = {**shared, **group_times}

@@ -65,6 +65,9 @@ class LevelCorrection:
         n_inliers: of the fitted (subsampled) points, those within ``inlier_m`` of the plane.
         residual_mm: robust standard deviation of the inliers about the plane (1.4826 MAD).
         T_fix: (4, 4) rows, the base -> levelled transform applied (identity when not applied).
+        reuse: where a :class:`~posevox.runtime.level_reuse.LevelTracker` levelled the frame,
+            whether the kept fit was reused (and its check) or the frame fitted afresh (and
+            why); empty where the frame was fitted alone.
     """
 
     applied: bool
@@ -77,6 +80,7 @@ class LevelCorrection:
     n_inliers: int = 0
     residual_mm: float = math.nan
     T_fix: tuple[tuple[float, ...], ...] = field(default=_EYE, repr=False)
+    reuse: str = ""
 
     @property
     def T(self) -> NDArray[np.float64]:
@@ -134,6 +138,8 @@ class LevelCorrection:
             "n_inliers": self.n_inliers,
             "residual_mm": num(self.residual_mm, 3),
         }
+        if self.reuse:
+            out["reuse"] = self.reuse
         if self.applied:
             out["T_fix"] = [[round(v, 9) for v in r] for r in self.T_fix]
         return out
