@@ -93,3 +93,28 @@ def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
     p = fresh.predict(P, T)
     q = Estimator.load(run_dir, backend="torch").predict(P, T)
     assert abs(p.x_m - q.x_m) < 1e-5 and abs(p.confidence - q.confidence) < 1e-4
+
+
+def test_the_nets_read_the_occupied_cells_as_the_dense_grids(run_dir: Path) -> None:
+    """The fast nets' first layers from the grids' cells (posevox.nets.fronts): on torch and on
+    ONNX Runtime (its rest graphs) the poses are those of the dense grids."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    assert main(["export", str(run_dir), "--onnx"]) == 0
+    assert (run_dir / "onnx" / "stage1_map.onnx").is_file()
+    assert (run_dir / "onnx" / "stage2_patches.onnx").is_file()
+    ests = {(b, c): Estimator.load(run_dir, backend=b, cells=c)
+            for b in ("torch", "onnx") for c in (True, False)}
+    assert ests["onnx", True].takes_cells and not ests["onnx", False].takes_cells
+    assert ests["torch", True].takes_cells
+    T = camera_T_c2b()
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        x, y, yaw = rng.uniform(0.3, 0.7), rng.uniform(0.15, 0.35), rng.uniform(0, 360)
+        P = scene_points_c(rng, x, y, yaw, T)
+        ref = ests["torch", False].predict(P, T)
+        for e in ests.values():
+            p = e.predict(P, T)
+            assert abs(p.x_m - ref.x_m) < 1e-5 and abs(p.y_m - ref.y_m) < 1e-5
+            assert abs((p.yaw_deg - ref.yaw_deg + 180) % 360 - 180) < 1e-3
+            assert abs(p.confidence - ref.confidence) < 1e-4 and p.n_points == ref.n_points

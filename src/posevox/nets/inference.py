@@ -18,9 +18,12 @@ Other nets (the ``paper`` preset) are returned unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
@@ -34,7 +37,9 @@ from posevox.nets.estimators import (
     TranslationNet,
     translation_outputs,
 )
+from posevox.nets.fronts import rotation_front, translation_front
 from posevox.voxels import N_FEATURES
+from posevox.voxels.sparse import SparseGrid
 
 __all__ = ["FusedRotationNet", "FusedTranslationNet", "for_inference"]
 
@@ -79,6 +84,8 @@ class FusedTranslationNet(TranslationNet):
     w_col: torch.Tensor
     b_col: torch.Tensor
     original: Any
+    takes_cells = True
+    """:meth:`forward_cells` takes the grids as their occupied cells."""
 
     def __init__(self, net: FastTranslationNet) -> None:
         super().__init__(net.spec)
@@ -115,8 +122,27 @@ class FusedTranslationNet(TranslationNet):
         y = x.reshape(b, c, nd, k, h * w).transpose(1, 2).reshape(b, nd, c * k, h * w)
         y = torch.relu(torch.matmul(self.w_patch, y) + self.b_patch)  # (B, nd, C1, H * W)
         y = torch.relu(torch.matmul(self.w_col, y.reshape(b, -1, h * w)) + self.b_col)
-        y = y.reshape(b, -1, h, w)
+        return self.forward_map(y.reshape(b, -1, h, w))
+
+    def forward_map(self, y: torch.Tensor) -> Outputs:
+        """The 2D body and the heads on the collapsed (B, C2, H, W) map (:meth:`forward` after
+        its patch layer and collapse, or :meth:`front_cells`)."""
         return translation_outputs(self.body(y), self.head, self.null_head)
+
+    def front_cells(self, grids: Sequence[SparseGrid]) -> NDArray[np.float32]:
+        """The patch layer and the collapse on B grids' occupied cells
+        (:func:`posevox.nets.fronts.translation_front`): the (B, C2, H, W) map of
+        :meth:`forward_map`, as :meth:`forward` computes it from the dense grids."""
+        w1 = self.w_patch.detach().cpu().numpy()
+        b1 = self.b_patch.detach().cpu().numpy().reshape(-1)
+        wc = self.w_col.detach().cpu().numpy()
+        bc = self.b_col.detach().cpu().numpy().reshape(-1)
+        return np.stack([translation_front(g, self.kd, w1, b1, wc, bc) for g in grids])
+
+    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
+        """:meth:`forward` on B grids given as their occupied cells."""
+        y = torch.from_numpy(self.front_cells(grids)).to(self.w_patch.device)
+        return self.forward_map(y)
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """As :meth:`FastTranslationNet.decode`."""
@@ -140,6 +166,8 @@ class FusedRotationNet(RotationNet):
     original's."""
 
     refines = True
+    takes_cells = True
+    """:meth:`forward_cells` takes the crops as their occupied cells."""
     w_patch: torch.Tensor
     b_patch: torch.Tensor
     w_c3: torch.Tensor
@@ -195,7 +223,16 @@ class FusedRotationNet(RotationNet):
         # channels ordered (depth block, C, kd): a copy of whole H x W planes
         y = x.reshape(b, c, nd, kd, h, w).transpose(1, 2).reshape(b, nd * c * kd, h, w)
         y = torch.relu(F.conv2d(y, self.w_patch, self.b_patch, stride=(kh, kw), groups=nd))
+        top = F.max_pool2d((x[:, 0].amax(dim=1, keepdim=True) > 0).to(x.dtype), 2)
+        return self.forward_patches(y, top)
+
+    def forward_patches(self, y: torch.Tensor, top: torch.Tensor) -> Outputs:
+        """The rest of :meth:`forward` after its patch layer: ``y`` (B, nd * C1, H1, W1), the
+        patch layer's output, channels ordered (depth block, C1); ``top`` (B, 1, H1, W1), the
+        bird's-eye occupancy."""
+        b = y.shape[0]
         h1, w1 = y.shape[2:]
+        nd = self.nd
         c1 = y.shape[1] // nd
         # the 3x3x3 conv, stride s in depth, padding 1: output depth j sees input depths
         # s*j - 1 .. s*j + 1; zero planes pad the ends as the Conv3d's zero padding does
@@ -210,11 +247,27 @@ class FusedRotationNet(RotationNet):
         # (B * D2, C2, H1, W1) -> (B, D2 * C2, H1, W1): channels ordered (depth, C)
         y = y.reshape(b, -1, h1, w1)
         y = torch.relu(F.conv2d(y, self.w_col, self.b_col))
-        top = F.max_pool2d((x[:, 0].amax(dim=1, keepdim=True) > 0).to(x.dtype), 2)
         f = torch.cat([y, top], dim=1)
         z = self.head(torch.relu(self.fc(torch.flatten(self.body(f), 1))))
         n = z.shape[1] // 2 - 1
         return {"logits": z[:, :n], "offset": z[:, n : 2 * n], "dxy_cm": z[:, 2 * n :]}
+
+    def front_cells(
+        self, grids: Sequence[SparseGrid]
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """The patch layer and the bird's-eye occupancy on B crops' occupied cells
+        (:func:`posevox.nets.fronts.rotation_front`): (y, top) of :meth:`forward_patches`."""
+        c1 = self.w_patch.shape[0] // self.nd
+        w = self.w_patch[:c1].detach().cpu().numpy()
+        b = self.b_patch[:c1].detach().cpu().numpy()
+        fr = [rotation_front(g, self.k1, w, b) for g in grids]
+        return np.stack([f[0] for f in fr]), np.stack([f[1] for f in fr])
+
+    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
+        """:meth:`forward` on B crops given as their occupied cells."""
+        y, top = self.front_cells(grids)
+        dev = self.w_patch.device
+        return self.forward_patches(torch.from_numpy(y).to(dev), torch.from_numpy(top).to(dev))
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """As :meth:`FastRotationNet.decode`."""

@@ -2,7 +2,10 @@
 :mod:`posevox.nets.inference`) and ONNX Runtime (``posevox export RUN --onnx``).
 
 ``RUN/onnx/stage1.onnx`` and ``stage2.onnx`` are exported from the inference form of the nets
-(batch size free); ``RUN/onnx/export.json`` records the SHA-256 of the safetensors files they
+(batch size free), and beside them, for the fast nets, ``stage1_map.onnx`` and
+``stage2_patches.onnx``: the same nets after their first layers, which the runtime computes
+from the grids' occupied cells (:mod:`posevox.nets.fronts`, ``forward_cells``).
+``RUN/onnx/export.json`` records the SHA-256 of the safetensors files they
 came from, so that a run trained again is never served by stale graphs. Both backends give the
 same poses on the same clouds (``tests/runtime/test_backends.py``); :data:`BACKENDS` lists
 them. ONNX Runtime ran the nets about 1.5-2 times faster than torch on one CPU thread
@@ -70,14 +73,47 @@ def onnx_current(run: RunFolder) -> bool:
 
 
 class _Outputs(nn.Module):
-    def __init__(self, net: nn.Module, keys: tuple[str, ...]) -> None:
+    def __init__(self, net: nn.Module, keys: tuple[str, ...], method: str = "forward") -> None:
         super().__init__()
         self.net = net
         self.keys = keys
+        self.method = method
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.net(x)
+    def forward(self, *x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = getattr(self.net, self.method)(*x)
         return tuple(out[k] for k in self.keys)
+
+
+# the graphs of the nets after their first layers (posevox.nets.fronts): file, method, inputs
+_REST = {1: ("stage1_map.onnx", "forward_map", ("map",)),
+         2: ("stage2_patches.onnx", "forward_patches", ("patches", "top"))}
+
+
+def _rest_inputs(k: int, fused: Any) -> tuple[torch.Tensor, ...]:
+    """Example inputs of stage ``k``'s rest graph (batch 1)."""
+    _, h, w = fused.dhw
+    if k == 1:
+        return (torch.zeros(1, fused.w_col.shape[0], h, w),)
+    _, kh, kw = fused.k1
+    return (torch.zeros(1, fused.w_patch.shape[0], h // kh, w // kw),
+            torch.zeros(1, 1, h // kh, w // kw))
+
+
+def _export_graph(module: nn.Module, args: tuple[torch.Tensor, ...], target: Path,
+                  inputs: tuple[str, ...], keys: tuple[str, ...], opset: int) -> None:
+    with atomic_path(target) as tmp, warnings.catch_warnings():
+        # the TorchScript exporter warns of its own deprecation and of traced shape checks
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            module.eval(),
+            args,
+            str(tmp),
+            input_names=list(inputs),
+            output_names=list(keys),
+            dynamic_axes={**{i: {0: "batch"} for i in inputs}, **{o: {0: "batch"} for o in keys}},
+            opset_version=opset,
+            dynamo=False,
+        )
 
 
 def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
@@ -100,22 +136,15 @@ def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
         fused = for_inference(net)
         keys = _outputs(k, net)
         d, h, w = fused.dhw
-        x = torch.zeros(1, 4, d, h, w)
         target = out_dir / f"stage{k}.onnx"
-        with atomic_path(target) as tmp, warnings.catch_warnings():
-            # the TorchScript exporter warns of its own deprecation and of traced shape checks
-            warnings.simplefilter("ignore")
-            torch.onnx.export(
-                _Outputs(fused, keys).eval(),
-                (x,),
-                str(tmp),
-                input_names=["grid"],
-                output_names=list(keys),
-                dynamic_axes={"grid": {0: "batch"}, **{o: {0: "batch"} for o in keys}},
-                opset_version=opset,
-                dynamo=False,
-            )
+        _export_graph(_Outputs(fused, keys), (torch.zeros(1, 4, d, h, w),), target, ("grid",),
+                      keys, opset)
         written.append(target)
+        if hasattr(fused, "forward_cells"):
+            name, method, inputs = _REST[k]
+            _export_graph(_Outputs(fused, keys, method), _rest_inputs(k, fused),
+                          out_dir / name, inputs, keys, opset)
+            written.append(out_dir / name)
     atomic_write_json(
         out_dir / "export.json",
         {"weights_sha256": _weights_digest(run), "opset": opset, "torch": torch.__version__},
@@ -130,42 +159,68 @@ def _onnx_ready(run: RunFolder) -> bool:
         require("onnxruntime")
     except MissingExtraError:
         return False
-    if onnx_current(run):
+    if onnx_current(run) and _rest_current(run):
         return True
     try:
         require("onnx")
     except MissingExtraError:
         return False
     if not os.access(run.root, os.W_OK):
-        return False
+        return onnx_current(run)  # the full graphs serve, without the cells' path
     print(f"posevox: exporting {run.root} to ONNX (once; see posevox export)", file=sys.stderr)
     export_onnx(run.root)
     return onnx_current(run)
 
 
+def _rest_current(run: RunFolder) -> bool:
+    """Whether the run's rest graphs (after the first layers) are there, where its nets have
+    them (the fast nets)."""
+    net_kinds = (run.config.stage1.net, run.config.stage2.net)
+    return all((run.root / "onnx" / _REST[k][0]).is_file()
+               for k, kind in zip((1, 2), net_kinds) if kind == "fast")
+
+
+def _session(path: Path, num_threads: int) -> Any:
+    ort = require("onnxruntime")
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = num_threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    try:
+        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    except Exception as err:  # a damaged graph file
+        raise RunError(f"{path}: not a readable ONNX graph ({err})") from err
+
+
 class _OrtNet:
     """An ONNX Runtime session standing in for a stage net: called with a (B, 4, D, H, W)
-    tensor, it returns the net's output dict; ``decode`` is the torch net's."""
+    tensor, it returns the net's output dict; ``decode`` is the torch net's. Where the run has
+    the rest graph of a fast net, ``forward_cells`` runs the first layers on the grids'
+    occupied cells (the inference form's ``front_cells``) and the rest in ONNX Runtime."""
 
-    def __init__(self, path: Path, net: Any, keys: tuple[str, ...], num_threads: int) -> None:
-        ort = require("onnxruntime")
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = num_threads
-        so.inter_op_num_threads = 1
-        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        try:
-            self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-        except Exception as err:  # a damaged graph file
-            raise RunError(f"{path}: not a readable ONNX graph ({err})") from err
+    def __init__(self, path: Path, net: Any, keys: tuple[str, ...], num_threads: int,
+                 rest: tuple[Path, Any] | None = None) -> None:
+        self.session = _session(path, num_threads)
         self.net = net
         self.keys = keys
         self.refines = getattr(net, "refines", False)
         self.dhw = net.dhw
+        self.takes_cells = rest is not None  # else the runtime takes the dense path
+        if rest is not None:
+            self.rest = _session(rest[0], num_threads)
+            self.fused = rest[1]
+            self.rest_inputs = [i.name for i in self.rest.get_inputs()]
 
     def __call__(self, x: torch.Tensor) -> Outputs:
         arr = np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)
         outs = self.session.run(list(self.keys), {"grid": arr})
+        return {k: torch.from_numpy(v) for k, v in zip(self.keys, outs)}
+
+    def forward_cells(self, grids: Any) -> Outputs:
+        front = self.fused.front_cells(grids)
+        arrs = front if isinstance(front, tuple) else (front,)
+        outs = self.rest.run(list(self.keys), dict(zip(self.rest_inputs, arrs)))
         return {k: torch.from_numpy(v) for k, v in zip(self.keys, outs)}
 
     def decode(self, out: Outputs) -> Any:
@@ -214,7 +269,13 @@ def load_nets(
                 f"{run.root}: no ONNX graphs of the current weights; run `posevox export "
                 f"{run.root} --onnx`"
             )
-        o1 = _OrtNet(run.root / "onnx" / "stage1.onnx", net1, _outputs(1, net1), num_threads)
-        o2 = _OrtNet(run.root / "onnx" / "stage2.onnx", net2, _outputs(2, net2), num_threads)
-        return o1, o2, "onnx"  # type: ignore[return-value]
+        nets = []
+        for k, net in ((1, net1), (2, net2)):
+            fused = for_inference(net)
+            rest_path = run.root / "onnx" / _REST[k][0]
+            rest = (rest_path, fused) if hasattr(fused, "forward_cells") and rest_path.is_file() \
+                else None
+            nets.append(_OrtNet(run.root / "onnx" / f"stage{k}.onnx", net, _outputs(k, net),
+                                num_threads, rest))
+        return nets[0], nets[1], "onnx"  # type: ignore[return-value]
     return for_inference(net1), for_inference(net2), "torch"

@@ -336,7 +336,10 @@ class Chain:
             else:
                 with stage_timer(group_times, "level"):
                     mine, corr = tracker(mine)
-            grid, n_ws = first.workspace_voxels([mine], times_ms=group_times)
+            if all(self.runs[i][1].takes_cells for i in members):
+                grid, n_ws = first.workspace_input([mine], times_ms=group_times)
+            else:
+                grid, n_ws = first.workspace_voxels([mine], times_ms=group_times)
             for i in members:
                 own = {**shared, **group_times}
                 p = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]

@@ -21,11 +21,14 @@ from posevox.runs.config import LevelConfig
 from posevox.runtime.level import LevelCorrection, level_box, level_frame
 from posevox.runtime.pipeline import (
     ChainResult,
+    Grids,
     StageMaps,
     run_nets,
     stage_timer,
+    takes_cells,
     to_base,
     workspace_batch,
+    workspace_cells,
 )
 from posevox.runtime.refine import RefineConfig, Refiner, RefineResult
 from posevox.sensing.cloud import check_xyzrgb, units_hint
@@ -158,6 +161,10 @@ class Estimator:
         keep_maps: keep what the stages looked at in each prediction (``Prediction.maps``:
             the heatmap, the peaks, the crop) for a viewer; off by default, at no cost. It may
             be set on a loaded estimator (:attr:`keep_maps`).
+        cells: where both nets can (:attr:`takes_cells`), they read the grids as their occupied
+            cells and the dense grids are never made (:mod:`posevox.nets.fronts`; the same
+            answers to float rounding); False: the dense grids always. It may be set on a loaded
+            estimator (:attr:`cells`).
 
     Raises:
         RunError: ``refine`` on a run without ``reference.ply`` (trained before the
@@ -176,8 +183,10 @@ class Estimator:
         level: LevelConfig | None = None,
         stage1_peaks: int | None = None,
         keep_maps: bool = False,
+        cells: bool = True,
     ) -> None:
         self.keep_maps = bool(keep_maps)
+        self.cells = bool(cells)
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
         if stage1_peaks is None:
@@ -247,6 +256,7 @@ class Estimator:
         level: LevelConfig | None = None,
         stage1_peaks: int | None = None,
         keep_maps: bool = False,
+        cells: bool = True,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
@@ -255,7 +265,7 @@ class Estimator:
         badly (10x measured) when another process holds a core (measured on a shared
         2-core machine).
         ``min_confidence``, ``refine``, ``refine_config``, ``level``, ``stage1_peaks``,
-        ``keep_maps``: see the class.
+        ``keep_maps``, ``cells``: see the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
         :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
@@ -277,7 +287,7 @@ class Estimator:
         est = cls(
             run, net1, net2, min_confidence=min_confidence, refine=refine,
             refine_config=refine_config, level=level, stage1_peaks=stage1_peaks,
-            keep_maps=keep_maps,
+            keep_maps=keep_maps, cells=cells,
         )
         est.backend = chosen
         return est
@@ -377,6 +387,29 @@ class Estimator:
         with stage_timer(times_ms, "workspace_voxels"):
             return workspace_batch(points_b, spec, v.count_mode)
 
+    @property
+    def takes_cells(self) -> bool:
+        """Both nets read grids as their occupied cells (the fast nets' inference forms) and
+        :attr:`cells` is on: :meth:`workspace_input` gives cells, and the dense grids are never
+        made."""
+        return self.cells and takes_cells(self.net1) and takes_cells(self.net2)
+
+    def workspace_input(
+        self,
+        points_b: list[NDArray[np.float32]],
+        *,
+        times_ms: dict[str, float] | None = None,
+    ) -> tuple[Grids, NDArray[np.int64]]:
+        """Stage ``workspace_voxels`` as the nets read it: the grids' occupied cells
+        (:func:`~posevox.runtime.pipeline.workspace_cells`) where :attr:`takes_cells`, else
+        :meth:`workspace_voxels`; and the (B,) number of points in each."""
+        if not self.takes_cells:
+            return self.workspace_voxels(points_b, times_ms=times_ms)
+        v = self.config.voxel
+        spec = workspace_grid(self.workspace, v.workspace_shape_xyz)
+        with stage_timer(times_ms, "workspace_voxels"):
+            return workspace_cells(points_b, spec, v.count_mode)
+
     def predict_base(
         self,
         points_b: list[NDArray[np.float32]],
@@ -392,12 +425,12 @@ class Estimator:
         frame, for the refinement (default: the training camera's).
         """
         times = {} if times_ms is None else times_ms
-        grid, n_ws = self.workspace_voxels(points_b, times_ms=times)
+        grid, n_ws = self.workspace_input(points_b, times_ms=times)
         return self.predict_grid(grid, n_ws, points_b, times_ms=times, camera_b=camera_b)
 
     def predict_grid(
         self,
-        grid: NDArray[np.float32],
+        grid: Grids,
         n_ws: NDArray[np.int64],
         points_b: list[NDArray[np.float32]],
         *,
@@ -408,7 +441,8 @@ class Estimator:
         run's with the same :attr:`grid_key`): what several runs on one frame share.
 
         Args:
-            grid: (B, 4, nz, ny, nx) stage-1 grids.
+            grid: (B, 4, nz, ny, nx) stage-1 grids, or B grids of occupied cells
+                (:meth:`workspace_input`; :data:`~posevox.runtime.pipeline.Grids`).
             n_ws: (B,) the points in each grid (fewer than ``min_points``: no prediction).
             points_b: the B base-frame clouds, for the crops.
             times_ms, camera_b: as :meth:`predict_base`.
@@ -434,7 +468,9 @@ class Estimator:
         if todo:
             cfg = self.config
             assert cfg.voxel.crop_box_m is not None
-            sub = grid if len(todo) == len(grid) else grid[todo]
+            sub: Grids = grid
+            if len(todo) != len(grid):
+                sub = grid[todo] if isinstance(grid, np.ndarray) else [grid[i] for i in todo]
             res = run_nets(
                 self.net1,
                 self.net2,
@@ -450,6 +486,7 @@ class Estimator:
                 times_ms=times,
                 peaks=self.stage1_peaks,
                 keep_maps=self.keep_maps,
+                cells=self.takes_cells,
             )
             refs: list[RefineResult | None] = [None] * len(todo)
             if self.refiner is not None:

@@ -19,19 +19,30 @@ from numpy.typing import NDArray
 
 from posevox.nets import Heatmap, RotationNet, TranslationNet, yaw_confidence
 from posevox.voxels import GridSpec, crop_grid, points_to_base_in_box, voxelise, workspace_grid
+from posevox.voxels.sparse import SparseGrid, voxelise_sparse
 from posevox.workspace import Workspace
 
 __all__ = [
     "STAGES",
     "ChainResult",
+    "Grids",
     "StageMaps",
     "crop_batch",
+    "crop_cells",
+    "dense_grids",
     "run_chain",
     "run_nets",
     "stage_timer",
+    "takes_cells",
     "to_base",
     "workspace_batch",
+    "workspace_cells",
 ]
+
+Grids = NDArray[np.float32] | Sequence[SparseGrid]
+"""Stage-1 grids: a (B, 4, nz, ny, nx) batch (:func:`workspace_batch`) or B grids as their
+occupied cells (:func:`workspace_cells`), which nets with ``takes_cells`` read without the
+dense grid (:mod:`posevox.nets.fronts`)."""
 
 STAGES = ("to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine")
 """The stages of one frame, in order: the cloud to the base frame and cut to the workspace
@@ -68,6 +79,44 @@ def workspace_batch(
     for i, P in enumerate(points_b):
         _, n[i] = voxelise(P, spec, count_mode, out=out[i])
     return out, n
+
+
+def workspace_cells(
+    points_b: Sequence[NDArray[np.float32]], spec: GridSpec, count_mode: str
+) -> tuple[list[SparseGrid], NDArray[np.int64]]:
+    """:func:`workspace_batch` as B grids of occupied cells (:func:`voxelise_sparse`) and the
+    (B,) number of points in each."""
+    grids = [voxelise_sparse(P, spec, count_mode) for P in points_b]
+    return grids, np.asarray([g.n_in for g in grids], np.int64)
+
+
+def crop_cells(
+    points_b: Sequence[NDArray[np.float32]],
+    centres_xy_m: NDArray[np.floating],
+    box_m: tuple[float, float, float],
+    z_min_m: float,
+    shape_xyz: tuple[int, int, int],
+    count_mode: str,
+) -> tuple[list[SparseGrid], NDArray[np.int64]]:
+    """:func:`crop_batch` as B crops of occupied cells and the (B,) points in each."""
+    grids = [
+        voxelise_sparse(
+            P, crop_grid((float(c[0]), float(c[1])), box_m, z_min_m, shape_xyz), count_mode)
+        for P, c in zip(points_b, np.asarray(centres_xy_m, np.float64))
+    ]
+    return grids, np.asarray([g.n_in for g in grids], np.int64)
+
+
+def dense_grids(grids: Grids) -> NDArray[np.float32]:
+    """Stage-1 grids as a (B, 4, nz, ny, nx) batch."""
+    if isinstance(grids, np.ndarray):
+        return grids
+    return np.stack([g.dense() for g in grids]) if len(grids) else np.zeros((0,), np.float32)
+
+
+def takes_cells(net: object) -> bool:
+    """Whether a stage net reads grids as their occupied cells (``forward_cells``)."""
+    return bool(getattr(net, "takes_cells", False))
 
 
 def crop_batch(
@@ -215,7 +264,7 @@ def run_chain(
 def run_nets(
     net1: TranslationNet,
     net2: RotationNet,
-    grid: NDArray[np.float32],
+    grid: Grids,
     n_ws: NDArray[np.int64],
     points_b: Sequence[NDArray[np.float32]],
     *,
@@ -229,12 +278,15 @@ def run_nets(
     times_ms: dict[str, float] | None = None,
     peaks: int = 1,
     keep_maps: bool = False,
+    cells: bool | None = None,
 ) -> ChainResult:
     """Stages ``stage1``, ``crop_voxels`` and ``stage2`` on a voxelised batch.
 
     Args:
-        grid: (B, 4, nz, ny, nx) workspace grids (:func:`workspace_batch`), possibly shared by
-            several runs whose workspace, grid and count mode agree.
+        grid: (B, 4, nz, ny, nx) workspace grids (:func:`workspace_batch`) or B grids of
+            occupied cells (:func:`workspace_cells`; :data:`Grids`), possibly shared by
+            several runs whose workspace, grid and count mode agree. Nets that take cells
+            (``takes_cells``) read the crops as cells too.
         n_ws: (B,) points that fell in each grid.
         points_b: the B base-frame clouds the crops are cut from.
         peaks: stage-1 candidates per cloud (:meth:`TranslationNet.decode_peaks`). With more
@@ -247,13 +299,18 @@ def run_nets(
             stage 2 vouches for one give that one the mass of both.
         keep_maps: also return what the stages looked at (``ChainResult.maps``: the heatmap,
             the peaks, the crop) for a viewer; off, nothing more is computed.
+        cells: the nets read the grids and crops as their occupied cells where they can
+            (``takes_cells``); False: the dense grids always; None: where they can.
 
     The rest as :func:`run_chain`.
     """
     n_b = len(points_b)
     if xy1_m is None:
         with stage_timer(times_ms, "stage1"):
-            out1 = net1(torch.from_numpy(grid).to(device))
+            if cells is not False and takes_cells(net1) and not isinstance(grid, np.ndarray):
+                out1 = net1.forward_cells(grid)  # type: ignore[operator]
+            else:
+                out1 = net1(torch.from_numpy(dense_grids(grid)).to(device))
             xy1_t, conf1_t = net1.decode_peaks(out1, peaks)  # (B, k, 2), (B, k)
             xy1 = xy1_t.double().cpu().numpy().reshape(-1, 2)
             conf1 = conf1_t.double().cpu().numpy().reshape(-1)
@@ -279,13 +336,16 @@ def run_nets(
     modes: dict[str, torch.Tensor] = {}
     n_crop = np.zeros(len(points_b), np.int64)
     probs = offsets = None
+    cells = cells is not False and takes_cells(net2)
     for p in range(passes):
         with stage_timer(times_ms, "crop_voxels"):
-            crops, n_crop = crop_batch(
-                points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode
-            )
+            make = crop_cells if cells else crop_batch
+            crops, n_crop = make(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
         with stage_timer(times_ms, "stage2"):
-            out2 = net2(torch.from_numpy(crops).to(device))
+            if cells:
+                out2 = net2.forward_cells(crops)  # type: ignore[operator]
+            else:
+                out2 = net2(torch.from_numpy(crops).to(device))
             yaw_t, dxy_t, conf2_t = net2.decode(out2)
             yaw = yaw_t.double().cpu().numpy()
             conf2 = conf2_t.double().cpu().numpy()
