@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -118,3 +119,53 @@ def test_the_nets_read_the_occupied_cells_as_the_dense_grids(run_dir: Path) -> N
             assert abs(p.x_m - ref.x_m) < 1e-5 and abs(p.y_m - ref.y_m) < 1e-5
             assert abs((p.yaw_deg - ref.yaw_deg + 180) % 360 - 180) < 1e-3
             assert abs(p.confidence - ref.confidence) < 1e-4 and p.n_points == ref.n_points
+
+
+def test_int8_graphs_agree_with_the_float_ones(run_dir: Path) -> None:
+    """``posevox export --int8``: INT8 rest graphs calibrated on the run's training samples,
+    taken by ``auto``; their outputs stay near the float graphs' and their poses near the float
+    poses; new weights make them stale."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    from posevox.runtime.backends import int8_current
+
+    assert main(["export", str(run_dir), "--onnx"]) == 0
+    with pytest.raises(RunError, match="--int8"):
+        Estimator.load(run_dir, backend="onnx-int8")
+    assert main(["export", str(run_dir), "--onnx", "--int8", "--calib-samples", "8"]) == 0
+    assert int8_current(RunFolder.open(run_dir))
+    q = Estimator.load(run_dir)
+    assert q.backend == "onnx-int8" and q.takes_cells
+    f = Estimator.load(run_dir, backend="onnx")
+    T = camera_T_c2b()
+    rng = np.random.default_rng(4)
+    from posevox.runtime.level import level_box
+    from posevox.runtime.pipeline import crop_cells, to_base
+
+    cfg = f.config
+    assert cfg.voxel.crop_box_m is not None
+    for _ in range(4):
+        x, y, yaw = rng.uniform(0.3, 0.7), rng.uniform(0.15, 0.35), rng.uniform(0, 360)
+        P = scene_points_c(rng, x, y, yaw, T)
+        Pb, _ = f.level_frame(to_base(P, T, *level_box(f.workspace, f.level)))
+        grids, _ = f.workspace_input([Pb])
+        crops, _ = crop_cells([Pb], np.array([[x, y]]), cfg.voxel.crop_box_m,
+                              cfg.workspace.min_m[2], cfg.voxel.crop_shape_xyz,
+                              cfg.voxel.count_mode)
+        # a 1-epoch run: its answers are not confident, its outputs are what to compare
+        pairs: list[tuple[Any, Any, Any]] = [(f.net1, q.net1, grids), (f.net2, q.net2, crops)]
+        for fl, i8, cells in pairs:
+            a, b = fl.forward_cells(cells), i8.forward_cells(cells)
+            assert a.keys() == b.keys()
+            for k in a:  # within 5 % of the output's magnitude
+                scale = float(a[k].abs().max())
+                assert float((a[k] - b[k]).abs().max()) <= 0.05 * scale, k
+        assert q.predict(P, T).found
+    w8 = run_dir / "stage1.safetensors"
+    from safetensors.torch import load_file, save_file
+
+    sd = load_file(str(w8))
+    key = next(k for k in sd if k.endswith("weight"))
+    sd[key] = sd[key] * 1.01
+    save_file(sd, str(w8))
+    assert not int8_current(RunFolder.open(run_dir))

@@ -11,6 +11,9 @@ from posevox.cli.estimator_cmds import add_peaks_argument
 from posevox.cli.view_opts import add_view_argument, finish_view, open_view
 from posevox.errors import InputError
 
+# posevox.runtime.backends.BACKENDS, not imported here: the CLI starts without torch
+BACKENDS = ("auto", "torch", "onnx", "onnx-int8")
+
 __all__ = ["register"]
 
 
@@ -20,6 +23,14 @@ def register(sub: Any) -> None:
     e.add_argument("run", type=Path, help="a trained run folder (posevox train)")
     e.add_argument("--onnx", action="store_true", required=True,
                    help="write RUN/onnx/stage{1,2}.onnx (needs the onnx extra)")
+    e.add_argument("--int8", action="store_true",
+                   help="also INT8 graphs (ONNX Runtime static quantisation) calibrated on "
+                   "training samples; --backend auto then takes them (check the run's accuracy "
+                   "with posevox evaluate RUN DATA, which takes them too)")
+    e.add_argument("--calib-data", nargs="+", type=Path, default=None, metavar="DATA",
+                   help="datasets to calibrate on (default: the run's training datasets)")
+    e.add_argument("--calib-samples", type=int, default=64, metavar="N",
+                   help="training samples to calibrate on (default 64)")
     e.set_defaults(func=_export)
 
     n = sub.add_parser(
@@ -35,8 +46,9 @@ def register(sub: Any) -> None:
     n.add_argument("--min-confidence", type=float, default=None, metavar="C",
                    help="answers below this are not published (default: each run's threshold)")
     n.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    n.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
-                   help="auto: ONNX Runtime where installed and the run is exported, else torch")
+    n.add_argument("--backend", choices=BACKENDS, default="auto",
+                   help="auto: ONNX Runtime where installed and the run is exported (its INT8 "
+                   "graphs where posevox export --int8 made them), else torch")
     n.add_argument("--refine", action="store_true", help="as posevox run --refine")
     add_peaks_argument(n)
     add_level_refit_argument(n)
@@ -72,8 +84,9 @@ def register(sub: Any) -> None:
     p.add_argument("--min-confidence", type=float, default=None,
                    help="answers below this are skipped (default: each run's threshold)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    p.add_argument("--backend", choices=("auto", "torch", "onnx"), default="auto",
-                   help="auto: ONNX Runtime where installed and the run is exported, else torch")
+    p.add_argument("--backend", choices=BACKENDS, default="auto",
+                   help="auto: ONNX Runtime where installed and the run is exported (its INT8 "
+                   "graphs where posevox export --int8 made them), else torch")
     p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
     p.add_argument("--refine", action="store_true",
                    help="refine each pose by model-free ICP against the run's reference cloud "
@@ -183,6 +196,13 @@ def _export(args: argparse.Namespace) -> int:
 
     for path in export_onnx(args.run):
         print(f"written: {path}")
+    if args.int8:
+        from posevox.runtime.quantize import quantize_run
+
+        if args.calib_samples < 1:
+            raise InputError(f"export: --calib-samples must be >= 1, got {args.calib_samples}")
+        for path in quantize_run(args.run, args.calib_data, args.calib_samples):
+            print(f"written: {path}")
     return 0
 
 

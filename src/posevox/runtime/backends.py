@@ -35,9 +35,13 @@ from posevox.nets.estimators import Outputs
 from posevox.nets.inference import for_inference
 from posevox.runs import RunFolder
 
-__all__ = ["BACKENDS", "export_onnx", "load_nets", "onnx_current"]
+__all__ = ["BACKENDS", "INT8_GRAPHS", "export_onnx", "int8_current", "load_nets", "onnx_current"]
 
-BACKENDS = ("auto", "torch", "onnx")
+BACKENDS = ("auto", "torch", "onnx", "onnx-int8")
+
+INT8_GRAPHS = {1: "stage1_map.int8.onnx", 2: "stage2_patches.int8.onnx"}
+"""The INT8 graph of each stage's rest (after the first layers), in ``RUN/onnx``
+(:mod:`posevox.runtime.quantize`)."""
 
 _OUTPUTS = {1: ("heat", "offset"), 2: ("logits", "offset", "dxy_cm")}
 
@@ -172,6 +176,20 @@ def _onnx_ready(run: RunFolder) -> bool:
     return onnx_current(run)
 
 
+def int8_current(run: RunFolder) -> bool:
+    """Whether the run has INT8 graphs quantised from its current weights
+    (``posevox export RUN --onnx --int8``)."""
+    meta = run.root / "onnx" / "export.json"
+    if not onnx_current(run) or not all((run.root / "onnx" / g).is_file()
+                                        for g in INT8_GRAPHS.values()):
+        return False
+    try:
+        rec = json.loads(meta.read_text(encoding="utf-8")).get("int8") or {}
+    except (OSError, json.JSONDecodeError):
+        return False
+    return bool(rec.get("weights_sha256") == _weights_digest(run))
+
+
 def _rest_current(run: RunFolder) -> bool:
     """Whether the run's rest graphs (after the first layers) are there, where its nets have
     them (the fast nets)."""
@@ -250,12 +268,16 @@ def load_nets(
 
     ``"torch"``: the inference form of the nets (:func:`posevox.nets.inference.for_inference`)
     on ``device``. ``"onnx"``: ONNX Runtime on the CPU from ``RUN/onnx`` (run
-    ``posevox export RUN --onnx`` first). ``"auto"``: ONNX Runtime where it is installed and
-    the device is the CPU (graphs exported now where missing or stale and the folder is
-    writable), else torch.
+    ``posevox export RUN --onnx`` first). ``"onnx-int8"``: the same with the INT8 rest graphs
+    (``posevox export RUN --onnx --int8``, :mod:`posevox.runtime.quantize`) behind the float
+    first layers on the grids' cells. ``"auto"``: ONNX Runtime where it is installed and the
+    device is the CPU (graphs exported now where missing or stale and the folder is writable),
+    its INT8 graphs where the run has current ones (only a user's ``--int8`` makes them), else
+    torch.
 
     Raises:
-        RunError: ``"onnx"`` asked for and the graphs are missing or stale.
+        RunError: ``"onnx"`` (``"onnx-int8"``) asked for and the graphs (INT8 graphs) are
+            missing or stale.
         MissingExtraError: ``"onnx"`` asked for and onnxruntime is missing.
     """
     if backend not in BACKENDS:
@@ -263,7 +285,14 @@ def load_nets(
     net1, net2 = run.load_nets(device)
     if backend == "auto":
         backend = "onnx" if device.type == "cpu" and _onnx_ready(run) else "torch"
-    if backend == "onnx":
+        if backend == "onnx" and int8_current(run):
+            backend = "onnx-int8"  # the user quantised this run: posevox export --int8
+    if backend == "onnx-int8" and not int8_current(run):
+        raise RunError(
+            f"{run.root}: no INT8 graphs of the current weights; run `posevox export "
+            f"{run.root} --onnx --int8`"
+        )
+    if backend in ("onnx", "onnx-int8"):
         if not onnx_current(run):
             raise RunError(
                 f"{run.root}: no ONNX graphs of the current weights; run `posevox export "
@@ -272,10 +301,11 @@ def load_nets(
         nets = []
         for k, net in ((1, net1), (2, net2)):
             fused = for_inference(net)
-            rest_path = run.root / "onnx" / _REST[k][0]
+            rest_path = run.root / "onnx" / (
+                INT8_GRAPHS[k] if backend == "onnx-int8" else _REST[k][0])
             rest = (rest_path, fused) if hasattr(fused, "forward_cells") and rest_path.is_file() \
                 else None
             nets.append(_OrtNet(run.root / "onnx" / f"stage{k}.onnx", net, _outputs(k, net),
                                 num_threads, rest))
-        return nets[0], nets[1], "onnx"  # type: ignore[return-value]
+        return nets[0], nets[1], backend  # type: ignore[return-value]
     return for_inference(net1), for_inference(net2), "torch"

@@ -1,0 +1,158 @@
+"""INT8 graphs of a run's nets: ONNX Runtime static quantisation calibrated on training crops
+(issue 18).
+
+``posevox export RUN --onnx --int8`` writes ``RUN/onnx/stage1_map.int8.onnx`` and
+``stage2_patches.int8.onnx``: the nets after their first layers (which the runtime computes from
+the grids' occupied cells in float, :mod:`posevox.nets.fronts`) with 8-bit weights (per output
+channel) and 8-bit activations, in the QDQ format. The activations' ranges come from what the
+nets see on ``n`` training samples of the run's own datasets: each cloud through the chain's
+``to_base`` and re-levelling, its workspace grid and its crop at the label (the crops stage 2
+trains on). ``export.json`` records the samples and the weights' SHA-256 under ``int8``, and
+the ``onnx-int8`` backend (:func:`posevox.runtime.backends.load_nets`) refuses stale graphs.
+
+On one AVX2 core these graphs ran 1.6x (stage 1) and 1.9x (stage 2) faster than the float ones
+(``bench/latency.py --levers``); whether the poses stay is measured per run, on its test split
+(``bench/latency.py --accuracy``), not assumed.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from posevox._io import atomic_path, atomic_write_json
+from posevox.data import Dataset
+from posevox.errors import RunError
+from posevox.extras import require
+from posevox.nets.inference import for_inference
+from posevox.runs import RunFolder
+from posevox.runtime.backends import (
+    _REST,
+    INT8_GRAPHS,
+    _weights_digest,
+    export_onnx,
+    onnx_current,
+)
+from posevox.runtime.level import level_box, level_frame
+from posevox.voxels import crop_grid, points_to_base_in_box, workspace_grid
+from posevox.voxels.sparse import voxelise_sparse
+
+__all__ = ["calibration_inputs", "quantize_run"]
+
+
+def _datasets(run: RunFolder, data: list[str | Path] | None) -> list[Path]:
+    if data:
+        return [Path(d) for d in data]
+    sets = run.stats.get("datasets")
+    roots = [Path(s["root"]) for s in sets if isinstance(s, dict) and "root" in s] \
+        if isinstance(sets, list) else []
+    if not roots:
+        raise RunError(f"{run.root}: stats.json names no dataset; give the training data")
+    return roots
+
+
+def calibration_inputs(
+    run: RunFolder, data: list[str | Path] | None = None, n: int = 64
+) -> tuple[list[dict[str, NDArray[np.float32]]], list[dict[str, NDArray[np.float32]]], list[str]]:
+    """What the rest graphs see on ``n`` training samples (evenly over the datasets' train
+    splits): stage 1's collapsed maps and stage 2's patch layers on the crops at the labels, as
+    the graphs' input dicts; and the samples used (``dataset#index``).
+
+    Raises:
+        RunError: no dataset to read, or no training sample in them.
+    """
+    cfg = run.config
+    net1, net2 = run.load_nets(torch.device("cpu"))
+    f1, f2 = for_inference(net1), for_inference(net2)
+    if not (hasattr(f1, "front_cells") and hasattr(f2, "front_cells")):
+        raise RunError(f"{run.root}: only the fast nets have INT8 graphs")
+    assert cfg.voxel.crop_box_m is not None
+    spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
+    lo, hi = level_box(cfg.workspace, cfg.level)
+    pool: list[tuple[Dataset, int]] = []
+    for root in _datasets(run, data):
+        ds = Dataset.open(root)
+        pool += [(ds, int(i)) for i in ds.split_indices("train")]
+    if not pool:
+        raise RunError(f"{run.root}: no training sample to calibrate on")
+    pick = np.linspace(0, len(pool) - 1, min(n, len(pool))).astype(np.int64)
+    maps, crops, used = [], [], []
+    for j in pick:
+        ds, i = pool[int(j)]
+        x, y, yaw = (float(v) for v in ds.labels()[i][:3])
+        Pb = points_to_base_in_box(ds.load_cloud(i).points, ds.info.T_c2b, lo, hi)
+        L, corr = level_frame(Pb, cfg.workspace, cfg.level)
+        xl, yl, _ = corr.from_base(x, y, yaw)
+        maps.append({"map": f1.front_cells([voxelise_sparse(L, spec, cfg.voxel.count_mode)])})
+        cs = crop_grid((xl, yl), cfg.voxel.crop_box_m, cfg.workspace.min_m[2],
+                       cfg.voxel.crop_shape_xyz)
+        pat, top = f2.front_cells([voxelise_sparse(L, cs, cfg.voxel.count_mode)])
+        crops.append({"patches": pat, "top": top})
+        used.append(f"{ds.root}#{i}")
+    return maps, crops, used
+
+
+class _Reader:
+    """onnxruntime.quantization's CalibrationDataReader over a list of input dicts."""
+
+    def __init__(self, inputs: list[dict[str, NDArray[np.float32]]]) -> None:
+        self.inputs = iter(inputs)
+
+    def get_next(self) -> dict[str, NDArray[np.float32]] | None:
+        return next(self.inputs, None)
+
+
+def quantize_run(
+    run_dir: str | Path, data: list[str | Path] | None = None, n: int = 64
+) -> list[Path]:
+    """Write the run's INT8 rest graphs (see the module docstring) beside its float graphs
+    (``posevox export RUN --onnx`` first; they are exported here where missing or stale).
+
+    Args:
+        run_dir: a run with the fast nets.
+        data: the datasets to calibrate on (default: the run's training datasets).
+        n: training samples to calibrate on.
+
+    Returns:
+        The files written, and ``RUN/onnx/export.json``.
+
+    Raises:
+        RunError: the run cannot be read, has other nets, or no data to calibrate on.
+        MissingExtraError: onnx or onnxruntime is missing (the ``onnx`` extra).
+    """
+    require("onnx")
+    require("onnxruntime")
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    run = RunFolder.open(run_dir)
+    out_dir = run.root / "onnx"
+    if not (onnx_current(run) and all((out_dir / _REST[k][0]).is_file() for k in (1, 2))):
+        export_onnx(run.root)
+    maps, crops, used = calibration_inputs(run, data, n)
+    written = []
+    with tempfile.TemporaryDirectory() as tmp_dir, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for k, inputs in ((1, maps), (2, crops)):
+            pre = Path(tmp_dir) / f"stage{k}_pre.onnx"
+            quant_pre_process(str(out_dir / _REST[k][0]), str(pre))
+            target = out_dir / INT8_GRAPHS[k]
+            with atomic_path(target) as tmp:
+                quantize_static(str(pre), str(tmp), _Reader(inputs),
+                                quant_format=QuantFormat.QDQ, per_channel=True,
+                                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+            written.append(target)
+    meta_path = out_dir / "export.json"
+    meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
+    meta["int8"] = {"weights_sha256": _weights_digest(run), "samples": used, "n": len(used),
+                    "format": "QDQ, per-channel QInt8 weights, QUInt8 activations (MinMax)"}
+    atomic_write_json(meta_path, meta)
+    return [*written, meta_path]
+
