@@ -1,28 +1,47 @@
-"""Latency of the live chain on full Kinect v2 clouds (512 x 424 = 217,088 points).
+"""Latency of the live chain on full Kinect v2 clouds (512 x 424 = 217,088 points), each stage
+beside its limit, for the levers of issue 18 side by side.
 
-Measures, each in a cold process (a fresh interpreter that loads the runs and replays a bag):
+* **Variants** (``--variants``), each a configuration of the chain, measured in cold processes
+  (a fresh interpreter loads the runs and replays a bag), in interleaved rounds (``--rounds``:
+  every variant once per round, so that the machine's load falls on all alike):
 
-* per stage and end to end (median and 95th percentile, ms) for one run and for three runs at
-  once, on each backend: ``eager`` (the trained nets as they are), ``torch`` (their inference
-  form, :mod:`posevox.nets.inference`) and ``onnx`` (ONNX Runtime; exported here if missing);
-* the first frame of the cold process apart (JIT and allocation), not in the medians;
-* replay: clouds per second reading the bag alone, and through ``posevox run``'s loop (reading
-  in a thread, the chain in the main one);
-* peak resident memory (VmHWM) of ``posevox run`` over a 1000-frame bag at frames 100 and 1000;
-* with ``--accuracy DATA``: the Table I metrics of each backend on a dataset's test split (the
-  inference forms must not move a pose).
+  - ``before``: the chain as it was: ONNX Runtime on the dense grids, the bench fitted on every
+    frame (with ``--before-src DIR``: run from another tree's ``src``, e.g. a worktree of the
+    commit before the levers, with only the options it knows);
+  - ``cells``: the nets' first layers from the grids' occupied cells (:mod:`posevox.nets.fronts`);
+  - ``cells+reuse``: and the bench-plane fit reused (``--level-refit 30``,
+    :mod:`posevox.runtime.level_reuse`);
+  - ``cells+reuse+int8``: and the INT8 rest graphs (``posevox export --int8``; made here in the
+    run folder where missing);
+  - ``torch``, ``torch-dense``, ``eager``: the torch inference form with every lever, without
+    the cells, and the trained nets as they are.
+
+  Per stage (and ``chain``, everything after reading): the median and the 95th percentile over
+  the frames after the first, for one run and for three (the runs of ``--runs``, the first
+  repeated where fewer than three), in wall time and (``--clock cpu``) in the thread's CPU
+  time, which another process on the core does not inflate.
+* **Limits** (``--limits``): the machine's one-core copy bandwidth and plain 3 x 3 conv rate
+  (:mod:`posevox.runtime.cost`) and, per stage, what it cannot go below: the bytes it moves
+  (``to_base``: the cloud read and the box's points written; ``level``: those read, the
+  workspace's written; the voxelisers: the workspace's points read and the grid or cells
+  written) over the bandwidth, and the nets' FLOPs (from their ONNX graphs' shapes, at each
+  frame's stage-2 rows) over the conv rate; the distance to the limit as their ratio.
+* **Accuracy** (``--accuracy RUN=DATA``): Table I metrics of each variant on the dataset's test
+  split, the same samples for all (the test split as one camera's stream for the level reuse),
+  and each variant's largest pose difference from ``before``.
 
 The bag is written once into ``--work`` from the lab's camera watching the first run's object
 (rests and moves, :class:`posevox.lab.stream.LabSource`), 20 distinct clouds repeated with fresh
 stamps up to the length needed.
 
-    nice -n 10 .venv/bin/python bench/latency.py --runs /work/cache/zoo/detergent_run \\
-        /work/cache/zoo/watering_pot_run /work/cache/zoo/mug_run --work /work/cache/latency \\
-        --accuracy /work/cache/zoo/detergent_data --out out/bench/latency.json
+    nice -n 10 .venv/bin/python bench/latency.py --runs /work/cache/speed/runs/watering_pot \\
+        /work/cache/speed/runs/detergent --work /work/cache/speed/latency --frames 60 \\
+        --rounds 3 --clock wall cpu --limits \\
+        --accuracy /work/cache/speed/runs/watering_pot=/work/cache/zoo/watering_pot_data \\
+        --out /work/cache/speed/latency/latency.json
 
-Prints a table and writes JSON (``--out``). Threads: one torch / ONNX Runtime thread unless
-``--threads``; the machine's other load is reported (``os.getloadavg``) since these 2 cores are
-shared.
+Prints a table and writes JSON (``--out``). One torch / ONNX Runtime / numba thread; the
+machine's load is reported (``os.getloadavg``) since these 2 cores are shared.
 """
 
 from __future__ import annotations
@@ -41,6 +60,16 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 TOPIC = "/kinect2/sd/points"
+STAGES = ("to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2", "chain")
+VARIANTS: dict[str, dict[str, Any]] = {
+    "before": {"backend": "onnx", "cells": False, "reuse": None},
+    "cells": {"backend": "onnx", "cells": True, "reuse": None},
+    "cells+reuse": {"backend": "onnx", "cells": True, "reuse": 30},
+    "cells+reuse+int8": {"backend": "onnx-int8", "cells": True, "reuse": 30},
+    "torch": {"backend": "torch", "cells": True, "reuse": 30},
+    "torch-dense": {"backend": "torch", "cells": False, "reuse": None},
+    "eager": {"backend": "eager", "cells": False, "reuse": None},
+}
 
 
 def _q(values: list[float], q: float) -> float:
@@ -78,51 +107,80 @@ def make_bag(work: Path, obj: str, n_frames: int, n_distinct: int = 20) -> Path:
     return path
 
 
-def child(args: argparse.Namespace) -> dict[str, Any]:
-    """One cold process: load the runs on a backend, replay the bag, time every stage."""
-    t_start = time.perf_counter()
+# ------------------------------------------------------------------------------------------
+# one cold process
+# ------------------------------------------------------------------------------------------
+
+
+def _load_chain(runs: list[str], variant: dict[str, Any], T: Any, threads: int,
+                old_src: bool) -> Any:
+    """The chain of ``runs`` in a variant's configuration (``old_src``: only the options the
+    code before the levers knows)."""
     import torch
 
     from posevox.runs import RunFolder
     from posevox.runtime import Estimator
     from posevox.runtime.chain import Chain
-    from posevox.sensing.sources import BagSource
 
-    torch.set_num_threads(args.threads)
-    meta = json.loads(Path(str(args.bag) + ".json").read_text())
-    T = np.asarray(meta["T_c2b"])
     ests = []
-    for r in args.runs:
-        if args.backend == "eager":
+    for r in runs:
+        if variant["backend"] == "eager":
             run = RunFolder.open(r)
             n1, n2 = run.load_nets(torch.device("cpu"))
             e = Estimator(run, n1, n2)
             e.backend = "eager"
         else:
-            e = Estimator.load(r, device="cpu", num_threads=args.threads, backend=args.backend)
+            kw: dict[str, Any] = {} if old_src else {"cells": variant["cells"]}
+            e = Estimator.load(r, device="cpu", num_threads=threads, backend=variant["backend"],
+                               **kw)
         ests.append(e)
-    names = [f"{Path(r).name}#{i}" for i, r in enumerate(args.runs)]
-    chain = Chain(list(zip(names, ests)), T)
+    names = [f"{Path(r).name}#{i}" for i, r in enumerate(runs)]
+    if old_src or variant["reuse"] is None:
+        return Chain(list(zip(names, ests)), T)
+    from posevox.runtime.level_reuse import LevelReuse
+
+    return Chain(list(zip(names, ests)), T, level_reuse=LevelReuse(every=variant["reuse"]))
+
+
+def child(args: argparse.Namespace) -> dict[str, Any]:
+    """One cold process: load the runs in one variant, replay the bag, time every stage."""
+    t_start = time.perf_counter()
+    if args.clock == "cpu":
+        # every stage timer (and the chain's total) in the calling thread's CPU time: one
+        # thread runs numba, ONNX Runtime and torch here, and another process's share of the
+        # core is not counted
+        time.perf_counter = time.thread_time  # type: ignore[assignment]
+    import torch
+
+    from posevox.sensing.sources import BagSource
+
+    torch.set_num_threads(args.threads)
+    meta = json.loads(Path(str(args.bag) + ".json").read_text())
+    T = np.asarray(meta["T_c2b"])
+    variant = VARIANTS[args.variant]
+    chain = _load_chain(args.runs, variant, T, args.threads, args.old_src)
     t_loaded = time.perf_counter()
     src = BagSource(args.bag, TOPIC)
     per_frame: list[dict[str, float]] = []
     first: dict[str, float] = {}
+    level_notes: dict[str, int] = {}
     frames = 0
-    t0 = time.perf_counter()
-    it = iter(src)
-    for f in it:
-        t_read = (time.perf_counter() - t0) * 1e3
-        answers = chain.process(f, read_ms=t_read)
-        ms: dict[str, float] = {"read": t_read}
+    for f in src:
+        answers = chain.process(f, read_ms=0.0)
+        ms: dict[str, float] = {}
         for a in answers:
             for k, v in a.ms.items():
                 if k in ("read", "to_base", "total"):
                     ms[k] = v
                 elif k in ("level", "workspace_voxels"):
-                    ms[k] = max(ms.get(k, 0.0), v)  # shared: once per group (one here)
+                    ms[k] = max(ms.get(k, 0.0), v)  # shared: once per group
                 else:
                     ms[k] = ms.get(k, 0.0) + v
-        ms["chain"] = ms["total"] - t_read
+            lv = a.prediction.level if a.prediction is not None else None
+            note = getattr(lv, "reuse", "") if lv is not None else ""
+            key = note.split(":")[0] if note else "fitted alone"
+            level_notes[key] = level_notes.get(key, 0) + 1
+        ms["chain"] = ms["total"]
         if frames == 0:
             first = ms
         else:
@@ -130,147 +188,216 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
         frames += 1
         if frames >= args.frames:
             break
-        t0 = time.perf_counter()
     src.close()
-    keys = list(per_frame[0]) if per_frame else []
+    keys = [k for k in per_frame[0] if k != "read"] if per_frame else []
+    est0 = chain.runs[0][1]
     return {
-        "backend": ests[0].backend,
-        "runs": len(ests),
-        "threads": args.threads,
-        "stage2_passes": [max(1, e.config.refine_passes) if e.net2.refines else 1 for e in ests],
+        "variant": args.variant,
+        "backend": est0.backend,
+        "cells": bool(getattr(est0, "takes_cells", False)),
+        "runs": len(chain.runs),
+        "clock": args.clock,
+        "src": "before-src" if args.old_src else "this tree",
         "frames": frames,
         "load_s": round(t_loaded - t_start, 3),
-        "first_frame_ms": {k: round(v, 2) for k, v in first.items()},
-        "median_ms": {k: round(statistics.median(m[k] for m in per_frame), 3) for k in keys},
-        "p95_ms": {k: round(_q([m[k] for m in per_frame], 95), 3) for k in keys},
+        "level_fits": level_notes,
+        "first_frame_ms": {k: round(v, 3) for k, v in first.items()},
+        "median_ms": {k: round(statistics.median(m.get(k, 0.0) for m in per_frame), 4)
+                      for k in keys},
+        "p95_ms": {k: round(_q([m.get(k, 0.0) for m in per_frame], 95), 4) for k in keys},
         "loadavg": os.getloadavg(),
     }
 
 
-def run_child(bag: Path, runs: list[str], backend: str, frames: int, threads: int) -> Any:
-    cmd = [sys.executable, __file__, "--child", "--bag", str(bag), "--backend", backend,
-           "--frames", str(frames), "--threads", str(threads), "--runs", *runs]
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+def run_child(bag: Path, runs: list[str], variant: str, frames: int, threads: int, clock: str,
+              src: Path | None) -> Any:
+    cmd = [sys.executable, __file__, "--child", "--bag", str(bag), "--variant", variant,
+           "--frames", str(frames), "--threads", str(threads), "--clock", clock,
+           "--runs", *runs]
+    if src is not None:
+        cmd.append("--old-src")
+    env = {**os.environ, "PYTHONPATH": str(src if src is not None else ROOT / "src"),
+           "OMP_NUM_THREADS": str(threads), "NUMBA_NUM_THREADS": str(threads)}
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if out.returncode != 0:
-        raise RuntimeError(f"child failed: {out.stderr[-2000:]}")
+        raise RuntimeError(f"child {variant} failed: {out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def replay_rate(bag: Path, runs: list[str], frames: int, backend: str) -> dict[str, Any]:
-    """Clouds per second reading the bag alone, and through posevox run's loop."""
+# ------------------------------------------------------------------------------------------
+# limits
+# ------------------------------------------------------------------------------------------
+
+
+def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
+    """Medians over the bag's first ``n`` clouds of what the stages move: points in the cloud,
+    in the level box, in the workspace; occupied cells of the workspace grid and of the crop;
+    stage-2 rows (candidates x passes)."""
+    from posevox.runtime import Estimator
+    from posevox.runtime.level import level_box
+    from posevox.runtime.pipeline import PEAK_FLOOR, crop_cells, to_base
     from posevox.sensing.sources import BagSource
 
+    meta = json.loads(Path(str(bag) + ".json").read_text())
+    T = np.asarray(meta["T_c2b"])
+    est = Estimator.load(run, backend="onnx")
+    cfg = est.config
+    assert cfg.voxel.crop_box_m is not None
+    rows: list[dict[str, float]] = []
     src = BagSource(bag, TOPIC)
-    t = time.perf_counter()
-    n = 0
-    for f in src:
-        assert f.cloud is not None
-        n += 1
-        if n >= frames:
+    for k, f in enumerate(src):
+        if k >= n:
             break
-    read_s = time.perf_counter() - t
+        assert f.cloud is not None
+        P = f.cloud.points
+        Pb = to_base(P, T, *level_box(est.workspace, est.level))
+        W, _ = est.level_frame(Pb)
+        g, _ = est.workspace_input([W])
+        out1 = est.net1.forward_cells(g)  # type: ignore[operator]
+        xy, conf = est.net1.decode_peaks(out1, est.stage1_peaks)
+        cand = 1 + int((conf[0, 1:] >= PEAK_FLOOR).sum())
+        crops, _ = crop_cells([W], xy[0, :1].double().numpy(), cfg.voxel.crop_box_m,
+                              cfg.workspace.min_m[2], cfg.voxel.crop_shape_xyz,
+                              cfg.voxel.count_mode)
+        passes = max(1, cfg.refine_passes) if est.net2.refines else 1
+        rows.append({"n_cloud": len(P), "n_box": len(Pb), "n_workspace": len(W),
+                     "cells_workspace": len(g[0].cells), "cells_crop": len(crops[0].cells),
+                     "stage2_rows": cand * passes, "passes": passes})
     src.close()
-    meta = json.loads(Path(str(bag) + ".json").read_text())
-    calib = bag.parent / "calib.yaml"
-    calib.write_text(json.dumps({"T_c2b": meta["T_c2b"]}))
-    named = [f"r{i}={r}" for i, r in enumerate(runs)]
-    cmd = [sys.executable, "-m", "posevox", "run", *named, "--source", str(bag), "--calib",
-           str(calib), "--frames", str(frames), "--out", os.devnull, "--backend", backend]
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-    if out.returncode != 0:
-        raise RuntimeError(out.stderr[-2000:])
-    line = next(s for s in out.stderr.splitlines() if s.startswith("done:"))
-    rate = float(line.split("(")[1].split(" frames/s")[0])
-    return {"frames": frames, "read_only_clouds_per_s": round(n / read_s, 1),
-            "posevox_run_clouds_per_s": rate, "runs": len(runs)}
+    return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 
 
-def peak_rss(bag: Path, runs: list[str], backend: str) -> dict[str, Any]:
-    """VmHWM / VmRSS of ``posevox run`` at frames 100 and 1000 of a 1000-frame bag (MiB)."""
-    meta = json.loads(Path(str(bag) + ".json").read_text())
-    calib = bag.parent / "calib.yaml"
-    calib.write_text(json.dumps({"T_c2b": meta["T_c2b"]}))
-    named = [f"r{i}={r}" for i, r in enumerate(runs)]
-    cmd = [sys.executable, "-m", "posevox", "run", *named, "--source", str(bag), "--calib",
-           str(calib), "--backend", backend, "--quiet"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
-    assert proc.stdout is not None
-    marks: dict[str, Any] = {}
-    n = 0
-    for _line in proc.stdout:
-        n += 1
-        frame = n // len(runs)
-        if n % len(runs) == 0 and frame in (100, 1000):
-            status = Path(f"/proc/{proc.pid}/status").read_text()
-            vals = {k: int(line.split()[1]) / 1024 for line in status.splitlines()
-                    for k in ("VmHWM", "VmRSS") if line.startswith(k + ":")}
-            marks[f"frame_{frame}"] = {k: round(v, 1) for k, v in vals.items()}
-    proc.wait()
-    return {"frames": n // len(runs), "runs": len(runs), "backend": backend, "MiB": marks}
+def machine_rates() -> dict[str, Any]:
+    from posevox.runtime.cost import measure_bandwidth, measure_conv_gflops
+
+    return {"copy": measure_bandwidth(), "conv_fp32": measure_conv_gflops(),
+            "conv_int8": measure_conv_gflops(int8=True), "loadavg": os.getloadavg()}
 
 
-def accuracy(data: Path, run: str) -> dict[str, Any]:
-    """Table I metrics of one run on a dataset's test split, per backend."""
-    from posevox.data import Dataset
-    from posevox.frames import angle_diff_deg, sector_distance, yaw_to_sector
+def stage_limits(run: str, sizes: dict[str, float], rates: dict[str, Any], cells: bool,
+                 int8: bool) -> dict[str, dict[str, float]]:
+    """Per stage of one run: bytes or FLOPs and the limit in ms (see the module docstring)."""
     from posevox.runs import RunFolder
-    from posevox.runtime import Estimator
+    from posevox.runtime.cost import graph_flops
+
+    run_f = RunFolder.open(run)
+    cfg = run_f.config
+    bw = rates["copy"]["best_gb_s"] * 1e9
+    gf = rates["conv_fp32"]["best_gflop_s"] * 1e9
+    gf8 = rates["conv_int8"]["best_gflop_s"] * 1e9
+    nx, ny, nz = cfg.voxel.workspace_shape_xyz
+    cx, cy, cz = cfg.voxel.crop_shape_xyz
+    rows = sizes["stage2_rows"]
+    pt = 24.0  # bytes of one XYZRGB float32 point
+    cell = 8.0 + 16.0  # a cell's key and four float32 features
+    grid_b = 4.0 * 4 * nx * ny * nz
+    crop_b = 4.0 * 4 * cx * cy * cz
+    out: dict[str, dict[str, float]] = {
+        "to_base": {"bytes": sizes["n_cloud"] * pt + sizes["n_box"] * pt},
+        "level": {"bytes": sizes["n_box"] * pt + sizes["n_workspace"] * pt},
+        "workspace_voxels": {"bytes": sizes["n_workspace"] * pt
+                             + (sizes["cells_workspace"] * cell if cells else grid_b)},
+        "crop_voxels": {"bytes": rows * (sizes["n_workspace"] * pt
+                                         + (sizes["cells_crop"] * cell if cells else crop_b))},
+    }
+    for v in out.values():
+        v["limit_ms"] = v["bytes"] / bw * 1e3
+    onnx_dir = run_f.root / "onnx"
+    names = {1: "stage1_map.onnx" if cells else "stage1.onnx",
+             2: "stage2_patches.onnx" if cells else "stage2.onnx"}
+    for k, stage in ((1, "stage1"), (2, "stage2")):
+        fl = float(graph_flops(onnx_dir / names[k])["total"]) * (rows if k == 2 else 1.0)
+        rate = gf8 if int8 else gf
+        out[stage] = {"flops": fl, "limit_ms": fl / rate * 1e3, "limit_fp32_ms": fl / gf * 1e3}
+    out["chain"] = {"limit_ms": sum(v["limit_ms"] for v in out.values())}
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# accuracy
+# ------------------------------------------------------------------------------------------
+
+
+def accuracy(run: str, data: Path, variants: list[str]) -> dict[str, Any]:
+    """Table I metrics of each variant on the dataset's test split (the same samples), the
+    level reuse over the split in order as one camera's stream, and each variant's largest
+    pose difference from ``before``."""
+    from posevox.data import Dataset
+    from posevox.frames import angle_diff_deg
+    from posevox.sensing.cloud import PointCloud
+    from posevox.sensing.sources import SourceFrame
+    from posevox.training.evaluate import metrics
 
     ds = Dataset.open(data)
     test = [int(i) for i in ds.split_indices("test")]
     labels = ds.labels()
-    run_f = RunFolder.open(run)
-    import torch
-
-    n1, n2 = run_f.load_nets(torch.device("cpu"))
-    ests = {"eager": Estimator(run_f, n1, n2), "torch": Estimator.load(run, backend="torch"),
-            "onnx": Estimator.load(run, backend="onnx")}
-    preds: dict[str, list[Any]] = {k: [] for k in ests}
-    truth = []
-    for i in test:
-        cloud = ds.load_cloud(i)
-        truth.append(tuple(labels[i]))
-        for k, e in ests.items():
-            preds[k].append(e.predict(cloud.points, ds.info.T_c2b))
-    tr = np.asarray(truth)
-    out: dict[str, Any] = {"data": str(data), "run": run, "n": len(test)}
-    for k, ps in preds.items():
-        p = np.asarray([(q.x_m, q.y_m, q.yaw_deg) for q in ps])
-        ex = np.abs(p[:, 0] - tr[:, 0])
-        ey = np.abs(p[:, 1] - tr[:, 1])
-        epsi = 5.0 * sector_distance(yaw_to_sector(p[:, 2]), yaw_to_sector(tr[:, 2]))
-        dyaw = np.abs(angle_diff_deg(p[:, 2], tr[:, 2]))
-        within = np.mean((np.hypot(p[:, 0] - tr[:, 0], p[:, 1] - tr[:, 1]) <= 0.01) & (dyaw <= 5))
-        out[k] = {
-            "e_x_cm": round(float(ex.mean()) * 100, 4),
-            "e_y_cm": round(float(ey.mean()) * 100, 4),
-            "e_psi_deg": round(float(epsi.mean()), 3),
-            "within_1cm_5deg": round(float(within), 4),
-        }
-        if k != "eager":
-            ref = np.asarray([(q.x_m, q.y_m, q.yaw_deg) for q in preds["eager"]])
-            out[k]["max_dxy_m_vs_eager"] = float(np.abs(p[:, :2] - ref[:, :2]).max())
-            dyaw_ref = np.abs(angle_diff_deg(p[:, 2], ref[:, 2]))
-            out[k]["max_dyaw_deg_vs_eager"] = float(dyaw_ref.max())
+    T = ds.info.T_c2b
+    truth = np.asarray([labels[i][:3] for i in test], np.float64)
+    out: dict[str, Any] = {"data": str(data), "run": run, "n": len(test),
+                           "samples": "the test split, in order"}
+    preds: dict[str, np.ndarray] = {}
+    for name in variants:
+        v = VARIANTS[name]
+        if v["backend"] == "eager":
+            continue
+        chain = _load_chain([run], v, T, 1, False)
+        got = []
+        for k, i in enumerate(test):
+            c = ds.load_cloud(i)
+            p = chain.process(SourceFrame(k, str(i), None, cloud=PointCloud(c.points,
+                                                                             shape=c.shape)))[0]
+            q = p.prediction
+            got.append((q.x_m, q.y_m, q.yaw_deg) if q is not None and q.found
+                       else (0.5, 0.25, 0.0))
+        P = np.asarray(got, np.float64)
+        preds[name] = P
+        m = metrics(truth[:, :2], truth[:, 2], P[:, :2], P[:, 2])
+        out[name] = {k: (round(v, 5) if isinstance(v, float) else v) for k, v in m.items()}
+    if "before" in preds:
+        ref = preds["before"]
+        for name, P in preds.items():
+            out[name]["max_dxy_m_vs_before"] = float(np.abs(P[:, :2] - ref[:, :2]).max())
+            out[name]["max_dyaw_deg_vs_before"] = float(
+                np.abs(angle_diff_deg(P[:, 2], ref[:, 2])).max())
     return out
 
 
-def table(results: list[dict[str, Any]]) -> str:
-    stages = ["read", "to_base", "workspace_voxels", "stage1", "crop_voxels", "stage2", "chain"]
-    head = f"| backend | runs | passes | {' | '.join(stages)} | first frame chain ms |"
-    lines = [head, "|" + "---|" * (len(stages) + 4)]
+# ------------------------------------------------------------------------------------------
+# report
+# ------------------------------------------------------------------------------------------
+
+
+def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (variant, runs, clock): the median over rounds of each stage's median and p95."""
+    groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
     for r in results:
-        nan = float("nan")
-        med, p95 = r["median_ms"], r["p95_ms"]
-        cells = [f"{med.get(s, nan):.2f} / {p95.get(s, nan):.2f}" for s in stages]
-        first = r["first_frame_ms"].get("chain", nan)
-        lines.append(
-            f"| {r['backend']} | {r['runs']} | {r['stage2_passes']} | {' | '.join(cells)} | "
-            f"{first:.1f} |"
-        )
+        groups.setdefault((r["variant"], r["runs"], r["clock"]), []).append(r)
+    rows = []
+    for (variant, runs, clock), rs in groups.items():
+        med = {s: round(float(np.median([r["median_ms"].get(s, 0.0) for r in rs])), 3)
+               for s in STAGES}
+        p95 = {s: round(float(np.median([r["p95_ms"].get(s, 0.0) for r in rs])), 3)
+               for s in STAGES}
+        rows.append({"variant": variant, "runs": runs, "clock": clock, "rounds": len(rs),
+                     "backend": rs[0]["backend"], "cells": rs[0]["cells"],
+                     "median_ms": med, "p95_ms": p95, "level_fits": rs[0]["level_fits"],
+                     "loadavg": [r["loadavg"] for r in rs]})
+    return rows
+
+
+def table(rows: list[dict[str, Any]], limits: dict[str, Any] | None) -> str:
+    head = "| variant | runs | clock | " + " | ".join(STAGES) + " |"
+    lines = [head, "|" + "---|" * (len(STAGES) + 3)]
+    for r in rows:
+        cells = []
+        for s in STAGES:
+            c = f"{r['median_ms'][s]:.2f} / {r['p95_ms'][s]:.2f}"
+            lim = (limits or {}).get(f"{r['variant']}|{r['runs']}", {}).get(s)
+            if lim and lim.get("limit_ms"):
+                c += f" ({r['median_ms'][s] / lim['limit_ms']:.1f}x)"
+            cells.append(c)
+        lines.append(f"| {r['variant']} | {r['runs']} | {r['clock']} | " + " | ".join(cells)
+                     + " |")
     return "\n".join(lines)
 
 
@@ -278,54 +405,96 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", nargs="+", required=True, help="run folders (the first for one run)")
     ap.add_argument("--work", type=Path, default=Path("out/bench/latency_work"))
-    ap.add_argument("--frames", type=int, default=60, help="frames per latency measurement")
+    ap.add_argument("--frames", type=int, default=60, help="frames per measurement")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--backends", nargs="+", default=["eager", "torch", "onnx"])
-    ap.add_argument("--accuracy", type=Path, help="a dataset whose test split checks the poses")
-    ap.add_argument("--rss-frames", type=int, default=1000, help="0 skips the memory run")
+    ap.add_argument("--variants", nargs="+", default=["before", "cells", "cells+reuse",
+                                                      "cells+reuse+int8"],
+                    choices=list(VARIANTS))
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of every variant")
+    ap.add_argument("--clock", nargs="+", default=["wall"], choices=["wall", "cpu"])
+    ap.add_argument("--counts", nargs="+", type=int, default=[1, 3], choices=[1, 3],
+                    help="one run, three runs")
+    ap.add_argument("--before-src", type=Path, default=None, metavar="DIR",
+                    help="run the 'before' variant from this src tree (the code before)")
+    ap.add_argument("--limits", action="store_true", help="each stage beside its limit")
+    ap.add_argument("--accuracy", nargs="+", default=[], metavar="RUN=DATA",
+                    help="Table I metrics of every variant on DATA's test split")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--old-src", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--bag", type=Path, help=argparse.SUPPRESS)
-    ap.add_argument("--backend", help=argparse.SUPPRESS)
+    ap.add_argument("--variant", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
+        args.clock = args.clock[0]
         print(json.dumps(child(args)))
         return
     from posevox.runs import RunFolder
-    from posevox.runtime.backends import export_onnx, onnx_current
+    from posevox.runtime.backends import export_onnx, int8_current, onnx_current
+    from posevox.runtime.quantize import quantize_run
 
     runs = [str(r) for r in args.runs]
     three = (runs * 3)[:3] if len(runs) < 3 else runs[:3]
-    if "onnx" in args.backends:
-        for r in set(three):
-            if not onnx_current(RunFolder.open(r)):
-                export_onnx(r)
+    for r in set(three):
+        rf = RunFolder.open(r)
+        if not onnx_current(rf):
+            export_onnx(r)
+        if any("int8" in v for v in args.variants) and not int8_current(rf):
+            quantize_run(r)
     obj = RunFolder.open(runs[0]).object
-    obj_name = obj if isinstance(obj, str) else "mug"
-    bag = make_bag(args.work, obj_name, max(args.frames, 150))
+    bag = make_bag(args.work, obj if isinstance(obj, str) else "mug", max(args.frames, 150))
     results = []
-    for backend in args.backends:
-        for rs in ([runs[0]], three):
-            r = run_child(bag, rs, backend, args.frames, args.threads)
-            results.append(r)
-            print(f"{backend} x{len(rs)}: chain median {r['median_ms']['chain']:.2f} ms",
-                  file=sys.stderr)
-    best = min((r for r in results if r["runs"] == 1), key=lambda r: r["median_ms"]["chain"])
+    for rnd in range(args.rounds):
+        for clock in args.clock:
+            for count in args.counts:
+                for v in args.variants:
+                    src = args.before_src if v == "before" else None
+                    r = run_child(bag, [runs[0]] if count == 1 else three, v, args.frames,
+                                  args.threads, clock, src)
+                    r["round"] = rnd
+                    results.append(r)
+                    print(f"round {rnd} {clock} {v} x{count}: chain median "
+                          f"{r['median_ms']['chain']:.2f} ms (load {r['loadavg'][0]:.1f})",
+                          file=sys.stderr)
+    rows = summarise(results)
     report: dict[str, Any] = {
         "what": "full Kinect v2 clouds (217,088 points) from a ROS 1 bag of the lab, each "
-                "measurement a cold process; medians and p95 skip the first frame",
-        "points_per_cloud": 217088,
-        "latency": results,
-        "best_backend_one_run": best["backend"],
-        "replay": [replay_rate(bag, rs, 150, best["backend"]) for rs in ([runs[0]], three)],
+                "measurement a cold process; medians and p95 over the frames after the first, "
+                "then the median over rounds",
+        "bag": str(bag), "runs": runs, "three_runs": three, "threads": args.threads,
+        "summary": rows, "measurements": results,
     }
-    if args.rss_frames:
-        big = make_bag(args.work, obj_name, args.rss_frames)
-        report["peak_rss"] = peak_rss(big, [runs[0]], best["backend"])
-    if args.accuracy is not None:
-        report["accuracy"] = accuracy(args.accuracy, runs[0])
-    print(table(results))
-    print(json.dumps(report, indent=1))
+    limits = None
+    if args.limits:
+        rates = machine_rates()
+        sizes = {r: frame_sizes(bag, r) for r in set(three)}
+        limits = {}
+        for v in args.variants:
+            spec = VARIANTS[v]
+            cells, int8 = bool(spec["cells"]), spec["backend"] == "onnx-int8"
+            per_run = {r: stage_limits(r, sizes[r], rates, cells, int8) for r in set(three)}
+            for count in args.counts:
+                rs = [runs[0]] if count == 1 else three
+                lim: dict[str, dict[str, float]] = {}
+                for s in STAGES:
+                    shared = s in ("to_base", "level", "workspace_voxels")
+                    # shared stages once per frame (the runs here share one group)
+                    vals = [per_run[r][s]["limit_ms"] for r in (rs[:1] if shared else rs)]
+                    lim[s] = {"limit_ms": float(sum(vals))}
+                lim["chain"] = {"limit_ms": sum(lim[s]["limit_ms"] for s in STAGES[:-1])}
+                limits[f"{v}|{count}"] = lim
+        report["limits"] = {"rates": rates, "frame_sizes": sizes, "per_stage": limits,
+                            "per_run": {v: {r: stage_limits(r, sizes[r], rates,
+                                                            bool(VARIANTS[v]["cells"]),
+                                                            VARIANTS[v]["backend"] == "onnx-int8")
+                                            for r in set(three)} for v in args.variants}}
+    if args.accuracy:
+        report["accuracy"] = []
+        for pair in args.accuracy:
+            run, _, data = pair.partition("=")
+            report["accuracy"].append(accuracy(run, Path(data), args.variants))
+    print(table(rows, limits))
+    print(json.dumps({k: v for k, v in report.items() if k != "measurements"}, indent=1))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=1) + "\n")
