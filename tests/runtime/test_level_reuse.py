@@ -78,7 +78,9 @@ def test_every_n_frames_and_refusals_are_fitted_afresh() -> None:
 
 def test_the_check_measures_offset_and_tilt() -> None:
     P = _frame(0, tilt=0.0, dz=0.0)
-    c = check_plane(P, np.array([0.0, 0.0, 1.0, 0.002]), WS, LevelConfig(), 10)
+    T_fix = np.eye(4)
+    T_fix[2, 3] = -0.002  # the kept plane 2 mm above this bench
+    c = check_plane(P, T_fix, WS, LevelConfig(), 10)
     assert c.offset_m == pytest.approx(-0.002, abs=3e-4) and c.tilt_deg < 0.1
     assert 0.8 < c.share <= 1.0 and 0.001 < c.spread_m < 0.003  # the bench's 2 mm noise
     with pytest.raises(ConfigError, match="every"):

@@ -6,8 +6,10 @@ point triples and three least-squares refits, 3-6 ms a Kinect v2 frame on one co
 stage after the nets. A camera on a stand and a bench do not move between frames, so
 :class:`LevelTracker` fits once and then only checks each frame against the plane it holds:
 
-1. every k-th point of the frame within ``band_m`` of the kept plane (k chosen so that about
-   ``check_points`` of them are bench), in one pass;
+1. in one pass, the frame levelled by the kept fit (the points of the workspace, as a fresh
+   :func:`~posevox.runtime.level.level_frame` with that fit gives them) and every k-th point
+   within ``band_m`` of the kept plane (k chosen so that about ``check_points`` of them are
+   bench);
 2. of those, the share within ``inlier_m`` of the plane, their median distance from it
    (offset), their robust spread (1.4826 MAD) and the tilt of their least-squares plane against
    the kept one;
@@ -34,7 +36,6 @@ from numpy.typing import NDArray
 from posevox.errors import ConfigError
 from posevox.runs.config import LevelConfig
 from posevox.runtime.level import LevelCorrection, level_frame
-from posevox.voxels import points_to_base_in_box
 from posevox.workspace import Workspace
 
 __all__ = ["LevelReuse", "LevelTracker", "PlaneCheck", "check_plane"]
@@ -92,49 +93,53 @@ class PlaneCheck:
 
 
 @numba.njit(cache=True, nogil=True)
-def _band_sample_nb(
-    P: NDArray[np.float32], plane: NDArray[np.float64], lo: NDArray[np.float64],
+def _apply_and_sample_nb(
+    P: NDArray[np.float32], M: NDArray[np.float64], lo: NDArray[np.float64],
     hi: NDArray[np.float64], band: float, stride: int,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    # every stride-th row within the footprint and |n . p - d| <= band: (K, 3) points, (K,) d
-    n_max = (P.shape[0] + stride - 1) // stride
-    pts = np.empty((n_max, 3), np.float64)
-    dist = np.empty(n_max, np.float64)
+) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    # one pass: every point through M (base -> levelled), those in [lo, hi) kept as
+    # points_to_base_in_box keeps them (the same float64 expressions, so the same bits), and
+    # every stride-th point within the footprint and |z| <= band of the levelled frame, where
+    # the kept plane is z = 0, sampled for the check
+    n = P.shape[0]
+    keep = np.empty(n, np.int64)
+    xyz = np.empty((n, 3), np.float32)
+    sample = np.empty(((n + stride - 1) // stride, 3), np.float64)
     k = 0
-    for i in range(0, P.shape[0], stride):
+    m = 0
+    for i in range(n):
         x, y, z = P[i, 0], P[i, 1], P[i, 2]
-        if not (x >= lo[0] and x < hi[0] and y >= lo[1] and y < hi[1]):
-            continue  # NaN fails too
-        d = plane[0] * x + plane[1] * y + plane[2] * z - plane[3]
-        if abs(d) <= band:
-            pts[k, 0] = x
-            pts[k, 1] = y
-            pts[k, 2] = z
-            dist[k] = d
-            k += 1
-    return pts[:k], dist[:k]
+        bx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
+        by = M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]
+        bz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+        # NaN fails every comparison: no-return points are dropped here
+        if bx >= lo[0] and bx < hi[0] and by >= lo[1] and by < hi[1]:
+            if bz >= lo[2] and bz < hi[2]:
+                keep[k] = i
+                xyz[k, 0] = bx
+                xyz[k, 1] = by
+                xyz[k, 2] = bz
+                k += 1
+            if i % stride == 0 and abs(bz) <= band:
+                sample[m, 0] = bx
+                sample[m, 1] = by
+                sample[m, 2] = bz
+                m += 1
+    out = np.empty((k, 6), np.float32)
+    for j in range(k):
+        i = keep[j]
+        out[j, 0] = xyz[j, 0]
+        out[j, 1] = xyz[j, 1]
+        out[j, 2] = xyz[j, 2]
+        for c in range(3, 6):
+            out[j, c] = P[i, c]
+    return out, sample[:m]
 
 
-def _plane_of(corr: LevelCorrection) -> NDArray[np.float64]:
-    """(n_x, n_y, n_z, d) of the bench plane a correction lays on z = 0, base frame."""
-    R = corr.T[:3, :3]
-    t = corr.T[:3, 3]
-    n = R[2]  # the levelled z axis in the base frame
-    return np.r_[n, -t[2]]
-
-
-def check_plane(
-    points_b: NDArray[np.floating], plane: NDArray[np.float64], workspace: Workspace,
-    cfg: LevelConfig, stride: int,
-) -> PlaneCheck:
-    """Check a base-frame cloud against a bench plane ``n . p = d`` (``plane`` (4,), unit
-    ``n``): every ``stride``-th point within ``cfg.band_m`` of it inside the workspace
-    footprint (see :class:`PlaneCheck`)."""
-    P = np.ascontiguousarray(points_b, dtype=np.float32)
-    lo = np.asarray(workspace.min_m[:2], np.float64)
-    hi = np.asarray(workspace.max_m[:2], np.float64)
-    pts, d = _band_sample_nb(P, np.asarray(plane, np.float64), lo, hi, float(cfg.band_m),
-                             max(1, int(stride)))
+def _check(sample: NDArray[np.float64], cfg: LevelConfig) -> PlaneCheck:
+    """The check of a kept plane from the band's points in its levelled frame (z: the signed
+    distance from the plane)."""
+    d = sample[:, 2]
     inl = np.abs(d) <= cfg.inlier_m
     n_in = int(inl.sum())
     if n_in < 3:
@@ -142,13 +147,34 @@ def check_plane(
     di = d[inl]
     med = float(np.median(di))
     spread = 1.4826 * float(np.median(np.abs(di - med)))
-    Q = pts[inl]
+    Q = sample[inl]
     C = Q - Q.mean(axis=0)
     _, vecs = np.linalg.eigh(C.T @ C)
-    normal = vecs[:, 0]
-    cos_t = abs(float(normal @ plane[:3]))
-    tilt = math.degrees(math.acos(min(1.0, cos_t)))
+    tilt = math.degrees(math.acos(min(1.0, abs(float(vecs[2, 0])))))
     return PlaneCheck(len(d), n_in / len(d), med, spread, tilt)
+
+
+def _apply(
+    points_b: NDArray[np.floating], T_fix: NDArray[np.float64], workspace: Workspace,
+    cfg: LevelConfig, stride: int,
+) -> tuple[NDArray[np.float32], PlaneCheck]:
+    P = np.ascontiguousarray(points_b, dtype=np.float32)
+    lo = np.asarray(workspace.min_m, np.float64)
+    hi = np.asarray(workspace.max_m, np.float64)
+    # the sample reaches below the workspace floor: the footprint in x, y, the band in z
+    out, sample = _apply_and_sample_nb(P, np.asarray(T_fix, np.float64), lo, hi,
+                                       float(cfg.band_m), max(1, int(stride)))
+    return out, _check(sample, cfg)
+
+
+def check_plane(
+    points_b: NDArray[np.floating], T_fix: NDArray[np.float64], workspace: Workspace,
+    cfg: LevelConfig, stride: int,
+) -> PlaneCheck:
+    """Check a base-frame cloud against the bench plane that ``T_fix`` (base -> levelled)
+    lays on z = 0: every ``stride``-th point within ``cfg.band_m`` of it inside the workspace
+    footprint (see :class:`PlaneCheck`)."""
+    return _apply(points_b, T_fix, workspace, cfg, stride)[1]
 
 
 class LevelTracker:
@@ -182,17 +208,15 @@ class LevelTracker:
         ``LevelCorrection.reuse`` says whether the kept fit was used and why not."""
         if not self.cfg.enabled:
             return level_frame(points_b, self.workspace, self.cfg)
-        why = self._why_refit(points_b)
+        why, out = self._why_refit(points_b)
         if why is None:
-            assert self.kept is not None
+            assert self.kept is not None and out is not None
             self.age += 1
             c = self._last
             note = (f"reused: fitted {self.age} frame(s) ago; offset "
                     f"{c.offset_m * 1e3:+.2f} mm, tilt {c.tilt_deg:.3f} deg, spread "
                     f"x{c.spread_m / max(self._base.spread_m, 1e-9):.2f}, share "
                     f"x{c.share / max(self._base.share, 1e-9):.2f}")
-            out = points_to_base_in_box(points_b, self.kept.T, self.workspace.min_m,
-                                        self.workspace.max_m)
             return out, replace(self.kept, reuse=note)
         out, corr = level_frame(points_b, self.workspace, self.cfg)
         self.reset()
@@ -200,7 +224,7 @@ class LevelTracker:
         if corr.applied:
             self.kept = corr
             self.stride = max(1, corr.n_band // self.reuse.check_points)
-            self.base_check = check_plane(points_b, _plane_of(corr), self.workspace, self.cfg,
+            self.base_check = check_plane(points_b, corr.T, self.workspace, self.cfg,
                                           self.stride)
         return out, replace(corr, reuse=f"fitted: {why}")
 
@@ -209,25 +233,29 @@ class LevelTracker:
         assert self.base_check is not None
         return self.base_check
 
-    def _why_refit(self, points_b: NDArray[np.floating]) -> str | None:
-        """Why this frame is fitted afresh, or None to reuse the kept fit."""
+    def _why_refit(
+        self, points_b: NDArray[np.floating]
+    ) -> tuple[str | None, NDArray[np.float32] | None]:
+        """Why this frame is fitted afresh (None to reuse the kept fit) and, where it was
+        checked, the frame levelled by the kept fit (made in the check's pass)."""
         r = self.reuse
         if self.kept is None or self.base_check is None:
-            return "no fit kept" if self.kept is None else "no check"
+            return ("no fit kept" if self.kept is None else "no check"), None
         if self.age + 1 >= r.every:
-            return f"every {r.every} frames"
-        c = check_plane(points_b, _plane_of(self.kept), self.workspace, self.cfg, self.stride)
+            return f"every {r.every} frames", None
+        out, c = _apply(points_b, self.kept.T, self.workspace, self.cfg, self.stride)
         self._last = c
         b = self.base_check
+        why = None
         if not (c.n_band >= 3 and math.isfinite(c.offset_m)):
-            return f"only {c.n_band} bench points near the kept plane"
-        if abs(c.offset_m) > r.max_offset_m:
-            return f"moved: offset {c.offset_m * 1e3:+.2f} mm (> {r.max_offset_m * 1e3:g} mm)"
-        if not c.tilt_deg <= r.max_tilt_deg:
-            return f"moved: tilt {c.tilt_deg:.3f} deg (> {r.max_tilt_deg:g} deg)"
-        if c.spread_m > r.max_spread_ratio * max(b.spread_m, 1e-4):
-            return (f"moved: spread {c.spread_m * 1e3:.2f} mm (> {r.max_spread_ratio:g} x "
-                    f"{b.spread_m * 1e3:.2f} mm)")
-        if c.share < r.min_share_ratio * b.share:
-            return f"moved: inlier share {c.share:.2f} (< {r.min_share_ratio:g} x {b.share:.2f})"
-        return None
+            why = f"only {c.n_band} bench points near the kept plane"
+        elif abs(c.offset_m) > r.max_offset_m:
+            why = f"moved: offset {c.offset_m * 1e3:+.2f} mm (> {r.max_offset_m * 1e3:g} mm)"
+        elif not c.tilt_deg <= r.max_tilt_deg:
+            why = f"moved: tilt {c.tilt_deg:.3f} deg (> {r.max_tilt_deg:g} deg)"
+        elif c.spread_m > r.max_spread_ratio * max(b.spread_m, 1e-4):
+            why = (f"moved: spread {c.spread_m * 1e3:.2f} mm (> {r.max_spread_ratio:g} x "
+                   f"{b.spread_m * 1e3:.2f} mm)")
+        elif c.share < r.min_share_ratio * b.share:
+            why = f"moved: inlier share {c.share:.2f} (< {r.min_share_ratio:g} x {b.share:.2f})"
+        return why, out
