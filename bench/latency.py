@@ -149,7 +149,7 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
         # every stage timer (and the chain's total) in the calling thread's CPU time: one
         # thread runs numba, ONNX Runtime and torch here, and another process's share of the
         # core is not counted
-        time.perf_counter = time.thread_time  # type: ignore[assignment]
+        time.perf_counter = time.thread_time
     import torch
 
     from posevox.sensing.sources import BagSource
