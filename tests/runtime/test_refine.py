@@ -156,8 +156,35 @@ def test_nearest_grid_agrees_with_a_kd_tree() -> None:
     assert not np.isfinite(grid.query(np.array([[1.0, 1.0, 1.0]]))[0][0])
 
 
+def test_the_held_out_gate_refuses_a_worse_pose(handled: Refiner) -> None:
+    """The gate judges on points the fit did not use: a pose 3 mm and 2 degrees off the truth
+    is worse on them than the truth, and the truth better than it."""
+    truth = (0.5, 0.25, 70.0)
+    P = _view(_handled_box(), truth, seed=11)
+    fit, held = handled._split(P)
+    assert held is not None and len(fit) == len(held) == handled.cfg.max_points
+    assert not set(map(tuple, fit)) & set(map(tuple, held))  # no point in both
+    off = (truth[0] + 0.003, truth[1], truth[2] + 2.0)
+    worse, h0, h1, z = handled._held_out(held, truth, off, CAMERA_B)
+    assert not worse and h1 > h0 and z > 0
+    better, h0, h1, z = handled._held_out(held, off, truth, CAMERA_B)
+    assert better and h1 < h0 and z < 0
+    r = handled.refine(P, *off)
+    assert r.refined and r.holdout_end_m < r.holdout_start_m and "held out" in r.note, r.note
+    # started at the truth, ICP follows the fit's noise; a strict held-out test keeps it
+    strict = Refiner(handled.reference, RefineConfig(holdout_z=3.0), CAMERA_B)
+    s = strict.refine(P, *truth)
+    assert not s.refined and s.note.startswith("not refined: no better on held-out"), s.note
+    assert (s.x_m, s.y_m, s.yaw_deg) == truth
+    # without the held-out set, the fit's own points: the gate as before issue 18
+    same = Refiner(handled.reference, RefineConfig(holdout=False), CAMERA_B).refine(P, *off)
+    assert same.refined and math.isnan(same.holdout_start_m)
+
+
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(ConfigError, match="refine"):
         RefineConfig(end_corr_m=0.05, start_corr_m=0.01)
     with pytest.raises(ConfigError, match="refine"):
         RefineConfig(max_turn_deg=0.0)
+    with pytest.raises(ConfigError, match="refine"):
+        RefineConfig(holdout_z=-1.0)

@@ -9,10 +9,15 @@ constrain (yaw of a body of revolution, a slide along a flat side) is left where
 it: the step is solved in the eigenbasis of the scaled normal matrix and its weak directions are
 dropped (Zhang, Kaess and Singh 2016, "On degeneracy of optimization-based state estimation").
 
-The networks' answer is kept unless the refined one fits better (a lower truncated residual on
-the same points) and stays within the networks' uncertainty (``max_shift_m``, ``max_turn_deg``):
-a refinement that would jump to another basin, such as the far side of a nearly symmetric object,
-is refused and the prediction says why.
+The networks' answer is kept unless the refined one fits better and stays within the networks'
+uncertainty (``max_shift_m``, ``max_turn_deg``): a refinement that would jump to another basin,
+such as the far side of a nearly symmetric object, is refused and the prediction says why.
+"Fits better" is judged on points the fit did not use (``RefineConfig.holdout``, issue 18): the
+crop's points are dealt alternately to the fit and to a held-out set, and the refined pose is
+kept only where the held-out points' truncated residual is lower than at the networks' pose
+(by ``holdout_z`` standard errors of the per-point differences). ICP lowers the residual of
+the points it fits by construction, noise included, so the fit's own points cannot say whether
+the pose got better.
 """
 
 from __future__ import annotations
@@ -49,6 +54,11 @@ class RefineConfig:
             radius) with an eigenvalue below this share of the largest are not moved.
         exact_iterations: the last iterations search the exact nearest reference points (a
             KD-tree); the others look them up in a 2 mm table (:class:`NearestGrid`).
+        holdout: the gate compares the networks' pose and the refined one on points the fit
+            did not use (every other one of the crop's points, at most ``max_points`` each);
+            False: on the fit's own points, as before issue 18.
+        holdout_z: the held-out residual must drop by at least this many standard errors of
+            the per-point differences (0: any drop).
     """
 
     iterations: int = 8
@@ -62,6 +72,8 @@ class RefineConfig:
     margin_m: float = 0.02
     degenerate_ratio: float = 0.03
     exact_iterations: int = 2
+    holdout: bool = True
+    holdout_z: float = 0.0
 
     def __post_init__(self) -> None:
         if not (
@@ -75,6 +87,7 @@ class RefineConfig:
             and self.margin_m >= 0
             and 0 <= self.degenerate_ratio < 1
             and 0 <= self.exact_iterations <= self.iterations
+            and self.holdout_z >= 0
         ):
             raise ConfigError(
                 f"refine: need positive sizes, 0 < end_corr_m <= start_corr_m: {self}"
@@ -196,6 +209,24 @@ def _cam_o(cam_b: NDArray[np.float64] | None, x: float, y: float, a: float
     return None if cam_b is None else _to_object(cam_b[None, :], x, y, a)[0]
 
 
+def _residuals2(
+    po: NDArray[np.float64],
+    tree: cKDTree,
+    ref_p: NDArray[np.float64],
+    ref_n: NDArray[np.float64],
+    tau: float,
+    cam_o: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """(N,) truncated squared point-to-plane residuals (a point without a match within ``tau``
+    counts ``tau**2``)."""
+    dist, j = _query_facing(tree, po, tau, ref_n, cam_o)
+    ok = np.isfinite(dist)
+    r2 = np.full(len(po), tau * tau)
+    r = np.einsum("ij,ij->i", ref_n[j[ok]], po[ok] - ref_p[j[ok]])
+    r2[ok] = np.minimum(r * r, tau * tau)
+    return r2
+
+
 def _cost(
     po: NDArray[np.float64],
     tree: cKDTree,
@@ -311,6 +342,8 @@ class RefineResult:
         refined: the refined pose was kept.
         note: what happened, one line: the move and the fit where refined, else why not.
         icp: the ICP's result (None where it did not run).
+        holdout_start_m, holdout_end_m: RMS of the truncated residual of the held-out points
+            at the networks' pose and at the refined one (NaN without a held-out set).
     """
 
     x_m: float
@@ -319,6 +352,8 @@ class RefineResult:
     refined: bool
     note: str
     icp: IcpResult | None = None
+    holdout_start_m: float = math.nan
+    holdout_end_m: float = math.nan
 
 
 class Refiner:
@@ -365,32 +400,74 @@ class Refiner:
             near = np.hypot(P[:, 0] - x_m, P[:, 1] - y_m) <= self._radius + cfg.margin_m
         P = P[near & np.all(np.isfinite(P), axis=1)]
 
-        def keep(why: str, icp: IcpResult | None = None) -> RefineResult:
-            return RefineResult(x_m, y_m, yaw_deg, False, f"not refined: {why}", icp)
+        def keep(why: str, icp: IcpResult | None = None, h0: float = math.nan,
+                 h1: float = math.nan) -> RefineResult:
+            return RefineResult(x_m, y_m, yaw_deg, False, f"not refined: {why}", icp, h0, h1)
 
         if len(P) < cfg.min_matches:
             return keep(f"{len(P)} points near the estimate (< {cfg.min_matches})")
-        if len(P) > cfg.max_points:
-            P = P[np.linspace(0, len(P) - 1, cfg.max_points).astype(np.int64)]
+        fit_p, held = self._split(P)
+        cam = self.camera_b if camera_b is None else camera_b
         icp = upright_icp(
-            P, self._tree, self._p, self._n, (x_m, y_m, yaw_deg), cfg,
-            scale_m=max(self._radius, 0.03), grid=self._grid,
-            camera_b=self.camera_b if camera_b is None else camera_b,
+            fit_p, self._tree, self._p, self._n, (x_m, y_m, yaw_deg), cfg,
+            scale_m=max(self._radius, 0.03), grid=self._grid, camera_b=cam,
         )
         shift = math.hypot(icp.x_m - x_m, icp.y_m - y_m)
         turn = abs((icp.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0)
         fit = f"fit {1e3 * icp.cost_start_m:.2f} -> {1e3 * icp.cost_end_m:.2f} mm"
         if icp.matches_end < cfg.min_matches:
             return keep(f"{icp.matches_end} points match the reference (< {cfg.min_matches})", icp)
-        if not icp.cost_end_m < icp.cost_start_m:
-            return keep(f"no better fit ({fit})", icp)
         if shift > cfg.max_shift_m:
             return keep(
                 f"moved {100 * shift:.1f} cm (> {100 * cfg.max_shift_m:.1f} cm; {fit})", icp
             )
         if turn > cfg.max_turn_deg:
             return keep(f"turned {turn:.1f} deg (> {cfg.max_turn_deg:.0f} deg; {fit})", icp)
+        if held is None:
+            if not icp.cost_end_m < icp.cost_start_m:
+                return keep(f"no better fit ({fit})", icp)
+            h0 = h1 = math.nan
+        else:
+            better, h0, h1, z = self._held_out(held, (x_m, y_m, yaw_deg),
+                                               (icp.x_m, icp.y_m, icp.yaw_deg), cam)
+            fit += f"; held out {1e3 * h0:.2f} -> {1e3 * h1:.2f} mm"
+            if not better:
+                return keep(f"no better on held-out points ({fit}; z {z:+.1f})", icp, h0, h1)
         note = f"moved {1e3 * shift:.1f} mm, {turn:.2f} deg; {fit}"
         if icp.fixed_directions:
             note += f"; {icp.fixed_directions} unconstrained direction(s) kept"
-        return RefineResult(icp.x_m, icp.y_m, icp.yaw_deg, True, note, icp)
+        return RefineResult(icp.x_m, icp.y_m, icp.yaw_deg, True, note, icp, h0, h1)
+
+    def _split(
+        self, P: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """The points the fit uses and, with ``holdout``, the held-out ones: every other one of
+        the crop's points (evenly thinned to ``2 * max_points`` first); without, the fit's
+        points thinned to ``max_points`` and no held-out set."""
+        cfg = self.cfg
+        if not cfg.holdout or len(P) < 2 * cfg.min_matches:
+            if len(P) > cfg.max_points:
+                P = P[np.linspace(0, len(P) - 1, cfg.max_points).astype(np.int64)]
+            return P, None
+        if len(P) > 2 * cfg.max_points:
+            P = P[np.linspace(0, len(P) - 1, 2 * cfg.max_points).astype(np.int64)]
+        return P[0::2], P[1::2]
+
+    def _held_out(
+        self, held: NDArray[np.float64], start: tuple[float, float, float],
+        end: tuple[float, float, float], cam: ArrayLike | None,
+    ) -> tuple[bool, float, float, float]:
+        """Whether the held-out points fit the end pose better than the start: (better, RMS
+        at the start, RMS at the end, z of the mean per-point difference)."""
+        tau = self.cfg.end_corr_m
+        c = None if cam is None else np.asarray(cam, np.float64).reshape(3)
+        r2 = []
+        for x, y, yaw in (start, end):
+            a = math.radians(yaw)
+            r2.append(_residuals2(_to_object(held, x, y, a), self._tree, self._p, self._n, tau,
+                                  _cam_o(c, x, y, a)))
+        d = r2[1] - r2[0]
+        se = float(d.std(ddof=1)) / math.sqrt(len(d)) if len(d) > 1 else math.inf
+        z = float(d.mean()) / se if se > 0 else (0.0 if d.mean() == 0 else -math.inf)
+        better = bool(d.mean() < 0) and z <= -self.cfg.holdout_z
+        return better, math.sqrt(float(r2[0].mean())), math.sqrt(float(r2[1].mean())), z
