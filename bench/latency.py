@@ -168,12 +168,14 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
     for f in src:
         answers = chain.process(f, read_ms=0.0)
         ms: dict[str, float] = {}
-        for a in answers:
+        firsts = {m[0] for m in chain.groups.values()}
+        for j, a in enumerate(answers):
             for k, v in a.ms.items():
                 if k in ("read", "to_base", "total"):
                     ms[k] = v
                 elif k in ("level", "workspace_voxels"):
-                    ms[k] = max(ms.get(k, 0.0), v)  # shared: once per group
+                    if j in firsts:  # shared: once per group of runs
+                        ms[k] = ms.get(k, 0.0) + v
                 else:
                     ms[k] = ms.get(k, 0.0) + v
             lv = a.prediction.level if a.prediction is not None else None
@@ -367,6 +369,19 @@ def accuracy(run: str, data: Path, variants: list[str]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------
 
 
+def _group_firsts(runs: list[str]) -> list[str]:
+    """The first run of each group that shares the level stage and the workspace grid."""
+    from posevox.runs import RunFolder
+
+    seen: dict[str, str] = {}
+    for r in runs:
+        c = RunFolder.open(r).config
+        key = json.dumps([c.workspace.to_json(), repr(c.level), repr(c.voxel.workspace_shape_xyz),
+                          c.voxel.count_mode])
+        seen.setdefault(key, r)
+    return list(seen.values())
+
+
 def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (variant, runs, clock): the median over rounds of each stage's median and p95."""
     groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
@@ -476,11 +491,12 @@ def main() -> None:
             for count in args.counts:
                 rs = [runs[0]] if count == 1 else three
                 lim: dict[str, dict[str, float]] = {}
-                for s in STAGES:
-                    shared = s in ("to_base", "level", "workspace_voxels")
-                    # shared stages once per frame (the runs here share one group)
-                    vals = [per_run[r][s]["limit_ms"] for r in (rs[:1] if shared else rs)]
-                    lim[s] = {"limit_ms": float(sum(vals))}
+                for s in STAGES[:-1]:
+                    # to_base once per frame, level and the workspace grid once per group of
+                    # runs (Chain.groups), the nets and crops per run
+                    who = rs[:1] if s == "to_base" else (
+                        _group_firsts(rs) if s in ("level", "workspace_voxels") else rs)
+                    lim[s] = {"limit_ms": float(sum(per_run[r][s]["limit_ms"] for r in who))}
                 lim["chain"] = {"limit_ms": sum(lim[s]["limit_ms"] for s in STAGES[:-1])}
                 limits[f"{v}|{count}"] = lim
         report["limits"] = {"rates": rates, "frame_sizes": sizes, "per_stage": limits,
