@@ -11,8 +11,10 @@ beside its limit, for the levers of issue 18 side by side.
   - ``cells``: the nets' first layers from the grids' occupied cells (:mod:`posevox.nets.fronts`);
   - ``cells+reuse``: and the bench-plane fit reused (``--level-refit 30``,
     :mod:`posevox.runtime.level_reuse`);
-  - ``cells+reuse+int8``: and the INT8 rest graphs (``posevox export --int8``; made here in the
-    run folder where missing);
+  - ``cells+reuse+ruleout``: and no stage-2 pass where stage 1 already rules out a trusted
+    answer (:attr:`posevox.runtime.Estimator.rule_out`; what ``posevox run`` does);
+  - ``cells+reuse+ruleout+int8``: and the INT8 rest graphs (``posevox export --int8``; made
+    here in the run folder where missing); ``cells+reuse+int8`` without the rule-out;
   - ``torch``, ``torch-dense``, ``eager``: the torch inference form with every lever, without
     the cells, and the trained nets as they are.
 
@@ -65,8 +67,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "before": {"backend": "onnx", "cells": False, "reuse": None},
     "cells": {"backend": "onnx", "cells": True, "reuse": None},
     "cells+reuse": {"backend": "onnx", "cells": True, "reuse": 30},
+    "cells+reuse+ruleout": {"backend": "onnx", "cells": True, "reuse": 30, "rule_out": True},
+    "cells+reuse+ruleout+int8": {"backend": "onnx-int8", "cells": True, "reuse": 30,
+                                 "rule_out": True},
     "cells+reuse+int8": {"backend": "onnx-int8", "cells": True, "reuse": 30},
-    "torch": {"backend": "torch", "cells": True, "reuse": 30},
+    "torch": {"backend": "torch", "cells": True, "reuse": 30, "rule_out": True},
     "torch-dense": {"backend": "torch", "cells": False, "reuse": None},
     "eager": {"backend": "eager", "cells": False, "reuse": None},
 }
@@ -133,6 +138,8 @@ def _load_chain(runs: list[str], variant: dict[str, Any], T: Any, threads: int,
             kw: dict[str, Any] = {} if old_src else {"cells": variant["cells"]}
             e = Estimator.load(r, device="cpu", num_threads=threads, backend=variant["backend"],
                                **kw)
+            if not old_src:
+                e.rule_out = bool(variant.get("rule_out", False))
         ests.append(e)
     names = [f"{Path(r).name}#{i}" for i, r in enumerate(runs)]
     if old_src or variant["reuse"] is None:
@@ -423,7 +430,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60, help="frames per measurement")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--variants", nargs="+", default=["before", "cells", "cells+reuse",
-                                                      "cells+reuse+int8"],
+                                                      "cells+reuse+ruleout",
+                                                      "cells+reuse+ruleout+int8"],
                     choices=list(VARIANTS))
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of every variant")
     ap.add_argument("--clock", nargs="+", default=["wall"], choices=["wall", "cpu"])

@@ -322,3 +322,29 @@ def test_the_chain_reuses_the_bench_fit_and_says_so(run_dir: Path) -> None:
         lines.append(ans.to_json()["level"]["reuse"])
     assert [s.split(":")[0] for s in lines] == ["fitted", "reused", "reused", "fitted"]
     assert lines[3] == "fitted: every 3 frames"
+
+
+def test_no_stage_2_where_stage_1_rules_out_a_trusted_answer(run_dir: Path) -> None:
+    T = camera_T_c2b()
+    rng = np.random.default_rng(6)
+    clouds = [scene_points_c(rng, float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.15, 0.35)),
+                             float(rng.uniform(0, 360)), T) for _ in range(3)]
+    for thr in (0.0, 0.3, 1.0):
+        full = Estimator.load(run_dir, min_confidence=thr)
+        chain = Chain.load([f"m={run_dir}"], T, min_confidence=thr, rule_out=True)
+        for k, P in enumerate(clouds):
+            want = full.predict(P, T)
+            got = chain.process(SourceFrame(k, f"f{k}", None, cloud=PointCloud(P)))[0]
+            p = got.prediction
+            assert p is not None
+            if p.reason.startswith("stage 1 rules the object out"):
+                # only where no answer could be trusted: the full answer is not either
+                assert thr > 0 and not want.ok and not p.found and p.confidence == 0.0
+                assert got.skipped is not None and "stage 1 rules" in got.skipped
+                assert "crop_voxels" not in p.ms and "stage2" not in p.ms
+            else:
+                _same(p, want)
+        if thr == 0.0:  # a bound of 0 rules nothing out
+            assert all(not chain.predict(P, T)[0].reason.startswith("stage 1") for P in clouds)
+    # at a threshold of 1, an untrained run's peaks never hold it all: every frame ruled out
+    assert chain.predict(clouds[0], T)[0].reason.startswith("stage 1 rules the object out")

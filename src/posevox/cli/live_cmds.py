@@ -52,6 +52,7 @@ def register(sub: Any) -> None:
     n.add_argument("--refine", action="store_true", help="as posevox run --refine")
     add_peaks_argument(n)
     add_level_refit_argument(n)
+    add_all_stages_argument(n)
     n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
     n.set_defaults(func=_ros_node)
 
@@ -93,6 +94,7 @@ def register(sub: Any) -> None:
                    "(kept only where it fits better; needs RUN/reference.ply)")
     add_peaks_argument(p)
     add_level_refit_argument(p)
+    add_all_stages_argument(p)
     p.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer (the paper's last stage): each "
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
@@ -110,6 +112,14 @@ def add_level_refit_argument(p: Any) -> None:
                    "kept plane no longer fits the frame (moved by 1 mm or 0.1 deg, its inliers' "
                    "spread or share changed); the line's level.reuse says which (default 30; "
                    "1: every frame, each run answering exactly as posevox predict does)")
+
+
+def add_all_stages_argument(p: Any) -> None:
+    """``--all-stages``: stage 2 on every frame, also where stage 1 rules the object out."""
+    p.add_argument("--all-stages", action="store_true",
+                   help="run stage 2 on every frame; by default a frame where stage 1's peaks "
+                   "hold less than the run's threshold (no answer there can be trusted) gets "
+                   "stage 1's position, no yaw and the reason")
 
 
 def _level_reuse(args: argparse.Namespace) -> Any:
@@ -147,7 +157,8 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
         chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
                            backend=args.backend, refine=args.refine,
-                           stage1_peaks=args.peaks, level_reuse=_level_reuse(args))
+                           stage1_peaks=args.peaks, level_reuse=_level_reuse(args),
+                           rule_out=not args.all_stages)
         if args.grasp:
             if calib is None or calib.T_b2r is None:
                 raise InputError(
@@ -218,7 +229,8 @@ def _ros_node(args: argparse.Namespace) -> int:
     T = load_T_c2b(args.calib)
     chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
                        backend=args.backend, refine=args.refine,
-                       stage1_peaks=args.peaks, level_reuse=_level_reuse(args))
+                       stage1_peaks=args.peaks, level_reuse=_level_reuse(args),
+                       rule_out=not args.all_stages)
     Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
     return 0
 

@@ -198,11 +198,13 @@ class Chain:
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
         level_reuse: LevelReuse | None = None,
+        rule_out: bool = False,
         **load_kwargs: Any,
     ) -> Chain:
         """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
         name answers as its object (``stats.json``), else as its folder's name.
-        ``level_reuse``: see the class.
+        ``level_reuse``: see the class. ``rule_out``: no stage-2 pass where stage 1 already
+        rules out a trusted answer (:attr:`Estimator.rule_out`).
 
         ``num_threads``: torch threads (one: see :meth:`Estimator.load`); ``load_kwargs`` go to
         :meth:`Estimator.load`.
@@ -216,6 +218,7 @@ class Chain:
             if name is None:
                 obj = est.run.object
                 name = obj if isinstance(obj, str) and obj else Path(path).name
+            est.rule_out = rule_out
             pairs.append((name, est))
         return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages,
                    level_reuse=level_reuse)

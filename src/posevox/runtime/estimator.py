@@ -165,6 +165,11 @@ class Estimator:
             cells and the dense grids are never made (:mod:`posevox.nets.fronts`; the same
             answers to float rounding); False: the dense grids always. It may be set on a loaded
             estimator (:attr:`cells`).
+        rule_out: no stage-2 pass where stage 1 already rules out a trusted answer (its peaks'
+            summed mass, the most the confidence can be, below the threshold): such an answer
+            has stage 1's position, no yaw, confidence 0 and the reason; every trusted answer
+            is the same as without. Off by default (an evaluation wants every yaw); the live
+            chain (``posevox run``) turns it on. It may be set on a loaded estimator.
 
     Raises:
         RunError: ``refine`` on a run without ``reference.ply`` (trained before the
@@ -184,9 +189,11 @@ class Estimator:
         stage1_peaks: int | None = None,
         keep_maps: bool = False,
         cells: bool = True,
+        rule_out: bool = False,
     ) -> None:
         self.keep_maps = bool(keep_maps)
         self.cells = bool(cells)
+        self.rule_out = bool(rule_out)
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
         if stage1_peaks is None:
@@ -487,11 +494,14 @@ class Estimator:
                 peaks=self.stage1_peaks,
                 keep_maps=self.keep_maps,
                 cells=self.takes_cells,
+                rule_out_below=self.threshold if self.rule_out else None,
             )
             refs: list[RefineResult | None] = [None] * len(todo)
             if self.refiner is not None:
                 with stage_timer(times, "refine"):
                     for j, i in enumerate(todo):
+                        if res.ruled_out is not None and res.ruled_out[j]:
+                            continue
                         refs[j] = self.refiner.refine(
                             points_b[i],
                             float(res.xy_m[j, 0]),
@@ -505,6 +515,17 @@ class Estimator:
             if p is not None and not p.ms:
                 p.ms.update(times)
         return [p for p in out if p is not None]
+
+    def _ruled_out(self, res: ChainResult, j: int, n_points: int, ms: dict[str, float]
+                   ) -> Prediction:
+        """The answer of a cloud stage 1 ruled out (:attr:`rule_out`): its highest peak, no
+        yaw, confidence 0 and why."""
+        reason = (f"stage 1 rules the object out: its peaks hold {float(res.conf1[j]):.2f} "
+                  f"at most (< {self.threshold:.2f}), so no answer here can be trusted; "
+                  "stage 2 not run")
+        return Prediction(float(res.xy_m[j, 0]), float(res.xy_m[j, 1]), math.nan, 0.0, reason,
+                          n_points, self.threshold, (), ms, maps=None if res.maps is None
+                          else res.maps[j])
 
     @staticmethod
     def _yaw_reason(res: ChainResult, j: int, c2: float) -> str:
@@ -532,6 +553,8 @@ class Estimator:
         ms: dict[str, float],
         refined: RefineResult | None = None,
     ) -> Prediction:
+        if res.ruled_out is not None and res.ruled_out[j]:
+            return self._ruled_out(res, j, n_points, ms)
         c1 = float(res.conf1[j])
         c2 = float(res.conf2[j])
         n_crop = int(res.n_crop[j])

@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -171,6 +172,11 @@ class ChainResult:
     absent1: NDArray[np.float64] | None = None
     # per sample, what the stages looked at (run_nets(keep_maps=True) only)
     maps: list[StageMaps] | None = None
+    # (B,) stage 2 did not run: stage 1 already ruled out a trusted answer (run_nets'
+    # rule_out_below); yaw_deg NaN and conf2 0 there
+    ruled_out: NDArray[np.bool_] | None = None
+    # (B, 2) the centre of each cloud's last crop
+    crop_centre_xy_m: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True)
@@ -279,6 +285,7 @@ def run_nets(
     peaks: int = 1,
     keep_maps: bool = False,
     cells: bool | None = None,
+    rule_out_below: float | None = None,
 ) -> ChainResult:
     """Stages ``stage1``, ``crop_voxels`` and ``stage2`` on a voxelised batch.
 
@@ -301,21 +308,17 @@ def run_nets(
             the peaks, the crop) for a viewer; off, nothing more is computed.
         cells: the nets read the grids and crops as their occupied cells where they can
             (``takes_cells``); False: the dense grids always; None: where they can.
+        rule_out_below: no stage-2 pass for a cloud whose candidates' summed peak mass (the
+            most its confidence can be, whatever stage 2 says) is below this (e.g. the run's
+            threshold: its answer cannot be trusted); ``ChainResult.ruled_out`` marks them,
+            answered with stage 1's highest peak and no yaw. None: stage 2 on every cloud.
 
     The rest as :func:`run_chain`.
     """
     n_b = len(points_b)
     if xy1_m is None:
         with stage_timer(times_ms, "stage1"):
-            if cells is not False and takes_cells(net1) and not isinstance(grid, np.ndarray):
-                out1 = net1.forward_cells(grid)  # type: ignore[operator]
-            else:
-                out1 = net1(torch.from_numpy(dense_grids(grid)).to(device))
-            xy1_t, conf1_t = net1.decode_peaks(out1, peaks)  # (B, k, 2), (B, k)
-            xy1 = xy1_t.double().cpu().numpy().reshape(-1, 2)
-            conf1 = conf1_t.double().cpu().numpy().reshape(-1)
-            a1 = net1.absent_prob(out1)
-            absent1 = None if a1 is None else a1.double().cpu().numpy()
+            xy1, conf1, absent1, out1 = _stage1(net1, grid, peaks, device, cells)
         heat = net1.heatmap(out1) if keep_maps else None
     else:
         xy1 = np.asarray(xy1_m, np.float64)
@@ -323,12 +326,59 @@ def run_nets(
         absent1 = heat = None
     k = len(xy1) // n_b if n_b else 1  # candidates per cloud, row i * k + j
     peaks_xy, peaks_conf = xy1.reshape(n_b, k, 2), conf1.reshape(n_b, k)
+    # a cloud whose position confidence cannot reach the bound whatever stage 2 says
+    # (confidence = position x yaw x points factors, each at most 1; the position's at most
+    # the peaks' summed mass) gets no stage-2 pass
+    todo = np.arange(n_b)
+    if rule_out_below is not None:
+        bound = np.minimum(1.0, np.clip(peaks_conf, 0.0, 1.0).sum(axis=1))
+        todo = np.flatnonzero(bound >= rule_out_below)
+    res = _stage2(
+        net2, [points_b[int(i)] for i in todo], peaks_xy[todo].reshape(-1, 2),
+        peaks_conf[todo].reshape(-1), k, workspace.min_m[2], crop_box_m, crop_shape_xyz,
+        count_mode, refine_passes, device, times_ms, cells,
+    )
+    if len(todo) < n_b:
+        res = _with_ruled_out(res, todo, n_b, peaks_xy[:, 0], peaks_conf[:, 0])
+    res.n_workspace, res.absent1 = n_ws, absent1
+    if keep_maps:
+        assert res.crop_centre_xy_m is not None
+        res.maps = _stage_maps(peaks_xy, peaks_conf, res.crop_centre_xy_m, crop_box_m,
+                               workspace.min_m[2], heat)
+    return res
+
+
+def _stage1(
+    net1: TranslationNet, grid: Grids, peaks: int, device: torch.device, cells: bool | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, Any]:
+    """Stage 1 on B grids: the (B * k, 2) candidates, their (B * k,) confidences, stage 1's
+    (B,) null answer (or None) and the net's outputs."""
+    if cells is not False and takes_cells(net1) and not isinstance(grid, np.ndarray):
+        out1 = net1.forward_cells(grid)  # type: ignore[operator]
+    else:
+        out1 = net1(torch.from_numpy(dense_grids(grid)).to(device))
+    xy1_t, conf1_t = net1.decode_peaks(out1, peaks)  # (B, k, 2), (B, k)
+    a1 = net1.absent_prob(out1)
+    return (xy1_t.double().cpu().numpy().reshape(-1, 2),
+            conf1_t.double().cpu().numpy().reshape(-1),
+            None if a1 is None else a1.double().cpu().numpy(), out1)
+
+
+def _stage2(
+    net2: RotationNet, points_b: Sequence[NDArray[np.float32]], xy1: NDArray[np.float64],
+    conf1: NDArray[np.float64], k: int, z0: float, crop_box_m: tuple[float, float, float],
+    crop_shape_xyz: tuple[int, int, int], count_mode: str, refine_passes: int,
+    device: torch.device, times_ms: dict[str, float] | None, cells: bool | None,
+) -> ChainResult:
+    """Stage 2 on the k candidates of each of B clouds (``xy1`` (B * k, 2), ``conf1``) and the
+    best candidate of each (see :func:`run_nets`); ``n_workspace`` and ``absent1`` are left
+    for the caller."""
+    n_b = len(points_b)
     rows = np.arange(len(xy1))
     if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
         rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
         points_b = [points_b[int(r) // k] for r in rows]
         xy1 = xy1[rows]
-    z0 = workspace.min_m[2]
     centre = xy1.copy()
     xy = xy1.copy()
     passes = max(1, refine_passes) if net2.refines else 1
@@ -337,7 +387,7 @@ def run_nets(
     n_crop = np.zeros(len(points_b), np.int64)
     probs = offsets = None
     cells = cells is not False and takes_cells(net2)
-    for p in range(passes):
+    for p in range(passes if len(points_b) else 0):
         with stage_timer(times_ms, "crop_voxels"):
             make = crop_cells if cells else crop_batch
             crops, n_crop = make(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
@@ -358,18 +408,54 @@ def run_nets(
             if p + 1 < passes:
                 centre = xy.copy()
     m = {name: v.cpu().numpy() for name, v in modes.items()}
-    if k > 1:  # the best candidate of each cloud
+    if k > 1 and n_b:  # the best candidate of each cloud
         pick, conf1 = _best_candidates(conf1, conf2, rows, n_b, k)
         xy1, xy, yaw, conf2, centre = (a[pick] for a in (xy1, xy, yaw, conf2, centre))
         n_crop = n_crop[pick]
         m = {name: v[pick] for name, v in m.items()}
         probs = None if probs is None else probs[pick]
         offsets = None if offsets is None else offsets[pick]
-    maps = _stage_maps(peaks_xy, peaks_conf, centre, crop_box_m, z0, heat) if keep_maps else None
-    return ChainResult(
-        xy1, conf1, xy, yaw % 360.0, conf2, n_ws, n_crop, m.get("peak_mass"),
-        m.get("rival_mass"), m.get("rival_offset_deg"), probs, offsets, absent1, maps,
+    res = ChainResult(
+        xy1, conf1, xy, yaw % 360.0, conf2, np.zeros(n_b, np.int64), n_crop,
+        m.get("peak_mass"), m.get("rival_mass"), m.get("rival_offset_deg"), probs, offsets,
     )
+    res.crop_centre_xy_m = centre
+    return res
+
+
+def _with_ruled_out(
+    res: ChainResult, todo: NDArray[np.int64], n_b: int, xy1: NDArray[np.float64],
+    conf1: NDArray[np.float64],
+) -> ChainResult:
+    """``res`` on the clouds ``todo`` spread over all ``n_b``: the others ruled out by stage 1,
+    answered with its highest peak (``xy1`` (n_b, 2), ``conf1`` (n_b,)), no yaw."""
+
+    def spread(a: Any, fill: float, shape: tuple[int, ...] = ()) -> Any:
+        if a is None:
+            return None
+        out = np.full((n_b, *shape), fill, dtype=np.asarray(a).dtype if fill == 0 else float)
+        out[todo] = a
+        return out
+
+    x1 = xy1.copy()
+    x1[todo] = res.xy1_m
+    xy = xy1.copy()
+    xy[todo] = res.xy_m
+    c1 = np.clip(conf1, 0.0, 1.0)
+    c1[todo] = res.conf1
+    centre = xy1.copy()
+    centre[todo] = res.crop_centre_xy_m
+    n_sec = 0 if res.yaw_probs is None else res.yaw_probs.shape[1]
+    out = ChainResult(
+        x1, c1, xy, spread(res.yaw_deg, np.nan), spread(res.conf2, 0.0),
+        np.zeros(n_b, np.int64), spread(res.n_crop, 0), spread(res.yaw_peak_mass, 0.0),
+        spread(res.yaw_rival_mass, 0.0), spread(res.yaw_rival_offset_deg, 0.0),
+        spread(res.yaw_probs, np.nan, (n_sec,)), spread(res.yaw_offsets, 0.0, (n_sec,)),
+    )
+    out.ruled_out = np.ones(n_b, bool)
+    out.ruled_out[todo] = False
+    out.crop_centre_xy_m = centre
+    return out
 
 
 def _stage_maps(

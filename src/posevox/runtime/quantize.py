@@ -4,7 +4,8 @@
 ``posevox export RUN --onnx --int8`` writes ``RUN/onnx/stage1_map.int8.onnx`` and
 ``stage2_patches.int8.onnx``: the nets after their first layers (which the runtime computes from
 the grids' occupied cells in float, :mod:`posevox.nets.fronts`) with 8-bit weights (per output
-channel) and 8-bit activations, in the QDQ format. The activations' ranges come from what the
+channel) and 8-bit activations, in the QDQ format; their fully connected layers and heads stay in
+float. The activations' ranges come from what the
 nets see on ``n`` training samples of the run's own datasets: each cloud through the chain's
 ``to_base`` and re-levelling, its workspace grid and its crop at the label (the crops stage 2
 trains on). ``export.json`` records the samples and the weights' SHA-256 under ``int8``, and
@@ -127,7 +128,7 @@ def quantize_run(
         RunError: the run cannot be read, has other nets, or no data to calibrate on.
         MissingExtraError: onnx or onnxruntime is missing (the ``onnx`` extra).
     """
-    require("onnx")
+    onnx = require("onnx")
     require("onnxruntime")
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -144,15 +145,22 @@ def quantize_run(
             pre = Path(tmp_dir) / f"stage{k}_pre.onnx"
             quant_pre_process(str(out_dir / _REST[k][0]), str(pre))
             target = out_dir / INT8_GRAPHS[k]
+            # the fully connected layers and heads stay in float: quantised, they cost the
+            # detergent run's yaw (80 test samples: within 1 cm & 5 deg 98.8 -> 97.5 %, e_psi
+            # 1.12 -> 1.31 deg; with them in float 98.8 % and 1.00 deg) for 5 % of the FLOPs
+            keep_float = [n.name for n in onnx.load(str(pre)).graph.node
+                          if n.op_type in ("Gemm", "MatMul")]
             with atomic_path(target) as tmp:
                 quantize_static(str(pre), str(tmp), _Reader(inputs),
                                 quant_format=QuantFormat.QDQ, per_channel=True,
-                                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+                                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                                nodes_to_exclude=keep_float)
             written.append(target)
     meta_path = out_dir / "export.json"
     meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
     meta["int8"] = {"weights_sha256": _weights_digest(run), "samples": used, "n": len(used),
-                    "format": "QDQ, per-channel QInt8 weights, QUInt8 activations (MinMax)"}
+                    "format": "QDQ, per-channel QInt8 weights, QUInt8 activations (MinMax); "
+                              "Gemm and MatMul in float"}
     atomic_write_json(meta_path, meta)
     return [*written, meta_path]
 
