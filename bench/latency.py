@@ -423,6 +423,31 @@ def table(rows: list[dict[str, Any]], limits: dict[str, Any] | None) -> str:
     return "\n".join(lines)
 
 
+def limits_report(bag: Path, runs: list[str], three: list[str], variants: list[str],
+                  counts: list[int]) -> dict[str, Any]:
+    """The machine's rates, the frames' sizes and each variant's per-stage limits for one run
+    and for three (keys ``"VARIANT|COUNT"``)."""
+    rates = machine_rates()
+    sizes = {r: frame_sizes(bag, r) for r in set(three)}
+    per_run = {v: {r: stage_limits(r, sizes[r], rates, bool(VARIANTS[v]["cells"]),
+                                   VARIANTS[v]["backend"] == "onnx-int8") for r in set(three)}
+               for v in variants}
+    limits: dict[str, Any] = {}
+    for v in variants:
+        for count in counts:
+            rs = [runs[0]] if count == 1 else three
+            lim: dict[str, dict[str, float]] = {}
+            for s in STAGES[:-1]:
+                # to_base once per frame, level and the workspace grid once per group of runs
+                # (Chain.groups), the nets and crops per run
+                who = rs[:1] if s == "to_base" else (
+                    _group_firsts(rs) if s in ("level", "workspace_voxels") else rs)
+                lim[s] = {"limit_ms": float(sum(per_run[v][r][s]["limit_ms"] for r in who))}
+            lim["chain"] = {"limit_ms": sum(lim[s]["limit_ms"] for s in STAGES[:-1])}
+            limits[f"{v}|{count}"] = lim
+    return {"rates": rates, "frame_sizes": sizes, "per_stage": limits, "per_run": per_run}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", nargs="+", required=True, help="run folders (the first for one run)")
@@ -489,29 +514,8 @@ def main() -> None:
     }
     limits = None
     if args.limits:
-        rates = machine_rates()
-        sizes = {r: frame_sizes(bag, r) for r in set(three)}
-        limits = {}
-        for v in args.variants:
-            spec = VARIANTS[v]
-            cells, int8 = bool(spec["cells"]), spec["backend"] == "onnx-int8"
-            per_run = {r: stage_limits(r, sizes[r], rates, cells, int8) for r in set(three)}
-            for count in args.counts:
-                rs = [runs[0]] if count == 1 else three
-                lim: dict[str, dict[str, float]] = {}
-                for s in STAGES[:-1]:
-                    # to_base once per frame, level and the workspace grid once per group of
-                    # runs (Chain.groups), the nets and crops per run
-                    who = rs[:1] if s == "to_base" else (
-                        _group_firsts(rs) if s in ("level", "workspace_voxels") else rs)
-                    lim[s] = {"limit_ms": float(sum(per_run[r][s]["limit_ms"] for r in who))}
-                lim["chain"] = {"limit_ms": sum(lim[s]["limit_ms"] for s in STAGES[:-1])}
-                limits[f"{v}|{count}"] = lim
-        report["limits"] = {"rates": rates, "frame_sizes": sizes, "per_stage": limits,
-                            "per_run": {v: {r: stage_limits(r, sizes[r], rates,
-                                                            bool(VARIANTS[v]["cells"]),
-                                                            VARIANTS[v]["backend"] == "onnx-int8")
-                                            for r in set(three)} for v in args.variants}}
+        report["limits"] = limits_report(bag, runs, three, args.variants, args.counts)
+        limits = report["limits"]["per_stage"]
     if args.accuracy:
         report["accuracy"] = []
         for pair in args.accuracy:
