@@ -14,8 +14,9 @@ only to fail instead of hanging (WAIT_S, generous for a loaded machine).
 4. last: one more cloud, sent after that answer; its answer closes the record, so that any
    answer of an older cloud the node still held would have come before it.
 
-Writes OUT.json: the stamps sent in each phase, the bag stamp each burst cloud repeats, every
-pose in the order it arrived and the TF child frames.
+A cloud counts as answered once its pose and its TF frame (two topics) both arrived. Writes
+OUT.json: the stamps sent in each phase, the bag stamp each burst cloud repeats, every pose and
+every TF frame in the order they arrived.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def main() -> None:
         raws = [bytes(raw) for _, _, raw in reader.messages(connections=conns)]
     rospy.init_node("posevox_test_player", disable_signals=True)
     poses: list[dict[str, float | str | int]] = []
-    children: list[str] = []
+    tfs: list[dict[str, str | int]] = []
 
     def on_pose(obj: str):  # type: ignore[no-untyped-def]
         def cb(msg) -> None:  # type: ignore[no-untyped-def]
@@ -55,8 +56,9 @@ def main() -> None:
         return cb
 
     subs = [rospy.Subscriber(pose_topic(o), gm.PoseStamped, on_pose(o)) for o in objects]
-    rospy.Subscriber("/tf", tf2.TFMessage,
-                     lambda msg: children.extend(t.child_frame_id for t in msg.transforms))
+    rospy.Subscriber("/tf", tf2.TFMessage, lambda msg: tfs.extend(
+        {"child": t.child_frame_id, "stamp_ns": t.header.stamp.to_nsec()}
+        for t in msg.transforms))
     pub = rospy.Publisher("/cloud", sm.PointCloud2, queue_size=100)
 
     def wait_for(done: Any, limit_s: float = WAIT_S) -> bool:
@@ -75,8 +77,9 @@ def main() -> None:
         pub.publish(msg)
         return int(msg.header.stamp.to_nsec())
 
-    def answered(stamp: int) -> bool:
-        return {str(p["object"]) for p in poses if p["stamp_ns"] == stamp} >= set(objects)
+    def answered(stamp: int) -> bool:  # its pose and its TF frame, for every object
+        return ({str(p["object"]) for p in poses if p["stamp_ns"] == stamp} >= set(objects)
+                and sum(t["stamp_ns"] == stamp for t in tfs) >= len(objects))
 
     if not wait_for(lambda: pub.get_num_connections() >= 1
                     and all(s.get_num_connections() >= 1 for s in subs)):
@@ -107,7 +110,7 @@ def main() -> None:
     Path(out).write_text(json.dumps({
         "warm": warm, "steady": steady, "burst": sent_burst, "last": last,
         "repeats": {str(k): v for k, v in repeats.items()}, "poses": poses,
-        "tf_children": children,
+        "tf": tfs,
     }))
 
 

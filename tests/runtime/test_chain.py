@@ -5,6 +5,7 @@ bag of the input's kind that rosbags reads back; Ctrl-C leaves every line intact
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import os
 import signal
@@ -224,15 +225,23 @@ def test_ctrl_c_leaves_every_line_intact(run_dir: Path, tmp_path: Path) -> None:
     _bag(src, "ros1", 120)
     out_bag = tmp_path / "out.bag"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    # a one-page pipe: the run writes a line a frame and waits for this reader once a page is
+    # full, so the 120 frames cannot all be answered before Ctrl-C, however slow this side is
+    r, w = os.pipe()
+    fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 4096)
     proc = subprocess.Popen(
         [sys.executable, "-m", "posevox", "run", str(run_dir), "--source", str(src), "--calib",
          str(_calib(tmp_path)), "--out-bag", str(out_bag), "--min-confidence", "0"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        stdout=w, stderr=subprocess.PIPE, text=True, env=env,
     )
-    assert proc.stdout is not None
-    first = [proc.stdout.readline() for _ in range(3)]
-    proc.send_signal(signal.SIGINT)
-    rest, err = proc.communicate(timeout=120)
+    os.close(w)
+    with os.fdopen(r, encoding="utf-8") as stdout:
+        first = [stdout.readline() for _ in range(3)]
+        proc.send_signal(signal.SIGINT)
+        rest = stdout.read()
+    assert proc.stderr is not None
+    err = proc.stderr.read()
+    proc.wait(timeout=120)
     assert proc.returncode == 130, err
     lines = [s for s in (first + rest.splitlines(keepends=True)) if s]
     assert 3 <= len(lines) < 120 and all(s.endswith("\n") for s in lines)

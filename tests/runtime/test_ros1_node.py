@@ -167,7 +167,9 @@ def test_node_publishes_the_chains_poses(run_dir: Path, tmp_path: Path) -> None:
         yaw_got = math.degrees(2 * math.atan2(p["qz"], p["qw"])) % 360
         assert abs((yaw_got - yaw + 180) % 360 - 180) < 1e-3
         assert 0.0 <= p["x_m"] <= 1.0 and 0.0 <= p["y_m"] <= 0.5  # on the bench
-    assert got["tf_children"] == ["posevox/synthetic"] * len(poses)
+    # one TF frame per pose, for the object, at the pose's stamp
+    assert [(t["child"], t["stamp_ns"]) for t in got["tf"]] == [
+        ("posevox/synthetic", s) for s in stamps]
     # the node's own books: what it received it answered or dropped for a newer cloud
     books = re.search(r"posevox: stopped: (\d+) received, (\d+) processed, (\d+) dropped "
                       r"\(newest kept\), (\d+) poses published", log)
