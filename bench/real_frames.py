@@ -88,6 +88,14 @@ RECIPES: dict[str, dict[str, Any]] = {
         "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
                               "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
     },
+    "colour": {
+        "doc": "the clutter recipe's lab sets and training, with the colours of other cameras "
+               "(saturation 1 +- 0.5, per-channel gain 1 +- 0.25)",
+        "data_from": "clutter",
+        "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
+                              "object_tilt_deg": 3.0, "occluder_prob": 0.3,
+                              "colour_saturation": 0.5, "colour_gain": 0.25}},
+    },
 }
 
 

@@ -158,7 +158,8 @@ _LATER_TRAIN_FIELDS = {
     "config": ("level", "negatives", "fewshot"),
     "augment": ("plane_dz_m", "plane_tilt_deg", "plane_prob", "bench_band_m",
                 "bench_max_points", "ray_noise_m", "ray_quant_m", "ray_quant_prob",
-                "object_scale", "object_lift_m", "object_tilt_deg", "object_prob"),
+                "object_scale", "object_lift_m", "object_tilt_deg", "object_prob",
+                "colour_saturation"),
 }
 
 

@@ -6,6 +6,7 @@ into the workspace keeps its density; the cache keeps the bench band and re-leve
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -277,3 +278,24 @@ def test_the_object_leans_about_its_foot() -> None:
                            np.linalg.norm(P[up, :3] - foot, axis=1), atol=1e-5)
     assert max(moves) <= 0.1 * math.tan(math.radians(5.0)) + 1e-3
     assert max(moves) > 0.1 * math.tan(math.radians(3.0))
+
+
+def test_saturation_moves_colours_from_their_grey() -> None:
+    """colour_saturation: a yellow point becomes more or less yellow, its grey (the channel
+    mean) kept; a grey point stays grey; off by default (no draw)."""
+    P = np.zeros((2, 6), np.float32)
+    P[0, 3:] = [0.63, 0.51, 0.18]
+    P[1, 3:] = [0.4, 0.4, 0.4]
+    aug = replace(OFF, colour_saturation=0.5)
+    seen = []
+    for k in range(30):
+        Q = augment_points(P, np.random.default_rng(k), aug, np.zeros(2))
+        assert np.allclose(Q[1, 3:], 0.4)
+        spread = float(np.ptp(Q[0, 3:]))
+        seen.append(spread / float(np.ptp(P[0, 3:])))
+        if Q[0, 3:].min() > 0 and Q[0, 3:].max() < 1:
+            assert Q[0, 3:].mean() == pytest.approx(P[0, 3:].mean(), abs=1e-5)
+    assert min(seen) < 0.7 and max(seen) > 1.3
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    augment_points(P, r1, OFF, np.zeros(2))
+    assert r1.random() == r2.random()

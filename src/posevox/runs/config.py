@@ -111,6 +111,10 @@ class AugmentConfig:
         colour_gain: per-sample, per-channel colour gain drawn from 1 +- this (other cameras and
             lighting white-balance differently).
         colour_offset: per-sample brightness offset drawn from +- this.
+        colour_saturation: per-sample saturation factor drawn from 1 +- this (each point's
+            colour moved away from or towards its own grey): real cameras saturate more or less
+            than the lab's scan colours (the real YCB-Video mustard's blue channel is a third
+            of the lab's, its red the same; issue 16). 0 leaves saturation alone.
         dropout_max: each sample drops a random share in [0, dropout_max] of its points (sparser
             sensors, farther cameras, markers' voids).
         xyz_noise_m: Gaussian noise on every coordinate (depth noise of other sensors).
@@ -168,6 +172,7 @@ class AugmentConfig:
 
     colour_gain: float = 0.15
     colour_offset: float = 0.08
+    colour_saturation: float = 0.0
     dropout_max: float = 0.4
     xyz_noise_m: float = 0.002
     shift_m: float = 0.25
@@ -192,6 +197,9 @@ class AugmentConfig:
     object_prob: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.colour_saturation < 1.0:
+            raise ConfigError(f"augment: colour_saturation must be in [0, 1), got "
+                              f"{self.colour_saturation}")
         for name in ("colour_gain", "colour_offset", "xyz_noise_m", "shift_m", "jitter_scale",
                      "plane_dz_m", "plane_tilt_deg", "bench_band_m", "ray_noise_m",
                      "ray_quant_m", "object_lift_m", "object_tilt_deg"):

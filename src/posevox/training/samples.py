@@ -369,7 +369,8 @@ def augment_points(
     ``floor_m``, kept every ``band_stride``-th) that this lifts above ``floor_m`` are copied
     ``band_stride`` times; then
     a synthetic occluder (``occluder_prob``, :func:`occlude`; with ``camera_b`` and the
-    object's ``object_radius_m``); then point dropout, xyz noise and the colour jitter.
+    object's ``object_radius_m``); then point dropout, xyz noise, the colour jitter and the
+    saturation change (``colour_saturation``).
     """
     Q = P.copy()
     if camera_b is not None and axis_b is not None and np.isfinite(camera_b).all() and (
@@ -414,6 +415,10 @@ def augment_points(
         gain = 1.0 + rng.uniform(-aug.colour_gain, aug.colour_gain, 3)
         off = rng.uniform(-aug.colour_offset, aug.colour_offset)
         Q[:, 3:] = np.clip(Q[:, 3:] * gain.astype(np.float32) + np.float32(off), 0.0, 1.0)
+    if aug.colour_saturation > 0 and len(Q):
+        sat = np.float32(rng.uniform(1.0 - aug.colour_saturation, 1.0 + aug.colour_saturation))
+        grey = Q[:, 3:].mean(axis=1, keepdims=True)
+        Q[:, 3:] = np.clip(grey + sat * (Q[:, 3:] - grey), 0.0, 1.0)
     return Q
 
 
