@@ -394,6 +394,12 @@ def score(pred: Any, frame: RealFrame) -> dict[str, Any]:
     dx, dy = 100 * (pred.x_m - x), 100 * (pred.y_m - y)
     e_yaw = _wrap(pred.yaw_deg - yaw, frame.yaw_period_deg)
     exy = math.hypot(dx, dy)
+    centre = pred.centre_xy_m
+    if centre is not None and pred.centre_offset_o is not None:
+        cx, cy = pred.centre_offset_o
+        a = math.radians(yaw)
+        gx, gy = x + math.cos(a) * cx - math.sin(a) * cy, y + math.sin(a) * cx + math.cos(a) * cy
+        out["err_centre_cm"] = round(100 * math.hypot(centre[0] - gx, centre[1] - gy), 2)
     return {**out, "pred": [round(pred.x_m, 4), round(pred.y_m, 4), round(pred.yaw_deg, 2)],
             "err_x_cm": round(dx, 2), "err_y_cm": round(dy, 2), "err_xy_cm": round(exy, 2),
             "err_yaw_deg": round(e_yaw, 2), "within": bool(exy <= 1.0 and e_yaw <= 10.0),
@@ -513,13 +519,16 @@ def table(reports: list[dict[str, Any]]) -> str:
 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per variant: frames within 1 cm & 10 deg, answers > 2 cm off above the threshold."""
+    """Per variant: frames within 1 cm & 10 deg, answers > 2 cm off above the threshold, and
+    the body centre within 1 cm (where the run has a reference cloud)."""
     out = {}
     for v in VARIANTS:
         rs = [r["variants"][v] for r in rows]
         far_ok = [r for r in rs if r["ok"] and (r["err_xy_cm"] is None or r["err_xy_cm"] > 2)]
         out[v] = {"within": sum(r["within"] for r in rs), "of": len(rs),
-                  "far_but_trusted": len(far_ok)}
+                  "far_but_trusted": len(far_ok),
+                  "centre_within_1cm": sum(1 for r in rs if r.get("err_centre_cm") is not None
+                                           and r["err_centre_cm"] <= 1.0)}
     return out
 
 

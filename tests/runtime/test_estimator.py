@@ -210,6 +210,39 @@ def test_confidence_splits_into_position_and_yaw(run_and_data: tuple[Path, Path]
     assert js["position_confidence"] == round(p.position_confidence, 4)
 
 
+def test_the_body_centre_stands_where_the_body_is(run_and_data: tuple[Path, Path],
+                                                  tmp_path: Path) -> None:
+    """Prediction.centre_xy_m: the reference cloud's centre taken to the base frame with the
+    pose; the synthetic object (a 6 x 4 cm box at its origin, a handle out to x = 7 cm) has its
+    centre 1-3 cm along +x; a turned-round pose with the body kept gives the same centre; a run
+    without a reference has none."""
+    run, _ = run_and_data
+    est = Estimator.load(run)
+    assert est.centre_offset_o is not None
+    cx, cy = est.centre_offset_o
+    assert 0.005 < cx < 0.03 and abs(cy) < 0.01
+    T = camera_T_c2b()
+    p = est.predict(scene_points_c(np.random.default_rng(2), 0.4, 0.2, 80.0, T), T)
+    c = p.centre_xy_m
+    assert c is not None
+    a = math.radians(p.yaw_deg)
+    assert c == pytest.approx((p.x_m + math.cos(a) * cx - math.sin(a) * cy,
+                               p.y_m + math.sin(a) * cx + math.cos(a) * cy))
+    # the same body turned half way: its origin mirrored across the centre, the centre kept
+    from dataclasses import replace
+
+    flipped = replace(p, x_m=2 * c[0] - p.x_m, y_m=2 * c[1] - p.y_m,
+                      yaw_deg=(p.yaw_deg + 180.0) % 360.0)
+    assert flipped.centre_xy_m == pytest.approx(c, abs=1e-9)
+    assert p.to_json()["centre_xy_m"] == [round(c[0], 6), round(c[1], 6)]
+    bare = tmp_path / "run"
+    shutil.copytree(run, bare)
+    (bare / "reference.ply").unlink()
+    q = Estimator.load(bare).predict(scene_points_c(np.random.default_rng(2), 0.4, 0.2, 80.0, T),
+                                     T)
+    assert q.centre_xy_m is None and q.to_json()["centre_xy_m"] is None
+
+
 def test_kept_maps_are_what_the_stages_saw(run_and_data: tuple[Path, Path]) -> None:
     from posevox.runtime.pipeline import crop_batch
 

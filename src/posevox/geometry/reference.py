@@ -65,6 +65,18 @@ class Reference:
             return 0.0
         return float(np.hypot(self.points_o[:, 0], self.points_o[:, 1]).max())
 
+    @property
+    def centre_xy_o(self) -> tuple[float, float]:
+        """(x, y) of the body's centre in the object frame (metres): the middle of the points'
+        2nd-98th percentile box. A scan's origin can lie off its body (the YCB soup can's
+        8.5 cm, the mustard's 3 cm); the centre is where a yaw that cannot be seen (a body of
+        revolution, a front-back flip) does not move it."""
+        if len(self) == 0:
+            return (0.0, 0.0)
+        lo, hi = np.percentile(self.points_o[:, :2].astype(np.float64), [2, 98], axis=0)
+        c = 0.5 * (lo + hi)
+        return (float(c[0]), float(c[1]))
+
     def tree(self) -> cKDTree:
         """A KD-tree of :attr:`points_o` (built on each call: keep it)."""
         return cKDTree(self.points_o.astype(np.float64))

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from posevox.errors import ConfigError, InputError, RunError
+from posevox.errors import ConfigError, InputError, PoseVoxError, RunError
 from posevox.frames import check_T
 from posevox.geometry.reference import read_reference
 from posevox.nets import RotationNet, TranslationNet, yaw_modes
@@ -74,6 +74,9 @@ class Prediction:
         maps: what the stages looked at (stage 1's heatmap and peaks, stage 2's crop; in the
             levelled frame, :class:`~posevox.runtime.pipeline.StageMaps`) where the estimator
             keeps them (``Estimator(..., keep_maps=True)``, for a viewer), else None.
+        centre_offset_o: (x, y) of the object's body centre in its own frame (metres; the
+            run's reference cloud, :attr:`posevox.geometry.reference.Reference.centre_xy_o`),
+            where the run has one: :attr:`centre_xy_m` is then where the body stands.
     """
 
     x_m: float
@@ -91,6 +94,20 @@ class Prediction:
     yaw_confidence: float = 0.0
     level: LevelCorrection | None = field(default=None, compare=False)
     maps: StageMaps | None = field(default=None, compare=False, repr=False)
+    centre_offset_o: tuple[float, float] | None = None
+
+    @property
+    def centre_xy_m(self) -> tuple[float, float] | None:
+        """(x, y) of the object's body centre in the base frame (metres): where the body stands
+        whatever its yaw, which a front-back flip or a body of revolution leaves open while the
+        origin of an off-centre object frame moves with it; None without a reference cloud or
+        a pose."""
+        if self.centre_offset_o is None or not self.found:
+            return None
+        a = math.radians(self.yaw_deg)
+        cx, cy = self.centre_offset_o
+        return (self.x_m + math.cos(a) * cx - math.sin(a) * cy,
+                self.y_m + math.sin(a) * cx + math.cos(a) * cy)
 
     @property
     def found(self) -> bool:
@@ -123,6 +140,8 @@ class Prediction:
             "refine_note": self.refine_note,
             "position_confidence": round(float(self.position_confidence), 4),
             "yaw_confidence": round(float(self.yaw_confidence), 4),
+            "centre_xy_m": None if (c := self.centre_xy_m) is None else [
+                round(c[0], 6), round(c[1], 6)],
             "level": None if self.level is None else self.level.to_json(),
         }
 
@@ -137,6 +156,19 @@ DEFAULT_STAGE1_PEAKS = 3
 
 def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Prediction:
     return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n, threshold)
+
+
+def _centre_offset(run: RunFolder, refiner: Refiner | None) -> tuple[float, float] | None:
+    """The body centre of the run's object in its own frame, from its reference cloud (None
+    where the run has none, or it cannot be read: the centre is extra, never in the way)."""
+    if refiner is not None:
+        return refiner.reference.centre_xy_o
+    if not run.reference_path.exists():
+        return None
+    try:
+        return read_reference(run.reference_path).centre_xy_o
+    except PoseVoxError:
+        return None
 
 
 class Estimator:
@@ -227,6 +259,7 @@ class Estimator:
             if isinstance(sets, list) and sets and isinstance(sets[0], dict) and "T_c2b" in sets[0]:
                 cam = np.asarray(sets[0]["T_c2b"], np.float64)[:3, 3]
             self.refiner = Refiner(read_reference(path), refine_config, camera_b=cam)
+        self.centre_offset_o = _centre_offset(run, self.refiner)
         self.level = run.config.level if level is None else level
 
     @property
@@ -601,4 +634,5 @@ class Estimator:
             position_confidence=float(np.clip(c1 * c3, 0.0, 1.0)),
             yaw_confidence=float(np.clip(c2, 0.0, 1.0)),
             maps=None if res.maps is None else res.maps[j],
+            centre_offset_o=self.centre_offset_o,
         )
