@@ -511,8 +511,11 @@ def table(reports: list[dict[str, Any]]) -> str:
                     cells.append(f"none ({r['confidence']:.2f})")
                 else:
                     mark = "**" if r["within"] else ""
+                    centre = (f", centre {r['err_centre_cm']:.1f}"
+                              if r.get("err_centre_cm") is not None else "")
                     cells.append(f"{mark}{r['err_xy_cm']:.1f} cm {r['err_yaw_deg']:.0f} deg"
-                                 f"{mark} ({r['confidence']:.2f}{', ok' if r['ok'] else ''})")
+                                 f"{mark} ({r['confidence']:.2f}{', ok' if r['ok'] else ''}"
+                                 f"{centre})")
             lines.append(f"| {row['recipe']} | {row['frame']} | {row['object']} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
