@@ -107,3 +107,16 @@ def test_a_bad_field_of_a_run_config_is_named_once(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as err:
         load_config(TrainConfig, p)
     assert str(err.value).count(str(p)) == 1
+
+
+def test_the_real_preset_is_fast_with_the_real_camera_augmentations() -> None:
+    """Issue 16: ``--preset real`` trains the fast nets with what a real camera does to an
+    object (docs/sim-to-real.md); every other field is the fast preset's."""
+    from dataclasses import replace
+
+    from posevox.training.config import REAL_AUGMENT, preset_config
+
+    real, fast = preset_config("real", seed=3), preset_config("fast", seed=3)
+    assert real.preset == "real" and real.augment == REAL_AUGMENT
+    assert REAL_AUGMENT.object_scale > 0 and REAL_AUGMENT.occluder_prob > 0
+    assert replace(real, preset="fast", augment=fast.augment) == fast

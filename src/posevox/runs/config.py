@@ -24,7 +24,7 @@ __all__ = [
     "VoxelConfig",
 ]
 
-PRESETS = ("fast", "paper")
+PRESETS = ("fast", "paper", "real")
 TRAINABLE = ("all", "norm_head", "head")
 
 

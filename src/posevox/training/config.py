@@ -31,8 +31,21 @@ __all__ = [
 ]
 
 
+# What a real camera does to an object that the lab's scan does not (issue 16, measured on real
+# YCB-Video frames by bench/real_frames.py, docs/sim-to-real.md): the object sits a few mm
+# lower or higher against the fitted table and leans a degree or two, its size differs from its
+# scan by a few per cent, things in front hide part of it, and its colours are more or less
+# saturated than the scan's.
+REAL_AUGMENT = AugmentConfig(object_scale=0.05, object_lift_m=0.012, object_tilt_deg=3.0,
+                             occluder_prob=0.3, colour_saturation=0.5, colour_gain=0.25)
+
+
 def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> TrainConfig:
-    """The named preset ("fast" or "paper"); ``epochs`` overrides both stages' epochs."""
+    """The named preset ("fast", "paper" or "real"); ``epochs`` overrides both stages' epochs.
+
+    ``real`` is ``fast`` with the augmentations :data:`REAL_AUGMENT`, for a run meant for a
+    real camera (trained on the lab at that camera's calibration).
+    """
     if name == "paper":
         stage = StageConfig(
             net="paper",
@@ -67,14 +80,14 @@ def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> Tra
             level=LevelConfig(enabled=False),
             refine_passes=0,
         )
-    elif name == "fast":
+    elif name in ("fast", "real"):
         cfg = TrainConfig(
-            preset="fast",
+            preset=name,
             seed=seed,
             voxel=VoxelConfig(crop_box_m=None, crop_shape_xyz=(60, 60, 40), count_mode="log_count"),
             stage1=StageConfig(net="fast", width=16, epochs=12, batch_size=32, lr=2e-3),
             stage2=StageConfig(net="fast", width=16, epochs=25, batch_size=32, lr=2e-3),
-            augment=AugmentConfig(),
+            augment=REAL_AUGMENT if name == "real" else AugmentConfig(),
             level=LevelConfig(),
             refine_passes=2,
         )
