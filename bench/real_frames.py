@@ -179,14 +179,15 @@ def _complete(root: Path, n: int) -> bool:
 
 
 def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: Path,
-                n: int = 1000, seed: int = 0, progress: bool = False) -> Path:
+                n: int = 1000, seed: int = 0, progress: bool = False,
+                camera: str | None = None) -> Path:
     """The recipe's lab training set of one case, at the calibration of its first frame
     (reused when complete; resumed when stopped)."""
     from posevox.lab import GenerateConfig, LabConfig, generate_dataset
 
     if "data_from" in RECIPES[recipe]:  # a training-only recipe: another recipe's lab sets
         return lab_dataset(work, case, frame, RECIPES[recipe]["data_from"], scans=scans, n=n,
-                           seed=seed, progress=progress)
+                           seed=seed, progress=progress, camera=camera)
     spec = RECIPES[recipe]["generate"]
     root = work / "data" / recipe / case
     if _complete(root, n):
@@ -198,7 +199,7 @@ def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: 
         fields["distractors_from"] = str(scans)
     for key, value in spec.get("lab", {}).items():
         fields[key] = value
-    lab = LabConfig.for_camera(spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
+    lab = LabConfig.for_camera(camera or spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
                                intrinsics=frame.intrinsics, **fields)
     cfg = GenerateConfig(lab=lab, n=n, seed=seed, negatives=float(spec.get("negatives", 0.0)))
     mode = "resume" if (root / "labels.csv").exists() else "new"
@@ -329,13 +330,18 @@ def build_variants(frame: RealFrame, mesh: Any, lab_cfg: Any) -> Variants:
                     int(exact.sum()), int((hit & exact).sum()))
 
 
-def twin_lab_config(frame: RealFrame, recipe: str, scans: Path) -> Any:
+def twin_lab_config(frame: RealFrame, recipe: str, scans: Path, camera: str | None = None
+                    ) -> Any:
     """The lab of the recipe at this frame's calibration, without distractors (the twin)."""
     from posevox.lab import LabConfig
 
-    spec = RECIPES[RECIPES[recipe].get("data_from", recipe)]["generate"]
-    fields = {k: v for k, v in spec.get("lab", {}).items() if k != "randomise"}
-    return LabConfig.for_camera(spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
+    src = RECIPES[recipe]
+    while "data_from" in src:
+        src = RECIPES[src["data_from"]]
+    spec = src["generate"]
+    fields = {k: v for k, v in spec.get("lab", {}).items()
+              if k not in ("randomise", "distractors_near")}
+    return LabConfig.for_camera(camera or spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
                                 intrinsics=frame.intrinsics,
                                 object=str(scan_path(scans, frame.obj)), markers=False,
                                 n_distractors=0, **fields)
@@ -463,7 +469,8 @@ def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
 
 
 def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
-                  scans: Path, pictures: Path | None = None) -> list[dict[str, Any]]:
+                  scans: Path, pictures: Path | None = None, camera: str | None = None
+                  ) -> list[dict[str, Any]]:
     """Every frame of a case through its run, in every variant; stats and pictures."""
     from posevox.lab.objects import load_mesh
     from posevox.runtime import Estimator
@@ -472,7 +479,7 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
     out = []
     for frame in frames:
         mesh = load_mesh(scan_path(scans, frame.obj))
-        var = build_variants(frame, mesh, twin_lab_config(frame, recipe, scans))
+        var = build_variants(frame, mesh, twin_lab_config(frame, recipe, scans, camera))
         results = {name: score(est.predict(var.clouds[name], frame.T_c2b), frame)
                    for name in VARIANTS}
         row = {
@@ -493,6 +500,93 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
             for k, r in results.items()))
         out.append(row)
     return out
+
+
+# ---------------------------------------------------------------- other real captures
+
+# RealSense captures of ../shared/real/realsense_tabletop whose object is one of the scans
+CAPTURE_OBJECTS = {"mustard": "006_mustard_bottle"}
+
+
+def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) -> np.ndarray:
+    """(4, 4) the scan's pose in the base frame fitted to segmented real points (base frame):
+    point-to-point ICP (Open3D) of the real points onto the scan's up- and side-facing surface,
+    from a start every ``step_deg`` of yaw at the points' centre, the best fitness kept (less
+    0.01 per degree of tilt: the object stands)."""
+    import open3d as o3d
+    import trimesh
+
+    pts, faces = trimesh.sample.sample_surface_even(mesh, 20000, seed=0)
+    normals = np.asarray(mesh.face_normals)[faces]
+    model = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        np.asarray(pts)[normals[:, 2] > -0.5]))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(obj_b[:, :3].astype(np.float64)))
+    target = target.voxel_down_sample(0.003)
+    ctr = np.median(obj_b[:, :2], axis=0)
+    fit = o3d.pipelines.registration.TransformationEstimationPointToPoint()
+    crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=60)
+    best: np.ndarray = np.eye(4)
+    best_score = -np.inf
+    for yaw in np.arange(0.0, 360.0, step_deg):
+        a = np.radians(yaw)
+        T0 = np.eye(4)
+        T0[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        T0[:2, 3] = ctr - T0[:2, :2] @ np.asarray(mesh.centroid)[:2]
+        reg = o3d.pipelines.registration.registration_icp(target, model, 0.02,
+                                                          np.linalg.inv(T0), fit, crit)
+        reg = o3d.pipelines.registration.registration_icp(target, model, 0.006,
+                                                          reg.transformation, fit, crit)
+        T = np.linalg.inv(reg.transformation)
+        tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+        score = float(reg.fitness) - 0.01 * tilt
+        if score > best_score:
+            best, best_score = T, score
+    return best
+
+
+def import_captures(src: Path, out: Path, scans: Path) -> list[Path]:
+    """RealSense ``.npz`` captures (``rgb``, ``depth_m``, ``K``, ``object_points_cam_m``) as
+    frame folders: the whole frame as ``scene.ply``, ``calib.yaml`` from a table-plane fit
+    (``posevox calibrate plane``'s fit; the optical axis meets the table at the workspace's
+    centre), and ``gt_<object>.json`` from the scan registered onto the segmented object
+    (:func:`register_upright`): a reference, not a measured truth (``"source"`` says so)."""
+    from posevox.calibration.io import Calibration, save_calibration
+    from posevox.calibration.plane import calibrate_plane
+    from posevox.lab.objects import load_mesh
+    from posevox.sensing.camera import Intrinsics
+    from posevox.sensing.files import write_ply
+
+    made = []
+    for stem, obj in CAPTURE_OBJECTS.items():
+        f = src / f"{stem}.npz"
+        if not f.is_file():
+            continue
+        z = np.load(f)
+        depth, K, rgb = z["depth_m"], z["K"], z["rgb"]
+        H, W = depth.shape
+        intr = Intrinsics(width=W, height=H, fx=float(K[0, 0]), fy=float(K[1, 1]),
+                          cx=float(K[0, 2]), cy=float(K[1, 2]))
+        u, v = np.meshgrid(np.arange(W), np.arange(H))
+        ok = np.isfinite(depth) & (depth > 0)
+        d = depth[ok]
+        P = np.c_[(u[ok] - intr.cx) / intr.fx * d, (v[ok] - intr.cy) / intr.fy * d, d,
+                  rgb[ok] / 255.0].astype(np.float32)
+        T_c2b = calibrate_plane(P[:, :3]).T_c2b
+        folder = out / f"realsense_{stem}_000000"
+        folder.mkdir(parents=True, exist_ok=True)
+        write_ply(folder / "scene.ply", P)
+        save_calibration(folder / "calib.yaml", Calibration(T_c2b=T_c2b, intrinsics=intr))
+        obj_c = np.asarray(z["object_points_cam_m"], np.float64)
+        obj_b = obj_c[:, :3] @ T_c2b[:3, :3].T + T_c2b[:3, 3]
+        T = register_upright(load_mesh(scan_path(scans, obj)), obj_b)
+        gt = {"object": obj, "T_ply2b": T.tolist(),
+              "gt": {"x_m": float(T[0, 3]), "y_m": float(T[1, 3]),
+                     "yaw_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0])) % 360.0)},
+              "source": f"{f}: the scan registered onto the capture's segmented object "
+                        "(upright multi-start ICP): a reference, not a measured pose"}
+        (folder / f"gt_{obj}.json").write_text(json.dumps(gt, indent=1))
+        made.append(folder)
+    return made
 
 
 # ---------------------------------------------------------------- tables
@@ -538,18 +632,24 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("stage", choices=("data", "train", "eval", "table"))
+    ap.add_argument("stage", choices=("data", "train", "eval", "table", "import-npz"))
     ap.add_argument("--work", type=Path, required=True, help="datasets, runs and reports")
     ap.add_argument("--frames", type=Path, default=FRAMES, help="folder of real frames")
     ap.add_argument("--scans", type=Path, default=SCANS, help="folder of the objects' scans")
     ap.add_argument("--recipe", default="baseline", choices=sorted(RECIPES))
     ap.add_argument("--cases", nargs="*", help="only these cases (default all)")
     ap.add_argument("--n", type=int, default=1000, help="lab samples per case")
+    ap.add_argument("--camera", help="the lab's camera model instead of the recipe's (xtion), "
+                    "e.g. d435 for RealSense frames")
     ap.add_argument("--epochs", type=int, help="both stages' epochs (default the preset's)")
     ap.add_argument("--out", type=Path, help="the eval report (default WORK/report_RECIPE.json)")
     ap.add_argument("--no-pictures", action="store_true")
     ap.add_argument("--progress", action="store_true")
     a = ap.parse_args(argv)
+    if a.stage == "import-npz":  # --frames: the folder of captures; writes WORK/frames
+        made = import_captures(a.frames, a.work / "frames", a.scans)
+        print("\n".join(str(m) for m in made))
+        return 0 if made else 2
     if a.stage == "table":
         reports = [json.loads(p.read_text()) for p in sorted(a.work.glob("report_*.json"))]
         print(table(reports))
@@ -564,13 +664,14 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     for case, frames in by_case.items():
         data = lab_dataset(a.work, case, frames[0], a.recipe, scans=a.scans, n=a.n,
-                           progress=a.progress)
+                           progress=a.progress, camera=a.camera)
         if a.stage == "data":
             continue
         run = train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs)
         if a.stage == "eval":
             pics = None if a.no_pictures else a.work / "pictures"
-            rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans, pictures=pics)
+            rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans, pictures=pics,
+                                  camera=a.camera)
     if a.stage == "eval":
         report = {"recipe": a.recipe, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
                   "summary": summary(rows), "commit": _commit()}
