@@ -544,12 +544,14 @@ def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) ->
     return best
 
 
-def import_captures(src: Path, out: Path, scans: Path) -> list[Path]:
+def import_captures(src: Path, out: Path, scans: Path,
+                    objects: dict[str, str] | None = None) -> list[Path]:
     """RealSense ``.npz`` captures (``rgb``, ``depth_m``, ``K``, ``object_points_cam_m``) as
     frame folders: the whole frame as ``scene.ply``, ``calib.yaml`` from a table-plane fit
     (``posevox calibrate plane``'s fit; the optical axis meets the table at the workspace's
     centre), and ``gt_<object>.json`` from the scan registered onto the segmented object
-    (:func:`register_upright`): a reference, not a measured truth (``"source"`` says so)."""
+    (:func:`register_upright`): a reference, not a measured truth (``"source"`` says so).
+    ``objects``: capture stem -> scan name (default :data:`CAPTURE_OBJECTS`)."""
     from posevox.calibration.io import Calibration, save_calibration
     from posevox.calibration.plane import calibrate_plane
     from posevox.lab.objects import load_mesh
@@ -557,7 +559,7 @@ def import_captures(src: Path, out: Path, scans: Path) -> list[Path]:
     from posevox.sensing.files import write_ply
 
     made = []
-    for stem, obj in CAPTURE_OBJECTS.items():
+    for stem, obj in (objects or CAPTURE_OBJECTS).items():
         f = src / f"{stem}.npz"
         if not f.is_file():
             continue

@@ -129,3 +129,30 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     assert rf.main(["eval", *args, "--no-pictures"]) == 0
     assert (work / "runs" / "baseline" / "s_box" / "stats.json").stat().st_mtime == mtime
     assert rf.main(["table", "--work", str(work)]) == 0
+
+
+def test_import_npz_makes_frames_with_the_registered_pose(tiny: Path) -> None:
+    """A RealSense-style capture (rgb, depth_m, K, the segmented object's points) becomes a
+    frame folder; the scan registered onto the segmented points recovers the true pose."""
+    T_c2b = camera_T_c2b()
+    lab = Lab(LabConfig.for_camera("d435", T_c2b=T_c2b, intrinsics=K,
+                                   object=str(tiny / "scans" / "box.ply"), markers=False),
+              nthreads=1)
+    T_o2b = T_from_xyz_yaw(0.5, 0.3, 0.0, np.radians(250.0))  # the handle seen
+    s = lab.capture(T_o2b, np.random.default_rng(2))
+    P = s.points_c()
+    obj = P[s.object_mask.reshape(-1) & np.isfinite(P[:, 2]), :3]
+    src = tiny / "captures"
+    src.mkdir()
+    Kmat = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
+    np.savez(src / "cap.npz", rgb=s.rgb, depth_m=s.depth_m, K=Kmat, object_points_cam_m=obj)
+    made = rf.import_captures(src, tiny / "imported", tiny / "scans", {"cap": "box"})
+    assert [m.name for m in made] == ["realsense_cap_000000"]
+    frame = rf.find_frames(tiny / "imported")[0]
+    # the frame's own base frame (a table-plane fit) differs from the lab's: compare the pose
+    # of the object in the camera frame
+    T_o2c_true = np.linalg.inv(T_c2b) @ T_o2b
+    T_o2c = np.linalg.inv(frame.T_c2b) @ frame.T_o2b
+    assert np.linalg.norm(T_o2c[:3, 3] - T_o2c_true[:3, 3]) < 0.005
+    cos = (np.trace(T_o2c[:3, :3].T @ T_o2c_true[:3, :3]) - 1) / 2
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 3.0
