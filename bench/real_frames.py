@@ -505,7 +505,8 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
 # ---------------------------------------------------------------- other real captures
 
 # RealSense captures of ../shared/real/realsense_tabletop whose object is one of the scans
-CAPTURE_OBJECTS = {"mustard": "006_mustard_bottle"}
+# The captures whose object has a YCB scan in ../shared/assets/ycb (the Cheez-It box is 003).
+CAPTURE_OBJECTS = {"cheezit": "003_cracker_box", "mustard": "006_mustard_bottle"}
 
 
 def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) -> np.ndarray:
