@@ -172,9 +172,9 @@ def test_a_killed_job_leaves_a_valid_dataset(tmp_path: Path) -> None:
         while not (labels.exists() and labels.read_text().count("\n") > 8):
             assert proc.poll() is None and time.monotonic() < deadline, "the job wrote no rows"
             time.sleep(0.02)
+    finally:  # killed in any case: no job left running when an assertion failed
         proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait(10)
+        proc.wait()
     ds = Dataset.open(root)  # every finished sample is there and valid
     n = len(ds)
     assert n >= 8

@@ -135,7 +135,8 @@ def test_two_concurrent_generate_resume_leave_each_sample_once(tmp_path: Path) -
                          stderr=subprocess.PIPE, text=True)
         for _ in range(2)
     ]
-    results = [(p.wait(timeout=300), p.stderr.read() if p.stderr else "") for p in procs]
+    # the limit only stops a hang (the test took 27 s at load average 7.5 on the 2 cores)
+    results = [(p.wait(timeout=1800), p.stderr.read() if p.stderr else "") for p in procs]
     for rc, err in results:
         assert rc in (0, 2), err
         if rc == 2:

@@ -143,8 +143,8 @@ def test_node_publishes_the_chains_poses(run_dir: Path, tmp_path: Path) -> None:
         for p in reversed(procs):
             p.terminate()  # rospy shuts the node down: its last log line has the counts
         for p in reversed(procs):
-            try:
-                p.wait(timeout=60)
+            try:  # a limit only against a hang: a node killed here loses its books' line
+                p.wait(timeout=600)
             except subprocess.TimeoutExpired:
                 p.kill()
         node_log.close()

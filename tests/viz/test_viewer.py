@@ -164,10 +164,11 @@ def test_the_web_viewer_is_served_from_the_package(tmp_path: Path) -> None:
     v = open_viewer(None, ViewConfig(web_port=port, grpc_port=0, open_browser=False))
     try:
         assert v.url is not None and v.url.startswith(f"http://127.0.0.1:{port}/?url=")
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
+        # the socket limits only stop a hang: the server's threads share the loaded cores
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=600) as r:
             assert r.status == 200 and b"re_viewer" in r.read()
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/re_viewer_bg.wasm",
-                                    timeout=10) as r:
+                                    timeout=600) as r:
             assert r.read(4) == b"\0asm"
     finally:
         v.close()
