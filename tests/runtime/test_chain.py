@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "training"))
-from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
+from synthetic_scenes import camera_T_c2b, organised_scene_c, scene_points_c, write_dataset
 
 from posevox.cli.main import main
 from posevox.runs import RunFolder, build_nets, load_weights
@@ -357,3 +357,36 @@ def test_no_stage_2_where_stage_1_rules_out_a_trusted_answer(run_dir: Path) -> N
             assert all(not chain.predict(P, T)[0].reason.startswith("stage 1") for P in clouds)
     # at a threshold of 1, an untrained run's peaks never hold it all: every frame ruled out
     assert chain.predict(clouds[0], T)[0].reason.startswith("stage 1 rules the object out")
+
+
+def test_the_ray_cut_reads_fewer_pixels_and_answers_the_same(run_dir: Path) -> None:
+    from posevox.sensing.camera import Intrinsics
+
+    T = camera_T_c2b()
+    K = Intrinsics(width=200, height=150, fx=150.0, fy=150.0, cx=99.5, cy=74.5)
+    whole = Chain([("a", Estimator.load(run_dir))], T, ray_cut=False)
+    cut = Chain([("a", Estimator.load(run_dir))], T)
+    for k in range(3):
+        P = organised_scene_c(T, K, seed=k)
+        f = SourceFrame(k, f"f{k}", T0 + k, cloud=PointCloud(P, shape=(K.height, K.width)))
+        a, b = whole.process(f)[0], cut.process(f)[0]
+        assert a.prediction is not None and b.prediction is not None
+        _same(b.prediction, a.prediction)
+        assert b.prediction.n_points == a.prediction.n_points > 0
+    assert cut.rays is not None and 0.0 < cut.rays.share < 1.0
+    assert cut.rays_note.startswith("on:") and whole.rays is None
+    # an unorganised cloud, or a frame with its own T_c2b, reads every pixel
+    P = organised_scene_c(T, K, seed=9)
+    cut.process(SourceFrame(3, "f3", None, cloud=PointCloud(P)))
+    assert cut.rays is not None
+    moved = T.copy()
+    moved[2, 3] += 0.001
+    cut.process(SourceFrame(4, "f4", None, cloud=PointCloud(P, shape=(K.height, K.width))),
+                T_c2b=moved)
+    assert cut.rays_note == "off: this frame has its own T_c2b"
+    # a frame whose points leave their rays: read whole, and the cut stays off for the camera
+    bent = P.copy()
+    bent[:, 0] *= 1.05
+    f = SourceFrame(5, "f5", None, cloud=PointCloud(bent, shape=(K.height, K.width)))
+    _same(cut.process(f)[0].prediction, whole.process(f)[0].prediction)
+    assert cut.rays is None and cut.rays_note.startswith("off: a frame's points left")

@@ -9,6 +9,7 @@ import numpy as np
 
 from posevox.data import DatasetInfo, DatasetWriter
 from posevox.frames import T_from_Rt, invert
+from posevox.sensing.camera import Intrinsics, points_from_depth
 from posevox.workspace import DEFAULT_WORKSPACE
 
 
@@ -66,6 +67,28 @@ def scene_points_c(
     Pc[:, :3] = Pb[:, :3] @ T_b2c[:3, :3].T + T_b2c[:3, 3]
     Pc[:20, :3] = np.nan
     return Pc
+
+
+def organised_scene_c(T_c2b: np.ndarray, K: Intrinsics, seed: int = 0) -> np.ndarray:
+    """(H * W, 6) organised camera-frame cloud (metres, row-major, NaN = no return) of a camera
+    of intrinsics ``K`` at ``T_c2b``: a wide bench at z = 0 (base) with a 10 x 10 x 12 cm box
+    on it at (0.5, 0.25), each pixel's point on its own ray, a few pixels without return."""
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.arange(K.width), np.arange(K.height))
+    d_c = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones(u.shape)], -1)
+    d_b = d_c @ T_c2b[:3, :3].T
+    o = T_c2b[:3, 3]
+    with np.errstate(divide="ignore"):
+        t_bench = np.where(d_b[..., 2] < 0, -o[2] / d_b[..., 2], np.inf)
+        t_box = np.where(d_b[..., 2] < 0, (0.12 - o[2]) / d_b[..., 2], np.inf)
+    top = o + t_box[..., None] * d_b
+    on_box = (np.abs(top[..., 0] - 0.5) < 0.05) & (np.abs(top[..., 1] - 0.25) < 0.05)
+    t = np.where(on_box, t_box, t_bench)  # depth along the optical axis: d_c's z is 1
+    depth = t * (1.0 + 0.002 * rng.standard_normal(t.shape))  # noise along the ray
+    depth[rng.random(t.shape) < 0.02] = np.nan
+    depth[~np.isfinite(depth) | (depth > 4.0)] = np.nan
+    rgb = rng.integers(0, 256, (K.height, K.width, 3), dtype=np.uint8)
+    return points_from_depth(depth, K, rgb)
 
 
 def write_dataset(

@@ -40,6 +40,7 @@ from posevox.runtime.pipeline import STAGES, stage_timer, to_base
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.sensing.sources import SourceFrame
 from posevox.voxels import select_in_box
+from posevox.voxels.rays import RaySpans, points_to_base_in_box_rows, ray_spans
 
 __all__ = ["FRAME_STAGES", "Answer", "AnswerStage", "BaseStage", "Chain", "parse_run_arg"]
 
@@ -144,6 +145,12 @@ class Chain:
             the bench stay put (:class:`~posevox.runtime.level_reuse.LevelTracker`; the line's
             ``level.reuse`` says which); None fits every frame afresh, so that every run
             answers exactly as :meth:`Estimator.predict` does alone.
+        ray_cut: on an organised cloud at the chain's own ``T_c2b``, ``to_base`` reads only
+            the pixels whose rays can meet the box (:mod:`posevox.voxels.rays`: a span of
+            columns per row, found once per camera and calibration, each frame checked
+            against it); the points are those of the whole frame, point for point. A cloud
+            that is not a pinhole back-projection, or a per-frame ``T_c2b``, reads every
+            pixel (:attr:`rays_note` says why).
 
     Raises:
         ConfigError: no run, or two runs of one name.
@@ -157,6 +164,7 @@ class Chain:
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
         level_reuse: LevelReuse | None = None,
+        ray_cut: bool = True,
     ) -> None:
         if not runs:
             raise ConfigError("chain: at least one run")
@@ -186,6 +194,10 @@ class Chain:
             for key, members in self.groups.items():
                 first = self.runs[members[0]][1]
                 self.trackers[key] = LevelTracker(first.workspace, first.level, level_reuse)
+        self.ray_cut = ray_cut
+        self.rays: RaySpans | None = None
+        self.rays_note = "" if ray_cut else "off"
+        self._rays_refused: tuple[Any, ...] | None = None
 
     @classmethod
     def load(
@@ -199,12 +211,13 @@ class Chain:
         answer_stages: Sequence[AnswerStage] = (),
         level_reuse: LevelReuse | None = None,
         rule_out: bool = False,
+        ray_cut: bool = True,
         **load_kwargs: Any,
     ) -> Chain:
         """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
         name answers as its object (``stats.json``), else as its folder's name.
-        ``level_reuse``: see the class. ``rule_out``: no stage-2 pass where stage 1 already
-        rules out a trusted answer (:attr:`Estimator.rule_out`).
+        ``level_reuse``, ``ray_cut``: see the class. ``rule_out``: no stage-2 pass where stage 1
+        already rules out a trusted answer (:attr:`Estimator.rule_out`).
 
         ``num_threads``: torch threads (one: see :meth:`Estimator.load`); ``load_kwargs`` go to
         :meth:`Estimator.load`.
@@ -221,7 +234,7 @@ class Chain:
             est.rule_out = rule_out
             pairs.append((name, est))
         return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages,
-                   level_reuse=level_reuse)
+                   level_reuse=level_reuse, ray_cut=ray_cut)
 
     @property
     def names(self) -> list[str]:
@@ -281,7 +294,7 @@ class Chain:
             P = check_xyzrgb(frame.cloud.points, frame.name)
         except PoseVoxError as err:
             return answers([None] * n, [str(err)] * n)
-        preds = self.predict(P, T, times_ms=shared)
+        preds = self.predict(P, T, times_ms=shared, shape=frame.cloud.shape)
         skipped = [_skip_reason(p) for p in preds]
         if not self.answer_stages:
             return answers(list(preds), skipped)
@@ -312,14 +325,22 @@ class Chain:
         T_c2b: NDArray[np.float64],
         *,
         times_ms: dict[str, float] | None = None,
+        shape: tuple[int, int] | None = None,
     ) -> list[Prediction]:
         """Every run's :class:`Prediction` on one checked (N, 6) camera-frame cloud.
 
         ``times_ms`` receives the shared stages' times; each prediction's ``ms`` holds them and
-        its own.
+        its own. ``shape``: (H, W) of an organised cloud (``PointCloud.shape``), for
+        ``ray_cut``.
         """
         shared = {} if times_ms is None else times_ms
-        Pb = to_base(points_xyzrgb_c, T_c2b, self.box_min_m, self.box_max_m, times_ms=shared)
+        with stage_timer(shared, "to_base"):
+            spans = self._spans_for(points_xyzrgb_c, T_c2b, shape)
+            if spans is None:
+                Pb = to_base(points_xyzrgb_c, T_c2b, self.box_min_m, self.box_max_m)
+            else:
+                Pb = points_to_base_in_box_rows(points_xyzrgb_c, T_c2b, self.box_min_m,
+                                                self.box_max_m, spans)
         if len(Pb) == 0 and not np.isfinite(points_xyzrgb_c[:, :3]).any():
             return [_nan_prediction(est) for _, est in self.runs]
         for stage_name, fn in self.base_stages:
@@ -348,6 +369,43 @@ class Chain:
                 p = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]
                 out[i] = first.unlevel(p, corr)
         return [p for p in out if p is not None]
+
+    def _spans_for(self, points_c: NDArray[np.float32], T_c2b: NDArray[np.float64],
+                   shape: tuple[int, int] | None) -> RaySpans | None:
+        """The ray spans this frame can be cut to, or None to read every pixel.
+
+        Spans are found once per camera (shape) at the chain's own ``T_c2b`` and checked on
+        every frame (:meth:`RaySpans.fits`). A frame they do not fit is read whole, and the
+        cut stays off for that shape and calibration: a cloud whose points leave their pixels'
+        rays once may do so anywhere, and a fresh fit costs tens of milliseconds.
+        """
+        if not self.ray_cut or shape is None or self.T_c2b is None:
+            return None
+        if not np.array_equal(T_c2b, self.T_c2b):
+            self.rays_note = "off: this frame has its own T_c2b"
+            return None
+        if points_c.shape[0] != int(shape[0]) * int(shape[1]):
+            return None
+        key = (tuple(int(v) for v in shape),)
+        if self._rays_refused == key:
+            return None
+        sp = self.rays
+        if sp is not None:
+            if sp.fits(points_c, shape, T_c2b, self.box_min_m, self.box_max_m):
+                return sp
+            self.rays, self._rays_refused = None, key
+            self.rays_note = "off: a frame's points left the rays the cut was fitted to"
+            return None
+        if np.count_nonzero(np.isfinite(points_c[:, 2])) < 1000:
+            return None  # a blank frame (a camera starting up): fit on a later one
+        sp = ray_spans(points_c, shape, T_c2b, self.box_min_m, self.box_max_m)
+        if sp is None:
+            self._rays_refused = key
+            self.rays_note = "off: the cloud is not a pinhole back-projection of its pixels"
+            return None
+        self.rays = sp
+        self.rays_note = f"on: {sp.share * 100:.0f} % of the pixels read"
+        return sp
 
 
 def _nan_prediction(est: Estimator) -> Prediction:
