@@ -15,6 +15,9 @@ beside its limit, for the levers of issue 18 side by side.
     answer (:attr:`posevox.runtime.Estimator.rule_out`; what ``posevox run`` does);
   - ``cells+reuse+ruleout+int8``: and the INT8 rest graphs (``posevox export --int8``; made
     here in the run folder where missing); ``cells+reuse+int8`` without the rule-out;
+  - ``cells+reuse+ruleout+rays`` (``+int8``): and ``to_base`` on the pixels whose rays can
+    meet the box (:mod:`posevox.voxels.rays`, ``Chain(ray_cut=True)``: what ``posevox run``
+    does); the variants above read every pixel;
   - ``torch``, ``torch-dense``, ``eager``: the torch inference form with every lever, without
     the cells, and the trained nets as they are.
 
@@ -71,7 +74,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "cells+reuse+ruleout+int8": {"backend": "onnx-int8", "cells": True, "reuse": 30,
                                  "rule_out": True},
     "cells+reuse+int8": {"backend": "onnx-int8", "cells": True, "reuse": 30},
-    "torch": {"backend": "torch", "cells": True, "reuse": 30, "rule_out": True},
+    "cells+reuse+ruleout+rays": {"backend": "onnx", "cells": True, "reuse": 30,
+                                 "rule_out": True, "rays": True},
+    "cells+reuse+ruleout+rays+int8": {"backend": "onnx-int8", "cells": True, "reuse": 30,
+                                      "rule_out": True, "rays": True},
+    "torch": {"backend": "torch", "cells": True, "reuse": 30, "rule_out": True, "rays": True},
     "torch-dense": {"backend": "torch", "cells": False, "reuse": None},
     "eager": {"backend": "eager", "cells": False, "reuse": None},
 }
@@ -142,11 +149,13 @@ def _load_chain(runs: list[str], variant: dict[str, Any], T: Any, threads: int,
                 e.rule_out = bool(variant.get("rule_out", False))
         ests.append(e)
     names = [f"{Path(r).name}#{i}" for i, r in enumerate(runs)]
-    if old_src or variant["reuse"] is None:
+    if old_src:
         return Chain(list(zip(names, ests)), T)
     from posevox.runtime.level_reuse import LevelReuse
 
-    return Chain(list(zip(names, ests)), T, level_reuse=LevelReuse(every=variant["reuse"]))
+    reuse = None if variant["reuse"] is None else LevelReuse(every=variant["reuse"])
+    return Chain(list(zip(names, ests)), T, level_reuse=reuse,
+                 ray_cut=bool(variant.get("rays", False)))
 
 
 def child(args: argparse.Namespace) -> dict[str, Any]:
@@ -210,6 +219,7 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
         "frames": frames,
         "load_s": round(t_loaded - t_start, 3),
         "level_fits": level_notes,
+        "rays": getattr(chain, "rays_note", "not in this tree"),
         "first_frame_ms": {k: round(v, 3) for k, v in first.items()},
         "median_ms": {k: round(statistics.median(m.get(k, 0.0) for m in per_frame), 4)
                       for k in keys},
@@ -240,16 +250,18 @@ def run_child(bag: Path, runs: list[str], variant: str, frames: int, threads: in
 
 def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
     """Medians over the bag's first ``n`` clouds of what the stages move: points in the cloud,
-    in the level box, in the workspace; occupied cells of the workspace grid and of the crop;
-    stage-2 rows (candidates x passes)."""
+    those the ray cut reads (:mod:`posevox.voxels.rays`), in the level box, in the workspace;
+    occupied cells of the workspace grid and of the crop; stage-2 rows (candidates x passes)."""
     from posevox.runtime import Estimator
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import PEAK_FLOOR, crop_cells, to_base
     from posevox.sensing.sources import BagSource
+    from posevox.voxels.rays import ray_spans
 
     meta = json.loads(Path(str(bag) + ".json").read_text())
     T = np.asarray(meta["T_c2b"])
     est = Estimator.load(run, backend="onnx")
+    box = level_box(est.workspace, est.level)
     cfg = est.config
     assert cfg.voxel.crop_box_m is not None
     rows: list[dict[str, float]] = []
@@ -259,7 +271,8 @@ def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
             break
         assert f.cloud is not None
         P = f.cloud.points
-        Pb = to_base(P, T, *level_box(est.workspace, est.level))
+        Pb = to_base(P, T, *box)
+        sp = None if f.cloud.shape is None else ray_spans(P, f.cloud.shape, T, *box)
         W, _ = est.level_frame(Pb)
         g, _ = est.workspace_input([W])
         out1 = est.net1.forward_cells(g)  # type: ignore[operator]
@@ -269,7 +282,8 @@ def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
                               cfg.workspace.min_m[2], cfg.voxel.crop_shape_xyz,
                               cfg.voxel.count_mode)
         passes = max(1, cfg.refine_passes) if est.net2.refines else 1
-        rows.append({"n_cloud": len(P), "n_box": len(Pb), "n_workspace": len(W),
+        rows.append({"n_cloud": len(P), "n_read": len(P) * (1.0 if sp is None else sp.share),
+                     "n_box": len(Pb), "n_workspace": len(W),
                      "cells_workspace": len(g[0].cells), "cells_crop": len(crops[0].cells),
                      "stage2_rows": cand * passes, "passes": passes})
     src.close()
@@ -284,7 +298,7 @@ def machine_rates() -> dict[str, Any]:
 
 
 def stage_limits(run: str, sizes: dict[str, float], rates: dict[str, Any], cells: bool,
-                 int8: bool) -> dict[str, dict[str, float]]:
+                 int8: bool, rays: bool = False) -> dict[str, dict[str, float]]:
     """Per stage of one run: bytes or FLOPs and the limit in ms (see the module docstring)."""
     from posevox.runs import RunFolder
     from posevox.runtime.cost import graph_flops
@@ -302,7 +316,7 @@ def stage_limits(run: str, sizes: dict[str, float], rates: dict[str, Any], cells
     grid_b = 4.0 * 4 * nx * ny * nz
     crop_b = 4.0 * 4 * cx * cy * cz
     out: dict[str, dict[str, float]] = {
-        "to_base": {"bytes": sizes["n_cloud"] * pt + sizes["n_box"] * pt},
+        "to_base": {"bytes": sizes["n_read" if rays else "n_cloud"] * pt + sizes["n_box"] * pt},
         "level": {"bytes": sizes["n_box"] * pt + sizes["n_workspace"] * pt},
         "workspace_voxels": {"bytes": sizes["n_workspace"] * pt
                              + (sizes["cells_workspace"] * cell if cells else grid_b)},
@@ -430,7 +444,8 @@ def limits_report(bag: Path, runs: list[str], three: list[str], variants: list[s
     rates = machine_rates()
     sizes = {r: frame_sizes(bag, r) for r in set(three)}
     per_run = {v: {r: stage_limits(r, sizes[r], rates, bool(VARIANTS[v]["cells"]),
-                                   VARIANTS[v]["backend"] == "onnx-int8") for r in set(three)}
+                                   VARIANTS[v]["backend"] == "onnx-int8",
+                                   bool(VARIANTS[v].get("rays", False))) for r in set(three)}
                for v in variants}
     limits: dict[str, Any] = {}
     for v in variants:

@@ -34,13 +34,16 @@ def test_limits_are_bytes_over_bandwidth_and_flops_over_the_conv_rate(
 
     run, _ = run_and_data
     export_onnx(run)
-    sizes = {"n_cloud": 1000.0, "n_box": 500.0, "n_workspace": 100.0, "cells_workspace": 50.0,
+    sizes = {"n_cloud": 1000.0, "n_read": 600.0, "n_box": 500.0, "n_workspace": 100.0, "cells_workspace": 50.0,
              "cells_crop": 40.0, "stage2_rows": 2.0, "passes": 2.0}
     rates = {"copy": {"best_gb_s": 1.0}, "conv_fp32": {"best_gflop_s": 1.0},
              "conv_int8": {"best_gflop_s": 2.0}}
     dense = lat.stage_limits(str(run), sizes, rates, cells=False, int8=False)
     cells = lat.stage_limits(str(run), sizes, rates, cells=True, int8=True)
     assert dense["to_base"]["limit_ms"] == pytest.approx((1000 + 500) * 24 / 1e9 * 1e3)
+    # the ray cut reads only the pixels whose rays can meet the box
+    rays = lat.stage_limits(str(run), sizes, rates, cells=True, int8=False, rays=True)
+    assert rays["to_base"]["limit_ms"] == pytest.approx((600 + 500) * 24 / 1e9 * 1e3)
     assert cells["workspace_voxels"]["bytes"] < dense["workspace_voxels"]["bytes"]
     # the rest graphs hold fewer FLOPs than the whole nets; INT8 at twice the rate here
     assert cells["stage1"]["flops"] < dense["stage1"]["flops"]
@@ -51,9 +54,10 @@ def test_limits_are_bytes_over_bandwidth_and_flops_over_the_conv_rate(
 
 def test_the_variants_answer_on_the_same_samples(run_and_data: tuple[Path, Path]) -> None:
     run, data = run_and_data
-    acc = lat.accuracy(str(run), data, ["before", "cells", "cells+reuse"])
+    acc = lat.accuracy(str(run), data, ["before", "cells", "cells+reuse",
+                                        "cells+reuse+ruleout+rays"])
     assert acc["n"] >= 1
-    for v in ("before", "cells", "cells+reuse"):
+    for v in ("before", "cells", "cells+reuse", "cells+reuse+ruleout+rays"):
         assert acc[v]["n"] == acc["n"]
     assert acc["before"]["max_dxy_m_vs_before"] == 0.0
     # the cells' first layers: the same answers to float rounding
