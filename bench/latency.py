@@ -16,8 +16,8 @@ beside its limit, for the levers of issue 18 side by side.
   - ``cells+reuse+ruleout+int8``: and the INT8 rest graphs (``posevox export --int8``; made
     here in the run folder where missing); ``cells+reuse+int8`` without the rule-out;
   - ``cells+reuse+ruleout+rays`` (``+int8``): and ``to_base`` on the pixels whose rays can
-    meet the box (:mod:`posevox.voxels.rays`, ``Chain(ray_cut=True)``: what ``posevox run``
-    does); the variants above read every pixel;
+    meet the box (:mod:`posevox.voxels.rays`, ``Chain(ray_cut=True)``, off by default and in
+    ``posevox run``); the variants above read every pixel;
   - ``torch``, ``torch-dense``, ``eager``: the torch inference form with every lever, without
     the cells, and the trained nets as they are.
 
@@ -160,12 +160,12 @@ def _load_chain(runs: list[str], variant: dict[str, Any], T: Any, threads: int,
 
 def child(args: argparse.Namespace) -> dict[str, Any]:
     """One cold process: load the runs in one variant, replay the bag, time every stage."""
-    t_start = time.perf_counter()
     if args.clock == "cpu":
         # every stage timer (and the chain's total) in the calling thread's CPU time: one
         # thread runs numba, ONNX Runtime and torch here, and another process's share of the
         # core is not counted
         time.perf_counter = time.thread_time
+    t_start = time.perf_counter()  # on the same clock as t_loaded
     import torch
 
     from posevox.sensing.sources import BagSource

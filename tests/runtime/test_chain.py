@@ -364,8 +364,8 @@ def test_the_ray_cut_reads_fewer_pixels_and_answers_the_same(run_dir: Path) -> N
 
     T = camera_T_c2b()
     K = Intrinsics(width=200, height=150, fx=150.0, fy=150.0, cx=99.5, cy=74.5)
-    whole = Chain([("a", Estimator.load(run_dir))], T, ray_cut=False)
-    cut = Chain([("a", Estimator.load(run_dir))], T)
+    whole = Chain([("a", Estimator.load(run_dir))], T)
+    cut = Chain([("a", Estimator.load(run_dir))], T, ray_cut=True)
     for k in range(3):
         P = organised_scene_c(T, K, seed=k)
         f = SourceFrame(k, f"f{k}", T0 + k, cloud=PointCloud(P, shape=(K.height, K.width)))

@@ -150,7 +150,9 @@ class Chain:
             columns per row, found once per camera and calibration, each frame checked
             against it); the points are those of the whole frame, point for point. A cloud
             that is not a pinhole back-projection, or a per-frame ``T_c2b``, reads every
-            pixel (:attr:`rays_note` says why).
+            pixel (:attr:`rays_note` says why). Off by default: at the Table I viewpoint 77 %
+            of a Kinect v2 frame's rays meet the box with its bench band, and the chain
+            measured no gain (``bench/latency.py``, docs/live.md).
 
     Raises:
         ConfigError: no run, or two runs of one name.
@@ -164,7 +166,7 @@ class Chain:
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
         level_reuse: LevelReuse | None = None,
-        ray_cut: bool = True,
+        ray_cut: bool = False,
     ) -> None:
         if not runs:
             raise ConfigError("chain: at least one run")
@@ -211,7 +213,7 @@ class Chain:
         answer_stages: Sequence[AnswerStage] = (),
         level_reuse: LevelReuse | None = None,
         rule_out: bool = False,
-        ray_cut: bool = True,
+        ray_cut: bool = False,
         **load_kwargs: Any,
     ) -> Chain:
         """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
