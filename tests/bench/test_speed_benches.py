@@ -34,8 +34,8 @@ def test_limits_are_bytes_over_bandwidth_and_flops_over_the_conv_rate(
 
     run, _ = run_and_data
     export_onnx(run)
-    sizes = {"n_cloud": 1000.0, "n_read": 600.0, "n_box": 500.0, "n_workspace": 100.0, "cells_workspace": 50.0,
-             "cells_crop": 40.0, "stage2_rows": 2.0, "passes": 2.0}
+    sizes = {"n_cloud": 1000.0, "n_read": 600.0, "n_box": 500.0, "n_workspace": 100.0,
+             "cells_workspace": 50.0, "cells_crop": 40.0, "stage2_rows": 2.0, "passes": 2.0}
     rates = {"copy": {"best_gb_s": 1.0}, "conv_fp32": {"best_gflop_s": 1.0},
              "conv_int8": {"best_gflop_s": 2.0}}
     dense = lat.stage_limits(str(run), sizes, rates, cells=False, int8=False)
