@@ -113,8 +113,9 @@ class AugmentConfig:
         colour_offset: per-sample brightness offset drawn from +- this.
         colour_saturation: per-sample saturation factor drawn from 1 +- this (each point's
             colour moved away from or towards its own grey): real cameras saturate more or less
-            than the lab's scan colours (the real YCB-Video mustard's blue channel is a third
-            of the lab's, its red the same; issue 16). 0 leaves saturation alone.
+            than the lab's scan colours (the real YCB-Video mustard's mean blue is a third of
+            its lab twin's in scene 0002 and the same in scene 0001, red the same in both;
+            issue 16, measured with the re-sampled scan colours). 0 leaves saturation alone.
         dropout_max: each sample drops a random share in [0, dropout_max] of its points (sparser
             sensors, farther cameras, markers' voids).
         xyz_noise_m: Gaussian noise on every coordinate (depth noise of other sensors).
