@@ -618,6 +618,48 @@ def table(reports: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def lab_check(work: Path, case_names: list[str]) -> list[dict[str, Any]]:
+    """The no-loss check on the lab: every finished run of a case (each recipe's) on the test
+    split of every complete lab set of that case (each recipe's), the same samples for every
+    run: the paper's metrics, the share within 1 cm and 5 deg, the share right among the answers
+    above the run's threshold, and the share declined."""
+    from posevox.training.evaluate import evaluate
+
+    rows = []
+    for case in case_names:
+        runs = sorted(p.parent for p in work.glob(f"runs/*/{case}/stats.json"))
+        sets = sorted(p.parent for p in work.glob(f"data/*/{case}/real_frames.json"))
+        for run in runs:
+            for data in sets:
+                out = work / "lab" / case / f"{run.parent.name}_on_{data.parent.name}"
+                _log(f"lab: {run.parent.name} run on the {data.parent.name} test split of {case}")
+                r = evaluate(run, data, "test", out_dir=out, progress=False)
+                rows.append({"case": case, "run": run.parent.name, "data": data.parent.name,
+                             "n": r["n"], "e_x_cm": r["e_x_cm"], "e_y_cm": r["e_y_cm"],
+                             "e_psi_deg": r["e_psi_deg"], "within_1cm_5deg": r["within_1cm_5deg"],
+                             "threshold": r["threshold"],
+                             "right_above": r["share_right_above_threshold"],
+                             "declined": r["share_declined"]})
+    return rows
+
+
+def lab_table(rows: list[dict[str, Any]]) -> str:
+    """One markdown row per (case, lab set, run)."""
+    lines = ["| case | lab test split | run | n | e_x cm | e_y cm | e_psi deg "
+             "| within 1 cm & 5 deg | right above threshold | declined |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r["case"], r["data"], r["run"])):
+        lines.append(f"| {r['case']} | {r['data']} | {r['run']} | {r['n']} | {r['e_x_cm']:.3f} | "
+                     f"{r['e_y_cm']:.3f} | {r['e_psi_deg']:.2f} | "
+                     f"{100 * r['within_1cm_5deg']:.1f} % | {_pct(r['right_above'])} | "
+                     f"{_pct(r['declined'])} |")
+    return "\n".join(lines)
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per variant: frames within 1 cm & 10 deg, answers > 2 cm off above the threshold, and
     the body centre within 1 cm (where the run has a reference cloud)."""
@@ -635,7 +677,7 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("stage", choices=("data", "train", "eval", "table", "import-npz"))
+    ap.add_argument("stage", choices=("data", "train", "eval", "lab", "table", "import-npz"))
     ap.add_argument("--work", type=Path, required=True, help="datasets, runs and reports")
     ap.add_argument("--frames", type=Path, default=FRAMES, help="folder of real frames")
     ap.add_argument("--scans", type=Path, default=SCANS, help="folder of the objects' scans")
@@ -664,6 +706,11 @@ def main(argv: list[str] | None = None) -> int:
     by_case = cases(find_frames(a.frames))
     if a.cases:
         by_case = {k: v for k, v in by_case.items() if k in a.cases}
+    if a.stage == "lab":  # every finished run on every lab set's test split, per case
+        lab_rows = lab_check(a.work, list(by_case))
+        _write_json(a.out or a.work / "lab_check.json", {"rows": lab_rows, "commit": _commit()})
+        print(lab_table(lab_rows))
+        return 0
     rows: list[dict[str, Any]] = []
     for case, frames in by_case.items():
         data = lab_dataset(a.work, case, frames[0], a.recipe, scans=a.scans, n=a.n,
@@ -678,13 +725,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.stage == "eval":
         report = {"recipe": a.recipe, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
                   "summary": summary(rows), "commit": _commit()}
-        out = a.out or a.work / f"report_{a.recipe}.json"
-        tmp = out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(report, indent=1))
-        tmp.replace(out)
+        _write_json(a.out or a.work / f"report_{a.recipe}.json", report)
         print(table([report]))
         print(json.dumps(report["summary"]))
     return 0
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    """Atomically: a reader never sees half a report."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
 
 
 def _commit() -> str | None:

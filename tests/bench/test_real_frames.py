@@ -129,6 +129,12 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     assert rf.main(["eval", *args, "--no-pictures"]) == 0
     assert (work / "runs" / "baseline" / "s_box" / "stats.json").stat().st_mtime == mtime
     assert rf.main(["table", "--work", str(work)]) == 0
+    # the no-loss check on the lab: the run on its own lab set's test split
+    assert rf.main(["lab", *args]) == 0
+    (lab,) = json.loads((work / "lab_check.json").read_text())["rows"]
+    assert (lab["case"], lab["run"], lab["data"]) == ("s_box", "baseline", "baseline")
+    assert lab["n"] >= 1 and 0.0 <= lab["within_1cm_5deg"] <= 1.0
+    assert "| s_box | baseline | baseline |" in capsys.readouterr().out
 
 
 def test_import_npz_makes_frames_with_the_registered_pose(tiny: Path) -> None:
