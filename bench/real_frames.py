@@ -381,6 +381,36 @@ def object_stats(points_c: np.ndarray, frame: RealFrame, mesh: Any) -> dict[str,
     }
 
 
+def flip_test(points_c: np.ndarray, frame: RealFrame, mesh: Any) -> dict[str, Any]:
+    """Can the object's points tell its pose from the pose turned 180 deg about the body's
+    vertical axis (a front-back flip)? Against the scan's vertices at each: the median
+    distance (mm; biased towards the truth, whose surface chose the points) and the median
+    chromaticity difference (r, g over r + g + b of each point and its nearest vertex: free
+    of the camera's gain) of the points within 1 cm."""
+    from scipy.spatial import cKDTree
+
+    Pb = _to_base(points_c, frame.T_c2b)
+    V = np.asarray(mesh.vertices, np.float64)
+    rgb = np.asarray(mesh.visual.vertex_colors, np.float64)[:, :3] / 255.0
+    lo, hi = np.percentile(V[:, :2], [2, 98], axis=0)
+    c = np.r_[0.5 * (lo + hi), 0.0]
+    F = np.eye(4)  # 180 deg about the vertical through the body's centre (object frame)
+    F[:3, :3] = np.diag([-1.0, -1.0, 1.0])
+    F[:3, 3] = c - F[:3, :3] @ c
+
+    def chroma(x: np.ndarray) -> np.ndarray:
+        return x[:, :2] / (x.sum(axis=1, keepdims=True) + 1e-6)
+
+    out = {}
+    for name, T in (("truth", frame.T_o2b), ("flip", frame.T_o2b @ F)):
+        d, i = cKDTree(V @ T[:3, :3].T + T[:3, 3]).query(Pb[:, :3]) if len(Pb) else ([], [])
+        near = np.asarray(d) < 0.01
+        dc = np.linalg.norm(chroma(Pb[near, 3:6]) - chroma(rgb[np.asarray(i)[near]]), axis=1)
+        out[name] = {"dist_mm": round(float(np.median(d)) * 1000, 2) if len(Pb) else None,
+                     "chroma": round(float(np.median(dc)), 4) if near.any() else None}
+    return out
+
+
 # ---------------------------------------------------------------- predicting
 
 
@@ -486,6 +516,7 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
             "frame": frame.name, "case": frame.case, "object": frame.obj, "recipe": recipe,
             "gt": [round(v, 4) for v in frame.gt], "variants": results,
             "seen": {k: object_stats(v, frame, mesh) for k, v in var.object_points.items()},
+            "flip_test": {k: flip_test(v, frame, mesh) for k, v in var.object_points.items()},
             "holes": {"twin_silhouette_px": var.twin_silhouette_px,
                       "real_share_with_points": round(var.real_on_silhouette_px
                                                       / max(var.twin_silhouette_px, 1), 3)},

@@ -121,6 +121,10 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     for r in row["variants"].values():
         assert 0.0 <= r["confidence"] <= 1.0 and isinstance(r["reason"], str)
     assert Path(row["picture"]).is_file()
+    # the box's blue handle on +x: turned half way, its colour lands on the other side
+    for who in ("real", "twin"):
+        flip = row["flip_test"][who]
+        assert flip["truth"]["chroma"] < flip["flip"]["chroma"]
     assert rep["summary"]["whole"]["of"] == 2
     out = capsys.readouterr().out
     assert "| baseline | s_000001 | box |" in out
