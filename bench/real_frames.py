@@ -649,16 +649,19 @@ def table(reports: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def lab_check(work: Path, case_names: list[str]) -> list[dict[str, Any]]:
+def lab_check(work: Path, case_names: list[str], recipes: list[str] | None = None
+              ) -> list[dict[str, Any]]:
     """The no-loss check on the lab: every finished run of a case (each recipe's) on the test
     split of every complete lab set of that case (each recipe's), the same samples for every
     run: the paper's metrics, the share within 1 cm and 5 deg, the share right among the answers
-    above the run's threshold, and the share declined."""
+    above the run's threshold, and the share declined. ``recipes``: only these recipes' runs
+    (default all)."""
     from posevox.training.evaluate import evaluate
 
     rows = []
     for case in case_names:
-        runs = sorted(p.parent for p in work.glob(f"runs/*/{case}/stats.json"))
+        runs = sorted(p.parent for p in work.glob(f"runs/*/{case}/stats.json")
+                      if recipes is None or p.parent.parent.name in recipes)
         sets = sorted(p.parent for p in work.glob(f"data/*/{case}/real_frames.json"))
         for run in runs:
             for data in sets:
@@ -719,6 +722,8 @@ def main(argv: list[str] | None = None) -> int:
                     "e.g. d435 for RealSense frames")
     ap.add_argument("--epochs", type=int, help="both stages' epochs (default the preset's)")
     ap.add_argument("--out", type=Path, help="the eval report (default WORK/report_RECIPE.json)")
+    ap.add_argument("--runs", nargs="*", choices=sorted(RECIPES),
+                    help="lab: only these recipes' runs (default every finished one)")
     ap.add_argument("--no-pictures", action="store_true")
     ap.add_argument("--progress", action="store_true")
     a = ap.parse_args(argv)
@@ -738,7 +743,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.cases:
         by_case = {k: v for k, v in by_case.items() if k in a.cases}
     if a.stage == "lab":  # every finished run on every lab set's test split, per case
-        lab_rows = lab_check(a.work, list(by_case))
+        lab_rows = lab_check(a.work, list(by_case), a.runs)
         _write_json(a.out or a.work / "lab_check.json", {"rows": lab_rows, "commit": _commit()})
         print(lab_table(lab_rows))
         return 0
