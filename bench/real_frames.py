@@ -74,7 +74,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     "robust": {
         "doc": "the baseline's lab sets; training with the object changed against its scan "
                "(scale +-5 %, lift +-1.2 cm, lean up to 3 deg) and a board in front of it in "
-               "30 % of the samples",
+               "30 % of the samples: `posevox train --preset real`",
         "data_from": "baseline",
         "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
                               "object_tilt_deg": 3.0, "occluder_prob": 0.3}},

@@ -166,3 +166,16 @@ def test_import_npz_makes_frames_with_the_registered_pose(tiny: Path) -> None:
     assert np.linalg.norm(T_o2c[:3, 3] - T_o2c_true[:3, 3]) < 0.005
     cos = (np.trace(T_o2c[:3, :3].T @ T_o2c_true[:3, :3]) - 1) / 2
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 3.0
+
+
+def test_the_real_preset_is_the_robust_recipe() -> None:
+    """The README's real-cell recipe (`train --preset real`) trains what this benchmark measured
+    as the robust recipe."""
+    from dataclasses import replace
+
+    from posevox.runs.config import AugmentConfig
+    from posevox.training.config import preset_config
+
+    robust = replace(AugmentConfig(), **rf.RECIPES["robust"]["train"]["augment"])
+    assert preset_config("real").augment == robust
+    assert rf.RECIPES["robust"]["data_from"] == "baseline"

@@ -60,7 +60,8 @@ def register(sub: Any) -> None:
                    help="the run folder to write")
     p.add_argument("--preset", choices=("fast", "paper", "real"), default="fast",
                    help="fast: the CPU recipe (default, minutes); real: fast with the "
-                   "augmentations for a real camera (docs/sim-to-real.md); paper: the paper's "
+                   "augmentations for a real camera (the object lifted, leaning, scaled and "
+                   "partly hidden against its scan; docs/sim-to-real.md); paper: the paper's "
                    "nets and recipe (100 epochs, meant for a GPU); see docs/estimator.md")
     p.add_argument(
         "--epochs", type=int, default=None, help="epochs of each stage (default: the preset's)"

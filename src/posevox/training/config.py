@@ -34,10 +34,13 @@ __all__ = [
 # What a real camera does to an object that the lab's scan does not (issue 16, measured on real
 # YCB-Video frames by bench/real_frames.py, docs/sim-to-real.md): the object sits a few mm
 # lower or higher against the fitted table and leans a degree or two, its size differs from its
-# scan by a few per cent, things in front hide part of it, and its colours are more or less
-# saturated than the scan's.
+# scan by a few per cent, and things in front hide part of it. These are the `robust` recipe's
+# augmentations, the one that measured best on the real frames (5 of 9 views within 1 cm and
+# 10 deg against 3 of 9, every body centre within 1 cm); it costs on the lab's own test splits
+# (docs/sim-to-real.md has both). Changing the colours' saturation and gain as well (the
+# `colour` recipe) measured worse on the real frames and on the lab, and is left out.
 REAL_AUGMENT = AugmentConfig(object_scale=0.05, object_lift_m=0.012, object_tilt_deg=3.0,
-                             occluder_prob=0.3, colour_saturation=0.5, colour_gain=0.25)
+                             occluder_prob=0.3)
 
 
 def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> TrainConfig:
