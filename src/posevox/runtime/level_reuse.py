@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from posevox.errors import ConfigError
 from posevox.runs.config import LevelConfig
 from posevox.runtime.level import LevelCorrection, level_frame
+from posevox.voxels.grid import kept_points_nb
 from posevox.workspace import Workspace
 
 __all__ = ["LevelReuse", "LevelTracker", "PlaneCheck", "check_plane"]
@@ -125,15 +126,7 @@ def _apply_and_sample_nb(
                 sample[m, 1] = by
                 sample[m, 2] = bz
                 m += 1
-    out = np.empty((k, 6), np.float32)
-    for j in range(k):
-        i = keep[j]
-        out[j, 0] = xyz[j, 0]
-        out[j, 1] = xyz[j, 1]
-        out[j, 2] = xyz[j, 2]
-        for c in range(3, 6):
-            out[j, c] = P[i, c]
-    return out, sample[:m]
+    return kept_points_nb(P, keep, xyz, k), sample[:m]
 
 
 def _check(sample: NDArray[np.float64], cfg: LevelConfig) -> PlaneCheck:

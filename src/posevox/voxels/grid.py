@@ -171,6 +171,24 @@ def _to_base_in_box_nb(
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def kept_points_nb(
+    P: NDArray[np.float32], keep: NDArray[np.int64], xyz: NDArray[np.float32], k: int
+) -> NDArray[np.float32]:
+    """(k, 6) float32: the first ``k`` kept points, their already moved x, y, z (``xyz``) beside
+    the colour of the source rows ``keep`` of the (N, 6) cloud ``P``: the last step of the
+    one-pass voxeliser front ends (:mod:`posevox.voxels.rays`, the level-reuse pass)."""
+    out = np.empty((k, 6), np.float32)
+    for j in range(k):
+        i = keep[j]
+        out[j, 0] = xyz[j, 0]
+        out[j, 1] = xyz[j, 1]
+        out[j, 2] = xyz[j, 2]
+        for c in range(3, 6):
+            out[j, c] = P[i, c]
+    return out
+
+
 def points_to_base_in_box(
     points_c: NDArray[np.floating],
     T_c2b: NDArray[np.floating],

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from posevox.errors import CloudError
 from posevox.frames import check_T
+from posevox.voxels.grid import kept_points_nb
 
 __all__ = ["RaySpans", "fit_pinhole", "points_to_base_in_box_rows", "ray_spans"]
 
@@ -196,15 +197,7 @@ def _to_base_rows_nb(
                 out_xyz[k, 1] = by
                 out_xyz[k, 2] = bz
                 k += 1
-    out = np.empty((k, 6), np.float32)
-    for j in range(k):
-        i = keep[j]
-        out[j, 0] = out_xyz[j, 0]
-        out[j, 1] = out_xyz[j, 1]
-        out[j, 2] = out_xyz[j, 2]
-        for c in range(3, 6):
-            out[j, c] = P[i, c]
-    return out
+    return kept_points_nb(P, keep, out_xyz, k)
 
 
 def points_to_base_in_box_rows(
