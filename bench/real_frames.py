@@ -538,6 +538,7 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
 # RealSense captures of ../shared/real/realsense_tabletop whose object is one of the scans
 # The captures whose object has a YCB scan in ../shared/assets/ycb (the Cheez-It box is 003).
 CAPTURE_OBJECTS = {"cheezit": "003_cracker_box", "mustard": "006_mustard_bottle"}
+NPZ_KEYS = ("rgb", "depth_m", "K", "object_points_cam_m")
 
 
 def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) -> np.ndarray:
@@ -586,6 +587,7 @@ def import_captures(src: Path, out: Path, scans: Path,
     ``objects``: capture stem -> scan name (default :data:`CAPTURE_OBJECTS`)."""
     from posevox.calibration.io import Calibration, save_calibration
     from posevox.calibration.plane import calibrate_plane
+    from posevox.errors import InputError
     from posevox.lab.objects import load_mesh
     from posevox.sensing.camera import Intrinsics
     from posevox.sensing.files import write_ply
@@ -595,8 +597,18 @@ def import_captures(src: Path, out: Path, scans: Path,
         f = src / f"{stem}.npz"
         if not f.is_file():
             continue
-        z = np.load(f)
+        try:
+            z = np.load(f)
+            missing = [k for k in NPZ_KEYS if k not in z.files]
+        except (OSError, ValueError) as e:
+            raise InputError(f"{f}: not a readable .npz ({e})") from None
+        if missing:
+            raise InputError(f"{f}: lacks {', '.join(missing)} (a capture holds "
+                             f"{', '.join(NPZ_KEYS)})")
         depth, K, rgb = z["depth_m"], z["K"], z["rgb"]
+        if depth.ndim != 2 or rgb.shape[:2] != depth.shape or K.shape != (3, 3):
+            raise InputError(f"{f}: depth_m {depth.shape}, rgb {rgb.shape} and K {K.shape} "
+                             "do not fit (H x W, H x W x 3, 3 x 3)")
         H, W = depth.shape
         intr = Intrinsics(width=W, height=H, fx=float(K[0, 0]), fy=float(K[1, 1]),
                           cx=float(K[0, 2]), cy=float(K[1, 2]))
@@ -744,6 +756,10 @@ def main(argv: list[str] | None = None) -> int:
         by_case = {k: v for k, v in by_case.items() if k in a.cases}
     if a.stage == "lab":  # every finished run on every lab set's test split, per case
         lab_rows = lab_check(a.work, list(by_case), a.runs)
+        if not lab_rows:
+            print(f"{a.work}: no finished run with a complete lab set of the same case "
+                  "(run the train stage first)", file=sys.stderr)
+            return 2
         _write_json(a.out or a.work / "lab_check.json", {"rows": lab_rows, "commit": _commit()})
         print(lab_table(lab_rows))
         return 0

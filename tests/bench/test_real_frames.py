@@ -168,6 +168,17 @@ def test_import_npz_makes_frames_with_the_registered_pose(tiny: Path) -> None:
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 3.0
 
 
+def test_a_capture_without_its_depth_is_refused_with_the_file(tmp_path: Path) -> None:
+    src = tmp_path / "captures"
+    src.mkdir()
+    np.savez(src / "cap.npz", rgb=np.zeros((4, 4, 3), np.uint8), K=np.eye(3))
+    with pytest.raises(InputError, match=r"cap\.npz: lacks depth_m, object_points_cam_m"):
+        rf.import_captures(src, tmp_path / "out", tmp_path, {"cap": "box"})
+    (src / "cap.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match=r"cap\.npz: not a readable \.npz"):
+        rf.import_captures(src, tmp_path / "out", tmp_path, {"cap": "box"})
+
+
 def test_the_real_preset_is_the_robust_recipe() -> None:
     """The README's real-cell recipe (`train --preset real`) trains what this benchmark measured
     as the robust recipe."""
