@@ -214,6 +214,26 @@ def points_to_base_in_box(
     )
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def cell_of_nb(
+    P: NDArray[np.float32], i: int, lo: NDArray[np.float64], inv_cell: NDArray[np.float64],
+    nx: int, ny: int, nz: int,
+) -> tuple[int, int, int]:
+    """(ix, iy, iz) of the cell point ``i`` of ``P`` falls in, or (-1, -1, -1) outside the grid
+    of ``nx x ny x nz`` cells from ``lo`` (NaN fails every comparison: dropped too)."""
+    fx = (P[i, 0] - lo[0]) * inv_cell[0]
+    fy = (P[i, 1] - lo[1]) * inv_cell[1]
+    fz = (P[i, 2] - lo[2]) * inv_cell[2]
+    if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
+        return -1, -1, -1
+    ix = int(fx)
+    iy = int(fy)
+    iz = int(fz)
+    if ix >= nx or iy >= ny or iz >= nz:
+        return -1, -1, -1
+    return ix, iy, iz
+
+
 @numba.njit(cache=True, nogil=True)
 def _voxelise_nb(
     P: NDArray[np.float32],
@@ -229,16 +249,8 @@ def _voxelise_nb(
     count = np.zeros((nz, ny, nx), np.int32)
     n_in = 0
     for i in range(P.shape[0]):
-        fx = (P[i, 0] - lo[0]) * inv_cell[0]
-        fy = (P[i, 1] - lo[1]) * inv_cell[1]
-        fz = (P[i, 2] - lo[2]) * inv_cell[2]
-        # NaN fails every comparison, so NaN points are dropped here too.
-        if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
-            continue
-        ix = int(fx)
-        iy = int(fy)
-        iz = int(fz)
-        if ix >= nx or iy >= ny or iz >= nz:
+        ix, iy, iz = cell_of_nb(P, i, lo, inv_cell, nx, ny, nz)
+        if ix < 0:
             continue
         count[iz, iy, ix] += 1
         out[1, iz, iy, ix] += P[i, 3]

@@ -24,6 +24,7 @@ from posevox.voxels.grid import (
     COUNT_MODES,
     GridSpec,
     _check_points,
+    cell_of_nb,
 )
 
 __all__ = ["SparseGrid", "voxelise_sparse"]
@@ -68,16 +69,8 @@ def _voxelise_sparse_nb(
     idx = np.empty(n, np.int64)
     k = 0
     for i in range(n):
-        fx = (P[i, 0] - lo[0]) * inv_cell[0]
-        fy = (P[i, 1] - lo[1]) * inv_cell[1]
-        fz = (P[i, 2] - lo[2]) * inv_cell[2]
-        # as _voxelise_nb: NaN fails every comparison and is dropped
-        if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
-            continue
-        ix = int(fx)
-        iy = int(fy)
-        iz = int(fz)
-        if ix >= nx or iy >= ny or iz >= nz:
+        ix, iy, iz = cell_of_nb(P, i, lo, inv_cell, nx, ny, nz)  # as _voxelise_nb
+        if ix < 0:
             continue
         key[k] = (iy * nx + ix) * nz + iz
         idx[k] = i
