@@ -102,6 +102,8 @@ def test_cli_trials_with_a_run_and_bad_input(
                 "control_success_rate", "s_per_attempt"):
         assert key in s
     assert s["attempts"] == 1 and s["control_success_rate"] == 1.0
+    # the cell is seen through the camera the run was trained with (its dataset's lab)
+    assert Path(s["camera"]) == Path(data)
     row = json.loads((tmp_path / "g" / "attempts.jsonl").read_text().splitlines()[-1])
     assert "confidence" in row["estimate"]["prediction"]  # the run's estimate was used
     # the trust rule that decided is recorded with the attempt and counted

@@ -50,7 +50,7 @@ from posevox.grasp.ik import PandaKinematics
 from posevox.grasp.planning import GraspPlan, PlanConfig, plan_grasp_motion, upright_pose
 from posevox.grasp.strategies import StrategySet, object_key
 
-__all__ = ["PAPER_TABLE2", "TrialsConfig", "format_table2", "run_trials"]
+__all__ = ["PAPER_TABLE2", "TrialsConfig", "cell_lab_config", "format_table2", "run_trials"]
 
 # The paper's Table II (30 attempts each, real robot): successes.
 PAPER_TABLE2 = {"detergent": 27, "watering_pot": 28, "ladle": 28}
@@ -365,8 +365,9 @@ def run_trials(
         calib_path: names the calibration in messages.
         cell_cfg: a :class:`posevox.lab.physics.CellConfig` (default: the object's, the
             default robot placement).
-        lab_cfg: the :class:`posevox.lab.LabConfig` whose camera sees the cell (default: the
-            lab's default Kinect v2, unmarked object); give the camera the run was trained on.
+        lab_cfg: the :class:`posevox.lab.LabConfig` whose camera sees the cell; default
+            :func:`cell_lab_config` of the run: the camera, light and sensor the run was
+            trained on (else the lab's default Kinect v2), the object unmarked.
         progress: print one line per attempt on stderr.
 
     Returns:
@@ -378,7 +379,7 @@ def run_trials(
         InputError: the calibration has no ``T_b2r`` or no ``T_c2b``; ``out`` holds attempts and
             ``mode`` is "new".
     """
-    from posevox.lab import Lab, LabConfig
+    from posevox.lab import Lab
     from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
     from posevox.lab.scene import footprint_xy
 
@@ -395,7 +396,11 @@ def run_trials(
     atomic_write_json(root / "config.json", cfg.to_json())
     cell = PandaCell(cell_cfg or CellConfig(object=cfg.object))
     T_b2r = calib.T_b2r if calib is not None and calib.T_b2r is not None else cell.T_b2r
-    lab = Lab(lab_cfg or LabConfig(object=cfg.object, markers=False), seed=cfg.seed, nthreads=1)
+    if lab_cfg is None:
+        lab_cfg, camera_from = cell_lab_config(cfg.object, run_dir)
+    else:
+        camera_from = "given"
+    lab = Lab(lab_cfg, seed=cfg.seed, nthreads=1)
     T_c2b = calib.T_c2b if calib is not None and calib.T_c2b is not None else lab.T_c2b
     kin = PandaKinematics(T_b2r)
     trial = _Trial(cfg, root, strategies, estimator, cell, lab, T_b2r, T_c2b, kin,
@@ -405,7 +410,7 @@ def run_trials(
         "strategies": strategies.names(), "strategy_file": strategies.source,
         "calibration": calib_path if calib is not None else "cell truth",
         "run": str(run_dir) if run_dir is not None else None,
-        "mass_kg": round(cell.mass_kg, 3)}
+        "camera": camera_from, "mass_kg": round(cell.mass_kg, 3)}
     extra["load_average_start"] = [round(v, 2) for v in os.getloadavg()]
     try:
         _attempts(trial, rows, extra, progress)
@@ -418,6 +423,44 @@ def run_trials(
     summary = _summary(rows, cfg, extra)
     atomic_write_json(root / "summary.json", summary)
     return summary
+
+
+def cell_lab_config(obj: str, run_dir: str | os.PathLike[str] | None = None
+                    ) -> tuple[Any, str]:
+    """The lab whose camera sees the cell: the one the run's first training set was generated
+    with (its camera, light, sensor and depth model), the object unmarked, without
+    distractors or randomisation (the cell holds the object alone, on the nominal bench); the
+    lab's default Kinect v2 where the run is not given or its data were not made by the lab.
+
+    Returns:
+        (:class:`posevox.lab.LabConfig`, where it came from: the dataset's folder or
+        ``"lab default"``).
+    """
+    from dataclasses import replace
+
+    from posevox.lab import LabConfig
+    from posevox.lab.generate import generated_lab_config
+    from posevox.lab.randomise import RandomisationConfig
+
+    default = LabConfig(object=obj, markers=False)
+    if run_dir is None:
+        return default, "lab default"
+    stats_path = Path(run_dir) / "stats.json"
+    try:
+        sets = json.loads(stats_path.read_text(encoding="utf-8")).get("datasets") or []
+        root = Path(sets[0]["root"]) if sets and isinstance(sets[0], dict) else None
+    except (OSError, json.JSONDecodeError, KeyError):
+        return default, "lab default"
+    if root is None or not (root / "dataset.json").exists():
+        return default, "lab default"
+    try:
+        trained = generated_lab_config(root)
+    except (InputError, ConfigError, ValueError):
+        return default, "lab default"
+    if trained is None:
+        return default, "lab default"
+    return replace(trained, object=obj, markers=False, n_distractors=0, distractors_near=0,
+                   distractors_from=None, randomise=RandomisationConfig()), str(root)
 
 
 def _estimator(cfg: TrialsConfig, run_dir: str | os.PathLike[str] | None) -> Any:

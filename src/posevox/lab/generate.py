@@ -42,6 +42,7 @@ __all__ = [
     "GenerateConfig",
     "dataset_info",
     "generate_dataset",
+    "generated_lab_config",
     "negative_indices",
     "placement_report",
     "split_of",
@@ -128,6 +129,27 @@ def dataset_info(cfg: GenerateConfig, lab: Lab) -> DatasetInfo:
         sensor=cfg.lab.describe(),
         extra={"generator": config_to_dict(cfg)},
     )
+
+
+def generated_lab_config(root: str | Path) -> LabConfig | None:
+    """The :class:`LabConfig` that generated the dataset at ``root`` (dataset.json's
+    ``"generator"``), or None for a dataset the lab did not write (a recording, a real capture).
+
+    Raises:
+        DatasetError: dataset.json is unreadable, or its ``"generator"`` is not a config this
+            version reads (named with the file).
+    """
+    from posevox.config import config_from_dict
+
+    info = read_info(root)
+    gen = info.extra.get("generator")
+    if gen is None:
+        return None
+    try:
+        where = f"{Path(root) / INFO_FILE} generator"
+        return config_from_dict(GenerateConfig, gen, where=where).lab
+    except ConfigError as err:
+        raise DatasetError(str(err)) from None
 
 
 def placement_report(root: str | Path) -> dict[str, Any]:
