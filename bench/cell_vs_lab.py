@@ -11,7 +11,9 @@ the next:
 * ``cell_marked``: the same, the object with the MoCap markers the training samples wear;
 * ``upright``: the cell's camera at the drawn pose, before physics moved it;
 * ``lab``: the training lab's own sample at the drawn (x, y, yaw) (``Lab.sample(pose=)``:
-  its markers, its randomisation, its distractors): a test-split sample at that pose.
+  its markers, its randomisation, its distractors): a test-split sample at that pose;
+* ``raised``: ``upright`` with the object ``--raise-mm`` higher (a mat under it, a bench a
+  little off its plane): how much the run's answers hang on the object's height.
 
 Per capture: the error against the pose it was rendered at, the confidence, whether it is a
 flip (yaw more than 90 degrees off) and whether a flip passed the run's threshold; per
@@ -41,12 +43,13 @@ from posevox._io import atomic_write_json
 from posevox.errors import PoseVoxError, RunError
 from posevox.frames import angle_diff_deg, yaw_deg_from_T
 
-CAPTURES = ("cell", "cell_marked", "upright", "lab")
+CAPTURES = ("cell", "cell_marked", "upright", "lab", "raised")
 # pairs one factor apart: (a, b, the factor b adds to a)
 PAIRS = (("upright", "cell", "the settle (physics)"),
          ("cell", "cell_marked", "the markers"),
          ("cell_marked", "lab", "the rest of the training lab (its path, randomisation, "
-                                "distractors) and the settle"))
+                                "distractors) and the settle"),
+         ("upright", "raised", "the object raised (a mat under it): how much height matters"))
 RIGHT_CM, RIGHT_DEG, FLIP_DEG = 1.0, 5.0, 90.0
 
 
@@ -156,7 +159,7 @@ def _labs(run_dir: Path, obj: str) -> tuple[Any, Any, Any]:
             Lab(replace(trained, object=obj), nthreads=1))
 
 
-def run(run_dir: Path, *, obj: str | None, placements: int, seed: int,
+def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm: float = 3.0,
         progress: bool = True) -> dict[str, Any]:
     """The study on ``placements`` placements; the report (see the module's docstring)."""
     from posevox.grasp.planning import upright_pose
@@ -176,7 +179,7 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int,
             rng = np.random.default_rng([seed, k])
             r_place, _, _ = rng.spawn(3)
             x, y, yaw = sample_upright_pose(footprint, r_place, 0.0)
-            T_drawn = upright_pose(x, y, yaw)
+            T_drawn = upright_pose(x, y, yaw, lab_cell.rest_z_m)
             T_settled = cell.place_object(T_drawn)
             row: dict[str, Any] = {"placement": k, "drawn": [round(x, 5), round(y, 5),
                                                               round(yaw, 3)],
@@ -190,6 +193,10 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int,
                 "upright": (lab_cell.capture(T_drawn, np.random.default_rng([seed, k, 1])),
                             T_drawn),
             }
+            T_raised = T_drawn.copy()
+            T_raised[2, 3] += raise_mm / 1000.0
+            caps["raised"] = (lab_cell.capture(T_raised, np.random.default_rng([seed, k, 1])),
+                              T_raised)
             s_lab = lab_train.sample(np.random.default_rng([seed, k, 2]), pose=(x, y, yaw))
             caps["lab"] = (s_lab, s_lab.T_o2b_true)
             for name, (s, T_true) in caps.items():
@@ -203,7 +210,7 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int,
                 print(f"[cell_vs_lab] {k + 1}/{placements} {marks}", file=sys.stderr,
                       flush=True)
     summary = summarise(rows)
-    return {"run": str(run_dir), "object": obj, "camera_from": camera_from,
+    return {"run": str(run_dir), "object": obj, "camera_from": camera_from, "raise_mm": raise_mm,
             "threshold": est.threshold, "placements": placements, "seed": seed,
             "seconds": round(time.perf_counter() - t0, 1), "summary": summary,
             "pairs": changed(rows), "table": format_table(summary, settles), "rows": rows}
@@ -215,12 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--object", help="the object (default: the one its data were made of)")
     ap.add_argument("--placements", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0, help="as grasp-trials' --seed")
+    ap.add_argument("--raise-mm", type=float, default=3.0, help="the raised capture's lift")
     ap.add_argument("--out", type=Path, default=Path("out/bench/cell_vs_lab.json"))
     args = ap.parse_args(argv)
     if args.placements < 1:
         ap.error("--placements must be >= 1")
     try:
-        rep = run(args.run, obj=args.object, placements=args.placements, seed=args.seed)
+        rep = run(args.run, obj=args.object, placements=args.placements, seed=args.seed,
+                  raise_mm=args.raise_mm)
     except PoseVoxError as err:
         print(f"cell_vs_lab: {err}", file=sys.stderr)
         return 2

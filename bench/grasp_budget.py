@@ -233,7 +233,8 @@ def trust_main(argv: list[str]) -> None:
     for k in range(args.n):
         r_place, r_cap = np.random.default_rng([args.seed, k]).spawn(2)
         x, y, yaw = sample_upright_pose(fp, r_place, 0.0)
-        pred = est.predict(lab.capture(upright_pose(x, y, yaw), r_cap).points_c(), lab.T_c2b)
+        capture = lab.capture(upright_pose(x, y, yaw, lab.rest_z_m), r_cap)
+        pred = est.predict(capture.points_c(), lab.T_c2b)
         row: dict[str, Any] = {"truth": [round(x, 5), round(y, 5), round(yaw, 3)],
                                "prediction": pred.to_json(), "by_mass": {}}
         for mass in args.candidate_mass:

@@ -142,7 +142,7 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
                 yaw_args += ["--yaw-axis", f"{axis[0]:.5f}", f"{axis[1]:.5f}"]
             # the person turns the object until the robot can be guided onto the handle
             for yaw in TEACH_YAWS:
-                T_true = cell.place_object(upright_pose(*TEACH_XY, yaw))
+                T_true = cell.place_object(upright_pose(*TEACH_XY, yaw, lab.rest_z_m))
                 q = _guide(kin, cell.T_b2r @ T_true @ _pose_rpy(xyz, rpy), HOME_Q)
                 if q is not None:
                     break

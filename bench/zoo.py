@@ -51,6 +51,7 @@ YCB_OBJECTS = {
     "ycb_mustard": "006_mustard_bottle",
     "ycb_cracker": "003_cracker_box",
     "ycb_bleach": "021_bleach_cleanser",
+    "ycb_soup": "005_tomato_soup_can",
 }
 BUILT_IN = ("detergent", "watering_pot", "mug", "ladle")
 # The paper's protocol: 600 / 200 / 200, 1200 train for the detergent bottle.
@@ -106,6 +107,14 @@ def _generate_key_dict(gen: GenerateConfig) -> dict[str, Any]:
     for name in _LATER_FIELDS["camera"]:
         if d["lab"]["camera"].get(name) == ref["lab"]["camera"][name]:
             d["lab"]["camera"].pop(name)
+    # Since the lab stands an upright object on its lowest vertex (a scan whose frame is not on
+    # its resting face was drawn up to 3 mm into the bench before), a mesh with its lowest
+    # point off z = 0 makes other samples: its key says so. The built-in objects are on z = 0.
+    from posevox.lab.objects import make_object
+
+    zmin = float(make_object(gen.lab.object).vertices[:, 2].min())
+    if zmin != 0.0:
+        d["rest_z_m"] = round(-zmin, 6)
     return d
 
 
@@ -153,9 +162,10 @@ def lab_dataset(
 # they hold their defaults: the augmentations and the null answer default to off (the same
 # training as before they existed); re-levelling, on by default, moves the lab's frames, whose
 # bench is the base plane, by under 0.1 mm (bench/calib_sweep.py: 0.0 mm, 0.01 deg), so those
-# runs stay valid.
+# runs stay valid; ``position`` "auto" finds the origin for every object but a body of
+# revolution (the soup can), as every run before it did.
 _LATER_TRAIN_FIELDS = {
-    "config": ("level", "negatives", "fewshot"),
+    "config": ("level", "negatives", "fewshot", "position", "axis_o_m"),
     "augment": ("plane_dz_m", "plane_tilt_deg", "plane_prob", "bench_band_m",
                 "bench_max_points", "ray_noise_m", "ray_quant_m", "ray_quant_prob",
                 "object_scale", "object_lift_m", "object_tilt_deg", "object_prob",

@@ -69,6 +69,11 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S",
                    help="seed of every random draw (initial weights, batches, augmentations); "
                    "the same seed and data give the same weights on CPU (default 0)")
+    p.add_argument("--position", choices=("auto", "origin", "axis"), default="auto",
+                   help="what the nets learn to find: the object frame's origin, or the "
+                   "vertical axis of a body of revolution (a can: its yaw cannot be seen, and "
+                   "an origin off its axis would move with it); auto (default): the axis where "
+                   "the object fused from the training views is a body of revolution")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="continue a killed run in RUN from its last finished epoch")
@@ -180,12 +185,21 @@ def _train(args: argparse.Namespace) -> int:
             weights = {**(weights or {}), data: float(w)}
         except ValueError as err:
             raise InputError(f"--weight {spec}: {w!r} is not a number") from err
+    config = None
+    if args.position != "auto":
+        from dataclasses import replace
+
+        from posevox.training.config import preset_config
+
+        config = replace(preset_config(args.preset, seed=args.seed, epochs=args.epochs),
+                         position=args.position)
     run = train(
         args.data,
         args.out,
         preset=args.preset,
         epochs=args.epochs,
         seed=args.seed,
+        config=config,
         resume=args.resume,
         weights=weights,
         finetune=args.finetune,

@@ -573,7 +573,7 @@ def _attempt(t: _Trial, k: int) -> tuple[dict[str, Any], _Arm | None]:
     rng = np.random.default_rng([cfg.seed, k])
     r_place, r_cap, r_noise = rng.spawn(3)
     x, y, yaw = sample_upright_pose(t.footprint, r_place, 0.0)
-    T_true = t.cell.place_object(upright_pose(x, y, yaw))
+    T_true = t.cell.place_object(upright_pose(x, y, yaw, t.lab.rest_z_m))
     truth = (float(T_true[0, 3]), float(T_true[1, 3]), yaw_deg_from_T(T_true))
     row: dict[str, Any] = {"placement": k, "truth": {
         "x_m": round(truth[0], 5), "y_m": round(truth[1], 5), "yaw_deg": round(truth[2], 3)}}

@@ -107,6 +107,10 @@ class Lab:
             vertices = np.concatenate([vertices, spheres.vertices])
         self._footprint = footprint_xy(trimesh.Trimesh(vertices)) if cfg.markers else \
             footprint_xy(self.object_mesh)
+        # Upright, the object rests on its lowest vertex, as it does in the physics cell and as
+        # a leaning one does here: a scan whose frame is not on its resting face (the YCB
+        # scans' lowest points lie up to 3 mm below z = 0) stands on the bench, not in it.
+        self.rest_z_m = -float(np.asarray(self.object_mesh.vertices)[:, 2].min()) + 0.0
         self._hull_o = np.asarray(trimesh.convex.convex_hull(vertices).vertices, np.float64)
         self.object_radius_m = float(np.linalg.norm(self._footprint, axis=1).max())
         x0, y0, x1, y1 = cfg.placement_area_m
@@ -155,7 +159,7 @@ class Lab:
             limit = 0.5 * self._stance.tip_angle_deg(scene.lean_dir_rad - math.radians(yaw_deg))
             lean = math.radians(scene.lean_u * min(rc.object_tilt_deg, limit))
         if lean == 0.0 and not scene.moved_bench:
-            return T_from_xyz_yaw(x, y, 0.0, np.radians(yaw_deg))
+            return T_from_xyz_yaw(x, y, self.rest_z_m, np.radians(yaw_deg))
         T_on_bench = tilt_on_bench(self._hull_o, math.radians(yaw_deg), scene.lean_dir_rad, lean)
         T_on_bench[:2, 3] = (x, y)
         return scene.T_bench2b @ T_on_bench

@@ -210,8 +210,8 @@ class Trajectory:
             Rotation.from_rotvec(tilt).as_matrix()
             @ Rotation.from_euler("z", yaw, degrees=True).as_matrix()
         )
-        # A leaning object rests on its lowest point: lift it so that point touches the bench.
-        z = -float((self._verts @ R.T)[:, 2].min()) if np.any(tilt) else 0.0
+        # The object rests on its lowest point, upright or leaning: that point touches the bench.
+        z = -float((self._verts @ R.T)[:, 2].min()) + 0.0
         return T_from_Rt(R, [x, y, z])
 
     def speeds(self, t: float, h: float = 1e-3) -> tuple[float, float]:

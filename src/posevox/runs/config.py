@@ -6,6 +6,7 @@ that fill them are in :mod:`posevox.training.config`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from posevox.errors import ConfigError
@@ -13,6 +14,7 @@ from posevox.voxels import COUNT_MODES
 from posevox.workspace import DEFAULT_WORKSPACE, Workspace
 
 __all__ = [
+    "POSITIONS",
     "PRESETS",
     "TRAINABLE",
     "AugmentConfig",
@@ -25,6 +27,7 @@ __all__ = [
 ]
 
 PRESETS = ("fast", "paper", "real")
+POSITIONS = ("auto", "origin", "axis")
 TRAINABLE = ("all", "norm_head", "head")
 
 
@@ -372,6 +375,16 @@ class TrainConfig:
             leaves the second core to the data pipeline or to other work.
         min_points: fewer points in the workspace than this -> confidence 0.
         fewshot: dataset weights and fine-tuning from a parent run; None for an ordinary run.
+        position: what the networks learn to find: ``"origin"``, the object frame's origin
+            (the paper); ``"axis"``, the vertical axis of a body of revolution (a can), whose
+            yaw no camera sees, so that an origin off that axis would move with it
+            (:mod:`posevox.geometry.symmetry`); ``"auto"``: the axis where the object fused
+            from the training views is a body of revolution, else the origin. Training
+            resolves it (config.json says which); a run saved before it existed reads
+            ``"auto"`` and found the origin. Answers always give the origin (from the axis and
+            the yaw) and ``Prediction.centre_xy_m`` the axis.
+        axis_o_m: (x, y) of that axis in the object frame (metres), where ``position`` is
+            ``"axis"``; found by training (from the fused views) unless given.
     """
 
     preset: str = "fast"
@@ -387,6 +400,8 @@ class TrainConfig:
     num_threads: int = 1
     min_points: int = 20
     fewshot: FewShotConfig | None = None
+    position: str = "auto"
+    axis_o_m: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -396,6 +411,14 @@ class TrainConfig:
                 "train: negatives.null_logit needs the fast stage-1 net (the paper's regresses "
                 "x, y and has no answer for an empty scene)"
             )
+        if self.position not in POSITIONS:
+            raise ConfigError(f"train: position must be one of {POSITIONS}, got "
+                              f"{self.position!r}")
+        if self.axis_o_m is not None and (
+                len(self.axis_o_m) != 2 or not all(math.isfinite(v) and abs(v) <= 1.0
+                                                   for v in self.axis_o_m)):
+            raise ConfigError(f"train: axis_o_m must be two finite metres (|v| <= 1), got "
+                              f"{self.axis_o_m!r}")
         for name, low in (("seed", 0), ("refine_passes", 0), ("num_threads", 1),
                           ("min_points", 1)):
             if getattr(self, name) < low:

@@ -158,9 +158,23 @@ def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Pred
     return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n, threshold)
 
 
+def _origin_from_axis(res: ChainResult, axis_o_m: tuple[float, float]) -> ChainResult:
+    """The nets of a run trained to find an axis answer where the axis stands: the origin is
+    that minus the axis offset turned by the answered yaw (where stage 2 gave none, the axis
+    is left as the position)."""
+    a = np.radians(res.yaw_deg)
+    ax, ay = axis_o_m
+    off = np.stack([np.cos(a) * ax - np.sin(a) * ay, np.sin(a) * ax + np.cos(a) * ay], axis=1)
+    xy = np.where(np.isfinite(off), res.xy_m - off, res.xy_m)
+    return replace(res, xy_m=xy)
+
+
 def _centre_offset(run: RunFolder, refiner: Refiner | None) -> tuple[float, float] | None:
-    """The body centre of the run's object in its own frame, from its reference cloud (None
-    where the run has none, or it cannot be read: the centre is extra, never in the way)."""
+    """The body centre of the run's object in its own frame: the axis a run trained to find
+    an axis found (``TrainConfig.position``), else from its reference cloud (None where the
+    run has none, or it cannot be read: the centre is extra, never in the way)."""
+    if run.config.position == "axis" and run.config.axis_o_m is not None:
+        return (float(run.config.axis_o_m[0]), float(run.config.axis_o_m[1]))
     if refiner is not None:
         return refiner.reference.centre_xy_o
     if not run.reference_path.exists():
@@ -529,6 +543,8 @@ class Estimator:
                 cells=self.takes_cells,
                 rule_out_below=self.threshold if self.rule_out else None,
             )
+            if cfg.position == "axis" and cfg.axis_o_m is not None:
+                res = _origin_from_axis(res, cfg.axis_o_m)
             refs: list[RefineResult | None] = [None] * len(todo)
             if self.refiner is not None:
                 with stage_timer(times, "refine"):

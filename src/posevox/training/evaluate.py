@@ -209,6 +209,7 @@ def evaluate(
         pred.subset(present)
     result: dict[str, Any] = {
         **_scores(xy_true, yaw_true, pred, bool(refine)),
+        **_centre_scores(est.centre_offset_o, xy_true, yaw_true, pred),
         "calibration": cal,
         "threshold": cal["threshold"],
         "ece": cal["ece"],
@@ -241,10 +242,12 @@ class _Predicted:
     ms_refine: NDArray[np.float64]
     refined: NDArray[np.bool_]
     n_none: int
+    centre: NDArray[np.float64] | None = None  # (n, 2) Prediction.centre_xy_m, NaN: none
 
     def subset(self, keep: NDArray[np.bool_]) -> _Predicted:
         return _Predicted(self.xy[keep], self.yaw[keep], self.conf[keep], self.ms[keep],
-                          self.ms_refine[keep], self.refined[keep], self.n_none)
+                          self.ms_refine[keep], self.refined[keep], self.n_none,
+                          None if self.centre is None else self.centre[keep])
 
 
 def _split_samples(est: Any, data: Path, split: str, force: bool
@@ -277,6 +280,7 @@ def _predict_split(est: Any, ds: Any, idx: NDArray[np.int64], split: str, progre
     T = ds.info.T_c2b
     xy_pred, yaw_pred, conf = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
     ms, ms_refine, refined = np.zeros(n), np.zeros(n), np.zeros(n, bool)
+    centre_pred = np.full((n, 2), np.nan)
     none = 0
     ws = est.workspace
     centre = np.array([(ws.min_m[0] + ws.max_m[0]) / 2, (ws.min_m[1] + ws.max_m[1]) / 2])
@@ -294,9 +298,30 @@ def _predict_split(est: Any, ds: Any, idx: NDArray[np.int64], split: str, progre
         else:
             xy_pred[j], yaw_pred[j] = (p.x_m, p.y_m), p.yaw_deg
         conf[j] = p.confidence
+        if (c := p.centre_xy_m) is not None:
+            centre_pred[j] = c
         refined[j] = p.refined
         ms_refine[j] = p.ms.get("refine", 0.0)
-    return _Predicted(xy_pred, yaw_pred, conf, ms, ms_refine, refined, none)
+    return _Predicted(xy_pred, yaw_pred, conf, ms, ms_refine, refined, none, centre_pred)
+
+
+def _centre_scores(offset_o: tuple[float, float] | None, xy_true: NDArray[np.float64],
+                   yaw_true: NDArray[np.float64], p: _Predicted) -> dict[str, Any]:
+    """Where the body stands (``Prediction.centre_xy_m``) against the label's body centre (its
+    origin plus the run's centre offset turned by its yaw): the position a yaw nobody sees
+    (a can, a front-back flip) leaves in place; {} for a run without a centre."""
+    if offset_o is None or p.centre is None:
+        return {}
+    from posevox.training.position import axis_labels
+
+    truth = axis_labels(xy_true, yaw_true, offset_o)
+    e = 100.0 * np.hypot(*(p.centre - truth).T)
+    e = np.where(np.isfinite(e), e, np.inf)  # no answer: counted as a miss
+    return {"centre_offset_o_m": [round(float(v), 6) for v in offset_o],
+            "e_centre_median_cm": float(np.median(e)),
+            "e_centre_mean_cm": float(np.mean(e[np.isfinite(e)])) if np.isfinite(e).any()
+            else None,
+            "centre_within_1cm": float((e <= 1.0).mean())}
 
 
 def _absent(c_neg: NDArray[np.float64], threshold: float) -> dict[str, float] | None:

@@ -20,7 +20,7 @@ from posevox.geometry.reference import Reference, fuse_views, write_reference
 from posevox.runs import REFERENCE_FILE, RunFolder
 from posevox.training.samples import PointSet, concat_point_sets, load_point_set
 
-__all__ = ["fuse_reference", "reference_from_point_set", "write_run_reference"]
+__all__ = ["fuse_reference", "reference_from_point_set", "try_reference", "write_run_reference"]
 
 
 def reference_from_point_set(ps: PointSet, camera_b: NDArray[np.float64]) -> Reference:
@@ -36,21 +36,32 @@ def reference_from_point_set(ps: PointSet, camera_b: NDArray[np.float64]) -> Ref
     )
 
 
-def write_run_reference(
-    run_dir: Path, ps: PointSet, camera_b: NDArray[np.float64]
-) -> dict[str, Any]:
-    """Fuse and write ``RUN/reference.ply`` from the training views, as ``train`` does.
-
-    Returns what goes into ``stats.json`` (``reference``): the points and views, or why none
-    was written (an object that leaves too few points above the workspace floor to fuse) - a
-    run without a reference predicts as before, it only cannot refine.
-    """
+def try_reference(ps: PointSet, camera_b: NDArray[np.float64]
+                  ) -> tuple[Reference | None, dict[str, Any]]:
+    """The reference fused from the training views, or None and why not (an object that leaves
+    too few points above the workspace floor to fuse), with what goes into ``stats.json``
+    (``reference``)."""
     try:
         ref = reference_from_point_set(ps, camera_b)
     except InputError as err:
-        return {"written": False, "why_not": str(err)}
-    write_reference(Path(run_dir) / REFERENCE_FILE, ref)
-    return {"written": True, "points": len(ref), "n_views": len(ps)}
+        return None, {"written": False, "why_not": str(err)}
+    return ref, {"written": True, "points": len(ref), "n_views": len(ps)}
+
+
+def write_run_reference(
+    run_dir: Path, ps: PointSet, camera_b: NDArray[np.float64],
+    fused: tuple[Reference | None, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Fuse and write ``RUN/reference.ply`` from the training views, as ``train`` does
+    (``fused``: what :func:`try_reference` already gave for them).
+
+    Returns what goes into ``stats.json`` (``reference``): the points and views, or why none
+    was written - a run without a reference predicts as before, it only cannot refine.
+    """
+    ref, info = fused if fused is not None else try_reference(ps, camera_b)
+    if ref is not None:
+        write_reference(Path(run_dir) / REFERENCE_FILE, ref)
+    return info
 
 
 def fuse_reference(

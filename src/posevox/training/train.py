@@ -54,7 +54,8 @@ from posevox.training.batches import rows_of, stage1_batch, stage2_batch
 from posevox.training.config import preset_config
 from posevox.training.curves import plot_curves, write_log
 from posevox.training.loop import Dist, LoopContext, train_stage
-from posevox.training.reference import write_run_reference
+from posevox.training.position import resolve_position, to_axis
+from posevox.training.reference import try_reference, write_run_reference
 from posevox.training.samples import (
     PointSet,
     auto_crop_box,
@@ -148,19 +149,21 @@ def train(
         if restart:
             _set_aside(run_dir, dist, progress)
         data = read_training_data(sets, splits, cfg, run_dir / "cache")
+        cfg, data, fused, position = find_position(cfg, data, parent)
         if cfg.voxel.crop_box_m is None:
             box = auto_crop_box(data.train, data.floor_m)
             cfg = replace(cfg, voxel=replace(cfg.voxel, crop_box_m=box))
         _start_run_folder(run_dir, cfg, resume, dist)
         net1, net2, n_trainable = _initial_nets(cfg, parent, dist)
         stats = _dataset_stats(sets, splits, data, cfg, parent, n_trainable)
+        stats["position"] = position
         keep_last = cfg.fewshot is not None and cfg.fewshot.keep == "last"
         ctx = LoopContext(cfg, run_dir, dist, [], resume, progress, keep_last)
         stats["stage1"], xy1_val, jitter = train_stage1(ctx, net1, data, parent)
         res2 = train_stage2(ctx, net1, net2, data, xy1_val, jitter)
         cfg = choose_refine_passes(ctx, net1, net2, data, xy1_val, stats)
         finish_run(replace(ctx, cfg=cfg), net1, net2, data, xy1_val, res2, stats, sets, splits,
-                   parent)
+                   parent, fused)
     finally:
         if lock is not None:
             lock.release()
@@ -311,6 +314,29 @@ def read_training_data(sets: Sequence[Any], splits: Splits, cfg: TrainConfig,
                         radius, floor, [len(tr) for tr, _ in splits])
 
 
+def find_position(cfg: TrainConfig, data: TrainingData, parent: Any
+                  ) -> tuple[TrainConfig, TrainingData, tuple[Any, dict[str, Any]],
+                             dict[str, Any]]:
+    """Fuse the object from the training views (labelled at the origin) and resolve what the
+    networks learn to find (:mod:`posevox.training.position`): ``cfg`` resolved, the data
+    labelled at the axis where it is ``"axis"``, the fused reference and its stats entry, and
+    the ``position`` stats entry."""
+    views = data.train.subset(data.pos_rows).above(data.floor_m)
+    assert views.camera_b is not None
+    fused = try_reference(views, views.camera_b)
+    cfg, position = resolve_position(cfg, fused[0], parent)
+    if cfg.position == "axis":
+        assert cfg.axis_o_m is not None
+        a = cfg.axis_o_m
+        train, val = to_axis(data.train, a), to_axis(data.val, a)
+        # the object's radius is about the axis now, and so are the scenes made empty round it
+        radius = cfg.negatives.object_radius_m or object_radius(train, data.floor_m)
+        data = replace(data, train=train, val_all=to_axis(data.val_all, a), val=val,
+                       radius_m=radius, val_absent=None if data.val_absent is None
+                       else negatives_set(val, data.val_neg, radius))
+    return cfg, data, fused, position
+
+
 def train_stage1(ctx: LoopContext, net1: TranslationNet, data: TrainingData, parent: Any
                  ) -> tuple[dict[str, Any], NDArray[np.float64], NDArray[np.float64]]:
     """Stage 1 (x, y on the workspace grid), its weights written; a few-shot run that does not
@@ -407,9 +433,11 @@ def finish_run(
     sets: Sequence[Any],
     splits: Splits,
     parent: Any,
+    fused: tuple[Any, dict[str, Any]] | None = None,
 ) -> None:
     """The run's last files (rank 0): the final validation in ``stats``, the reference cloud
-    fused from the training views, stage 2's weights, the confidence threshold and verdict
+    fused from the training views (``fused``: as :func:`find_position` fused it), stage 2's
+    weights, the confidence threshold and verdict
     (on validation, through the runtime), ``stats.json``, ``log.csv``, ``curves.png``; and
     the summary lines where ``ctx.progress``."""
     cfg, dist, run_dir = ctx.cfg, ctx.dist, ctx.run_dir
@@ -439,7 +467,7 @@ def finish_run(
     # frame)
     views = data.train.subset(pos).above(data.floor_m)
     assert views.camera_b is not None
-    stats["reference"] = write_run_reference(run_dir, views, views.camera_b)
+    stats["reference"] = write_run_reference(run_dir, views, views.camera_b, fused)
     save_weights(run_dir / "stage2.safetensors", net2)
     # the run's confidence threshold and verdict, on validation through the runtime
     stats.update(judge_trained(run_dir, cfg, stats, net1, net2, sets, splits))
