@@ -48,6 +48,12 @@ class KeepLinesFormatter(argparse.HelpFormatter):
 
 def register(sub: Any) -> None:
     """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
+    _register_train(sub)
+    _register_evaluate(sub)
+    _register_predict(sub)
+
+
+def _register_train(sub: Any) -> None:
     p = sub.add_parser("train", help="train both stages on one or several datasets")
     p.add_argument(
         "data",
@@ -99,6 +105,8 @@ def register(sub: Any) -> None:
     )
     p.set_defaults(func=_train)
 
+
+def _register_evaluate(sub: Any) -> None:
     p = sub.add_parser(
         "evaluate",
         help="Table I metrics and confidence calibration of a run on a dataset split",
@@ -122,6 +130,8 @@ def register(sub: Any) -> None:
     add_view_argument(p, "each sample's cloud, pose and label (errors as scalars)")
     p.set_defaults(func=_evaluate)
 
+
+def _register_predict(sub: Any) -> None:
     p = sub.add_parser(
         "predict",
         help="pose of the object in clouds, RGB-D captures, recordings or dataset samples",

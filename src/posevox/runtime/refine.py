@@ -32,7 +32,8 @@ from scipy.spatial import cKDTree
 from posevox.errors import ConfigError
 from posevox.geometry.reference import Reference
 
-__all__ = ["IcpResult", "NearestGrid", "RefineConfig", "RefineResult", "Refiner", "upright_icp"]
+__all__ = ["IcpResult", "NearestGrid", "RefineConfig", "RefineResult", "Refiner", "TurnCheck",
+           "upright_icp"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class RefineConfig:
             False: on the fit's own points, as before issue 18.
         holdout_z: the held-out residual must drop by at least this many standard errors of
             the per-point differences (0: any drop).
+        turn_z: :meth:`Refiner.check_turned`: the pose turned 180 degrees about the body's
+            centre contradicts the answer where it fits the held-out points better by at least
+            this many standard errors (both fitted by ICP first).
     """
 
     iterations: int = 8
@@ -74,6 +78,7 @@ class RefineConfig:
     exact_iterations: int = 2
     holdout: bool = True
     holdout_z: float = 0.0
+    turn_z: float = 3.0
 
     def __post_init__(self) -> None:
         if not (
@@ -88,6 +93,7 @@ class RefineConfig:
             and 0 <= self.degenerate_ratio < 1
             and 0 <= self.exact_iterations <= self.iterations
             and self.holdout_z >= 0
+            and self.turn_z >= 0
         ):
             raise ConfigError(
                 f"refine: need positive sizes, 0 < end_corr_m <= start_corr_m: {self}"
@@ -356,6 +362,29 @@ class RefineResult:
     holdout_end_m: float = math.nan
 
 
+@dataclass(frozen=True)
+class TurnCheck:
+    """Whether the pose turned 180 degrees about the body's centre fits the points better than
+    the answer (:meth:`Refiner.check_turned`): a front-back flip that the points contradict.
+
+    Attributes:
+        turned_fits_better: the turned pose fits the held-out points better by at least
+            ``RefineConfig.turn_z`` standard errors.
+        held_answer_m, held_turned_m: RMS of the truncated residual of the held-out points at
+            the answer and at the turned pose, each after ICP from it (metres).
+        z: the mean per-point difference (turned minus answer) in standard errors.
+        turned_yaw_deg: the turned pose's yaw after its ICP (degrees).
+        note: one line: what was compared, or why nothing was.
+    """
+
+    turned_fits_better: bool
+    held_answer_m: float = math.nan
+    held_turned_m: float = math.nan
+    z: float = math.nan
+    turned_yaw_deg: float = math.nan
+    note: str = ""
+
+
 class Refiner:
     """Refine pose estimates against one reference cloud.
 
@@ -437,6 +466,50 @@ class Refiner:
         if icp.fixed_directions:
             note += f"; {icp.fixed_directions} unconstrained direction(s) kept"
         return RefineResult(icp.x_m, icp.y_m, icp.yaw_deg, True, note, icp, h0, h1)
+
+    def check_turned(
+        self, points_b: ArrayLike, x_m: float, y_m: float, yaw_deg: float,
+        centre_o: tuple[float, float], camera_b: ArrayLike | None = None,
+    ) -> TurnCheck:
+        """Whether the points contradict the answer's yaw: the answer and the pose turned 180
+        degrees about the body's centre ``centre_o`` (object frame) are each fitted by ICP on
+        half of the points near the body, and compared on the other half.
+
+        The network's confidence is its own: under a change it was not trained for (the object
+        standing 3 mm higher, another sensor) it can be sure of a flip (``bench/cell_vs_lab.py``).
+        The reference cloud is the object's shape from the training views; where the turned
+        pose fits what the camera sees clearly better, the yaw is not to be trusted. Where both
+        fit alike (a shape the same both ways round, the mustard bottle's), nothing is said:
+        the network may tell them apart by colour.
+        """
+        cfg = self.cfg
+        P = np.asarray(points_b, np.float64)[:, :3]
+        a = math.radians(yaw_deg)
+        c, s = math.cos(a), math.sin(a)
+        cx, cy = centre_o
+        bx, by = x_m + c * cx - s * cy, y_m + s * cx + c * cy  # the body's centre, base frame
+        reach = float(np.hypot(self._p[:, 0] - cx, self._p[:, 1] - cy).max()) + cfg.margin_m
+        with np.errstate(invalid="ignore"):
+            near = np.hypot(P[:, 0] - bx, P[:, 1] - by) <= reach
+        P = P[near & np.all(np.isfinite(P), axis=1)]
+        if len(P) < 2 * cfg.min_matches:
+            return TurnCheck(False, note=f"not checked: {len(P)} points near the body")
+        fit_p, held = self._split(P)
+        if held is None:
+            return TurnCheck(False, note="not checked: no held-out points (holdout off)")
+        # turned about the centre: the centre stays, the origin goes round it
+        turned = (bx + c * cx - s * cy, by + s * cx + c * cy, (yaw_deg + 180.0) % 360.0)
+        cam = self.camera_b if camera_b is None else camera_b
+        poses = []
+        for start in ((x_m, y_m, yaw_deg), turned):
+            icp = upright_icp(fit_p, self._tree, self._p, self._n, start, cfg,
+                              scale_m=max(self._radius, 0.03), grid=self._grid, camera_b=cam)
+            poses.append((icp.x_m, icp.y_m, icp.yaw_deg))
+        better, h_answer, h_turned, z = self._held_out(held, poses[0], poses[1], cam)
+        contradicted = better and z <= -cfg.turn_z
+        note = (f"pose turned 180 deg fits the held-out points {1e3 * h_turned:.2f} mm against "
+                f"{1e3 * h_answer:.2f} mm at the answer (z {z:+.1f})")
+        return TurnCheck(contradicted, h_answer, h_turned, z, poses[1][2], note)
 
     def _split(
         self, P: NDArray[np.float64]
