@@ -77,7 +77,7 @@ def score(pred: Any, T_true: np.ndarray, threshold: float) -> dict[str, Any]:
             "flip_trusted": bool(flip and pred.confidence >= threshold),
             "yaw_candidates_deg": [[round(a, 1), round(m, 3)] for a, m in
                                    pred.yaw_candidates_deg[:2]],
-            "reason": pred.reason}
+            "reason": pred.reason, "turn_note": pred.turn_note}
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -160,14 +160,14 @@ def _labs(run_dir: Path, obj: str) -> tuple[Any, Any, Any]:
 
 
 def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm: float = 3.0,
-        progress: bool = True) -> dict[str, Any]:
+        check_turn: bool = False, progress: bool = True) -> dict[str, Any]:
     """The study on ``placements`` placements; the report (see the module's docstring)."""
     from posevox.grasp.planning import upright_pose
     from posevox.lab.physics import CellConfig, PandaCell
     from posevox.lab.scene import footprint_xy, sample_upright_pose
     from posevox.runtime import Estimator
 
-    est = Estimator.load(run_dir)
+    est = Estimator.load(run_dir, check_turn=check_turn)
     trained, camera_from = _trained(run_dir)
     obj = obj or trained.object
     lab_cell, lab_marked, lab_train = _labs(run_dir, obj)
@@ -211,6 +211,7 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm:
                       flush=True)
     summary = summarise(rows)
     return {"run": str(run_dir), "object": obj, "camera_from": camera_from, "raise_mm": raise_mm,
+            "check_turn": check_turn,
             "threshold": est.threshold, "placements": placements, "seed": seed,
             "seconds": round(time.perf_counter() - t0, 1), "summary": summary,
             "pairs": changed(rows), "table": format_table(summary, settles), "rows": rows}
@@ -223,13 +224,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--placements", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0, help="as grasp-trials' --seed")
     ap.add_argument("--raise-mm", type=float, default=3.0, help="the raised capture's lift")
+    ap.add_argument("--check-turn", action="store_true",
+                    help="estimate with the shape check of the yaw (Estimator check_turn)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/cell_vs_lab.json"))
     args = ap.parse_args(argv)
     if args.placements < 1:
         ap.error("--placements must be >= 1")
     try:
         rep = run(args.run, obj=args.object, placements=args.placements, seed=args.seed,
-                  raise_mm=args.raise_mm)
+                  raise_mm=args.raise_mm, check_turn=args.check_turn)
     except PoseVoxError as err:
         print(f"cell_vs_lab: {err}", file=sys.stderr)
         return 2

@@ -188,3 +188,35 @@ def test_bad_settings_are_refused() -> None:
         RefineConfig(max_turn_deg=0.0)
     with pytest.raises(ConfigError, match="refine"):
         RefineConfig(holdout_z=-1.0)
+
+
+@pytest.mark.parametrize("yaw", [30.0, 200.0])
+def test_the_shape_contradicts_a_flip_and_not_the_truth(handled: Refiner, yaw: float) -> None:
+    """The handled box answered turned 180 degrees about its body: the turned pose (the truth)
+    fits the held-out points better; answered right, the turned pose fits worse."""
+    truth = (0.5, 0.25, yaw)
+    P = _view(_handled_box(), truth, seed=11)
+    centre = handled.reference.centre_xy_o
+    right = handled.check_turned(P, *truth, centre, CAMERA_B)
+    assert not right.turned_fits_better and right.z > 0, right.note
+    a = math.radians(yaw)
+    c = (centre[0] * math.cos(a) - centre[1] * math.sin(a),
+         centre[0] * math.sin(a) + centre[1] * math.cos(a))
+    flipped = (truth[0] + 2 * c[0], truth[1] + 2 * c[1], (yaw + 180.0) % 360.0)
+    wrong = handled.check_turned(P, *flipped, centre, CAMERA_B)
+    assert wrong.turned_fits_better and wrong.z < -1.0, wrong.note
+    assert abs(angle_diff_deg(wrong.turned_yaw_deg, yaw)) < 3.0
+    assert "fits the held-out points" in wrong.note
+
+
+def test_a_shape_the_same_both_ways_round_says_nothing() -> None:
+    """A slab is the same after a half turn: neither pose fits clearly better, so the check
+    leaves the answer (the network may tell the two apart by colour)."""
+    ref = _refiner(_slab())
+    truth = (0.45, 0.25, 60.0)
+    P = _view(_slab(), truth, seed=5)
+    c = ref.reference.centre_xy_o
+    for yaw in (60.0, 240.0):
+        assert not ref.check_turned(P, truth[0], truth[1], yaw, c, CAMERA_B).turned_fits_better
+    few = ref.check_turned(P[:20], *truth, c, CAMERA_B)
+    assert not few.turned_fits_better and few.note.startswith("not checked")

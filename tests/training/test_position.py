@@ -49,6 +49,7 @@ def test_a_can_is_a_body_of_revolution_a_box_is_not() -> None:
     handle = trimesh.creation.box([0.03, 0.012, 0.05])
     handle.apply_translation([AXIS[0] + 0.045, AXIS[1], 0.05])
     mug = trimesh.util.concatenate([_can(), handle])
+    assert isinstance(mug, trimesh.Trimesh)
     assert not revolution_axis(mug.sample(8000)).symmetric
     with pytest.raises(InputError, match="too few"):
         revolution_axis(np.zeros((10, 3)))
@@ -65,7 +66,7 @@ def test_labels_move_to_the_axis_with_the_yaw() -> None:
 
 def test_the_choice_at_training() -> None:
     cfg, info = resolve_position(TrainConfig(), _reference(_can()))
-    assert cfg.position == "axis" and info["from"] == "fitted"
+    assert cfg.position == "axis" and info["from"] == "fitted" and cfg.axis_o_m is not None
     assert np.hypot(cfg.axis_o_m[0] - AXIS[0], cfg.axis_o_m[1] - AXIS[1]) < 1e-3
     box = trimesh.creation.box([0.06, 0.04, 0.1])
     box.apply_translation([0, 0, 0.05])
@@ -113,6 +114,10 @@ def test_a_run_trained_on_a_can_finds_its_axis(tmp_path: Path) -> None:
     # the origin is the axis less its offset turned by the answered yaw
     assert p.centre_xy_m[0] == pytest.approx(p.x_m + math.cos(a) * ax - math.sin(a) * ay)
     assert p.centre_xy_m[1] == pytest.approx(p.y_m + math.sin(a) * ax + math.cos(a) * ay)
+    # the shape check of the yaw runs on the run's reference and says what it compared
+    checked = Estimator.load(run, check_turn=True).predict(ds.load_cloud(0).points,
+                                                           ds.info.T_c2b)
+    assert checked.turn_note and checked.x_m == pytest.approx(p.x_m)
     res = evaluate(run, data, "test", progress=False)
     assert res["centre_offset_o_m"] == pytest.approx(saved["axis_o_m"])
     assert 0.0 <= res["centre_within_1cm"] <= 1.0 and res["e_centre_median_cm"] >= 0.0

@@ -176,6 +176,11 @@ def _register_predict(sub: Any) -> None:
                    help="print a JSON list on stdout: per frame the pose, ok, confidence, "
                    "threshold, reason (and label), or an error field")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
+    p.add_argument("--no-turn-check", action="store_true",
+                   help="do not check each yaw against the run's reference cloud (by default, "
+                   "an answer whose pose turned 180 deg about the body fits the points clearly "
+                   "better is not trusted: 'turn_note' says what was compared; about 15-40 ms "
+                   "an answer)")
     add_peaks_argument(p)
     add_view_argument(p, "each frame's cloud, the stages' maps, the pose and the label")
     p.set_defaults(func=_predict)
@@ -291,7 +296,7 @@ def _predict(args: argparse.Namespace) -> int:
         check_figure_path(args.draw)
         check_writable(args.draw, "--draw")
     est = Estimator.load(args.run, refine=args.refine, min_confidence=args.min_confidence,
-                         stage1_peaks=args.peaks)
+                         stage1_peaks=args.peaks, check_turn=not args.no_turn_check)
     T = None
     intrinsics = None
     depth_scale = args.depth_scale

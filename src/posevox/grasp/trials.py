@@ -77,6 +77,9 @@ class TrialsConfig:
         move_s, approach_s, grip_s, lift_s: durations of the motions (simulated seconds).
         pictures: save a picture of every failure and a strip of the first success.
         decision: how far an estimate is trusted (:class:`~posevox.grasp.decide.DecisionConfig`).
+        check_turn: check each estimate's yaw against the run's reference cloud
+            (``Estimator(check_turn=True)``): a flip the object's shape contradicts is not
+            trusted.
     """
 
     object: str
@@ -95,6 +98,7 @@ class TrialsConfig:
     lift_s: float = 0.8
     pictures: bool = True
     decision: DecisionConfig = field(default_factory=DecisionConfig)
+    check_turn: bool = True
 
     def __post_init__(self) -> None:
         if self.attempts < 1:
@@ -475,7 +479,7 @@ def _estimator(cfg: TrialsConfig, run_dir: str | os.PathLike[str] | None) -> Any
         raise RunError("grasp trials need a trained run (or pose_noise for the true pose)")
     from posevox.runtime import Estimator
 
-    estimator = Estimator.load(Path(run_dir))
+    estimator = Estimator.load(Path(run_dir), check_turn=cfg.check_turn)
     trained = estimator.run.object
     names = trained if isinstance(trained, list) else [trained]
     if trained is not None and object_key(cfg.object) not in {object_key(str(n))

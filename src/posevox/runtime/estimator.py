@@ -30,7 +30,7 @@ from posevox.runtime.pipeline import (
     workspace_batch,
     workspace_cells,
 )
-from posevox.runtime.refine import RefineConfig, Refiner, RefineResult
+from posevox.runtime.refine import RefineConfig, Refiner, RefineResult, TurnCheck
 from posevox.sensing.cloud import check_xyzrgb, units_hint
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
@@ -67,6 +67,10 @@ class Prediction:
             its best rival's); ``confidence = position_confidence x yaw_confidence``.
         refine_note: what the refinement did (the move and the fit), or why the networks'
             pose was kept; empty without refinement.
+        turn_note: what the shape check said (``Estimator(..., check_turn=True)``: the pose
+            turned 180 degrees about the body's centre against the answer, on the points the
+            fits did not use); where the turned pose fits clearly better, the yaw confidence is
+            0 and the turned yaw is a candidate. Empty without the check.
         level: the frame's re-levelling (:class:`~posevox.runtime.level.LevelCorrection`: the
             bench's height and tilt against the base frame, applied or why not); None where the
             caller passed base-frame points (:meth:`Estimator.predict_base`). A calibration
@@ -90,6 +94,7 @@ class Prediction:
     ms: dict[str, float] = field(default_factory=dict, compare=False)
     refined: bool = False
     refine_note: str = ""
+    turn_note: str = ""
     position_confidence: float = 0.0
     yaw_confidence: float = 0.0
     level: LevelCorrection | None = field(default=None, compare=False)
@@ -138,6 +143,7 @@ class Prediction:
             "ms": {k: round(v, 3) for k, v in self.ms.items()},
             "refined": self.refined,
             "refine_note": self.refine_note,
+            "turn_note": self.turn_note,
             "position_confidence": round(float(self.position_confidence), 4),
             "yaw_confidence": round(float(self.yaw_confidence), 4),
             "centre_xy_m": None if (c := self.centre_xy_m) is None else [
@@ -156,6 +162,16 @@ DEFAULT_STAGE1_PEAKS = 3
 
 def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Prediction:
     return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n, threshold)
+
+
+def _refiner(run: RunFolder, cfg: RefineConfig | None) -> Refiner:
+    """A :class:`Refiner` on the run's reference cloud, with the training camera for the normal
+    check where a caller gives none."""
+    sets = run.stats.get("datasets")
+    cam = None
+    if isinstance(sets, list) and sets and isinstance(sets[0], dict) and "T_c2b" in sets[0]:
+        cam = np.asarray(sets[0]["T_c2b"], np.float64)[:3, 3]
+    return Refiner(read_reference(run.reference_path), cfg, camera_b=cam)
 
 
 def _origin_from_axis(res: ChainResult, axis_o_m: tuple[float, float]) -> ChainResult:
@@ -211,6 +227,12 @@ class Estimator:
             cells and the dense grids are never made (:mod:`posevox.nets.fronts`; the same
             answers to float rounding); False: the dense grids always. It may be set on a loaded
             estimator (:attr:`cells`).
+        check_turn: check each answer's yaw against the run's reference cloud
+            (:meth:`~posevox.runtime.refine.Refiner.check_turned`): where the pose turned 180
+            degrees about the body's centre fits the points clearly better, the yaw is not
+            trusted (confidence 0, the reason says why, the turned yaw is a candidate). A run
+            without a reference is not checked (``turn_note`` says so). It costs two small ICP
+            fits per answer.
         rule_out: no stage-2 pass where stage 1 already rules out a trusted answer (its peaks'
             summed mass, the most the confidence can be, below the threshold): such an answer
             has stage 1's position, no yaw, confidence 0 and the reason; every trusted answer
@@ -236,10 +258,12 @@ class Estimator:
         keep_maps: bool = False,
         cells: bool = True,
         rule_out: bool = False,
+        check_turn: bool = False,
     ) -> None:
         self.keep_maps = bool(keep_maps)
         self.cells = bool(cells)
         self.rule_out = bool(rule_out)
+        self.check_turn = bool(check_turn)
         if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
         if stage1_peaks is None:
@@ -267,12 +291,13 @@ class Estimator:
                        f"posevox reference {run.root}")
                     + ")"
                 )
-            # the training camera, for the refinement's normal check where a caller gives none
-            sets = run.stats.get("datasets")
-            cam = None
-            if isinstance(sets, list) and sets and isinstance(sets[0], dict) and "T_c2b" in sets[0]:
-                cam = np.asarray(sets[0]["T_c2b"], np.float64)[:3, 3]
-            self.refiner = Refiner(read_reference(path), refine_config, camera_b=cam)
+            self.refiner = _refiner(run, refine_config)
+        # the shape check of each answer's yaw: the refinement's reference, else its own where
+        # the run has one (an older run has none: not checked)
+        self.turn_checker: Refiner | None = None
+        if check_turn:
+            self.turn_checker = self.refiner if self.refiner is not None else (
+                _refiner(run, refine_config) if run.reference_path.exists() else None)
         self.centre_offset_o = _centre_offset(run, self.refiner)
         self.level = run.config.level if level is None else level
 
@@ -311,6 +336,7 @@ class Estimator:
         stage1_peaks: int | None = None,
         keep_maps: bool = False,
         cells: bool = True,
+        check_turn: bool = False,
     ) -> Estimator:
         """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
 
@@ -319,7 +345,7 @@ class Estimator:
         badly (10x measured) when another process holds a core (measured on a shared
         2-core machine).
         ``min_confidence``, ``refine``, ``refine_config``, ``level``, ``stage1_peaks``,
-        ``keep_maps``, ``cells``: see the class.
+        ``keep_maps``, ``cells``, ``check_turn``: see the class.
         ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
         (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
         :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
@@ -341,7 +367,7 @@ class Estimator:
         est = cls(
             run, net1, net2, min_confidence=min_confidence, refine=refine,
             refine_config=refine_config, level=level, stage1_peaks=stage1_peaks,
-            keep_maps=keep_maps, cells=cells,
+            keep_maps=keep_maps, cells=cells, check_turn=check_turn,
         )
         est.backend = chosen
         return est
@@ -558,12 +584,35 @@ class Estimator:
                             float(res.yaw_deg[j]),
                             camera_b,
                         )
+            turns = self._check_turns(res, todo, refs, points_b, camera_b, times)
             for j, i in enumerate(todo):
-                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j])
+                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j], turns[j])
         for p in out:
             if p is not None and not p.ms:
                 p.ms.update(times)
         return [p for p in out if p is not None]
+
+    def _check_turns(self, res: ChainResult, todo: list[int], refs: list[RefineResult | None],
+                     points_b: Any, camera_b: Any, times: dict[str, float]
+                     ) -> list[TurnCheck | str | None]:
+        """Each answer's shape check (:attr:`check_turn`): a :class:`TurnCheck`, a note why it
+        was not checked, or None without the check."""
+        if self.turn_checker is None and not self.check_turn:
+            return [None] * len(todo)
+        if self.turn_checker is None or self.centre_offset_o is None:
+            return ["not checked: the run has no reference cloud "
+                    f"(posevox reference {self.run.root} adds one)"] * len(todo)
+        out: list[TurnCheck | str | None] = [None] * len(todo)
+        with stage_timer(times, "turn_check"):
+            for j, i in enumerate(todo):
+                ref = refs[j]
+                x, y, yaw = (ref.x_m, ref.y_m, ref.yaw_deg) if ref is not None else (
+                    float(res.xy_m[j, 0]), float(res.xy_m[j, 1]), float(res.yaw_deg[j]))
+                if not math.isfinite(yaw) or (res.ruled_out is not None and res.ruled_out[j]):
+                    continue
+                out[j] = self.turn_checker.check_turned(points_b[i], x, y, yaw,
+                                                        self.centre_offset_o, camera_b)
+        return out
 
     def _ruled_out(self, res: ChainResult, j: int, n_points: int, ms: dict[str, float]
                    ) -> Prediction:
@@ -601,11 +650,15 @@ class Estimator:
         n_points: int,
         ms: dict[str, float],
         refined: RefineResult | None = None,
+        turn: TurnCheck | str | None = None,
     ) -> Prediction:
         if res.ruled_out is not None and res.ruled_out[j]:
             return self._ruled_out(res, j, n_points, ms)
         c1 = float(res.conf1[j])
         c2 = float(res.conf2[j])
+        turned = isinstance(turn, TurnCheck) and turn.turned_fits_better
+        if turned:
+            c2 = 0.0  # the shape contradicts the yaw: however sure the network is
         n_crop = int(res.n_crop[j])
         ref = 0.25 * self.median_crop_points
         c3 = 1.0 if ref <= 0 else min(1.0, n_crop / ref)
@@ -623,7 +676,10 @@ class Estimator:
                 parts.append(f"object not found: stage 1's 'not here' answer holds {a1:.2f}")
             elif c1 < 0.7:
                 parts.append(f"no clear position peak (translation confidence {c1:.2f})")
-            if c2 < 0.7:
+            if turned:
+                assert isinstance(turn, TurnCheck)
+                parts.append(f"yaw contradicted by the shape: the {turn.note}")
+            elif c2 < 0.7:
                 parts.append(self._yaw_reason(res, j, c2))
             reason = "; ".join(parts) or f"low confidence {conf:.2f}"
         x, y, yaw = float(res.xy_m[j, 0]), float(res.xy_m[j, 1]), float(res.yaw_deg[j])
@@ -635,6 +691,9 @@ class Estimator:
             modes = yaw_modes(res.yaw_probs[j], offs)
             # the first mode is the answer: report the decoded (or refined) yaw exactly
             candidates = ((yaw, modes[0][1]), *modes[1:])
+            if turned:
+                assert isinstance(turn, TurnCheck)
+                candidates = (*candidates, (turn.turned_yaw_deg, modes[0][1]))
         return Prediction(
             x,
             y,
@@ -651,4 +710,5 @@ class Estimator:
             yaw_confidence=float(np.clip(c2, 0.0, 1.0)),
             maps=None if res.maps is None else res.maps[j],
             centre_offset_o=self.centre_offset_o,
+            turn_note="" if turn is None else turn if isinstance(turn, str) else turn.note,
         )

@@ -60,9 +60,14 @@ class RefineConfig:
             False: on the fit's own points, as before issue 18.
         holdout_z: the held-out residual must drop by at least this many standard errors of
             the per-point differences (0: any drop).
-        turn_z: :meth:`Refiner.check_turned`: the pose turned 180 degrees about the body's
-            centre contradicts the answer where it fits the held-out points better by at least
-            this many standard errors (both fitted by ICP first).
+        turn_z, turn_ratio: :meth:`Refiner.check_turned`: the pose turned 180 degrees about
+            the body's centre contradicts the answer where it fits the held-out points better
+            by at least ``turn_z`` standard errors of the per-point differences and its RMS is
+            at most ``turn_ratio`` of the answer's (both fitted by ICP first). Measured: on a
+            shape the same both ways round (a 12 x 5 x 16 cm slab, 32 answers) the turned pose
+            came to z -1.8 and a ratio of 0.80 at best; on the YCB pitcher's flips under a
+            3 mm lift 4 of 6 were beyond both bounds, none of its 294 other answers
+            (``bench/cell_vs_lab.py --check-turn``).
     """
 
     iterations: int = 8
@@ -78,7 +83,8 @@ class RefineConfig:
     exact_iterations: int = 2
     holdout: bool = True
     holdout_z: float = 0.0
-    turn_z: float = 3.0
+    turn_z: float = 2.0
+    turn_ratio: float = 0.9
 
     def __post_init__(self) -> None:
         if not (
@@ -94,6 +100,7 @@ class RefineConfig:
             and 0 <= self.exact_iterations <= self.iterations
             and self.holdout_z >= 0
             and self.turn_z >= 0
+            and 0 < self.turn_ratio <= 1
         ):
             raise ConfigError(
                 f"refine: need positive sizes, 0 < end_corr_m <= start_corr_m: {self}"
@@ -368,8 +375,8 @@ class TurnCheck:
     the answer (:meth:`Refiner.check_turned`): a front-back flip that the points contradict.
 
     Attributes:
-        turned_fits_better: the turned pose fits the held-out points better by at least
-            ``RefineConfig.turn_z`` standard errors.
+        turned_fits_better: the turned pose fits the held-out points clearly better
+            (``RefineConfig.turn_z`` and ``turn_ratio``).
         held_answer_m, held_turned_m: RMS of the truncated residual of the held-out points at
             the answer and at the turned pose, each after ICP from it (metres).
         z: the mean per-point difference (turned minus answer) in standard errors.
@@ -506,7 +513,7 @@ class Refiner:
                               scale_m=max(self._radius, 0.03), grid=self._grid, camera_b=cam)
             poses.append((icp.x_m, icp.y_m, icp.yaw_deg))
         better, h_answer, h_turned, z = self._held_out(held, poses[0], poses[1], cam)
-        contradicted = better and z <= -cfg.turn_z
+        contradicted = better and z <= -cfg.turn_z and h_turned <= cfg.turn_ratio * h_answer
         note = (f"pose turned 180 deg fits the held-out points {1e3 * h_turned:.2f} mm against "
                 f"{1e3 * h_answer:.2f} mm at the answer (z {z:+.1f})")
         return TurnCheck(contradicted, h_answer, h_turned, z, poses[1][2], note)
