@@ -1,6 +1,8 @@
 """The paper's Table II in the simulated cell: grasp success with estimated poses, and the
 true-pose control, for the detergent, watering pot and ladle (the paper's objects) and the YCB
-mug and pitcher scans (real meshes), 30 attempts each.
+mug, pitcher, mustard bottle, power drill and soup can scans (real meshes), 30 attempts each;
+``--calib-session`` runs each again with ``T_c2b`` and ``T_b2r`` from a simulated calibration
+session (``posevox calibrate camera`` and ``calibrate robot``), as a user's are.
 
 Runs come from ``bench/zoo.py`` (lab default camera, the paper's 600/200/200 split, marked
 object, ``fast`` preset): ``--runs DIR`` uses ``DIR/<object>_run`` as they are, else they are
@@ -39,7 +41,8 @@ from posevox.frames import T_from_Rt
 from posevox.grasp.strategies import find_strategies, load_strategies
 from posevox.grasp.trials import TrialsConfig, format_table2, run_trials
 
-OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher")
+OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher", "ycb_mustard",
+           "ycb_drill", "ycb_soup")
 
 # Hand-chosen gripper poses on the YCB scans, object (scan) frame: (name, xyz_m, rpy_deg, yaw),
 # R = Rz(yaw) Ry(pitch) Rx(roll), yaw = the strategy's yaw dependence as `posevox teach` takes
@@ -68,6 +71,28 @@ YCB_TEACH: dict[str, list[tuple[str, list[float], list[float], dict[str, Any]]]]
         ("handle_side", [0.0551, 0.0991, 0.15], [0.0, -90.0, 42.0], {"tolerance": 0.0}),
         ("handle_tilted", [0.0551, 0.0991, 0.16], [0.0, -135.0, 42.0], {"tolerance": 0.0}),
         ("handle_top", [0.0471, 0.0899, 0.212], [180.0, 0.0, 222.0], {"tolerance": 10.0}),
+    ],
+    # The mustard bottle: 9.7 x 6.7 cm across, 18.8 cm tall, its cap 3 cm off the body's centre
+    # (x -0.015, y -0.0225 in the scan's frame); at z 0.14-0.16 the body is 6.1 cm across y.
+    # From above across y, the fingertips at z 0.153 (beside the cap, the palm over it): the
+    # jaw is the same turned half way round the body's axis, so the grasp holds at both turns
+    # of a front-back flip the bottle's shape does not show (docs/sim-to-real.md).
+    "ycb_mustard": [
+        ("body_top", [-0.015, -0.0225, 0.16], [180.0, 0.0, 0.0],
+         {"symmetry": 2, "axis": (-0.015, -0.0225)}),
+    ],
+    # The power drill lies on its side (5.4 cm high): its handle runs along y from the battery
+    # (y -0.09..-0.05) to the motor (y 0.05..0.09), 4.7 cm across x (-0.030..0.017) and
+    # z 0.006-0.040 at y -0.03..0.0. From above across x, the fingertips at z 0.020.
+    # The soup can: a body of revolution 6.7 cm across, its axis at (-0.0091, 0.0841) in the
+    # scan's frame (8.5 cm off the origin); from above across it, the fingertips at z 0.08:
+    # the same grasp at every turn about the axis, taught `any`.
+    "ycb_soup": [
+        ("body_top", [-0.0091, 0.0841, 0.087], [180.0, 0.0, 0.0],
+         {"symmetry": "any", "axis": (-0.0091, 0.0841)}),
+    ],
+    "ycb_drill": [
+        ("handle_top", [-0.0065, -0.015, 0.027], [180.0, 0.0, 90.0], {"tolerance": 0.0}),
     ],
 }
 TEACH_XY = (0.5, 0.25)  # the marked object mid-bench
@@ -140,6 +165,8 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
             if name == "rim":  # opposite the handle (+x), on the rim's circle
                 xyz = [axis[0] - axis[2], axis[1], RIM_TCP_Z_M]
                 yaw_args += ["--yaw-axis", f"{axis[0]:.5f}", f"{axis[1]:.5f}"]
+            elif "axis" in dep:  # a grasp symmetric about the body's axis
+                yaw_args += ["--yaw-axis", f"{dep['axis'][0]:.5f}", f"{dep['axis'][1]:.5f}"]
             # the person turns the object until the robot can be guided onto the handle
             for yaw in TEACH_YAWS:
                 T_true = cell.place_object(upright_pose(*TEACH_XY, yaw, lab.rest_z_m))
@@ -164,6 +191,42 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
     return out
 
 
+def session_calibration(work: Path, seed: int = 0) -> tuple[Path, dict[str, float]]:
+    """``T_c2b`` and ``T_b2r`` as a user calibrates them: a simulated calibration session
+    (chessboard images and MoCap/robot point pairs, ``posevox simulate-session``), then
+    ``posevox calibrate camera`` and ``calibrate robot``; the file and its error against the
+    cell's truth (mm, deg)."""
+    from posevox.calibration import load_calibration
+    from posevox.frames import transform_error
+
+    root = work / "calib_session"
+    cal = root / "calib.yaml"
+    session = root / "session"
+    if not cal.exists():
+        quiet = contextlib.redirect_stdout(io.StringIO())
+        with quiet:
+            steps = [
+                ["simulate-session", "--out", str(session), "--object", "detergent",
+                 "--placements", "2", "--downscale", "4", "--seed", str(seed)],
+                ["calibrate", "camera", "--images", str(session / "chessboard"), "--centroids",
+                 str(session / "chessboard/centroids.csv"), "--intrinsics", "kinect_v2",
+                 "--pattern", "7x5", "--out", str(cal), "--json"],
+                ["calibrate", "robot", "--robot-points", str(session / "robot/robot_points.csv"),
+                 "--mocap-points", str(session / "robot/mocap_points.csv"), "--rough", "0.5",
+                 "0.7", "0", "0", "0", "-90", "--out", str(cal), "--json"]]
+            for argv in steps:
+                if cli(argv) != 0:
+                    raise RuntimeError(f"posevox {' '.join(argv)} failed")
+    c = load_calibration(cal)
+    assert c.T_c2b is not None and c.T_b2r is not None
+    truth_c = json.loads((session / "chessboard/truth.json").read_text())
+    truth_r = json.loads((session / "robot/truth.json").read_text())
+    e_c, e_r = transform_error(c.T_c2b, truth_c["T_c2b"]), transform_error(c.T_b2r,
+                                                                           truth_r["T_b2r"])
+    return cal, {"T_c2b_mm": round(1000 * e_c[0], 3), "T_c2b_deg": round(e_c[1], 4),
+                 "T_b2r_mm": round(1000 * e_r[0], 3), "T_b2r_deg": round(e_r[1], 4)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, help="a zoo folder with finished <object>_run folders")
@@ -172,12 +235,22 @@ def main() -> None:
     ap.add_argument("--attempts", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true", help="go on with killed trials")
+    ap.add_argument("--calib-session", action="store_true",
+                    help="also run each object's trials with T_c2b and T_b2r from a simulated "
+                    "calibration session (calibrate camera + robot), as a user's are")
     ap.add_argument("--out", type=Path, default=Path("out/bench/table2.json"))
     args = ap.parse_args()
     work = args.work
     work.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
     summaries = []
+    calibs: list[tuple[str, Any]] = [("truth", None)]
+    if args.calib_session:
+        from posevox.calibration import load_calibration
+
+        cal_path, cal_err = session_calibration(work, args.seed)
+        results["calibration_session"] = {"file": str(cal_path), "error": cal_err}
+        calibs.append(("session", load_calibration(cal_path)))
     for key in args.objects:
         try:
             obj = zoo.object_source(key)
@@ -198,16 +271,18 @@ def main() -> None:
             strategies = load_strategies(sfile)
         else:
             strategies = find_strategies(obj)
-        out = work / "trials" / key
-        cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed)
-        s = run_trials(cfg, out, strategies, run_dir=run,
-                       mode="resume" if args.resume else "overwrite")
-        s["object"] = key
-        s["folder"] = str(out)
-        s["wall_s"] = round(time.perf_counter() - t0, 1)
-        results[key] = s
-        summaries.append(s)
-        print(format_table2([s]), file=sys.stderr, flush=True)
+        for cal_name, calib in calibs:
+            out = work / "trials" / (key if cal_name == "truth" else f"{key}_{cal_name}_calib")
+            cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed)
+            s = run_trials(cfg, out, strategies, run_dir=run, calib=calib,
+                           calib_path=f"{cal_name} calibration",
+                           mode="resume" if args.resume else "overwrite")
+            s["object"] = key if cal_name == "truth" else f"{key} ({cal_name} calib)"
+            s["folder"] = str(out)
+            s["wall_s"] = round(time.perf_counter() - t0, 1)
+            results[s["object"]] = s
+            summaries.append(s)
+            print(format_table2([s]), file=sys.stderr, flush=True)
     print(format_table2(summaries))
     report = {"command": " ".join(sys.argv), "objects": results}
     args.out.parent.mkdir(parents=True, exist_ok=True)

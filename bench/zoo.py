@@ -11,7 +11,8 @@ are built here, once, into a work folder, and reused while what made them is unc
 
 Object keys: the built-in objects (``detergent``, ``watering_pot``, ``mug``, ``ladle``) and the
 YCB scans in ``../shared/assets/ycb`` as ``ycb_mug``, ``ycb_pitcher``, ``ycb_drill``,
-``ycb_mustard`` (skipped with a reason where ``../shared`` is absent).
+``ycb_mustard``, ``ycb_cracker``, ``ycb_bleach``, ``ycb_soup`` (skipped with a reason where
+``../shared`` is absent).
 
     nice -n 10 .venv/bin/python bench/zoo.py --work /work/cache/zoo \
         --objects detergent watering_pot mug ladle ycb_mug ycb_pitcher ycb_drill ycb_mustard
