@@ -44,6 +44,8 @@ def test_choose_threshold_is_the_lowest_that_reaches_the_target(seed: int) -> No
     assert ch.share_declined == pytest.approx(1 - acc.mean())
     if expect is None:
         assert not ch.reached
+    elif ch.rule == "unseen":  # nothing wrong above the floor: raised to the 1 - target quantile
+        assert r[c >= 0.3].all() and ch.threshold > expect and ch.reached
     else:
         assert ch.reached and ch.threshold == pytest.approx(expect)
         assert r[acc].mean() >= target and ch.share_right == pytest.approx(r[acc].mean())
@@ -162,3 +164,18 @@ def test_share_lower_bound_is_clopper_pearson() -> None:
     ch = choose_threshold(np.linspace(0.3, 1.0, 89), np.ones(89, bool))
     assert ch.share_right_low95 == pytest.approx(0.05 ** (1 / 89))
     assert "at least 96.7 % with 95 % confidence" in ch.describe()
+
+
+def test_a_validation_without_wrong_answers_does_not_leave_the_threshold_at_the_floor() -> None:
+    """200 right answers at 0.6-0.95: validation bounds nothing, so the threshold is where all
+    but 1 % of them are, not the floor; one wrong answer among them and the data choose."""
+    c = np.linspace(0.6, 0.95, 200)
+    ch = choose_threshold(c, np.ones(200, bool))
+    assert ch.rule == "unseen" and ch.reached
+    assert ch.threshold == pytest.approx(float(np.quantile(c, 0.01, method="lower")))
+    assert ch.n_accepted == 199 and ch.share_right == 1.0
+    assert "unlike what validation checked" in ch.describe()
+    r = np.ones(200, bool)
+    r[50] = False
+    ch = choose_threshold(c, r)
+    assert ch.rule == "target" and ch.threshold == pytest.approx(0.3)

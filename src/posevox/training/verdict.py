@@ -186,6 +186,10 @@ class ThresholdChoice:
             on new scenes like the validation ones (Clopper-Pearson): how far a share measured
             on ``n_accepted`` answers can be trusted (89 of 89 right gives 0.967: a 99 % promise
             needs about 300 right answers above the threshold).
+        rule: how it was chosen: ``"target"`` (the lowest reaching the target), ``"unseen"``
+            (no validation answer above the floor was wrong, so validation bounds nothing: the
+            confidence that all but ``1 - target`` of the answers above the floor reach),
+            ``"best_share"`` (the target not reached), ``"none"`` (nothing passes the floor).
     """
 
     threshold: float
@@ -197,6 +201,7 @@ class ThresholdChoice:
     target: float
     floor: float
     share_right_low95: float | None = None
+    rule: str = "target"
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -218,6 +223,10 @@ class ThresholdChoice:
                 f"right (within {RIGHT_CM:g} cm and {RIGHT_DEG:g} deg{low}), "
                 f"{100 * self.share_declined:.1f} % declined"
             )
+        if self.rule == "unseen":
+            head += (f" (no validation answer above {self.floor:.2f} was wrong, so it is where "
+                     f"all but {100 * (1 - self.target):.0f} % of them are: an answer less "
+                     "sure than that is unlike what validation checked)")
         if self.reached:
             return head
         return head + f" (the target {100 * self.target:.0f} % is not reached at any threshold)"
@@ -282,7 +291,7 @@ def choose_threshold(
     enough = n_acc >= need
     ok = enough & (share >= target - 1e-12)
 
-    def choice(i: int, reached: bool) -> ThresholdChoice:
+    def choice(i: int, reached: bool, rule: str = "target") -> ThresholdChoice:
         return ThresholdChoice(
             threshold=float(cands[i]),
             reached=reached,
@@ -293,13 +302,24 @@ def choose_threshold(
             target=target,
             floor=floor,
             share_right_low95=share_lower_bound(int(cum_right[n_acc[i]]), int(n_acc[i])),
+            rule=rule,
         )
 
     if ok.any():
-        return choice(int(np.flatnonzero(ok)[0]), True)
+        i = int(np.flatnonzero(ok)[0])
+        if cands[i] == floor and share[i] == 1.0:
+            # Validation holds no wrong answer above the floor: it bounds nothing, and a wrong
+            # answer it never showed (a flip in a scene unlike its own) would pass at the floor.
+            # Take the confidence all but 1 - target of those answers reach instead.
+            q = float(np.quantile(c[c >= floor], 1.0 - target, method="lower"))
+            j = int(np.searchsorted(cands, q, side="left"))
+            if j < len(cands) and cands[j] > floor and n_acc[j] >= need:
+                return choice(j, True, "unseen")
+        return choice(i, True)
     if enough.any():
         best = np.nanmax(np.where(enough, share, -1.0))
-        return choice(int(np.flatnonzero(enough & (share >= best - 1e-12))[0]), False)
+        return choice(int(np.flatnonzero(enough & (share >= best - 1e-12))[0]), False,
+                      "best_share")
     top = float(c.max()) if len(c) else 0.0
     return ThresholdChoice(
         threshold=float(min(1.0, max(floor, math.nextafter(top, 2.0)))),
@@ -310,6 +330,7 @@ def choose_threshold(
         n_accepted=0,
         target=target,
         floor=floor,
+        rule="none",
     )
 
 
