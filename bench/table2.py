@@ -227,6 +227,20 @@ def session_calibration(work: Path, seed: int = 0) -> tuple[Path, dict[str, floa
                  "T_b2r_mm": round(1000 * e_r[0], 3), "T_b2r_deg": round(e_r[1], 4)}
 
 
+def test_split_errors(run: Path, work: Path, key: str) -> dict[str, Any] | None:
+    """The run's median errors on its own dataset's test split (``posevox evaluate``), what
+    the cell's estimates are compared with (the issue's 1.5x)."""
+    from posevox.training.evaluate import evaluate
+
+    sets = json.loads((run / "stats.json").read_text()).get("datasets") or []
+    if not sets or not Path(sets[0].get("root", "")).is_dir():
+        return None
+    res = evaluate(run, sets[0]["root"], "test", out_dir=work / "eval" / key, progress=False)
+    return {"n": res["n"], "e_xy_median_cm": round(res["e_xy_median_cm"], 3),
+            "yaw_err_median_deg": round(res["yaw_err_median_deg"], 3),
+            "within_1cm_5deg": res["within_1cm_5deg"], "flip_share": res["flip_share"]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, help="a zoo folder with finished <object>_run folders")
@@ -271,6 +285,7 @@ def main() -> None:
             strategies = load_strategies(sfile)
         else:
             strategies = find_strategies(obj)
+        test = test_split_errors(run, work, key)
         for cal_name, calib in calibs:
             out = work / "trials" / (key if cal_name == "truth" else f"{key}_{cal_name}_calib")
             cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed)
@@ -280,6 +295,12 @@ def main() -> None:
             s["object"] = key if cal_name == "truth" else f"{key} ({cal_name} calib)"
             s["folder"] = str(out)
             s["wall_s"] = round(time.perf_counter() - t0, 1)
+            if test is not None and s.get("median_e_xy_cm") is not None:
+                s["test_split"] = test
+                s["cell_over_test"] = {
+                    "xy": round(s["median_e_xy_cm"] / max(test["e_xy_median_cm"], 1e-9), 3),
+                    "yaw": round(s["median_e_yaw_deg"] / max(test["yaw_err_median_deg"], 1e-9),
+                                 3)}
             results[s["object"]] = s
             summaries.append(s)
             print(format_table2([s]), file=sys.stderr, flush=True)

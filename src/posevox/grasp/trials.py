@@ -315,7 +315,8 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
 def format_table2(summaries: list[dict[str, Any]]) -> str:
     """Table II (and the control) as text, with the paper's row where it has one; ``by rule``
     counts the successes of the estimates executed on a rule other than ``confident``."""
-    head = (f"{'object':<16}{'attempts':>9}{'successes':>10}{'rate':>8}{'declined':>9}"
+    w = max([16, *(len(str(s["object"])) + 2 for s in summaries)])
+    head = (f"{'object':<{w}}{'attempts':>9}{'successes':>10}{'rate':>8}{'declined':>9}"
             f"{'replaced':>9}{'control':>9}{'s/attempt':>10}{'cpu s':>7}   by rule   paper")
     lines = [head, "-" * len(head)]
     for s in summaries:
@@ -326,7 +327,7 @@ def format_table2(summaries: list[dict[str, Any]]) -> str:
         rate = f"{100 * s['success_rate']:.1f} %" if s.get("success_rate") is not None else "-"
         other = ", ".join(f"{k} {v['successes']}/{v['attempts']}"
                           for k, v in (s.get("rules") or {}).items() if k != "confident") or "-"
-        lines.append(f"{s['object']:<16}{s['attempts']:>9}{s['successes']:>10}{rate:>8}"
+        lines.append(f"{s['object']:<{w}}{s['attempts']:>9}{s['successes']:>10}{rate:>8}"
                      f"{s['declined']:>9}{s['replaced']:>9}{ctrl:>9}"
                      f"{s['s_per_attempt'] or 0:>10.2f}{s.get('cpu_s_per_attempt') or 0:>7.2f}"
                      f"   {other}   {ptxt}")
