@@ -63,8 +63,7 @@ def main() -> None:
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="+", default=["detergent", "watering_pot", "ladle"],
-                    choices=["detergent", "watering_pot", "ladle", "mug", "ycb_mug",
-                             "ycb_pitcher"])
+                    choices=["detergent", "watering_pot", "ladle", "mug", *zoo.YCB_OBJECTS])
     ap.add_argument("--attempts", type=int, default=20)
     ap.add_argument("--position-cm", type=float, nargs="+", default=list(POSITION_CM))
     ap.add_argument("--yaw-deg", type=float, nargs="+", default=list(YAW_DEG))

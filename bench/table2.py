@@ -76,14 +76,16 @@ YCB_TEACH: dict[str, list[tuple[str, list[float], list[float], dict[str, Any]]]]
     # (x -0.015, y -0.0225 in the scan's frame); at z 0.14-0.16 the body is 6.1 cm across y.
     # From above across y, the fingertips at z 0.153 (beside the cap, the palm over it): the
     # jaw is the same turned half way round the body's axis, so the grasp holds at both turns
-    # of a front-back flip the bottle's shape does not show (docs/sim-to-real.md).
+    # of a front-back flip the bottle's shape does not show (docs/sim-to-real.md); turned 30
+    # degrees it still lifted the bottle 10 of 10 (`bench/grasp_budget.py --per-strategy`).
     "ycb_mustard": [
         ("body_top", [-0.015, -0.0225, 0.16], [180.0, 0.0, 0.0],
-         {"symmetry": 2, "axis": (-0.015, -0.0225)}),
+         {"symmetry": 2, "axis": (-0.015, -0.0225), "tolerance": 30.0}),
     ],
     # The power drill lies on its side (5.4 cm high): its handle runs along y from the battery
     # (y -0.09..-0.05) to the motor (y 0.05..0.09), 4.7 cm across x (-0.030..0.017) and
-    # z 0.006-0.040 at y -0.03..0.0. From above across x, the fingertips at z 0.020.
+    # z 0.006-0.040 at y -0.03..0.0. From above across x, the fingertips at z 0.020; turned
+    # 20 degrees 10 of 10 lifted, 30 degrees 9 of 10 (`bench/grasp_budget.py --per-strategy`).
     # The soup can: a body of revolution 6.7 cm across, its axis at (-0.0091, 0.0841) in the
     # scan's frame (8.5 cm off the origin); from above across it, the fingertips at z 0.08:
     # the same grasp at every turn about the axis, taught `any`.
@@ -92,7 +94,7 @@ YCB_TEACH: dict[str, list[tuple[str, list[float], list[float], dict[str, Any]]]]
          {"symmetry": "any", "axis": (-0.0091, 0.0841)}),
     ],
     "ycb_drill": [
-        ("handle_top", [-0.0065, -0.015, 0.027], [180.0, 0.0, 90.0], {"tolerance": 0.0}),
+        ("handle_top", [-0.0065, -0.015, 0.027], [180.0, 0.0, 90.0], {"tolerance": 20.0}),
     ],
 }
 TEACH_XY = (0.5, 0.25)  # the marked object mid-bench

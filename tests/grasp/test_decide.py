@@ -88,7 +88,28 @@ def test_a_flip_folds_onto_an_order_2_strategy_and_is_planned_at_the_arc_middle(
     # the same modes with too little of the posterior in them: the rest is spread
     thin = _pred(10.0, ((10.0, 0.30), (196.0, 0.25)))
     d = decide_grasp(thin, StrategySet("bottle", (BODY2,)))
-    assert d.rule == "yaw_ambiguous" and "hold 0.55 < 0.80" in d.reason
+    assert d.rule == "yaw_ambiguous" and "0.55 of the yaw within +-10 deg (< 0.80)" in d.reason
+
+
+def test_the_posterior_within_the_tolerance_decides_where_the_prediction_carries_it() -> None:
+    """One mode holding 0.55 in its 15-degree window but 0.9 within the strategy's +-10 deg
+    (folded by its order 2): planned; the same posterior spread wider: declined."""
+    p = np.zeros(72)
+    p[[70, 71, 0, 1, 2]] = [0.1, 0.2, 0.3, 0.2, 0.1]  # -10 .. +10 deg round 0
+    p[36] = 0.05  # a little at 180, which order 2 folds onto 0
+    p[18] = 0.05
+    sharp = Prediction(0.4, 0.3, 0.0, 0.2, "", 5000, 0.5, ((0.0, 0.55),),
+                       position_confidence=0.97, yaw_confidence=0.2, yaw_probs=tuple(p))
+    assert sharp.yaw_mass_within(0.0, 10.0, 180.0) == pytest.approx(0.95)
+    assert sharp.yaw_mass_within(0.0, 10.0) == pytest.approx(0.9)
+    d = decide_grasp(sharp, StrategySet("bottle", (BODY2,)))
+    assert d.rule == "yaw_tolerance" and d.yaw_deg == {"body": pytest.approx(0.0)}
+    wide = np.full(72, 1.0 / 72)
+    spread = Prediction(0.4, 0.3, 0.0, 0.2, "", 5000, 0.5, ((0.0, 0.55),),
+                        position_confidence=0.97, yaw_confidence=0.2, yaw_probs=tuple(wide))
+    d = decide_grasp(spread, StrategySet("bottle", (BODY2,)))
+    assert d.rule == "yaw_ambiguous" and "0.14 of the yaw within +-10 deg" in d.reason
+    assert Prediction(0.4, 0.3, 0.0, 0.2).yaw_mass_within(0.0, 10.0) is None
 
 
 def test_fold_arc_takes_the_shortest_arc_across_zero() -> None:

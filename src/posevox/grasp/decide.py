@@ -16,9 +16,10 @@ strategy, by the first rule that applies:
                         yaw about their axis (``symmetry: any``) are planned at the estimate.
 ``yaw_tolerance``       the position is trusted, the yaw is not, and every yaw candidate, folded
                         by the strategy's symmetry, lies within its ``tolerance_deg`` of one yaw
-                        (the middle of their arc), where the candidates hold at least
-                        ``min_candidate_mass`` of the posterior: the strategy is planned at that
-                        yaw.
+                        (the middle of their arc), where the yaw posterior holds at least
+                        ``min_candidate_mass`` within ``tolerance_deg`` of that yaw (folded by
+                        the strategy's symmetry; where the prediction carries no posterior, the
+                        candidates' own mass): the strategy is planned at that yaw.
 ``yaw_ambiguous``       otherwise: decline, naming the candidates and what each strategy needs.
 
 Declined counts as a failure in the trials. The candidate-mass condition is there because the
@@ -182,6 +183,10 @@ def decide_grasp(pred: Any, strategies: StrategySet,
             yaws[s.name] = float(pred.yaw_deg)
             continue
         mid, half = fold_arc([y for y, _ in cands], dep.period_deg())
+        # the chance the grasp's tolerance holds, as the posterior sees it
+        within = pred.yaw_mass_within(mid, dep.tolerance_deg, dep.period_deg()) \
+            if hasattr(pred, "yaw_mass_within") else None
+        mass = float(sum(m for _, m in cands)) if within is None else within
         if half <= dep.tolerance_deg and mass >= cfg.min_candidate_mass:
             # plan it at the arc's middle: the strategy turned about its axis by the difference
             period = dep.period_deg()
@@ -194,7 +199,8 @@ def decide_grasp(pred: Any, strategies: StrategySet,
         if half > dep.tolerance_deg:
             why += f"; candidates span +-{half:.0f} deg"
         else:
-            why += f"; candidates hold {mass:.2f} < {cfg.min_candidate_mass:.2f} of the yaw"
+            why += (f"; {mass:.2f} of the yaw within +-{dep.tolerance_deg:.0f} deg "
+                    f"(< {cfg.min_candidate_mass:.2f})")
         needs.append(f"{s.name}: {why}")
     if not allowed:
         return GraspDecision("yaw_ambiguous", f"{head}; no strategy covers them ("

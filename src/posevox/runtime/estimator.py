@@ -67,6 +67,8 @@ class Prediction:
             its best rival's); ``confidence = position_confidence x yaw_confidence``.
         refine_note: what the refinement did (the move and the fit), or why the networks'
             pose was kept; empty without refinement.
+        yaw_probs: stage 2's 72 sector probabilities (sector k centred on 5k degrees) where the
+            net has them, else empty: what :meth:`yaw_mass_within` sums (not in ``to_json``).
         turn_note: what the shape check said (``Estimator(..., check_turn=True)``: the pose
             turned 180 degrees about the body's centre against the answer, on the points the
             fits did not use); where the turned pose fits clearly better, the yaw confidence is
@@ -95,6 +97,7 @@ class Prediction:
     refined: bool = False
     refine_note: str = ""
     turn_note: str = ""
+    yaw_probs: tuple[float, ...] = field(default=(), compare=False, repr=False)
     position_confidence: float = 0.0
     yaw_confidence: float = 0.0
     level: LevelCorrection | None = field(default=None, compare=False)
@@ -113,6 +116,19 @@ class Prediction:
         cx, cy = self.centre_offset_o
         return (self.x_m + math.cos(a) * cx - math.sin(a) * cy,
                 self.y_m + math.sin(a) * cx + math.cos(a) * cy)
+
+    def yaw_mass_within(self, yaw_deg: float, half_width_deg: float,
+                        period_deg: float = 360.0) -> float | None:
+        """The yaw posterior's mass in the sectors centred within ``half_width_deg`` of
+        ``yaw_deg``, folded by ``period_deg`` (a grasp the same after 180 degrees: 180): the
+        chance, as the net sees it, that a grasp with that tolerance holds. None where the
+        prediction carries no posterior."""
+        if not self.yaw_probs:
+            return None
+        p = np.asarray(self.yaw_probs, np.float64)
+        centres = np.arange(len(p)) * (360.0 / len(p))
+        d = (centres - yaw_deg + period_deg / 2.0) % period_deg - period_deg / 2.0
+        return float(min(1.0, p[np.abs(d) <= half_width_deg + 1e-9].sum()))
 
     @property
     def found(self) -> bool:
@@ -711,4 +727,5 @@ class Estimator:
             maps=None if res.maps is None else res.maps[j],
             centre_offset_o=self.centre_offset_o,
             turn_note="" if turn is None else turn if isinstance(turn, str) else turn.note,
+            yaw_probs=() if res.yaw_probs is None else tuple(float(v) for v in res.yaw_probs[j]),
         )
