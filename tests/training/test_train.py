@@ -135,7 +135,15 @@ def test_train_on_two_cameras_and_evaluate_on_each(tmp_path: Path) -> None:
         write_dataset(tmp_path / name, 12, seed=k, T_c2b=camera_pose(cam))
         for k, (name, cam) in enumerate(cams.items())
     ]
-    run = train(dirs, tmp_path / "run", epochs=1, seed=0, progress=False)
+    # one epoch on 24 scenes: without the preset's object lift, whose draws this short a run
+    # cannot average out, so that a camera read with the other's T_c2b shows as tens of cm
+    from dataclasses import replace
+
+    from posevox.runs.config import AugmentConfig
+    from posevox.training import preset_config
+
+    cfg = replace(preset_config("fast", epochs=1), augment=AugmentConfig())
+    run = train(dirs, tmp_path / "run", config=cfg, progress=False)
     stats = json.loads((run / "stats.json").read_text())
     assert [d["root"] for d in stats["datasets"]] == [str(d.resolve()) for d in dirs]
     assert stats["dataset"]["n_train"] == sum(d["n_train"] for d in stats["datasets"]) > 0

@@ -43,6 +43,15 @@ REAL_AUGMENT = AugmentConfig(object_scale=0.05, object_lift_m=0.012, object_tilt
                              occluder_prob=0.3)
 
 
+# The object raised or lowered by up to 3 mm against the bench in every training sample: a
+# real object stands a millimetre or two off its scan's frame (a foot, a warped base, a mat,
+# the bench's fit), and the physics cell rests its objects 0.6 mm above the lab's. Without it
+# the YCB pitcher's run, right on all its test samples, flipped 5 of 60 placements raised
+# 3 mm, 3 of them above its threshold; with it none, and its cell error fell from 0.179 to
+# 0.116 cm (bench/cell_vs_lab.py, docs/grasping.md).
+FAST_AUGMENT = AugmentConfig(object_lift_m=0.003)
+
+
 def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> TrainConfig:
     """The named preset ("fast", "paper" or "real"); ``epochs`` overrides both stages' epochs.
 
@@ -90,7 +99,7 @@ def preset_config(name: str, *, seed: int = 0, epochs: int | None = None) -> Tra
             voxel=VoxelConfig(crop_box_m=None, crop_shape_xyz=(60, 60, 40), count_mode="log_count"),
             stage1=StageConfig(net="fast", width=16, epochs=12, batch_size=32, lr=2e-3),
             stage2=StageConfig(net="fast", width=16, epochs=25, batch_size=32, lr=2e-3),
-            augment=REAL_AUGMENT if name == "real" else AugmentConfig(),
+            augment=REAL_AUGMENT if name == "real" else FAST_AUGMENT,
             level=LevelConfig(),
             refine_passes=2,
         )
