@@ -305,6 +305,12 @@ def _summary(rows: list[dict[str, Any]], cfg: TrialsConfig, extra: dict[str, Any
         "rules": rules,
         "control_outcomes": {k: sum(1 for c in ctrl if c["outcome"] == k)
                              for k in sorted({c["outcome"] for c in ctrl})},
+        # estimates turned about 180 degrees, and those the estimator trusted (the worst
+        # answer a grasp can get)
+        "flips": sum(1 for r in counted if r.get("error") and abs(r["error"]["yaw_deg"]) > 90),
+        "flips_trusted": sum(1 for r in counted if r.get("error")
+                             and abs(r["error"]["yaw_deg"]) > 90
+                             and r["estimate"].get("prediction", {}).get("ok")),
         "median_e_xy_cm": round(float(np.median(e_xy)), 3) if e_xy else None,
         "median_e_yaw_deg": round(float(np.median(e_yaw)), 3) if e_yaw else None,
         "pose_noise": list(cfg.pose_noise) if cfg.pose_noise else None,
