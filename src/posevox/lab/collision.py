@@ -81,7 +81,7 @@ def _key(V: NDArray[np.float64], F: NDArray[np.int64], cfg: DecompositionConfig)
     h.update(np.ascontiguousarray(V, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(F, dtype=np.int64).tobytes())
     h.update(repr(cfg).encode())
-    h.update(b"coacd-1")
+    h.update(b"coacd-2")  # 2: no part reaches below the mesh's lowest point
     return h.hexdigest()[:20]
 
 
@@ -191,6 +191,13 @@ def collision_obj(
     )
     parts = [_reduce(np.asarray(v, dtype=np.float64), cfg.max_vertices_per_part)
              for v, _ in result if len(v) >= 4]
+    # CoACD's hulls reach up to a millimetre or so below the mesh, unevenly: a bottle with a
+    # flat base then stood on one hull's corner, leaning 0.57 deg and 2 mm up (the built-in
+    # detergent), where the lab, and a real bench, stand it on its base. No part goes below
+    # the mesh's lowest point.
+    z_min = float(V[:, 2].min())
+    for p in parts:
+        p[:, 2] = np.maximum(p[:, 2], z_min)
     if not parts:
         raise InputError(f"{name}: the convex decomposition gave no part")
     _write_obj(path, parts)
