@@ -134,26 +134,12 @@ def format_table(summary: dict[str, dict[str, Any]], settles: list[dict[str, flo
     return "\n".join(lines)
 
 
-def _trained(run_dir: Path) -> tuple[Any, str]:
-    """The lab config the run's first training set was generated with, and its folder."""
-    from posevox.grasp.trials import cell_lab_config
-    from posevox.lab.generate import generated_lab_config
-
-    _, root = cell_lab_config("mug", run_dir)
-    trained = generated_lab_config(root) if root != "lab default" else None
-    if trained is None:
-        raise RunError(f"{run_dir}: its training data were not made by the lab (or are "
-                           "gone), so there is no training lab to compare the cell with")
-    return trained, root
-
-
-def _labs(run_dir: Path, obj: str) -> tuple[Any, Any, Any]:
+def _labs(trained: Any, obj: str) -> tuple[Any, Any, Any]:
     """The cell's camera lab (unmarked), the same marked, and the training lab itself."""
-    from posevox.grasp.trials import cell_lab_config
+    from posevox.grasp.trials import cell_camera_config
     from posevox.lab import Lab
 
-    trained, _ = _trained(run_dir)
-    cell_cfg, _ = cell_lab_config(obj, run_dir)
+    cell_cfg = cell_camera_config(trained, obj)
     marked = replace(cell_cfg, markers=trained.markers)
     return (Lab(cell_cfg, nthreads=1), Lab(marked, nthreads=1),
             Lab(replace(trained, object=obj), nthreads=1))
@@ -163,14 +149,18 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm:
         check_turn: bool = False, progress: bool = True) -> dict[str, Any]:
     """The study on ``placements`` placements; the report (see the module's docstring)."""
     from posevox.grasp.planning import upright_pose
+    from posevox.grasp.trials import training_lab_config
     from posevox.lab.physics import CellConfig, PandaCell
     from posevox.lab.scene import footprint_xy, sample_upright_pose
     from posevox.runtime import Estimator
 
     est = Estimator.load(run_dir, check_turn=check_turn)
-    trained, camera_from = _trained(run_dir)
+    trained, camera_from = training_lab_config(run_dir)
+    if trained is None:
+        raise RunError(f"{run_dir}: its training data were not made by the lab (or are "
+                       "gone), so there is no training lab to compare the cell with")
     obj = obj or trained.object
-    lab_cell, lab_marked, lab_train = _labs(run_dir, obj)
+    lab_cell, lab_marked, lab_train = _labs(trained, obj)
     footprint = footprint_xy(lab_cell.object_mesh)
     rows, settles = [], []
     t0 = time.perf_counter()

@@ -170,7 +170,7 @@ def decide_grasp(pred: Any, strategies: StrategySet,
             f"; yaw candidates {_fmt_candidates(cands)}")
     if not cfg.use_symmetry:
         return GraspDecision("yaw_ambiguous", f"{head}; strategies' yaw symmetry not used")
-    mass = float(sum(m for _, m in cands))
+    cand_mass = float(sum(m for _, m in cands))
     allowed: list[GraspStrategy] = []
     rules: dict[str, str] = {}
     yaws: dict[str, float] = {}
@@ -184,9 +184,8 @@ def decide_grasp(pred: Any, strategies: StrategySet,
             continue
         mid, half = fold_arc([y for y, _ in cands], dep.period_deg())
         # the chance the grasp's tolerance holds, as the posterior sees it
-        within = pred.yaw_mass_within(mid, dep.tolerance_deg, dep.period_deg()) \
-            if hasattr(pred, "yaw_mass_within") else None
-        mass = float(sum(m for _, m in cands)) if within is None else within
+        within = pred.yaw_mass_within(mid, dep.tolerance_deg, dep.period_deg())
+        mass = cand_mass if within is None else within
         if half <= dep.tolerance_deg and mass >= cfg.min_candidate_mass:
             # plan it at the arc's middle: the strategy turned about its axis by the difference
             period = dep.period_deg()

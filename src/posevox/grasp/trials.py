@@ -50,7 +50,8 @@ from posevox.grasp.ik import PandaKinematics
 from posevox.grasp.planning import GraspPlan, PlanConfig, plan_grasp_motion, upright_pose
 from posevox.grasp.strategies import StrategySet, object_key
 
-__all__ = ["PAPER_TABLE2", "TrialsConfig", "cell_lab_config", "format_table2", "run_trials"]
+__all__ = ["PAPER_TABLE2", "TrialsConfig", "cell_camera_config", "cell_lab_config",
+           "format_table2", "run_trials", "training_lab_config"]
 
 # The paper's Table II (30 attempts each, real robot): successes.
 PAPER_TABLE2 = {"detergent": 27, "watering_pot": 28, "ladle": 28}
@@ -436,42 +437,56 @@ def run_trials(
     return summary
 
 
+def training_lab_config(run_dir: str | os.PathLike[str]) -> tuple[Any | None, str]:
+    """The :class:`posevox.lab.LabConfig` the run's first training set was generated with, and
+    that set's folder; (None, ``"lab default"``) where the run names none, it is gone, or the
+    lab did not make it."""
+    from posevox.lab.generate import generated_lab_config
+
+    try:
+        stats = json.loads((Path(run_dir) / "stats.json").read_text(encoding="utf-8"))
+        sets = stats.get("datasets") or []
+        root = Path(sets[0]["root"]) if sets and isinstance(sets[0], dict) else None
+    except (OSError, json.JSONDecodeError, KeyError):
+        return None, "lab default"
+    if root is None or not (root / "dataset.json").exists():
+        return None, "lab default"
+    try:
+        trained = generated_lab_config(root)
+    except (InputError, ConfigError, ValueError):
+        return None, "lab default"
+    return (trained, str(root)) if trained is not None else (None, "lab default")
+
+
+def cell_camera_config(trained: Any, obj: str) -> Any:
+    """A training lab as the cell's camera: its camera, light, sensor and depth model, the
+    object ``obj`` unmarked, without distractors or randomisation (the cell holds the object
+    alone, on the nominal bench)."""
+    from dataclasses import replace
+
+    from posevox.lab.randomise import RandomisationConfig
+
+    return replace(trained, object=obj, markers=False, n_distractors=0, distractors_near=0,
+                   distractors_from=None, randomise=RandomisationConfig())
+
+
 def cell_lab_config(obj: str, run_dir: str | os.PathLike[str] | None = None
                     ) -> tuple[Any, str]:
-    """The lab whose camera sees the cell: the one the run's first training set was generated
-    with (its camera, light, sensor and depth model), the object unmarked, without
-    distractors or randomisation (the cell holds the object alone, on the nominal bench); the
-    lab's default Kinect v2 where the run is not given or its data were not made by the lab.
+    """The lab whose camera sees the cell: :func:`cell_camera_config` of the run's
+    :func:`training_lab_config`; the lab's default Kinect v2 (unmarked) where the run is not
+    given or its data were not made by the lab.
 
     Returns:
         (:class:`posevox.lab.LabConfig`, where it came from: the dataset's folder or
         ``"lab default"``).
     """
-    from dataclasses import replace
-
     from posevox.lab import LabConfig
-    from posevox.lab.generate import generated_lab_config
-    from posevox.lab.randomise import RandomisationConfig
 
-    default = LabConfig(object=obj, markers=False)
-    if run_dir is None:
-        return default, "lab default"
-    stats_path = Path(run_dir) / "stats.json"
-    try:
-        sets = json.loads(stats_path.read_text(encoding="utf-8")).get("datasets") or []
-        root = Path(sets[0]["root"]) if sets and isinstance(sets[0], dict) else None
-    except (OSError, json.JSONDecodeError, KeyError):
-        return default, "lab default"
-    if root is None or not (root / "dataset.json").exists():
-        return default, "lab default"
-    try:
-        trained = generated_lab_config(root)
-    except (InputError, ConfigError, ValueError):
-        return default, "lab default"
+    trained, source = training_lab_config(run_dir) if run_dir is not None else (
+        None, "lab default")
     if trained is None:
-        return default, "lab default"
-    return replace(trained, object=obj, markers=False, n_distractors=0, distractors_near=0,
-                   distractors_from=None, randomise=RandomisationConfig()), str(root)
+        return LabConfig(object=obj, markers=False), "lab default"
+    return cell_camera_config(trained, obj), source
 
 
 def _estimator(cfg: TrialsConfig, run_dir: str | os.PathLike[str] | None) -> Any:
