@@ -14,60 +14,47 @@ def register(sub: Any) -> None:
     """Add ``label`` and ``simulate-session`` to the ``posevox`` subcommands."""
     p = sub.add_parser(
         "label",
-        help="label a cloud recording with a MoCap stream into a posevox-dataset/1 folder",
+        help="label a cloud recording with a MoCap stream (or the object's scan) into a "
+        "posevox-dataset/1 folder",
         description="Give each cloud of a ROS recording the MoCap pose of the object's rigid "
         "body at its stamp (SLERP), drop the samples that cannot be trusted (moving, tracking "
-        "lost, MoCap too far in time, tilted) and write a posevox-dataset/1 folder.",
+        "lost, MoCap too far in time, tilted) and write a posevox-dataset/1 folder. Without "
+        "MoCap, --register MESH fits the object's scan to each cloud instead (upright, "
+        "multi-start, coloured ICP) and keeps only the unambiguous fits.",
     )
-    p.add_argument(
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument(
         "--mocap",
-        required=True,
         metavar="POSES.csv",
         help="OptiTrack Motive CSV export, or a plain CSV stamp_ns,x,y,z,qx,qy,qz,qw",
+    )
+    how.add_argument(
+        "--register",
+        metavar="MESH",
+        help="no MoCap: register this coloured scan of the object (PLY, OBJ, ...; its own "
+        "frame, metres) onto every cloud, offline",
     )
     p.add_argument(
         "--clouds",
         required=True,
         metavar="RECORDING",
-        help="ROS 1 .bag, ROS 2 bag folder (sqlite3 or MCAP) or .mcap file",
+        help="ROS 1 .bag, ROS 2 bag folder (sqlite3 or MCAP) or .mcap file; with --register "
+        "also a folder of PLY / PCD clouds or RGB-D pairs",
     )
-    p.add_argument("--topic", required=True, metavar="T", help="PointCloud2 topic")
+    p.add_argument("--topic", default=None, metavar="T",
+                   help="PointCloud2 topic (needed with --mocap; with --register, default the "
+                   "recording's only cloud topic)")
     p.add_argument("--calib", required=True, metavar="CALIB", help="calibration file (T_c2b)")
     p.add_argument("--object", required=True, metavar="NAME", help="the object's name")
     p.add_argument("--out", required=True, metavar="DATASET", help="dataset folder to create")
     p.add_argument("--overwrite", action="store_true", help="replace an existing DATASET")
-    p.add_argument(
-        "--clock-offset-s",
-        type=float,
-        default=None,
-        metavar="S",
-        help="cloud clock minus MoCap clock, seconds (default: estimated from motion)",
-    )
-    p.add_argument("--mocap-format", choices=("auto", "motive", "plain"), default="auto",
-                   help="the MoCap CSV's layout: motive (OptiTrack Motive export), plain "
-                   "(stamp_ns, x, y, z, qx, qy, qz, qw) or auto (from its first line)")
-    p.add_argument(
-        "--rigid-body",
-        default=None,
-        metavar="NAME",
-        help="the Motive rigid body (default: the only one in the file)",
-    )
-    p.add_argument(
-        "--up-axis",
-        choices=("y", "z"),
-        default="y",
-        help="Motive's up axis (default y, Motive's default export)",
-    )
-    p.add_argument("--max-speed-m-s", type=float, default=None, help="drop faster samples")
-    p.add_argument("--max-angular-speed-deg-s", type=float, default=None,
-                   help="drop samples turning faster (degrees per second)")
-    p.add_argument(
-        "--max-gap-s",
-        type=float,
-        default=None,
-        help="largest gap between the MoCap rows around a stamp",
-    )
-    p.add_argument("--max-tilt-deg", type=float, default=None, help="drop tilted samples")
+    _mocap_options(p)
+    p.add_argument("--symmetry-order", type=int, default=1, metavar="K",
+                   help="--register: the object looks the same turned by 360/K degrees (2 for "
+                   "a box; default 1); its labels are not asked to tell those turns apart")
+    p.add_argument("--min-margin", type=float, default=None,
+                   help="--register: every distinct fit must score this much lower (relative, "
+                   "default 0.15), else the cloud is dropped as ambiguous")
     p.add_argument(
         "--format",
         choices=("ply", "pcd"),
@@ -117,8 +104,51 @@ def register(sub: Any) -> None:
     s.set_defaults(func=_simulate)
 
 
+def _mocap_options(p: argparse.ArgumentParser) -> None:
+    """``label``'s options of the MoCap path: the clock, the Motive export, the limits."""
+    p.add_argument(
+        "--clock-offset-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="cloud clock minus MoCap clock, seconds (default: estimated from motion)",
+    )
+    p.add_argument("--mocap-format", choices=("auto", "motive", "plain"), default="auto",
+                   help="the MoCap CSV's layout: motive (OptiTrack Motive export), plain "
+                   "(stamp_ns, x, y, z, qx, qy, qz, qw) or auto (from its first line)")
+    p.add_argument(
+        "--rigid-body",
+        default=None,
+        metavar="NAME",
+        help="the Motive rigid body (default: the only one in the file)",
+    )
+    p.add_argument(
+        "--up-axis",
+        choices=("y", "z"),
+        default="y",
+        help="Motive's up axis (default y, Motive's default export)",
+    )
+    p.add_argument("--max-speed-m-s", type=float, default=None, help="drop faster samples")
+    p.add_argument("--max-angular-speed-deg-s", type=float, default=None,
+                   help="drop samples turning faster (degrees per second)")
+    p.add_argument(
+        "--max-gap-s",
+        type=float,
+        default=None,
+        help="largest gap between the MoCap rows around a stamp",
+    )
+    p.add_argument("--max-tilt-deg", type=float, default=None, help="drop tilted samples")
+
+
 def _label(args: argparse.Namespace) -> int:
     import dataclasses
+
+    if args.register is not None:
+        return _label_register(args)
+    if args.topic is None:
+        from posevox.errors import ConfigError
+
+        raise ConfigError("posevox label: --mocap needs --topic (the PointCloud2 topic)")
 
     from posevox.calibration import load_calibration
     from posevox.labelling import LabelConfig, MotionLimits, label_recording
@@ -165,6 +195,40 @@ def _label(args: argparse.Namespace) -> int:
         print(f"  (largest tilt {summary.max_tilt_deg:.1f} deg; the object must stand upright)")
     for note in summary.notes:
         print(f"  note: {note}")
+    return 0
+
+
+def _label_register(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from posevox.calibration import load_calibration
+    from posevox.scanlabel.register import RegisterConfig, register_recording
+
+    calib = load_calibration(args.calib)
+    assert calib.T_c2b is not None
+    cfg = RegisterConfig(symmetry_order=args.symmetry_order, cloud_format=args.cloud_format)
+    if args.max_tilt_deg is not None:
+        cfg = dataclasses.replace(cfg, max_tilt_deg=args.max_tilt_deg)
+    if args.min_margin is not None:
+        cfg = dataclasses.replace(cfg, min_margin=args.min_margin)
+
+    def progress(k: int, reg: Any) -> None:
+        if args.json:
+            return
+        what = "unreadable" if reg is None else "kept" if reg.kept else reg.reason
+        score = "" if reg is None else f" (score {reg.score:.2f}, margin {reg.margin:.2f})"
+        print(f"cloud {k}: {what}{score}", file=sys.stderr, flush=True)
+
+    summary = register_recording(args.clouds, args.register, calib.T_c2b, args.object,
+                                 args.out, cfg=cfg, topic=args.topic,
+                                 intrinsics=calib.intrinsics, overwrite=args.overwrite,
+                                 progress=progress)
+    if args.json:
+        print(json.dumps(summary.to_json()))
+        return 0
+    print(f"kept {summary.kept} of {summary.n_clouds} clouds -> {summary.out}")
+    for reason, n in summary.dropped.items():
+        print(f"  dropped {n:5d}  {reason}")
     return 0
 
 

@@ -16,7 +16,14 @@ from scipy import ndimage
 from posevox.errors import ConfigError
 from posevox.workspace import Workspace
 
-__all__ = ["BenchPlane", "Segment", "SegmentConfig", "fit_bench_plane", "segment_object"]
+__all__ = [
+    "BenchPlane",
+    "Segment",
+    "SegmentConfig",
+    "clusters_above_bench",
+    "fit_bench_plane",
+    "segment_object",
+]
 
 
 @dataclass(frozen=True)
@@ -143,11 +150,12 @@ class Segment:
     n_clusters: int
 
 
-def segment_object(
+def clusters_above_bench(
     points_b: ArrayLike, workspace: Workspace, cfg: SegmentConfig | None = None
-) -> Segment:
-    """Cut the object out of a base-frame cloud: bench plane, points above it inside the
-    workspace's x, y (and below its top), largest 26-connected cluster of ``cluster_cell_m``.
+) -> tuple[list[NDArray[np.float32]], BenchPlane, int]:
+    """Every connected cluster standing on the bench: the bench plane, the points above it
+    inside the workspace's x, y (and below its top), their 26-connected clusters of
+    ``cluster_cell_m``.
 
     Args:
         points_b: (N, 3) or (N, 6) base-frame points (metres; r, g, b in [0, 1]); NaN rows are
@@ -157,7 +165,8 @@ def segment_object(
         cfg: see :class:`SegmentConfig`.
 
     Returns:
-        A :class:`Segment` (empty ``points_b`` where nothing stands above the bench).
+        The clusters' (K_i, 6) float32 points, largest first; the fitted plane; the number of
+        points above the plane inside the workspace.
     """
     cfg = cfg or SegmentConfig()
     P = np.asarray(points_b, np.float32)
@@ -170,7 +179,7 @@ def segment_object(
         Q = P[inside]
         Q = Q[plane.height_m(Q) > cfg.min_height_m]
     if len(Q) == 0:
-        return Segment(np.zeros((0, 6), np.float32), plane, 0, 0)
+        return [], plane, 0
     ijk = np.floor((Q[:, :3] - np.array([lo[0], lo[1], Q[:, 2].min()])) / cfg.cluster_cell_m)
     ijk = ijk.astype(np.int64)
     shape = tuple(int(v) + 1 for v in ijk.max(axis=0))
@@ -178,5 +187,27 @@ def segment_object(
     occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
     labels, n = ndimage.label(occ, structure=np.ones((3, 3, 3), bool))
     lab = labels[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-    biggest = int(np.argmax(np.bincount(lab, minlength=n + 1)[1:])) + 1
-    return Segment(Q[lab == biggest].astype(np.float32), plane, len(Q), int(n))
+    order = np.argsort(-np.bincount(lab, minlength=n + 1)[1:], kind="stable") + 1
+    return [Q[lab == k].astype(np.float32) for k in order], plane, len(Q)
+
+
+def segment_object(
+    points_b: ArrayLike, workspace: Workspace, cfg: SegmentConfig | None = None
+) -> Segment:
+    """Cut the object out of a base-frame cloud: the largest cluster of
+    :func:`clusters_above_bench`.
+
+    Args:
+        points_b: (N, 3) or (N, 6) base-frame points (metres; r, g, b in [0, 1]); NaN rows are
+            dropped.
+        workspace: x, y bounds and the top of the volume to search (its floor is not used: the
+            plane is).
+        cfg: see :class:`SegmentConfig`.
+
+    Returns:
+        A :class:`Segment` (empty ``points_b`` where nothing stands above the bench).
+    """
+    clusters, plane, n_above = clusters_above_bench(points_b, workspace, cfg)
+    if not clusters:
+        return Segment(np.zeros((0, 6), np.float32), plane, 0, 0)
+    return Segment(clusters[0], plane, n_above, len(clusters))

@@ -34,7 +34,7 @@ from posevox.sensing.camera import Intrinsics
 from posevox.sensing.cloud import PointCloud
 from posevox.workspace import DEFAULT_WORKSPACE, Workspace
 
-__all__ = ["LabelConfig", "LabelSummary", "label_recording"]
+__all__ = ["LabelConfig", "LabelSummary", "atomic_dataset", "label_recording"]
 
 
 @dataclass(frozen=True)
@@ -301,26 +301,34 @@ def _write_dataset(
     """
     from posevox.data import DatasetWriter
 
+    with atomic_dataset(dest) as tmp, DatasetWriter(tmp, info, mode="new") as writer:
+        for k, cloud in enumerate(clouds()):
+            if k >= len(t) or cloud.stamp_ns != t[k]:
+                raise InputError(f"{where} message {k} changed between two reads")
+            if labels.kept[k]:
+                T = labels.T_o2b[k]
+                writer.add_cloud(
+                    cloud.points,
+                    float(T[0, 3]),
+                    float(T[1, 3]),
+                    yaw_deg_from_T(T),
+                    stamp_ns=int(t[k]),
+                    fmt=cfg.cloud_format,
+                    shape=cloud.shape,
+                )
+            if progress is not None:
+                progress(k + 1)
+
+
+@contextlib.contextmanager
+def atomic_dataset(dest: Path) -> Iterator[Path]:
+    """A new folder beside ``dest`` to write a dataset into, put in ``dest``'s place when the
+    block ends without an error (an old ``dest`` is removed only then); on an error (or an
+    interrupt) it is removed and ``dest`` is left as it was."""
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent))
     try:
-        with DatasetWriter(tmp, info, mode="new") as writer:
-            for k, cloud in enumerate(clouds()):
-                if k >= len(t) or cloud.stamp_ns != t[k]:
-                    raise InputError(f"{where} message {k} changed between two reads")
-                if labels.kept[k]:
-                    T = labels.T_o2b[k]
-                    writer.add_cloud(
-                        cloud.points,
-                        float(T[0, 3]),
-                        float(T[1, 3]),
-                        yaw_deg_from_T(T),
-                        stamp_ns=int(t[k]),
-                        fmt=cfg.cloud_format,
-                        shape=cloud.shape,
-                    )
-                if progress is not None:
-                    progress(k + 1)
+        yield tmp
         if dest.exists():
             trash = dest.with_name(f".{dest.name}.old-{os.getpid()}")
             os.replace(dest, trash)
