@@ -59,7 +59,7 @@ __all__ = [
 
 DROP_REASONS = ("unreadable", "nothing_on_bench", "poor_fit", "ambiguous")
 _COARSE_THIN = 8  # the multi-start fits every 8th camera-facing scan point
-_REFINED = 6  # the best distinct coarse fits refined (all points, colour) and compared
+_REFINED = 8  # the best distinct coarse fits (in shape and colour) refined and compared
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,9 @@ class RegisterConfig:
         yaw_step_deg: the multi-start's yaw step (degrees).
         inlier_m: a scan point is explained by a cloud point this near (metres).
         min_fitness: the kept fit explains at least this share of the scan's camera-facing
-            points (in shape).
+            points (in shape; points hidden behind nearer returns do not count).
+        min_score: ... and at least this share in shape and colour together (a fit on another
+            object of the same shape but not the same colours is refused).
         min_margin: every distinct fit scores at least this share below the best (relative:
             0.1 = 10 % lower); else the cloud is dropped as ambiguous.
         distinct_m, distinct_deg: fits this far apart in position (metres) or yaw (degrees,
@@ -90,14 +92,15 @@ class RegisterConfig:
     yaw_step_deg: float = 15.0
     inlier_m: float = 0.006
     min_fitness: float = 0.5
+    min_score: float = 0.2
     min_margin: float = 0.15
-    distinct_m: float = 0.01
-    distinct_deg: float = 15.0
+    distinct_m: float = 0.02
+    distinct_deg: float = 20.0
     symmetry_order: int = 1
     max_tilt_deg: float = 8.0
     colour: bool = True
     colour_tol: float = 0.08
-    max_starts: int = 24
+    max_starts: int = 32
     model_points: int = 6000
     voxel_m: float = 0.003
     workspace: Workspace = DEFAULT_WORKSPACE
@@ -108,8 +111,10 @@ class RegisterConfig:
                     self.colour_tol, self.voxel_m)
         if not all(math.isfinite(v) and v > 0 for v in positive):
             raise ConfigError(f"register: steps, distances and tolerances must be > 0: {self}")
-        if not 0.0 < self.min_fitness <= 1.0 or not 0.0 <= self.min_margin < 1.0:
-            raise ConfigError("register: min_fitness must be in (0, 1], min_margin in [0, 1)")
+        if not (0.0 < self.min_fitness <= 1.0 and 0.0 <= self.min_score <= 1.0
+                and 0.0 <= self.min_margin < 1.0):
+            raise ConfigError("register: min_fitness must be in (0, 1], min_score in [0, 1], "
+                              "min_margin in [0, 1)")
         if self.symmetry_order < 1 or self.max_starts < 1 or self.model_points < 100:
             raise ConfigError("register: symmetry_order and max_starts >= 1, model_points >= 100")
         if self.cloud_format not in ("ply", "pcd"):
@@ -237,17 +242,19 @@ def _chroma(rgb: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _starts(clusters: list[NDArray[np.float32]], model: ScanModel, cfg: RegisterConfig
             ) -> list[NDArray[np.float64]]:
-    """Start positions (x, y) over the clusters that could hold the object: one at a cluster
-    no wider than the object, a grid over a wider one; the most supported first."""
+    """Start positions (x, y) over the clusters that could hold the object: one at each
+    cluster no wider than the object (all of them first), then a grid over the wider ones (the
+    object among clutter it touches), the most supported first, up to ``max_starts``."""
     r = model.radius_m
-    starts: list[tuple[int, NDArray[np.float64]]] = []
+    single: list[tuple[int, NDArray[np.float64]]] = []
+    grid: list[tuple[int, NDArray[np.float64]]] = []
     for c in clusters:
         if len(c) < 30:
             continue
         xy = c[:, :2].astype(np.float64)
         mid = np.median(xy, axis=0)
         if np.linalg.norm(xy - mid, axis=1).max() <= 1.5 * r:
-            starts.append((len(c), mid))
+            single.append((len(c), mid))
             continue
         lo, hi = xy.min(axis=0), xy.max(axis=0)
         step = max(r, 0.02)
@@ -256,9 +263,10 @@ def _starts(clusters: list[NDArray[np.float32]], model: ScanModel, cfg: Register
         for g in np.stack(np.meshgrid(gx, gy), -1).reshape(-1, 2):
             n = int((np.linalg.norm(xy - g, axis=1) < r).sum())
             if n >= 30:
-                starts.append((n, g))
-    starts.sort(key=lambda s: -s[0])
-    return [s for _, s in starts[: cfg.max_starts]]
+                grid.append((n, g))
+    single.sort(key=lambda s: -s[0])
+    grid.sort(key=lambda s: -s[0])
+    return [s for _, s in (single + grid)[: cfg.max_starts]]
 
 
 class _Fitter:
@@ -428,7 +436,7 @@ def register_cloud(points_xyzrgb_c: NDArray[np.floating], T_c2b: NDArray[np.floa
     s, fit, rmse, best = scored[0]
     rivals = [r for r in scored[1:] if _distinct(r[3], best, cfg)]
     rival = rivals[0] if rivals else (0.0, 0.0, float("nan"), nan4)
-    reason = "poor_fit" if fit < cfg.min_fitness else ""
+    reason = "poor_fit" if fit < cfg.min_fitness or s < cfg.min_score else ""
     reg = Registration(False, reason, best, s, fit, rmse, rival[0], rival[3], len(starts))
     if not reason and reg.margin < cfg.min_margin:
         reason = "ambiguous"
@@ -437,7 +445,8 @@ def register_cloud(points_xyzrgb_c: NDArray[np.floating], T_c2b: NDArray[np.floa
 
 def _scored_fits(fitter: _Fitter, starts: list[NDArray[np.float64]], plane: Any,
                  cfg: RegisterConfig) -> list[tuple[float, float, float, NDArray[np.float64]]]:
-    """The multi-start: upright ICP at every start and yaw; the best distinct fits in shape,
+    """The multi-start: upright ICP at every start and yaw; the best distinct fits (in shape
+    and colour),
     and the best turned about its axis, refined (all points, then in colour where that scores
     better); (score, fitness, rmse_m, T_o2b) of each, best first. A fit that leans more than
     ``max_tilt_deg`` is stood upright where it is (the object stands)."""
@@ -463,7 +472,7 @@ def _scored_fits(fitter: _Fitter, starts: list[NDArray[np.float64]], plane: Any,
             x, y = xy - Rz @ model.centre_xy_o
             T = stand(fitter.icp(on_bench(float(x), float(y), a), target, (0.02, 0.01),
                                  thin=_COARSE_THIN))
-            fits.append((fitter.score(T, thin=_COARSE_THIN)[1], T, target))
+            fits.append((fitter.score(T, thin=_COARSE_THIN)[0], T, target))
     fits.sort(key=lambda f: -f[0])
     picked: list[tuple[NDArray[np.float64], Any]] = []
     for _, T, target in fits:
