@@ -17,7 +17,7 @@ from lab_scenes import lab, mallet
 
 from posevox.cli.main import main
 from posevox.data import Dataset
-from posevox.errors import ConfigError, LabellingError
+from posevox.errors import ConfigError, InputError, LabellingError
 from posevox.frames import angle_diff_deg
 from posevox.lab.objects import load_mesh
 from posevox.scanlabel.register import (
@@ -135,7 +135,10 @@ def test_the_cli_registers_without_mocap(scene: dict, tmp_path: Path,
     assert rc != 0 and "--topic" in capsys.readouterr().err
 
 
-def test_bad_settings_are_refused() -> None:
+def test_bad_settings_and_clouds_are_refused(scene: dict) -> None:
+    model = ScanModel(load_mesh(scene["mesh"]), FAST.model_points)
+    with pytest.raises(InputError, match=r"\(N, 3\) or \(N, 6\)"):
+        register_cloud(np.zeros((10, 4)), scene["lab"].T_c2b, model, FAST)
     with pytest.raises(ConfigError):
         RegisterConfig(min_margin=1.0)
     with pytest.raises(ConfigError):

@@ -413,6 +413,9 @@ def register_cloud(points_xyzrgb_c: NDArray[np.floating], T_c2b: NDArray[np.floa
     cfg = cfg or RegisterConfig()
     T_c2b = check_T(T_c2b, "T_c2b")
     P = np.asarray(points_xyzrgb_c, np.float32)
+    if P.ndim != 2 or P.shape[1] not in (3, 6):
+        raise InputError(f"register: a cloud must be (N, 3) or (N, 6) x, y, z[, r, g, b], "
+                         f"got shape {P.shape}")
     P = P[np.isfinite(P[:, :3]).all(axis=1)]
     if P.shape[1] < 6:
         P = np.hstack([P[:, :3], np.full((len(P), 3), 0.5, np.float32)])
