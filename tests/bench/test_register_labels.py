@@ -52,7 +52,8 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return base
 
 
-def test_real_frames_are_registered_against_their_truth(tiny: Path, capsys) -> None:
+def test_real_frames_are_registered_against_their_truth(
+        tiny: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tiny / "real.json"
     rc = rl.main(["real", "--frames", str(tiny / "frames"), "--scans", str(tiny / "scans"),
                   "--config", FAST, "--out", str(out)])
