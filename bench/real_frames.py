@@ -499,13 +499,14 @@ def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
 
 
 def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
-                  scans: Path, pictures: Path | None = None, camera: str | None = None
-                  ) -> list[dict[str, Any]]:
-    """Every frame of a case through its run, in every variant; stats and pictures."""
+                  scans: Path, pictures: Path | None = None, camera: str | None = None,
+                  check_turn: bool = False) -> list[dict[str, Any]]:
+    """Every frame of a case through its run, in every variant; stats and pictures.
+    ``check_turn``: the yaw's shape check on, as ``posevox predict`` answers."""
     from posevox.lab.objects import load_mesh
     from posevox.runtime import Estimator
 
-    est = Estimator.load(run, backend="torch")
+    est = Estimator.load(run, backend="torch", check_turn=check_turn)
     out = []
     for frame in frames:
         mesh = load_mesh(scan_path(scans, frame.obj))
@@ -737,6 +738,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", nargs="*", choices=sorted(RECIPES),
                     help="lab: only these recipes' runs (default every finished one)")
     ap.add_argument("--no-pictures", action="store_true")
+    ap.add_argument("--check-turn", action="store_true",
+                    help="eval: the yaw's shape check on, as posevox predict answers (the "
+                    "report is WORK/report_RECIPE+check_turn.json)")
     ap.add_argument("--progress", action="store_true")
     a = ap.parse_args(argv)
     if a.stage == "import-npz":  # --frames: the folder of captures; writes WORK/frames
@@ -772,12 +776,14 @@ def main(argv: list[str] | None = None) -> int:
         run = train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs)
         if a.stage == "eval":
             pics = None if a.no_pictures else a.work / "pictures"
-            rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans, pictures=pics,
-                                  camera=a.camera)
+            rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans,
+                                  pictures=None if a.check_turn else pics, camera=a.camera,
+                                  check_turn=a.check_turn)
     if a.stage == "eval":
-        report = {"recipe": a.recipe, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
+        name = a.recipe + ("+check_turn" if a.check_turn else "")
+        report = {"recipe": name, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
                   "summary": summary(rows), "commit": _commit()}
-        _write_json(a.out or a.work / f"report_{a.recipe}.json", report)
+        _write_json(a.out or a.work / f"report_{name}.json", report)
         print(table([report]))
         print(json.dumps(report["summary"]))
     return 0

@@ -133,6 +133,10 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     assert rf.main(["eval", *args, "--no-pictures"]) == 0
     assert (work / "runs" / "baseline" / "s_box" / "stats.json").stat().st_mtime == mtime
     assert rf.main(["table", "--work", str(work)]) == 0
+    # as posevox predict answers (the yaw's shape check on): its own report beside the other
+    assert rf.main(["eval", *args, "--check-turn"]) == 0
+    turned = json.loads((work / "report_baseline+check_turn.json").read_text())
+    assert turned["recipe"] == "baseline+check_turn" and len(turned["frames"]) == 2
     # the no-loss check on the lab: the run on its own lab set's test split
     assert rf.main(["lab", *args]) == 0
     (lab,) = json.loads((work / "lab_check.json").read_text())["rows"]
