@@ -113,6 +113,10 @@ def test_a_folder_of_clouds_becomes_a_dataset_and_the_cli_says_what_it_kept(
         register_recording(clouds, scene["mesh"], lab_.T_c2b, "mallet", tmp_path / "none",
                            cfg=FAST)
     assert not (tmp_path / "none").exists()
+    # a built-in object's name serves as the scan (here nothing stands on the bench)
+    with pytest.raises(LabellingError, match="nothing_on_bench 1"):
+        register_recording(clouds / "001.ply", "detergent", lab_.T_c2b, "detergent",
+                           tmp_path / "builtin", cfg=FAST)
 
 
 def test_the_cli_registers_without_mocap(scene: dict, tmp_path: Path,

@@ -32,7 +32,7 @@ def register(sub: Any) -> None:
         "--register",
         metavar="MESH",
         help="no MoCap: register this coloured scan of the object (PLY, OBJ, ...; its own "
-        "frame, metres) onto every cloud, offline",
+        "frame, metres; or a built-in object's name) onto every cloud, offline",
     )
     p.add_argument(
         "--clouds",

@@ -539,7 +539,8 @@ def register_recording(
     Args:
         recording: a ROS 1 bag, ROS 2 bag folder, MCAP file, or a folder of PLY / PCD clouds
             or RGB-D pairs (what ``posevox run --source`` reads).
-        mesh_path: the object's coloured scan (PLY, OBJ, ...), in the object's frame, metres.
+        mesh_path: the object's coloured scan (PLY, OBJ, ...), in the object's frame, metres,
+            or a built-in object's name (``detergent``, ...).
         T_c2b: (4, 4) the camera pose in the base frame (metres).
         object_name: the dataset's object name.
         out: the dataset folder to create (refused if it exists and is not empty, unless
@@ -556,7 +557,7 @@ def register_recording(
     from posevox._io import atomic_write_text
     from posevox.data import DatasetInfo, DatasetWriter
     from posevox.data.format import INFO_FILE
-    from posevox.lab.objects import load_mesh
+    from posevox.lab.objects import make_object
     from posevox.labelling.label import atomic_dataset
     from posevox.sensing.sources import open_source
 
@@ -565,7 +566,7 @@ def register_recording(
     dest = Path(out)
     if dest.exists() and (not dest.is_dir() or any(dest.iterdir())) and not overwrite:
         raise InputError(f"{dest}: exists and is not empty; use --overwrite to replace it")
-    model = ScanModel(load_mesh(Path(mesh_path)), cfg.model_points)
+    model = ScanModel(make_object(os.fspath(mesh_path)), cfg.model_points)
     regs: list[Registration | None] = []
     dropped = dict.fromkeys(DROP_REASONS, 0)
     source = open_source(os.fspath(recording), topic=topic)
