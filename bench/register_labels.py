@@ -48,9 +48,7 @@ def row(reg: Any, truth: tuple[float, float, float], period_deg: float, name: st
     out: dict[str, Any] = {"cloud": name, "seconds": round(seconds, 2), **reg.to_json()}
     if np.isfinite(reg.T_o2b).all():
         e = float(np.hypot(reg.T_o2b[0, 3] - truth[0], reg.T_o2b[1, 3] - truth[1])) * 100
-        half = period_deg / 2
-        d = abs((float(angle_diff_deg(yaw_deg_from_T(reg.T_o2b), truth[2])) + half)
-                % period_deg - half)
+        d = abs(float(angle_diff_deg(yaw_deg_from_T(reg.T_o2b), truth[2], period_deg)))
         out.update(e_xy_cm=round(e, 3), e_yaw_deg=round(d, 2),
                    right=bool(e <= RIGHT_CM and d <= RIGHT_DEG),
                    wrong=bool(e > WRONG_CM or d > WRONG_DEG))
@@ -110,7 +108,8 @@ def lab(data: Path, mesh: Path | None, n: int, order: int, cfg: Any) -> list[dic
                          "name the scan with --mesh")
     model = ScanModel(load_mesh(mesh), cfg.model_points)
     order_ = ds.split_indices("test") if ds.has_split_column() else np.arange(len(ds))
-    idx = [int(i) for i in order_ if ds.present()[int(i)]][:n]
+    present = ds.present()
+    idx = [int(i) for i in order_ if present[int(i)]][:n]
     labels = ds.labels()
     rows = []
     for i in idx:

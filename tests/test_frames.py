@@ -86,6 +86,9 @@ def test_angle_diff_is_circular() -> None:
     assert frames.angle_diff_deg(355.0, 5.0) == pytest.approx(-10.0)
     assert frames.angle_diff_deg(5.0, 355.0) == pytest.approx(10.0)
     assert frames.angle_diff_deg(180.0, 0.0) == pytest.approx(-180.0)
+    # modulo a symmetry: a box turned half way is the same box
+    assert frames.angle_diff_deg(178.0, 0.0, period_deg=180.0) == pytest.approx(-2.0)
+    assert frames.angle_diff_deg(10.0, 265.0, period_deg=90.0) == pytest.approx(15.0)
     np.testing.assert_allclose(frames.wrap_deg([-10.0, 370.0]), [350.0, 10.0])
 
 

@@ -247,10 +247,12 @@ def wrap_deg(angle_deg: ArrayLike) -> NDArray[np.float64]:
     return np.mod(np.asarray(angle_deg, dtype=np.float64), 360.0)
 
 
-def angle_diff_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> NDArray[np.float64]:
-    """The signed circular difference ``a - b`` in [-180, 180) degrees."""
+def angle_diff_deg(a_deg: ArrayLike, b_deg: ArrayLike, period_deg: float = 360.0
+                   ) -> NDArray[np.float64]:
+    """The signed circular difference ``a - b`` in [-period/2, period/2) degrees (``period_deg``
+    180 for an object that looks the same turned half way, and so on)."""
     d = np.asarray(a_deg, dtype=np.float64) - np.asarray(b_deg, dtype=np.float64)
-    return np.mod(d + 180.0, 360.0) - 180.0
+    return np.mod(d + period_deg / 2.0, period_deg) - period_deg / 2.0
 
 
 def yaw_to_sector(yaw_deg: ArrayLike, n_sectors: int = N_SECTORS) -> NDArray[np.int64]:

@@ -195,14 +195,7 @@ def segment_object(
     points_b: ArrayLike, workspace: Workspace, cfg: SegmentConfig | None = None
 ) -> Segment:
     """Cut the object out of a base-frame cloud: the largest cluster of
-    :func:`clusters_above_bench`.
-
-    Args:
-        points_b: (N, 3) or (N, 6) base-frame points (metres; r, g, b in [0, 1]); NaN rows are
-            dropped.
-        workspace: x, y bounds and the top of the volume to search (its floor is not used: the
-            plane is).
-        cfg: see :class:`SegmentConfig`.
+    :func:`clusters_above_bench` (which takes the same arguments).
 
     Returns:
         A :class:`Segment` (empty ``points_b`` where nothing stands above the bench).

@@ -11,8 +11,8 @@ Per cloud, in the calibrated base frame:
    over it.
 2. **Multi-start, upright.** At each start, the scan stands on the bench at a yaw every
    ``yaw_step_deg``; the scan's side facing the camera is fitted to the cloud around the start
-   by point-to-point ICP (coarse, then fine). Fits that lean more than ``max_tilt_deg`` are
-   dropped: the object stands.
+   by point-to-point ICP (coarse, then fine). A fit that leans more than ``max_tilt_deg`` is
+   stood upright where it is: the object stands.
 3. **Colour.** The best distinct fits are refined by coloured ICP (Open3D's, Park et al. 2017)
    and scored: the share of the scan's camera-facing points with a cloud point within
    ``inlier_m`` whose chromaticity agrees within ``colour_tol`` after one gain per channel
@@ -42,7 +42,14 @@ from numpy.typing import NDArray
 
 from posevox.config import config_to_dict
 from posevox.errors import ConfigError, InputError, LabellingError
-from posevox.frames import check_T, yaw_deg_from_T
+from posevox.frames import (
+    T_from_xyz_yaw,
+    angle_diff_deg,
+    check_T,
+    rot_z,
+    tilt_deg_from_T,
+    yaw_deg_from_T,
+)
 from posevox.geometry.bench import SegmentConfig, clusters_above_bench
 from posevox.sensing.camera import Intrinsics
 from posevox.workspace import DEFAULT_WORKSPACE, Workspace
@@ -79,7 +86,8 @@ class RegisterConfig:
             modulo ``symmetry_order``) are distinct answers.
         symmetry_order: the object's yaw symmetry the labels may not tell apart (2: a box
             turned 180 degrees is the same box); 1 = none.
-        max_tilt_deg: fits leaning more than this are dropped (the object stands).
+        max_tilt_deg: a fit leaning more than this is stood upright where it is (the object
+            stands).
         colour: score (and refine) with colour; False = shape alone.
         colour_tol: chromaticity distance counted as agreeing.
         max_starts: at most this many start positions a cloud.
@@ -127,7 +135,7 @@ class ScanModel:
 
     Args:
         mesh: a coloured trimesh in the object's frame (metres), e.g.
-            :func:`posevox.lab.objects.load_mesh`.
+            :func:`posevox.lab.objects.make_object`.
         n: points sampled on its surface (by area).
         seed: the sampling's seed.
     """
@@ -223,18 +231,6 @@ def _pcd(points: NDArray[np.floating], rgb: NDArray[np.floating] | None = None) 
     return pc
 
 
-def _upright(x: float, y: float, z: float, yaw_rad: float) -> NDArray[np.float64]:
-    T = np.eye(4)
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    T[:3, 3] = (x, y, z)
-    return T
-
-
-def _tilt_deg(T: NDArray[np.float64]) -> float:
-    return float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
-
-
 def _chroma(rgb: NDArray[np.float64]) -> NDArray[np.float64]:
     s = rgb.sum(axis=1, keepdims=True)
     return rgb[:, :2] / np.maximum(s, 1e-6)
@@ -308,7 +304,8 @@ class _Fitter:
 
     def colour_icp(self, T: NDArray[np.float64], target: Any) -> NDArray[np.float64]:
         """Coloured ICP from ``T`` (kept as it was where Open3D cannot fit)."""
-        target.estimate_normals(self._reg_search())
+        if not target.has_normals():  # a start's cloud serves several candidates
+            target.estimate_normals(self._reg_search())
         src = self._source(T, colour=True)
         src.estimate_normals(self._reg_search())
         try:
@@ -385,7 +382,7 @@ def _turned(T: NDArray[np.float64], centre_xy_o: NDArray[np.float64], deg: float
             ) -> NDArray[np.float64]:
     """``T`` turned by ``deg`` about the object's vertical axis through its body centre."""
     c = np.r_[centre_xy_o, 0.0]
-    Rz = _upright(0.0, 0.0, 0.0, math.radians(deg))[:3, :3]
+    Rz = rot_z(math.radians(deg))
     out = T.copy()
     out[:3, :3] = T[:3, :3] @ Rz
     out[:3, 3] = T[:3, 3] + T[:3, :3] @ c - out[:3, :3] @ c
@@ -393,8 +390,8 @@ def _turned(T: NDArray[np.float64], centre_xy_o: NDArray[np.float64], deg: float
 
 
 def _distinct(a: NDArray[np.float64], b: NDArray[np.float64], cfg: RegisterConfig) -> bool:
-    period = 360.0 / cfg.symmetry_order
-    dyaw = abs((yaw_deg_from_T(a) - yaw_deg_from_T(b) + period / 2) % period - period / 2)
+    dyaw = abs(float(angle_diff_deg(yaw_deg_from_T(a), yaw_deg_from_T(b),
+                                    period_deg=360.0 / cfg.symmetry_order)))
     return bool(np.hypot(*(a[:2, 3] - b[:2, 3])) >= cfg.distinct_m or dyaw >= cfg.distinct_deg)
 
 
@@ -457,10 +454,10 @@ def _scored_fits(fitter: _Fitter, starts: list[NDArray[np.float64]], plane: Any,
 
     def on_bench(x: float, y: float, yaw_rad: float) -> NDArray[np.float64]:
         z = -(plane.offset_m + n[0] * x + n[1] * y) / n[2] + model.rest_z_m
-        return _upright(x, y, z, yaw_rad)
+        return T_from_xyz_yaw(x, y, z, yaw_rad)
 
     def stand(T: NDArray[np.float64]) -> NDArray[np.float64]:
-        if _tilt_deg(T) <= cfg.max_tilt_deg:
+        if float(tilt_deg_from_T(T)) <= cfg.max_tilt_deg:
             return T
         return on_bench(float(T[0, 3]), float(T[1, 3]), math.radians(yaw_deg_from_T(T)))
 
