@@ -251,7 +251,8 @@ def run_child(bag: Path, runs: list[str], variant: str, frames: int, threads: in
 def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
     """Medians over the bag's first ``n`` clouds of what the stages move: points in the cloud,
     those the ray cut reads (:mod:`posevox.voxels.rays`), in the level box, in the workspace;
-    occupied cells of the workspace grid and of the crop; stage-2 rows (candidates x passes)."""
+    occupied cells of the workspace grid and of the crop; stage-2 rows at most (the first pass at
+    every candidate, the refining passes at the chosen one: candidates + passes - 1)."""
     from posevox.runtime import Estimator
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import PEAK_FLOOR, crop_cells, to_base
@@ -285,7 +286,7 @@ def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
         rows.append({"n_cloud": len(P), "n_read": len(P) * (1.0 if sp is None else sp.share),
                      "n_box": len(Pb), "n_workspace": len(W),
                      "cells_workspace": len(g[0].cells), "cells_crop": len(crops[0].cells),
-                     "stage2_rows": cand * passes, "passes": passes})
+                     "stage2_rows": cand + passes - 1, "passes": passes})
     src.close()
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 

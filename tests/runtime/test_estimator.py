@@ -80,6 +80,49 @@ def test_stage1_peaks_choose_the_candidate_stage2_is_surest_of(
         assert math.isfinite(p.x_m) and 0.0 <= p.confidence <= 1.0
 
 
+def test_refining_passes_run_at_the_chosen_candidate_and_stop_when_still(
+    run_and_data: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from posevox.runtime import pipeline
+
+    run, _ = run_and_data
+    est = Estimator.load(run, stage1_peaks=3)
+    cfg = est.config
+    assert cfg.voxel.crop_box_m is not None and est.net2.refines
+    T = camera_T_c2b()
+    P = scene_points_c(np.random.default_rng(4), 0.3, 0.25, 40.0, T, distractor_xy=(0.7, 0.3))
+    Pb = P[np.isfinite(P[:, 0])].copy()
+    Pb[:, :3] = Pb[:, :3] @ T[:3, :3].T + T[:3, 3]
+    grid, n_ws = est.workspace_voxels([Pb, Pb])
+    rows: list[int] = []
+    real_pass = pipeline._pass
+
+    def counted(net2: object, points_b: list[object], centre: np.ndarray, *a: object) -> object:
+        rows.append(len(centre))
+        return real_pass(net2, points_b, centre, *a)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pipeline, "_pass", counted)
+
+    def chain(stop_cells: float) -> pipeline.ChainResult:
+        rows.clear()
+        monkeypatch.setattr(pipeline, "REFINE_STOP_CELLS", stop_cells)
+        assert cfg.voxel.crop_box_m is not None
+        return run_nets(est.net1, est.net2, grid, n_ws, [Pb, Pb], workspace=cfg.workspace,
+                        crop_box_m=cfg.voxel.crop_box_m, crop_shape_xyz=cfg.voxel.crop_shape_xyz,
+                        count_mode=cfg.voxel.count_mode, refine_passes=3, device=est.device,
+                        peaks=3)
+
+    every = chain(0.0)  # every pass: the first at each candidate, two more at the chosen ones
+    assert len(rows) == 3 and rows[0] >= 2 and rows[1:] == [2, 2]
+    assert every.xy_m.shape == (2, 2) and every.crop_centre_xy_m is not None
+    np.testing.assert_allclose(every.xy_m[0], every.xy_m[1])  # the same cloud twice
+    assert not np.allclose(every.crop_centre_xy_m, every.xy1_m)  # the crops moved
+    still = chain(1e9)  # no residual is ever big enough to move the crop: one pass
+    assert rows == [rows[0]] and still.crop_centre_xy_m is not None
+    np.testing.assert_allclose(still.crop_centre_xy_m, still.xy1_m)
+    assert not np.allclose(still.xy_m, still.xy1_m)  # its residual is still added
+
+
 def test_bare_bench_has_low_confidence(run_and_data: tuple[Path, Path]) -> None:
     run, _ = run_and_data
     est = Estimator.load(run)

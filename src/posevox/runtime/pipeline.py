@@ -297,8 +297,9 @@ def run_nets(
         n_ws: (B,) points that fell in each grid.
         points_b: the B base-frame clouds the crops are cut from.
         peaks: stage-1 candidates per cloud (:meth:`TranslationNet.decode_peaks`). With more
-            than one, stage 2 runs at each and the answer is the candidate with the highest
-            ``sqrt(peak confidence) x stage-2 confidence``: stage 2 has only seen the object
+            than one, stage 2's first pass runs at each (one batch), the answer is the
+            candidate with the highest ``sqrt(peak confidence) x stage-2 confidence`` and only
+            it gets the refining passes (:func:`_stage2`): stage 2 has only seen the object
             in its crops, so it tells the object from another thing that took stage 1's
             highest peak (``bench/sim_to_real.py peaks``). ``conf1`` is then the peaks' summed
             confidence times the chosen one's share of ``peak x stage-2`` confidence (at least
@@ -364,6 +365,67 @@ def _stage1(
             None if a1 is None else a1.double().cpu().numpy(), out1)
 
 
+# Refining passes stop for a candidate whose last residual moved its crop by less than this share
+# of a crop cell (x, y): its next crop would hold the same cells, and the next pass the same answer
+# within the cell's quantisation.
+REFINE_STOP_CELLS = 0.5
+
+
+@dataclass
+class _Pass:
+    """One stage-2 pass on R crops: its (R,) yaw (degrees) and confidence, (R, 2) residual
+    (metres; zeros for a net that does not refine), (R,) points per crop, and the
+    :func:`posevox.nets.yaw_confidence` modes, (R, 72) sector probabilities and offsets."""
+
+    yaw: NDArray[np.float64]
+    conf2: NDArray[np.float64]
+    dxy: NDArray[np.float64]
+    n_crop: NDArray[np.int64]
+    modes: dict[str, NDArray[np.float64]]
+    probs: NDArray[np.float64]
+    offsets: NDArray[np.float64] | None
+
+    def take(self, rows: NDArray[np.int64]) -> _Pass:
+        return _Pass(self.yaw[rows], self.conf2[rows], self.dxy[rows], self.n_crop[rows],
+                     {k: v[rows] for k, v in self.modes.items()}, self.probs[rows],
+                     None if self.offsets is None else self.offsets[rows])
+
+    def put(self, rows: NDArray[np.int64], new: _Pass) -> None:
+        """Rows ``rows`` replaced by ``new``'s (in that order)."""
+        for name in ("yaw", "conf2", "dxy", "n_crop", "probs", "offsets"):
+            a = getattr(self, name)
+            if a is not None:
+                a[rows] = getattr(new, name)
+        for k, v in self.modes.items():
+            v[rows] = new.modes[k]
+
+
+def _pass(
+    net2: RotationNet, points_b: Sequence[NDArray[np.float32]], centre: NDArray[np.float64],
+    z0: float, crop_box_m: tuple[float, float, float], crop_shape_xyz: tuple[int, int, int],
+    count_mode: str, device: torch.device, times_ms: dict[str, float] | None, cells: bool,
+) -> _Pass:
+    """Stage 2 on one batch of crops, each of ``points_b[i]`` centred on ``centre[i]``."""
+    with stage_timer(times_ms, "crop_voxels"):
+        make = crop_cells if cells else crop_batch
+        crops, n_crop = make(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
+    with stage_timer(times_ms, "stage2"):
+        if cells:
+            out2 = net2.forward_cells(crops)  # type: ignore[operator]
+        else:
+            out2 = net2(torch.from_numpy(crops).to(device))
+        yaw_t, dxy_t, conf2_t = net2.decode(out2)
+        probs_t = torch.softmax(out2["logits"].double(), dim=1)
+        return _Pass(
+            yaw_t.double().cpu().numpy(), conf2_t.double().cpu().numpy(),
+            dxy_t.double().cpu().numpy() if net2.refines else np.zeros((len(centre), 2)),
+            np.asarray(n_crop, np.int64),
+            {k: v.cpu().numpy() for k, v in yaw_confidence(probs_t).items()},
+            probs_t.cpu().numpy(),
+            out2["offset"].double().cpu().numpy() if "offset" in out2 else None,
+        )
+
+
 def _stage2(
     net2: RotationNet, points_b: Sequence[NDArray[np.float32]], xy1: NDArray[np.float64],
     conf1: NDArray[np.float64], k: int, z0: float, crop_box_m: tuple[float, float, float],
@@ -372,52 +434,41 @@ def _stage2(
 ) -> ChainResult:
     """Stage 2 on the k candidates of each of B clouds (``xy1`` (B * k, 2), ``conf1``) and the
     best candidate of each (see :func:`run_nets`); ``n_workspace`` and ``absent1`` are left
-    for the caller."""
+    for the caller.
+
+    The first pass runs at every candidate (one batch) and chooses each cloud's; the refining
+    passes run at the chosen ones only, each re-cropping at the refined position, and stop for
+    a candidate whose residual moved its crop by less than :data:`REFINE_STOP_CELLS` of a cell.
+    """
     n_b = len(points_b)
+    if not n_b:
+        return ChainResult(xy1, conf1, xy1.copy(), np.zeros(0), np.zeros(0),
+                           np.zeros(0, np.int64), np.zeros(0, np.int64),
+                           crop_centre_xy_m=xy1.copy())
     rows = np.arange(len(xy1))
     if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
         rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
-        points_b = [points_b[int(r) // k] for r in rows]
-        xy1 = xy1[rows]
-    centre = xy1.copy()
-    xy = xy1.copy()
-    passes = max(1, refine_passes) if net2.refines else 1
-    yaw = conf2 = np.zeros(len(points_b))
-    modes: dict[str, torch.Tensor] = {}
-    n_crop = np.zeros(len(points_b), np.int64)
-    probs = offsets = None
     cells = cells is not False and takes_cells(net2)
-    for p in range(passes if len(points_b) else 0):
-        with stage_timer(times_ms, "crop_voxels"):
-            make = crop_cells if cells else crop_batch
-            crops, n_crop = make(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
-        with stage_timer(times_ms, "stage2"):
-            if cells:
-                out2 = net2.forward_cells(crops)  # type: ignore[operator]
-            else:
-                out2 = net2(torch.from_numpy(crops).to(device))
-            yaw_t, dxy_t, conf2_t = net2.decode(out2)
-            yaw = yaw_t.double().cpu().numpy()
-            conf2 = conf2_t.double().cpu().numpy()
-            probs_t = torch.softmax(out2["logits"].double(), dim=1)
-            modes = yaw_confidence(probs_t)
-            probs = probs_t.cpu().numpy()
-            offsets = out2["offset"].double().cpu().numpy() if "offset" in out2 else None
-        if net2.refines and refine_passes >= 1:
-            xy = centre + dxy_t.double().cpu().numpy()
-            if p + 1 < passes:
-                centre = xy.copy()
-    m = {name: v.cpu().numpy() for name, v in modes.items()}
-    if k > 1 and n_b:  # the best candidate of each cloud
-        pick, conf1 = _best_candidates(conf1, conf2, rows, n_b, k)
-        xy1, xy, yaw, conf2, centre = (a[pick] for a in (xy1, xy, yaw, conf2, centre))
-        n_crop = n_crop[pick]
-        m = {name: v[pick] for name, v in m.items()}
-        probs = None if probs is None else probs[pick]
-        offsets = None if offsets is None else offsets[pick]
+    args = (z0, crop_box_m, crop_shape_xyz, count_mode, device, times_ms, cells)
+    centre = xy1[rows].copy()
+    last = _pass(net2, [points_b[int(r) // k] for r in rows], centre, *args)
+    if k > 1:  # each cloud's best candidate, from the first pass
+        pick, conf1 = _best_candidates(conf1, last.conf2, rows, n_b, k)
+        xy1, centre, last = xy1[rows[pick]], centre[pick], last.take(pick)
+    refine = net2.refines and refine_passes >= 1
+    stop_m = REFINE_STOP_CELLS * min(b / n for b, n in zip(crop_box_m[:2], crop_shape_xyz[:2]))
+    moving = np.arange(n_b)
+    for _ in range(max(1, refine_passes) - 1 if refine else 0):
+        moving = moving[np.linalg.norm(last.dxy[moving], axis=1) >= stop_m]
+        if not len(moving):
+            break
+        centre[moving] += last.dxy[moving]
+        last.put(moving, _pass(net2, [points_b[int(i)] for i in moving], centre[moving], *args))
+    xy = centre + last.dxy if refine else xy1.copy()
     res = ChainResult(
-        xy1, conf1, xy, yaw % 360.0, conf2, np.zeros(n_b, np.int64), n_crop,
-        m.get("peak_mass"), m.get("rival_mass"), m.get("rival_offset_deg"), probs, offsets,
+        xy1, conf1, xy, last.yaw % 360.0, last.conf2, np.zeros(n_b, np.int64), last.n_crop,
+        last.modes.get("peak_mass"), last.modes.get("rival_mass"),
+        last.modes.get("rival_offset_deg"), last.probs, last.offsets,
     )
     res.crop_centre_xy_m = centre
     return res
