@@ -88,6 +88,16 @@ RECIPES: dict[str, dict[str, Any]] = {
         "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
                               "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
     },
+    "backgrounds": {
+        "doc": "the baseline's generate options and `--backgrounds CAPTURES` (the object "
+               "rendered into real captures, hidden by the real depth; here the frames of the "
+               "other dev scene, the case's object cut out, moved into this camera: no frame "
+               "of the case's own scene), and the robust recipe's training",
+        "generate": {"camera": "xtion", "n_distractors": 4, "real_distractors": True,
+                     "markers": True, "backgrounds": "other_scenes"},
+        "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
+                              "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
+    },
     "colour": {
         "doc": "the clutter recipe's lab sets and training, with the colours of other cameras "
                "(saturation 1 +- 0.5, per-channel gain 1 +- 0.25)",
@@ -199,6 +209,8 @@ def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: 
         fields["distractors_from"] = str(scans)
     for key, value in spec.get("lab", {}).items():
         fields[key] = value
+    if spec.get("backgrounds") == "other_scenes":
+        fields["backgrounds_from"] = str(other_scene_captures(work, frame, scans=scans))
     lab = LabConfig.for_camera(camera or spec.get("camera", "xtion"), T_c2b=frame.T_c2b,
                                intrinsics=frame.intrinsics, **fields)
     cfg = GenerateConfig(lab=lab, n=n, seed=seed, negatives=float(spec.get("negatives", 0.0)))
@@ -207,6 +219,36 @@ def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: 
     generate_dataset(cfg, root, mode=mode, progress=progress)
     (root / "real_frames.json").write_text(json.dumps({"n": n, "recipe": recipe}))
     return root
+
+
+def other_scene_captures(work: Path, frame: RealFrame, *, scans: Path) -> Path:
+    """The frames of every other scene beside ``frame``'s (its folder's siblings), each with
+    ``frame``'s object cut out (the points within :data:`OBJECT_TOL_M` of its scan at that
+    frame's ground truth), moved into ``frame``'s camera frame through both calibrations:
+    PLY clouds for ``generate --backgrounds``. None of them is of the case's own scene."""
+    from posevox.lab.objects import load_mesh
+    from posevox.sensing.files import read_cloud, write_ply
+
+    out = work / "backgrounds" / frame.case
+    scene = frame.name.rsplit("_", 1)[0]
+    others = [f for f in find_frames(frame.folder.parent) if f.name.rsplit("_", 1)[0] != scene]
+    if not others:
+        raise FileNotFoundError(f"{frame.folder.parent}: no frame of another scene than {scene}")
+    out.mkdir(parents=True, exist_ok=True)
+    mesh = load_mesh(scan_path(scans, frame.obj))
+    T_bg2c = np.linalg.inv(frame.T_c2b)
+    for folder in sorted({f.folder for f in others}):
+        target = out / f"{folder.name}.ply"
+        if target.is_file():
+            continue
+        P = read_cloud(folder / "scene.ply").points.astype(np.float32)
+        P = P[np.isfinite(P[:, :3]).all(axis=1)]
+        for g in (f for f in others if f.folder == folder and f.obj == frame.obj):
+            P = P[~object_mask(P, g, mesh)]
+        T = T_bg2c @ next(f for f in others if f.folder == folder).T_c2b
+        P[:, :3] = P[:, :3] @ T[:3, :3].T + T[:3, 3]
+        write_ply(target, P)
+    return out
 
 
 def train_run(work: Path, case: str, recipe: str, data: Path, *, progress: bool = False,
@@ -270,11 +312,7 @@ def near_table_mask(points_c: np.ndarray, frame: RealFrame, radius_m: float = 0.
 
 def project(points_c: np.ndarray, K: Any) -> tuple[np.ndarray, np.ndarray]:
     """Pixel (row, col) of each finite camera-frame point, and the finite mask."""
-    ok = np.isfinite(points_c[:, :3]).all(axis=1) & (points_c[:, 2] > 0)
-    z = np.where(ok, points_c[:, 2], 1.0)
-    u = np.round(points_c[:, 0] / z * K.fx + K.cx).astype(np.int64)
-    v = np.round(points_c[:, 1] / z * K.fy + K.cy).astype(np.int64)
-    ok &= (u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)
+    u, v, ok = K.pixels(points_c)
     return np.c_[v, u], ok
 
 

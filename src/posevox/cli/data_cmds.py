@@ -39,6 +39,12 @@ def register(sub: Any) -> None:
                      help="draw the distractors from the PLY / OBJ meshes (real scans, z up, "
                      "resting on z = 0) in DIR instead of coloured primitives; the object's own "
                      "file is left out")
+    gen.add_argument("--backgrounds", metavar="SRC", default=None,
+                     help="real captures of your cell from this camera (--calib), empty or "
+                     "cluttered, without the object: a folder of PLY / PCD clouds, RGB-D PNG "
+                     "pairs or .npz captures, or a recording; each sample renders the object "
+                     "into one of them on free bench, hidden by the real depth in front of it "
+                     "(with --negatives, the scenes without it are real)")
     gen.add_argument("--negatives", type=float, default=0.0, metavar="FRACTION",
                      help="this share of the samples are scenes without the object (labels.csv "
                      "present = 0, no label), default 0")
@@ -108,6 +114,7 @@ def _generate(args: argparse.Namespace) -> int:
         "n_distractors": n_distractors,
         "distractors_near": args.distractors_near,
         "distractors_from": args.distractors_from,
+        "backgrounds_from": args.backgrounds,
         "randomise": _randomisation(args.randomise),
     }
     if args.workspace is not None:

@@ -187,8 +187,7 @@ def _noisy(T_true: NDArray[np.float64], noise: tuple[float, float],
 
 def _project(T_c2b: NDArray[np.float64], intr: Any, P_b: NDArray[np.float64]) -> NDArray:
     P_c = (invert(T_c2b) @ np.c_[P_b, np.ones(len(P_b))].T).T[:, :3]
-    z = np.where(P_c[:, 2] > 1e-6, P_c[:, 2], np.nan)
-    return np.stack([intr.fx * P_c[:, 0] / z + intr.cx, intr.fy * P_c[:, 1] / z + intr.cy], 1)
+    return np.asarray(intr.project(P_c))
 
 
 def _failure_picture(path: Path, rgb: NDArray[np.uint8] | None, lab: Any, footprint: NDArray,

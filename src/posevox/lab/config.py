@@ -55,6 +55,11 @@ class LabConfig:
         distractors_from: a folder of PLY / OBJ meshes (real scans, in their own colours) to
             draw the distractors from, instead of coloured primitives; the object's own file is
             left out.
+        backgrounds_from: real captures of the user's cell from this camera (anything
+            ``posevox.sensing.open_source`` reads: a folder of PLY / PCD clouds, RGB-D pairs or
+            ``.npz`` captures, a recording), camera frame; each sample renders the object into
+            one of them, occluded by the real depth (:mod:`posevox.lab.backgrounds`). The
+            camera and the bench are then the captures': ``randomise`` may not move them.
         bench_margin_m: the object footprint stays this far inside the placement area.
         bench_thickness_m: board thickness (its top is z = 0).
         floor_z_m: height of the floor under the bench, base frame; None = no floor.
@@ -83,6 +88,7 @@ class LabConfig:
     n_distractors: int = 0
     distractors_near: int = 0
     distractors_from: str | None = None
+    backgrounds_from: str | None = None
     bench_margin_m: float = 0.0
     bench_thickness_m: float = 0.02
     floor_z_m: float | None = -0.75
@@ -118,6 +124,11 @@ class LabConfig:
             raise ConfigError(f"lab.bench_thickness_m must be > 0, got {self.bench_thickness_m}")
         if self.floor_z_m is not None and not self.floor_z_m < -self.bench_thickness_m:
             raise ConfigError(f"lab.floor_z_m must be below the bench, got {self.floor_z_m}")
+        r = self.randomise
+        if self.backgrounds_from is not None and (
+                r.camera_shift_m or r.camera_turn_deg or r.bench_height_m or r.bench_tilt_deg):
+            raise ConfigError("lab.backgrounds_from: the real captures fix the camera and the "
+                              "bench; randomise.camera_* and randomise.bench_* must be 0")
         if isinstance(self.max_redraws, bool) or not 1 <= self.max_redraws <= 100_000:
             raise ConfigError(f"lab.max_redraws must be 1-100000, got {self.max_redraws}")
 

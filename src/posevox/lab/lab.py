@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError, InputError
 from posevox.frames import T_from_xyz_yaw, check_T, invert, yaw_deg_from_T
+from posevox.lab.backgrounds import Background, composite, load_backgrounds
 from posevox.lab.cell import Cell, cell_depth, draw_cell, scenery_bodies
 from posevox.lab.config import LabConfig
 from posevox.lab.mocap import marker_mesh, mocap_pose, place_markers
@@ -137,6 +138,8 @@ class Lab:
         self._stance = Stance(self.object_mesh) if cfg.randomise.object_tilt_deg > 0 else None
         self._nominal = Cell(renderer=self._renderer, camera=cfg.camera, light=cfg.light,
                                T_bench2b=np.eye(4), depth_model=cfg.depth_model)
+        self._backgrounds = [] if cfg.backgrounds_from is None else \
+            load_backgrounds(cfg.backgrounds_from, self.T_c2b, self.intrinsics)
 
     @property
     def T_c2b(self) -> NDArray[np.float64]:
@@ -172,8 +175,7 @@ class Lab:
         z = P[:, 2]
         if np.any(z < max(cam.min_range_m, 1e-3)) or np.any(z > cam.max_range_m):
             return False
-        u = intr.fx * P[:, 0] / z + intr.cx
-        v = intr.fy * P[:, 1] / z + intr.cy
+        u, v = intr.project(P).T
         return bool(np.all((u >= -0.5) & (u <= intr.width - 0.5)
                            & (v >= -0.5) & (v <= intr.height - 0.5)))
 
@@ -278,10 +280,13 @@ class Lab:
         scene = self._nominal if not self.cfg.randomise.active else \
             draw_cell(self.cfg, rng.spawn(1)[0], self._renderer, self._nthreads)
         redraws = dict.fromkeys(REDRAW_REASONS, 0)
+        bg = None  # a real capture of the cell to render into (its own child: a lab without
+        if self._backgrounds:  # backgrounds writes the same samples as before they existed)
+            bg = self._backgrounds[int(rng.spawn(1)[0].integers(len(self._backgrounds)))]
         if not present:
             layout = distractors if distractors is not None else self.place_distractors(
                 r_distractors, T_bench2b=scene.T_bench2b)
-            return self._capture(None, layout, r_mocap, r_sensor, scene, redraws)
+            return self._capture(None, layout, r_mocap, r_sensor, scene, redraws, bg)
         for _ in range(self.cfg.max_redraws):
             if pose is not None:
                 x, y, yaw = (float(v) for v in pose)
@@ -290,12 +295,15 @@ class Lab:
                     x, y, yaw = sample_upright_pose(self._footprint, r_pose,
                                                     self.cfg.bench_margin_m,
                                                     self.cfg.placement_area_m)
-                    if distractors is None or distractors.clear_of(x, y, self.object_radius_m):
+                    if (distractors is None or distractors.clear_of(
+                            x, y, self.object_radius_m)) and (bg is None or bg.clear_of(
+                                self._footprint, x, y, yaw, self.object_radius_m)):
                         break
                 else:
                     raise ConfigError(
                         f"{self.cfg.object}: no place on the bench clear of the "
                         f"{len(distractors or ())} distractors"
+                        + ("" if bg is None else f" and of the real clutter in {bg.name}")
                     )
             T_o2b = self._object_T(x, y, yaw, scene)
             if pose is None and not self._in_view(T_o2b, scene):
@@ -304,7 +312,7 @@ class Lab:
             layout = distractors if distractors is not None else self.place_distractors(
                 r_distractors, keep_out=[(x, y, self.object_radius_m)],
                 T_bench2b=scene.T_bench2b, object_pose=(x, y, yaw))
-            s = self._capture(T_o2b, layout, r_mocap, r_sensor, scene, redraws)
+            s = self._capture(T_o2b, layout, r_mocap, r_sensor, scene, redraws, bg)
             if pose is not None or s.n_object_px > 0:
                 return s
             redraws["no_visible_pixel"] += 1
@@ -351,6 +359,7 @@ class Lab:
         r_sensor: np.random.Generator,
         scene: Cell,
         redraws: dict[str, int],
+        background: Background | None = None,
     ) -> LabSample:
         bodies: list[tuple[Body, NDArray[np.float64]]] = []
         if T_o2b is not None:
@@ -368,9 +377,15 @@ class Lab:
         exact = np.where(valid, result.depth_m, np.float32(np.nan))
         is_object = (result.body_index == 0) if T_o2b is not None else \
             np.zeros(result.body_index.shape, dtype=bool)
+        rgb = sensor_rgb(result, scene.light, self.cfg.noise, r_rgb)
+        depth = cell_depth(self.cfg, result, scene, r_depth)
+        if background is not None:
+            rgb, depth, kept = composite(rgb, depth, exact, result.body_index, background)
+            is_object &= kept
+            exact = np.where(kept, exact, background.depth_m).astype(np.float32)
         return LabSample(
-            rgb=sensor_rgb(result, scene.light, self.cfg.noise, r_rgb),
-            depth_m=cell_depth(self.cfg, result, scene, r_depth),
+            rgb=rgb,
+            depth_m=depth,
             x_m=float(T_fit[0, 3]),
             y_m=float(T_fit[1, 3]),
             yaw_deg=yaw_deg_from_T(T_fit) if T_o2b is not None else math.nan,

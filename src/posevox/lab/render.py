@@ -245,8 +245,7 @@ class Renderer:
         P = self.corners_in(body, T_x2c)
         if np.any(P[:, 2] < 1e-3):  # a corner behind the camera: cast every ray
             return self._all
-        u = intr.fx * P[:, 0] / P[:, 2] + intr.cx
-        v = intr.fy * P[:, 1] / P[:, 2] + intr.cy
+        u, v = intr.project(P).T
         u0, u1 = max(int(np.floor(u.min())) - 1, 0), min(int(np.ceil(u.max())) + 2, intr.width)
         v0, v1 = max(int(np.floor(v.min())) - 1, 0), min(int(np.ceil(v.max())) + 2, intr.height)
         if u0 >= u1 or v0 >= v1:

@@ -354,25 +354,15 @@ class _View:
     def __init__(self, points_c: NDArray[np.float32], T_c2b: NDArray[np.float64],
                  intrinsics: Intrinsics) -> None:
         self.K, self.T_b2c = intrinsics, np.linalg.inv(T_c2b)
-        u, v, ok = self._pixels(points_c[:, :3].astype(np.float64))
+        u, v, ok = intrinsics.pixels(points_c)
         self.depth = np.full(intrinsics.height * intrinsics.width, np.inf)
         np.minimum.at(self.depth, v[ok] * intrinsics.width + u[ok], points_c[ok, 2])
-
-    def _pixels(self, Pc: NDArray[np.float64]
-                ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
-        z = np.where(Pc[:, 2] > 1e-6, Pc[:, 2], np.nan)
-        with np.errstate(invalid="ignore"):
-            u = np.round(Pc[:, 0] / z * self.K.fx + self.K.cx)
-            v = np.round(Pc[:, 1] / z * self.K.fy + self.K.cy)
-            ok = (u >= 0) & (u < self.K.width) & (v >= 0) & (v < self.K.height)
-        return (np.nan_to_num(u).astype(np.int64), np.nan_to_num(v).astype(np.int64),
-                ok & np.isfinite(z))
 
     def in_front(self, P_b: NDArray[np.float64], tol_m: float) -> NDArray[np.bool_]:
         """(N,) whether the camera has a return nearer than each base-frame point (by more
         than ``tol_m``): the point may be there, hidden."""
         Pc = P_b @ self.T_b2c[:3, :3].T + self.T_b2c[:3, 3]
-        u, v, ok = self._pixels(Pc)
+        u, v, ok = self.K.pixels(Pc)
         out = np.zeros(len(P_b), bool)
         out[ok] = self.depth[v[ok] * self.K.width + u[ok]] < Pc[ok, 2] - tol_m
         return out

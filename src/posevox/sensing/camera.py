@@ -53,6 +53,28 @@ class Intrinsics:
         """The 3x3 camera matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    def project(self, points_c: NDArray[np.floating], min_z_m: float = 1e-6
+                ) -> NDArray[np.float64]:
+        """(N, 2) pixel coordinates (u, v) of (N, >=3) camera-frame points (metres); NaN for a
+        point not in front of the camera (z <= ``min_z_m``) or not finite."""
+        P = np.asarray(points_c, np.float64)
+        with np.errstate(invalid="ignore"):
+            z = np.where(P[:, 2] > min_z_m, P[:, 2], np.nan)
+            return np.stack([self.fx * P[:, 0] / z + self.cx, self.fy * P[:, 1] / z + self.cy],
+                            axis=1)
+
+    def pixels(self, points_c: NDArray[np.floating], min_z_m: float = 1e-6
+               ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        """The pixel (column u, row v) each camera-frame point falls in (rounded to the nearest
+        centre) and whether it falls inside the image in front of the camera; u, v are 0 where
+        it does not."""
+        uv = np.rint(self.project(points_c, min_z_m))
+        with np.errstate(invalid="ignore"):
+            ok = (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (
+                uv[:, 1] < self.height)
+        uv = np.where(ok[:, None], uv, 0.0).astype(np.int64)
+        return uv[:, 0], uv[:, 1], ok
+
     def scaled(self, factor: float) -> Intrinsics:
         """The same camera sampled ``factor`` times as finely (0.25: a quarter of the pixels per
         side; 3: a 3 x 3 supersampling grid).
