@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from posevox.errors import ConfigError
+from posevox.frames import angle_diff_deg
 from posevox.grasp.strategies import GraspStrategy, StrategySet
 
 __all__ = ["DECLINE_RULES", "EXECUTE_RULES", "DecisionConfig", "GraspDecision", "decide_grasp",
@@ -189,7 +190,7 @@ def decide_grasp(pred: Any, strategies: StrategySet,
         if half <= dep.tolerance_deg and mass >= cfg.min_candidate_mass:
             # plan it at the arc's middle: the strategy turned about its axis by the difference
             period = dep.period_deg()
-            delta = (mid - float(pred.yaw_deg) + period / 2.0) % period - period / 2.0
+            delta = float(angle_diff_deg(mid, float(pred.yaw_deg), period))
             allowed.append(s.turned(delta))
             rules[s.name] = "yaw_tolerance"
             yaws[s.name] = float((pred.yaw_deg + delta) % 360.0)

@@ -13,7 +13,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError, InputError, PoseVoxError, RunError
-from posevox.frames import check_T
+from posevox.frames import angle_diff_deg, check_T
 from posevox.geometry.reference import read_reference
 from posevox.nets import RotationNet, TranslationNet, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
@@ -127,7 +127,7 @@ class Prediction:
             return None
         p = np.asarray(self.yaw_probs, np.float64)
         centres = np.arange(len(p)) * (360.0 / len(p))
-        d = (centres - yaw_deg + period_deg / 2.0) % period_deg - period_deg / 2.0
+        d = angle_diff_deg(centres, yaw_deg, period_deg)
         return float(min(1.0, p[np.abs(d) <= half_width_deg + 1e-9].sum()))
 
     @property
