@@ -194,3 +194,32 @@ def test_the_real_preset_is_the_robust_recipe() -> None:
     robust = replace(AugmentConfig(), **rf.RECIPES["robust"]["train"]["augment"])
     assert preset_config("real").augment == robust
     assert rf.RECIPES["robust"]["data_from"] == "baseline"
+
+
+def test_backgrounds_recipe_renders_into_the_other_scenes(tiny: Path, tmp_path: Path) -> None:
+    """The backgrounds recipe's captures are the frames of the other scenes only, the case's
+    object cut out, in the case's camera frame; its lab set is rendered into them."""
+    from posevox.data import Dataset
+    from posevox.sensing.files import read_cloud
+
+    frames_dir = tmp_path / "frames"
+    for f in (tiny / "frames").iterdir():
+        (frames_dir / f.name).mkdir(parents=True)
+        for p in f.iterdir():
+            (frames_dir / f.name / p.name).write_bytes(p.read_bytes())
+    _frame(frames_dir, tiny / "scans", "t_000001", (0.35, 0.2, 90.0))
+    frame = next(f for f in rf.find_frames(frames_dir) if f.name == "s_000001")
+    work = tmp_path / "work"
+    out = rf.other_scene_captures(work, frame, scans=tiny / "scans")
+    assert sorted(p.name for p in out.iterdir()) == ["t_000001.ply"]  # not its own scene
+    P = read_cloud(out / "t_000001.ply").points
+    whole = read_cloud(frames_dir / "t_000001" / "scene.ply").points
+    assert 0 < len(P) < len(whole)  # the box cut out, the bench kept
+    T = frame.T_c2b  # both scenes' camera is the same here
+    Pb = P[:, :3] @ T[:3, :3].T + T[:3, 3]
+    near = np.hypot(Pb[:, 0] - 0.35, Pb[:, 1] - 0.2) < 0.02
+    assert not (near & (Pb[:, 2] > 0.02)).any()
+    data = rf.lab_dataset(work, frame.case, frame, "backgrounds", scans=tiny / "scans", n=4)
+    ds = Dataset.open(data)
+    assert len(ds.samples) == 4
+    assert ds.info.extra["generator"]["lab"]["backgrounds_from"] == str(out)
