@@ -28,8 +28,8 @@ picture per frame (real and twin from above, each with stage 1's heatmap).
 Stages (each reused when its output is complete, so a killed job resumes):
 
     python bench/real_frames.py data  --work W [--recipe R]      # lab sets per case
-    python bench/real_frames.py train --work W [--recipe R]      # fast runs on them
-    python bench/real_frames.py eval  --work W [--recipe R]      # W/report_R.json
+    python bench/real_frames.py train --work W [--recipe R] [--seed S]  # fast runs on them
+    python bench/real_frames.py eval  --work W [--recipe R] [--seed S]  # W/report_R[_seedS].json
     python bench/real_frames.py table --work W                       # every recipe's report
 
 ``--frames DIR`` (default ``../shared/real/ycbv_dev``) takes any folder of such frames.
@@ -251,24 +251,30 @@ def other_scene_captures(work: Path, frame: RealFrame, *, scans: Path) -> Path:
     return out
 
 
+def run_name(recipe: str, seed: int = 0) -> str:
+    """The folder and report name of a recipe's runs trained with ``seed`` (the lab sets are
+    the same for every seed: only the training's draws change)."""
+    return recipe if seed == 0 else f"{recipe}_seed{seed}"
+
+
 def train_run(work: Path, case: str, recipe: str, data: Path, *, progress: bool = False,
-              epochs: int | None = None) -> Path:
+              epochs: int | None = None, seed: int = 0) -> Path:
     """The recipe's run of one case (reused when finished, resumed when killed)."""
     from dataclasses import replace
 
     from posevox.training import train
     from posevox.training.config import preset_config
 
-    root = work / "runs" / recipe / case
+    root = work / "runs" / run_name(recipe, seed) / case
     if (root / "stats.json").exists():
         return root
-    cfg = preset_config("fast", seed=0)
+    cfg = preset_config("fast", seed=seed)
     if epochs is not None:
         cfg = replace(cfg, stage1=replace(cfg.stage1, epochs=epochs),
                       stage2=replace(cfg.stage2, epochs=epochs))
     for section, values in RECIPES[recipe]["train"].items():
         cfg = replace(cfg, **{section: replace(getattr(cfg, section), **values)})
-    _log(f"train {recipe}/{case}")
+    _log(f"train {run_name(recipe, seed)}/{case}")
     train(data, root, config=cfg, progress=progress, resume=(root / "config.json").exists())
     return root
 
@@ -538,9 +544,11 @@ def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
 
 def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
                   scans: Path, pictures: Path | None = None, camera: str | None = None,
-                  check_turn: bool = False) -> list[dict[str, Any]]:
+                  check_turn: bool = False, name: str | None = None) -> list[dict[str, Any]]:
     """Every frame of a case through its run, in every variant; stats and pictures.
-    ``check_turn``: the yaw's shape check on, as ``posevox predict`` answers."""
+    ``check_turn``: the yaw's shape check on, as ``posevox predict`` answers; ``name``: the
+    rows' and pictures' name (default the recipe's)."""
+    name = name or recipe
     from posevox.lab.objects import load_mesh
     from posevox.runtime import Estimator
 
@@ -552,7 +560,7 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
         results = {name: score(est.predict(var.clouds[name], frame.T_c2b), frame)
                    for name in VARIANTS}
         row = {
-            "frame": frame.name, "case": frame.case, "object": frame.obj, "recipe": recipe,
+            "frame": frame.name, "case": frame.case, "object": frame.obj, "recipe": name,
             "gt": [round(v, 4) for v in frame.gt], "variants": results,
             "seen": {k: object_stats(v, frame, mesh) for k, v in var.object_points.items()},
             "flip_test": {k: flip_test(v, frame, mesh) for k, v in var.object_points.items()},
@@ -562,10 +570,10 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
         }
         if pictures is not None:
             pictures.mkdir(parents=True, exist_ok=True)
-            png = pictures / f"{recipe}_{frame.name}_{frame.obj}.png"
+            png = pictures / f"{name}_{frame.name}_{frame.obj}.png"
             picture(png, est, frame, var, results)
             row["picture"] = str(png)
-        _log(f"{recipe} {frame.name} {frame.obj}: " + ", ".join(
+        _log(f"{name} {frame.name} {frame.obj}: " + ", ".join(
             f"{k} {r['err_xy_cm']} cm {r['err_yaw_deg']} deg c={r['confidence']:.2f}"
             for k, r in results.items()))
         out.append(row)
@@ -768,6 +776,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scans", type=Path, default=SCANS, help="folder of the objects' scans")
     ap.add_argument("--recipe", default="baseline", choices=sorted(RECIPES))
     ap.add_argument("--cases", nargs="*", help="only these cases (default all)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="train / eval: the training seed (runs and report named RECIPE_seedN "
+                    "but for 0; the lab sets are the same), to see a recipe's spread")
     ap.add_argument("--n", type=int, default=1000, help="lab samples per case")
     ap.add_argument("--camera", help="the lab's camera model instead of the recipe's (xtion), "
                     "e.g. d435 for RealSense frames")
@@ -811,14 +822,15 @@ def main(argv: list[str] | None = None) -> int:
                            progress=a.progress, camera=a.camera)
         if a.stage == "data":
             continue
-        run = train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs)
+        run = train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs,
+                        seed=a.seed)
         if a.stage == "eval":
             pics = None if a.no_pictures else a.work / "pictures"
             rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans,
                                   pictures=None if a.check_turn else pics, camera=a.camera,
-                                  check_turn=a.check_turn)
+                                  check_turn=a.check_turn, name=run_name(a.recipe, a.seed))
     if a.stage == "eval":
-        name = a.recipe + ("+check_turn" if a.check_turn else "")
+        name = run_name(a.recipe, a.seed) + ("+check_turn" if a.check_turn else "")
         report = {"recipe": name, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
                   "summary": summary(rows), "commit": _commit()}
         _write_json(a.out or a.work / f"report_{name}.json", report)

@@ -133,13 +133,19 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     assert rf.main(["eval", *args, "--no-pictures"]) == 0
     assert (work / "runs" / "baseline" / "s_box" / "stats.json").stat().st_mtime == mtime
     assert rf.main(["table", "--work", str(work)]) == 0
+    # another training seed: its own run beside the seed-0 one, the same lab set
+    assert rf.main(["train", *args, "--seed", "1"]) == 0
+    cfg1 = json.loads((work / "runs" / "baseline_seed1" / "s_box" / "config.json").read_text())
+    assert cfg1["seed"] == 1
     # as posevox predict answers (the yaw's shape check on): its own report beside the other
     assert rf.main(["eval", *args, "--check-turn"]) == 0
     turned = json.loads((work / "report_baseline+check_turn.json").read_text())
     assert turned["recipe"] == "baseline+check_turn" and len(turned["frames"]) == 2
     # the no-loss check on the lab: the run on its own lab set's test split
     assert rf.main(["lab", *args]) == 0
-    (lab,) = json.loads((work / "lab_check.json").read_text())["rows"]
+    rows = json.loads((work / "lab_check.json").read_text())["rows"]
+    assert [r["run"] for r in rows] == ["baseline", "baseline_seed1"]  # every seed's run
+    lab = rows[0]
     assert (lab["case"], lab["run"], lab["data"]) == ("s_box", "baseline", "baseline")
     assert lab["n"] >= 1 and 0.0 <= lab["within_1cm_5deg"] <= 1.0
     assert "| s_box | baseline | baseline |" in capsys.readouterr().out
