@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from posevox.errors import InputError
+from posevox.frames import apply_T, rot_z
 from posevox.sensing.camera import Intrinsics
 
 __all__ = ["CLUTTER_MIN_Z_M", "Background", "composite", "load_backgrounds"]
@@ -63,7 +64,7 @@ class Background:
             return True
         t = np.radians(yaw_deg)
         d = np.asarray(self.clutter.data)[near] - (x_m, y_m)
-        local = d @ np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        local = d @ rot_z(t)[:2, :2]
         return not bool(_inside_convex(footprint_xy_m, local).any())
 
 
@@ -103,7 +104,6 @@ def load_backgrounds(source: str | Path, T_c2b: NDArray[np.float64], intr: Intri
     from posevox.sensing.sources import open_source
 
     out: list[Background] = []
-    R, t = np.asarray(T_c2b, np.float64)[:3, :3], np.asarray(T_c2b, np.float64)[:3, 3]
     with open_source(source, intrinsics=intr) as src:
         for frame in src:
             if frame.cloud is None:
@@ -111,7 +111,7 @@ def load_backgrounds(source: str | Path, T_c2b: NDArray[np.float64], intr: Intri
             P = frame.cloud.points
             depth, rgb = project_cloud(P, intr)
             ok = np.isfinite(P[:, :3]).all(axis=1)
-            xyz_b = P[ok, :3].astype(np.float64) @ R.T + t
+            xyz_b = apply_T(T_c2b, P[ok, :3].astype(np.float64))
             z = xyz_b[:, 2]
             on = (z > CLUTTER_MIN_Z_M) & (z < CLUTTER_MAX_Z_M)
             if not np.isfinite(depth).any():

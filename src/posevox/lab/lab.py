@@ -49,7 +49,7 @@ import trimesh
 from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError, InputError
-from posevox.frames import T_from_xyz_yaw, check_T, invert, yaw_deg_from_T
+from posevox.frames import T_from_xyz_yaw, check_T, invert, rot_z, yaw_deg_from_T
 from posevox.lab.backgrounds import Background, composite, load_backgrounds
 from posevox.lab.cell import Cell, cell_depth, draw_cell, scenery_bodies
 from posevox.lab.config import LabConfig
@@ -222,7 +222,7 @@ class Lab:
         near_hull = None
         if object_pose is not None:
             t = np.radians(object_pose[2])
-            R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+            R = rot_z(t)[:2, :2]
             near_hull = self._footprint @ R.T + np.asarray(object_pose[:2])
         for k, dx, dy, dyaw in place_distractors(
                 radii, keep_out, rng, area_m=self.cfg.placement_area_m,

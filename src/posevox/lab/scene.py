@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from scipy.spatial import ConvexHull
 
 from posevox.errors import ConfigError
+from posevox.frames import rot_z
 from posevox.workspace import BENCH_SIZE_M
 
 __all__ = [
@@ -166,7 +167,7 @@ def place_distractors(
                 ox, oy, o_r = placed[0]
                 if near_hull is not None and hulls is not None:
                     t = np.radians(yaw)
-                    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+                    R = rot_z(t)[:2, :2]
                     reach_o = float(np.max((near_hull - [ox, oy]) @ u))
                     reach_d = float(np.max(-(hulls[k] @ R.T) @ u))
                     x, y = np.array([ox, oy]) + (reach_o + reach_d + g) * u

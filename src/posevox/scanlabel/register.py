@@ -45,6 +45,7 @@ from posevox.errors import ConfigError, InputError, LabellingError
 from posevox.frames import (
     T_from_xyz_yaw,
     angle_diff_deg,
+    apply_T,
     check_T,
     rot_z,
     tilt_deg_from_T,
@@ -406,8 +407,7 @@ def register_cloud(points_xyzrgb_c: NDArray[np.floating], T_c2b: NDArray[np.floa
     P = P[np.isfinite(P[:, :3]).all(axis=1)]
     if P.shape[1] < 6:
         P = np.hstack([P[:, :3], np.full((len(P), 3), 0.5, np.float32)])
-    R, t = T_c2b[:3, :3].astype(np.float32), T_c2b[:3, 3].astype(np.float32)
-    Pb = np.c_[P[:, :3] @ R.T + t, P[:, 3:6]]
+    Pb = np.c_[apply_T(T_c2b, P[:, :3]), P[:, 3:6]]
     nan4 = np.full((4, 4), np.nan)
     clusters, plane, _ = clusters_above_bench(Pb, cfg.workspace, SegmentConfig(min_height_m=0.01))
     starts = _starts(clusters, model, cfg)
@@ -458,8 +458,7 @@ def _scored_fits(fitter: _Fitter, starts: list[NDArray[np.float64]], plane: Any,
             continue
         for yaw in np.arange(0.0, 360.0, cfg.yaw_step_deg):
             a = math.radians(yaw)
-            Rz = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-            x, y = xy - Rz @ model.centre_xy_o
+            x, y = xy - rot_z(a)[:2, :2] @ model.centre_xy_o
             T = stand(fitter.icp(on_bench(float(x), float(y), a), target, (0.02, 0.01),
                                  thin=_COARSE_THIN))
             fits.append((fitter.score(T, thin=_COARSE_THIN)[0], T, target))
