@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,6 +33,14 @@ from torch.nn import functional as F  # noqa: N812
 from posevox.errors import ConfigError
 from posevox.frames import N_SECTORS, SECTOR_DEG
 from posevox.nets.blocks import AlexNet2d, Collapse3d2d, Conv2dBlock, Conv3dBlock, check_grid_batch
+from posevox.nets.decode import (
+    RIVAL_MIN_SECTORS,
+    heat_peaks,
+    sector_yaw,
+    sigmoid,
+    softmax,
+    yaw_terms,
+)
 from posevox.voxels import N_FEATURES, GridSpec
 
 __all__ = [
@@ -49,6 +58,19 @@ __all__ = [
 ]
 
 Outputs = dict[str, torch.Tensor]
+Arrays = dict[str, NDArray[Any]]
+"""A net's outputs as NumPy arrays (ONNX Runtime's, or :func:`arrays` of the torch ones)."""
+
+
+def arrays(out: Outputs) -> Arrays:
+    """The outputs as NumPy arrays on the CPU (no copy for CPU tensors)."""
+    return {k: v.detach().cpu().numpy() for k, v in out.items()}
+
+
+def _tensors(like: torch.Tensor, *xs: NDArray[np.floating]) -> tuple[torch.Tensor, ...]:
+    """``xs`` as tensors of ``like``'s dtype and device."""
+    return tuple(torch.from_numpy(np.ascontiguousarray(x)).to(like.device, like.dtype)
+                 for x in xs)
 
 
 @dataclass(frozen=True)
@@ -88,18 +110,29 @@ class TranslationNet(nn.Module):
 
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """(xy_m (B, 2) metres base frame, confidence (B,) in [0, 1])."""
-        raise NotImplementedError
+        xy, conf = self.decode_peaks(out, 1)
+        return xy[:, 0], conf[:, 0]
 
     def absent_prob(self, out: Outputs) -> torch.Tensor | None:
         """(B,) the probability the net gives to "the object is not in this scene", or None for
         a net without that answer."""
+        a = self.absent_prob_np(arrays(out))
+        return None if a is None else _tensors(next(iter(out.values())), a)[0]
+
+    def absent_prob_np(self, out: Arrays) -> NDArray[np.floating] | None:
+        """:meth:`absent_prob` on the outputs as arrays."""
         return None
 
     def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Up to ``k`` candidate positions, best first: (xy_m (B, k', 2), confidence (B, k')).
         A net with one answer gives it alone (k' = 1)."""
-        xy, conf = self.decode(out)
-        return xy[:, None], conf[:, None]
+        xy, conf = self.decode_peaks_np(arrays(out), k)
+        return _tensors(next(iter(out.values())), xy, conf)  # type: ignore[return-value]
+
+    def decode_peaks_np(self, out: Arrays, k: int
+                        ) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
+        """:meth:`decode_peaks` on the outputs as arrays (what the runtime calls)."""
+        raise NotImplementedError
 
     def heatmap(self, out: Outputs) -> Heatmap | None:
         """Stage 1's bird's-eye heatmap as probabilities, where the net has one (None: a net
@@ -126,6 +159,14 @@ class RotationNet(nn.Module):
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(yaw_deg (B,) in [0, 360), dxy_m (B, 2) metres (zeros if the net does not refine),
         confidence (B,) in [0, 1])."""
+        r = self.decode_np(arrays(out))
+        return _tensors(out["logits"], r["yaw_deg"], r["dxy_m"], r["confidence"])  # type: ignore[return-value]
+
+    def decode_np(self, out: Arrays, dtype: type[np.floating] | None = None) -> Arrays:
+        """:meth:`decode` on the outputs as arrays, computed in ``dtype`` (None: the logits'):
+        ``yaw_deg``, ``dxy_m``, ``confidence``, the (B, 72) sector ``probs`` and the yaw terms
+        of :func:`~posevox.nets.decode.yaw_terms` (``peak_mass``, ``rival_mass``,
+        ``rival_offset_deg``)."""
         raise NotImplementedError
 
 
@@ -161,10 +202,11 @@ class PaperTranslationNet(TranslationNet):
             loss = err.mean() / 2.0
         return loss, {"l2": float(loss.detach())}
 
-    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
-        """The regressed x, y; confidence is 1 (the paper's net has no confidence)."""
+    def decode_peaks_np(self, out: Arrays, k: int
+                        ) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
+        """The regressed x, y alone; confidence is 1 (the paper's net has no confidence)."""
         xy = out["xy_m"]
-        return xy, torch.ones(xy.shape[0], device=xy.device)
+        return xy[:, None], np.ones((xy.shape[0], 1), xy.dtype)
 
 
 class PaperRotationNet(RotationNet):
@@ -194,12 +236,12 @@ class PaperRotationNet(RotationNet):
         loss = F.cross_entropy(out["logits"], sector)
         return loss, {"ce": float(loss.detach())}
 
-    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def decode_np(self, out: Arrays, dtype: type[np.floating] | None = None) -> Arrays:
         """The most probable sector's centre; confidence is its softmax probability."""
-        p = torch.softmax(out["logits"], dim=1)
-        conf, k = p.max(dim=1)
-        yaw = k.to(p.dtype) * SECTOR_DEG
-        return yaw, torch.zeros(p.shape[0], 2, device=p.device), conf
+        logits = out["logits"]
+        p = softmax(logits.astype(dtype or logits.dtype, copy=False), axis=1)
+        return {**yaw_terms(p), "yaw_deg": sector_yaw(p),
+                "dxy_m": np.zeros((len(p), 2), p.dtype), "confidence": p.max(axis=1), "probs": p}
 
 
 def _yaw_to_sector_t(yaw_deg: torch.Tensor) -> torch.Tensor:
@@ -208,45 +250,13 @@ def _yaw_to_sector_t(yaw_deg: torch.Tensor) -> torch.Tensor:
     return torch.remainder(k, N_SECTORS)
 
 
-# Rival windows are those centred at least this many sectors (30 degrees) from the peak: nearer
-# ones overlap the peak's own spread (sigma 0.75 sector in training) and are not a second answer.
-RIVAL_MIN_SECTORS = 6
-
-
 def yaw_confidence(
     p: torch.Tensor, min_sectors: int = RIVAL_MIN_SECTORS
 ) -> dict[str, torch.Tensor]:
-    """The yaw term of the confidence from (B, 72) sector probabilities (rows summing to 1).
-
-    ``peak_mass``: the mass of the most probable sector and its two neighbours (15 degrees).
-    ``rival_mass``: the largest mass of any such three-sector window centred at least
-    ``min_sectors`` sectors from the peak (a second answer: for a nearly symmetric object the
-    back-to-front flip, +180 degrees). ``confidence = max(0, peak_mass - rival_mass)``: about the
-    peak mass for one clear mode, near 0 for two equal modes (a symmetric view) and for a flat
-    distribution (a hidden view). ``rival_offset_deg``: the rival window's centre minus the peak,
-    degrees in (-180, 180].
-
-    Returns a dict of (B,) tensors: confidence, peak_mass, rival_mass, rival_offset_deg.
-    """
-    n = p.shape[1]
-    k = p.argmax(dim=1)
-    # window masses: w[:, j] = p[j - 1] + p[j] + p[j + 1] (circular)
-    w = p + torch.roll(p, 1, dims=1) + torch.roll(p, -1, dims=1)
-    peak = w.gather(1, k[:, None])[:, 0]
-    js = torch.arange(n, device=p.device)
-    d = torch.remainder(js[None, :] - k[:, None], n)
-    d = torch.minimum(d, n - d)
-    far = d >= min_sectors
-    # ties between overlapping windows go to the one centred on the rival's own peak sector
-    jr = torch.where(far, w + 1e-6 * p, torch.full_like(w, -1.0)).argmax(dim=1)
-    rival = w.gather(1, jr[:, None])[:, 0]
-    off = torch.remainder(jr - k + n // 2 - 1, n) - (n // 2 - 1)  # (-n/2, n/2] sectors
-    return {
-        "confidence": (peak - rival).clamp(0.0, 1.0),
-        "peak_mass": peak.clamp(0.0, 1.0),
-        "rival_mass": rival.clamp(0.0, 1.0),
-        "rival_offset_deg": off.to(p.dtype) * SECTOR_DEG,
-    }
+    """:func:`posevox.nets.decode.yaw_terms` on a (B, 72) tensor of sector probabilities: a
+    dict of (B,) tensors (confidence, peak_mass, rival_mass, rival_offset_deg)."""
+    terms = yaw_terms(p.detach().cpu().numpy(), min_sectors)
+    return dict(zip(terms, _tensors(p, *terms.values())))
 
 
 def yaw_modes(
@@ -415,14 +425,11 @@ class FastTranslationNet(TranslationNet):
     def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
         """The peak cell's centre plus its offset; confidence = softmax mass in its 3x3 cells
         (times 1 - the null answer's probability, where the net has one: an empty scene)."""
-        xy, conf = self.decode_peaks(out, 1)
-        return xy[:, 0], conf[:, 0]
+        return super().decode(out)
 
-    def absent_prob(self, out: Outputs) -> torch.Tensor | None:
+    def absent_prob_np(self, out: Arrays) -> NDArray[np.floating] | None:
         """(B,) the null answer's probability that the object is not here (None without it)."""
-        if "null" not in out:
-            return None
-        return torch.sigmoid(out["null"])
+        return None if "null" not in out else sigmoid(out["null"])
 
     def heatmap(self, out: Outputs) -> Heatmap:
         """The heatmap's softmax over the workspace's cells (what :meth:`decode_peaks` reads)."""
@@ -432,32 +439,16 @@ class FastTranslationNet(TranslationNet):
         lo = self.spec.min_m
         return Heatmap(probs, (float(lo[0]), float(lo[1])), self.out_cell_m)
 
-    def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def decode_peaks_np(self, out: Arrays, k: int
+                        ) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
         """The ``k`` highest local maxima of the heatmap (3 x 3 cells), best first, each read as
         its cell centre plus its offset, with the softmax mass in its 3 x 3 cells as confidence
         (times 1 - the null answer's probability): (xy_m (B, k, 2), confidence (B, k)). The
         first is the heatmap's maximum, :meth:`decode`'s answer; where the map has fewer maxima
-        the rest have confidence 0."""
-        heat, offset = out["heat"], out["offset"]
-        b, h, w = heat.shape
-        k = max(1, min(int(k), h * w))
-        p = torch.softmax(heat.reshape(b, -1), dim=1).reshape(b, 1, h, w)
-        local = p == F.max_pool2d(p, 3, stride=1, padding=1)
-        score = torch.where(local, p, torch.full_like(p, -1.0)).reshape(b, -1)
-        score[torch.arange(b), p.reshape(b, -1).argmax(dim=1)] = 2.0  # decode's peak first
-        top, idx = torch.topk(score, k, dim=1)
-        iv, iu = idx // w, idx % w
-        rows = torch.arange(b, device=heat.device)[:, None].expand(b, k)
-        off = offset.permute(0, 2, 3, 1)[rows, iv, iu]  # (B, k, 2)
-        uv = torch.stack([iu + 0.5 + off[..., 0], iv + 0.5 + off[..., 1]], dim=-1)
-        lo = torch.tensor(self.spec.min_m[:2], dtype=heat.dtype, device=heat.device)
-        cell = torch.tensor(self.out_cell_m, dtype=heat.dtype, device=heat.device)
-        mass = F.avg_pool2d(p, 3, stride=1, padding=1, count_include_pad=True) * 9.0
-        conf = mass.reshape(b, -1).gather(1, idx).clamp(0.0, 1.0)
-        conf = torch.where(top >= 0.0, conf, torch.zeros_like(conf))
-        if "null" in out:
-            conf = conf * (1.0 - torch.sigmoid(out["null"]))[:, None]
-        return lo + uv * cell, conf
+        the rest have confidence 0 (:func:`posevox.nets.decode.heat_peaks`)."""
+        lo = self.spec.min_m
+        return heat_peaks(out["heat"], out["offset"], k, (float(lo[0]), float(lo[1])),
+                          self.out_cell_m, out.get("null"))
 
 
 class FastRotationNet(RotationNet):
@@ -556,16 +547,15 @@ class FastRotationNet(RotationNet):
         del b
         return total, parts
 
-    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def decode_np(self, out: Arrays, dtype: type[np.floating] | None = None) -> Arrays:
         """Peak sector plus its offset (clamped to the sector's neighbours); confidence: see
         :func:`yaw_confidence` (peak window mass minus the best rival window's)."""
         logits = out["logits"]
-        p = torch.softmax(logits, dim=1)
-        k = p.argmax(dim=1)
-        off = out["offset"].gather(1, k[:, None])[:, 0].clamp(-1.0, 1.0)
-        yaw = torch.remainder((k.to(p.dtype) + off) * SECTOR_DEG, 360.0)
-        conf = yaw_confidence(p)["confidence"]
-        return yaw, out["dxy_cm"] / 100.0, conf
+        p = softmax(logits.astype(dtype or logits.dtype, copy=False), axis=1)
+        terms = yaw_terms(p)
+        return {"yaw_deg": sector_yaw(p, out["offset"]),
+                "dxy_m": out["dxy_cm"].astype(p.dtype, copy=False) / p.dtype.type(100.0),
+                "confidence": terms["confidence"], "probs": p, **terms}
 
 
 # ---------------------------------------------------------------- construction

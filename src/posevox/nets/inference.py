@@ -29,6 +29,7 @@ from torch.nn import functional as F  # noqa: N812
 
 from posevox.nets.blocks import check_grid_batch
 from posevox.nets.estimators import (
+    Arrays,
     FastRotationNet,
     FastTranslationNet,
     Heatmap,
@@ -144,17 +145,14 @@ class FusedTranslationNet(TranslationNet):
         y = torch.from_numpy(self.front_cells(grids)).to(self.w_patch.device)
         return self.forward_map(y)
 
-    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor]:
-        """As :meth:`FastTranslationNet.decode`."""
-        return self.original.decode(out)
+    def absent_prob_np(self, out: Arrays) -> NDArray[np.floating] | None:
+        """As :meth:`FastTranslationNet.absent_prob_np`."""
+        return self.original.absent_prob_np(out)
 
-    def absent_prob(self, out: Outputs) -> torch.Tensor | None:
-        """As :meth:`FastTranslationNet.absent_prob`."""
-        return self.original.absent_prob(out)
-
-    def decode_peaks(self, out: Outputs, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """As :meth:`FastTranslationNet.decode_peaks`."""
-        return self.original.decode_peaks(out, k)
+    def decode_peaks_np(self, out: Arrays, k: int
+                        ) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
+        """As :meth:`FastTranslationNet.decode_peaks_np`."""
+        return self.original.decode_peaks_np(out, k)
 
     def heatmap(self, out: Outputs) -> Heatmap | None:
         """As :meth:`FastTranslationNet.heatmap`."""
@@ -269,9 +267,9 @@ class FusedRotationNet(RotationNet):
         dev = self.w_patch.device
         return self.forward_patches(torch.from_numpy(y).to(dev), torch.from_numpy(top).to(dev))
 
-    def decode(self, out: Outputs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """As :meth:`FastRotationNet.decode`."""
-        return self.original.decode(out)
+    def decode_np(self, out: Arrays, dtype: type[np.floating] | None = None) -> Arrays:
+        """As :meth:`FastRotationNet.decode_np`."""
+        return self.original.decode_np(out, dtype)
 
 
 class _Conv2dReLU(nn.Module):

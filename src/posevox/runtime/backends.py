@@ -31,7 +31,7 @@ from posevox._io import atomic_path, atomic_write_json
 from posevox.errors import MissingExtraError, RunError
 from posevox.extras import require
 from posevox.nets import RotationNet, TranslationNet
-from posevox.nets.estimators import Outputs
+from posevox.nets.estimators import Arrays, Outputs
 from posevox.nets.inference import for_inference
 from posevox.runs import RunFolder
 
@@ -243,6 +243,15 @@ class _OrtNet:
 
     def decode(self, out: Outputs) -> Any:
         return self.net.decode(out)
+
+    def decode_np(self, out: Arrays, dtype: Any = None) -> Arrays:
+        return self.net.decode_np(out, dtype)
+
+    def decode_peaks_np(self, out: Arrays, k: int) -> Any:
+        return self.net.decode_peaks_np(out, k)
+
+    def absent_prob_np(self, out: Arrays) -> Any:
+        return self.net.absent_prob_np(out)
 
     def absent_prob(self, out: Outputs) -> Any:
         return self.net.absent_prob(out)

@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from posevox.nets import Heatmap, RotationNet, TranslationNet, yaw_confidence
+from posevox.nets import Heatmap, RotationNet, TranslationNet
+from posevox.nets.estimators import arrays
 from posevox.voxels import GridSpec, crop_grid, points_to_base_in_box, voxelise, workspace_grid
 from posevox.voxels.sparse import SparseGrid, voxelise_sparse
 from posevox.workspace import Workspace
@@ -358,11 +359,11 @@ def _stage1(
         out1 = net1.forward_cells(grid)  # type: ignore[operator]
     else:
         out1 = net1(torch.from_numpy(dense_grids(grid)).to(device))
-    xy1_t, conf1_t = net1.decode_peaks(out1, peaks)  # (B, k, 2), (B, k)
-    a1 = net1.absent_prob(out1)
-    return (xy1_t.double().cpu().numpy().reshape(-1, 2),
-            conf1_t.double().cpu().numpy().reshape(-1),
-            None if a1 is None else a1.double().cpu().numpy(), out1)
+    o1 = arrays(out1)
+    xy1, conf1 = net1.decode_peaks_np(o1, peaks)  # (B, k, 2), (B, k)
+    a1 = net1.absent_prob_np(o1)
+    return (xy1.astype(np.float64).reshape(-1, 2), conf1.astype(np.float64).reshape(-1),
+            None if a1 is None else a1.astype(np.float64), out1)
 
 
 # Refining passes stop for a candidate whose last residual moved its crop by less than this share
@@ -370,12 +371,15 @@ def _stage1(
 # within the cell's quantisation.
 REFINE_STOP_CELLS = 0.5
 
+# the yaw terms of each pass kept for the answer (posevox.nets.decode.yaw_terms)
+_YAW_MODES = ("peak_mass", "rival_mass", "rival_offset_deg")
+
 
 @dataclass
 class _Pass:
     """One stage-2 pass on R crops: its (R,) yaw (degrees) and confidence, (R, 2) residual
     (metres; zeros for a net that does not refine), (R,) points per crop, and the
-    :func:`posevox.nets.yaw_confidence` modes, (R, 72) sector probabilities and offsets."""
+    :func:`posevox.nets.decode.yaw_terms`, (R, 72) sector probabilities and offsets."""
 
     yaw: NDArray[np.float64]
     conf2: NDArray[np.float64]
@@ -414,15 +418,13 @@ def _pass(
             out2 = net2.forward_cells(crops)  # type: ignore[operator]
         else:
             out2 = net2(torch.from_numpy(crops).to(device))
-        yaw_t, dxy_t, conf2_t = net2.decode(out2)
-        probs_t = torch.softmax(out2["logits"].double(), dim=1)
+        o2 = arrays(out2)
+        r = net2.decode_np(o2, np.float64)  # in float64: the yaw terms are differences
         return _Pass(
-            yaw_t.double().cpu().numpy(), conf2_t.double().cpu().numpy(),
-            dxy_t.double().cpu().numpy() if net2.refines else np.zeros((len(centre), 2)),
-            np.asarray(n_crop, np.int64),
-            {k: v.cpu().numpy() for k, v in yaw_confidence(probs_t).items()},
-            probs_t.cpu().numpy(),
-            out2["offset"].double().cpu().numpy() if "offset" in out2 else None,
+            r["yaw_deg"], r["confidence"],
+            r["dxy_m"] if net2.refines else np.zeros((len(centre), 2)),
+            np.asarray(n_crop, np.int64), {k: r[k] for k in _YAW_MODES}, r["probs"],
+            o2["offset"].astype(np.float64) if "offset" in o2 else None,
         )
 
 
