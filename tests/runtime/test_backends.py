@@ -121,19 +121,25 @@ def test_the_nets_read_the_occupied_cells_as_the_dense_grids(run_dir: Path) -> N
             assert abs(p.confidence - ref.confidence) < 1e-4 and p.n_points == ref.n_points
 
 
-def test_int8_graphs_agree_with_the_float_ones(run_dir: Path) -> None:
+def test_int8_graphs_agree_with_the_float_ones(run_dir: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """``posevox export --int8``: INT8 rest graphs calibrated on the run's training samples,
     taken by ``auto``; their outputs stay near the float graphs' and their poses near the float
-    poses; new weights make them stale."""
+    poses; new weights make them stale. The fully connected layers (every one here: this tiny
+    run's are below the size that gets them in a real run) as dynamically quantised MatMul."""
+    onnx = pytest.importorskip("onnx")
     pytest.importorskip("onnxruntime")
-    pytest.importorskip("onnx")
-    from posevox.runtime.backends import int8_current
+    from posevox.runtime import quantize
+    from posevox.runtime.backends import INT8_GRAPHS, int8_current
 
+    monkeypatch.setattr(quantize, "FC_INT8_MIN_BYTES", 0)
     assert main(["export", str(run_dir), "--onnx"]) == 0
     with pytest.raises(RunError, match="--int8"):
         Estimator.load(run_dir, backend="onnx-int8")
     assert main(["export", str(run_dir), "--onnx", "--int8", "--calib-samples", "8"]) == 0
     assert int8_current(RunFolder.open(run_dir))
+    ops = {n.op_type for n in onnx.load(str(run_dir / "onnx" / INT8_GRAPHS[2])).graph.node}
+    assert "Gemm" not in ops and "MatMulInteger" in ops and "QuantizeLinear" in ops, ops
     q = Estimator.load(run_dir)
     assert q.backend == "onnx-int8" and q.takes_cells
     f = Estimator.load(run_dir, backend="onnx")

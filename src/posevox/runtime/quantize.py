@@ -4,9 +4,10 @@
 ``posevox export RUN --onnx --int8`` writes ``RUN/onnx/stage1_map.int8.onnx`` and
 ``stage2_patches.int8.onnx``: the nets after their first layers (which the runtime computes from
 the grids' occupied cells in float, :mod:`posevox.nets.fronts`) with 8-bit weights (per output
-channel) and 8-bit activations, in the QDQ format; their fully connected layers and heads stay in
-float. The activations' ranges come from what the
-nets see on ``n`` training samples of the run's own datasets: each cloud through the chain's
+channel) and 8-bit activations, in the QDQ format; their large fully connected layer with
+8-bit weights and its activations quantised on each call (dynamic), the heads in float. The
+activations' ranges come from what the nets see on ``n`` training samples of the run's own
+datasets: each cloud through the chain's
 ``to_base`` and re-levelling, its workspace grid and its crop at the label (the crops stage 2
 trains on). ``export.json`` records the samples and the weights' SHA-256 under ``int8``, and
 the ``onnx-int8`` backend (:func:`posevox.runtime.backends.load_nets`) refuses stale graphs.
@@ -100,6 +101,61 @@ def calibration_inputs(
     return maps, crops, used
 
 
+FC_INT8_MIN_BYTES = 1 << 20
+"""A fully connected layer with at least this many bytes of float weights gets INT8 weights
+(:func:`_dynamic_fc`); smaller ones (the heads) stay in float."""
+
+
+def _dynamic_fc(src: Path, dst: Path, scratch: Path) -> None:
+    """``src`` with its large fully connected layers (Gemm, weights of at least
+    :data:`FC_INT8_MIN_BYTES`) as MatMul + Add, the MatMul quantised dynamically (per-channel
+    QInt8 weights; the activations' range taken on each call, not calibrated), to ``dst``.
+
+    Stage 2's 8192 x 256 layer reads 8 MB of float weights a call: 0.35 of the 1.5 ms of its
+    INT8 graph on one core, 0.11 ms so; statically quantised, the same layer cost the
+    detergent run's yaw (above), dynamically its test split is unchanged (issue 18's note).
+    """
+    onnx = require("onnx")
+    from onnx import helper, numpy_helper
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    model = onnx.load(str(src))
+    g = model.graph
+    inits = {i.name: i for i in g.initializer}
+    big = []
+    for node in list(g.node):
+        w = inits.get(node.input[1]) if node.op_type == "Gemm" and len(node.input) > 1 else None
+        attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+        if w is None or attrs.get("transA", 0) or attrs.get("alpha", 1.0) != 1.0 \
+                or attrs.get("beta", 1.0) != 1.0 or 4 * int(np.prod(w.dims)) < FC_INT8_MIN_BYTES:
+            continue
+        W = numpy_helper.to_array(w)
+        wt = numpy_helper.from_array(np.ascontiguousarray(W.T if attrs.get("transB", 0) else W),
+                                     f"{node.input[1]}_matmul")
+        g.initializer.append(wt)
+        name = f"{node.name}_matmul"
+        new = [helper.make_node("MatMul", [node.input[0], wt.name],
+                                [node.output[0] if len(node.input) < 3 else f"{name}_out"],
+                                name=name)]
+        if len(node.input) > 2:
+            new.append(helper.make_node("Add", [new[0].output[0], node.input[2]],
+                                        [node.output[0]], name=f"{node.name}_bias"))
+        at = list(g.node).index(node)
+        g.node.remove(node)
+        for j, n in enumerate(new):
+            g.node.insert(at + j, n)
+        big.append(name)
+    used = {x for n in g.node for x in n.input}
+    for init in [i for i in g.initializer if i.name not in used]:
+        g.initializer.remove(init)
+    if not big:
+        onnx.save(model, str(dst))
+        return
+    onnx.save(model, str(scratch))
+    quantize_dynamic(str(scratch), str(dst), nodes_to_quantize=big, op_types_to_quantize=["MatMul"],
+                     per_channel=True, weight_type=QuantType.QInt8)
+
+
 class _Reader:
     """onnxruntime.quantization's CalibrationDataReader over a list of input dicts."""
 
@@ -145,22 +201,26 @@ def quantize_run(
             pre = Path(tmp_dir) / f"stage{k}_pre.onnx"
             quant_pre_process(str(out_dir / _REST[k][0]), str(pre))
             target = out_dir / INT8_GRAPHS[k]
-            # the fully connected layers and heads stay in float: quantised, they cost the
-            # detergent run's yaw (80 test samples: within 1 cm & 5 deg 98.8 -> 97.5 %, e_psi
-            # 1.12 -> 1.31 deg; with them in float 98.8 % and 1.00 deg) for 5 % of the FLOPs
+            # the fully connected layers and heads are not quantised statically: so, they cost
+            # the detergent run's yaw (80 test samples: within 1 cm & 5 deg 98.8 -> 97.5 %,
+            # e_psi 1.12 -> 1.31 deg; with them in float 98.8 % and 1.00 deg)
             keep_float = [n.name for n in onnx.load(str(pre)).graph.node
                           if n.op_type in ("Gemm", "MatMul")]
+            static = Path(tmp_dir) / f"stage{k}_static.onnx"
+            quantize_static(str(pre), str(static), _Reader(inputs),
+                            quant_format=QuantFormat.QDQ, per_channel=True,
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                            nodes_to_exclude=keep_float)
             with atomic_path(target) as tmp:
-                quantize_static(str(pre), str(tmp), _Reader(inputs),
-                                quant_format=QuantFormat.QDQ, per_channel=True,
-                                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                                nodes_to_exclude=keep_float)
+                _dynamic_fc(static, tmp, Path(tmp_dir) / f"stage{k}_matmul.onnx")
             written.append(target)
     meta_path = out_dir / "export.json"
     meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
     meta["int8"] = {"weights_sha256": _weights_digest(run), "samples": used, "n": len(used),
                     "format": "QDQ, per-channel QInt8 weights, QUInt8 activations (MinMax); "
-                              "Gemm and MatMul in float"}
+                              f"fully connected layers of at least {FC_INT8_MIN_BYTES} bytes "
+                              "of weights as dynamically quantised MatMul (per-channel QInt8 "
+                              "weights), the others (the heads) in float"}
     atomic_write_json(meta_path, meta)
     return [*written, meta_path]
 
