@@ -70,14 +70,22 @@ def check_T(T: ArrayLike, name: str = "T") -> Mat4:
         raise InputError(f"{name}: not a numeric 4x4 matrix ({err})") from err
     if M.shape != (4, 4):
         raise InputError(f"{name}: expected a 4x4 matrix, got shape {M.shape}")
-    if not np.all(np.isfinite(M)):
+    if not np.isfinite(M).all():
         raise InputError(f"{name}: contains NaN or infinity")
-    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+    # np.allclose's test (|a - b| <= atol + 1e-5 |b|) written out: this runs on every frame
+    if not (np.abs(M[3] - _LAST_ROW) <= 1e-6 + 1e-5 * _LAST_ROW).all():
         raise InputError(f"{name}: last row must be [0, 0, 0, 1], got {M[3].tolist()}")
     R = M[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+    det = float(R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
+                - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+                + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]))
+    if not (np.abs(R.T @ R - _EYE3) <= 1e-4 + 1e-5 * _EYE3).all() or det < 0:
         raise InputError(f"{name}: the 3x3 block is not a rotation")
     return M
+
+
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
 
 
 def T_from_Rt(R: ArrayLike, t: ArrayLike) -> Mat4:
