@@ -129,22 +129,45 @@ def _apply_and_sample_nb(
     return kept_points_nb(P, keep, xyz, k), sample[:m]
 
 
+@numba.njit(cache=True, nogil=True)
+def _check_nb(
+    sample: NDArray[np.float64], inlier_m: float
+) -> tuple[int, float, float, NDArray[np.float64]]:
+    # the inliers' count, median signed distance, 1.4826 MAD and the 3 x 3 scatter matrix
+    # of their coordinates about their mean
+    d = sample[:, 2]
+    inl = np.abs(d) <= inlier_m
+    n_in = int(inl.sum())
+    scatter = np.zeros((3, 3), np.float64)
+    if n_in < 3:
+        return n_in, math.nan, math.nan, scatter
+    di = d[inl]
+    med = np.median(di)
+    spread = 1.4826 * np.median(np.abs(di - med))
+    Q = sample[inl]
+    mean = np.zeros(3, np.float64)
+    for i in range(n_in):
+        for a in range(3):
+            mean[a] += Q[i, a]
+    mean /= n_in
+    for i in range(n_in):
+        for a in range(3):
+            for b in range(3):
+                scatter[a, b] += (Q[i, a] - mean[a]) * (Q[i, b] - mean[b])
+    return n_in, med, spread, scatter
+
+
 def _check(sample: NDArray[np.float64], cfg: LevelConfig) -> PlaneCheck:
     """The check of a kept plane from the band's points in its levelled frame (z: the signed
     distance from the plane)."""
-    d = sample[:, 2]
-    inl = np.abs(d) <= cfg.inlier_m
-    n_in = int(inl.sum())
+    n = len(sample)
+    n_in, med, spread, scatter = _check_nb(np.ascontiguousarray(sample, np.float64),
+                                           float(cfg.inlier_m))
     if n_in < 3:
-        return PlaneCheck(len(d), n_in / max(len(d), 1), math.nan, math.nan, math.nan)
-    di = d[inl]
-    med = float(np.median(di))
-    spread = 1.4826 * float(np.median(np.abs(di - med)))
-    Q = sample[inl]
-    C = Q - Q.mean(axis=0)
-    _, vecs = np.linalg.eigh(C.T @ C)
+        return PlaneCheck(n, n_in / max(n, 1), math.nan, math.nan, math.nan)
+    _, vecs = np.linalg.eigh(scatter)
     tilt = math.degrees(math.acos(min(1.0, abs(float(vecs[2, 0])))))
-    return PlaneCheck(len(d), n_in / len(d), med, spread, tilt)
+    return PlaneCheck(n, n_in / n, float(med), float(spread), tilt)
 
 
 def _apply(
