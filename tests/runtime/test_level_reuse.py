@@ -10,7 +10,7 @@ from test_level import WS, _scene, _tilted
 
 from posevox.errors import ConfigError
 from posevox.runs.config import LevelConfig
-from posevox.runtime.level import level_box, level_frame
+from posevox.runtime.level import LevelCorrection, level_box, level_frame
 from posevox.runtime.level_reuse import LevelReuse, LevelTracker, check_plane
 from posevox.voxels import select_in_box
 
@@ -85,3 +85,50 @@ def test_the_check_measures_offset_and_tilt() -> None:
     assert 0.8 < c.share <= 1.0 and 0.001 < c.spread_m < 0.003  # the bench's 2 mm noise
     with pytest.raises(ConfigError, match="every"):
         LevelReuse(every=0)
+
+
+def test_from_camera_is_to_base_then_the_tracker_in_one_pass() -> None:
+    """The live chain's one-pass form: the camera's points through the kept correction
+    composed with T_c2b give the tracker's points and check (within float32 rounding); with no
+    fit kept, a refit due or a moved bench it declines and the frame takes the two steps."""
+    from posevox.frames import T_from_Rt
+    from posevox.voxels import points_to_base_in_box
+
+    cfg = LevelConfig()
+    rng = np.random.default_rng(7)
+    a = np.deg2rad(35.0)
+    R = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    T_c2b = T_from_Rt(R, [0.5, -0.4, 0.7])
+    T_b2c = np.linalg.inv(T_c2b)
+
+    def camera(seed: int, **kw: float) -> np.ndarray:
+        P = _frame(seed, **kw)
+        Q = P.copy()
+        Q[:, :3] = P[:, :3] @ T_b2c[:3, :3].T + T_b2c[:3, 3]
+        far = rng.uniform(-2, 2, (500, 6)).astype(np.float32)  # outside every box
+        far[:, 2] = 5.0
+        return np.concatenate([Q, far]).astype(np.float32)
+
+    def two_steps(tr: LevelTracker, C: np.ndarray) -> tuple[np.ndarray, LevelCorrection]:
+        return tr(points_to_base_in_box(C, T_c2b, *level_box(WS, cfg)))
+
+    one, two = (LevelTracker(WS, cfg, LevelReuse(every=4)) for _ in range(2))
+    C0 = camera(0)
+    assert one.from_camera(C0, T_c2b) is None  # no fit kept
+    two_steps(one, C0), two_steps(two, C0)
+    for seed in (1, 2):
+        C = camera(seed)
+        times: dict[str, float] = {}
+        got = one.from_camera(C, T_c2b, times_ms=times)
+        assert got is not None and set(times) == {"to_base", "level"}
+        ref, ref_c = two_steps(two, C)
+        out, c = got
+        assert c.reuse.split(";")[0] == ref_c.reuse.split(";")[0], (c.reuse, ref_c.reuse)
+        assert c.reuse == ref_c.reuse  # the same sample: the same check, to the note's digits
+        assert out.shape == ref.shape and np.abs(out - ref).max() < 1e-6
+    assert one.from_camera(camera(3), T_c2b) is not None
+    C4 = camera(4)
+    assert one.from_camera(C4, T_c2b) is None  # the 5th frame: a refit is due (every 4)
+    assert two_steps(one, C4)[1].reuse == "fitted: every 4 frames"
+    assert one.from_camera(camera(5), T_c2b) is not None
+    assert one.from_camera(camera(6, dz=0.009), T_c2b) is None  # the bench moved

@@ -144,7 +144,11 @@ class Chain:
         level_reuse: reuse each group's bench-plane fit over the frames while the camera and
             the bench stay put (:class:`~posevox.runtime.level_reuse.LevelTracker`; the line's
             ``level.reuse`` says which); None fits every frame afresh, so that every run
-            answers exactly as :meth:`Estimator.predict` does alone.
+            answers exactly as :meth:`Estimator.predict` does alone. With one group (the
+            runs share their workspace and re-levelling) a frame the kept fit serves goes from
+            the camera frame to the levelled frame in one pass
+            (:meth:`~posevox.runtime.level_reuse.LevelTracker.from_camera`: ``to_base`` times
+            that pass, ``level`` the check), reading every pixel.
         ray_cut: on an organised cloud at the chain's own ``T_c2b``, ``to_base`` reads only
             the pixels whose rays can meet the box (:mod:`posevox.voxels.rays`: a span of
             columns per row, found once per camera and calibration, each frame checked
@@ -336,32 +340,34 @@ class Chain:
         ``ray_cut``.
         """
         shared = {} if times_ms is None else times_ms
-        with stage_timer(shared, "to_base"):
-            spans = self._spans_for(points_xyzrgb_c, T_c2b, shape)
-            if spans is None:
-                Pb = to_base(points_xyzrgb_c, T_c2b, self.box_min_m, self.box_max_m)
-            else:
-                Pb = points_to_base_in_box_rows(points_xyzrgb_c, T_c2b, self.box_min_m,
-                                                self.box_max_m, spans)
-        if len(Pb) == 0 and not np.isfinite(points_xyzrgb_c[:, :3]).any():
-            return [_nan_prediction(est) for _, est in self.runs]
-        for stage_name, fn in self.base_stages:
-            with stage_timer(shared, stage_name):
-                Pb = fn(Pb)
+        # one group re-levelled by a kept fit: the camera's points go straight to the levelled
+        # frame in one pass (LevelTracker.from_camera), no base-frame cloud between
+        tracker = self.trackers.get(next(iter(self.groups))) if len(self.groups) == 1 \
+            and not self.base_stages else None
+        done = None if tracker is None else tracker.from_camera(points_xyzrgb_c, T_c2b,
+                                                                times_ms=shared)
+        Pb = np.zeros((0, 6), np.float32)
+        if done is None:
+            with stage_timer(shared, "to_base"):
+                spans = self._spans_for(points_xyzrgb_c, T_c2b, shape)
+                if spans is None:
+                    Pb = to_base(points_xyzrgb_c, T_c2b, self.box_min_m, self.box_max_m)
+                else:
+                    Pb = points_to_base_in_box_rows(points_xyzrgb_c, T_c2b, self.box_min_m,
+                                                    self.box_max_m, spans)
+            if len(Pb) == 0 and not np.isfinite(points_xyzrgb_c[:, :3]).any():
+                return [_nan_prediction(est) for _, est in self.runs]
+            for stage_name, fn in self.base_stages:
+                with stage_timer(shared, stage_name):
+                    Pb = fn(Pb)
         out: list[Prediction | None] = [None] * len(self.runs)
         for key, members in self.groups.items():
             first = self.runs[members[0]][1]
-            lo, hi = level_box(first.workspace, first.level)
-            mine = Pb
-            if tuple(lo) != self.box_min_m or tuple(hi) != self.box_max_m:
-                mine = select_in_box(Pb, lo, hi)
             group_times: dict[str, float] = {}
-            tracker = self.trackers.get(key)
-            if tracker is None:
-                mine, corr = first.level_frame(mine, times_ms=group_times)
+            if done is not None:
+                mine, corr = done
             else:
-                with stage_timer(group_times, "level"):
-                    mine, corr = tracker(mine)
+                mine, corr = self._levelled(key, first, Pb, group_times)
             if all(self.runs[i][1].takes_cells for i in members):
                 grid, n_ws = first.workspace_input([mine], times_ms=group_times)
             else:
@@ -371,6 +377,20 @@ class Chain:
                 p = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]
                 out[i] = first.unlevel(p, corr)
         return [p for p in out if p is not None]
+
+    def _levelled(self, key: tuple[Any, ...], first: Estimator, Pb: NDArray[np.float32],
+                  group_times: dict[str, float]) -> tuple[NDArray[np.float32], Any]:
+        """A group's re-levelled points from the base-frame cloud of the chain's box, and the
+        correction (the group's tracker where it has one, else a fresh fit)."""
+        lo, hi = level_box(first.workspace, first.level)
+        mine = Pb
+        if tuple(lo) != self.box_min_m or tuple(hi) != self.box_max_m:
+            mine = select_in_box(Pb, lo, hi)
+        tracker = self.trackers.get(key)
+        if tracker is None:
+            return first.level_frame(mine, times_ms=group_times)
+        with stage_timer(group_times, "level"):
+            return tracker(mine)
 
     def _spans_for(self, points_c: NDArray[np.float32], T_c2b: NDArray[np.float64],
                    shape: tuple[int, int] | None) -> RaySpans | None:

@@ -22,6 +22,11 @@ A frame whose plane moved by more than about a millimetre or a tenth of a degree
 on that frame, so the reused correction is within the fit's own noise of a fresh one (the fit
 of one frame to the next moves by hundredths of a millimetre here). The line says which:
 ``LevelCorrection.reuse``.
+
+While a fit is kept, the live chain hands the tracker the camera's cloud itself
+(:meth:`LevelTracker.from_camera`): the kept correction composed with ``T_c2b`` takes every
+point to the levelled frame in the one pass that would otherwise make the base-frame cloud, so
+a frame costs one pass over its points instead of two (issue 18).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from numpy.typing import NDArray
 from posevox.errors import ConfigError
 from posevox.runs.config import LevelConfig
 from posevox.runtime.level import LevelCorrection, level_frame
+from posevox.runtime.pipeline import stage_timer
 from posevox.voxels.grid import kept_points_nb
 from posevox.workspace import Workspace
 
@@ -98,16 +104,18 @@ def _apply_and_sample_nb(
     P: NDArray[np.float32], M: NDArray[np.float64], lo: NDArray[np.float64],
     hi: NDArray[np.float64], band: float, stride: int,
 ) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
-    # one pass: every point through M (base -> levelled), those in [lo, hi) kept as
-    # points_to_base_in_box keeps them (the same float64 expressions, so the same bits), and
-    # every stride-th point within the footprint and |z| <= band of the levelled frame, where
-    # the kept plane is z = 0, sampled for the check
+    # one pass: every point through M (base -> levelled, or camera -> levelled), those in
+    # [lo, hi) kept as points_to_base_in_box keeps them (the same float64 expressions, so the
+    # same bits), and every stride-th of the points within the footprint and |z| <= band of
+    # the levelled frame, where the kept plane is z = 0, sampled for the check (counted among
+    # those points: the same sample from a camera-frame cloud as from its base-frame cut)
     n = P.shape[0]
     keep = np.empty(n, np.int64)
     xyz = np.empty((n, 3), np.float32)
-    sample = np.empty(((n + stride - 1) // stride, 3), np.float64)
+    sample = np.empty((n // stride + 1, 3), np.float64)
     k = 0
     m = 0
+    c = 0
     for i in range(n):
         x, y, z = P[i, 0], P[i, 1], P[i, 2]
         bx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]
@@ -121,11 +129,13 @@ def _apply_and_sample_nb(
                 xyz[k, 1] = by
                 xyz[k, 2] = bz
                 k += 1
-            if i % stride == 0 and abs(bz) <= band:
-                sample[m, 0] = bx
-                sample[m, 1] = by
-                sample[m, 2] = bz
-                m += 1
+            if abs(bz) <= band:
+                if c % stride == 0:
+                    sample[m, 0] = bx
+                    sample[m, 1] = by
+                    sample[m, 2] = bz
+                    m += 1
+                c += 1
     return kept_points_nb(P, keep, xyz, k), sample[:m]
 
 
@@ -224,16 +234,12 @@ class LevelTracker:
         ``LevelCorrection.reuse`` says whether the kept fit was used and why not."""
         if not self.cfg.enabled:
             return level_frame(points_b, self.workspace, self.cfg)
-        why, out = self._why_refit(points_b)
+        why = self._why_not_kept()
         if why is None:
-            assert self.kept is not None and out is not None
-            self.age += 1
-            c = self._last
-            note = (f"reused: fitted {self.age} frame(s) ago; offset "
-                    f"{c.offset_m * 1e3:+.2f} mm, tilt {c.tilt_deg:.3f} deg, spread "
-                    f"x{c.spread_m / max(self._base.spread_m, 1e-9):.2f}, share "
-                    f"x{c.share / max(self._base.share, 1e-9):.2f}")
-            return out, replace(self.kept, reuse=note)
+            out, c = _apply(points_b, self.kept_T, self.workspace, self.cfg, self.stride)
+            why = self._moved(c)
+            if why is None:
+                return self._reused(out, c)
         out, corr = level_frame(points_b, self.workspace, self.cfg)
         self.reset()
         self.age = 0
@@ -244,34 +250,76 @@ class LevelTracker:
                                           self.stride)
         return out, replace(corr, reuse=f"fitted: {why}")
 
+    def from_camera(
+        self, points_c: NDArray[np.floating], T_c2b: NDArray[np.float64],
+        times_ms: dict[str, float] | None = None,
+    ) -> tuple[NDArray[np.float32], LevelCorrection] | None:
+        """:meth:`__call__` on the (N, 6) camera-frame cloud itself, in one pass: the kept
+        correction composed with ``T_c2b`` moves every point straight into the levelled frame
+        (no base-frame cloud is made), the points of the workspace kept and the band's sampled
+        for the check. None where the kept fit cannot serve this frame (none kept, a refit due,
+        or the check says the plane moved): the caller moves the frame to the base frame and
+        calls the tracker, which fits it afresh. ``times_ms`` gets the pass as ``to_base`` and
+        the check as ``level``.
+
+        The points are those of ``to_base`` then :meth:`__call__` within float32 rounding (one
+        transform in float64 instead of two with a float32 cloud between)."""
+        if not self.cfg.enabled or self._why_not_kept() is not None:
+            return None
+        with stage_timer(times_ms, "to_base"):
+            P = np.ascontiguousarray(points_c, dtype=np.float32)
+            M = self.kept_T @ np.asarray(T_c2b, np.float64)
+            out, sample = _apply_and_sample_nb(
+                P, M, np.asarray(self.workspace.min_m, np.float64),
+                np.asarray(self.workspace.max_m, np.float64), float(self.cfg.band_m),
+                self.stride)
+        with stage_timer(times_ms, "level"):
+            c = _check(sample, self.cfg)
+            if self._moved(c) is not None:
+                return None
+            return self._reused(out, c)
+
+    @property
+    def kept_T(self) -> NDArray[np.float64]:
+        """The kept correction (base -> levelled)."""
+        assert self.kept is not None
+        return np.asarray(self.kept.T, np.float64)
+
     @property
     def _base(self) -> PlaneCheck:
         assert self.base_check is not None
         return self.base_check
 
-    def _why_refit(
-        self, points_b: NDArray[np.floating]
-    ) -> tuple[str | None, NDArray[np.float32] | None]:
-        """Why this frame is fitted afresh (None to reuse the kept fit) and, where it was
-        checked, the frame levelled by the kept fit (made in the check's pass)."""
-        r = self.reuse
+    def _reused(self, out: NDArray[np.float32], c: PlaneCheck
+                ) -> tuple[NDArray[np.float32], LevelCorrection]:
+        assert self.kept is not None
+        self.age += 1
+        note = (f"reused: fitted {self.age} frame(s) ago; offset "
+                f"{c.offset_m * 1e3:+.2f} mm, tilt {c.tilt_deg:.3f} deg, spread "
+                f"x{c.spread_m / max(self._base.spread_m, 1e-9):.2f}, share "
+                f"x{c.share / max(self._base.share, 1e-9):.2f}")
+        return out, replace(self.kept, reuse=note)
+
+    def _why_not_kept(self) -> str | None:
+        """Why the kept fit cannot serve the next frame whatever its points (None: it may)."""
         if self.kept is None or self.base_check is None:
-            return ("no fit kept" if self.kept is None else "no check"), None
-        if self.age + 1 >= r.every:
-            return f"every {r.every} frames", None
-        out, c = _apply(points_b, self.kept.T, self.workspace, self.cfg, self.stride)
-        self._last = c
-        b = self.base_check
-        why = None
+            return "no fit kept" if self.kept is None else "no check"
+        if self.age + 1 >= self.reuse.every:
+            return f"every {self.reuse.every} frames"
+        return None
+
+    def _moved(self, c: PlaneCheck) -> str | None:
+        """Why a frame's check says the plane moved (None: it stayed)."""
+        r, b = self.reuse, self._base
         if not (c.n_band >= 3 and math.isfinite(c.offset_m)):
-            why = f"only {c.n_band} bench points near the kept plane"
-        elif abs(c.offset_m) > r.max_offset_m:
-            why = f"moved: offset {c.offset_m * 1e3:+.2f} mm (> {r.max_offset_m * 1e3:g} mm)"
-        elif not c.tilt_deg <= r.max_tilt_deg:
-            why = f"moved: tilt {c.tilt_deg:.3f} deg (> {r.max_tilt_deg:g} deg)"
-        elif c.spread_m > r.max_spread_ratio * max(b.spread_m, 1e-4):
-            why = (f"moved: spread {c.spread_m * 1e3:.2f} mm (> {r.max_spread_ratio:g} x "
-                   f"{b.spread_m * 1e3:.2f} mm)")
-        elif c.share < r.min_share_ratio * b.share:
-            why = f"moved: inlier share {c.share:.2f} (< {r.min_share_ratio:g} x {b.share:.2f})"
-        return why, out
+            return f"only {c.n_band} bench points near the kept plane"
+        if abs(c.offset_m) > r.max_offset_m:
+            return f"moved: offset {c.offset_m * 1e3:+.2f} mm (> {r.max_offset_m * 1e3:g} mm)"
+        if not c.tilt_deg <= r.max_tilt_deg:
+            return f"moved: tilt {c.tilt_deg:.3f} deg (> {r.max_tilt_deg:g} deg)"
+        if c.spread_m > r.max_spread_ratio * max(b.spread_m, 1e-4):
+            return (f"moved: spread {c.spread_m * 1e3:.2f} mm (> {r.max_spread_ratio:g} x "
+                    f"{b.spread_m * 1e3:.2f} mm)")
+        if c.share < r.min_share_ratio * b.share:
+            return f"moved: inlier share {c.share:.2f} (< {r.min_share_ratio:g} x {b.share:.2f})"
+        return None
