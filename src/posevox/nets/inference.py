@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
+from posevox.frames import N_SECTORS
 from posevox.nets.blocks import check_grid_batch
 from posevox.nets.estimators import (
     Arrays,
@@ -194,6 +195,8 @@ class FusedRotationNet(RotationNet):
         ) != (1, 1):
             raise ValueError("the second layer must be a 3x3x3 Conv3d, padding 1, stride (s, 1, 1)")
         self.sd = int(conv2.stride[0])
+        self.c1 = int(conv.out_channels)
+        self.hw1 = (self.dhw[1] // kh, self.dhw[2] // kw)
         # (C_out, C_in, kd, kh, kw) -> a Conv2d on channels ordered (kd, C_in)
         self.register_buffer("w_c3", w2.permute(0, 2, 1, 3, 4).reshape(w2.shape[0], -1, 3, 3))
         self.register_buffer("b_c3", b2)
@@ -228,26 +231,25 @@ class FusedRotationNet(RotationNet):
         """The rest of :meth:`forward` after its patch layer: ``y`` (B, nd * C1, H1, W1), the
         patch layer's output, channels ordered (depth block, C1); ``top`` (B, 1, H1, W1), the
         bird's-eye occupancy."""
-        b = y.shape[0]
-        h1, w1 = y.shape[2:]
-        nd = self.nd
-        c1 = y.shape[1] // nd
+        # every size but the batch is the net's own (Python ints): the exported graph does no
+        # shape arithmetic at run time (190 -> 60 nodes; each costs microseconds a call)
+        nd, sd, c1, c2 = self.nd, self.sd, self.c1, self.w_c3.shape[0]
+        h1, w1 = self.hw1
         # the 3x3x3 conv, stride s in depth, padding 1: output depth j sees input depths
         # s*j - 1 .. s*j + 1; zero planes pad the ends as the Conv3d's zero padding does
-        d2 = (nd - 1) // self.sd + 1
-        yp = F.pad(y, (0, 0, 0, 0, c1, c1 * (1 + self.sd * (d2 - 1) + 2 - (nd + 1))))
-        win = torch.stack(
-            [yp[:, c1 * self.sd * j : c1 * (self.sd * j + 3)] for j in range(d2)], dim=1
-        )
+        d2 = (nd - 1) // sd + 1
+        yp = F.pad(y, (0, 0, 0, 0, c1, c1 * (1 + sd * (d2 - 1) + 2 - (nd + 1))))
+        # the windows side by side in channels, (B, D2 * 3 C1, H1, W1) -> (B * D2, 3 C1, ...)
+        win = torch.cat([yp[:, c1 * sd * j : c1 * (sd * j + 3)] for j in range(d2)], dim=1)
         y = torch.relu(
-            F.conv2d(win.reshape(b * d2, 3 * c1, h1, w1), self.w_c3, self.b_c3, padding=1)
+            F.conv2d(win.reshape(-1, 3 * c1, h1, w1), self.w_c3, self.b_c3, padding=1)
         )
         # (B * D2, C2, H1, W1) -> (B, D2 * C2, H1, W1): channels ordered (depth, C)
-        y = y.reshape(b, -1, h1, w1)
+        y = y.reshape(-1, d2 * c2, h1, w1)
         y = torch.relu(F.conv2d(y, self.w_col, self.b_col))
         f = torch.cat([y, top], dim=1)
         z = self.head(torch.relu(self.fc(torch.flatten(self.body(f), 1))))
-        n = z.shape[1] // 2 - 1
+        n = N_SECTORS
         return {"logits": z[:, :n], "offset": z[:, n : 2 * n], "dxy_cm": z[:, 2 * n :]}
 
     def front_cells(
