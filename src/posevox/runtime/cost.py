@@ -66,6 +66,11 @@ def graph_flops(graph: str | Path | Any, batch: int = 1) -> dict[str, int]:
         shapes[vi.name] = _dims(vi)
     for t in model.graph.initializer:
         shapes[t.name] = list(t.dims)
+    wanted = {x for n in model.graph.node if n.op_type in _COUNTED for x in n.output}
+    if any(shapes.get(x) is None for x in wanted):
+        # shape inference cannot follow every graph (a Pad whose pads are computed, then a
+        # reshape to -1): run it once on zeros and read the shapes it made
+        shapes.update(_run_shapes(model, sorted(wanted)))
 
     def shape(name: str, node: Any) -> list[int]:
         s = shapes.get(name)
@@ -76,12 +81,12 @@ def graph_flops(graph: str | Path | Any, batch: int = 1) -> dict[str, int]:
     out: dict[str, int] = {"total": 0}
     for node in model.graph.node:
         op = node.op_type
-        if op in ("Conv", "ConvInteger", "QLinearConv"):
+        if op in _COUNTED[:3]:
             w_name = node.input[3] if op == "QLinearConv" else node.input[1]
             w = shape(w_name, node)
             y = shape(node.output[0], node)
             n = 2 * math.prod(y) * math.prod(w[1:])
-        elif op in ("MatMul", "MatMulInteger", "QLinearMatMul", "Gemm"):
+        elif op in _COUNTED[3:]:
             a_name = node.input[0]
             a = shape(a_name, node)
             y = shape(node.output[0], node)
@@ -93,6 +98,31 @@ def graph_flops(graph: str | Path | Any, batch: int = 1) -> dict[str, int]:
         out[op] = out.get(op, 0) + n
         out["total"] += n
     return out
+
+
+_COUNTED = ("Conv", "ConvInteger", "QLinearConv", "MatMul", "MatMulInteger", "QLinearMatMul",
+            "Gemm")
+
+
+def _run_shapes(model: Any, names: list[str]) -> dict[str, list[int] | None]:
+    """The shapes of the values ``names`` when ONNX Runtime runs ``model`` (its inputs' batch
+    already fixed) once on zeros."""
+    onnx = require("onnx")
+    ort = require("onnxruntime")
+    m = onnx.ModelProto.FromString(model.SerializeToString())
+    have = {o.name for o in m.graph.output}
+    for name in names:
+        if name not in have:
+            m.graph.output.append(onnx.ValueInfoProto(name=name))
+    so = ort.SessionOptions()
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    sess = ort.InferenceSession(m.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    types = {"tensor(float)": np.float32, "tensor(int64)": np.int64, "tensor(uint8)": np.uint8,
+             "tensor(int8)": np.int8}
+    feeds = {i.name: np.zeros([d if isinstance(d, int) else 1 for d in i.shape],
+                              types.get(i.type, np.float32)) for i in sess.get_inputs()}
+    outs = sess.run(names, feeds)
+    return {n: list(o.shape) for n, o in zip(names, outs)}
 
 
 def measure_bandwidth(mib: int = 256, repeats: int = 7) -> dict[str, float]:
