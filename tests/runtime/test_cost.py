@@ -56,3 +56,37 @@ def test_the_rates_are_measured() -> None:
     for int8 in (False, True):
         r = measure_conv_gflops(c=16, hw=16, repeats=2, int8=int8)
         assert r["best_gflop_s"] >= r["median_gflop_s"] > 0
+
+
+def test_graph_flops_runs_a_graph_that_shape_inference_cannot_follow() -> None:
+    """A Conv behind a reshape to -1 of a tensor whose size depends on computed pads: the
+    shapes come from one ONNX Runtime run on zeros, the count is the same."""
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    from onnx import TensorProto, helper, numpy_helper
+
+    from posevox.runtime.cost import graph_flops
+
+    w = numpy_helper.from_array(np.ones((6, 4, 3, 3), np.float32), "W")  # 4 -> 6, 3 x 3
+    one = numpy_helper.from_array(np.array([1], np.int64), "one")
+    shape = numpy_helper.from_array(np.array([-1, 4, 5, 7], np.int64), "S")
+    nodes = [
+        # the pads (0, 2, 0, 0, 0, 2, 0, 0) computed from the input's shape: channels 2 -> 6
+        helper.make_node("Shape", ["x"], ["xs"]),
+        helper.make_node("Gather", ["xs", "one"], ["c"], axis=0),  # [2]
+        helper.make_node("Mul", ["c", "one"], ["p"]),
+        helper.make_node("Sub", ["p", "one"], ["q"]),  # [1]
+        helper.make_node("Add", ["q", "q"], ["r"]),  # [2]
+        helper.make_node("Concat", ["q", "r", "q", "q", "q", "r", "q", "q"], ["pads0"], axis=0),
+        helper.make_node("Sub", ["pads0", "one"], ["pads"]),  # [0, 1, 0, 0, 0, 1, 0, 0]
+        helper.make_node("Pad", ["x", "pads"], ["xp"]),  # (B, 4, 5, 7)
+        helper.make_node("Reshape", ["xp", "S"], ["xr"]),
+        helper.make_node("Conv", ["xr", "W"], ["y"], pads=[1, 1, 1, 1]),  # (B, 6, 5, 7)
+    ]
+    graph = helper.make_graph(
+        nodes, "t", [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", 2, 5, 7])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], [w, one, shape])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    conv = 2 * (6 * 5 * 7) * (4 * 9)
+    assert graph_flops(model) == {"total": conv, "Conv": conv}
+    assert graph_flops(model, batch=2)["total"] == 2 * conv
