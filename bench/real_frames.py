@@ -222,30 +222,36 @@ def lab_dataset(work: Path, case: str, frame: RealFrame, recipe: str, *, scans: 
 
 
 def other_scene_captures(work: Path, frame: RealFrame, *, scans: Path) -> Path:
-    """The frames of every other scene beside ``frame``'s (its folder's siblings), each with
-    ``frame``'s object cut out (the points within :data:`OBJECT_TOL_M` of its scan at that
-    frame's ground truth), moved into ``frame``'s camera frame through both calibrations:
-    PLY clouds for ``generate --backgrounds``. None of them is of the case's own scene."""
+    """The frames of every other scene beside ``frame``'s (its folder's siblings with
+    ``scene.ply`` and ``calib.yaml``, with or without ground truth: a capture of the cell with
+    other things on the table serves as well), each with ``frame``'s object cut out where it
+    has a ground truth of it (the points within :data:`OBJECT_TOL_M` of its scan there), moved
+    into ``frame``'s camera frame through both calibrations: PLY clouds for ``generate
+    --backgrounds``. None of them is of the case's own scene."""
+    from posevox.calibration.io import load_calibration
     from posevox.lab.objects import load_mesh
     from posevox.sensing.files import read_cloud, write_ply
 
     out = work / "backgrounds" / frame.case
     scene = frame.name.rsplit("_", 1)[0]
-    others = [f for f in find_frames(frame.folder.parent) if f.name.rsplit("_", 1)[0] != scene]
-    if not others:
+    folders = sorted(p for p in frame.folder.parent.iterdir()
+                     if (p / "scene.ply").is_file() and (p / "calib.yaml").is_file()
+                     and p.name.rsplit("_", 1)[0] != scene)
+    if not folders:
         raise FileNotFoundError(f"{frame.folder.parent}: no frame of another scene than {scene}")
+    truths = [f for f in find_frames(frame.folder.parent) if f.folder in folders]
     out.mkdir(parents=True, exist_ok=True)
     mesh = load_mesh(scan_path(scans, frame.obj))
     T_bg2c = np.linalg.inv(frame.T_c2b)
-    for folder in sorted({f.folder for f in others}):
+    for folder in folders:
         target = out / f"{folder.name}.ply"
         if target.is_file():
             continue
         P = read_cloud(folder / "scene.ply").points.astype(np.float32)
         P = P[np.isfinite(P[:, :3]).all(axis=1)]
-        for g in (f for f in others if f.folder == folder and f.obj == frame.obj):
+        for g in (f for f in truths if f.folder == folder and f.obj == frame.obj):
             P = P[~object_mask(P, g, mesh)]
-        T = T_bg2c @ next(f for f in others if f.folder == folder).T_c2b
+        T = T_bg2c @ np.asarray(load_calibration(folder / "calib.yaml").T_c2b, np.float64)
         P[:, :3] = P[:, :3] @ T[:3, :3].T + T[:3, 3]
         write_ply(target, P)
     return out
@@ -631,7 +637,10 @@ def import_captures(src: Path, out: Path, scans: Path,
     (``posevox calibrate plane``'s fit; the optical axis meets the table at the workspace's
     centre), and ``gt_<object>.json`` from the scan registered onto the segmented object
     (:func:`register_upright`): a reference, not a measured truth (``"source"`` says so).
-    ``objects``: capture stem -> scan name (default :data:`CAPTURE_OBJECTS`)."""
+    ``objects``: capture stem -> scan name (default :data:`CAPTURE_OBJECTS`). Every other
+    capture in ``src`` becomes a frame without ground truth (``scene.ply`` and ``calib.yaml``
+    alone): a capture of the same cell with other things on the table, which the
+    ``backgrounds`` recipe renders into (the evaluation reads only frames with a truth)."""
     from posevox.calibration.io import Calibration, save_calibration
     from posevox.calibration.plane import calibrate_plane
     from posevox.errors import InputError
@@ -640,7 +649,10 @@ def import_captures(src: Path, out: Path, scans: Path,
     from posevox.sensing.files import write_ply
 
     made = []
-    for stem, obj in (objects or CAPTURE_OBJECTS).items():
+    objects = objects or CAPTURE_OBJECTS
+    stems = sorted({*objects, *(f.stem for f in src.glob("*.npz"))})
+    for stem in stems:
+        obj = objects.get(stem)
         f = src / f"{stem}.npz"
         if not f.is_file():
             continue
@@ -669,6 +681,9 @@ def import_captures(src: Path, out: Path, scans: Path,
         folder.mkdir(parents=True, exist_ok=True)
         write_ply(folder / "scene.ply", P)
         save_calibration(folder / "calib.yaml", Calibration(T_c2b=T_c2b, intrinsics=intr))
+        made.append(folder)
+        if obj is None:  # a background: no scan of its object
+            continue
         obj_c = np.asarray(z["object_points_cam_m"], np.float64)
         obj_b = obj_c[:, :3] @ T_c2b[:3, :3].T + T_c2b[:3, 3]
         T = register_upright(load_mesh(scan_path(scans, obj)), obj_b)
@@ -678,7 +693,6 @@ def import_captures(src: Path, out: Path, scans: Path,
               "source": f"{f}: the scan registered onto the capture's segmented object "
                         "(upright multi-start ICP): a reference, not a measured pose"}
         (folder / f"gt_{obj}.json").write_text(json.dumps(gt, indent=1))
-        made.append(folder)
     return made
 
 

@@ -166,9 +166,17 @@ def test_import_npz_makes_frames_with_the_registered_pose(tiny: Path) -> None:
     src.mkdir()
     Kmat = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
     np.savez(src / "cap.npz", rgb=s.rgb, depth_m=s.depth_m, K=Kmat, object_points_cam_m=obj)
+    # another capture of the cell, of something without a scan: a frame without a truth,
+    # which the backgrounds recipe renders into
+    np.savez(src / "other.npz", rgb=s.rgb, depth_m=s.depth_m, K=Kmat, object_points_cam_m=obj)
     made = rf.import_captures(src, tiny / "imported", tiny / "scans", {"cap": "box"})
-    assert [m.name for m in made] == ["realsense_cap_000000"]
-    frame = rf.find_frames(tiny / "imported")[0]
+    assert [m.name for m in made] == ["realsense_cap_000000", "realsense_other_000000"]
+    assert not list(made[1].glob("gt_*.json")) and (made[1] / "calib.yaml").is_file()
+    frames = rf.find_frames(tiny / "imported")
+    assert [f.name for f in frames] == ["realsense_cap_000000"]
+    frame = frames[0]
+    bg = rf.other_scene_captures(tiny / "work", frame, scans=tiny / "scans")
+    assert [f.name for f in bg.iterdir()] == ["realsense_other_000000.ply"]
     # the frame's own base frame (a table-plane fit) differs from the lab's: compare the pose
     # of the object in the camera frame
     T_o2c_true = np.linalg.inv(T_c2b) @ T_o2b
