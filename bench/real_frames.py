@@ -98,6 +98,12 @@ RECIPES: dict[str, dict[str, Any]] = {
         "train": {"augment": {"object_scale": 0.05, "object_lift_m": 0.012,
                               "object_tilt_deg": 3.0, "occluder_prob": 0.3}},
     },
+    "backgrounds_plain": {
+        "doc": "the backgrounds recipe's lab sets (real captures behind the object) and the "
+               "baseline's training: the captures' effect without the robust augmentations",
+        "data_from": "backgrounds",
+        "train": {},
+    },
     "colour": {
         "doc": "the clutter recipe's lab sets and training, with the colours of other cameras "
                "(saturation 1 +- 0.5, per-channel gain 1 +- 0.25)",
