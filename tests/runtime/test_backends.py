@@ -175,3 +175,32 @@ def test_int8_graphs_agree_with_the_float_ones(run_dir: Path,
     sd[key] = sd[key] * 1.01
     save_file(sd, str(w8))
     assert not int8_current(RunFolder.open(run_dir))
+
+
+def test_auto_exports_graphs_of_an_older_exporter_again(run_dir: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Graphs of the current weights but an older graph form: ``auto`` exports them again once
+    (a writable run), keeping the record of the INT8 graphs of the same weights; an explicit
+    ``onnx`` backend serves the old ones as they are."""
+    import json
+
+    from posevox.runtime.backends import GRAPH_FORMAT
+
+    assert main(["export", str(run_dir), "--onnx"]) == 0
+    meta_path = run_dir / "onnx" / "export.json"
+    meta = json.loads(meta_path.read_text())
+    assert meta["graph_format"] == GRAPH_FORMAT
+    old = {k: v for k, v in meta.items() if k != "graph_format"}  # as an older exporter wrote
+    old["int8"] = {"weights_sha256": meta["weights_sha256"], "n": 0}
+    meta_path.write_text(json.dumps(old))
+    capsys.readouterr()
+    assert Estimator.load(run_dir, backend="onnx").backend == "onnx"  # served as they are
+    assert "exporting" not in capsys.readouterr().err
+    # onnx-int8 where an earlier test left INT8 graph files: the record says they are current
+    assert Estimator.load(run_dir).backend in ("onnx", "onnx-int8")
+    assert "graphs of an older exporter" in capsys.readouterr().err
+    again = json.loads(meta_path.read_text())
+    assert again["graph_format"] == GRAPH_FORMAT and again["int8"] == old["int8"]
+    Estimator.load(run_dir)
+    assert "exporting" not in capsys.readouterr().err  # once
+    meta_path.write_text(json.dumps(meta))  # as the export wrote it (no INT8 record)

@@ -43,6 +43,11 @@ INT8_GRAPHS = {1: "stage1_map.int8.onnx", 2: "stage2_patches.int8.onnx"}
 """The INT8 graph of each stage's rest (after the first layers), in ``RUN/onnx``
 (:mod:`posevox.runtime.quantize`)."""
 
+GRAPH_FORMAT = 2
+"""The exporter's form of the graphs, in ``export.json``: 2 since stage 2's rest graph does no
+shape arithmetic at run time (0.5 ms less a pass on one core, issue 18). Graphs of an older
+form still serve; ``auto`` exports a writable run's again, once."""
+
 _OUTPUTS = {1: ("heat", "offset"), 2: ("logits", "offset", "dxy_cm")}
 
 
@@ -149,11 +154,23 @@ def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
             _export_graph(_Outputs(fused, keys, method), _rest_inputs(k, fused),
                           out_dir / name, inputs, keys, opset)
             written.append(out_dir / name)
-    atomic_write_json(
-        out_dir / "export.json",
-        {"weights_sha256": _weights_digest(run), "opset": opset, "torch": torch.__version__},
-    )
+    digest = _weights_digest(run)
+    meta: dict[str, Any] = {"weights_sha256": digest, "opset": opset, "torch": torch.__version__,
+                            "graph_format": GRAPH_FORMAT}
+    old = _export_meta(run)
+    if (old.get("int8") or {}).get("weights_sha256") == digest:
+        meta["int8"] = old["int8"]  # the INT8 graphs of these weights still serve
+    atomic_write_json(out_dir / "export.json", meta)
     return [*written, out_dir / "export.json"]
+
+
+def _export_meta(run: RunFolder) -> dict[str, Any]:
+    """``RUN/onnx/export.json`` ({} where missing or unreadable)."""
+    try:
+        meta = json.loads((run.root / "onnx" / "export.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
 
 
 def _onnx_ready(run: RunFolder) -> bool:
@@ -163,15 +180,17 @@ def _onnx_ready(run: RunFolder) -> bool:
         require("onnxruntime")
     except MissingExtraError:
         return False
-    if onnx_current(run) and _rest_current(run):
+    current = onnx_current(run) and _rest_current(run)
+    if current and int(_export_meta(run).get("graph_format", 1)) >= GRAPH_FORMAT:
         return True
     try:
         require("onnx")
     except MissingExtraError:
-        return False
+        return onnx_current(run)
     if not os.access(run.root, os.W_OK):
-        return onnx_current(run)  # the full graphs serve, without the cells' path
-    print(f"posevox: exporting {run.root} to ONNX (once; see posevox export)", file=sys.stderr)
+        return onnx_current(run)  # the graphs there serve (the full ones without the cells' path)
+    why = "graphs of an older exporter" if current else "once"
+    print(f"posevox: exporting {run.root} to ONNX ({why}; see posevox export)", file=sys.stderr)
     export_onnx(run.root)
     return onnx_current(run)
 
