@@ -180,16 +180,25 @@ def _check(sample: NDArray[np.float64], cfg: LevelConfig) -> PlaneCheck:
     return PlaneCheck(n, n_in / n, float(med), float(spread), tilt)
 
 
+def _levelled_pass(
+    points: NDArray[np.floating], M: NDArray[np.float64], workspace: Workspace,
+    cfg: LevelConfig, stride: int,
+) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """``points`` through ``M`` (to the levelled frame): those in the workspace, and the band's
+    sample for the check (:func:`_apply_and_sample_nb`)."""
+    P = np.ascontiguousarray(points, dtype=np.float32)
+    lo = np.asarray(workspace.min_m, np.float64)
+    hi = np.asarray(workspace.max_m, np.float64)
+    # the sample reaches below the workspace floor: the footprint in x, y, the band in z
+    return _apply_and_sample_nb(P, np.asarray(M, np.float64), lo, hi, float(cfg.band_m),
+                                max(1, int(stride)))
+
+
 def _apply(
     points_b: NDArray[np.floating], T_fix: NDArray[np.float64], workspace: Workspace,
     cfg: LevelConfig, stride: int,
 ) -> tuple[NDArray[np.float32], PlaneCheck]:
-    P = np.ascontiguousarray(points_b, dtype=np.float32)
-    lo = np.asarray(workspace.min_m, np.float64)
-    hi = np.asarray(workspace.max_m, np.float64)
-    # the sample reaches below the workspace floor: the footprint in x, y, the band in z
-    out, sample = _apply_and_sample_nb(P, np.asarray(T_fix, np.float64), lo, hi,
-                                       float(cfg.band_m), max(1, int(stride)))
+    out, sample = _levelled_pass(points_b, T_fix, workspace, cfg, stride)
     return out, _check(sample, cfg)
 
 
@@ -267,12 +276,8 @@ class LevelTracker:
         if not self.cfg.enabled or self._why_not_kept() is not None:
             return None
         with stage_timer(times_ms, "to_base"):
-            P = np.ascontiguousarray(points_c, dtype=np.float32)
             M = self.kept_T @ np.asarray(T_c2b, np.float64)
-            out, sample = _apply_and_sample_nb(
-                P, M, np.asarray(self.workspace.min_m, np.float64),
-                np.asarray(self.workspace.max_m, np.float64), float(self.cfg.band_m),
-                self.stride)
+            out, sample = _levelled_pass(points_c, M, self.workspace, self.cfg, self.stride)
         with stage_timer(times_ms, "level"):
             c = _check(sample, self.cfg)
             if self._moved(c) is not None:
