@@ -90,3 +90,31 @@ def test_graph_flops_runs_a_graph_that_shape_inference_cannot_follow() -> None:
     conv = 2 * (6 * 5 * 7) * (4 * 9)
     assert graph_flops(model) == {"total": conv, "Conv": conv}
     assert graph_flops(model, batch=2)["total"] == 2 * conv
+
+
+def test_a_graph_neither_inferred_nor_runnable_is_named_in_one_line() -> None:
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    from onnx import TensorProto, helper, numpy_helper
+
+    from posevox.runtime.cost import graph_flops
+
+    w = numpy_helper.from_array(np.ones((6, 5, 3, 3), np.float32), "W")
+    one = numpy_helper.from_array(np.array([1], np.int64), "one")
+    shape = numpy_helper.from_array(np.array([-1, 5, 5, 7], np.int64), "S")  # 2 x 5 x 7 won't
+    nodes = [
+        helper.make_node("Shape", ["x"], ["xs"]),
+        helper.make_node("Gather", ["xs", "one"], ["c"], axis=0),
+        helper.make_node("Sub", ["c", "c"], ["z"]),
+        helper.make_node("Concat", ["z"] * 8, ["pads"], axis=0),
+        helper.make_node("Pad", ["x", "pads"], ["xp"]),
+        helper.make_node("Reshape", ["xp", "S"], ["xr"]),
+        helper.make_node("Conv", ["xr", "W"], ["y"], pads=[1, 1, 1, 1]),
+    ]
+    graph = helper.make_graph(
+        nodes, "bad_reshape",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", 2, 5, 7])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], [w, one, shape])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    with pytest.raises(RunError, match=r"^graph 'bad_reshape': shapes neither inferred nor run"):
+        graph_flops(model)

@@ -52,6 +52,7 @@ def graph_flops(graph: str | Path | Any, batch: int = 1) -> dict[str, int]:
     except Exception as err:
         raise RunError(f"{graph}: not a readable ONNX graph ({err})") from err
     model = onnx.ModelProto.FromString(model.SerializeToString())
+    name = str(graph) if isinstance(graph, (str, Path)) else f"graph {model.graph.name!r}"
     inits = {t.name for t in model.graph.initializer}
     for inp in model.graph.input:
         if inp.name in inits:
@@ -70,12 +71,15 @@ def graph_flops(graph: str | Path | Any, batch: int = 1) -> dict[str, int]:
     if any(shapes.get(x) is None for x in wanted):
         # shape inference cannot follow every graph (a Pad whose pads are computed, then a
         # reshape to -1): run it once on zeros and read the shapes it made
-        shapes.update(_run_shapes(model, sorted(wanted)))
+        try:
+            shapes.update(_run_shapes(model, sorted(wanted)))
+        except Exception as err:  # onnxruntime's own errors: say which graph, in one line
+            raise RunError(f"{name}: shapes neither inferred nor run ({err})") from err
 
-    def shape(name: str, node: Any) -> list[int]:
-        s = shapes.get(name)
+    def shape(value: str, node: Any) -> list[int]:
+        s = shapes.get(value)
         if s is None:
-            raise RunError(f"{graph}: no shape for {name!r} of {node.op_type} {node.name!r}")
+            raise RunError(f"{name}: no shape for {value!r} of {node.op_type} {node.name!r}")
         return s
 
     out: dict[str, int] = {"total": 0}
