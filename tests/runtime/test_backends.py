@@ -26,7 +26,7 @@ from posevox.runtime import Estimator
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     base = tmp_path_factory.mktemp("backends")
     data = write_dataset(base / "data", 20, seed=7)
-    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1", "--no-int8"]) == 0
     return base / "run"
 
 

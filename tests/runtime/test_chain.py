@@ -38,7 +38,7 @@ TOPIC = "/kinect2/sd/points"
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     base = tmp_path_factory.mktemp("chain")
     data = write_dataset(base / "data", 20, seed=5)
-    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1", "--no-int8"]) == 0
     return base / "run"
 
 

@@ -29,7 +29,7 @@ from posevox.sensing.files import write_ply
 def run_and_data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("refine")
     data = write_dataset(base / "data", 20, seed=11)
-    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1", "--no-int8"]) == 0
     return base / "run", data
 
 

@@ -76,7 +76,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     _ros_or_skip()
     root = tmp_path_factory.mktemp("ros1")
     data = write_dataset(root / "data", 20, seed=5)
-    assert main(["train", str(data), "--out", str(root / "run"), "--epochs", "1"]) == 0
+    assert main(["train", str(data), "--out", str(root / "run"), "--epochs", "1", "--no-int8"]) == 0
     return root / "run"
 
 

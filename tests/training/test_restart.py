@@ -29,7 +29,7 @@ def test_truncated_checkpoint_gives_the_way_out(
     damaged = ckpt.read_bytes()[: ckpt.stat().st_size // 2]
     ckpt.write_bytes(damaged)
     old_config = (run / "config.json").read_bytes()
-    args = ["train", str(data), "--out", str(run), "--epochs", "1"]
+    args = ["train", str(data), "--out", str(run), "--epochs", "1", "--no-int8"]
     assert main([*args, "--resume"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "unreadable checkpoint" in err and "--restart" in err

@@ -138,7 +138,7 @@ def test_training_writes_threshold_and_verdict(tmp_path: Path,
 
     data = write_dataset(tmp_path / "data", 12, seed=8)
     run = tmp_path / "run"
-    assert main(["train", str(data), "--out", str(run), "--epochs", "1"]) == 0
+    assert main(["train", str(data), "--out", str(run), "--epochs", "1", "--no-int8"]) == 0
     cap = capsys.readouterr()
     out = cap.out + cap.err
     stats = json.loads((run / "stats.json").read_text())

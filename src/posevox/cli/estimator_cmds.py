@@ -6,6 +6,7 @@ import argparse
 import itertools
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -103,6 +104,10 @@ def _register_train(sub: Any) -> None:
         "adapt it: its grids and networks, a short schedule at a tenth of its learning rate, "
         "the last epoch kept (datasets may then have no val split)",
     )
+    p.add_argument("--no-int8", action="store_true",
+                   help="do not make INT8 graphs at the end (by default, where the onnx extra "
+                   "is installed, the fast nets are quantised and checked on the validation "
+                   "split; posevox run serves them where they pass: docs/live.md)")
     p.set_defaults(func=_train)
 
 
@@ -221,7 +226,25 @@ def _train(args: argparse.Namespace) -> int:
         restart=args.restart,
     )
     print(f"run written to {run}")
+    if not args.no_int8 and int(os.environ.get("RANK", "0")) == 0:
+        _train_int8(run)
     return 0
+
+
+def _train_int8(run: Path) -> None:
+    """The INT8 graphs of a run just trained, made and checked (posevox.training.int8), or the
+    line saying why not; a failure here never loses the run."""
+    from posevox.errors import PoseVoxError
+    from posevox.training.int8 import int8_unavailable, make_int8
+
+    why = int8_unavailable(run)
+    if why is not None:
+        print(f"no INT8 graphs: {why}")
+        return
+    try:
+        print(make_int8(run)["line"])
+    except PoseVoxError as err:
+        print(f"no INT8 graphs: {err} (the run is complete; posevox run serves the float graphs)")
 
 
 def _evaluate(args: argparse.Namespace) -> int:

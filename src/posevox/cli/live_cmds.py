@@ -25,8 +25,11 @@ def register(sub: Any) -> None:
                    help="write RUN/onnx/stage{1,2}.onnx (needs the onnx extra)")
     e.add_argument("--int8", action="store_true",
                    help="also INT8 graphs (ONNX Runtime static quantisation) calibrated on "
-                   "training samples; --backend auto then takes them (check the run's accuracy "
-                   "with posevox evaluate RUN DATA, which takes them too)")
+                   "training samples, then checked against the float graphs on the run's "
+                   "validation split; --backend auto takes them where they pass")
+    e.add_argument("--no-check", action="store_true",
+                   help="with --int8: do not check them (e.g. the run's datasets are not here); "
+                   "auto then takes them unchecked")
     e.add_argument("--calib-data", nargs="+", type=Path, default=None, metavar="DATA",
                    help="datasets to calibrate on (default: the run's training datasets)")
     e.add_argument("--calib-samples", type=int, default=64, metavar="N",
@@ -208,12 +211,16 @@ def _export(args: argparse.Namespace) -> int:
     for path in export_onnx(args.run):
         print(f"written: {path}")
     if args.int8:
-        from posevox.runtime.quantize import quantize_run
+        from posevox.training.int8 import make_int8
 
         if args.calib_samples < 1:
             raise InputError(f"export: --calib-samples must be >= 1, got {args.calib_samples}")
-        for path in quantize_run(args.run, args.calib_data, args.calib_samples):
+        res = make_int8(args.run, args.calib_data, args.calib_samples, check=not args.no_check)
+        for path in res["written"]:
             print(f"written: {path}")
+        print(res["line"])
+    elif args.no_check:
+        raise InputError("export: --no-check goes with --int8")
     return 0
 
 

@@ -35,7 +35,8 @@ from posevox.nets.estimators import Arrays, Outputs
 from posevox.nets.inference import for_inference
 from posevox.runs import RunFolder
 
-__all__ = ["BACKENDS", "INT8_GRAPHS", "export_onnx", "int8_current", "load_nets", "onnx_current"]
+__all__ = ["BACKENDS", "INT8_GRAPHS", "export_onnx", "int8_current", "int8_served", "load_nets",
+           "onnx_current"]
 
 BACKENDS = ("auto", "torch", "onnx", "onnx-int8")
 
@@ -209,6 +210,17 @@ def int8_current(run: RunFolder) -> bool:
     return bool(rec.get("weights_sha256") == _weights_digest(run))
 
 
+def int8_served(run: RunFolder) -> bool:
+    """Whether ``auto`` serves the run's INT8 graphs: current ones that passed the check on the
+    run's validation split (:func:`posevox.training.int8.check_int8`, made by ``posevox train``
+    and ``posevox export --int8``) or were never checked (a user's own choice); never ones
+    that failed it."""
+    if not int8_current(run):
+        return False
+    check = (_export_meta(run).get("int8") or {}).get("check")
+    return not isinstance(check, dict) or bool(check.get("passed", True))
+
+
 def _rest_current(run: RunFolder) -> bool:
     """Whether the run's rest graphs (after the first layers) are there, where its nets have
     them (the fast nets)."""
@@ -300,8 +312,9 @@ def load_nets(
     (``posevox export RUN --onnx --int8``, :mod:`posevox.runtime.quantize`) behind the float
     first layers on the grids' cells. ``"auto"``: ONNX Runtime where it is installed and the
     device is the CPU (graphs exported now where missing or stale and the folder is writable),
-    its INT8 graphs where the run has current ones (only a user's ``--int8`` makes them), else
-    torch.
+    its INT8 graphs where the run has current ones that did not fail their check
+    (:func:`int8_served`; ``posevox train`` and ``posevox export --int8`` make and check them),
+    else torch.
 
     Raises:
         RunError: ``"onnx"`` (``"onnx-int8"``) asked for and the graphs (INT8 graphs) are
@@ -313,8 +326,8 @@ def load_nets(
     net1, net2 = run.load_nets(device)
     if backend == "auto":
         backend = "onnx" if device.type == "cpu" and _onnx_ready(run) else "torch"
-        if backend == "onnx" and int8_current(run):
-            backend = "onnx-int8"  # the user quantised this run: posevox export --int8
+        if backend == "onnx" and int8_served(run):
+            backend = "onnx-int8"  # made and checked by posevox train or export --int8
     if backend == "onnx-int8" and not int8_current(run):
         raise RunError(
             f"{run.root}: no INT8 graphs of the current weights; run `posevox export "

@@ -20,6 +20,7 @@ On one AVX2 core these graphs ran 1.6x (stage 1) and 1.9x (stage 2) faster than 
 from __future__ import annotations
 
 import json
+import logging
 import tempfile
 import warnings
 from pathlib import Path
@@ -152,8 +153,15 @@ def _dynamic_fc(src: Path, dst: Path, scratch: Path) -> None:
         onnx.save(model, str(dst))
         return
     onnx.save(model, str(scratch))
-    quantize_dynamic(str(scratch), str(dst), nodes_to_quantize=big, op_types_to_quantize=["MatMul"],
-                     per_channel=True, weight_type=QuantType.QInt8)
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.ERROR)  # its warning that the graph holds QDQ nodes already: it does
+    try:
+        quantize_dynamic(str(scratch), str(dst), nodes_to_quantize=big,
+                         op_types_to_quantize=["MatMul"], per_channel=True,
+                         weight_type=QuantType.QInt8)
+    finally:
+        root.setLevel(level)
 
 
 class _Reader:

@@ -142,7 +142,8 @@ def format_table(result: dict[str, Any]) -> str:
             ("ms refinement (mean)", result["ms_refine"], None),
         ]
     lines = [
-        f"{result.get('object', '?')}, split {result['split']}, n = {result['n']}",
+        f"{result.get('object', '?')}, split {result['split']}, n = {result['n']}"
+        + (f", backend {result['backend']}" if result.get("backend") else ""),
         f"{'metric':<30}{'posevox':>10}{'paper':>10}",
     ]
     for name, ours, theirs in rows:
@@ -222,6 +223,7 @@ def evaluate(
         "dataset": str(data.resolve()),
         "run": str(run.resolve()),
         "preset": est.config.preset,
+        "backend": est.backend,
     }
     out = Path(out_dir) if out_dir is not None else run
     stem = f"eval_{data.name}_{split}" + ("_refine" if refine else "")

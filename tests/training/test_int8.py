@@ -1,0 +1,81 @@
+"""INT8 graphs made and checked at the end of ``posevox train``: the check answers the
+validation split on both graph kinds, ``auto`` serves INT8 graphs that passed and not ones
+that failed, and ``export --int8 --no-check`` leaves them unchecked (served)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from synthetic_scenes import write_dataset
+
+from posevox.cli.main import main
+from posevox.runs import RunFolder
+from posevox.runtime import Estimator
+from posevox.training import int8
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    base = tmp_path_factory.mktemp("int8")
+    data = write_dataset(base / "data", 20, seed=3)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    return base / "run", buf.getvalue()
+
+
+def _check(run: Path) -> Any:
+    return json.loads((run / "onnx" / "export.json").read_text())["int8"].get("check")
+
+
+def test_train_makes_and_checks_int8_graphs(trained: tuple[Path, str]) -> None:
+    run, printed = trained
+    check = _check(run)
+    assert check is not None and "INT8 graphs made and checked" in printed, printed
+    ds = RunFolder.open(run).stats["datasets"][0]["root"]
+    from posevox.data import Dataset
+
+    n_val = len(Dataset.open(ds).split_indices("val", seed=0))
+    assert check["float"]["n"] == check["int8"]["n"] == n_val > 0
+    ok, rule = int8.int8_passes(check["float"], check["int8"])
+    assert ok == check["passed"] and rule == check["rule"]
+    served = Estimator.load(run).backend
+    assert served == ("onnx-int8" if check["passed"] else "onnx")
+    assert ("passed" if check["passed"] else "failed") in printed
+
+
+def test_a_failed_check_is_not_served(trained: tuple[Path, str],
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    run, _ = trained
+    # a rule no graphs can pass: the INT8 answers would have to be right more often
+    monkeypatch.setattr(int8, "MAX_RIGHT_LOSS", -1.0)
+    monkeypatch.setattr(int8, "MAX_RIGHT_LOSS_SAMPLES", -1)
+    res = int8.make_int8(run, n=8)
+    assert res["check"]["passed"] is False and "failed" in res["line"]
+    assert Estimator.load(run).backend == "onnx"
+    assert Estimator.load(run, backend="onnx-int8").backend == "onnx-int8"  # forced: served
+    monkeypatch.undo()
+    assert main(["export", str(run), "--onnx", "--int8", "--calib-samples", "8",
+                 "--no-check"]) == 0
+    assert _check(run) is None
+    assert Estimator.load(run).backend == "onnx-int8"  # unchecked: the user's choice
+
+
+def test_the_rule() -> None:
+    f = {"n": 100, "right": 80, "trusted_wrong": 2}
+    assert int8.int8_passes(f, {"n": 100, "right": 78, "trusted_wrong": 3})[0]
+    assert not int8.int8_passes(f, {"n": 100, "right": 77, "trusted_wrong": 2})[0]
+    assert not int8.int8_passes(f, {"n": 100, "right": 80, "trusted_wrong": 4})[0]
+    small = {"n": 20, "right": 10, "trusted_wrong": 0}
+    assert int8.int8_passes(small, {"n": 20, "right": 8, "trusted_wrong": 1})[0]
+    assert not int8.int8_passes(small, {"n": 20, "right": 7, "trusted_wrong": 0})[0]
