@@ -26,7 +26,7 @@ from posevox.sensing.files import write_ply
 def run_and_data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("rt")
     data = write_dataset(base / "data", 20, seed=5)
-    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1"]) == 0
+    assert main(["train", str(data), "--out", str(base / "run"), "--epochs", "1", "--no-int8"]) == 0
     return base / "run", data
 
 
@@ -80,6 +80,52 @@ def test_stage1_peaks_choose_the_candidate_stage2_is_surest_of(
         assert math.isfinite(p.x_m) and 0.0 <= p.confidence <= 1.0
 
 
+def test_stage2_skips_the_peaks_that_cannot_be_chosen(
+    run_and_data: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Stage 2 at the peaks that could still be chosen (pipeline._rivals) answers as stage 2 at
+    every peak not negligible: the same candidate, pose and yaw; the position confidence
+    within the bound the rule gives."""
+    from posevox.runtime import pipeline
+
+    # the rule on numbers: the first peak 0.9 at stage-2 confidence 0.5 scores 0.47; a peak
+    # of 0.2 (sqrt 0.45) cannot beat it, one of 0.3 (sqrt 0.55) can; below the floor never
+    conf1 = np.array([0.9, 0.3, 0.2, 0.9, 1e-4, 0.0])
+    assert pipeline._rivals(conf1, np.array([0.5, 0.01]), 3).tolist() == [1]
+    assert pipeline._rivals(conf1, np.array([0.4, 0.0]), 3).tolist() == [1, 2]
+    run, _ = run_and_data
+    est = Estimator.load(run, stage1_peaks=3)
+    cfg = est.config
+    assert cfg.voxel.crop_box_m is not None
+    T = camera_T_c2b()
+    rng = np.random.default_rng(5)
+    every_peak = pipeline._rivals
+
+    def all_rivals(c1: np.ndarray, c2: np.ndarray, k: int) -> np.ndarray:
+        idx = np.arange(len(c1))
+        return np.flatnonzero((idx % k != 0) & (c1 >= pipeline.PEAK_FLOOR))
+
+    for x, d in ((0.3, 0.7), (0.7, 0.3), (0.5, 0.45)):
+        P = scene_points_c(rng, x, 0.25, 40.0, T, distractor_xy=(d, 0.3))
+        Pb = P[np.isfinite(P[:, 0])].copy()
+        Pb[:, :3] = Pb[:, :3] @ T[:3, :3].T + T[:3, 3]
+        grid, n_ws = est.workspace_voxels([Pb])
+        got = {}
+        for name, rule in (("rivals", every_peak), ("every", all_rivals)):
+            monkeypatch.setattr(pipeline, "_rivals", rule)
+            got[name] = run_nets(est.net1, est.net2, grid, n_ws, [Pb], workspace=cfg.workspace,
+                                 crop_box_m=cfg.voxel.crop_box_m,
+                                 crop_shape_xyz=cfg.voxel.crop_shape_xyz,
+                                 count_mode=cfg.voxel.count_mode,
+                                 refine_passes=cfg.refine_passes, device=est.device, peaks=3)
+        a, b = got["rivals"], got["every"]
+        np.testing.assert_allclose(a.xy_m, b.xy_m, atol=1e-6)
+        np.testing.assert_allclose(a.yaw_deg, b.yaw_deg, atol=1e-4)
+        np.testing.assert_allclose(a.conf2, b.conf2, atol=1e-5)
+        assert np.all(a.conf1 >= b.conf1 - 1e-9)  # a skipped peak only raises the share
+    monkeypatch.setattr(pipeline, "_rivals", every_peak)
+
+
 def test_refining_passes_run_at_the_chosen_candidate_and_stop_when_still(
     run_and_data: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -112,13 +158,14 @@ def test_refining_passes_run_at_the_chosen_candidate_and_stop_when_still(
                         count_mode=cfg.voxel.count_mode, refine_passes=3, device=est.device,
                         peaks=3)
 
-    every = chain(0.0)  # every pass: the first at each candidate, two more at the chosen ones
-    assert len(rows) == 3 and rows[0] >= 2 and rows[1:] == [2, 2]
+    every = chain(0.0)  # every pass: the first at each cloud's first candidate (and at the
+    # others that could win), two more at the chosen ones
+    assert len(rows) in (3, 4) and rows[0] == 2 and rows[-2:] == [2, 2]
     assert every.xy_m.shape == (2, 2) and every.crop_centre_xy_m is not None
     np.testing.assert_allclose(every.xy_m[0], every.xy_m[1])  # the same cloud twice
     assert not np.allclose(every.crop_centre_xy_m, every.xy1_m)  # the crops moved
     still = chain(1e9)  # no residual is ever big enough to move the crop: one pass
-    assert rows == [rows[0]] and still.crop_centre_xy_m is not None
+    assert len(rows) in (1, 2) and rows[0] == 2 and still.crop_centre_xy_m is not None
     np.testing.assert_allclose(still.crop_centre_xy_m, still.xy1_m)
     assert not np.allclose(still.xy_m, still.xy1_m)  # its residual is still added
 

@@ -298,14 +298,14 @@ def run_nets(
         n_ws: (B,) points that fell in each grid.
         points_b: the B base-frame clouds the crops are cut from.
         peaks: stage-1 candidates per cloud (:meth:`TranslationNet.decode_peaks`). With more
-            than one, stage 2's first pass runs at each (one batch), the answer is the
-            candidate with the highest ``sqrt(peak confidence) x stage-2 confidence`` and only
-            it gets the refining passes (:func:`_stage2`): stage 2 has only seen the object
-            in its crops, so it tells the object from another thing that took stage 1's
-            highest peak (``bench/sim_to_real.py peaks``). ``conf1`` is then the peaks' summed
-            confidence times the chosen one's share of ``peak x stage-2`` confidence (at least
-            its own peak's): a clear single peak keeps its confidence, two peaks of which
-            stage 2 vouches for one give that one the mass of both.
+            than one, stage 2's first pass runs at each that could be chosen (:func:`_rivals`),
+            the answer is the candidate with the highest ``sqrt(peak confidence) x stage-2
+            confidence`` and only it gets the refining passes (:func:`_stage2`): stage 2 has
+            only seen the object in its crops, so it tells the object from another thing that
+            took stage 1's highest peak (``bench/sim_to_real.py peaks``). ``conf1`` is then the
+            peaks' summed confidence times the chosen one's share of ``peak x stage-2``
+            confidence (at least its own peak's): a clear single peak keeps its confidence, two
+            peaks of which stage 2 vouches for one give that one the mass of both.
         keep_maps: also return what the stages looked at (``ChainResult.maps``: the heatmap,
             the peaks, the crop) for a viewer; off, nothing more is computed.
         cells: the nets read the grids and crops as their occupied cells where they can
@@ -394,6 +394,16 @@ class _Pass:
                      {k: v[rows] for k, v in self.modes.items()}, self.probs[rows],
                      None if self.offsets is None else self.offsets[rows])
 
+    def cat(self, other: _Pass) -> _Pass:
+        """This pass's rows, then ``other``'s."""
+        def join(a: Any, b: Any) -> Any:
+            return None if a is None or b is None else np.concatenate([a, b])
+
+        return _Pass(join(self.yaw, other.yaw), join(self.conf2, other.conf2),
+                     join(self.dxy, other.dxy), join(self.n_crop, other.n_crop),
+                     {k: join(v, other.modes[k]) for k, v in self.modes.items()},
+                     join(self.probs, other.probs), join(self.offsets, other.offsets))
+
     def put(self, rows: NDArray[np.int64], new: _Pass) -> None:
         """Rows ``rows`` replaced by ``new``'s (in that order)."""
         for name in ("yaw", "conf2", "dxy", "n_crop", "probs", "offsets"):
@@ -438,7 +448,8 @@ def _stage2(
     best candidate of each (see :func:`run_nets`); ``n_workspace`` and ``absent1`` are left
     for the caller.
 
-    The first pass runs at every candidate (one batch) and chooses each cloud's; the refining
+    The first pass runs at each cloud's first candidate, then (one more batch) at those of the
+    others that could still be chosen (:func:`_rivals`), and chooses each cloud's; the refining
     passes run at the chosen ones only, each re-cropping at the refined position, and stop for
     a candidate whose residual moved its crop by less than :data:`REFINE_STOP_CELLS` of a cell.
     """
@@ -448,13 +459,18 @@ def _stage2(
                            np.zeros(0, np.int64), np.zeros(0, np.int64),
                            crop_centre_xy_m=xy1.copy())
     rows = np.arange(len(xy1))
-    if k > 1:  # stage 2 at the first peak of each cloud and at every other one not negligible
-        rows = np.flatnonzero((np.arange(len(xy1)) % k == 0) | (conf1 >= PEAK_FLOOR))
+    if k > 1:  # stage 2 at the first peak of each cloud, then at the others that could win
+        rows = np.arange(0, len(xy1), k)
     cells = cells is not False and takes_cells(net2)
     args = (z0, crop_box_m, crop_shape_xyz, count_mode, device, times_ms, cells)
     centre = xy1[rows].copy()
     last = _pass(net2, [points_b[int(r) // k] for r in rows], centre, *args)
     if k > 1:  # each cloud's best candidate, from the first pass
+        more = _rivals(conf1, last.conf2, k)
+        if len(more):
+            extra = _pass(net2, [points_b[int(r) // k] for r in more], xy1[more].copy(), *args)
+            rows, centre, last = np.concatenate([rows, more]), \
+                np.concatenate([centre, xy1[more]]), last.cat(extra)
         pick, conf1 = _best_candidates(conf1, last.conf2, rows, n_b, k)
         xy1, centre, last = xy1[rows[pick]], centre[pick], last.take(pick)
     refine = net2.refines and refine_passes >= 1
@@ -531,6 +547,24 @@ def _stage_maps(
         )
         for i in range(len(peaks_xy))
     ]
+
+
+def _rivals(conf1: NDArray[np.float64], conf2_first: NDArray[np.float64], k: int
+            ) -> NDArray[np.int64]:
+    """The rows of ``conf1`` (B * k candidates, each cloud's highest peak first) that stage 2
+    must still see once it has seen each cloud's first (``conf2_first`` (B,)): the peaks not
+    negligible (:data:`PEAK_FLOOR`) that could still be chosen. A peak of mass ``m_j`` is chosen
+    over the first (mass ``m_1``, stage-2 confidence ``c_1``) only where ``sqrt(m_j) c_j >
+    sqrt(m_1) c_1`` (:func:`_best_candidates`), and ``c_j`` is at most 1: so one with ``sqrt(m_j)
+    <= sqrt(m_1) c_1`` cannot be, whatever stage 2 would say. The answer is the same as with
+    stage 2 at every peak; the position confidence counts such a peak as one stage 2 does not
+    vouch for (as a negligible one), which raises the chosen peak's share of the mass by at most
+    ``m_j c_j / (m_1 c_1)`` of it. On a lab stream of one object, two or three candidates per
+    frame became one (the others' mass about 1e-3, the first's 0.96, issue 18's note)."""
+    idx = np.arange(len(conf1))
+    mass = np.clip(conf1, 0.0, 1.0)
+    first = np.sqrt(mass[idx - idx % k]) * np.repeat(np.clip(conf2_first, 0.0, 1.0), k)
+    return np.flatnonzero((idx % k != 0) & (conf1 >= PEAK_FLOOR) & (np.sqrt(mass) > first))
 
 
 def _best_candidates(
