@@ -51,7 +51,8 @@ def register(sub: Any) -> None:
     n.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     n.add_argument("--backend", choices=BACKENDS, default="auto",
                    help="auto: ONNX Runtime where installed and the run is exported (its INT8 "
-                   "graphs where posevox export --int8 made them), else torch")
+                   "graphs where posevox train or export --int8 made them and they passed "
+                   "their check), else torch")
     n.add_argument("--refine", action="store_true", help="as posevox run --refine")
     add_peaks_argument(n)
     add_level_refit_argument(n)
@@ -90,7 +91,8 @@ def register(sub: Any) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--backend", choices=BACKENDS, default="auto",
                    help="auto: ONNX Runtime where installed and the run is exported (its INT8 "
-                   "graphs where posevox export --int8 made them), else torch")
+                   "graphs where posevox train or export --int8 made them and they passed "
+                   "their check), else torch")
     p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
     p.add_argument("--refine", action="store_true",
                    help="refine each pose by model-free ICP against the run's reference cloud "
