@@ -252,10 +252,12 @@ def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
     """Medians over the bag's first ``n`` clouds of what the stages move: points in the cloud,
     those the ray cut reads (:mod:`posevox.voxels.rays`), in the level box, in the workspace;
     occupied cells of the workspace grid and of the crop; stage-2 rows at most (the first pass at
-    every candidate, the refining passes at the chosen one: candidates + passes - 1)."""
+    the first candidate and at the others that could still be chosen, ``pipeline._rivals``; the
+    refining passes at the chosen one: candidates + passes - 1)."""
+    from posevox.nets.estimators import arrays
     from posevox.runtime import Estimator
     from posevox.runtime.level import level_box
-    from posevox.runtime.pipeline import PEAK_FLOOR, crop_cells, to_base
+    from posevox.runtime.pipeline import _rivals, crop_cells, to_base
     from posevox.sensing.sources import BagSource
     from posevox.voxels.rays import ray_spans
 
@@ -278,10 +280,12 @@ def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
         g, _ = est.workspace_input([W])
         out1 = est.net1.forward_cells(g)  # type: ignore[operator]
         xy, conf = est.net1.decode_peaks(out1, est.stage1_peaks)
-        cand = 1 + int((conf[0, 1:] >= PEAK_FLOOR).sum())
         crops, _ = crop_cells([W], xy[0, :1].double().numpy(), cfg.voxel.crop_box_m,
                               cfg.workspace.min_m[2], cfg.voxel.crop_shape_xyz,
                               cfg.voxel.count_mode)
+        c2 = est.net2.decode_np(arrays(est.net2.forward_cells(crops)),  # type: ignore[operator]
+                                np.float64)["confidence"]
+        cand = 1 + len(_rivals(conf[0].double().numpy(), c2, est.stage1_peaks))
         passes = max(1, cfg.refine_passes) if est.net2.refines else 1
         rows.append({"n_cloud": len(P), "n_read": len(P) * (1.0 if sp is None else sp.share),
                      "n_box": len(Pb), "n_workspace": len(W),

@@ -79,3 +79,19 @@ def test_the_rule() -> None:
     small = {"n": 20, "right": 10, "trusted_wrong": 0}
     assert int8.int8_passes(small, {"n": 20, "right": 8, "trusted_wrong": 1})[0]
     assert not int8.int8_passes(small, {"n": 20, "right": 7, "trusted_wrong": 0})[0]
+
+
+def test_no_validation_split_no_int8_graphs(trained: tuple[Path, str],
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run whose datasets hold no validation sample (a fine-tuning on a few labels) gets no
+    INT8 graphs from train: nothing to check them on."""
+    import numpy as np
+
+    run, _ = trained
+    before = (run / "onnx" / "export.json").read_text()
+    sets, _ = int8._val_sets(RunFolder.open(run))
+    monkeypatch.setattr(int8, "_val_sets", lambda r: (sets, [np.zeros(0, np.int64)]))
+    res = int8.make_int8(run)
+    assert res["written"] == [] and res["check"] is None
+    assert "no validation split" in res["line"]
+    assert (run / "onnx" / "export.json").read_text() == before
