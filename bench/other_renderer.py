@@ -400,7 +400,9 @@ def _splat(scans: list[tuple[Scan, F64]], cam: Camera, rng: np.random.Generator,
     c_flat = np.zeros((H * W, 3))
     i_flat = np.full(H * W, -1, np.int64)
     if lins:
-        lin, z, C, idx = (np.concatenate(a) for a in (lins, zs, cs, ids))
+        lin = np.concatenate(lins).astype(np.int64)
+        idx = np.concatenate(ids).astype(np.int64)
+        z, C = np.concatenate(zs).astype(np.float64), np.concatenate(cs).astype(np.float64)
         order = np.lexsort((z, lin))  # by pixel, then nearest first
         lin, z, C, idx = lin[order], z[order], C[order], idx[order]
         first = np.ones(len(lin), bool)

@@ -203,7 +203,7 @@ def calibrate_camera_to_base(
             f"{ransac_px} px (best: {got}); check the intrinsics and the centroid file"
         )
     inliers = np.zeros(n, dtype=bool)
-    inliers[np.asarray(inl).reshape(-1)] = True
+    inliers[np.asarray(inl, dtype=np.int64).reshape(-1)] = True
     for _ in range(2):  # refine on the inliers, then let pairs rejoin or leave once
         rvec, tvec = cv2.solvePnPRefineLM(
             Pb[inliers].reshape(-1, 1, 3), uv[inliers].reshape(-1, 1, 2), K, None, rvec, tvec
