@@ -556,15 +556,18 @@ def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
 
 def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
                   scans: Path, pictures: Path | None = None, camera: str | None = None,
-                  check_turn: bool = False, name: str | None = None) -> list[dict[str, Any]]:
+                  check_turn: bool = False, name: str | None = None,
+                  backend: str = "torch") -> list[dict[str, Any]]:
     """Every frame of a case through its run, in every variant; stats and pictures.
     ``check_turn``: the yaw's shape check on, as ``posevox predict`` answers; ``name``: the
-    rows' and pictures' name (default the recipe's)."""
+    rows' and pictures' name (default the recipe's); ``backend``: the Estimator's (torch, the
+    figures' default; ``auto`` as ``posevox predict`` serves the run: its INT8 graphs where they
+    passed their check)."""
     name = name or recipe
     from posevox.lab.objects import load_mesh
     from posevox.runtime import Estimator
 
-    est = Estimator.load(run, backend="torch", check_turn=check_turn)
+    est = Estimator.load(run, backend=backend, check_turn=check_turn)
     out = []
     for frame in frames:
         mesh = load_mesh(scan_path(scans, frame.obj))
@@ -810,6 +813,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check-turn", action="store_true",
                     help="eval: the yaw's shape check on, as posevox predict answers (the "
                     "report is WORK/report_RECIPE+check_turn.json)")
+    ap.add_argument("--backend", default="torch",
+                    choices=("torch", "onnx", "onnx-int8", "auto"),
+                    help="eval: the runs' backend (default torch; auto serves INT8 graphs that "
+                    "passed their check, as posevox predict does)")
     ap.add_argument("--progress", action="store_true")
     a = ap.parse_args(argv)
     if a.stage == "import-npz":  # --frames: the folder of captures; writes WORK/frames
@@ -848,7 +855,8 @@ def main(argv: list[str] | None = None) -> int:
             pics = None if a.no_pictures else a.work / "pictures"
             rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans,
                                   pictures=None if a.check_turn else pics, camera=a.camera,
-                                  check_turn=a.check_turn, name=run_name(a.recipe, a.seed))
+                                  check_turn=a.check_turn, name=run_name(a.recipe, a.seed),
+                                  backend=a.backend)
     if a.stage == "eval":
         name = run_name(a.recipe, a.seed) + ("+check_turn" if a.check_turn else "")
         report = {"recipe": name, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
