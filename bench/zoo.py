@@ -116,6 +116,12 @@ def _generate_key_dict(gen: GenerateConfig) -> dict[str, Any]:
     zmin = float(make_object(gen.lab.object).vertices[:, 2].min())
     if zmin != 0.0:
         d["rest_z_m"] = round(-zmin, 6)
+    # A mesh given as a file is in the key by its bytes, not only its path: the YCB scans of 003,
+    # 005, 006 and 035 were re-sampled in place (their colours, 2026-12-18), and a key of the path
+    # alone kept serving the sets and runs of the old colours. The built-in objects have no file.
+    mesh = Path(str(gen.lab.object))
+    if mesh.is_file():
+        d["object_sha256"] = hashlib.sha256(mesh.read_bytes()).hexdigest()[:16]
     return d
 
 
