@@ -95,3 +95,17 @@ def test_no_validation_split_no_int8_graphs(trained: tuple[Path, str],
     assert res["written"] == [] and res["check"] is None
     assert "no validation split" in res["line"]
     assert (run / "onnx" / "export.json").read_text() == before
+
+
+def test_evaluate_on_either_graph(trained: tuple[Path, str]) -> None:
+    """``posevox evaluate --backend``: the same samples on the float and the INT8 graphs, the
+    backend named in the result."""
+    run, _ = trained
+    data = RunFolder.open(run).stats["datasets"][0]["root"]
+    for backend in ("onnx", "onnx-int8"):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["evaluate", str(run), data, "--split", "val", "--json",
+                         "--backend", backend]) == 0
+        res = json.loads(buf.getvalue().strip().splitlines()[-1])
+        assert res["backend"] == backend and res["n"] > 0

@@ -131,6 +131,10 @@ def _register_evaluate(sub: Any) -> None:
                    help="evaluate although DATA names another object than the run was trained on")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
+    p.add_argument("--backend", choices=("auto", "torch", "onnx", "onnx-int8"), default="auto",
+                   help="the nets' backend (default auto, as posevox run: ONNX Runtime where "
+                   "installed, the run's INT8 graphs where they passed their check); e.g. onnx "
+                   "and onnx-int8 to compare the two on the same samples")
     add_peaks_argument(p)
     add_view_argument(p, "each sample's cloud, pose and label (errors as scalars)")
     p.set_defaults(func=_evaluate)
@@ -254,7 +258,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     try:
         res = evaluate(args.run, args.data, args.split, progress=not args.json,
                        refine=args.refine, min_confidence=args.min_confidence, force=args.force,
-                       stage1_peaks=args.peaks, on_sample=on_sample)
+                       stage1_peaks=args.peaks, on_sample=on_sample, backend=args.backend)
     finally:
         if viewer is not None:
             viewer.close()

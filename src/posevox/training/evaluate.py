@@ -173,6 +173,7 @@ def evaluate(
     stage1_peaks: int | None = None,
     on_sample: Callable[[int, NDArray[np.float32], NDArray[np.float64], Prediction, Any], None]
     | None = None,
+    backend: str = "auto",
 ) -> dict[str, Any]:
     """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json``,
     ``.png`` (the paper's Fig. 5: error distributions) and ``_reliability.png`` (the confidence's
@@ -186,7 +187,8 @@ def evaluate(
     another object than the run's. ``stage1_peaks``: the Estimator's (None: its default).
     ``on_sample``: called after each sample's prediction (outside its timing) with the sample's
     index, its camera-frame cloud, ``T_c2b``, the :class:`Prediction` (with the stages' maps)
-    and its :class:`~posevox.data.SampleRecord`, e.g. to show it in a viewer.
+    and its :class:`~posevox.data.SampleRecord`, e.g. to show it in a viewer. ``backend``: the
+    nets' (:func:`posevox.runtime.backends.load_nets`; ``result["backend"]`` says which ran).
 
     Raises:
         RunError: the run is incomplete, the dataset's workspace differs from the run's, its
@@ -197,7 +199,8 @@ def evaluate(
 
     run, data = Path(run_dir), Path(data_dir)
     est = Estimator.load(run, refine=refine, min_confidence=min_confidence,
-                         stage1_peaks=stage1_peaks, keep_maps=on_sample is not None)
+                         stage1_peaks=stage1_peaks, keep_maps=on_sample is not None,
+                         backend=backend)
     ds, idx, present = _split_samples(est, data, split, force)
     xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
     yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
