@@ -468,9 +468,10 @@ def _stage2(
     if k > 1:  # each cloud's best candidate, from the first pass
         more = _rivals(conf1, last.conf2, k)
         if len(more):
-            extra = _pass(net2, [points_b[int(r) // k] for r in more], xy1[more].copy(), *args)
-            rows, centre, last = np.concatenate([rows, more]), \
-                np.concatenate([centre, xy1[more]]), last.cat(extra)
+            at = xy1[more]
+            extra = _pass(net2, [points_b[int(r) // k] for r in more], at, *args)
+            rows, centre, last = np.concatenate([rows, more]), np.concatenate([centre, at]), \
+                last.cat(extra)
         pick, conf1 = _best_candidates(conf1, last.conf2, rows, n_b, k)
         xy1, centre, last = xy1[rows[pick]], centre[pick], last.take(pick)
     refine = net2.refines and refine_passes >= 1

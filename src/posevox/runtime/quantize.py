@@ -47,10 +47,15 @@ from posevox.runtime.level import level_box, level_frame
 from posevox.voxels import crop_grid, points_to_base_in_box, workspace_grid
 from posevox.voxels.sparse import voxelise_sparse
 
-__all__ = ["calibration_inputs", "quantize_run"]
+__all__ = ["calibration_inputs", "quantize_run", "training_datasets"]
 
 
-def _datasets(run: RunFolder, data: list[str | Path] | None) -> list[Path]:
+def training_datasets(run: RunFolder, data: list[str | Path] | None = None) -> list[Path]:
+    """``data`` where given, else the run's training datasets as ``stats.json`` names them.
+
+    Raises:
+        RunError: neither.
+    """
     if data:
         return [Path(d) for d in data]
     sets = run.stats.get("datasets")
@@ -80,7 +85,7 @@ def calibration_inputs(
     spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
     lo, hi = level_box(cfg.workspace, cfg.level)
     pool: list[tuple[Dataset, int]] = []
-    for root in _datasets(run, data):
+    for root in training_datasets(run, data):
         ds = Dataset.open(root)
         pool += [(ds, int(i)) for i in ds.split_indices("train")]
     if not pool:

@@ -120,9 +120,7 @@ def check_int8(run_dir: str | Path, sets: Sequence[Dataset] | None = None,
     for key, backend in (("float", "onnx"), ("int8", "onnx-int8")):
         est = Estimator.load(run.root, backend=backend)
         parts = [answers_on(est, ds, idx) for ds, idx in zip(sets, val_indices)]
-        a = Answers(*(np.concatenate([getattr(p, f) for p in parts]) for f in (
-            "confidence", "e_xy_cm", "yaw_err_deg", "present", "e_x_cm", "e_y_cm")))
-        out[key] = _summary(a, threshold)
+        out[key] = _summary(Answers.concat(parts), threshold)
     out["passed"], out["rule"] = int8_passes(out["float"], out["int8"])
     out["seconds"] = round(time.perf_counter() - t0, 2)
     _record(run, out)
@@ -137,13 +135,13 @@ def _val_sets(run: RunFolder) -> tuple[list[Dataset], list[NDArray[np.int64]]]:
 
 
 def _dataset_roots(run: RunFolder) -> list[Path]:
-    sets = run.stats.get("datasets")
-    roots = [Path(s["root"]) for s in sets if isinstance(s, dict) and "root" in s] \
-        if isinstance(sets, list) else []
+    from posevox.runtime.quantize import training_datasets
+
+    roots = training_datasets(run)
     missing = [r for r in roots if not (r / "dataset.json").is_file()]
-    if not roots or missing:
+    if missing:
         raise RunError(f"{run.root}: its training datasets are not here to check the INT8 graphs "
-                       f"on ({', '.join(map(str, missing)) or 'stats.json names none'})")
+                       f"on ({', '.join(map(str, missing))})")
     return roots
 
 

@@ -26,7 +26,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +108,11 @@ class Answers:
     def right(self) -> NDArray[np.bool_]:
         """(n,) the answer is right: object there, within 1 cm and 5 degrees."""
         return self.present & (self.e_xy_cm <= RIGHT_CM) & (self.yaw_err_deg <= RIGHT_DEG)
+
+    @classmethod
+    def concat(cls, parts: Sequence[Answers]) -> Answers:
+        """The answers of several sets, one after another (e.g. one per dataset)."""
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
     @classmethod
     def from_predictions(
@@ -458,8 +463,7 @@ def judge_run(
     """
     t0 = time.perf_counter()
     parts = [answers_on(est, ds, idx) for ds, idx in zip(sets, val_indices)]
-    a = Answers(*(np.concatenate([getattr(p, f) for p in parts]) for f in (
-        "confidence", "e_xy_cm", "yaw_err_deg", "present", "e_x_cm", "e_y_cm")))
+    a = Answers.concat(parts)
     choice = choose_threshold(a.confidence, a.right)
 
     def labels(idx_sets: Sequence[NDArray[np.int64]]) -> tuple[NDArray[Any], NDArray[Any]]:

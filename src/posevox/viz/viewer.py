@@ -312,7 +312,8 @@ class Viewer:
         else:
             log(f"{entity}/heatmap", rr.Clear(recursive=False))
         z = m.crop_z_min_m
-        # the peaks stage 2 checked: the first, and the others not negligible (PEAK_FLOOR)
+        # the peaks stage 2 may check: the first, and the others not negligible (PEAK_FLOOR),
+        # of which it saw those that could still be chosen (pipeline._rivals)
         keep = (np.arange(len(m.peaks_conf)) == 0) | (m.peaks_conf >= PEAK_FLOOR)
         xy, conf = m.peaks_xy_m[keep], m.peaks_conf[keep]
         log(f"{entity}/peaks", rr.Points3D(
