@@ -263,10 +263,34 @@ def other_scene_captures(work: Path, frame: RealFrame, *, scans: Path) -> Path:
     return out
 
 
-def run_name(recipe: str, seed: int = 0) -> str:
+def run_name(recipe: str, seed: int = 0, seeds: list[int] | None = None) -> str:
     """The folder and report name of a recipe's runs trained with ``seed`` (the lab sets are
-    the same for every seed: only the training's draws change)."""
+    the same for every seed: only the training's draws change), or of the ensemble of its
+    runs of ``seeds`` (``posevox ensemble``)."""
+    if seeds:
+        return f"{recipe}_ens{'+'.join(str(k) for k in seeds)}"
     return recipe if seed == 0 else f"{recipe}_seed{seed}"
+
+
+def ensemble_run(work: Path, case: str, recipe: str, runs: list[Path], seeds: list[int]
+                 ) -> Path:
+    """The ensemble of a case's runs of ``seeds`` (made once; made again where a member was
+    trained again)."""
+    from posevox.errors import RunError
+    from posevox.runs import RunFolder
+    from posevox.runs.ensemble import member_folders
+    from posevox.training.ensemble import make_ensemble
+
+    root = work / "runs" / run_name(recipe, seeds=seeds) / case
+    if (root / "stats.json").exists():
+        try:
+            member_folders(RunFolder.open(root))
+            return root
+        except RunError as err:
+            _log(f"{root}: made again ({err})")
+    _log(f"ensemble {root.parent.name}/{case}")
+    make_ensemble(root, runs)
+    return root
 
 
 def train_run(work: Path, case: str, recipe: str, data: Path, *, progress: bool = False,
@@ -557,17 +581,17 @@ def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
 def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
                   scans: Path, pictures: Path | None = None, camera: str | None = None,
                   check_turn: bool = False, name: str | None = None,
-                  backend: str = "torch") -> list[dict[str, Any]]:
+                  backend: str = "torch", refine: bool = False) -> list[dict[str, Any]]:
     """Every frame of a case through its run, in every variant; stats and pictures.
     ``check_turn``: the yaw's shape check on, as ``posevox predict`` answers; ``name``: the
     rows' and pictures' name (default the recipe's); ``backend``: the Estimator's (torch, the
     figures' default; ``auto`` as ``posevox predict`` serves the run: its INT8 graphs where they
-    passed their check)."""
+    passed their check); ``refine``: ICP on the run's reference cloud (``predict --refine``)."""
     name = name or recipe
     from posevox.lab.objects import load_mesh
     from posevox.runtime import Estimator
 
-    est = Estimator.load(run, backend=backend, check_turn=check_turn)
+    est = Estimator.load(run, backend=backend, check_turn=check_turn, refine=refine)
     out = []
     for frame in frames:
         mesh = load_mesh(scan_path(scans, frame.obj))
@@ -731,13 +755,14 @@ def table(reports: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def lab_check(work: Path, case_names: list[str], recipes: list[str] | None = None
-              ) -> list[dict[str, Any]]:
+def lab_check(work: Path, case_names: list[str], recipes: list[str] | None = None,
+              refine: bool = False) -> list[dict[str, Any]]:
     """The no-loss check on the lab: every finished run of a case (each recipe's) on the test
     split of every complete lab set of that case (each recipe's), the same samples for every
     run: the paper's metrics, the share within 1 cm and 5 deg, the share right among the answers
     above the run's threshold, and the share declined. ``recipes``: only these recipes' runs
-    (default all)."""
+    (and ensembles, by their folder's name; default all); ``refine``: as ``posevox evaluate
+    --refine``."""
     from posevox.training.evaluate import evaluate
 
     rows = []
@@ -749,8 +774,9 @@ def lab_check(work: Path, case_names: list[str], recipes: list[str] | None = Non
             for data in sets:
                 out = work / "lab" / case / f"{run.parent.name}_on_{data.parent.name}"
                 _log(f"lab: {run.parent.name} run on the {data.parent.name} test split of {case}")
-                r = evaluate(run, data, "test", out_dir=out, progress=False)
-                rows.append({"case": case, "run": run.parent.name, "data": data.parent.name,
+                r = evaluate(run, data, "test", out_dir=out, progress=False, refine=refine)
+                rows.append({"case": case, "run": run.parent.name + ("+refine" if refine else ""),
+                             "data": data.parent.name,
                              "n": r["n"], "e_x_cm": r["e_x_cm"], "e_y_cm": r["e_y_cm"],
                              "e_psi_deg": r["e_psi_deg"], "within_1cm_5deg": r["within_1cm_5deg"],
                              "threshold": r["threshold"],
@@ -802,13 +828,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0,
                     help="train / eval: the training seed (runs and report named RECIPE_seedN "
                     "but for 0; the lab sets are the same), to see a recipe's spread")
+    ap.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                    help="train: each of these seeds; eval: the ensemble of their runs "
+                    "(posevox ensemble; runs and report named RECIPE_ensS+S)")
+    ap.add_argument("--refine", action="store_true",
+                    help="eval, lab: ICP on the run's reference cloud, as predict --refine "
+                    "(report named ...+refine)")
     ap.add_argument("--n", type=int, default=1000, help="lab samples per case")
     ap.add_argument("--camera", help="the lab's camera model instead of the recipe's (xtion), "
                     "e.g. d435 for RealSense frames")
     ap.add_argument("--epochs", type=int, help="both stages' epochs (default the preset's)")
     ap.add_argument("--out", type=Path, help="the eval report (default WORK/report_RECIPE.json)")
-    ap.add_argument("--runs", nargs="*", choices=sorted(RECIPES),
-                    help="lab: only these recipes' runs (default every finished one)")
+    ap.add_argument("--runs", nargs="*",
+                    help="lab: only these runs' folders under WORK/runs, e.g. robust or "
+                    "robust_ens0+1 (default every finished one)")
     ap.add_argument("--no-pictures", action="store_true")
     ap.add_argument("--check-turn", action="store_true",
                     help="eval: the yaw's shape check on, as posevox predict answers (the "
@@ -835,7 +868,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.cases:
         by_case = {k: v for k, v in by_case.items() if k in a.cases}
     if a.stage == "lab":  # every finished run on every lab set's test split, per case
-        lab_rows = lab_check(a.work, list(by_case), a.runs)
+        lab_rows = lab_check(a.work, list(by_case), a.runs, refine=a.refine)
         if not lab_rows:
             print(f"{a.work}: no finished run with a complete lab set of the same case "
                   "(run the train stage first)", file=sys.stderr)
@@ -849,22 +882,31 @@ def main(argv: list[str] | None = None) -> int:
                            progress=a.progress, camera=a.camera)
         if a.stage == "data":
             continue
-        run = train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs,
-                        seed=a.seed)
+        runs = [train_run(a.work, case, a.recipe, data, progress=a.progress, epochs=a.epochs,
+                          seed=s) for s in (a.seeds or [a.seed])]
         if a.stage == "eval":
+            run = ensemble_run(a.work, case, a.recipe, runs, a.seeds) \
+                if a.seeds and len(a.seeds) > 1 else runs[0]
             pics = None if a.no_pictures else a.work / "pictures"
             rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans,
                                   pictures=None if a.check_turn else pics, camera=a.camera,
-                                  check_turn=a.check_turn, name=run_name(a.recipe, a.seed),
-                                  backend=a.backend)
+                                  check_turn=a.check_turn, name=name_of(a),
+                                  backend=a.backend, refine=a.refine)
     if a.stage == "eval":
-        name = run_name(a.recipe, a.seed) + ("+check_turn" if a.check_turn else "")
+        name = name_of(a) + ("+check_turn" if a.check_turn else "")
         report = {"recipe": name, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
                   "summary": summary(rows), "commit": _commit()}
         _write_json(a.out or a.work / f"report_{name}.json", report)
         print(table([report]))
         print(json.dumps(report["summary"]))
     return 0
+
+
+def name_of(a: argparse.Namespace) -> str:
+    """The report's (and pictures') name of an eval: the runs' (or ensemble's), +refine."""
+    seeds = a.seeds if a.seeds and len(a.seeds) > 1 else None
+    base = run_name(a.recipe, (a.seeds or [a.seed])[0], seeds)
+    return base + ("+refine" if a.refine else "")
 
 
 def _write_json(path: Path, obj: Any) -> None:

@@ -141,10 +141,16 @@ def test_eval_writes_the_report_table_and_pictures(tiny: Path,
     assert rf.main(["eval", *args, "--check-turn"]) == 0
     turned = json.loads((work / "report_baseline+check_turn.json").read_text())
     assert turned["recipe"] == "baseline+check_turn" and len(turned["frames"]) == 2
+    # both seeds' runs answered as one (posevox ensemble), refined: its own folder and report
+    assert rf.main(["eval", *args, "--seeds", "0", "1", "--refine", "--no-pictures"]) == 0
+    ens = json.loads((work / "report_baseline_ens0+1+refine.json").read_text())
+    assert ens["recipe"] == "baseline_ens0+1+refine" and len(ens["frames"]) == 2
+    assert (work / "runs" / "baseline_ens0+1" / "s_box" / "ensemble.json").is_file()
     # the no-loss check on the lab: the run on its own lab set's test split
     assert rf.main(["lab", *args]) == 0
     rows = json.loads((work / "lab_check.json").read_text())["rows"]
-    assert [r["run"] for r in rows] == ["baseline", "baseline_seed1"]  # every seed's run
+    # every seed's run, and the ensemble of both
+    assert [r["run"] for r in rows] == ["baseline", "baseline_ens0+1", "baseline_seed1"]
     lab = rows[0]
     assert (lab["case"], lab["run"], lab["data"]) == ("s_box", "baseline", "baseline")
     assert lab["n"] >= 1 and 0.0 <= lab["within_1cm_5deg"] <= 1.0

@@ -20,7 +20,7 @@ from posevox.cli.main import main
 from posevox.errors import RunError
 from posevox.geometry import read_reference
 from posevox.runs import RunFolder
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, RefineConfig
 from posevox.runtime.pipeline import STAGES
 from posevox.sensing.files import write_ply
 
@@ -56,7 +56,7 @@ def test_refined_predictions_say_so(run_and_data: tuple[Path, Path]) -> None:
     assert p.refine_note and "refine" in p.ms and list(p.ms) == [s for s in STAGES if s in p.ms]
     if p.refined:
         moved = math.hypot(p.x_m - plain.x_m, p.y_m - plain.y_m)
-        assert moved <= 0.015 and p.yaw_candidates_deg[0][0] == p.yaw_deg
+        assert moved <= RefineConfig().max_shift_m and p.yaw_candidates_deg[0][0] == p.yaw_deg
     else:
         assert (p.x_m, p.y_m, p.yaw_deg) == (plain.x_m, plain.y_m, plain.yaw_deg)
         assert p.refine_note.startswith("not refined:")

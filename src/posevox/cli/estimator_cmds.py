@@ -1,4 +1,5 @@
-"""Subcommands ``train``, ``evaluate`` and ``predict`` of the two-stage estimator."""
+"""Subcommands ``train``, ``ensemble``, ``evaluate`` and ``predict`` of the two-stage
+estimator."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ __all__ = ["register"]
 
 _REFINE_HELP = (
     "refine each pose by upright ICP against the run's reference cloud (kept where it fits "
-    "better within 1.5 cm and 10 deg of the networks')"
+    "better within 2.5 cm and 10 deg of the networks')"
 )
 
 
@@ -48,8 +49,9 @@ class KeepLinesFormatter(argparse.HelpFormatter):
 
 
 def register(sub: Any) -> None:
-    """Add ``train``, ``evaluate`` and ``predict`` to ``sub``."""
+    """Add ``train``, ``ensemble``, ``evaluate`` and ``predict`` to ``sub``."""
     _register_train(sub)
+    _register_ensemble(sub)
     _register_evaluate(sub)
     _register_predict(sub)
 
@@ -109,6 +111,34 @@ def _register_train(sub: Any) -> None:
                    "is installed, the fast nets are quantised and checked on the validation "
                    "split; posevox run serves them where they pass: docs/live.md)")
     p.set_defaults(func=_train)
+
+
+def _register_ensemble(sub: Any) -> None:
+    p = sub.add_parser(
+        "ensemble",
+        help="answer with several runs of one object at once (the mean of their nets)",
+        description="Write OUT, an ensemble of RUNs trained alike on the same data (e.g. "
+        "`posevox train ... --seed 1`): each stage's outputs are the mean of the runs', and "
+        "its confidence threshold is chosen on their validation split. OUT is then given "
+        "wherever a run is (predict, evaluate, run, export); the runs stay where they are.",
+    )
+    p.add_argument("out", type=Path, help="the ensemble's folder (new, or an earlier ensemble)")
+    p.add_argument("runs", type=Path, nargs="+", metavar="RUN", help="two or more finished runs")
+    p.set_defaults(func=_ensemble)
+
+
+def _ensemble(args: argparse.Namespace) -> int:
+    from posevox.training.ensemble import make_ensemble
+
+    res = make_ensemble(args.out, args.runs)
+    val = res["val"].get("within_1cm_5deg")
+    members = ", ".join("-" if w is None else f"{100 * w:.1f} %" for w in res["members_val_within"])
+    print(f"ensemble of {len(res['members'])} runs written to {args.out} in "
+          f"{res['seconds']:.0f} s: on validation "
+          + ("-" if val is None else f"{100 * val:.1f} %")
+          + f" within 1 cm & 5 deg (the runs alone: {members}); confidence threshold "
+          f"{res['confidence_threshold']:.2f}")
+    return 0
 
 
 def _register_evaluate(sub: Any) -> None:

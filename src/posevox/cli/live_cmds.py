@@ -20,7 +20,8 @@ __all__ = ["register"]
 def register(sub: Any) -> None:
     """Add ``run`` and ``export`` to ``sub``."""
     e = sub.add_parser("export", help="export a run's nets for another backend (ONNX Runtime)")
-    e.add_argument("run", type=Path, help="a trained run folder (posevox train)")
+    e.add_argument("run", type=Path,
+                   help="a trained run folder (posevox train), or an ensemble (each of its runs)")
     e.add_argument("--onnx", action="store_true", required=True,
                    help="write RUN/onnx/stage{1,2}.onnx (needs the onnx extra)")
     e.add_argument("--int8", action="store_true",
@@ -208,21 +209,26 @@ def _view_sink(args: argparse.Namespace, chain: Any, calib: Any, sinks: list[Any
 
 
 def _export(args: argparse.Namespace) -> int:
+    from posevox.runs import RunFolder
+    from posevox.runs.ensemble import member_folders
     from posevox.runtime.backends import export_onnx
 
-    for path in export_onnx(args.run):
-        print(f"written: {path}")
-    if args.int8:
-        from posevox.training.int8 import make_int8
-
-        if args.calib_samples < 1:
-            raise InputError(f"export: --calib-samples must be >= 1, got {args.calib_samples}")
-        res = make_int8(args.run, args.calib_data, args.calib_samples, check=not args.no_check)
-        for path in res["written"]:
-            print(f"written: {path}")
-        print(res["line"])
-    elif args.no_check:
+    if args.no_check and not args.int8:
         raise InputError("export: --no-check goes with --int8")
+    if args.int8 and args.calib_samples < 1:
+        raise InputError(f"export: --calib-samples must be >= 1, got {args.calib_samples}")
+    run = RunFolder.open(args.run)
+    # an ensemble's graphs are its members': each exported (and checked) in its own folder
+    for root in [m.root for m in member_folders(run)] if run.is_ensemble else [run.root]:
+        for path in export_onnx(root):
+            print(f"written: {path}")
+        if args.int8:
+            from posevox.training.int8 import make_int8
+
+            res = make_int8(root, args.calib_data, args.calib_samples, check=not args.no_check)
+            for path in res["written"]:
+                print(f"written: {path}")
+            print(res["line"])
     return 0
 
 

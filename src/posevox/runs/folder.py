@@ -30,6 +30,7 @@ from posevox.voxels import workspace_grid
 
 __all__ = [
     "DEFAULT_THRESHOLD",
+    "ENSEMBLE_FILE",
     "REFERENCE_FILE",
     "RUN_FILES",
     "RunFolder",
@@ -38,6 +39,11 @@ __all__ = [
 ]
 
 RUN_FILES = ("config.json", "stage1.safetensors", "stage2.safetensors", "stats.json")
+
+ENSEMBLE_FILE = "ensemble.json"
+"""Beside ``config.json`` and ``stats.json``, what makes a folder an *ensemble* of finished runs
+(``posevox ensemble``, :mod:`posevox.runs.ensemble`): the member runs' paths and weights'
+SHA-256; the ensemble has no weights of its own."""
 
 REFERENCE_FILE = "reference.ply"
 """The fused reference cloud of a run (:mod:`posevox.geometry.reference`); optional."""
@@ -114,7 +120,9 @@ class RunFolder:
         run = Path(run_dir)
         if not run.is_dir():
             raise RunError(f"{run}: no such run folder")
-        missing = [f for f in RUN_FILES if not (run / f).exists()]
+        needed = ("config.json", "stats.json", ENSEMBLE_FILE) \
+            if (run / ENSEMBLE_FILE).exists() else RUN_FILES
+        missing = [f for f in needed if not (run / f).exists()]
         if missing:
             raise RunError(f"{run}: not a finished run, missing {', '.join(missing)}")
         try:
@@ -178,12 +186,22 @@ class RunFolder:
         frame), which the refinement registers against; absent in runs trained before it."""
         return self.root / REFERENCE_FILE
 
+    @property
+    def is_ensemble(self) -> bool:
+        """Whether the folder is an ensemble of runs (``ensemble.json``), not a run."""
+        return (self.root / ENSEMBLE_FILE).exists()
+
     def load_nets(self, device: torch.device) -> tuple[TranslationNet, RotationNet]:
         """Both networks with the run's weights, on ``device``, in eval mode.
 
         Raises:
-            RunError: a weights file is unreadable or does not fit the config (named).
+            RunError: a weights file is unreadable or does not fit the config (named); the
+                folder is an ensemble (its members' nets are loaded by
+                :func:`posevox.runtime.backends.load_nets`).
         """
+        if self.is_ensemble:
+            raise RunError(f"{self.root}: an ensemble of runs has no weights of its own; load "
+                           "it with posevox.runtime.Estimator (or use one of its member runs)")
         net1, net2 = build_nets(self.config)
         load_weights(self.root / "stage1.safetensors", net1)
         load_weights(self.root / "stage2.safetensors", net2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import torch
@@ -12,7 +13,20 @@ from torch import nn
 from posevox._io import atomic_path
 from posevox.errors import RunError
 
-__all__ = ["cpu_state", "load_weights", "save_weights"]
+__all__ = ["cpu_state", "load_weights", "save_weights", "weights_sha256"]
+
+
+def weights_sha256(run_dir: Path) -> dict[str, str]:
+    """The SHA-256 of a run's two weights files (``stage1``, ``stage2``): what graphs exported
+    from them and ensembles made of the run record, to refuse them once it is trained again."""
+    out = {}
+    for k in (1, 2):
+        h = hashlib.sha256()
+        with open(Path(run_dir) / f"stage{k}.safetensors", "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        out[f"stage{k}"] = h.hexdigest()
+    return out
 
 
 def cpu_state(sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

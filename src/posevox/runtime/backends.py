@@ -15,7 +15,6 @@ exporting the graphs once into the run folder where they are missing or stale, e
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sys
@@ -34,6 +33,7 @@ from posevox.nets import RotationNet, TranslationNet
 from posevox.nets.estimators import Arrays, Outputs
 from posevox.nets.inference import for_inference
 from posevox.runs import RunFolder
+from posevox.runs.weights import weights_sha256
 
 __all__ = ["BACKENDS", "INT8_GRAPHS", "export_onnx", "int8_current", "int8_served", "load_nets",
            "onnx_current"]
@@ -57,16 +57,8 @@ def _outputs(k: int, net: Any) -> tuple[str, ...]:
     return (*_OUTPUTS[k], "null") if k == 1 and getattr(net, "has_null", False) else _OUTPUTS[k]
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _weights_digest(run: RunFolder) -> dict[str, str]:
-    return {f"stage{k}": _sha256(run.root / f"stage{k}.safetensors") for k in (1, 2)}
+    return weights_sha256(run.root)
 
 
 def onnx_current(run: RunFolder) -> bool:
@@ -316,13 +308,20 @@ def load_nets(
     (:func:`int8_served`; ``posevox train`` and ``posevox export --int8`` make and check them),
     else torch.
 
+    An ensemble folder (:mod:`posevox.runs.ensemble`): each member on ``backend`` as above
+    (``auto`` choosing per member), the stages' outputs averaged
+    (:class:`~posevox.runtime.ensemble.MeanNet`); the backend named is the members', e.g.
+    ``"onnx-int8+onnx"`` where they differ.
+
     Raises:
         RunError: ``"onnx"`` (``"onnx-int8"``) asked for and the graphs (INT8 graphs) are
-            missing or stale.
+            missing or stale; an ensemble's member is missing or was trained again.
         MissingExtraError: ``"onnx"`` asked for and onnxruntime is missing.
     """
     if backend not in BACKENDS:
         raise RunError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if run.is_ensemble:
+        return _load_ensemble(run, device, backend, num_threads)
     net1, net2 = run.load_nets(device)
     if backend == "auto":
         backend = "onnx" if device.type == "cpu" and _onnx_ready(run) else "torch"
@@ -350,3 +349,16 @@ def load_nets(
                                 num_threads, rest))
         return nets[0], nets[1], backend  # type: ignore[return-value]
     return for_inference(net1), for_inference(net2), "torch"
+
+
+def _load_ensemble(
+    run: RunFolder, device: torch.device, backend: str, num_threads: int
+) -> tuple[TranslationNet, RotationNet, str]:
+    """:func:`load_nets` of an ensemble folder: its members', averaged."""
+    from posevox.runs.ensemble import member_folders
+    from posevox.runtime.ensemble import MeanNet
+
+    loaded = [load_nets(m, device, backend, num_threads) for m in member_folders(run)]
+    names = list(dict.fromkeys(b for _, _, b in loaded))
+    return (MeanNet([n1 for n1, _, _ in loaded]), MeanNet([n2 for _, n2, _ in loaded]),  # type: ignore[return-value]
+            "+".join(names))

@@ -47,7 +47,10 @@ class RefineConfig:
             to the last over the iterations; ``end_corr_m`` also truncates the fit's cost.
         huber_m: residuals beyond this get Huber weights.
         max_shift_m, max_turn_deg: a refined pose that moved farther than this from the
-            networks' is refused (their uncertainty).
+            networks' is refused (their uncertainty). 2.5 cm since stop 27 (1.5 before): on real
+            frames the networks' position was 1.6-2.2 cm off where the fit to the points moved it
+            within 0.7 cm (fit 5-6 mm -> 1.3-1.5 mm); on nine lab test sets the wider gate
+            changed no answer's share within 1 cm & 5 deg (docs/sim-to-real.md).
         min_matches: fewer matched points than this: not refined.
         margin_m: the crop's points within the reference's radius plus this of the networks'
             x, y take part (others belong to something else).
@@ -75,7 +78,7 @@ class RefineConfig:
     start_corr_m: float = 0.02
     end_corr_m: float = 0.008
     huber_m: float = 0.003
-    max_shift_m: float = 0.015
+    max_shift_m: float = 0.025
     max_turn_deg: float = 10.0
     min_matches: int = 30
     margin_m: float = 0.02

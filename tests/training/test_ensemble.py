@@ -1,0 +1,135 @@
+"""``posevox ensemble``: several runs of one object answered as one (the mean of their stages'
+outputs), with a threshold of its own, refusing members that cannot be averaged."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
+
+from posevox.cli.main import main
+from posevox.errors import RunError
+from posevox.runs import RunFolder
+from posevox.runtime import Estimator
+from posevox.runtime.ensemble import MeanNet
+from posevox.training.ensemble import make_ensemble
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    base = tmp_path_factory.mktemp("ensemble")
+    data = write_dataset(base / "data", 20, seed=5)
+    for seed in (0, 1):
+        assert main(["train", str(data), "--out", str(base / f"run{seed}"), "--epochs", "1",
+                     "--seed", str(seed), "--no-int8"]) == 0
+    return base / "run0", base / "run1", data
+
+
+def _clouds(n: int = 3) -> list[np.ndarray]:
+    T = camera_T_c2b()
+    rng = np.random.default_rng(4)
+    return [scene_points_c(rng, 0.4 + 0.05 * i, 0.25, 30.0 + 40 * i, T) for i in range(n)]
+
+
+def test_the_ensemble_is_the_mean_of_its_runs(two_runs: tuple[Path, Path, Path],
+                                               tmp_path: Path) -> None:
+    run0, run1, _ = two_runs
+    out = tmp_path / "ens"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["ensemble", str(out), str(run0), str(run1)]) == 0
+    assert "ensemble of 2 runs written" in buf.getvalue() and "threshold" in buf.getvalue()
+    run = RunFolder.open(out)
+    assert run.is_ensemble and not (out / "stage1.safetensors").exists()
+    assert run.stats["ensemble"]["members"] == [str(run0), str(run1)]
+    assert 0.0 < run.threshold <= 1.0 and run.stats["verdict"]["level"]
+    est = Estimator.load(out, backend="torch", device="cpu")
+    assert isinstance(est.net1, MeanNet) and est.backend == "torch"
+    assert abs(est.threshold - run.stats["confidence_threshold"]) < 1e-9
+    # each stage's output is the members' mean, on the same input
+    m = [Estimator.load(r, backend="torch", device="cpu") for r in (run0, run1)]
+    d, h, w = m[0].net1.dhw
+    x = torch.rand(1, 4, d, h, w)
+    mine, theirs = est.net1(x), [e.net1(x) for e in m]
+    for k in mine:
+        assert torch.allclose(mine[k], (theirs[0][k] + theirs[1][k]) / 2, atol=1e-6)
+    for P in _clouds():
+        p = est.predict(P, camera_T_c2b())
+        assert np.isfinite(p.x_m) and 0.0 <= p.confidence <= 1.0
+
+
+def test_a_run_with_itself_answers_as_the_run(two_runs: tuple[Path, Path, Path],
+                                              tmp_path: Path) -> None:
+    run0, _, _ = two_runs
+    make_ensemble(tmp_path / "twice", [run0, run0])
+    ens = Estimator.load(tmp_path / "twice", backend="torch", device="cpu")
+    one = Estimator.load(run0, backend="torch", device="cpu")
+    for P in _clouds():
+        a, b = ens.predict(P, camera_T_c2b()), one.predict(P, camera_T_c2b())
+        assert abs(a.x_m - b.x_m) < 1e-6 and abs(a.y_m - b.y_m) < 1e-6
+        assert abs(a.yaw_deg - b.yaw_deg) < 1e-4 and abs(a.confidence - b.confidence) < 1e-5
+
+
+def test_members_that_cannot_be_averaged_are_refused(two_runs: tuple[Path, Path, Path],
+                                                     tmp_path: Path) -> None:
+    run0, run1, _ = two_runs
+    with pytest.raises(RunError, match="at least two runs"):
+        make_ensemble(tmp_path / "one", [run0])
+    other = tmp_path / "other"
+    shutil.copytree(run1, other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["min_points"] = cfg["min_points"] + 5
+    (other / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(RunError, match="min_points differs"):
+        make_ensemble(tmp_path / "mixed", [run0, other])
+    with pytest.raises(RunError, match="holds a trained run"):
+        make_ensemble(run1, [run0, run1])
+    make_ensemble(tmp_path / "e1", [run0, run1])
+    with pytest.raises(RunError, match="is an ensemble itself"):
+        make_ensemble(tmp_path / "e2", [run0, tmp_path / "e1"])
+
+
+def test_a_member_trained_again_is_refused(two_runs: tuple[Path, Path, Path],
+                                           tmp_path: Path) -> None:
+    run0, run1, _ = two_runs
+    copy = tmp_path / "copy"
+    shutil.copytree(run1, copy)
+    make_ensemble(tmp_path / "ens", [run0, copy])
+    Estimator.load(tmp_path / "ens", backend="torch", device="cpu")  # fine as made
+    shutil.copy(run0 / "stage2.safetensors", copy / "stage2.safetensors")
+    with pytest.raises(RunError, match="trained again since the ensemble was made"):
+        Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
+    with pytest.raises(RunError, match="no weights of its own"):
+        RunFolder.open(tmp_path / "ens").load_nets(torch.device("cpu"))
+
+
+def test_export_writes_each_members_graphs(two_runs: tuple[Path, Path, Path],
+                                          tmp_path: Path) -> None:
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    run0, run1, _ = two_runs
+    members = [tmp_path / "m0", tmp_path / "m1"]
+    for src, dst in zip((run0, run1), members):
+        shutil.copytree(src, dst)
+    make_ensemble(tmp_path / "ens", members)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["export", str(tmp_path / "ens"), "--onnx"]) == 0
+    for m in members:
+        assert (m / "onnx" / "stage1.onnx").is_file() and str(m) in buf.getvalue()
+    est = Estimator.load(tmp_path / "ens", backend="onnx")
+    assert est.backend == "onnx" and isinstance(est.net2, MeanNet)
+    ref = Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
+    for P in _clouds(2):
+        a, b = est.predict(P, camera_T_c2b()), ref.predict(P, camera_T_c2b())
+        assert abs(a.x_m - b.x_m) < 1e-3 and abs(a.y_m - b.y_m) < 1e-3
