@@ -94,7 +94,15 @@ def test_members_that_cannot_be_averaged_are_refused(two_runs: tuple[Path, Path,
         make_ensemble(tmp_path / "mixed", [run0, other])
     with pytest.raises(RunError, match="holds a trained run"):
         make_ensemble(run1, [run0, run1])
-    make_ensemble(tmp_path / "e1", [run0, run1])
+    # stage 2's passes are chosen per run on validation: they may differ, the fewest serve
+    more = tmp_path / "more"
+    shutil.copytree(run1, more)
+    cfg = json.loads((more / "config.json").read_text())
+    cfg["refine_passes"] = RunFolder.open(run0).config.refine_passes + 2
+    (more / "config.json").write_text(json.dumps(cfg))
+    make_ensemble(tmp_path / "e1", [more, run0])
+    assert RunFolder.open(tmp_path / "e1").config.refine_passes == \
+        RunFolder.open(run0).config.refine_passes
     with pytest.raises(RunError, match="is an ensemble itself"):
         make_ensemble(tmp_path / "e2", [run0, tmp_path / "e1"])
 

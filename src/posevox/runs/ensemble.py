@@ -12,7 +12,7 @@ and stage 2's yaw sectors likewise. The folder holds:
   relative to the folder where they lie beside it) and the SHA-256 of each one's weights, so
   that a member trained again is refused rather than served with a stale threshold;
 - ``config.json``: the first member's (the members must agree on everything the runtime reads,
-  :data:`RUNTIME_FIELDS`);
+  :data:`RUNTIME_FIELDS`), with the fewest stage-2 passes of any member;
 - ``stats.json``: the first member's record of the data, with the ensemble's own confidence
   threshold and verdict, chosen on the members' common validation split;
 - ``reference.ply``: the first member's fused reference (for ``--refine``), where it has one.
@@ -35,10 +35,11 @@ __all__ = ["ENSEMBLE_FORMAT", "RUNTIME_FIELDS", "check_members", "member_folders
 ENSEMBLE_FORMAT = 1
 
 RUNTIME_FIELDS = ("workspace", "voxel", "stage1.net", "stage1.width", "stage2.net",
-                  "stage2.width", "level", "negatives.null_logit", "refine_passes", "min_points",
-                  "position", "axis_o_m")
+                  "stage2.width", "level", "negatives.null_logit", "min_points", "position",
+                  "axis_o_m")
 """The config fields every member of an ensemble must share: what the runtime reads to voxelise
-a cloud, build the nets and decode their outputs."""
+a cloud, build the nets and decode their outputs. ``refine_passes`` (stage 2's passes, which
+training chooses on validation per run) may differ: the ensemble takes the fewest."""
 
 
 def _field(cfg: TrainConfig, name: str) -> Any:

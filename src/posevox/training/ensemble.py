@@ -13,6 +13,7 @@ import os
 import shutil
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 
 from posevox._io import atomic_path, atomic_write_json
+from posevox.config import save_config
 from posevox.data import Dataset
 from posevox.errors import RunError
 from posevox.runs import REFERENCE_FILE, RunFolder
@@ -93,8 +95,9 @@ def make_ensemble(out: str | Path, runs: Sequence[str | Path]) -> dict[str, Any]
     out.mkdir(parents=True, exist_ok=True)
     (out / "stats.json").unlink(missing_ok=True)  # made again: never the old threshold
     first = members[0]
-    with atomic_path(out / "config.json") as tmp:
-        shutil.copyfile(first.root / "config.json", tmp)
+    passes = min(m.config.refine_passes for m in members)  # chosen per run on validation
+    config = replace(first.config, refine_passes=passes)
+    save_config(config, out / "config.json")
     if first.reference_path.exists():
         with atomic_path(out / REFERENCE_FILE) as tmp:
             shutil.copyfile(first.reference_path, tmp)
@@ -104,7 +107,7 @@ def make_ensemble(out: str | Path, runs: Sequence[str | Path]) -> dict[str, Any]
                                             "combine": "mean of the stages' outputs"})
     # stats.json last: until it is written, the folder is not a finished run (RunFolder.open)
     base = {k: v for k, v in first.stats.items() if k not in _MEMBER_ONLY}
-    ens = RunFolder(out, first.config, dict(base))
+    ens = RunFolder(out, config, dict(base))
     net1, net2, _ = load_nets(ens, torch.device("cpu"), "torch")
     sets = [Dataset.open(r) for r in roots]
     judged = judge_run(Estimator(ens, net1, net2), sets,
