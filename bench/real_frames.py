@@ -581,17 +581,21 @@ def picture(path: Path, est: Any, frame: RealFrame, var: Variants,
 def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *,
                   scans: Path, pictures: Path | None = None, camera: str | None = None,
                   check_turn: bool = False, name: str | None = None,
-                  backend: str = "torch", refine: bool = False) -> list[dict[str, Any]]:
+                  backend: str = "torch", refine: bool = False,
+                  refine_shift_cm: float | None = None) -> list[dict[str, Any]]:
     """Every frame of a case through its run, in every variant; stats and pictures.
     ``check_turn``: the yaw's shape check on, as ``posevox predict`` answers; ``name``: the
     rows' and pictures' name (default the recipe's); ``backend``: the Estimator's (torch, the
     figures' default; ``auto`` as ``posevox predict`` serves the run: its INT8 graphs where they
-    passed their check); ``refine``: ICP on the run's reference cloud (``predict --refine``)."""
+    passed their check); ``refine``: ICP on the run's reference cloud (``predict --refine``),
+    its gate on the move ``refine_shift_cm`` (default ``RefineConfig``'s)."""
     name = name or recipe
     from posevox.lab.objects import load_mesh
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, RefineConfig
 
-    est = Estimator.load(run, backend=backend, check_turn=check_turn, refine=refine)
+    cfg = None if refine_shift_cm is None else RefineConfig(max_shift_m=refine_shift_cm / 100)
+    est = Estimator.load(run, backend=backend, check_turn=check_turn, refine=refine,
+                         refine_config=cfg)
     out = []
     for frame in frames:
         mesh = load_mesh(scan_path(scans, frame.obj))
@@ -834,6 +838,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine", action="store_true",
                     help="eval, lab: ICP on the run's reference cloud, as predict --refine "
                     "(report named ...+refine)")
+    ap.add_argument("--refine-shift-cm", type=float, metavar="CM",
+                    help="eval --refine: the refinement's gate on the move (default "
+                    "RefineConfig's, 2.5; 1.5 before stop 27); report named ...+refineCM")
     ap.add_argument("--n", type=int, default=1000, help="lab samples per case")
     ap.add_argument("--camera", help="the lab's camera model instead of the recipe's (xtion), "
                     "e.g. d435 for RealSense frames")
@@ -891,7 +898,8 @@ def main(argv: list[str] | None = None) -> int:
             rows += evaluate_case(a.work, a.recipe, run, frames, scans=a.scans,
                                   pictures=None if a.check_turn else pics, camera=a.camera,
                                   check_turn=a.check_turn, name=name_of(a),
-                                  backend=a.backend, refine=a.refine)
+                                  backend=a.backend, refine=a.refine,
+                                  refine_shift_cm=a.refine_shift_cm)
     if a.stage == "eval":
         name = name_of(a) + ("+check_turn" if a.check_turn else "")
         report = {"recipe": name, "doc": RECIPES[a.recipe]["doc"], "frames": rows,
@@ -906,7 +914,9 @@ def name_of(a: argparse.Namespace) -> str:
     """The report's (and pictures') name of an eval: the runs' (or ensemble's), +refine."""
     seeds = a.seeds if a.seeds and len(a.seeds) > 1 else None
     base = run_name(a.recipe, (a.seeds or [a.seed])[0], seeds)
-    return base + ("+refine" if a.refine else "")
+    if not a.refine:
+        return base
+    return base + "+refine" + ("" if a.refine_shift_cm is None else f"{a.refine_shift_cm:g}")
 
 
 def _write_json(path: Path, obj: Any) -> None:

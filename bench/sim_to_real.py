@@ -333,16 +333,17 @@ def train_variant(work: Path, obj: str, tag: str, sets: list[str], *, epochs: in
     return run
 
 
-def _estimator(run: Path, level: bool | None, peaks: int | None = None) -> Any:
-    """The run's Estimator with re-levelling on / off (None: the run's default) and ``peaks``
-    stage-1 candidates (None: the posevox's default); None where the posevox in use has no
-    re-levelling and ``level`` is True."""
+def _estimator(run: Path, level: bool | None, peaks: int | None = None,
+               refine: bool = False) -> Any:
+    """The run's Estimator with re-levelling on / off (None: the run's default), ``peaks``
+    stage-1 candidates (None: the posevox's default) and ICP on its reference (``refine``);
+    None where the posevox in use has no re-levelling and ``level`` is True."""
     import inspect
     from dataclasses import replace
 
     from posevox.runtime import Estimator
 
-    est = Estimator.load(run)
+    est = Estimator.load(run, refine=True) if refine else Estimator.load(run)
     if peaks is not None:
         if not hasattr(est, "stage1_peaks"):
             raise SystemExit("--peaks: this posevox has no stage1_peaks")
@@ -423,15 +424,16 @@ def evaluate_case(est: Any, parts: list[Path]) -> dict[str, Any]:
 
 
 def evaluate_variant(work: Path, obj: str, tag: str, levels: list[str],
-                     peaks: int | None = None) -> dict[str, Any]:
-    """Every test set of ``obj`` through the run ``run_<obj>_<tag>``, re-levelling off / on."""
+                     peaks: int | None = None, refine: bool = False) -> dict[str, Any]:
+    """Every test set of ``obj`` through the run ``run_<obj>_<tag>`` (a run or an ensemble,
+    ``posevox ensemble``), re-levelling off / on, refined or not."""
     import posevox
 
     run = work / f"run_{obj}_{tag}"
     res: dict[str, Any] = {"run": str(run), "posevox": str(Path(posevox.__file__).parent),
-                           "peaks": peaks, "cases": {}}
+                           "peaks": peaks, "refine": refine, "cases": {}}
     for lv in levels:
-        est = _estimator(run, {"off": False, "on": True, "run": None}[lv], peaks)
+        est = _estimator(run, {"off": False, "on": True, "run": None}[lv], peaks, refine)
         if est is None:
             res["cases"][lv] = "re-levelling not in this posevox"
             continue
@@ -676,6 +678,9 @@ def main() -> None:
     ap.add_argument("--peaks", type=int, default=None,
                     help="eval: stage-1 candidates stage 2 checks (Estimator stage1_peaks; "
                          "default the posevox's own)")
+    ap.add_argument("--refine", action="store_true",
+                    help="eval: ICP on the run's reference cloud (predict --refine); name the "
+                         "result apart with --name")
     args = ap.parse_args()
     if not YCB.exists():
         raise SystemExit(f"{YCB} not found: this benchmark reads the YCB scans in ../shared")
@@ -695,7 +700,8 @@ def main() -> None:
                                             args.n_absent if k == "absent" else args.n_test))
                         for k in TEST_KINDS}
         elif args.stage == "eval":
-            res = evaluate_variant(args.work, obj, args.tag, args.level, args.peaks)
+            res = evaluate_variant(args.work, obj, args.tag, args.level, args.peaks,
+                                   args.refine)
             path = args.work / f"eval_{obj}_{args.name or args.tag}.json"
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(res, indent=1))

@@ -56,3 +56,30 @@ def test_readme_walkthrough_runs_as_written(
     for made in ("mug.png", "runs/mug/stats.json", "cloud.ply", "pose.png"):
         assert (tmp_path / made).is_file(), made
     assert list((tmp_path / "runs" / "mug").glob("eval_mug_test*.png"))
+
+
+def every_sh_command() -> list[list[str]]:
+    """Every ``posevox`` command of every ``sh`` block in the README (continuation lines
+    joined, comments dropped)."""
+    text = README.read_text(encoding="utf-8")
+    cmds = []
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        joined = re.sub(r"\\\n\s*", " ", block)
+        for ln in joined.splitlines():
+            ln = ln.split("#", 1)[0].strip()
+            if ln.startswith("posevox "):
+                cmds.append(shlex.split(ln))
+    return cmds
+
+
+def test_every_readme_command_parses() -> None:
+    """Not only the walkthrough: the real-cell recipe and the hardware workflow too, so that a
+    renamed command or option cannot leave the README behind."""
+    cmds = every_sh_command()
+    assert len(cmds) > len(walkthrough())
+    parser = build_parser()
+    for argv in cmds:
+        try:
+            parser.parse_args(argv[1:])
+        except SystemExit as err:  # argparse's way of refusing
+            raise AssertionError(f"README: {shlex.join(argv)} does not parse") from err
