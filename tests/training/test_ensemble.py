@@ -141,3 +141,20 @@ def test_export_writes_each_members_graphs(two_runs: tuple[Path, Path, Path],
     for P in _clouds(2):
         a, b = est.predict(P, camera_T_c2b()), ref.predict(P, camera_T_c2b())
         assert abs(a.x_m - b.x_m) < 1e-3 and abs(a.y_m - b.y_m) < 1e-3
+
+
+def test_the_live_chain_takes_an_ensemble_beside_a_run(two_runs: tuple[Path, Path, Path],
+                                                       tmp_path: Path) -> None:
+    from posevox.runtime.chain import Chain
+
+    run0, run1, _ = two_runs
+    make_ensemble(tmp_path / "ens", [run0, run1])
+    T = camera_T_c2b()
+    chain = Chain.load([f"both={tmp_path / 'ens'}", f"one={run0}"], T, backend="torch",
+                       device="cpu", refine=True)
+    alone = Estimator.load(tmp_path / "ens", backend="torch", device="cpu", refine=True)
+    for P in _clouds(2):
+        both, one = chain.predict(P.astype(np.float32), T)
+        ref = alone.predict(P, T)
+        assert abs(both.x_m - ref.x_m) < 1e-6 and abs(both.yaw_deg - ref.yaw_deg) < 1e-4
+        assert np.isfinite(one.x_m)
