@@ -92,6 +92,13 @@ def test_members_that_cannot_be_averaged_are_refused(two_runs: tuple[Path, Path,
     (other / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(RunError, match="min_points differs"):
         make_ensemble(tmp_path / "mixed", [run0, other])
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(run1, elsewhere)
+    stats = json.loads((elsewhere / "stats.json").read_text())
+    stats["datasets"][0]["root"] = str(tmp_path / "other_data")
+    (elsewhere / "stats.json").write_text(json.dumps(stats))
+    with pytest.raises(RunError, match="trained on other datasets"):
+        make_ensemble(tmp_path / "apart", [run0, elsewhere])
     with pytest.raises(RunError, match="holds a trained run"):
         make_ensemble(run1, [run0, run1])
     # stage 2's passes are chosen per run on validation: they may differ, the fewest serve

@@ -36,16 +36,6 @@ _MEMBER_ONLY = ("stage1", "stage2", "train_seconds", "seconds", "device", "world
                 "refine_passes_val_e_xy_cm", "confidence_threshold", "threshold", "verdict")
 
 
-def _datasets(run: RunFolder) -> list[str]:
-    sets = run.stats.get("datasets")
-    roots = [str(s["root"]) for s in sets if isinstance(s, dict) and "root" in s] \
-        if isinstance(sets, list) else []
-    if not roots:
-        raise RunError(f"{run.root}: stats.json names no dataset, so no validation split to "
-                       "choose the ensemble's threshold on")
-    return roots
-
-
 def _check_out(out: Path) -> None:
     if out.is_file():
         raise RunError(f"{out}: is a file, not a folder for the ensemble")
@@ -79,15 +69,16 @@ def make_ensemble(out: str | Path, runs: Sequence[str | Path]) -> dict[str, Any]
     """
     from posevox.runtime import Estimator
     from posevox.runtime.backends import load_nets
+    from posevox.runtime.quantize import training_datasets
     from posevox.training.verdict import judge_run
 
     t0 = time.perf_counter()
     out = Path(out)
     members = [RunFolder.open(r) for r in runs]
     check_members(members)
-    roots = _datasets(members[0])
+    roots = training_datasets(members[0])
     for m in members[1:]:
-        if _datasets(m) != roots:
+        if training_datasets(m) != roots:
             raise RunError(f"{m.root}: trained on other datasets than {members[0].root}; the "
                            "members of an ensemble share their data (and so a validation split "
                            "none of them trained on)")
