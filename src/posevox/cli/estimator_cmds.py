@@ -130,7 +130,7 @@ def _register_ensemble(sub: Any) -> None:
 def _ensemble(args: argparse.Namespace) -> int:
     from posevox.training.ensemble import make_ensemble
 
-    res = make_ensemble(args.out, args.runs)
+    res = make_ensemble(args.out, args.runs, say=lambda line: print(line, flush=True))
     val = res["val"].get("within_1cm_5deg")
     members = ", ".join("-" if w is None else f"{100 * w:.1f} %" for w in res["members_val_within"])
     print(f"ensemble of {len(res['members'])} runs written to {args.out} in "

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -51,11 +51,13 @@ def _val_within(run: RunFolder) -> float | None:
     return float(w) if isinstance(w, (int, float)) else None
 
 
-def make_ensemble(out: str | Path, runs: Sequence[str | Path]) -> dict[str, Any]:
+def make_ensemble(out: str | Path, runs: Sequence[str | Path],
+                  say: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Write the ensemble folder ``out`` of ``runs`` (finished runs of one object, trained alike
     on the same datasets) and choose its threshold on their validation split.
 
     Making it again in the same folder replaces it (the members' runs are never touched).
+    ``say``: told what is under way before the validation answers (the long part).
     ``stats.json`` is written last: a folder left half-made is not taken for a finished one.
 
     Returns:
@@ -92,6 +94,8 @@ def make_ensemble(out: str | Path, runs: Sequence[str | Path]) -> dict[str, Any]
     if first.reference_path.exists():
         with atomic_path(out / REFERENCE_FILE) as tmp:
             shutil.copyfile(first.reference_path, tmp)
+    else:  # made again from runs without one: no stale reference
+        (out / REFERENCE_FILE).unlink(missing_ok=True)
     entries = [{"path": os.path.relpath(m.root.resolve(), out.resolve()),
                 "weights_sha256": weights_sha256(m.root)} for m in members]
     atomic_write_json(out / ENSEMBLE_FILE, {"format": ENSEMBLE_FORMAT, "members": entries,
@@ -101,6 +105,10 @@ def make_ensemble(out: str | Path, runs: Sequence[str | Path]) -> dict[str, Any]
     ens = RunFolder(out, config, dict(base))
     net1, net2, _ = load_nets(ens, torch.device("cpu"), "torch")
     sets = [Dataset.open(r) for r in roots]
+    if say is not None:
+        n_val = sum(len(ds.split_indices("val", seed=0)) for ds in sets)
+        say(f"answering the {n_val} validation samples with all {len(members)} runs to choose "
+            "the ensemble's threshold")
     judged = judge_run(Estimator(ens, net1, net2), sets,
                        [np.asarray(ds.split_indices("train", seed=0), np.int64) for ds in sets],
                        [np.asarray(ds.split_indices("val", seed=0), np.int64) for ds in sets])
