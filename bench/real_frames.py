@@ -461,34 +461,48 @@ def object_stats(points_c: np.ndarray, frame: RealFrame, mesh: Any) -> dict[str,
     }
 
 
+def _turn_about_centre(mesh: Any) -> np.ndarray:
+    """(4, 4) 180 deg about the vertical through the body's centre, in the object frame."""
+    V = np.asarray(mesh.vertices, np.float64)
+    lo, hi = np.percentile(V[:, :2], [2, 98], axis=0)
+    c = np.r_[0.5 * (lo + hi), 0.0]
+    F = np.eye(4)
+    F[:3, :3] = np.diag([-1.0, -1.0, 1.0])
+    F[:3, 3] = c - F[:3, :3] @ c
+    return F
+
+
+def _chroma(x: np.ndarray) -> np.ndarray:
+    return x[:, :2] / (x.sum(axis=1, keepdims=True) + 1e-6)
+
+
+def surface_fit(points_b: np.ndarray, mesh: Any, T_o2b: np.ndarray) -> dict[str, Any]:
+    """How well XYZRGB points (base frame, colours in [0, 1]) fit the scan at ``T_o2b``: the
+    median distance to its vertices (mm) and the median chromaticity difference (r, g over
+    r + g + b of each point and its nearest vertex: free of the camera's gain) of the points
+    within 1 cm."""
+    from scipy.spatial import cKDTree
+
+    V = np.asarray(mesh.vertices, np.float64)
+    rgb = np.asarray(mesh.visual.vertex_colors, np.float64)[:, :3] / 255.0
+    if not len(points_b):
+        return {"dist_mm": None, "chroma": None}
+    d, i = cKDTree(V @ T_o2b[:3, :3].T + T_o2b[:3, 3]).query(points_b[:, :3])
+    near = np.asarray(d) < 0.01
+    dc = np.linalg.norm(_chroma(points_b[near, 3:6]) - _chroma(rgb[np.asarray(i)[near]]), axis=1)
+    return {"dist_mm": round(float(np.median(d)) * 1000, 2),
+            "chroma": round(float(np.median(dc)), 4) if near.any() else None}
+
+
 def flip_test(points_c: np.ndarray, frame: RealFrame, mesh: Any) -> dict[str, Any]:
     """Can the object's points tell its pose from the pose turned 180 deg about the body's
     vertical axis (a front-back flip)? Against the scan's vertices at each: the median
     distance (mm; biased towards the truth, whose surface chose the points) and the median
-    chromaticity difference (r, g over r + g + b of each point and its nearest vertex: free
-    of the camera's gain) of the points within 1 cm."""
-    from scipy.spatial import cKDTree
-
+    chromaticity difference (:func:`surface_fit`) of the points within 1 cm."""
     Pb = _to_base(points_c, frame.T_c2b)
-    V = np.asarray(mesh.vertices, np.float64)
-    rgb = np.asarray(mesh.visual.vertex_colors, np.float64)[:, :3] / 255.0
-    lo, hi = np.percentile(V[:, :2], [2, 98], axis=0)
-    c = np.r_[0.5 * (lo + hi), 0.0]
-    F = np.eye(4)  # 180 deg about the vertical through the body's centre (object frame)
-    F[:3, :3] = np.diag([-1.0, -1.0, 1.0])
-    F[:3, 3] = c - F[:3, :3] @ c
-
-    def chroma(x: np.ndarray) -> np.ndarray:
-        return x[:, :2] / (x.sum(axis=1, keepdims=True) + 1e-6)
-
-    out = {}
-    for name, T in (("truth", frame.T_o2b), ("flip", frame.T_o2b @ F)):
-        d, i = cKDTree(V @ T[:3, :3].T + T[:3, 3]).query(Pb[:, :3]) if len(Pb) else ([], [])
-        near = np.asarray(d) < 0.01
-        dc = np.linalg.norm(chroma(Pb[near, 3:6]) - chroma(rgb[np.asarray(i)[near]]), axis=1)
-        out[name] = {"dist_mm": round(float(np.median(d)) * 1000, 2) if len(Pb) else None,
-                     "chroma": round(float(np.median(dc)), 4) if near.any() else None}
-    return out
+    F = _turn_about_centre(mesh)
+    return {name: surface_fit(Pb, mesh, T)
+            for name, T in (("truth", frame.T_o2b), ("flip", frame.T_o2b @ F))}
 
 
 # ---------------------------------------------------------------- predicting
@@ -631,11 +645,20 @@ CAPTURE_OBJECTS = {"cheezit": "003_cracker_box", "mustard": "006_mustard_bottle"
 NPZ_KEYS = ("rgb", "depth_m", "K", "object_points_cam_m")
 
 
-def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) -> np.ndarray:
-    """(4, 4) the scan's pose in the base frame fitted to segmented real points (base frame):
-    point-to-point ICP (Open3D) of the real points onto the scan's up- and side-facing surface,
-    from a start every ``step_deg`` of yaw at the points' centre, the best fitness kept (less
-    0.01 per degree of tilt: the object stands)."""
+TURN_TIE = 0.03
+"""Registration: fits within this much fitness of the best are told apart by colour."""
+
+
+def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0
+                     ) -> tuple[np.ndarray, dict[str, Any]]:
+    """(4, 4) the scan's pose in the base frame fitted to segmented real points (base frame,
+    XYZ or XYZRGB), and how it was chosen: point-to-point ICP (Open3D) of the real points onto
+    the scan's up- and side-facing surface, from a start every ``step_deg`` of yaw at the
+    points' centre, scored by fitness less 0.01 per degree of tilt (the object stands). Where
+    the points have colours, the best pose and the best one turned 180 deg about the body
+    (re-fitted) are told apart by colour when their scores are within :data:`TURN_TIE`: a
+    body the same shape both ways round (a bottle) shows its print on one side only (stop 27:
+    the RealSense mustard's shape-only registration had its back to the camera)."""
     import open3d as o3d
     import trimesh
 
@@ -648,6 +671,15 @@ def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) ->
     ctr = np.median(obj_b[:, :2], axis=0)
     fit = o3d.pipelines.registration.TransformationEstimationPointToPoint()
     crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=60)
+    def refit(T_start: np.ndarray) -> tuple[np.ndarray, float]:
+        reg = o3d.pipelines.registration.registration_icp(target, model, 0.02,
+                                                          np.linalg.inv(T_start), fit, crit)
+        reg = o3d.pipelines.registration.registration_icp(target, model, 0.006,
+                                                          reg.transformation, fit, crit)
+        T = np.linalg.inv(reg.transformation)
+        tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+        return T, float(reg.fitness) - 0.01 * tilt
+
     best: np.ndarray = np.eye(4)
     best_score = -np.inf
     for yaw in np.arange(0.0, 360.0, step_deg):
@@ -655,16 +687,22 @@ def register_upright(mesh: Any, obj_b: np.ndarray, *, step_deg: float = 15.0) ->
         T0 = np.eye(4)
         T0[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
         T0[:2, 3] = ctr - T0[:2, :2] @ np.asarray(mesh.centroid)[:2]
-        reg = o3d.pipelines.registration.registration_icp(target, model, 0.02,
-                                                          np.linalg.inv(T0), fit, crit)
-        reg = o3d.pipelines.registration.registration_icp(target, model, 0.006,
-                                                          reg.transformation, fit, crit)
-        T = np.linalg.inv(reg.transformation)
-        tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
-        score = float(reg.fitness) - 0.01 * tilt
+        T, score = refit(T0)
         if score > best_score:
             best, best_score = T, score
-    return best
+    info: dict[str, Any] = {"score": round(best_score, 4)}
+    if obj_b.shape[1] < 6 or not hasattr(mesh.visual, "vertex_colors"):
+        return best, info
+    turned, turned_score = refit(best @ _turn_about_centre(mesh))
+    fits = {"best": surface_fit(obj_b, mesh, best), "turned": surface_fit(obj_b, mesh, turned)}
+    info.update({"turned_score": round(turned_score, 4), "fits": fits})
+    c_best, c_turn = fits["best"]["chroma"], fits["turned"]["chroma"]
+    if (turned_score >= best_score - TURN_TIE and c_best is not None and c_turn is not None
+            and c_turn < c_best):
+        info["chosen"] = "turned: the same shape within the tie, the colours fit better"
+        return turned, info
+    info["chosen"] = "best"
+    return best, info
 
 
 def import_captures(src: Path, out: Path, scans: Path,
@@ -722,15 +760,29 @@ def import_captures(src: Path, out: Path, scans: Path,
         if obj is None:  # a background: no scan of its object
             continue
         obj_c = np.asarray(z["object_points_cam_m"], np.float64)
-        obj_b = obj_c[:, :3] @ T_c2b[:3, :3].T + T_c2b[:3, 3]
-        T = register_upright(load_mesh(scan_path(scans, obj)), obj_b)
-        gt = {"object": obj, "T_ply2b": T.tolist(),
+        obj_b = np.c_[obj_c[:, :3] @ T_c2b[:3, :3].T + T_c2b[:3, 3],
+                      _colours_at(obj_c[:, :3], rgb, intr)]
+        T, how = register_upright(load_mesh(scan_path(scans, obj)), obj_b)
+        gt = {"object": obj, "T_ply2b": T.tolist(), "registration": how,
               "gt": {"x_m": float(T[0, 3]), "y_m": float(T[1, 3]),
                      "yaw_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0])) % 360.0)},
               "source": f"{f}: the scan registered onto the capture's segmented object "
                         "(upright multi-start ICP): a reference, not a measured pose"}
         (folder / f"gt_{obj}.json").write_text(json.dumps(gt, indent=1))
     return made
+
+
+def _colours_at(points_c: np.ndarray, rgb: np.ndarray, intr: Any) -> np.ndarray:
+    """(N, 3) colours in [0, 1] of camera-frame points from the image they were seen in
+    (nearest pixel; a point outside the image gets grey)."""
+    z = np.where(points_c[:, 2] > 0, points_c[:, 2], np.nan)
+    u = np.rint(intr.fx * points_c[:, 0] / z + intr.cx)
+    v = np.rint(intr.fy * points_c[:, 1] / z + intr.cy)
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < intr.width) & (v >= 0) & \
+        (v < intr.height)
+    out = np.full((len(points_c), 3), 0.5)
+    out[ok] = rgb[v[ok].astype(int), u[ok].astype(int)] / 255.0
+    return out
 
 
 # ---------------------------------------------------------------- tables

@@ -243,3 +243,31 @@ def test_backgrounds_recipe_renders_into_the_other_scenes(tiny: Path, tmp_path: 
     ds = Dataset.open(data)
     assert len(ds.samples) == 4
     assert ds.info.extra["generator"]["lab"]["backgrounds_from"] == str(out)
+
+
+def test_registration_tells_a_symmetric_body_turn_by_its_colours() -> None:
+    """A box the same shape both ways round, printed on one side: shape alone cannot tell the
+    pose from the pose turned 180 deg, the colours of the points can (the RealSense mustard's
+    reference had its back to the camera before this)."""
+    mesh = trimesh.creation.box((0.06, 0.04, 0.12))
+    mesh.apply_translation([0.0, 0.0, 0.06])
+    mesh = mesh.subdivide_to_size(0.004)
+    V = np.asarray(mesh.vertices)
+    colours = np.where(V[:, [0]] > 0.0, [[200, 30, 30, 255]], [[230, 230, 230, 255]])
+    mesh.visual.vertex_colors = colours.astype(np.uint8)
+    T_true = T_from_xyz_yaw(0.5, 0.3, 0.0, np.radians(110.0))
+    pts, faces = trimesh.sample.sample_surface_even(mesh, 6000, seed=1)
+    n_b = mesh.face_normals[faces] @ T_true[:3, :3].T
+    seen = (n_b[:, 2] > 0.5) | (n_b[:, 0] > 0.3)  # the top and the side facing +x of the base
+    p_o = np.asarray(pts)[seen]
+    rgb = np.where(p_o[:, [0]] > 0.0, [[200, 30, 30]], [[230, 230, 230]]) / 255.0
+    obj_b = np.c_[p_o @ T_true[:3, :3].T + T_true[:3, 3], rgb]
+    def yaw_err(T: np.ndarray) -> float:
+        return abs((np.degrees(np.arctan2(T[1, 0], T[0, 0])) - 110.0 + 180) % 360 - 180)
+
+    T, how = rf.register_upright(mesh, obj_b)
+    assert yaw_err(T) < 5.0 and how["chosen"].startswith("turned"), how
+    assert np.linalg.norm(T[:2, 3] - T_true[:2, 3]) < 0.005
+    # the shape alone (no colours) took the turned pose here: the colours decided
+    T_shape, _ = rf.register_upright(mesh, obj_b[:, :3])
+    assert yaw_err(T_shape) > 170.0
