@@ -872,7 +872,7 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("stage", choices=("data", "train", "eval", "lab", "table", "import-npz"))
@@ -910,7 +910,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="eval: the runs' backend (default torch; auto serves INT8 graphs that "
                     "passed their check, as posevox predict does)")
     ap.add_argument("--progress", action="store_true")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
     if a.stage == "import-npz":  # --frames: the folder of captures; writes WORK/frames
         made = import_captures(a.frames, a.work / "frames", a.scans)
         print("\n".join(str(m) for m in made))
