@@ -774,14 +774,10 @@ def import_captures(src: Path, out: Path, scans: Path,
 
 def _colours_at(points_c: np.ndarray, rgb: np.ndarray, intr: Any) -> np.ndarray:
     """(N, 3) colours in [0, 1] of camera-frame points from the image they were seen in
-    (nearest pixel; a point outside the image gets grey)."""
-    z = np.where(points_c[:, 2] > 0, points_c[:, 2], np.nan)
-    u = np.rint(intr.fx * points_c[:, 0] / z + intr.cx)
-    v = np.rint(intr.fy * points_c[:, 1] / z + intr.cy)
-    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < intr.width) & (v >= 0) & \
-        (v < intr.height)
+    (nearest pixel, :meth:`Intrinsics.pixels`; a point outside the image gets grey)."""
+    u, v, ok = intr.pixels(points_c)
     out = np.full((len(points_c), 3), 0.5)
-    out[ok] = rgb[v[ok].astype(int), u[ok].astype(int)] / 255.0
+    out[ok] = rgb[v[ok], u[ok]] / 255.0
     return out
 
 

@@ -105,13 +105,13 @@ def make_ensemble(out: str | Path, runs: Sequence[str | Path],
     ens = RunFolder(out, config, dict(base))
     net1, net2, _ = load_nets(ens, torch.device("cpu"), "torch")
     sets = [Dataset.open(r) for r in roots]
+    val = [np.asarray(ds.split_indices("val", seed=0), np.int64) for ds in sets]
     if say is not None:
-        n_val = sum(len(ds.split_indices("val", seed=0)) for ds in sets)
-        say(f"answering the {n_val} validation samples with all {len(members)} runs to choose "
-            "the ensemble's threshold")
+        say(f"answering the {sum(map(len, val))} validation samples with all {len(members)} "
+            "runs to choose the ensemble's threshold")
     judged = judge_run(Estimator(ens, net1, net2), sets,
                        [np.asarray(ds.split_indices("train", seed=0), np.int64) for ds in sets],
-                       [np.asarray(ds.split_indices("val", seed=0), np.int64) for ds in sets])
+                       val)
     within = [_val_within(m) for m in members]
     stats = {**base, "confidence_threshold": judged["confidence_threshold"],
              "threshold": judged["threshold"], "verdict": judged["verdict"],
