@@ -126,6 +126,9 @@ def test_a_member_trained_again_is_refused(two_runs: tuple[Path, Path, Path],
         Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
     with pytest.raises(RunError, match="no weights of its own"):
         RunFolder.open(tmp_path / "ens").load_nets(torch.device("cpu"))
+    shutil.rmtree(copy)  # a member gone: the error names the ensemble's file and the member
+    with pytest.raises(RunError, match=r"ensemble\.json: member .*copy: .*no such run folder"):
+        Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
 
 
 def test_export_writes_each_members_graphs(two_runs: tuple[Path, Path, Path],

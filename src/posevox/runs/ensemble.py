@@ -94,7 +94,10 @@ def member_folders(run: RunFolder) -> list[RunFolder]:
     out = []
     for rel, digest in members:
         root = rel if rel.is_absolute() else (run.root / rel)
-        member = RunFolder.open(root.resolve())
+        try:
+            member = RunFolder.open(root.resolve())
+        except RunError as err:
+            raise RunError(f"{path}: member {rel}: {err}") from err
         if weights_sha256(member.root) != digest:
             raise RunError(
                 f"{path}: member {member.root} was trained again since the ensemble was made; "
