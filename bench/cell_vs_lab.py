@@ -150,7 +150,7 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm:
     """The study on ``placements`` placements; the report (see the module's docstring)."""
     from posevox.grasp.planning import upright_pose
     from posevox.grasp.trials import training_lab_config
-    from posevox.lab.physics import CellConfig, PandaCell
+    from posevox.lab.physics import CellConfig, RobotCell
     from posevox.lab.scene import footprint_xy, sample_upright_pose
     from posevox.runtime import Estimator
 
@@ -164,7 +164,7 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm:
     footprint = footprint_xy(lab_cell.object_mesh)
     rows, settles = [], []
     t0 = time.perf_counter()
-    with PandaCell(CellConfig(object=obj)) as cell:
+    with RobotCell(CellConfig(object=obj)) as cell:
         for k in range(placements):
             rng = np.random.default_rng([seed, k])
             r_place, _, _ = rng.spawn(3)

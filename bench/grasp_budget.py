@@ -129,7 +129,7 @@ def _turns(key: str, obj: str, strategies: StrategySet,
         for turn in args.turns:
             fixed = replace(st.turned(turn), name=f"{st.name}_turned_{turn:g}",
                             yaw=YawDependence(1, st.yaw.axis_xy_m))
-            group = StrategySet(strategies.object, (fixed,), strategies.gripper)
+            group = replace(strategies, strategies=(fixed,))
             cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed + int(turn),
                                control=False, pose_noise=(0.0, 0.0), pictures=False)
             s = run_trials(cfg, args.work / label / f"turn_{turn:g}", group, mode="overwrite",

@@ -10,9 +10,12 @@ built (or reused) under ``--work``. The built-in objects use their packaged stra
 YCB scans have none, so they are taught here in the cell as a person would teach them: the
 marked scan on the bench, its pose from the lab's MoCap, the gripper guided onto the handle
 (a hand-chosen pose, reached with the robot's IK) and its pose read from the controller, then
-``posevox teach`` with those numbers, the command a user runs.
+``posevox teach`` with those numbers, the command a user runs. ``--robot`` grasps with another
+robot (the KUKA iiwa, the xArm6, a robot file): the YCB scans are taught with it and tried.
 
     nice -n 10 .venv/bin/python bench/table2.py --runs /work/cache/zoo --out out/bench/table2.json
+    nice -n 10 .venv/bin/python bench/table2.py --runs /work/cache/zoo --robot kuka_iiwa \
+        --objects ycb_mug ycb_pitcher ycb_mustard ycb_drill ycb_soup --out out/bench/t2_iiwa.json
 
 prints Table II beside the paper's row and one JSON object (per object: the summary of
 ``posevox grasp-trials``, its folder with the failure pictures and the success strip).
@@ -40,6 +43,7 @@ from posevox.cli.main import main as cli
 from posevox.frames import T_from_Rt
 from posevox.grasp.strategies import find_strategies, load_strategies
 from posevox.grasp.trials import TrialsConfig, format_table2, run_trials
+from posevox.robots import DEFAULT_ROBOT, load_robot
 
 OBJECTS = ("detergent", "watering_pot", "ladle", "ycb_mug", "ycb_pitcher", "ycb_mustard",
            "ycb_drill", "ycb_soup")
@@ -130,7 +134,7 @@ def _guide(kin: Any, aim_r: np.ndarray, home: Any) -> np.ndarray | None:
     for wrist in (0.0, np.pi / 2, -np.pi / 2, np.pi):
         for j1 in (toward, float(home[0])):
             seed = np.asarray(home, dtype=float).copy()
-            seed[0], seed[6] = j1, seed[6] + wrist
+            seed[0], seed[-1] = j1, seed[-1] + wrist
             seed = np.clip(seed, kin.lower, kin.upper)
             q = kin.solve(aim_r, seed)
             # the intermediate pose must be reachable too, or the strategy cannot be taught
@@ -139,27 +143,31 @@ def _guide(kin: Any, aim_r: np.ndarray, home: Any) -> np.ndarray | None:
     return None
 
 
-def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
+def teach_in_cell(key: str, obj: str, out: Path, work: Path, robot: str = DEFAULT_ROBOT) -> Path:
     """Teach the hand-chosen handle grasps of a YCB scan in the cell with ``posevox teach``.
 
     The marked scan stands mid-bench, turned until the robot can be guided onto the handle; the
     MoCap (the lab's, marker noise included) gives its pose; for each grasp the robot is guided
     (IK) to the chosen pose and the controller's tool pose is read (forward kinematics of the
     joints reached); the intermediate pose is the grasp backed off 10 cm along the approach.
+    The chosen poses are of the gripper frame (the TCP 7 mm inside the fingertips, z along the
+    approach, y along the closing), which every packaged robot's gripper shares, so the same
+    poses are taught with each robot, with its own IK and its own gripper's name.
     Returns the strategy file.
     """
-    from posevox.grasp.ik import PandaKinematics
+    from posevox.grasp.ik import RobotKinematics
     from posevox.grasp.planning import upright_pose
     from posevox.lab import Lab, LabConfig
-    from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
+    from posevox.lab.physics import CellConfig, RobotCell
 
     if out.exists():
         out.unlink()
-    calib = work / "cell_truth_calib.yaml"
-    with PandaCell(CellConfig(object=obj)) as cell:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    calib = work / f"cell_truth_calib_{robot}.yaml"
+    with RobotCell(CellConfig(object=obj, robot_model=robot)) as cell:
         save_calibration(calib, Calibration(T_b2r=cell.T_b2r))
         lab = Lab(LabConfig(object=obj, markers=True), nthreads=1)
-        kin = PandaKinematics(cell.T_b2r)
+        kin = RobotKinematics(cell.model, cell.T_b2r)
         axis = _rim_axis(cell.object_mesh)
         for name, xyz, rpy, dep in YCB_TEACH[key]:
             yaw_args = ["--yaw-symmetry", str(dep.get("symmetry", 1)),
@@ -172,7 +180,7 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
             # the person turns the object until the robot can be guided onto the handle
             for yaw in TEACH_YAWS:
                 T_true = cell.place_object(upright_pose(*TEACH_XY, yaw, lab.rest_z_m))
-                q = _guide(kin, cell.T_b2r @ T_true @ _pose_rpy(xyz, rpy), HOME_Q)
+                q = _guide(kin, cell.T_b2r @ T_true @ _pose_rpy(xyz, rpy), cell.home)
                 if q is not None:
                     break
             if q is None:
@@ -186,7 +194,7 @@ def teach_in_cell(key: str, obj: str, out: Path, work: Path) -> Path:
                           f"{mocap.x_m:.6f}", f"{mocap.y_m:.6f}", f"{mocap.yaw_deg:.4f}",
                           "--gripper-pose", *values, "--pre-offset", str(PRE_OFFSET_M),
                           "--name", name, "--note", "taught in the cell (bench/table2.py)",
-                          *yaw_args, "--out", str(out)])
+                          *yaw_args, "--robot", robot, "--out", str(out)])
             if rc != 0:
                 raise RuntimeError(f"{key}: posevox teach failed for {name}")
         kin.close()
@@ -254,6 +262,11 @@ def main() -> None:
     ap.add_argument("--calib-session", action="store_true",
                     help="also run each object's trials with T_c2b and T_b2r from a simulated "
                     "calibration session (calibrate camera + robot), as a user's are")
+    ap.add_argument("--robot", default=DEFAULT_ROBOT,
+                    help="the robot that grasps: a packaged one (franka_panda, kuka_iiwa, xarm6) "
+                    "or a robot file; another than the Panda grasps the YCB scans only (the "
+                    "built-in objects' packaged strategies are the Panda hand's) and each is "
+                    "taught with it")
     ap.add_argument("--out", type=Path, default=Path("out/bench/table2.json"))
     args = ap.parse_args()
     work = args.work
@@ -261,6 +274,11 @@ def main() -> None:
     results: dict[str, Any] = {}
     summaries = []
     calibs: list[tuple[str, Any]] = [("truth", None)]
+    robot = load_robot(args.robot)
+    tag = "" if robot.name == DEFAULT_ROBOT else f"_{robot.name}"
+    if args.calib_session and robot.cell_xyz_b_m != load_robot().cell_xyz_b_m:
+        ap.error(f"--calib-session: the simulated session calibrates the Panda's placement, "
+                 f"and {robot.name} stands elsewhere in the cell")
     if args.calib_session:
         from posevox.calibration import load_calibration
 
@@ -274,6 +292,9 @@ def main() -> None:
             results[key] = {"skipped": str(err)}
             continue
         t0 = time.perf_counter()
+        if tag and key not in YCB_TEACH:
+            results[key] = {"skipped": f"{key}: its packaged strategies are the Panda hand's"}
+            continue
         if args.runs is not None:
             run = args.runs / f"{key}_run"
             marker = run / "zoo.json"
@@ -283,18 +304,21 @@ def main() -> None:
         else:
             run = Path(zoo.object_entry(work / "zoo", key)["run"])
         if key in YCB_TEACH:
-            sfile = teach_in_cell(key, obj, work / "strategies" / f"{key}.yaml", work)
+            sfile = teach_in_cell(key, obj, work / f"strategies{tag}" / f"{key}.yaml", work,
+                                  args.robot)
             strategies = load_strategies(sfile)
         else:
             strategies = find_strategies(obj)
         test = test_split_errors(run, work, key)
         for cal_name, calib in calibs:
-            out = work / "trials" / (key if cal_name == "truth" else f"{key}_{cal_name}_calib")
-            cfg = TrialsConfig(object=obj, attempts=args.attempts, seed=args.seed)
+            out = work / f"trials{tag}" / (key if cal_name == "truth"
+                                            else f"{key}_{cal_name}_calib")
+            cfg = TrialsConfig(object=obj, robot=args.robot, attempts=args.attempts,
+                               seed=args.seed)
             s = run_trials(cfg, out, strategies, run_dir=run, calib=calib,
                            calib_path=f"{cal_name} calibration",
                            mode="resume" if args.resume else "overwrite")
-            s["object"] = key if cal_name == "truth" else f"{key} ({cal_name} calib)"
+            s["object"] = (key if cal_name == "truth" else f"{key} ({cal_name} calib)") + tag
             s["folder"] = str(out)
             s["wall_s"] = round(time.perf_counter() - t0, 1)
             if test is not None and s.get("median_e_xy_cm") is not None:
@@ -307,7 +331,7 @@ def main() -> None:
             summaries.append(s)
             print(format_table2([s]), file=sys.stderr, flush=True)
     print(format_table2(summaries))
-    report = {"command": " ".join(sys.argv), "objects": results}
+    report = {"command": " ".join(sys.argv), "robot": robot.name, "objects": results}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out, report)
     print(json.dumps(report, indent=1))

@@ -13,7 +13,7 @@ pytest.importorskip("coacd", reason="the grasp extra (coacd) is not installed")
 from scipy.spatial import Delaunay
 
 from posevox.frames import T_from_Rt, invert, transform_error
-from posevox.grasp.ik import IKSolver, PandaKinematics
+from posevox.grasp.ik import IKSolver, RobotKinematics
 from posevox.grasp.planning import PlanConfig, plan_grasp_motion, upright_pose
 from posevox.grasp.strategies import (
     ANY,
@@ -24,11 +24,13 @@ from posevox.grasp.strategies import (
 )
 from posevox.lab.collision import DecompositionConfig, collision_obj, convex_parts
 from posevox.lab.objects import load_mesh
-from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
+from posevox.lab.physics import CellConfig, RobotCell
 from posevox.lab.robot_cell import RobotCellConfig
+from posevox.robots import load_robot
 
 FAST = DecompositionConfig(threshold=0.1, resolution=500, mcts_iterations=10, mcts_max_depth=1)
 T_B2R = invert(RobotCellConfig().T_r2b)
+HOME_Q = load_robot().home_q_rad  # the Panda's
 
 
 def _inside(parts: list[np.ndarray], p: list[float]) -> bool:
@@ -53,7 +55,7 @@ def test_decomposition_keeps_the_hole_open_and_is_cached(ring_mesh: Path, cache_
 
 
 def test_panda_ik_reaches_what_it_returns_and_sees_the_bench() -> None:
-    kin = PandaKinematics(T_B2R)
+    kin = RobotKinematics(None, T_B2R)
     assert isinstance(kin, IKSolver)
     home = np.asarray(HOME_Q)
     T = kin.forward(home) @ T_from_Rt(np.eye(3), [0.05, -0.1, 0.08])
@@ -73,7 +75,7 @@ def test_panda_ik_reaches_what_it_returns_and_sees_the_bench() -> None:
 def test_planning_drops_strategies_without_solution_and_takes_the_closest(
     ring_strategies: Path,
 ) -> None:
-    kin = PandaKinematics(T_B2R)
+    kin = RobotKinematics(None, T_B2R)
     tube = load_strategies(ring_strategies).strategies[0]
     under = GraspStrategy("under", tube.T_g2o @ T_from_Rt(np.eye(3), [0, 0, 0.05]),
                           tube.T_pre2o)  # 5 cm below the grasp: under the bench top
@@ -102,7 +104,7 @@ def test_a_yaw_free_strategy_is_planned_at_its_turns_about_its_axis(
 ) -> None:
     from dataclasses import replace
 
-    kin = PandaKinematics(T_B2R)
+    kin = RobotKinematics(None, T_B2R)
     home = np.asarray(HOME_Q)
     tube = load_strategies(ring_strategies).strategies[0]
     free = replace(tube, yaw=YawDependence(ANY))  # the ring is round about its origin
@@ -123,7 +125,7 @@ def test_a_yaw_free_strategy_is_planned_at_its_turns_about_its_axis(
 
 
 def test_cell_places_the_object_and_reports_its_pose(ring_mesh: Path, cache_dir: Path) -> None:
-    with PandaCell(CellConfig(object=str(ring_mesh), decomposition=FAST,
+    with RobotCell(CellConfig(object=str(ring_mesh), decomposition=FAST,
                               cache_dir=str(cache_dir))) as cell:
         T = upright_pose(0.3, 0.2, 40.0)
         T_rest = cell.place_object(T)

@@ -190,9 +190,9 @@ def test_a_missing_grasp_extra_names_it(monkeypatch: pytest.MonkeyPatch) -> None
     import sys
 
     from posevox.errors import MissingExtraError
-    from posevox.lab.physics import CellConfig, PandaCell
+    from posevox.lab.physics import CellConfig, RobotCell
 
     for mod in ("pybullet", "pybullet_utils", "pybullet_utils.bullet_client", "coacd"):
         monkeypatch.setitem(sys.modules, mod, None)  # import of it raises ImportError
     with pytest.raises(MissingExtraError, match=r"pip install 'posevox\[grasp\]'"):
-        PandaCell(CellConfig(object="mug"))
+        RobotCell(CellConfig(object="mug"))

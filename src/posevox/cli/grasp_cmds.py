@@ -12,7 +12,15 @@ from numpy.typing import NDArray
 
 from posevox.errors import InputError
 
-__all__ = ["parse_pose", "register"]
+__all__ = ["add_robot_argument", "parse_pose", "register"]
+
+
+def add_robot_argument(p: Any) -> None:
+    """``--robot ROBOT``: a robot file or a packaged robot's name (default: the Franka Panda)."""
+    p.add_argument("--robot", default=None, metavar="ROBOT",
+                   help="the robot: a robot file (posevox-robot/1 YAML beside its URDF: base "
+                   "and tool links, home joints, gripper) or a packaged one (franka_panda, "
+                   "kuka_iiwa, xarm6); default franka_panda (docs/grasping.md)")
 
 
 def register(sub: Any) -> None:
@@ -53,6 +61,7 @@ def register(sub: Any) -> None:
                    "bench/grasp_budget.py); default 0: not declared")
     p.add_argument("--out", type=Path, required=True, help="the strategy file to add it to")
     p.add_argument("--replace", action="store_true", help="replace a strategy of that name")
+    add_robot_argument(p)
     p.set_defaults(func=_teach)
 
     p = sub.add_parser(
@@ -84,6 +93,7 @@ def register(sub: Any) -> None:
     g.add_argument("--resume", action="store_true", help="go on with the attempts in --out")
     g.add_argument("--overwrite", action="store_true", help="start --out afresh")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_robot_argument(p)
     p.set_defaults(func=_trials)
 
 
@@ -141,8 +151,10 @@ def _teach(args: argparse.Namespace) -> int:
     from posevox.grasp.strategies import parse_yaw
     from posevox.grasp.teach import add_strategy, teach_strategy
     from posevox.lab.objects import make_object
+    from posevox.robots import load_robot
 
     make_object(args.object)  # an unknown object fails here, before anything is written
+    robot = load_robot(args.robot)
     calib = load_calibration(args.calib, need_T_c2b=False)
     if calib.T_b2r is None:
         raise InputError(f"{args.calib}: no T_b2r; run `posevox calibrate robot` first")
@@ -162,9 +174,9 @@ def _teach(args: argparse.Namespace) -> int:
     yaw = parse_yaw({"symmetry": sym, "axis_xy_m": list(args.yaw_axis),
                      "tolerance_deg": args.yaw_tolerance}, "teach")
     s = teach_strategy(args.name, T_o2b, calib.T_b2r, T_g2r, T_pre, note=args.note, yaw=yaw)
-    out = add_strategy(args.out, args.object, s, replace=args.replace)
+    out = add_strategy(args.out, args.object, s, replace=args.replace, robot=robot)
     g = s.T_g2o[:3, 3]
-    print(f"{args.out}: strategy {s.name!r} for {out.object} (gripper at "
+    print(f"{args.out}: strategy {s.name!r} for {out.object} ({robot.tool_name} at "
           f"[{g[0]:.4f}, {g[1]:.4f}, {g[2]:.4f}] m in the object frame, {s.yaw.describe()}); "
           f"{len(out.strategies)} in the file")
     return 0
@@ -175,15 +187,21 @@ def _trials(args: argparse.Namespace) -> int:
     from posevox.grasp.strategies import find_strategies, object_key
     from posevox.grasp.trials import TrialsConfig, format_table2, run_trials
     from posevox.lab.objects import make_object
+    from posevox.robots import DEFAULT_ROBOT, load_robot
 
     make_object(args.object)
-    strategies = find_strategies(args.object, args.strategies, args.run).select(args.only)
+    robot = load_robot(args.robot)
+    strategies = find_strategies(args.object, args.strategies, args.run,
+                                 robot=robot).select(args.only)
     calib = load_calibration(args.calib, need_T_c2b=False) if args.calib else None
     noise = tuple(args.pose_noise) if args.pose_noise else None
-    cfg = TrialsConfig(object=args.object, attempts=args.attempts, seed=args.seed,
+    cfg = TrialsConfig(object=args.object, robot=args.robot or DEFAULT_ROBOT,
+                       attempts=args.attempts, seed=args.seed,
                        control=not args.no_control, pose_noise=noise,
                        pictures=not args.no_pictures)
     name = f"grasp_{object_key(args.object)}"
+    if robot.name != DEFAULT_ROBOT:
+        name += f"_{robot.name}"
     if noise:
         name += f"_noise_{noise[0]:g}cm_{noise[1]:g}deg"
     out = args.out or (args.run / name)

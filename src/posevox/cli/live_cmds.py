@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from posevox.cli.estimator_cmds import add_peaks_argument
+from posevox.cli.grasp_cmds import add_robot_argument
 from posevox.cli.view_opts import add_view_argument, finish_view, open_view
 from posevox.errors import InputError
 
@@ -58,6 +59,11 @@ def register(sub: Any) -> None:
     add_peaks_argument(n)
     add_level_refit_argument(n)
     add_all_stages_argument(n)
+    n.add_argument("--grasp", action="store_true",
+                   help="plan a grasp for every trusted answer, as posevox run --grasp, and "
+                   "publish it: /posevox/OBJECT/grasp_pose (PoseStamped, T_g2r in the robot's "
+                   "base frame) and /posevox/OBJECT/grasp_joints (JointState); T_b2r from --calib")
+    add_robot_argument(n)
     n.add_argument("--max-clouds", type=int, default=None, help=argparse.SUPPRESS)
     n.set_defaults(func=_ros_node)
 
@@ -104,7 +110,9 @@ def register(sub: Any) -> None:
     p.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer (the paper's last stage): each "
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
-                   "object's), the Panda's IK, T_b2r from --calib; adds 'grasp' to the lines")
+                   "object's), the --robot's IK, T_b2r from --calib; adds 'grasp' to the lines "
+                   "and, with --out-bag, T_g2r (PoseStamped) and the joints (JointState)")
+    add_robot_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress or summary on stderr")
     add_view_argument(p, "every frame (the cloud, the workspace, stage 1's heatmap and peaks, "
                       "the crop, the poses, the grasp, confidences and stage times) live")
@@ -171,7 +179,7 @@ def _run(args: argparse.Namespace) -> int:
                     f"{args.calib or 'run'}: --grasp needs T_b2r in the calibration file "
                     "(posevox calibrate robot)"
                 )
-            chain.answer_stages.append(("grasp", grasp_stage(chain, calib.T_b2r)))
+            chain.answer_stages.append(("grasp", _grasp_stage(args, chain, calib.T_b2r)))
         if args.format == "csv":
             sinks.append(CsvSink(args.out, chain.stage_names))
         else:
@@ -246,47 +254,22 @@ def _ros_node(args: argparse.Namespace) -> int:
                        backend=args.backend, refine=args.refine,
                        stage1_peaks=args.peaks, level_reuse=_level_reuse(args),
                        rule_out=not args.all_stages)
-    Ros1Node(chain, args.topic, node_name=args.name).spin(max_clouds=args.max_clouds)
+    if args.grasp:
+        from posevox.calibration import load_calibration
+
+        T_b2r = load_calibration(args.calib).T_b2r
+        if T_b2r is None:
+            raise InputError(f"{args.calib}: --grasp needs T_b2r in the calibration file "
+                             "(posevox calibrate robot)")
+        chain.answer_stages.append(("grasp", _grasp_stage(args, chain, T_b2r)))
+    Ros1Node(chain, args.topic, node_name=args.name, grasp=args.grasp).spin(
+        max_clouds=args.max_clouds)
     return 0
 
 
-def grasp_stage(chain: Any, T_b2r: Any) -> Any:
-    """The grasp planner as an answer stage of ``chain`` (:data:`posevox.runtime.chain.
-    AnswerStage`): each run's strategies, planned at its trusted pose with the Panda's IK from
-    the home configuration; the plan's strategy, ``T_g2r`` and ``q_pre``, or why there is none.
-    """
-    import numpy as np
+def _grasp_stage(args: argparse.Namespace, chain: Any, T_b2r: Any) -> Any:
+    """The grasp planner (:func:`posevox.grasp.live.grasp_stage`) for ``--robot``."""
+    from posevox.grasp.live import grasp_stage
+    from posevox.robots import load_robot
 
-    from posevox.errors import PoseVoxError
-    from posevox.grasp import PandaKinematics, find_strategies, plan_grasp_motion, upright_pose
-    from posevox.lab.physics import HOME_Q
-
-    strategies = {}
-    for name, est in chain.runs:
-        # the name the run answers as (mug=RUN), else the object it was trained on
-        try:
-            strategies[name] = find_strategies(name, run_dir=est.run_dir)
-        except PoseVoxError:
-            obj = est.run.object
-            if not isinstance(obj, str) or obj == name:
-                raise
-            strategies[name] = find_strategies(obj, run_dir=est.run_dir)
-    kin = PandaKinematics(T_b2r)
-    home = np.asarray(HOME_Q)
-
-    def plan(answer: Any) -> dict[str, Any]:
-        p = answer.prediction
-        res = plan_grasp_motion(
-            strategies[answer.object], upright_pose(p.x_m, p.y_m, p.yaw_deg), T_b2r, kin, home
-        )
-        if res.plan is None:
-            return {"plan": None, "reason": res.reason}
-        g = res.plan
-        return {
-            "strategy": g.label,
-            "T_g2r": np.round(g.T_g2r, 6).tolist(),
-            "q_pre": np.round(g.q_pre, 5).tolist(),
-            "cost": round(float(g.cost), 4),
-        }
-
-    return plan
+    return grasp_stage(chain.runs, T_b2r, load_robot(args.robot))

@@ -9,7 +9,7 @@ simulated robot cell (:mod:`posevox.lab.physics`) by :func:`~posevox.grasp.trial
 See docs/grasping.md.
 """
 
-from posevox.grasp.ik import IKSolver, PandaKinematics
+from posevox.grasp.ik import IKSolver, RobotKinematics
 from posevox.grasp.planning import (
     GraspPlan,
     PlanConfig,
@@ -33,9 +33,9 @@ __all__ = [
     "GraspPlan",
     "GraspStrategy",
     "IKSolver",
-    "PandaKinematics",
     "PlanConfig",
     "PlanResult",
+    "RobotKinematics",
     "StrategySet",
     "TrialsConfig",
     "add_strategy",

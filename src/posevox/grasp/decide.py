@@ -36,7 +36,7 @@ docs/grasping.md for what would make it safe.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -109,7 +109,7 @@ class GraspDecision:
 
     def strategy_set(self, base: StrategySet) -> StrategySet:
         """The allowed strategies as a set of ``base``'s object (for the planner)."""
-        return StrategySet(base.object, self.strategies, base.gripper, base.source, base.extra)
+        return replace(base, strategies=self.strategies)
 
     def to_json(self) -> dict[str, Any]:
         """``rule``, ``reason``, the allowed strategies with their rules and planned yaws."""

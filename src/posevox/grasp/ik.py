@@ -1,14 +1,15 @@
-"""Inverse kinematics behind one small interface, and the Franka Panda's (PyBullet) solver.
+"""Inverse kinematics behind one small interface, and PyBullet's solver on a robot's URDF.
 
 The planner (:mod:`posevox.grasp.planning`) needs three things of a robot, and only these: its
 joint limits, an IK solve of a gripper pose from a seed, and a collision test of a joint
 configuration against the cell (the bench). :class:`IKSolver` is that interface; a real robot's
-own solver (the vendor's, TRAC-IK, MoveIt's) replaces :class:`PandaKinematics` by implementing
+own solver (the vendor's, TRAC-IK, MoveIt's) replaces :class:`RobotKinematics` by implementing
 the same three methods, with gripper poses of its tool centre point in its robot frame.
 
-:class:`PandaKinematics` runs PyBullet's damped least squares IK on the Franka Panda URDF that
-``pybullet_data`` ships, in a physics client of its own (no dynamics: the robot's model only), and
-keeps the bench there as a box at its calibrated place for the collision test. Every solution is
+:class:`RobotKinematics` runs PyBullet's damped least squares IK on the URDF of a robot file
+(:class:`~posevox.robots.RobotModel`: the Franka Panda by default, the KUKA iiwa, the xArm6 or a
+user's arm), in a physics client of its own (no dynamics: the robot's model only), and keeps
+the bench there as a box at its calibrated place for the collision test. Every solution is
 checked by forward kinematics (position and orientation tolerance) and against the joint
 limits, so a solution it returns reaches the pose.
 """
@@ -23,9 +24,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from posevox.frames import T_from_Rt, check_T, invert
+from posevox.robots import RobotModel, load_robot
 from posevox.workspace import BENCH_SIZE_M
 
-__all__ = ["IKSolver", "PandaKinematics"]
+__all__ = ["IKSolver", "RobotKinematics"]
 
 
 @runtime_checkable
@@ -52,10 +54,11 @@ class IKSolver(Protocol):
     def collides(self, q: ArrayLike) -> str: ...
 
 
-class PandaKinematics:
-    """The Franka Panda's kinematics (pybullet_data's URDF) and the bench as an obstacle.
+class RobotKinematics:
+    """A robot's kinematics (its robot file's URDF) and the bench as an obstacle.
 
     Args:
+        robot: the robot (None: the Franka Panda).
         T_b2r: (4, 4) the base pose in the robot frame (the calibration), to place the bench;
             None = no obstacle.
         bench_thickness_m: the bench board's thickness below z = 0.
@@ -63,13 +66,9 @@ class PandaKinematics:
         pos_tol_m, rot_tol_deg: how close forward kinematics must come to the asked pose.
     """
 
-    # Links checked against the bench: every arm link, the hand and the fingers (link 0, the
-    # base, stands beyond the bench on its own mount).
-    _LINKS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10)
-    _TCP = 11
-
     def __init__(
         self,
+        robot: RobotModel | None = None,
         T_b2r: ArrayLike | None = None,
         *,
         bench_thickness_m: float = 0.02,
@@ -77,14 +76,15 @@ class PandaKinematics:
         pos_tol_m: float = 0.002,
         rot_tol_deg: float = 1.0,
     ) -> None:
-        from posevox.lab.physics import connect_pybullet, panda_urdf
+        from posevox.robots.bullet import RobotBody, connect_pybullet
 
+        self.robot_model = robot if robot is not None else load_robot()
         self._sim, pb = connect_pybullet()
-        self.robot = self._sim.loadURDF(str(panda_urdf()), [0, 0, 0], [0, 0, 0, 1],
-                                        useFixedBase=True)
-        info = [self._sim.getJointInfo(self.robot, j) for j in range(7)]
-        self.lower = np.array([i[8] for i in info])
-        self.upper = np.array([i[9] for i in info])
+        self.body = RobotBody(self._sim, self.robot_model)
+        self.robot = self.body.id
+        self.lower = self.body.lower
+        self.upper = self.body.upper
+        self._T_tool2g = invert(self.body.T_g2tool)
         self.clearance_m = clearance_m
         self.pos_tol_m = pos_tol_m
         self.rot_tol_deg = rot_tol_deg
@@ -100,7 +100,12 @@ class PandaKinematics:
                 basePosition=T_bench2r[:3, 3].tolist(),
                 baseOrientation=Rotation.from_matrix(T_bench2r[:3, :3]).as_quat().tolist(),
             )
-        self._set(np.zeros(7))
+        self._set(np.zeros(len(self.lower)))
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The arm joints' names, in the order of every configuration (the URDF's)."""
+        return self.robot_model.arm_joints
 
     def close(self) -> None:
         """Disconnect the kinematics client (idempotent)."""
@@ -110,37 +115,33 @@ class PandaKinematics:
             self._sim = None
 
     def _set(self, q: NDArray[np.float64]) -> None:
-        for j, v in enumerate(q):
-            self._sim.resetJointState(self.robot, j, float(v))
-        for j in (9, 10):
-            self._sim.resetJointState(self.robot, j, 0.04)
+        self.body.set_q(q, gripper_open=True)
 
     def forward(self, q: ArrayLike) -> NDArray[np.float64]:
-        """(4, 4) the tool (``panda_grasptarget``) pose in the robot frame at ``q`` (7,)."""
+        """(4, 4) the gripper frame's pose in the robot frame at ``q`` (n,)."""
         self._set(np.asarray(q, dtype=np.float64))
-        s = self._sim.getLinkState(self.robot, self._TCP, computeForwardKinematics=True)
-        return T_from_Rt(Rotation.from_quat(s[5]).as_matrix(), s[4])
+        return self.body.T_tool2w()
 
     def solve(self, T_g2r: ArrayLike, q_seed: ArrayLike) -> NDArray[np.float64] | None:
-        """A configuration (7,) reaching ``T_g2r`` from ``q_seed`` (7,), or None.
+        """A configuration (n,) reaching ``T_g2r`` from ``q_seed`` (n,), or None.
 
-        Damped least squares from the seed (PyBullet's solver, its null space pulled towards
-        the seed), then checked: within the joint limits, and forward kinematics within
-        ``pos_tol_m`` and ``rot_tol_deg`` of the pose.
+        Damped least squares from the seed (PyBullet's solver, without its null space: limits
+        and rest poses are not passed, as the Panda's solve always ran), then checked: within
+        the joint limits, and forward kinematics within ``pos_tol_m`` and ``rot_tol_deg`` of
+        the pose.
         """
         T = check_T(T_g2r, "T_g2r")
+        T_tool = T @ self._T_tool2g  # the tool link's pose that puts g at T
         seed = np.clip(np.asarray(q_seed, dtype=np.float64), self.lower, self.upper)
-        quat = Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
+        quat = Rotation.from_matrix(T_tool[:3, :3]).as_quat().tolist()
         q = seed
         for _ in range(3):  # PyBullet's solve restarts from the current state: iterate it
             self._set(q)
             sol = self._sim.calculateInverseKinematics(
-                self.robot, self._TCP, T[:3, 3].tolist(), quat,
-                lowerLimits=self.lower.tolist(), upperLimits=self.upper.tolist(),
-                jointRanges=(self.upper - self.lower).tolist(), restPoses=seed.tolist(),
+                self.robot, self.body.tool, T_tool[:3, 3].tolist(), quat,
                 maxNumIterations=100, residualThreshold=1e-7,
             )
-            q = np.asarray(sol[:7], dtype=np.float64)
+            q = np.asarray(sol, dtype=np.float64)[self.body.arm_dof]
             if np.any(q < self.lower - 1e-6) or np.any(q > self.upper + 1e-6):
                 return None
             e_pos, e_rot = self._error(q, T)
@@ -159,9 +160,8 @@ class PandaKinematics:
             return ""
         self._set(np.asarray(q, dtype=np.float64))
         self._sim.performCollisionDetection()
-        for link in self._LINKS:
+        for link in self.body.moving_links:
             if self._sim.getClosestPoints(self.robot, self.bench, self.clearance_m,
                                           linkIndexA=link):
-                name = self._sim.getJointInfo(self.robot, link)[12].decode()
-                return f"{name} touches the bench"
+                return f"{self.body.link_name(link)} touches the bench"
         return ""

@@ -9,7 +9,9 @@ The file format ``grasp-strategies/1`` (YAML; JSON is YAML too)::
     format: grasp-strategies/1
     object: detergent            # the object it was taught for: a built-in name or a mesh
                                  # file's stem (025_mug for .../025_mug.ply)
-    gripper: franka_panda_tcp    # free text: whose tool frame the transforms are in
+    gripper: franka_panda_tcp    # whose tool frame the transforms are in (a robot file's
+                                 # gripper name: posevox.robots)
+    robot: franka_panda          # optional: the robot it was taught with
     strategies:
     - name: handle_top           # unique within the file
       T_g2o:                     # 4x4 rows, metres: the gripper (tool centre point) pose
@@ -29,8 +31,10 @@ The file format ``grasp-strategies/1`` (YAML; JSON is YAML too)::
 Instead of a 4x4 list, a pose may be written by hand as ``{xyz_m: [x, y, z], rpy_deg: [roll,
 pitch, yaw]}`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``, fixed axes), e.g. a top-down grasp is
 ``rpy_deg: [180, 0, 0]``. Files are written with 4x4 lists. The gripper frame is the robot's
-tool centre point; for the Panda (the cell's robot) z points out of the hand along the approach
-and y along the fingers' closing direction (see :mod:`posevox.lab.physics`).
+tool centre point (z out of the hand along the approach, y along the fingers' closing direction,
+see :mod:`posevox.robots.model`), so a strategy belongs to the gripper it was taught with:
+planning for a robot whose gripper is another is refused (:func:`check_gripper`). A file without
+``gripper`` was taught with the Franka Panda's hand, as every file before robots had names.
 
 A strategy without ``yaw`` needs the object's yaw as taught (order 1, no tolerance declared):
 files written before the field existed read as they did. See :class:`YawDependence`.
@@ -60,12 +64,14 @@ from posevox.frames import T_from_Rt, check_T
 
 __all__ = [
     "ANY",
+    "DEFAULT_GRIPPER",
     "RUN_STRATEGIES",
     "STRATEGIES_FORMAT",
     "GraspStrategy",
     "StrategySet",
     "YawDependence",
     "builtin_strategies_path",
+    "check_gripper",
     "find_strategies",
     "load_strategies",
     "object_key",
@@ -75,6 +81,10 @@ __all__ = [
 
 STRATEGIES_FORMAT = "grasp-strategies/1"
 RUN_STRATEGIES = "grasp_strategies.yaml"
+DEFAULT_GRIPPER = "franka_panda_tcp"
+"""The gripper of a file that names none: the default robot's (``posevox.robots.load_robot()
+.tool_name``, the Franka Panda's hand; written out here so that reading a strategy file needs no
+PyBullet, and checked against the robot file by the tests)."""
 
 
 ANY = 0
@@ -234,15 +244,19 @@ class StrategySet:
     Attributes:
         object: the object they were taught for (a built-in name or a mesh file's stem).
         strategies: at least one, names unique.
-        gripper: whose tool frame the transforms are in (free text).
+        gripper: whose tool frame the transforms are in (a robot file's gripper name,
+            :attr:`posevox.robots.RobotModel.tool_name`).
         source: the file they were read from ("" when made in memory).
+        extra: the file's other top-level fields, kept as they are.
+        robot: the robot they were taught with ("" where the file does not say).
     """
 
     object: str
     strategies: tuple[GraspStrategy, ...]
-    gripper: str = "franka_panda_tcp"
+    gripper: str = DEFAULT_GRIPPER
     source: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    robot: str = ""
 
     def names(self) -> list[str]:
         """The strategies' names in file order."""
@@ -258,7 +272,7 @@ class StrategySet:
                 f"{self.source or self.object}: no strategy {', '.join(unknown)} "
                 f"(has {', '.join(self.names())})")
         keep = tuple(s for s in self.strategies if s.name in names)
-        return StrategySet(self.object, keep, self.gripper, self.source, self.extra)
+        return replace(self, strategies=keep)
 
 
 def object_key(obj: str) -> str:
@@ -329,10 +343,10 @@ def load_strategies(path: str | os.PathLike[str]) -> StrategySet:
             note=str(item.get("note") or ""),
             yaw=parse_yaw(item.get("yaw"), f"{p}: strategy {name!r}: yaw"),
         ))
-    extra = {k: v for k, v in data.items() if k not in ("format", "object", "gripper",
+    extra = {k: v for k, v in data.items() if k not in ("format", "object", "gripper", "robot",
                                                           "strategies")}
-    return StrategySet(obj, tuple(out), str(data.get("gripper") or "franka_panda_tcp"), str(p),
-                       extra)
+    return StrategySet(obj, tuple(out), str(data.get("gripper") or DEFAULT_GRIPPER), str(p),
+                       extra, str(data.get("robot") or ""))
 
 
 def save_strategies(path: str | os.PathLike[str], strategies: StrategySet) -> None:
@@ -341,6 +355,7 @@ def save_strategies(path: str | os.PathLike[str], strategies: StrategySet) -> No
         "format": STRATEGIES_FORMAT,
         "object": strategies.object,
         "gripper": strategies.gripper,
+        **({"robot": strategies.robot} if strategies.robot else {}),
         **strategies.extra,
         "strategies": [s.to_yaml() for s in strategies.strategies],
     }
@@ -355,16 +370,47 @@ def builtin_strategies_path(obj: str) -> Path | None:
     return Path(str(ref)) if ref.is_file() else None
 
 
+def check_gripper(strategies: StrategySet, robot: Any) -> StrategySet:
+    """``strategies`` where they were taught with ``robot``'s gripper; refused otherwise.
+
+    A strategy's ``T_g2o`` is a pose of the gripper's tool frame: the same numbers on another
+    gripper put other fingers (longer, wider, opening less) elsewhere on the object, so they
+    are not re-expressed but taught again for that gripper. The arm may differ: a strategy
+    holds for any arm that carries the same gripper, and reaching it is the planner's job.
+
+    Args:
+        strategies: the object's strategies.
+        robot: a :class:`posevox.robots.RobotModel`.
+
+    Raises:
+        InputError: naming the file, the gripper it was taught with and the robot's.
+    """
+    if strategies.gripper == robot.tool_name:
+        return strategies
+    taught = f"{strategies.gripper!r}" + (f" on {strategies.robot}" if strategies.robot else "")
+    raise InputError(
+        f"{strategies.source or strategies.object}: taught with the gripper {taught}, not "
+        f"{robot.name}'s {robot.tool_name!r}: T_g2o is a pose of the gripper's tool frame and "
+        f"does not carry over to other fingers; teach the object with this robot (posevox "
+        f"teach --robot {robot.name})")
+
+
 def find_strategies(
     obj: str,
     path: str | os.PathLike[str] | None = None,
     run_dir: str | os.PathLike[str] | None = None,
+    robot: Any = None,
 ) -> StrategySet:
     """The strategies for ``obj``: the given file, else the run's ``grasp_strategies.yaml``,
-    else the built-in object's packaged file.
+    else the built-in object's packaged file (taught with the Franka Panda's hand).
+
+    Args:
+        robot: a :class:`posevox.robots.RobotModel`: the strategies must be its gripper's
+            (:func:`check_gripper`); None: not checked.
 
     Raises:
-        InputError: none found, or the file was taught for another object (named).
+        InputError: none found, the file was taught for another object, or with another
+            gripper than ``robot``'s (named).
     """
     candidates: list[Path] = []
     if path is not None:
@@ -383,4 +429,4 @@ def find_strategies(
     if object_key(s.object) != object_key(obj):
         raise InputError(
             f"{candidates[0]}: strategies taught for {s.object!r}, not for {object_key(obj)!r}")
-    return s
+    return s if robot is None else check_gripper(s, robot)

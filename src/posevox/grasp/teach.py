@@ -8,8 +8,10 @@ and at another pose moves the gripper rigidly with the object.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
+from typing import Any
 
 from numpy.typing import ArrayLike
 
@@ -19,6 +21,7 @@ from posevox.grasp.strategies import (
     GraspStrategy,
     StrategySet,
     YawDependence,
+    check_gripper,
     load_strategies,
     object_key,
     save_strategies,
@@ -65,24 +68,34 @@ def add_strategy(
     strategy: GraspStrategy,
     *,
     replace: bool = False,
+    robot: Any = None,
 ) -> StrategySet:
     """Add ``strategy`` to the strategy file at ``path`` (created where absent) and write it.
 
+    Args:
+        robot: the :class:`posevox.robots.RobotModel` it was taught with (None: the Franka
+            Panda): a new file records its gripper and name, an existing one must be of the
+            same gripper.
+
     Raises:
-        InputError: the file is for another object, or has a strategy of that name and
-            ``replace`` is False.
+        InputError: the file is for another object or was taught with another gripper, or has
+            a strategy of that name and ``replace`` is False.
     """
+    from posevox.robots import load_robot
+
+    model = robot if robot is not None else load_robot()
     p = Path(path)
     if p.exists():
         current = load_strategies(p)
         if object_key(current.object) != object_key(obj):
             raise InputError(f"{p}: holds strategies for {current.object!r}, not {obj!r}")
+        check_gripper(current, model)
         if strategy.name in current.names() and not replace:
             raise InputError(f"{p}: already has a strategy {strategy.name!r} (use --replace)")
         kept = tuple(s for s in current.strategies if s.name != strategy.name)
-        out = StrategySet(current.object, (*kept, strategy), current.gripper, str(p),
-                          current.extra)
+        out = dataclasses.replace(current, strategies=(*kept, strategy), source=str(p))
     else:
-        out = StrategySet(object_key(obj), (strategy,), source=str(p))
+        out = StrategySet(object_key(obj), (strategy,), model.tool_name, str(p),
+                          robot=model.name)
     save_strategies(p, out)
     return out

@@ -46,9 +46,10 @@ from posevox.calibration.io import Calibration
 from posevox.errors import ConfigError, InputError, RunError
 from posevox.frames import angle_diff_deg, invert, yaw_deg_from_T
 from posevox.grasp.decide import DecisionConfig, decide_grasp
-from posevox.grasp.ik import PandaKinematics
+from posevox.grasp.ik import RobotKinematics
 from posevox.grasp.planning import GraspPlan, PlanConfig, plan_grasp_motion, upright_pose
-from posevox.grasp.strategies import StrategySet, object_key
+from posevox.grasp.strategies import StrategySet, check_gripper, object_key
+from posevox.robots import DEFAULT_ROBOT, load_robot
 
 __all__ = ["PAPER_TABLE2", "TrialsConfig", "cell_camera_config", "cell_lab_config",
            "format_table2", "run_trials", "training_lab_config"]
@@ -63,6 +64,8 @@ class TrialsConfig:
 
     Attributes:
         object: a built-in object or a mesh file (the lab's and the cell's object).
+        robot: the robot that grasps: a packaged robot's name or a robot file
+            (:func:`posevox.robots.load_robot`).
         attempts: counted attempts (re-placed placements do not count).
         seed: placement k draws from ``default_rng([seed, k])``.
         control: also grasp each placement from its true pose.
@@ -84,6 +87,7 @@ class TrialsConfig:
     """
 
     object: str
+    robot: str = DEFAULT_ROBOT
     attempts: int = 30
     seed: int = 0
     control: bool = True
@@ -374,8 +378,9 @@ def run_trials(
         calib: ``T_c2b`` and ``T_b2r`` (as ``posevox calibrate`` writes them); None = the
             cell's truth.
         calib_path: names the calibration in messages.
-        cell_cfg: a :class:`posevox.lab.physics.CellConfig` (default: the object's, the
-            default robot placement).
+        cell_cfg: a :class:`posevox.lab.physics.CellConfig` (default: the object's and
+            ``cfg.robot``'s, at the robot file's placement); its ``robot_model`` must be
+            ``cfg.robot``.
         lab_cfg: the :class:`posevox.lab.LabConfig` whose camera sees the cell; default
             :func:`cell_lab_config` of the run: the camera, light and sensor the run was
             trained on (else the lab's default Kinect v2), the object unmarked.
@@ -388,14 +393,20 @@ def run_trials(
     Raises:
         RunError: the run is missing or was trained for another object.
         InputError: the calibration has no ``T_b2r`` or no ``T_c2b``; ``out`` holds attempts and
-            ``mode`` is "new".
+            ``mode`` is "new"; the strategies were taught with another gripper than the
+            robot's; a bad robot file.
     """
     from posevox.lab import Lab
-    from posevox.lab.physics import HOME_Q, CellConfig, PandaCell
+    from posevox.lab.physics import CellConfig, RobotCell
     from posevox.lab.scene import footprint_xy
 
     if mode not in ("new", "resume", "overwrite"):
         raise ConfigError(f"mode must be new, resume or overwrite, got {mode!r}")
+    if cell_cfg is not None and cell_cfg.robot_model != cfg.robot:
+        raise ConfigError(f"the cell's robot {cell_cfg.robot_model!r} is not the trials' "
+                          f"{cfg.robot!r}")
+    robot = load_robot(cfg.robot)
+    check_gripper(strategies, robot)
     root = Path(out)
     estimator = _estimator(cfg, run_dir)
     if calib is not None:
@@ -405,7 +416,7 @@ def run_trials(
             raise InputError(f"{calib_path}: no T_c2b; run `posevox calibrate camera` first")
     rows = _start_rows(root, cfg, mode)
     atomic_write_json(root / "config.json", cfg.to_json())
-    cell = PandaCell(cell_cfg or CellConfig(object=cfg.object))
+    cell = RobotCell(cell_cfg or CellConfig(object=cfg.object, robot_model=cfg.robot), robot)
     T_b2r = calib.T_b2r if calib is not None and calib.T_b2r is not None else cell.T_b2r
     if lab_cfg is None:
         lab_cfg, camera_from = cell_lab_config(cfg.object, run_dir)
@@ -413,11 +424,12 @@ def run_trials(
         camera_from = "given"
     lab = Lab(lab_cfg, seed=cfg.seed, nthreads=1)
     T_c2b = calib.T_c2b if calib is not None and calib.T_c2b is not None else lab.T_c2b
-    kin = PandaKinematics(T_b2r)
+    kin = RobotKinematics(robot, T_b2r)
     trial = _Trial(cfg, root, strategies, estimator, cell, lab, T_b2r, T_c2b, kin,
                    PlanConfig(lift_m=cfg.lift_m), footprint_xy(lab.object_mesh),
-                   np.asarray(HOME_Q), strip_saved=(root / "success_strip.png").exists())
+                   cell.home, strip_saved=(root / "success_strip.png").exists())
     extra: dict[str, Any] = {
+        "robot": robot.name, "robot_file": robot.source, "gripper": robot.tool_name,
         "strategies": strategies.names(), "strategy_file": strategies.source,
         "calibration": calib_path if calib is not None else "cell truth",
         "run": str(run_dir) if run_dir is not None else None,
@@ -544,11 +556,11 @@ class _Trial:
     root: Path
     strategies: StrategySet
     estimator: Any  # None: the true pose with cfg.pose_noise
-    cell: Any  # posevox.lab.physics.PandaCell
+    cell: Any  # posevox.lab.physics.RobotCell
     lab: Any  # posevox.lab.Lab, the camera that sees the cell
     T_b2r: NDArray[np.float64]
     T_c2b: NDArray[np.float64]
-    kin: PandaKinematics
+    kin: RobotKinematics
     plan_cfg: PlanConfig
     footprint: NDArray[np.float64]
     home: NDArray[np.float64]

@@ -1,18 +1,23 @@
-"""The simulated robot cell: the bench, a Franka Panda arm with its hand, and the object, in
-PyBullet (the ``grasp`` extra).
+"""The simulated robot cell: the bench, a robot arm with its gripper, and the object, in PyBullet
+(the ``grasp`` extra).
 
 World frame = the lab's base frame ``b`` (the bench top is z = 0, see :mod:`posevox.lab.scene`);
-the robot stands at its true placement :class:`~posevox.lab.robot_cell.RobotCellConfig` (the
-same one :func:`~posevox.lab.robot_cell.simulate_robot_session` calibrates), the camera is the
-lab's (:class:`~posevox.lab.lab.Lab` renders it; this cell only simulates contact and motion).
+the robot is a robot file's (:class:`~posevox.robots.RobotModel`: the Franka Panda by default,
+the KUKA iiwa, the xArm6 or a user's URDF) and stands at its true placement
+:class:`~posevox.lab.robot_cell.RobotCellConfig` (the robot file's ``cell`` placement where it
+gives one; the Panda's is the one :func:`~posevox.lab.robot_cell.simulate_robot_session`
+calibrates), the camera is the lab's (:class:`~posevox.lab.lab.Lab` renders it; this cell only
+simulates contact and motion).
 
 The object collides through its convex decomposition (:mod:`posevox.lab.collision`, so handles
 stay open), with a mass from its surface (a hollow shell, :func:`shell_mass_kg`) unless given,
 its centre of mass at the shell's centroid, and plastic-on-rubber friction.
 
-The gripper frame ``g`` is the Panda's tool centre point ``panda_grasptarget``: origin between
-the fingertips, z out of the hand (the approach direction), y the direction the fingers close
-along. Every gripper pose in posevox (strategies, plans, the controller readout) is of that frame.
+The gripper frame ``g`` is the robot file's tool centre point (the Panda's ``panda_grasptarget``):
+origin between the fingertips, z out of the hand (the approach direction), y the direction the
+fingers close along. Every gripper pose in posevox (strategies, plans, the controller readout) is
+of that frame. The gripper's coupled joints (the URDF's ``<mimic>`` tags: the Panda's rack, the
+generated gripper's fingers) are held together by gear constraints.
 
 The cell is a robot a program drives like a real one: joint positions in, joint positions and
 the tool pose (robot frame, as a controller reports it) out; it plans nothing itself.
@@ -21,81 +26,29 @@ the tool pose (robot frame, as a controller reports it) out; it plans nothing it
 from __future__ import annotations
 
 import contextlib
-import os
-import sys
-from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import trimesh
 from numpy.typing import ArrayLike, NDArray
 
-from posevox.errors import ConfigError
-from posevox.extras import require
+from posevox.errors import ConfigError, InputError
 from posevox.frames import T_from_Rt, check_T, invert
 from posevox.lab.collision import DecompositionConfig, collision_obj
 from posevox.lab.objects import make_object
 from posevox.lab.robot_cell import RobotCellConfig
+from posevox.robots import DEFAULT_ROBOT, RobotModel, load_robot
+from posevox.robots.bullet import RobotBody, T_from_pq, connect_pybullet, pq_from_T, quiet_stdout
 from posevox.workspace import BENCH_SIZE_M
 
 __all__ = [
-    "ARM_JOINTS",
-    "FINGER_JOINTS",
-    "HOME_Q",
-    "TCP_LINK",
     "CellConfig",
-    "PandaCell",
+    "RobotCell",
+    "cell_placement",
     "connect_pybullet",
-    "panda_urdf",
     "quiet_stdout",
     "shell_mass_kg",
 ]
-
-# Link / joint indices of pybullet_data's franka_panda/panda.urdf.
-ARM_JOINTS = tuple(range(7))
-FINGER_JOINTS = (9, 10)
-TCP_LINK = 11  # panda_grasptarget, 0.105 m beyond the hand flange
-FINGER_OPEN_M = 0.04  # each finger's travel: an 8 cm opening
-# The Panda's "ready" pose (Franka's documentation): arm raised, hand pointing down.
-HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-
-
-@contextlib.contextmanager
-def quiet_stdout() -> Iterator[None]:
-    """Send what C code prints to stdout to /dev/null meanwhile.
-
-    PyBullet prints its build time on import and ``argv[0]=`` on connecting, on the C
-    stdout, which would corrupt a command's JSON output.
-    """
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
-def connect_pybullet() -> tuple[Any, Any]:
-    """A new headless PyBullet client (``bullet_client.BulletClient``) and the module.
-
-    Raises:
-        MissingExtraError: pybullet is not installed (the ``grasp`` extra).
-    """
-    with quiet_stdout():
-        pb = require("pybullet")
-        bullet_client = require("pybullet_utils.bullet_client")
-        return bullet_client.BulletClient(connection_mode=pb.DIRECT), pb
-
-
-def panda_urdf() -> Path:
-    """The Franka Panda URDF shipped with ``pybullet_data`` (arm, hand and meshes)."""
-    data = require("pybullet_data")
-    return Path(data.getDataPath()) / "franka_panda" / "panda.urdf"
 
 
 def shell_mass_kg(mesh: trimesh.Trimesh, wall_m: float = 0.0025, density: float = 1000.0) -> float:
@@ -113,23 +66,28 @@ class CellConfig:
 
     Attributes:
         object: a built-in object name or a mesh file (the lab's convention: z up, on z = 0).
-        robot: the robot's true placement (the base frame pose of the robot's base).
+        robot_model: the robot: a packaged robot's name (``posevox.robots.robot_names``) or a
+            robot file.
+        robot: the robot's true placement (the base frame pose of the robot's base); None: the
+            robot file's ``cell`` placement, else :class:`RobotCellConfig`'s default.
         mass_kg: the object's mass; None = :func:`shell_mass_kg`.
         object_friction: lateral friction coefficient of the object (PyBullet multiplies the
-            two bodies' coefficients: the Panda's finger pads have 1.0, the bench 0.5).
+            two bodies' coefficients: the finger pads have 1.0, the bench 0.5).
         bench_friction: the bench's lateral friction.
-        grip_force_n: force of each finger (the Panda hand: 70 N continuous for both).
+        grip_force_n: force (or torque) of each gripper joint; None: the robot file's (the
+            Panda hand's 35 N a finger: 70 N continuous for both).
         time_step_s: the physics step (PyBullet's default 1/240 s).
         decomposition: the convex decomposition of the object's collision shape.
         cache_dir: where decompositions are cached (None: ``posevox.lab.collision.cache_root``).
     """
 
     object: str = "detergent"
-    robot: RobotCellConfig = field(default_factory=RobotCellConfig)
+    robot_model: str = DEFAULT_ROBOT
+    robot: RobotCellConfig | None = None
     mass_kg: float | None = None
     object_friction: float = 0.8
     bench_friction: float = 0.5
-    grip_force_n: float = 35.0
+    grip_force_n: float | None = None
     time_step_s: float = 1.0 / 240.0
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
     cache_dir: str | None = None
@@ -139,36 +97,41 @@ class CellConfig:
             raise ConfigError(f"cell.mass_kg must be 0.005-10 kg, got {self.mass_kg}")
         if not 0.05 <= self.object_friction <= 3.0 or not 0.05 <= self.bench_friction <= 3.0:
             raise ConfigError("cell friction coefficients must be in [0.05, 3]")
-        if not 1.0 <= self.grip_force_n <= 200.0:
+        if self.grip_force_n is not None and not 1.0 <= self.grip_force_n <= 200.0:
             raise ConfigError(f"cell.grip_force_n must be 1-200 N, got {self.grip_force_n}")
         if not 1e-4 <= self.time_step_s <= 0.02:
             raise ConfigError(f"cell.time_step_s must be 0.1-20 ms, got {self.time_step_s}")
 
 
-def _T_from_pq(pos: Sequence[float], quat_xyzw: Sequence[float]) -> NDArray[np.float64]:
-    from scipy.spatial.transform import Rotation
-
-    return T_from_Rt(Rotation.from_quat(quat_xyzw).as_matrix(), pos)
-
-
-def _pq_from_T(T: NDArray[np.float64]) -> tuple[list[float], list[float]]:
-    from scipy.spatial.transform import Rotation
-
-    return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
+def cell_placement(robot: RobotModel, given: RobotCellConfig | None = None) -> RobotCellConfig:
+    """Where ``robot`` stands in the cell: ``given``, else its robot file's ``cell`` placement,
+    else :class:`RobotCellConfig`'s default (the Panda's)."""
+    if given is not None:
+        return given
+    if robot.cell_xyz_b_m is None or robot.cell_yaw_deg is None:
+        return RobotCellConfig()
+    return RobotCellConfig(robot_xyz_b=robot.cell_xyz_b_m, robot_yaw_deg=robot.cell_yaw_deg)
 
 
-class PandaCell:
-    """A PyBullet world (headless) with the bench, the Panda and one object.
+class RobotCell:
+    """A PyBullet world (headless) with the bench, the robot and one object.
 
     Args:
         cfg: the cell.
+        robot: the robot, already loaded (else ``cfg.robot_model`` is loaded); its name must
+            be ``cfg.robot_model``'s where both are given.
 
     Raises:
         MissingExtraError: ``pybullet`` or ``coacd`` is missing (the ``grasp`` extra).
-        InputError: an unknown object or a bad mesh file (named).
+        InputError: an unknown object or a bad mesh file (named); a bad robot file, or one
+            without a gripper.
     """
 
-    def __init__(self, cfg: CellConfig) -> None:
+    def __init__(self, cfg: CellConfig, robot: RobotModel | None = None) -> None:
+        self.model = robot if robot is not None else load_robot(cfg.robot_model)
+        if self.model.gripper is None:
+            raise InputError(f"{self.model.source}: the robot has no gripper; the cell needs "
+                             f"one (the robot file's gripper field)")
         self.sim, pb = connect_pybullet()
         self.cfg = cfg
         self.pb = pb
@@ -185,20 +148,28 @@ class PandaCell:
             basePosition=[sx / 2, sy / 2, -0.01],
         )
         sim.changeDynamics(self.bench, -1, lateralFriction=cfg.bench_friction)
-        self.T_r2b = cfg.robot.T_r2b
-        pos, quat = _pq_from_T(self.T_r2b)
-        self.robot = sim.loadURDF(str(panda_urdf()), pos, quat, useFixedBase=True)
-        info = [sim.getJointInfo(self.robot, j) for j in ARM_JOINTS]
-        self.lower = np.array([i[8] for i in info])
-        self.upper = np.array([i[9] for i in info])
-        self.max_force = np.array([i[10] for i in info])
-        # The Panda's fingers are coupled by a rack: a gear constraint keeps them symmetric.
-        gear = sim.createConstraint(self.robot, FINGER_JOINTS[0], self.robot, FINGER_JOINTS[1],
-                                    jointType=pb.JOINT_GEAR, jointAxis=[1, 0, 0],
-                                    parentFramePosition=[0, 0, 0], childFramePosition=[0, 0, 0])
-        sim.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50)
-        for j in FINGER_JOINTS:
-            sim.changeDynamics(self.robot, j, lateralFriction=1.0, spinningFriction=0.01)
+        self.placement = cell_placement(self.model, cfg.robot)
+        self.T_r2b = self.placement.T_r2b
+        self.body = RobotBody(sim, self.model, self.T_r2b)
+        self.robot = self.body.id
+        self.lower, self.upper, self.max_force = (self.body.lower, self.body.upper,
+                                                  self.body.max_force)
+        self.home = np.asarray(self.model.home_q_rad, dtype=np.float64)
+        g = self.model.gripper
+        self.grip_force = cfg.grip_force_n if cfg.grip_force_n is not None else g.force
+        self._open = list(g.open_pos)
+        self._closed = list(g.closed_pos)
+        # Coupled fingers (a rack, a linkage: the URDF's <mimic>): a gear constraint each keeps
+        # them together, as the mechanism does.
+        index = dict(zip(g.joints, self.body.fingers))
+        for joint, master, mult, _offset in g.mimic:
+            gear = sim.createConstraint(self.robot, index[master], self.robot, index[joint],
+                                        jointType=pb.JOINT_GEAR, jointAxis=[1, 0, 0],
+                                        parentFramePosition=[0, 0, 0],
+                                        childFramePosition=[0, 0, 0])
+            sim.changeConstraint(gear, gearRatio=-mult, erp=0.1, maxForce=50)
+        for link in self.body.finger_links:
+            sim.changeDynamics(self.robot, link, lateralFriction=1.0, spinningFriction=0.01)
 
         self.object_mesh = make_object(cfg.object)
         obj_file = collision_obj(self.object_mesh, cfg.decomposition, cache_dir=cfg.cache_dir,
@@ -247,7 +218,7 @@ class PandaCell:
                 self.sim.disconnect()
             self.sim = None
 
-    def __enter__(self) -> PandaCell:
+    def __enter__(self) -> RobotCell:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -273,7 +244,7 @@ class PandaCell:
             (4, 4) the object pose after settling (on the bench it barely moves).
         """
         T = check_T(T_o2b, "T_o2b") @ self.T_com2o
-        pos, quat = _pq_from_T(T)
+        pos, quat = pq_from_T(T)
         self.sim.resetBasePositionAndOrientation(self.object, pos, quat)
         self.sim.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0])
         self.step(self.steps(settle_s))
@@ -282,61 +253,61 @@ class PandaCell:
     def object_pose(self) -> NDArray[np.float64]:
         """(4, 4) the object frame's pose in the base frame now."""
         pos, quat = self.sim.getBasePositionAndOrientation(self.object)
-        return _T_from_pq(pos, quat) @ invert(self.T_com2o)
+        return T_from_pq(pos, quat) @ invert(self.T_com2o)
 
     def finger_contacts(self) -> int:
-        """Contact points between the object and the two fingers now."""
+        """Contact points between the object and the fingers (the finger links) now."""
         return sum(len(self.sim.getContactPoints(bodyA=self.object, bodyB=self.robot,
-                                                 linkIndexB=j)) for j in FINGER_JOINTS)
+                                                 linkIndexB=j)) for j in self.body.finger_links)
 
     def robot_touches_object(self) -> bool:
         """Whether any robot link other than the fingers touches the object now."""
         pts = self.sim.getContactPoints(bodyA=self.object, bodyB=self.robot)
-        return any(p[4] not in FINGER_JOINTS for p in pts)
+        return any(p[4] not in self.body.finger_links for p in pts)
 
     # ---------------------------------------------------------------------------------------
     # the robot, as a controller sees it
     # ---------------------------------------------------------------------------------------
 
-    def reset_robot(self, q: ArrayLike | None = None, opening_m: float = FINGER_OPEN_M) -> None:
-        """Put the arm at joint positions ``q`` (default :data:`HOME_Q`) at rest, hand open."""
-        qq = np.asarray(HOME_Q if q is None else q, dtype=np.float64)
-        for j, v in zip(ARM_JOINTS, qq):
-            self.sim.resetJointState(self.robot, j, float(v), 0.0)
-        for j in FINGER_JOINTS:
-            self.sim.resetJointState(self.robot, j, opening_m, 0.0)
+    def reset_robot(self, q: ArrayLike | None = None) -> None:
+        """Put the arm at joint positions ``q`` (default: the robot file's home) at rest,
+        gripper open."""
+        qq = self.home if q is None else np.asarray(q, dtype=np.float64)
+        self.body.set_q(qq, gripper_open=True)
         self._hold_arm(qq)
-        self._finger_target(opening_m)
+        self._finger_target(self._open)
 
     def joint_positions(self) -> NDArray[np.float64]:
-        """(7,) the arm's joint positions now, radians."""
-        return np.array([s[0] for s in self.sim.getJointStates(self.robot, list(ARM_JOINTS))])
+        """(n,) the arm's joint positions now, radians (the robot file's joint order)."""
+        return self.body.arm_q()
 
     def finger_opening_m(self) -> float:
-        """The distance between the fingers now, metres."""
-        return float(sum(s[0] for s in self.sim.getJointStates(self.robot, list(FINGER_JOINTS))))
+        """The gripper joints' travel from closed, summed: for two prismatic fingers that meet
+        when closed (the Panda's, the generated gripper's), the distance between them, metres."""
+        q = [s[0] for s in self.sim.getJointStates(self.robot, self.body.fingers)]
+        return float(sum(abs(a - c) for a, c in zip(q, self._closed)))
 
     def tcp_pose_r(self) -> NDArray[np.float64]:
         """(4, 4) the gripper (TCP) pose in the robot frame, as the controller reports it."""
-        s = self.sim.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True)
-        return self.T_b2r @ _T_from_pq(s[4], s[5])
+        return self.T_b2r @ self.body.T_tool2w()
 
     def _hold_arm(self, q: NDArray[np.float64]) -> None:
+        n = len(self.body.arm)
         self.sim.setJointMotorControlArray(
-            self.robot, list(ARM_JOINTS), self.pb.POSITION_CONTROL,
+            self.robot, self.body.arm, self.pb.POSITION_CONTROL,
             targetPositions=q.tolist(), forces=self.max_force.tolist(),
-            positionGains=[0.3] * 7, velocityGains=[1.0] * 7,
+            positionGains=[0.3] * n, velocityGains=[1.0] * n,
         )
 
-    def _finger_target(self, opening_m: float, force_n: float | None = None) -> None:
-        f = self.cfg.grip_force_n if force_n is None else force_n
+    def _finger_target(self, targets: list[float]) -> None:
+        f = self.grip_force
         self.sim.setJointMotorControlArray(
-            self.robot, list(FINGER_JOINTS), self.pb.POSITION_CONTROL,
-            targetPositions=[opening_m, opening_m], forces=[f, f],
+            self.robot, self.body.fingers, self.pb.POSITION_CONTROL,
+            targetPositions=targets, forces=[f] * len(targets),
         )
 
     def follow(self, path_q: ArrayLike, duration_s: float) -> None:
-        """Drive the arm through joint waypoints (K, 7), linearly in time over ``duration_s``.
+        """Drive the arm through joint waypoints (K, n), linearly in time over ``duration_s``.
 
         The first waypoint is reached from where the arm is; the arm's motors (the URDF's
         torque limits) track a target moved every step, as a controller's trajectory does.
@@ -352,18 +323,19 @@ class PandaCell:
             self.sim.stepSimulation()
 
     def move_to(self, q: ArrayLike, duration_s: float) -> None:
-        """Drive the arm to joint positions ``q`` (7,) in ``duration_s`` (a joint-space line)."""
+        """Drive the arm to joint positions ``q`` (n,) in ``duration_s`` (a joint-space line)."""
         self.follow(np.asarray(q, dtype=np.float64)[None], duration_s)
 
     def grip(self, duration_s: float = 0.4) -> float:
-        """Close the fingers with the grip force for ``duration_s``; returns the opening, m."""
-        self._finger_target(0.0)
+        """Close the fingers with the grip force for ``duration_s``; returns
+        :meth:`finger_opening_m`."""
+        self._finger_target(self._closed)
         self.step(self.steps(duration_s))
         return self.finger_opening_m()
 
     def release(self, duration_s: float = 0.3) -> None:
         """Open the fingers fully."""
-        self._finger_target(FINGER_OPEN_M)
+        self._finger_target(self._open)
         self.step(self.steps(duration_s))
 
     def hold(self, seconds: float, *, still_window_s: float = 0.0, still_m: float = 2e-4,
@@ -396,8 +368,7 @@ class PandaCell:
         return done * self.cfg.time_step_s
 
     def _object_in_tool(self) -> NDArray[np.float64]:
-        s = self.sim.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True)
-        return invert(_T_from_pq(s[4], s[5])) @ self.object_pose()
+        return invert(self.body.T_tool2w()) @ self.object_pose()
 
     # ---------------------------------------------------------------------------------------
     # pictures

@@ -3,12 +3,15 @@
 
 Subscribes to a ``sensor_msgs/PointCloud2`` topic; for every cloud it gets to, publishes per
 object a ``geometry_msgs/PoseStamped`` on ``/posevox/OBJECT/pose`` (frame ``base``, the cloud's
-stamp) and one ``tf2_msgs/TFMessage`` on ``/tf`` (``base`` -> ``posevox/OBJECT``); skipped
-answers are not published (their reason goes to the log at debug level). When clouds come faster
-than the chain, only the newest waits: a cloud that arrives while another waits replaces it (no
-growing queue), and the count of dropped clouds is logged with the rate every few seconds, and
-once more, with the counts of clouds received and processed and poses published, when the node
-stops.
+stamp) and one ``tf2_msgs/TFMessage`` on ``/tf`` (``base`` -> ``posevox/OBJECT``), and with
+``grasp`` the planned grasp as :class:`~posevox.runtime.sinks.BagSink` writes it
+(``/posevox/OBJECT/grasp_pose``: ``T_g2r`` as a ``geometry_msgs/PoseStamped`` in the robot's base
+frame; ``/posevox/OBJECT/grasp_joints``: the joint solution as a ``sensor_msgs/JointState``);
+skipped answers are not published (their reason goes to the log at debug level). When clouds
+come faster than the chain, only the newest waits: a cloud that arrives while another waits
+replaces it (no growing queue), and the count of dropped clouds is logged with the rate every
+few seconds, and once more, with the counts of clouds received and processed and poses
+published, when the node stops.
 
 ROS 1 is not on PyPI: rospy comes from the system (Debian ``python3-rospy``,
 ``python3-sensor-msgs``, ``python3-geometry-msgs``, ``python3-tf2-msgs``, ``ros-core`` for
@@ -30,7 +33,15 @@ from typing import Any
 
 from posevox.errors import MissingExtraError
 from posevox.runtime.chain import Answer, Chain
-from posevox.runtime.sinks import BASE_FRAME, object_frame, pose_topic, yaw_quaternion_xyzw
+from posevox.runtime.sinks import (
+    BASE_FRAME,
+    grasp_joints_topic,
+    grasp_of,
+    grasp_pose_topic,
+    object_frame,
+    pose_topic,
+    yaw_quaternion_xyzw,
+)
 from posevox.sensing.bags import cloud_from_pointcloud2
 from posevox.sensing.sources import SourceFrame
 
@@ -83,12 +94,16 @@ class Ros1Node:
         topic: the PointCloud2 topic.
         node_name: the ROS node's name.
         rate_log_s: how often the rate is logged.
+        grasp: publish the grasps the chain plans (its answers' ``extra["grasp"]``).
     """
 
     def __init__(
-        self, chain: Chain, topic: str, *, node_name: str = "posevox", rate_log_s: float = 5.0
+        self, chain: Chain, topic: str, *, node_name: str = "posevox", rate_log_s: float = 5.0,
+        grasp: bool = False,
     ) -> None:
         self.chain = chain
+        self.grasp = grasp
+        self.grasps_published = 0
         self.topic = topic
         self.node_name = node_name
         self.rate_log_s = rate_log_s
@@ -144,8 +159,31 @@ class Ros1Node:
             r.x, r.y, r.z, r.w = q
             transforms.append(t)
             self.published += 1
+            if self.grasp:
+                self._publish_grasp(a, stamp)
         if transforms:
             self._tf_pub.publish(self.m["tf2_msgs"].TFMessage(transforms=transforms))
+
+    def _publish_grasp(self, a: Answer, stamp: Any) -> None:
+        g = grasp_of(a)
+        if g is None:
+            return
+        gm = self.m["geometry_msgs"]
+        pose = gm.PoseStamped()
+        pose.header.stamp = stamp
+        pose.header.frame_id = g.frame_id
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = g.xyz_m
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = g.q_xyzw
+        joints = self.m["sensor_msgs"].JointState()
+        joints.header.stamp = stamp
+        joints.header.frame_id = g.frame_id
+        joints.name = list(g.joint_names)
+        joints.position = list(g.positions_rad)
+        pose_pub, joints_pub = self._grasp_pubs[a.object]
+        pose_pub.publish(pose)
+        joints_pub.publish(joints)
+        self.grasps_published += 1
 
     def spin(self, max_clouds: int | None = None) -> None:
         """Run until ROS shuts down (Ctrl-C) or ``max_clouds`` clouds were processed."""
@@ -157,6 +195,12 @@ class Ros1Node:
             for o in self.chain.names
         }
         self._tf_pub = rospy.Publisher("/tf", self.m["tf2_msgs"].TFMessage, queue_size=10)
+        sm = self.m["sensor_msgs"]
+        self._grasp_pubs = {
+            o: (rospy.Publisher(grasp_pose_topic(o), gm.PoseStamped, queue_size=10),
+                rospy.Publisher(grasp_joints_topic(o), sm.JointState, queue_size=10))
+            for o in self.chain.names
+        } if self.grasp else {}
         # buff_size beyond a full Kinect cloud (7 MB): a smaller one makes rospy lag behind
         rospy.Subscriber(self.topic, self.m["sensor_msgs"].PointCloud2, self.on_cloud,
                          queue_size=1, buff_size=1 << 26, tcp_nodelay=True)
@@ -193,4 +237,5 @@ class Ros1Node:
         rospy.loginfo(
             f"posevox: stopped: {self.received} received, {self.processed} processed, "
             f"{self.dropped} dropped (newest kept), {self.published} poses published"
+            + (f", {self.grasps_published} grasps" if self.grasp else "")
         )

@@ -9,6 +9,13 @@ on ``/posevox/OBJECT/pose`` and ``tf2_msgs/TFMessage`` on ``/tf`` (``base`` -> `
 and once on ``/tf_static`` the camera (the cloud's ``frame_id``) in the base frame from
 ``T_c2b``, so that rviz or Foxglove draw the estimate on the cloud. Only trusted answers (not
 skipped) are published, as a robot would act on them.
+
+Where the chain plans grasps (``run --grasp``: an answer stage that puts its plan in the
+answer's ``extra["grasp"]``, see :func:`grasp_of`), each planned grasp is written beside the
+pose as a robot driver or MoveIt takes it: ``geometry_msgs/PoseStamped`` of ``T_g2r`` on
+``/posevox/OBJECT/grasp_pose`` (``frame_id`` the robot's base link, the robot frame) and
+``sensor_msgs/JointState`` of the joint solution at the grasp on ``/posevox/OBJECT/grasp_joints``
+(the URDF's joint names).
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import os
 import shutil
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -37,8 +45,12 @@ __all__ = [
     "BASE_FRAME",
     "BagSink",
     "CsvSink",
+    "GraspMessage",
     "JsonlSink",
     "Sink",
+    "grasp_joints_topic",
+    "grasp_of",
+    "grasp_pose_topic",
     "object_frame",
     "pose_topic",
     "yaw_quaternion_xyzw",
@@ -54,6 +66,51 @@ BASE_FRAME = "base"
 def pose_topic(obj: str) -> str:
     """The PoseStamped topic of an object: ``/posevox/OBJECT/pose``."""
     return f"/posevox/{_ros_name(obj)}/pose"
+
+
+def grasp_pose_topic(obj: str) -> str:
+    """The PoseStamped topic of an object's planned grasp: ``/posevox/OBJECT/grasp_pose``."""
+    return f"/posevox/{_ros_name(obj)}/grasp_pose"
+
+
+def grasp_joints_topic(obj: str) -> str:
+    """The JointState topic of an object's planned grasp: ``/posevox/OBJECT/grasp_joints``."""
+    return f"/posevox/{_ros_name(obj)}/grasp_joints"
+
+
+@dataclass(frozen=True)
+class GraspMessage:
+    """A planned grasp as the ROS messages carry it.
+
+    Attributes:
+        frame_id: the robot frame's name (the robot's base link).
+        xyz_m: the gripper frame's position in the robot frame, metres.
+        q_xyzw: its orientation as a quaternion (x, y, z, w).
+        joint_names: the arm joints, in the order of ``positions_rad``.
+        positions_rad: the joint solution at the grasp.
+    """
+
+    frame_id: str
+    xyz_m: tuple[float, float, float]
+    q_xyzw: tuple[float, float, float, float]
+    joint_names: tuple[str, ...]
+    positions_rad: tuple[float, ...]
+
+
+def grasp_of(answer: Answer) -> GraspMessage | None:
+    """The planned grasp in an answer's ``extra["grasp"]`` (``T_g2r``, ``frame_id``,
+    ``joint_names``, ``q_grasp``, as ``posevox.grasp.live`` writes it), or None where the
+    answer has none (no plan, skipped, no grasp stage)."""
+    g = answer.extra.get("grasp") if answer.skipped is None else None
+    if not isinstance(g, dict) or g.get("T_g2r") is None:
+        return None
+    T = np.asarray(g["T_g2r"], dtype=np.float64)
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()
+    return GraspMessage(str(g.get("frame_id") or "robot"),
+                        (float(T[0, 3]), float(T[1, 3]), float(T[2, 3])),
+                        (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                        tuple(str(n) for n in g.get("joint_names", ())),
+                        tuple(float(v) for v in g.get("q_grasp", ())))
 
 
 def object_frame(obj: str) -> str:
@@ -214,6 +271,7 @@ class BagSink(Sink):
         self._static_done = False
         self.skipped_topics: set[str] = set()
         self.n_poses = 0
+        self.n_grasps = 0
 
     def _conn(self, topic: str, msgtype: str, *, latched: bool = False) -> Any:
         kwargs: dict[str, Any] = {"typestore": self.typestore}
@@ -331,10 +389,34 @@ class BagSink(Sink):
             child = object_frame(a.object)
             transforms.append(self._transform(stamp, child, (p.x_m, p.y_m, 0.0), q))
             self.n_poses += 1
+            g = grasp_of(a)
+            if g is not None:
+                self._write_grasp(a.object, g, stamp, m.timestamp_ns)
         if transforms:
             msgtype = "tf2_msgs/msg/TFMessage"
             msg = t[msgtype](transforms=transforms)
             self.writer.write(self._tf, m.timestamp_ns, self._serialize(msg, msgtype))
+
+    def _write_grasp(self, obj: str, g: GraspMessage, stamp_ns: int, time_ns: int) -> None:
+        t = self.typestore.types
+        pose = t["geometry_msgs/msg/PoseStamped"](
+            header=self._header(stamp_ns, g.frame_id),
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=g.xyz_m[0], y=g.xyz_m[1], z=g.xyz_m[2]),
+                orientation=t["geometry_msgs/msg/Quaternion"](
+                    x=g.q_xyzw[0], y=g.q_xyzw[1], z=g.q_xyzw[2], w=g.q_xyzw[3]),
+            ),
+        )
+        joints = t["sensor_msgs/msg/JointState"](
+            header=self._header(stamp_ns, g.frame_id), name=list(g.joint_names),
+            position=np.asarray(g.positions_rad, dtype=np.float64),
+            velocity=np.zeros(0, dtype=np.float64), effort=np.zeros(0, dtype=np.float64))
+        for topic, msg, msgtype in (
+                (grasp_pose_topic(obj), pose, "geometry_msgs/msg/PoseStamped"),
+                (grasp_joints_topic(obj), joints, "sensor_msgs/msg/JointState")):
+            conn = self._conns.get(topic) or self._conn(topic, msgtype)
+            self.writer.write(conn, time_ns, self._serialize(msg, msgtype))
+        self.n_grasps += 1
 
     def close(self) -> None:
         self.writer.close()
