@@ -249,49 +249,58 @@ def run_child(bag: Path, runs: list[str], variant: str, frames: int, threads: in
 
 
 def frame_sizes(bag: Path, run: str, n: int = 20) -> dict[str, float]:
-    """Medians over the bag's first ``n`` clouds of what the stages move: points in the cloud,
-    those the ray cut reads (:mod:`posevox.voxels.rays`), in the level box, in the workspace;
-    occupied cells of the workspace grid and of the crop; stage-2 rows at most (the first pass at
-    the first candidate and at the others that could still be chosen, ``pipeline._rivals``; the
-    refining passes at the chosen one: candidates + passes - 1)."""
+    """:func:`cloud_sizes` of the bag's first ``n`` clouds."""
+    from posevox.sensing.sources import BagSource
+
+    meta = json.loads(Path(str(bag) + ".json").read_text())
+    src = BagSource(bag, TOPIC)
+    clouds = []
+    for k, f in enumerate(src):
+        if k >= n:
+            break
+        assert f.cloud is not None
+        clouds.append((f.cloud.points, f.cloud.shape))
+    src.close()
+    return cloud_sizes(clouds, np.asarray(meta["T_c2b"]), run)
+
+
+def cloud_sizes(clouds: list[tuple[Any, Any]], T: Any, run: str) -> dict[str, float]:
+    """Medians over camera-frame clouds (``(points, shape)`` pairs, camera pose ``T``) of what
+    the stages move: points in the cloud, those the ray cut reads (:mod:`posevox.voxels.rays`),
+    in the level box, in the workspace; occupied cells of the workspace grid and of the crop;
+    stage-2 rows at most (the first pass at the first candidate and at the others that could
+    still be chosen, ``pipeline._rivals``; the refining passes at the chosen one: candidates +
+    passes - 1)."""
     from posevox.nets.estimators import arrays
     from posevox.runtime import Estimator
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import _rivals, crop_cells, to_base
-    from posevox.sensing.sources import BagSource
     from posevox.voxels.rays import ray_spans
 
-    meta = json.loads(Path(str(bag) + ".json").read_text())
-    T = np.asarray(meta["T_c2b"])
     est = Estimator.load(run, backend="onnx")
     box = level_box(est.workspace, est.level)
     cfg = est.config
     assert cfg.voxel.crop_box_m is not None
     rows: list[dict[str, float]] = []
-    src = BagSource(bag, TOPIC)
-    for k, f in enumerate(src):
-        if k >= n:
-            break
-        assert f.cloud is not None
-        P = f.cloud.points
+    for P, shape in clouds:
         Pb = to_base(P, T, *box)
-        sp = None if f.cloud.shape is None else ray_spans(P, f.cloud.shape, T, *box)
+        sp = None if shape is None else ray_spans(P, shape, T, *box)
         W, _ = est.level_frame(Pb)
         g, _ = est.workspace_input([W])
         out1 = est.net1.forward_cells(g)  # type: ignore[operator]
-        xy, conf = est.net1.decode_peaks(out1, est.stage1_peaks)
-        crops, _ = crop_cells([W], xy[0, :1].double().numpy(), cfg.voxel.crop_box_m,
+        xy, conf = est.net1.decode_peaks_np(arrays(out1), est.stage1_peaks)
+        crops, _ = crop_cells([W], np.asarray(xy[0, :1], np.float64), cfg.voxel.crop_box_m,
                               cfg.workspace.min_m[2], cfg.voxel.crop_shape_xyz,
                               cfg.voxel.count_mode)
         c2 = est.net2.decode_np(arrays(est.net2.forward_cells(crops)),  # type: ignore[operator]
                                 np.float64)["confidence"]
-        cand = 1 + len(_rivals(conf[0].double().numpy(), c2, est.stage1_peaks))
+        cand = 1 + len(_rivals(np.asarray(conf[0], np.float64), c2, est.stage1_peaks))
         passes = max(1, cfg.refine_passes) if est.net2.refines else 1
         rows.append({"n_cloud": len(P), "n_read": len(P) * (1.0 if sp is None else sp.share),
                      "n_box": len(Pb), "n_workspace": len(W),
                      "cells_workspace": len(g[0].cells), "cells_crop": len(crops[0].cells),
+                     "points_crop": float(crops[0].n_in),
                      "stage2_rows": cand + passes - 1, "passes": passes})
-    src.close()
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 
 
@@ -306,6 +315,7 @@ def stage_limits(run: str, sizes: dict[str, float], rates: dict[str, Any], cells
                  int8: bool, rays: bool = False) -> dict[str, dict[str, float]]:
     """Per stage of one run: bytes or FLOPs and the limit in ms (see the module docstring)."""
     from posevox.runs import RunFolder
+    from posevox.runs.ensemble import member_folders
     from posevox.runtime.cost import graph_flops
 
     run_f = RunFolder.open(run)
@@ -325,16 +335,19 @@ def stage_limits(run: str, sizes: dict[str, float], rates: dict[str, Any], cells
         "level": {"bytes": sizes["n_box"] * pt + sizes["n_workspace"] * pt},
         "workspace_voxels": {"bytes": sizes["n_workspace"] * pt
                              + (sizes["cells_workspace"] * cell if cells else grid_b)},
-        "crop_voxels": {"bytes": rows * (sizes["n_workspace"] * pt
+        # a crop reads at least its own points (all the workspace's where not counted)
+        "crop_voxels": {"bytes": rows * (sizes.get("points_crop", sizes["n_workspace"]) * pt
                                          + (sizes["cells_crop"] * cell if cells else crop_b))},
     }
     for v in out.values():
         v["limit_ms"] = v["bytes"] / bw * 1e3
-    onnx_dir = run_f.root / "onnx"
     names = {1: "stage1_map.onnx" if cells else "stage1.onnx",
              2: "stage2_patches.onnx" if cells else "stage2.onnx"}
+    # an ensemble runs each member's nets on the same grids and crops
+    members = member_folders(run_f) if run_f.is_ensemble else [run_f]
     for k, stage in ((1, "stage1"), (2, "stage2")):
-        fl = float(graph_flops(onnx_dir / names[k])["total"]) * (rows if k == 2 else 1.0)
+        fl = sum(float(graph_flops(m.root / "onnx" / names[k])["total"]) for m in members) \
+            * (rows if k == 2 else 1.0)
         rate = gf8 if int8 else gf
         out[stage] = {"flops": fl, "limit_ms": fl / rate * 1e3, "limit_fp32_ms": fl / gf * 1e3}
     out["chain"] = {"limit_ms": sum(v["limit_ms"] for v in out.values())}

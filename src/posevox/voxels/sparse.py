@@ -27,7 +27,7 @@ from posevox.voxels.grid import (
     cell_of_nb,
 )
 
-__all__ = ["SparseGrid", "voxelise_sparse"]
+__all__ = ["TABLE_CELLS_PER_POINT", "SparseGrid", "voxelise_sparse"]
 
 
 @dataclass(frozen=True)
@@ -60,10 +60,12 @@ class SparseGrid:
 
 
 @numba.njit(cache=True, nogil=True)
-def _voxelise_sparse_nb(
+def _cells_sorted_nb(
     P: NDArray[np.float32], lo: NDArray[np.float64], inv_cell: NDArray[np.float64],
-    nx: int, ny: int, nz: int, mode: int, norm: float,
-) -> tuple[NDArray[np.int64], NDArray[np.float32], int]:
+    nx: int, ny: int, nz: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32], int]:
+    """The occupied cells' keys (increasing), point counts and colour sums, and the points in
+    the grid, by sorting the points' keys: for few points (no table over the grid)."""
     n = P.shape[0]
     key = np.empty(n, np.int64)
     idx = np.empty(n, np.int64)
@@ -97,9 +99,59 @@ def _voxelise_sparse_nb(
         sums[m, 1] += P[i, 4]
         sums[m, 2] += P[i, 5]
     m += 1
+    return cells[:m], counts[:m], sums[:m], k
+
+
+@numba.njit(cache=True, nogil=True)
+def _cells_table_nb(
+    P: NDArray[np.float32], lo: NDArray[np.float64], inv_cell: NDArray[np.float64],
+    nx: int, ny: int, nz: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32], int]:
+    """:func:`_cells_sorted_nb` through a table over the grid's cells (one slot each, 4 bytes):
+    each point adds to its cell's slot in cloud order, as :func:`_voxelise_nb` adds to its
+    cell, so the features are the same to the bit; only the occupied cells are sorted. One
+    pass, for many points (a real frame puts tens of thousands in the workspace and a crop,
+    whose key sort took milliseconds)."""
+    n = P.shape[0]
+    slot = np.full(nx * ny * nz, -1, np.int32)
+    keys = np.empty(n, np.int64)
+    counts = np.empty(n, np.int64)
+    sums = np.empty((n, 3), np.float32)
+    m = 0
+    k = 0
+    for i in range(n):
+        ix, iy, iz = cell_of_nb(P, i, lo, inv_cell, nx, ny, nz)
+        if ix < 0:
+            continue
+        key = (iy * nx + ix) * nz + iz
+        s = slot[key]
+        if s < 0:
+            s = m
+            slot[key] = m
+            keys[m] = key
+            counts[m] = 0
+            sums[m, 0] = 0.0
+            sums[m, 1] = 0.0
+            sums[m, 2] = 0.0
+            m += 1
+        counts[s] += 1
+        sums[s, 0] += P[i, 3]
+        sums[s, 1] += P[i, 4]
+        sums[s, 2] += P[i, 5]
+        k += 1
+    order = np.argsort(keys[:m])  # the keys are distinct: any sort gives one order
+    return keys[order], counts[order], sums[order], k
+
+
+@numba.njit(cache=True, nogil=True)
+def _features_nb(
+    counts: NDArray[np.int64], sums: NDArray[np.float32], mode: int, norm: float,
+) -> NDArray[np.float32]:
+    """(m, 4) features of cells with these point counts and colour sums (as _voxelise_nb)."""
+    m = counts.shape[0]
     scale = 1.0
     if mode == 2 and m > 0:
-        scale = 1.0 / float(np.median(counts[:m].astype(np.float64)))
+        scale = 1.0 / float(np.median(counts.astype(np.float64)))
     feats = np.empty((m, 4), np.float32)
     for j in range(m):
         c = counts[j]
@@ -112,7 +164,13 @@ def _voxelise_sparse_nb(
             feats[j, 0] = v if v < 1.0 else 1.0
         else:
             feats[j, 0] = 1.0
-    return cells[:m], feats, k
+    return feats
+
+
+TABLE_CELLS_PER_POINT = 256
+""":func:`voxelise_sparse` sorts the points' keys where a grid has more than this many cells
+per point, else it fills a table over the grid's cells (clearing it costs about what sorting
+that many points does: measured crossing at 700-800 points on the 200,000-cell workspace)."""
 
 
 def voxelise_sparse(
@@ -133,6 +191,8 @@ def voxelise_sparse(
     lo = np.asarray(spec.min_m, np.float64)
     inv_cell = 1.0 / np.asarray(spec.cell_m, np.float64)
     norm = _REL_COUNT_NORM if count_mode == "rel_count" else _LOG_COUNT_NORM
-    cells, feats, n_in = _voxelise_sparse_nb(P, lo, inv_cell, nx, ny, nz,
-                                             _MODE_CODE[count_mode], norm)
-    return SparseGrid(spec, cells, feats, int(n_in))
+    gather = _cells_sorted_nb if nx * ny * nz > TABLE_CELLS_PER_POINT * len(P) \
+        else _cells_table_nb
+    cells, counts, sums, n_in = gather(P, lo, inv_cell, nx, ny, nz)
+    return SparseGrid(spec, cells, _features_nb(counts, sums, _MODE_CODE[count_mode], norm),
+                      int(n_in))
