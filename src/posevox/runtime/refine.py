@@ -184,6 +184,21 @@ class NearestGrid:
         return dist, j
 
 
+def _near(points_b: ArrayLike, x_m: float, y_m: float, reach_m: float) -> NDArray[np.float64]:
+    """(M, 3) float64: the finite points of an (N, 3+) cloud within ``reach_m`` of (x_m, y_m)
+    in x, y. A box a little wider than the disc, in the cloud's own precision, finds the
+    candidates first (a real frame's workspace holds tens of thousands of points, a few
+    thousand of them near the object), then the disc is tested in float64 on those alone: the
+    same points as testing every one."""
+    Q = np.asarray(points_b)
+    slack = reach_m + 1e-4  # beyond float32 rounding of coordinates of a few metres
+    with np.errstate(invalid="ignore"):
+        box = np.flatnonzero((np.abs(Q[:, 0] - x_m) <= slack) & (np.abs(Q[:, 1] - y_m) <= slack))
+        P = Q[box, :3].astype(np.float64)
+        near = np.hypot(P[:, 0] - x_m, P[:, 1] - y_m) <= reach_m
+    return P[near & np.all(np.isfinite(P), axis=1)]
+
+
 def _to_object(
     P: NDArray[np.float64], x: float, y: float, yaw_rad: float
 ) -> NDArray[np.float64]:
@@ -205,18 +220,27 @@ def _query_facing(
     thin wall is matched to the near face, not to the far one a few millimetres behind it.
     Answers like ``cKDTree.query`` (``inf`` and ``M`` where none); without a camera, the plain
     nearest point."""
+    d1, j1 = tree.query(po, distance_upper_bound=bound)
     if cam_o is None:
-        d1, j1 = tree.query(po, distance_upper_bound=bound)
         return d1, j1
-    d, j = tree.query(po, k=k, distance_upper_bound=bound)
-    ok = np.isfinite(d)
-    jj = np.where(ok, j, 0)
-    ok &= np.einsum("nkc,nkc->nk", ref_n[jj], cam_o - po[:, None, :]) > 0.0
-    first = np.argmax(ok, axis=1)
-    rows = np.arange(len(po))
-    found = ok[rows, first]
-    dist = np.where(found, d[rows, first], np.inf)
-    idx = np.where(found, j[rows, first], len(ref_n))
+    # the nearest point where it faces the camera (most points: it is the first of the k
+    # nearest that does); the k nearest only for the others, whose nearest faces away (a point
+    # without one within the bound has none among the k either)
+    dist, idx = d1.copy(), j1.copy()
+    hit = np.flatnonzero(np.isfinite(d1))
+    away = hit[np.einsum("nc,nc->n", ref_n[j1[hit]], cam_o - po[hit]) <= 0.0]
+    dist[away], idx[away] = np.inf, len(ref_n)
+    if len(away):
+        q = po[away]
+        d, j = tree.query(q, k=k, distance_upper_bound=bound)
+        ok = np.isfinite(d)
+        jj = np.where(ok, j, 0)
+        ok &= np.einsum("nkc,nkc->nk", ref_n[jj], cam_o - q[:, None, :]) > 0.0
+        first = np.argmax(ok, axis=1)
+        rows = np.arange(len(q))
+        found = ok[rows, first]
+        dist[away] = np.where(found, d[rows, first], np.inf)
+        idx[away] = np.where(found, j[rows, first], len(ref_n))
     return dist, idx
 
 
@@ -434,10 +458,7 @@ class Refiner:
             ``max_shift_m`` and ``max_turn_deg``, else the estimate unchanged, with a note.
         """
         cfg = self.cfg
-        P = np.asarray(points_b, np.float64)[:, :3]
-        with np.errstate(invalid="ignore"):
-            near = np.hypot(P[:, 0] - x_m, P[:, 1] - y_m) <= self._radius + cfg.margin_m
-        P = P[near & np.all(np.isfinite(P), axis=1)]
+        P = _near(points_b, x_m, y_m, self._radius + cfg.margin_m)
 
         def keep(why: str, icp: IcpResult | None = None, h0: float = math.nan,
                  h1: float = math.nan) -> RefineResult:
@@ -493,15 +514,12 @@ class Refiner:
         the network may tell them apart by colour.
         """
         cfg = self.cfg
-        P = np.asarray(points_b, np.float64)[:, :3]
         a = math.radians(yaw_deg)
         c, s = math.cos(a), math.sin(a)
         cx, cy = centre_o
         bx, by = x_m + c * cx - s * cy, y_m + s * cx + c * cy  # the body's centre, base frame
         reach = float(np.hypot(self._p[:, 0] - cx, self._p[:, 1] - cy).max()) + cfg.margin_m
-        with np.errstate(invalid="ignore"):
-            near = np.hypot(P[:, 0] - bx, P[:, 1] - by) <= reach
-        P = P[near & np.all(np.isfinite(P), axis=1)]
+        P = _near(points_b, bx, by, reach)
         if len(P) < 2 * cfg.min_matches:
             return TurnCheck(False, note=f"not checked: {len(P)} points near the body")
         fit_p, held = self._split(P)

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -185,6 +186,51 @@ def _stamp_ns(msg: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def _words(raw: NDArray[np.uint8], fields: dict[str, tuple[int, int, int]],
+           colour_field: str | None, point_step: int, row_step: int) -> NDArray[np.uint32] | None:
+    """The payload as aligned little-endian 4-byte words where x, y, z are single float32
+    fields and the colour (if any) a packed 4-byte one, all on word boundaries (iai_kinect2's
+    and PCL's layouts); else None (the structured-dtype path decodes the rest)."""
+    need = [fields[c] for c in ("x", "y", "z")]
+    if any(d != 7 or max(k, 1) != 1 for _, d, k in need):
+        return None
+    if colour_field is not None:
+        need.append(fields[colour_field])
+        if fields[colour_field][1] not in (5, 6, 7) or max(fields[colour_field][2], 1) != 1:
+            return None
+    elif all(c in fields for c in ("r", "g", "b")):
+        return None
+    if point_step % 4 or row_step % 4 or any(o % 4 for o, _, _ in need):
+        return None
+    w = raw[: len(raw) - len(raw) % 4].view(np.uint32)
+    return w if w.flags.aligned and w.flags.c_contiguous else None
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_words_nb(words: NDArray[np.uint32], height: int, width: int, row_w: int,
+                     step_w: int, ox: int, oy: int, oz: int, oc: int,
+                     out: NDArray[np.float32]) -> None:
+    # what the structured-dtype path computes, in one pass: x, y, z (all NaN where one is not
+    # finite), the packed 0x00RRGGBB colour over 255 in float32 (grey without one)
+    xyz = words.view(np.float32)
+    for r in range(height):
+        for c in range(width):
+            b = r * row_w + c * step_w
+            i = r * width + c
+            x, y, z = xyz[b + ox], xyz[b + oy], xyz[b + oz]
+            if np.isfinite(x) and np.isfinite(y) and np.isfinite(z):
+                out[i, 0], out[i, 1], out[i, 2] = x, y, z
+            else:
+                out[i, 0] = out[i, 1] = out[i, 2] = np.nan
+            if oc < 0:
+                out[i, 3] = out[i, 4] = out[i, 5] = np.float32(0.5)
+            else:
+                p = words[b + oc]
+                out[i, 3] = np.float32((p >> 16) & 0xFF) / np.float32(255.0)
+                out[i, 4] = np.float32((p >> 8) & 0xFF) / np.float32(255.0)
+                out[i, 5] = np.float32(p & 0xFF) / np.float32(255.0)
+
+
 def cloud_from_pointcloud2(
     msg: Any, *, where: str = "PointCloud2", frame: str = "camera"
 ) -> PointCloud:
@@ -261,6 +307,17 @@ def cloud_from_pointcloud2(
             f"{where}: data has {nbytes} bytes, expected at least {need} for {height}x{width}"
         )
     raw = np.frombuffer(buf, dtype=np.uint8, count=nbytes)
+    colour_field = "rgb" if "rgb" in names else "rgba" if "rgba" in names else None
+    words = None if big else _words(raw, fields, colour_field, point_step, row_step)
+    if words is not None:  # float32 x, y, z and a packed colour on 4-byte words: one pass
+        points = np.empty((n, 6), dtype=np.float32)
+        at = [fields[c][0] // 4 for c in ("x", "y", "z")]
+        _decode_words_nb(words, height, width, row_step // 4, point_step // 4, at[0], at[1],
+                         at[2], -1 if colour_field is None else fields[colour_field][0] // 4,
+                         points)
+        return PointCloud(points=points, frame=frame,
+                          shape=(height, width) if height > 1 else None, stamp_ns=stamp_ns,
+                          has_colour=colour_field is not None)
     if row_step == width * point_step:
         view = np.frombuffer(raw, dtype=dtype, count=n)
     else:  # padded rows: a strided view, still without copying the payload
@@ -271,7 +328,6 @@ def cloud_from_pointcloud2(
     points[:, 1] = view["y"]
     points[:, 2] = view["z"]
     has_colour = True
-    colour_field = "rgb" if "rgb" in names else "rgba" if "rgba" in names else None
     if colour_field is not None:
         packed = view[colour_field].astype(np.uint32)
         points[:, 3] = ((packed >> 16) & 0xFF).astype(np.float32) / 255.0
