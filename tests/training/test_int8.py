@@ -47,8 +47,12 @@ def test_train_makes_and_checks_int8_graphs(trained: tuple[Path, str]) -> None:
 
     n_val = len(Dataset.open(ds).split_indices("val", seed=0))
     assert check["float"]["n"] == check["int8"]["n"] == n_val > 0
-    ok, rule = int8.int8_passes(check["float"], check["int8"])
-    assert ok == check["passed"] and rule == check["rule"]
+    ok, rule, decided = int8.int8_passes(check["float"], check["int8"])
+    assert ok == check["passed"] and rule == check["rule"] and decided == check["decided"]
+    for k in ("float", "int8"):  # the errors on the samples both answered
+        assert check[k]["n_errors"] == check["float"]["n_errors"] <= n_val
+        assert check[k]["median_e_xy_cm"] is not None and check[k]["mean_yaw_err_deg"] >= 0
+    assert decided.split(";")[0].split(" ")[0] in printed
     served = Estimator.load(run).backend
     assert served == ("onnx-int8" if check["passed"] else "onnx")
     assert ("passed" if check["passed"] else "failed") in printed
@@ -72,7 +76,7 @@ def test_a_failed_check_is_not_served(trained: tuple[Path, str],
 
 
 def test_the_rule() -> None:
-    f = {"n": 100, "right": 80, "trusted_wrong": 2}
+    f: dict[str, Any] = {"n": 100, "right": 80, "trusted_wrong": 2}
     assert int8.int8_passes(f, {"n": 100, "right": 78, "trusted_wrong": 3})[0]
     assert not int8.int8_passes(f, {"n": 100, "right": 77, "trusted_wrong": 2})[0]
     assert not int8.int8_passes(f, {"n": 100, "right": 80, "trusted_wrong": 4})[0]
@@ -109,3 +113,24 @@ def test_evaluate_on_either_graph(trained: tuple[Path, str]) -> None:
                          "--backend", backend]) == 0
         res = json.loads(buf.getvalue().strip().splitlines()[-1])
         assert res["backend"] == backend and res["n"] > 0
+
+
+def test_the_rule_on_the_errors() -> None:
+    """Issue 30: the within share held (89.5 -> 87.5 %) while the position error tripled."""
+    f = {"n": 200, "right": 179, "trusted_wrong": 1, "median_e_xy_cm": 0.124,
+         "mean_e_xy_cm": 0.20, "median_yaw_err_deg": 1.5, "mean_yaw_err_deg": 3.0}
+    q = {**f, "right": 175, "median_e_xy_cm": 0.374}
+    ok, _, decided = int8.int8_passes(f, q)
+    assert not ok and decided.startswith("failed on median position error 0.374 cm")
+    # within 10 %, or within the slack of a small error: passed
+    assert int8.int8_passes(f, {**f, "median_e_xy_cm": 0.136, "mean_yaw_err_deg": 3.3})[0]
+    tiny = {**f, "median_e_xy_cm": 0.05}
+    assert int8.int8_passes(tiny, {**tiny, "median_e_xy_cm": 0.069})[0]
+    assert not int8.int8_passes(tiny, {**tiny, "median_e_xy_cm": 0.071})[0]
+    ok, _, decided = int8.int8_passes(f, {**f, "mean_yaw_err_deg": 3.4})
+    assert not ok and "mean yaw error 3.400 deg" in decided
+    ok, _, decided = int8.int8_passes(f, {**f, "median_yaw_err_deg": 1.5})
+    assert ok and decided.startswith("passed; the closest to its bound")
+    # a check recorded before the errors were: the counts alone
+    old = {"n": 200, "right": 179, "trusted_wrong": 1}
+    assert int8.int8_passes(old, {**old, "right": 176})[0]

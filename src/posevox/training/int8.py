@@ -6,9 +6,15 @@ validation split twice through the runtime, once on the float ONNX graphs and on
 ones, the same samples in the same order (:func:`check_int8`). The INT8 graphs **pass** where
 they lose at most :data:`MAX_RIGHT_LOSS` of the answers within 1 cm and 5 degrees (or
 :data:`MAX_RIGHT_LOSS_SAMPLES` samples, whichever is more: two answers crossing the 5 degree
-line either way are that line's noise, not the quantisation's) and trust at most
+line either way are that line's noise, not the quantisation's), trust at most
 :data:`MAX_MORE_TRUSTED_WRONG` more wrong answers (confidence at or above the run's threshold,
-not within). The check is recorded in ``RUN/onnx/export.json`` under ``int8.check``; the
+not within), and keep the position and yaw errors: the median and the mean of the x, y error
+and of the yaw error, on the samples both answered, each within :data:`MAX_ERROR_RATIO` of the
+float graphs' (or :data:`POSITION_SLACK_CM` and :data:`YAW_SLACK_DEG` above it, where that is
+more: errors of a few tenths of a millimetre move by that between two trainings). The within
+share alone let through INT8 graphs that tripled the position error of a run trained on another
+renderer's stereo-camera mug set (median 0.124 -> 0.374 cm, within 89.5 -> 87.5 %, issue 30).
+The check is recorded in ``RUN/onnx/export.json`` under ``int8.check``; the
 ``auto`` backend (``posevox run``, ``predict``, ``evaluate``) serves INT8 graphs that passed or
 were never checked (a user's choice), never ones that failed
 (:func:`posevox.runtime.backends.int8_served`). On one core the INT8 graphs take the one-run
@@ -33,8 +39,9 @@ from posevox.extras import require
 from posevox.runs import RunFolder
 from posevox.training.verdict import Answers, answers_on
 
-__all__ = ["MAX_MORE_TRUSTED_WRONG", "MAX_RIGHT_LOSS", "MAX_RIGHT_LOSS_SAMPLES", "check_int8",
-           "int8_passes", "int8_unavailable", "make_int8"]
+__all__ = ["MAX_ERROR_RATIO", "MAX_MORE_TRUSTED_WRONG", "MAX_RIGHT_LOSS", "MAX_RIGHT_LOSS_SAMPLES",
+           "POSITION_SLACK_CM", "YAW_SLACK_DEG", "check_int8", "int8_passes", "int8_unavailable",
+           "make_int8"]
 
 MAX_RIGHT_LOSS = 0.02
 """The most of the validation answers within 1 cm and 5 degrees the INT8 graphs may lose."""
@@ -45,6 +52,21 @@ MAX_RIGHT_LOSS_SAMPLES = 2
 MAX_MORE_TRUSTED_WRONG = 1
 """The most wrong answers the INT8 graphs may trust beyond the float graphs' (or 1 % of the
 samples, where that is more)."""
+
+MAX_ERROR_RATIO = 1.10
+"""The INT8 graphs' median and mean position and yaw errors may be at most this times the
+float graphs' ..."""
+
+POSITION_SLACK_CM = 0.02
+"""... or this much above them (cm), where that is more."""
+
+YAW_SLACK_DEG = 0.2
+"""... and this for the yaw errors (degrees)."""
+
+_ERRORS = (("median_e_xy_cm", "median position error", "cm", "position"),
+           ("mean_e_xy_cm", "mean position error", "cm", "position"),
+           ("median_yaw_err_deg", "median yaw error", "deg", "yaw"),
+           ("mean_yaw_err_deg", "mean yaw error", "deg", "yaw"))
 
 
 def int8_unavailable(run_dir: str | Path) -> str | None:
@@ -61,30 +83,64 @@ def int8_unavailable(run_dir: str | Path) -> str | None:
     return None
 
 
-def _summary(a: Answers, threshold: float) -> dict[str, Any]:
+def _summary(a: Answers, threshold: float, both: NDArray[np.bool_] | None = None
+             ) -> dict[str, Any]:
+    """The check's figures of one graph kind's answers; the error medians and means over the
+    samples ``both`` graph kinds answered (default: those these answers found)."""
     right = a.right
     trusted = a.confidence >= threshold
     found = np.isfinite(a.e_xy_cm)
+    both = found if both is None else both
 
-    def mean(v: NDArray[np.float64]) -> float | None:
-        return round(float(np.mean(v[found])), 4) if found.any() else None
+    def mean(v: NDArray[np.float64], on: NDArray[np.bool_] = found) -> float | None:
+        return round(float(np.mean(v[on])), 4) if on.any() else None
+
+    def median(v: NDArray[np.float64]) -> float | None:
+        return round(float(np.median(v[both])), 4) if both.any() else None
 
     return {"n": len(right), "right": int(right.sum()),
             "share_right": round(float(right.mean()), 4) if len(right) else 0.0,
             "trusted_wrong": int((trusted & ~right).sum()), "trusted": int(trusted.sum()),
             "e_x_cm": mean(a.e_x_cm), "e_y_cm": mean(a.e_y_cm),
-            "yaw_err_deg": mean(a.yaw_err_deg)}
+            "yaw_err_deg": mean(a.yaw_err_deg), "n_errors": int(both.sum()),
+            "median_e_xy_cm": median(a.e_xy_cm), "mean_e_xy_cm": mean(a.e_xy_cm, both),
+            "median_yaw_err_deg": median(a.yaw_err_deg),
+            "mean_yaw_err_deg": mean(a.yaw_err_deg, both)}
 
 
-def int8_passes(f: dict[str, Any], q: dict[str, Any]) -> tuple[bool, str]:
+def int8_passes(f: dict[str, Any], q: dict[str, Any]) -> tuple[bool, str, str]:
     """Whether INT8 answers ``q`` keep the float answers ``f`` (each as :func:`check_int8`
-    summarises them: ``n``, ``right``, ``trusted_wrong``), and the rule as a sentence."""
+    summarises them: ``n``, ``right``, ``trusted_wrong`` and, where recorded, the median and
+    mean position and yaw errors on the samples both answered), the rule as a sentence, and
+    which criterion decided: the ones that failed, or the one closest to its bound."""
     n = int(f["n"])
     lost_ok = max(MAX_RIGHT_LOSS_SAMPLES, int(np.floor(MAX_RIGHT_LOSS * n)))
     wrong_ok = max(MAX_MORE_TRUSTED_WRONG, int(np.floor(0.01 * n)))
-    ok = f["right"] - q["right"] <= lost_ok and q["trusted_wrong"] - f["trusted_wrong"] <= wrong_ok
-    return bool(ok), (f"at most {lost_ok} of {n} fewer within 1 cm & 5 deg and at most "
-                      f"{wrong_ok} more trusted wrong answers than the float graphs, on validation")
+    # each criterion: (what, the INT8 figure, its bound, how close: figure / bound)
+    rows: list[tuple[str, float, float]] = [
+        ("answers within 1 cm & 5 deg", f["right"] - q["right"], lost_ok),
+        ("trusted wrong answers", q["trusted_wrong"] - f["trusted_wrong"], wrong_ok)]
+    texts = [f"{q['right']} within 1 cm & 5 deg (float {f['right']}, at most {lost_ok} fewer)",
+             f"{q['trusted_wrong']} trusted wrong (float {f['trusted_wrong']}, at most "
+             f"{wrong_ok} more)"]
+    for key, name, unit, kind in _ERRORS:
+        if f.get(key) is None or q.get(key) is None:
+            continue  # a check recorded before the errors were, or no sample answered by both
+        slack = POSITION_SLACK_CM if kind == "position" else YAW_SLACK_DEG
+        bound = max(MAX_ERROR_RATIO * f[key], f[key] + slack)
+        rows.append((name, q[key], bound))
+        texts.append(f"{name} {q[key]:.3f} {unit} (float {f[key]:.3f}, at most {bound:.3f})")
+    fails = [t for (_, v, b), t in zip(rows, texts) if v > b]
+    if fails:
+        decided = "failed on " + "; ".join(fails)
+    else:
+        k = int(np.argmax([v / b if b > 0 else (0.0 if v <= 0 else np.inf) for _, v, b in rows]))
+        decided = f"passed; the closest to its bound: {texts[k]}"
+    rule = (f"at most {lost_ok} of {n} fewer within 1 cm & 5 deg, at most {wrong_ok} more "
+            f"trusted wrong answers, and the median and mean position and yaw errors within "
+            f"{100 * (MAX_ERROR_RATIO - 1):.0f} % of the float graphs' (or "
+            f"{POSITION_SLACK_CM} cm, {YAW_SLACK_DEG} deg), on validation")
+    return not fails, rule, decided
 
 
 def check_int8(run_dir: str | Path, sets: Sequence[Dataset] | None = None,
@@ -100,8 +156,10 @@ def check_int8(run_dir: str | Path, sets: Sequence[Dataset] | None = None,
 
     Returns:
         ``passed`` (bool), ``float`` and ``int8`` (``n``, ``right``, ``share_right``,
-        ``trusted_wrong``, ``trusted``, mean ``e_x_cm``, ``e_y_cm``, ``yaw_err_deg``), ``rule``,
-        ``threshold``, ``seconds``.
+        ``trusted_wrong``, ``trusted``, mean ``e_x_cm``, ``e_y_cm``, ``yaw_err_deg``; on the
+        ``n_errors`` samples both answered, ``median_e_xy_cm``, ``mean_e_xy_cm``,
+        ``median_yaw_err_deg``, ``mean_yaw_err_deg``), ``rule``, ``decided`` (which criterion
+        decided, :func:`int8_passes`), ``threshold``, ``seconds``.
 
     Raises:
         RunError: the graphs are missing or stale, or no dataset or validation sample to check
@@ -117,11 +175,14 @@ def check_int8(run_dir: str | Path, sets: Sequence[Dataset] | None = None,
         raise RunError(f"{run.root}: no validation sample to check the INT8 graphs on")
     threshold = run.threshold
     out: dict[str, Any] = {"threshold": round(float(threshold), 6)}
+    got = {}
     for key, backend in (("float", "onnx"), ("int8", "onnx-int8")):
         est = Estimator.load(run.root, backend=backend)
-        parts = [answers_on(est, ds, idx) for ds, idx in zip(sets, val_indices)]
-        out[key] = _summary(Answers.concat(parts), threshold)
-    out["passed"], out["rule"] = int8_passes(out["float"], out["int8"])
+        got[key] = Answers.concat([answers_on(est, ds, idx) for ds, idx in zip(sets, val_indices)])
+    both = np.isfinite(got["float"].e_xy_cm) & np.isfinite(got["int8"].e_xy_cm)
+    for key, a in got.items():
+        out[key] = _summary(a, threshold, both)
+    out["passed"], out["rule"], out["decided"] = int8_passes(out["float"], out["int8"])
     out["seconds"] = round(time.perf_counter() - t0, 2)
     _record(run, out)
     return out
@@ -189,11 +250,15 @@ def make_int8(run_dir: str | Path, data: list[str | Path] | None = None, n: int 
                 "(check them with posevox evaluate RUN DATA)")
     else:
         f, q = res["float"], res["int8"]
-        what = ("passed: posevox run serves them (--backend onnx for the float graphs)"
+        what = ("posevox run serves them (--backend onnx for the float graphs)"
                 if res["passed"] else
-                "failed: posevox run serves the float graphs (--backend onnx-int8 forces them)")
+                "posevox run serves the float graphs (--backend onnx-int8 forces them)")
+        errs = "" if q.get("median_e_xy_cm") is None or f.get("median_e_xy_cm") is None else (
+            f", median x, y error {q['median_e_xy_cm']:.3f} cm (float "
+            f"{f['median_e_xy_cm']:.3f}), median yaw error {q['median_yaw_err_deg']:.2f} deg "
+            f"(float {f['median_yaw_err_deg']:.2f})")
         line = (f"INT8 graphs made and checked in {secs:.0f} s: on validation "
                 f"{100 * q['share_right']:.1f} % within 1 cm & 5 deg (float "
                 f"{100 * f['share_right']:.1f} %), {q['trusted_wrong']} trusted wrong (float "
-                f"{f['trusted_wrong']}); {what}")
+                f"{f['trusted_wrong']}){errs}; {res['decided']}: {what}")
     return {"written": written, "check": res, "line": line}
