@@ -235,7 +235,7 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
 
     calib = load_calibration(args.calib)
     source = open_input(args.source, topic=args.topic, intrinsics=calib.intrinsics)
-    chain = Chain.load([args.run], calib.T_c2b, num_threads=1, backend="auto",
+    chain = Chain.load([args.run], calib.T_c2b, num_threads=1, backend=args.backend,
                        refine=args.refine, level_reuse=LevelReuse(every=30),
                        rule_out=not args.all_stages)
     t_loaded = time.perf_counter()
@@ -271,14 +271,14 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_child(spec: dict[str, Any], variant: str, clock: str, frames: int, work: Path,
-              src: Path | None, all_stages: bool) -> Any:
+              src: Path | None, all_stages: bool, backend: str = "auto") -> Any:
     """:func:`child` in a fresh interpreter (``src``: another tree's sources)."""
     lines = work / "lines" / f"{spec['source']}_{spec['config']}_{variant}_{clock}.jsonl"
     lines.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, __file__, "--child", "--source-path", str(spec["path"]),
            "--source-name", spec["source"], "--calib", str(spec["calib"]), "--run-path",
            str(spec["run"]), "--config", spec["config"], "--variant", variant, "--clock", clock,
-           "--frames", str(frames), "--lines", str(lines)]
+           "--frames", str(frames), "--lines", str(lines), "--backend", backend]
     if spec.get("topic"):
         cmd += ["--topic", spec["topic"]]
     if spec["refine"]:
@@ -432,6 +432,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--clock", nargs="+", default=["wall"], choices=["wall", "cpu"])
     ap.add_argument("--before-src", type=Path, metavar="DIR",
                     help="also measure with this src tree (the code before), side by side")
+    ap.add_argument("--backend", default="auto", choices=["auto", "onnx", "onnx-int8"],
+                    help="the nets' backend (default auto, as posevox run)")
     ap.add_argument("--all-stages", action="store_true",
                     help="stage 2 on every frame (posevox run --all-stages)")
     ap.add_argument("--limits", action="store_true", help="each stage beside its limit")
@@ -462,7 +464,7 @@ def main() -> None:
                 # before and after alternate, their order swapped every round
                 for variant, src in (variants if rnd % 2 == 0 else variants[::-1]):
                     r = run_child(spec, variant, clock, args.frames, args.work, src,
-                                  args.all_stages)
+                                  args.all_stages, args.backend)
                     r["round"] = rnd
                     results.append(r)
                     print(f"round {rnd} {clock} {spec['source']} {spec['config']} {variant}: "

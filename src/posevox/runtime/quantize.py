@@ -19,10 +19,13 @@ On one AVX2 core these graphs ran 1.6x (stage 1) and 1.9x (stage 2) faster than 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import tempfile
 import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +35,7 @@ from numpy.typing import NDArray
 
 from posevox._io import atomic_path, atomic_write_json
 from posevox.data import Dataset
-from posevox.errors import RunError
+from posevox.errors import ConfigError, RunError
 from posevox.extras import require
 from posevox.nets.inference import for_inference
 from posevox.runs import RunFolder
@@ -47,7 +50,11 @@ from posevox.runtime.level import level_box, level_frame
 from posevox.voxels import crop_grid, points_to_base_in_box, workspace_grid
 from posevox.voxels.sparse import voxelise_sparse
 
-__all__ = ["calibration_inputs", "quantize_run", "training_datasets"]
+__all__ = ["CALIBRATION_METHODS", "calibration_inputs", "quantize_run", "rest_layers",
+           "training_datasets"]
+
+CALIBRATION_METHODS = ("minmax", "percentile", "entropy")
+"""How :func:`quantize_run` takes the activations' ranges from the calibration samples."""
 
 
 def training_datasets(run: RunFolder, data: list[str | Path] | None = None) -> list[Path]:
@@ -105,6 +112,18 @@ def calibration_inputs(
         crops.append({"patches": pat, "top": top})
         used.append(f"{ds.root}#{i}")
     return maps, crops, used
+
+
+def rest_layers(run_dir: str | Path) -> dict[int, list[str]]:
+    """Per stage (1, 2), the convolutions of the run's float rest graph by node name, in graph
+    order: what :func:`quantize_run`'s ``float_nodes`` may keep in float."""
+    onnx = require("onnx")
+    run = RunFolder.open(run_dir)
+    if not (onnx_current(run) and all((run.root / "onnx" / _REST[k][0]).is_file()
+                                      for k in (1, 2))):
+        export_onnx(run.root)
+    return {k: [n.name for n in onnx.load(str(run.root / "onnx" / _REST[k][0])).graph.node
+                if n.op_type == "Conv"] for k in (1, 2)}
 
 
 FC_INT8_MIN_BYTES = 1 << 20
@@ -180,7 +199,9 @@ class _Reader:
 
 
 def quantize_run(
-    run_dir: str | Path, data: list[str | Path] | None = None, n: int = 64
+    run_dir: str | Path, data: list[str | Path] | None = None, n: int = 64, *,
+    float_nodes: Mapping[int, Sequence[str]] | None = None, method: str = "minmax",
+    dynamic_fc: bool = True,
 ) -> list[Path]:
     """Write the run's INT8 rest graphs (see the module docstring) beside its float graphs
     (``posevox export RUN --onnx`` first; they are exported here where missing or stale).
@@ -189,18 +210,40 @@ def quantize_run(
         run_dir: a run with the fast nets.
         data: the datasets to calibrate on (default: the run's training datasets).
         n: training samples to calibrate on.
+        float_nodes: per stage (1, 2), names of convolutions of its rest graph (as
+            :func:`rest_layers` lists them) kept in float: a layer whose 8-bit form costs the
+            pose (issue 30's check; ``bench/int8_variants.py`` measures which).
+        method: how the activations' ranges are taken from the calibration samples:
+            :data:`CALIBRATION_METHODS` (ONNX Runtime's MinMax, Percentile at 99.999 % or
+            Entropy).
+        dynamic_fc: the large fully connected layers as dynamically quantised MatMul
+            (:func:`_dynamic_fc`); False keeps them in float.
 
     Returns:
         The files written, and ``RUN/onnx/export.json``.
 
     Raises:
-        RunError: the run cannot be read, has other nets, or no data to calibrate on.
+        RunError: the run cannot be read, has other nets, or no data to calibrate on; a node
+            of ``float_nodes`` that is not a layer of its graph.
+        ConfigError: an unknown ``method``.
         MissingExtraError: onnx or onnxruntime is missing (the ``onnx`` extra).
     """
+    if method not in CALIBRATION_METHODS:
+        raise ConfigError(f"int8: method must be one of {CALIBRATION_METHODS}, got {method!r}")
     onnx = require("onnx")
     require("onnxruntime")
-    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization import (
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    calib = {"minmax": (CalibrationMethod.MinMax, {}),
+             "percentile": (CalibrationMethod.Percentile, {"percentile": 99.999}),
+             "entropy": (CalibrationMethod.Entropy, {})}[method]
+    float_nodes = {k: list(v) for k, v in (float_nodes or {}).items()}
 
     run = RunFolder.open(run_dir)
     out_dir = run.root / "onnx"
@@ -217,23 +260,42 @@ def quantize_run(
             # the fully connected layers and heads are not quantised statically: so, they cost
             # the detergent run's yaw (80 test samples: within 1 cm & 5 deg 98.8 -> 97.5 %,
             # e_psi 1.12 -> 1.31 deg; with them in float 98.8 % and 1.00 deg)
-            keep_float = [n.name for n in onnx.load(str(pre)).graph.node
-                          if n.op_type in ("Gemm", "MatMul")]
+            graph = onnx.load(str(pre)).graph
+            keep_float = [n.name for n in graph.node if n.op_type in ("Gemm", "MatMul")]
+            layers = [n.name for n in graph.node if n.op_type == "Conv"]
+            unknown = sorted(set(float_nodes.get(k, [])) - set(layers))
+            if unknown:
+                raise RunError(f"{run.root}: stage {k}'s rest graph has no layer "
+                               f"{', '.join(unknown)} (its layers: {', '.join(layers)})")
             static = Path(tmp_dir) / f"stage{k}_static.onnx"
-            quantize_static(str(pre), str(static), _Reader(inputs),
-                            quant_format=QuantFormat.QDQ, per_channel=True,
-                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                            nodes_to_exclude=keep_float)
+            with contextlib.redirect_stdout(io.StringIO()):  # the histograms' progress
+                quantize_static(str(pre), str(static), _Reader(inputs),
+                                quant_format=QuantFormat.QDQ, per_channel=True,
+                                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                                nodes_to_exclude=keep_float + float_nodes.get(k, []),
+                                calibrate_method=calib[0],
+                                extra_options={"CalibPercentile": calib[1]["percentile"]}
+                                if "percentile" in calib[1] else None)
             with atomic_path(target) as tmp:
-                _dynamic_fc(static, tmp, Path(tmp_dir) / f"stage{k}_matmul.onnx")
+                if dynamic_fc:
+                    _dynamic_fc(static, tmp, Path(tmp_dir) / f"stage{k}_matmul.onnx")
+                else:
+                    tmp.write_bytes(static.read_bytes())
             written.append(target)
     meta_path = out_dir / "export.json"
     meta: dict[str, Any] = json.loads(meta_path.read_text(encoding="utf-8"))
     meta["int8"] = {"weights_sha256": _weights_digest(run), "samples": used, "n": len(used),
-                    "format": "QDQ, per-channel QInt8 weights, QUInt8 activations (MinMax); "
-                              f"fully connected layers of at least {FC_INT8_MIN_BYTES} bytes "
-                              "of weights as dynamically quantised MatMul (per-channel QInt8 "
-                              "weights), the others (the heads) in float"}
+                    "method": method,
+                    "float_nodes": {str(k): v for k, v in float_nodes.items() if v},
+                    "dynamic_fc": dynamic_fc,
+                    "format": f"QDQ, per-channel QInt8 weights, QUInt8 activations ({method}); "
+                              + (f"fully connected layers of at least {FC_INT8_MIN_BYTES} bytes "
+                                 "of weights as dynamically quantised MatMul (per-channel QInt8 "
+                                 "weights), the others (the heads) in float" if dynamic_fc else
+                                 "fully connected layers in float")
+                              + ("; in float: " + ", ".join(
+                                  f"stage {k} {n}" for k, v in sorted(float_nodes.items())
+                                  for n in v) if any(float_nodes.values()) else "")}
     atomic_write_json(meta_path, meta)
     return [*written, meta_path]
 

@@ -214,10 +214,10 @@ def _record(run: RunFolder, check: dict[str, Any]) -> None:
 
 
 def make_int8(run_dir: str | Path, data: list[str | Path] | None = None, n: int = 64,
-              check: bool = True) -> dict[str, Any]:
+              check: bool = True, **quantize: Any) -> dict[str, Any]:
     """Quantise the run (:func:`posevox.runtime.quantize.quantize_run` on ``n`` training
-    samples of ``data``, default the run's datasets) and, with ``check``, check the INT8 graphs
-    on the run's validation split (:func:`check_int8`).
+    samples of ``data``, default the run's datasets; ``quantize``: its other options) and, with
+    ``check``, check the INT8 graphs on the run's validation split (:func:`check_int8`).
 
     Returns:
         ``written`` (the files), ``check`` (:func:`check_int8`'s result, or None) and
@@ -235,7 +235,7 @@ def make_int8(run_dir: str | Path, data: list[str | Path] | None = None, n: int 
         return {"written": [], "check": None, "line": (
             "no INT8 graphs: no validation split to check them on (posevox export RUN --onnx "
             "--int8 --no-check makes them unchecked)")}
-    written = quantize_run(run_dir, data, n)
+    written = quantize_run(run_dir, data, n, **quantize)
     res = None
     if check:
         try:
