@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
@@ -184,19 +185,35 @@ class NearestGrid:
         return dist, j
 
 
+@numba.njit(cache=True, nogil=True)
+def _near_nb(Q: NDArray[np.floating], x_m: float, y_m: float, reach_m: float
+             ) -> NDArray[np.float64]:
+    n = Q.shape[0]
+    out = np.empty((n, 3), np.float64)
+    k = 0
+    for i in range(n):
+        dx, dy = np.float64(Q[i, 0]) - x_m, np.float64(Q[i, 1]) - y_m
+        # the box first (the disc lies in it: hypot is at least either side); NaN fails every
+        # comparison; an infinite z is not a point
+        if not (abs(dx) <= reach_m and abs(dy) <= reach_m):
+            continue
+        x, y, z = np.float64(Q[i, 0]), np.float64(Q[i, 1]), np.float64(Q[i, 2])
+        if np.hypot(dx, dy) <= reach_m and np.isfinite(z) and np.isfinite(x) \
+                and np.isfinite(y):
+            out[k, 0], out[k, 1], out[k, 2] = x, y, z
+            k += 1
+    return out[:k]
+
+
 def _near(points_b: ArrayLike, x_m: float, y_m: float, reach_m: float) -> NDArray[np.float64]:
     """(M, 3) float64: the finite points of an (N, 3+) cloud within ``reach_m`` of (x_m, y_m)
-    in x, y. A box a little wider than the disc, in the cloud's own precision, finds the
-    candidates first (a real frame's workspace holds tens of thousands of points, a few
-    thousand of them near the object), then the disc is tested in float64 on those alone: the
-    same points as testing every one."""
+    in x, y, in one pass (a real frame's workspace holds tens of thousands of points, a few
+    thousand of them near the object; converting them all to float64 first cost more than the
+    test)."""
     Q = np.asarray(points_b)
-    slack = reach_m + 1e-4  # beyond float32 rounding of coordinates of a few metres
-    with np.errstate(invalid="ignore"):
-        box = np.flatnonzero((np.abs(Q[:, 0] - x_m) <= slack) & (np.abs(Q[:, 1] - y_m) <= slack))
-        P = Q[box, :3].astype(np.float64)
-        near = np.hypot(P[:, 0] - x_m, P[:, 1] - y_m) <= reach_m
-    return P[near & np.all(np.isfinite(P), axis=1)]
+    if Q.dtype not in (np.float32, np.float64):
+        Q = Q.astype(np.float64)
+    return _near_nb(np.ascontiguousarray(Q), float(x_m), float(y_m), float(reach_m))
 
 
 def _to_object(
