@@ -220,3 +220,36 @@ def test_a_shape_the_same_both_ways_round_says_nothing() -> None:
         assert not ref.check_turned(P, truth[0], truth[1], yaw, c, CAMERA_B).turned_fits_better
     few = ref.check_turned(P[:20], *truth, c, CAMERA_B)
     assert not few.turned_fits_better and few.note.startswith("not checked")
+
+
+def test_the_facing_search_and_the_near_points_are_the_plain_ones() -> None:
+    """The nearest facing point found from the nearest point first (the k nearest only where it
+    faces away) is the first facing one of the k nearest; the points near an estimate found in
+    one pass are those of the plain float64 test."""
+    from posevox.runtime.refine import _near, _query_facing
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.05, 0.05, (4000, 3))
+    normals = rng.normal(size=(4000, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    tree = cKDTree(pts)
+    q = rng.uniform(-0.06, 0.06, (3000, 3))
+    cam = np.array([0.3, -0.2, 0.4])
+    d, j = tree.query(q, k=8, distance_upper_bound=0.008)
+    ok = np.isfinite(d) & (np.einsum("nkc,nkc->nk", normals[np.where(np.isfinite(d), j, 0)],
+                                     cam - q[:, None, :]) > 0)
+    first = ok.argmax(axis=1)
+    found = ok[np.arange(len(q)), first]
+    want_d = np.where(found, d[np.arange(len(q)), first], np.inf)
+    want_j = np.where(found, j[np.arange(len(q)), first], len(pts))
+    got_d, got_j = _query_facing(tree, q, 0.008, normals, cam)
+    assert (~found & np.isfinite(d[:, 0])).any() and found.any()  # both branches taken
+    assert np.array_equal(got_d, want_d) and np.array_equal(got_j, want_j)
+
+    cloud = rng.uniform(0, 1, (20000, 6)).astype(np.float32)
+    cloud[rng.random(20000) < 0.1, rng.integers(0, 3)] = np.nan
+    for x, y, r in ((0.5, 0.5, 0.1), (0.05, 0.9, 0.3), (2.0, 2.0, 0.1)):
+        P = cloud[:, :3].astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            keep = (np.hypot(P[:, 0] - x, P[:, 1] - y) <= r) & np.isfinite(P).all(axis=1)
+        assert np.array_equal(_near(cloud, x, y, r), P[keep])
