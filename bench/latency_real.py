@@ -7,9 +7,11 @@ stage named, the read and the sinks included, for one run and for the README's r
   - ``ycbv``: a folder of copies (symbolic links) of one real Asus Xtion frame of a cluttered
     table (``--ycbv-frame``, default ``../shared/real/ycbv_dev/0001_000001``: its
     ``scene.ply``, 297,644 points, and ``calib.yaml``), as ``posevox run --source DIR`` reads it;
-  - ``realsense``: the RealSense D435 captures (``--realsense``, default
-    ``../shared/real/realsense_tabletop/*.npz``: ``rgb``, ``depth_m``, ``K``), in turn, with
-    ``T_c2b`` from a table-plane fit of the first (``posevox calibrate plane``'s fit);
+  - ``realsense``: a folder of copies of one RealSense D435 capture (``--realsense``, default
+    ``../shared/real/realsense_tabletop``; ``--realsense-capture``, default ``mustard``, or
+    ``all`` of them in turn: taken from other camera poses, each is then re-levelled afresh),
+    ``rgb``, ``depth_m``, ``K``, with ``T_c2b`` from a table-plane fit of the first
+    (``posevox calibrate plane``'s fit);
   - ``bag``: a ROS 1 bag another tool wrote: written here with rosbags' own writer, not
     posevox's, in the iai_kinect2 layout (``x``, ``y``, ``z`` float32, ``rgb`` a packed
     float32, 32-byte points with padding, LZ4 chunks): ``--bag-clouds`` distinct Kinect v2
@@ -93,23 +95,24 @@ def ycbv_source(work: Path, frame: Path, n: int) -> tuple[Path, Path]:
     return folder, calib
 
 
-def realsense_source(work: Path, captures: Path, n: int) -> tuple[Path, Path]:
-    """A folder of ``n`` links to the ``.npz`` captures in turn, and a calibration file with
-    ``T_c2b`` from a table-plane fit of the first capture."""
+def realsense_source(work: Path, captures: Path, n: int, which: str = "mustard"
+                     ) -> tuple[Path, Path]:
+    """A folder of ``n`` links to the ``.npz`` capture ``which`` (``all``: every capture in
+    turn), and a calibration file with ``T_c2b`` from a table-plane fit of the first."""
     from posevox.calibration.io import Calibration, save_calibration
     from posevox.calibration.plane import calibrate_plane
 
-    files = sorted(captures.glob("*.npz"))
+    files = sorted(captures.glob("*.npz") if which == "all" else captures.glob(f"{which}.npz"))
     if not files:
-        raise FileNotFoundError(f"{captures}: no .npz capture (see ../shared)")
-    folder = work / f"realsense_{n}"
+        raise FileNotFoundError(f"{captures}: no capture {which}.npz (see ../shared)")
+    folder = work / f"realsense_{which}_{n}"
     if not (folder / f"{n - 1:06d}.npz").exists():
         folder.mkdir(parents=True, exist_ok=True)
         for k in range(n):
             link = folder / f"{k:06d}.npz"
             if not link.exists():
                 link.symlink_to(files[k % len(files)].resolve())
-    calib = work / "realsense.yaml"
+    calib = work / f"realsense_{files[0].stem}.yaml"
     if not calib.exists():
         z = np.load(files[0])
         depth, K = z["depth_m"], z["K"]
@@ -403,7 +406,7 @@ def specs(args: argparse.Namespace) -> list[dict[str, Any]]:
             path, calib = ycbv_source(args.work, args.ycbv_frame, n)
             runs, topic = {"one": args.one, "cell": args.cell}, None
         elif source == "realsense":
-            path, calib = realsense_source(args.work, args.realsense, n)
+            path, calib = realsense_source(args.work, args.realsense, n, args.realsense_capture)
             runs, topic = {"one": args.one, "cell": args.cell}, None
         else:
             path, calib = foreign_bag(args.work, args.bag_clouds, max(n, args.bag_clouds))
@@ -425,6 +428,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--configs", nargs="+", default=["one", "cell"], choices=["one", "cell"])
     ap.add_argument("--ycbv-frame", type=Path, default=YCBV_FRAME)
     ap.add_argument("--realsense", type=Path, default=REALSENSE)
+    ap.add_argument("--realsense-capture", default="mustard",
+                    help="the capture repeated (its stem), or 'all' in turn (default mustard)")
     ap.add_argument("--bag-clouds", type=int, default=56, help="distinct clouds in the bag")
     ap.add_argument("--work", type=Path, default=Path("out/bench/latency_real"))
     ap.add_argument("--frames", type=int, default=60, help="frames per measurement")

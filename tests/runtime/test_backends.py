@@ -136,7 +136,10 @@ def test_int8_graphs_agree_with_the_float_ones(run_dir: Path,
     assert main(["export", str(run_dir), "--onnx"]) == 0
     with pytest.raises(RunError, match="--int8"):
         Estimator.load(run_dir, backend="onnx-int8")
-    assert main(["export", str(run_dir), "--onnx", "--int8", "--calib-samples", "8"]) == 0
+    # unchecked (auto serves them): a 1-epoch run's answers jump between far peaks, and the
+    # check's error medians with them (tests/training/test_int8.py checks the check)
+    assert main(["export", str(run_dir), "--onnx", "--int8", "--calib-samples", "8",
+                 "--no-check"]) == 0
     assert int8_current(RunFolder.open(run_dir))
     ops = {n.op_type for n in onnx.load(str(run_dir / "onnx" / INT8_GRAPHS[2])).graph.node}
     assert "Gemm" not in ops and "MatMulInteger" in ops and "QuantizeLinear" in ops, ops
