@@ -27,8 +27,11 @@ stage named, the read and the sinks included, for one run and for the README's r
   workspace_voxels, stage1, crop_voxels, stage2, refine), ``unnamed``: the line's ``total``
   less the stages it names, ``sinks``: the sinks' writes, ``chain``: ``total`` less the read,
   and ``in_all``: the loop's time from one frame to the next (read, chain, sinks and
-  ``run_source``'s own), in wall time and (``--clock cpu``) in the thread's CPU time; the
-  median and the 95th percentile over the frames after the first, then the median over rounds.
+  ``run_source``'s own), in wall time and (``--clock cpu``) in the thread's CPU time, and
+  ``all_cpu``: the process's CPU time over the loop (every thread); the median and the 95th
+  percentile over the frames after the first, then the median over rounds. ``--prefetch 2``
+  reads one frame ahead in a thread as ``posevox run`` does (the read then overlaps the chain:
+  ``read`` is the wait for the next frame, and ``in_all`` and ``all_cpu`` tell the rest).
 * **Before and after** (``--before-src DIR``): the same measurement with another tree's
   ``src`` (e.g. a worktree of the commit before), interleaved round by round with this tree's.
 * **Limits** (``--limits``): what each stage cannot go below on this core
@@ -68,7 +71,7 @@ REALSENSE = SHARED / "real" / "realsense_tabletop"
 BAG_TOPIC = "/kinect2/sd/points"
 SOURCES = ("ycbv", "realsense", "bag")
 STAGES = ("read", "to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2",
-          "refine", "unnamed", "sinks", "chain", "in_all")
+          "refine", "unnamed", "sinks", "chain", "in_all", "all_cpu")
 NAMED = ("read", "to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2",
          "refine", "turn_check")
 
@@ -78,17 +81,23 @@ NAMED = ("read", "to_base", "level", "workspace_voxels", "stage1", "crop_voxels"
 # ------------------------------------------------------------------------------------------
 
 
+def _links(folder: Path, files: list[Path], n: int) -> Path:
+    """``folder`` holding ``n`` numbered links to ``files`` in turn (made once)."""
+    suffix = files[0].suffix
+    if not (folder / f"{n - 1:06d}{suffix}").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        for k in range(n):
+            link = folder / f"{k:06d}{suffix}"
+            if not link.exists():
+                link.symlink_to(files[k % len(files)].resolve())
+    return folder
+
+
 def ycbv_source(work: Path, frame: Path, n: int) -> tuple[Path, Path]:
     """A folder of ``n`` links to ``frame``'s ``scene.ply`` and its calibration file."""
     if not (frame / "scene.ply").is_file() or not (frame / "calib.yaml").is_file():
         raise FileNotFoundError(f"{frame}: no scene.ply and calib.yaml (see ../shared)")
-    folder = work / f"ycbv_{frame.name}_{n}"
-    if not (folder / f"{n - 1:06d}.ply").exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        for k in range(n):
-            link = folder / f"{k:06d}.ply"
-            if not link.exists():
-                link.symlink_to((frame / "scene.ply").resolve())
+    folder = _links(work / f"ycbv_{frame.name}_{n}", [frame / "scene.ply"], n)
     calib = work / f"ycbv_{frame.name}.yaml"
     if not calib.exists():
         shutil.copyfile(frame / "calib.yaml", calib)
@@ -105,13 +114,7 @@ def realsense_source(work: Path, captures: Path, n: int, which: str = "mustard"
     files = sorted(captures.glob("*.npz") if which == "all" else captures.glob(f"{which}.npz"))
     if not files:
         raise FileNotFoundError(f"{captures}: no capture {which}.npz (see ../shared)")
-    folder = work / f"realsense_{which}_{n}"
-    if not (folder / f"{n - 1:06d}.npz").exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        for k in range(n):
-            link = folder / f"{k:06d}.npz"
-            if not link.exists():
-                link.symlink_to(files[k % len(files)].resolve())
+    folder = _links(work / f"realsense_{which}_{n}", files, n)
     calib = work / f"realsense_{files[0].stem}.yaml"
     if not calib.exists():
         z = np.load(files[0])
@@ -211,7 +214,8 @@ class _TimedSink:
         self.sink.close()
 
 
-def frame_row(ms: dict[str, float], sinks_ms: float, loop_ms: float) -> dict[str, float]:
+def frame_row(ms: dict[str, float], sinks_ms: float, loop_ms: float,
+              all_cpu_ms: float = float("nan")) -> dict[str, float]:
     """One frame's figures from its line's ``ms`` (one run or ensemble in the chain): the named
     stages, ``unnamed`` (the line's ``total`` less them), ``sinks``, ``chain`` (``total`` less
     the read) and ``in_all`` (the loop's time, frame to frame)."""
@@ -221,6 +225,7 @@ def frame_row(ms: dict[str, float], sinks_ms: float, loop_ms: float) -> dict[str
     row["sinks"] = sinks_ms
     row["chain"] = total - row["read"]
     row["in_all"] = loop_ms
+    row["all_cpu"] = all_cpu_ms
     return row
 
 
@@ -245,27 +250,29 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
     sink: Any = _TimedSink(JsonlSink(args.lines))  # a Sink by its methods
     rows: list[dict[str, float]] = []
     answers: list[dict[str, Any]] = []
-    last = [time.perf_counter()]
+    last = [time.perf_counter(), time.process_time()]
 
     def on_frame(frame: Any, ans: Any) -> None:
-        now = time.perf_counter()
-        rows.append(frame_row(ans[0].ms, sink.last_ms, (now - last[0]) * 1e3))
+        now, cpu = time.perf_counter(), time.process_time()
+        rows.append(frame_row(ans[0].ms, sink.last_ms, (now - last[0]) * 1e3,
+                              (cpu - last[1]) * 1e3))
         p = ans[0].prediction
         answers.append({"ok": ans[0].skipped is None, "skipped": ans[0].skipped,
                         "x_m": None if p is None else p.x_m, "y_m": None if p is None else p.y_m,
                         "yaw_deg": None if p is None else p.yaw_deg,
                         "confidence": None if p is None else p.confidence,
                         "n_points": None if p is None else p.n_points})
-        last[0] = time.perf_counter()
+        last[0], last[1] = time.perf_counter(), time.process_time()
 
-    summary = run_source(chain, source, [sink], max_frames=args.frames, prefetch_depth=0,
-                         on_frame=on_frame)
+    summary = run_source(chain, source, [sink], max_frames=args.frames,
+                         prefetch_depth=args.prefetch, on_frame=on_frame)
     est = chain.runs[0][1]
     steady = rows[1:]
     keys = list(rows[0]) if rows else []
     return {
         "source": args.source_name, "config": args.config, "variant": args.variant,
-        "clock": args.clock, "backend": est.backend, "frames": summary.frames,
+        "clock": args.clock if not args.prefetch else f"{args.clock}+prefetch",
+        "backend": est.backend, "frames": summary.frames,
         "load_s": round(t_loaded - t_start, 3), "first_frame_ms": rows[0] if rows else {},
         "median_ms": {k: round(statistics.median(r[k] for r in steady), 4) for k in keys},
         "p95_ms": {k: round(lat._q([r[k] for r in steady], 95), 4) for k in keys},
@@ -274,14 +281,17 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_child(spec: dict[str, Any], variant: str, clock: str, frames: int, work: Path,
-              src: Path | None, all_stages: bool, backend: str = "auto") -> Any:
+              src: Path | None, all_stages: bool, backend: str = "auto", prefetch: int = 0
+              ) -> Any:
     """:func:`child` in a fresh interpreter (``src``: another tree's sources)."""
-    lines = work / "lines" / f"{spec['source']}_{spec['config']}_{variant}_{clock}.jsonl"
+    lines = work / "lines" / (f"{spec['source']}_{spec['config']}_{variant}_{clock}"
+                              f"{prefetch}.jsonl")
     lines.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, __file__, "--child", "--source-path", str(spec["path"]),
            "--source-name", spec["source"], "--calib", str(spec["calib"]), "--run-path",
            str(spec["run"]), "--config", spec["config"], "--variant", variant, "--clock", clock,
-           "--frames", str(frames), "--lines", str(lines), "--backend", backend]
+           "--frames", str(frames), "--lines", str(lines), "--backend", backend,
+           "--prefetch", str(prefetch)]
     if spec.get("topic"):
         cmd += ["--topic", spec["topic"]]
     if spec["refine"]:
@@ -332,8 +342,10 @@ def source_limits(spec: dict[str, Any], rates: dict[str, Any], n: int = 5) -> di
 
 
 def _frame_bytes(frame: Any, spec: dict[str, Any]) -> float:
-    if frame.message is not None and getattr(frame.message, "data", None) is not None:
-        return float(len(frame.message.data))
+    """The bytes a frame's read must at least move: the decompressed message of the bag
+    (32-byte points, :func:`iai_kinect2_message`), else the frame's file."""
+    if spec["source"] == "bag":
+        return 32.0 * len(frame.cloud.points)
     p = Path(spec["path"])
     if p.is_dir():
         files = sorted(q for q in p.iterdir() if q.suffix in (".ply", ".npz", ".pcd"))
@@ -439,6 +451,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="also measure with this src tree (the code before), side by side")
     ap.add_argument("--backend", default="auto", choices=["auto", "onnx", "onnx-int8"],
                     help="the nets' backend (default auto, as posevox run)")
+    ap.add_argument("--prefetch", type=int, nargs="+", default=[0], metavar="N",
+                    help="frames read ahead in a thread: 0 in turn (the read its own stage), 2 "
+                    "as posevox run (the read overlaps the chain; in_all and all_cpu tell)")
     ap.add_argument("--all-stages", action="store_true",
                     help="stage 2 on every frame (posevox run --all-stages)")
     ap.add_argument("--limits", action="store_true", help="each stage beside its limit")
@@ -454,7 +469,7 @@ def _parser() -> argparse.ArgumentParser:
 def main() -> None:
     args = _parser().parse_args()
     if args.child:
-        args.clock = args.clock[0]
+        args.clock, args.prefetch = args.clock[0], args.prefetch[0]
         args.source, args.run = args.source_path, args.run_path
         print(json.dumps(child(args)))
         return
@@ -464,15 +479,15 @@ def main() -> None:
     variants = [("after", None)] + ([("before", args.before_src)] if args.before_src else [])
     results = []
     for rnd in range(args.rounds):
-        for clock in args.clock:
+        for clock, pre in [(c, p) for c in args.clock for p in args.prefetch]:
             for spec in todo:
                 # before and after alternate, their order swapped every round
                 for variant, src in (variants if rnd % 2 == 0 else variants[::-1]):
                     r = run_child(spec, variant, clock, args.frames, args.work, src,
-                                  args.all_stages, args.backend)
+                                  args.all_stages, args.backend, pre)
                     r["round"] = rnd
                     results.append(r)
-                    print(f"round {rnd} {clock} {spec['source']} {spec['config']} {variant}: "
+                    print(f"round {rnd} {r['clock']} {spec['source']} {spec['config']} {variant}: "
                           f"chain {r['median_ms']['chain']:.2f} ms, in all "
                           f"{r['median_ms']['in_all']:.2f} ms (load {r['loadavg'][0]:.1f})",
                           file=sys.stderr)

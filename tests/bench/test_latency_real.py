@@ -86,7 +86,7 @@ def _child(tiny: dict[str, Path], source: Path, calib: Path, topic: str | None,
            clock: str = "wall") -> dict[str, Any]:
     args = argparse.Namespace(
         clock=clock, source=str(source), topic=topic, calib=calib, run=str(tiny["run"]),
-        refine=False, all_stages=True, backend="auto",
+        refine=False, all_stages=True, backend="auto", prefetch=0,
         lines=tiny["base"] / f"lines_{source.name}.jsonl", frames=4, source_name=source.name,
         config="one", variant="after")
     return lr.child(args)

@@ -167,10 +167,11 @@ def _features_nb(
     return feats
 
 
-TABLE_CELLS_PER_POINT = 256
+TABLE_CELLS_PER_POINT = 128
 """:func:`voxelise_sparse` sorts the points' keys where a grid has more than this many cells
 per point, else it fills a table over the grid's cells (clearing it costs about what sorting
-that many points does: measured crossing at 700-800 points on the 200,000-cell workspace)."""
+that many points does: alone, the two crossed at 700-800 points on the 200,000-cell workspace;
+in the live chain on the lab's 700-point workspaces the table was 0.04 ms slower a grid)."""
 
 
 def voxelise_sparse(
