@@ -22,14 +22,16 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
 # torch is pinned to the CPU wheel first so that pip does not fetch a CUDA build for the range.
+# The user install has ONNX Runtime (the onnx extra): `posevox train` then writes and checks the
+# INT8 graphs, and `posevox run` serves them at the speed the README gives.
 $(STAMP): pyproject.toml | $(BIN)/python sysdeps
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0 || $(BIN)/pip install -q torch
-	$(BIN)/pip install -q -e ".[ros]"
+	$(BIN)/pip install -q -e ".[ros,onnx]"
 	touch $@
 
 $(DEVSTAMP): $(STAMP)
-	$(BIN)/pip install -q -e ".[dev,ros]"
+	$(BIN)/pip install -q -e ".[dev,ros,onnx]"
 	touch $@
 
 demo: $(STAMP)

@@ -251,6 +251,18 @@ def test_split_errors(run: Path, work: Path, key: str) -> dict[str, Any] | None:
             "within_1cm_5deg": res["within_1cm_5deg"], "flip_share": res["flip_share"]}
 
 
+def _zoo_run(runs: Path | None, work: Path, key: str) -> Path | str:
+    """The object's zoo run: ``runs/KEY_run`` where ``--runs`` is given (or why it is not
+    there), else built or reused under ``work/zoo``."""
+    if runs is None:
+        return Path(zoo.object_entry(work / "zoo", key)["run"])
+    run = runs / f"{key}_run"
+    marker = run / "zoo.json"
+    if not marker.exists() or not json.loads(marker.read_text()).get("done"):
+        return f"{run}: not a finished zoo run"
+    return run
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, help="a zoo folder with finished <object>_run folders")
@@ -295,14 +307,10 @@ def main() -> None:
         if tag and key not in YCB_TEACH:
             results[key] = {"skipped": f"{key}: its packaged strategies are the Panda hand's"}
             continue
-        if args.runs is not None:
-            run = args.runs / f"{key}_run"
-            marker = run / "zoo.json"
-            if not marker.exists() or not json.loads(marker.read_text()).get("done"):
-                results[key] = {"skipped": f"{run}: not a finished zoo run"}
-                continue
-        else:
-            run = Path(zoo.object_entry(work / "zoo", key)["run"])
+        run = _zoo_run(args.runs, work, key)
+        if isinstance(run, str):
+            results[key] = {"skipped": run}
+            continue
         if key in YCB_TEACH:
             sfile = teach_in_cell(key, obj, work / f"strategies{tag}" / f"{key}.yaml", work,
                                   args.robot)

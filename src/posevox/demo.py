@@ -1,8 +1,13 @@
-"""The main job on the simulated lab: generate, look, train, evaluate, predict on a new scene.
+"""The main job on the simulated lab: generate, look, train, evaluate, predict on a new scene,
+then serve the run live as ``posevox run`` does.
 
 ``make demo`` runs :func:`run_demo` with its defaults. Every step writes into one folder and is
 resumable: a second run reuses the dataset and the trained run it finds there (they are checked to
-match the config) instead of redoing them.
+match the config) instead of redoing them. After training, the run's INT8 graphs are made and
+checked as ``posevox train`` makes them (where ONNX Runtime is installed: ``make demo`` installs
+the ``onnx`` extra), so that the last step, the live chain on the lab's camera
+(``posevox run RUN --source sim:OBJECT``), is served as the README measures it; it says which
+backend served.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ class DemoConfig:
         epochs: overrides both stages' epochs (None = the preset's).
         markers: the MoCap markers are on the object (the paper's marked object).
         n_scenes: fresh scenes (never seen in training) to predict on at the end.
+        n_live: frames of the lab's camera the live chain answers at the end (``posevox run``).
     """
 
     object: str = "watering_pot"
@@ -44,6 +50,7 @@ class DemoConfig:
     epochs: int | None = None
     markers: bool = True
     n_scenes: int = 3
+    n_live: int = 5
 
     def __post_init__(self) -> None:
         if self.n < 10:
@@ -52,6 +59,8 @@ class DemoConfig:
             raise ConfigError(f"demo: epochs must be >= 1, got {self.epochs}")
         if self.n_scenes < 0:
             raise ConfigError(f"demo: n_scenes must be >= 0, got {self.n_scenes}")
+        if self.n_live < 0:
+            raise ConfigError(f"demo: n_live must be >= 0, got {self.n_live}")
 
 
 def _say(msg: str) -> None:
@@ -62,13 +71,15 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, progress: bool = True) -> dict
     """Run the whole chain on the simulated lab and return a summary (also OUT/demo.json).
 
     Steps: generate ``cfg.n`` samples of ``cfg.object`` (OUT/data), draw six of them
-    (OUT/samples.png), train both stages (OUT/run), evaluate on the test split with the paper's
-    Table I metrics (printed beside the paper's row), and predict on ``cfg.n_scenes`` fresh scenes.
+    (OUT/samples.png), train both stages (OUT/run) and make its INT8 graphs as ``posevox train``
+    does, evaluate on the test split with the paper's Table I metrics (printed beside the
+    paper's row), predict on ``cfg.n_scenes`` fresh scenes, and answer ``cfg.n_live`` frames of
+    the lab's camera with the live chain, as ``posevox run OUT/run --source sim:OBJECT`` does
+    (OUT/run.jsonl), saying which backend served.
     """
     from posevox.lab.generate import GenerateConfig, generate_dataset
-    from posevox.lab.lab import Lab, LabConfig
+    from posevox.lab.lab import LabConfig
     from posevox.runs import RUN_FILES
-    from posevox.runtime import Estimator
     from posevox.training.evaluate import evaluate, format_table
     from posevox.training.train import train
     from posevox.viz.show import show_dataset
@@ -83,33 +94,77 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, progress: bool = True) -> dict
     gen = GenerateConfig(lab=lab_cfg, n=cfg.n, seed=cfg.seed)
     data = root / "data"
     mode = "resume" if (data / "dataset.json").exists() else "new"
-    _say(f"1/5 generating {cfg.n} samples of '{cfg.object}' in {data} ({mode})")
+    _say(f"1/6 generating {cfg.n} samples of '{cfg.object}' in {data} ({mode})")
     t = time.perf_counter()
     generate_dataset(gen, data, mode=mode, progress=progress)
     timings["generate_s"] = time.perf_counter() - t
 
     picture = show_dataset(data, samples=6, out=root / "samples.png", seed=cfg.seed)
-    _say(f"2/5 a picture of six samples: {picture}")
+    _say(f"2/6 a picture of six samples: {picture}")
 
     run = root / "run"
     t = time.perf_counter()
     if all((run / f).exists() for f in RUN_FILES):
-        _say(f"3/5 reusing the finished run in {run}")
+        _say(f"3/6 reusing the finished run in {run}")
     else:
-        _say(f"3/5 training the '{cfg.preset}' preset into {run}")
+        _say(f"3/6 training the '{cfg.preset}' preset into {run}")
         train(
             data, run, preset=cfg.preset, epochs=cfg.epochs, seed=cfg.seed,
             resume=run.exists(), progress=progress,
         )
+    int8_line = _int8(run)
+    _say(int8_line)
     timings["train_s"] = time.perf_counter() - t
 
-    _say("4/5 evaluating on the test split (the paper's Table I metrics)")
+    _say("4/6 evaluating on the test split (the paper's Table I metrics)")
     result = evaluate(run, data, "test", progress=progress)
     print(format_table(result), flush=True)
 
-    _say(f"5/5 predicting on {cfg.n_scenes} fresh scenes (seed {cfg.seed + 1}, never trained on)")
+    _say(f"5/6 predicting on {cfg.n_scenes} fresh scenes (seed {cfg.seed + 1}, never trained on)")
+    scenes = _fresh_scenes(cfg, run, replace(lab_cfg, markers=False))
+    live = _serve(cfg, run, root / "run.jsonl") if cfg.n_live else None
+    timings["total_s"] = time.perf_counter() - t0
+    summary = {
+        "config": config_to_dict(cfg),
+        "evaluation": result,
+        "fresh_scenes": scenes,
+        "int8": int8_line,
+        "live": live,
+        "timings": timings,
+        "files": {"data": str(data), "run": str(run), "samples_png": str(picture)},
+    }
+    atomic_write_json(root / "demo.json", summary)
+    _say(f"done in {timings['total_s']:.0f} s; summary in {root / 'demo.json'}")
+    return json.loads(json.dumps(summary))
+
+
+def _int8(run: Path) -> str:
+    """The run's INT8 graphs made and checked on its validation split, as ``posevox train``
+    makes them (kept where current ones are there); the line saying how they did, or why there
+    are none (ONNX Runtime missing: then ``posevox run`` serves torch)."""
+    from posevox.errors import PoseVoxError
+    from posevox.runs import RunFolder
+    from posevox.runtime.backends import int8_current
+    from posevox.training.int8 import int8_unavailable, make_int8
+
+    why = int8_unavailable(run)
+    if why is not None:
+        return f"no INT8 graphs: {why}"
+    if int8_current(RunFolder.open(run)):
+        return f"INT8 graphs of the current weights already in {run / 'onnx'}"
+    try:
+        return str(make_int8(run)["line"])
+    except PoseVoxError as err:
+        return f"no INT8 graphs: {err} (posevox run serves the float graphs)"
+
+
+def _fresh_scenes(cfg: DemoConfig, run: Path, lab_cfg: Any) -> list[dict[str, Any]]:
+    """The run's estimate on ``cfg.n_scenes`` new lab scenes (seed + 1), each printed."""
+    from posevox.lab.lab import Lab
+    from posevox.runtime import Estimator
+
     est = Estimator.load(run)
-    lab = Lab(replace(lab_cfg, markers=False), seed=cfg.seed + 1)
+    lab = Lab(lab_cfg, seed=cfg.seed + 1)
     scenes = []
     for k in range(cfg.n_scenes):
         s = lab.sample(np.random.default_rng([cfg.seed + 1, 10_000 + k]))
@@ -130,14 +185,37 @@ def run_demo(cfg: DemoConfig, out: str | Path, *, progress: bool = True) -> dict
             f"{p.threshold:.2f}) | error {err_xy_cm:.2f} cm, {err_yaw:.1f} deg, {ms:.0f} ms",
             flush=True,
         )
-    timings["total_s"] = time.perf_counter() - t0
-    summary = {
-        "config": config_to_dict(cfg),
-        "evaluation": result,
-        "fresh_scenes": scenes,
-        "timings": timings,
-        "files": {"data": str(data), "run": str(run), "samples_png": str(picture)},
-    }
-    atomic_write_json(root / "demo.json", summary)
-    _say(f"done in {timings['total_s']:.0f} s; summary in {root / 'demo.json'}")
-    return json.loads(json.dumps(summary))
+    return scenes
+
+
+def _serve(cfg: DemoConfig, run: Path, lines: Path) -> dict[str, Any]:
+    """``posevox run RUN --source sim:OBJECT --frames N --out LINES`` through the library (the
+    chain as the command builds it by default: ``auto`` backend, stage 1's rule-out, the bench
+    fit kept for 30 frames); which backend served and the chain's median time a frame."""
+    from posevox.runtime.chain import Chain
+    from posevox.runtime.inputs import open_input
+    from posevox.runtime.level_reuse import LevelReuse
+    from posevox.runtime.live import run_source
+    from posevox.runtime.sinks import JsonlSink
+
+    command = (f"posevox run {run} --source sim:{cfg.object} --frames {cfg.n_live} "
+               f"--seed {cfg.seed + 2} --out {lines}")
+    _say(f"6/6 the live chain on the lab's camera: {command}")
+    source = open_input(f"sim:{cfg.object}", sim_frames=cfg.n_live, seed=cfg.seed + 2)
+    chain = Chain.load([str(run)], source.T_c2b, level_reuse=LevelReuse(every=30),
+                       rule_out=True)
+    ms: list[float] = []
+    summary = run_source(chain, source, [JsonlSink(lines)], max_frames=cfg.n_live,
+                         on_frame=lambda _f, answers: ms.extend(
+                             a.ms["total"] for a in answers if "total" in a.ms))
+    backend = chain.runs[0][1].backend
+    served = {"onnx-int8": "ONNX Runtime, the INT8 graphs", "onnx": "ONNX Runtime, float",
+              "torch": "torch (install the onnx extra for the INT8 graphs)"}.get(backend, backend)
+    warm = ms[1:] if len(ms) > 1 else ms  # the first frame also starts the sessions
+    median = float(np.median(warm)) if warm else float("nan")
+    answered = summary.answers - sum(summary.skipped.values())
+    print(f"  served by {backend} ({served}): {summary.frames} frames, {answered} answered, "
+          f"median {median:.1f} ms a frame after the first (the chain's own time); lines in "
+          f"{lines}", flush=True)
+    return {"command": command, "backend": backend, "frames": summary.frames,
+            "answered": answered, "median_ms": round(median, 2), "lines": str(lines)}

@@ -29,6 +29,9 @@ def register(sub: Any) -> None:
     p.add_argument("--markers", action=argparse.BooleanOptionalAction, default=True,
                    help="the MoCap markers are on the object (default: on)")
     p.add_argument("--scenes", type=int, default=3, help="fresh scenes to predict on")
+    p.add_argument("--live", type=int, default=5, metavar="N",
+                   help="frames of the lab's camera the live chain answers at the end, as "
+                   "posevox run --source sim:OBJECT does (default 5; 0: none)")
     p.set_defaults(func=_run)
 
 
@@ -37,7 +40,7 @@ def _run(args: argparse.Namespace) -> int:
 
     cfg = DemoConfig(
         object=args.object, n=args.n, seed=args.seed, preset=args.preset, epochs=args.epochs,
-        markers=args.markers, n_scenes=args.scenes,
+        markers=args.markers, n_scenes=args.scenes, n_live=args.live,
     )
     run_demo(cfg, args.out)
     return 0
