@@ -1,10 +1,14 @@
 """The grasp as a ROS user takes it: ``posevox run --grasp --out-bag`` writes each planned grasp
 beside the pose (PoseStamped of T_g2r in the robot frame, JointState of the joint solution),
-read back here from the bag and checked against the plan and the robot."""
+read back here from the bag and checked against the plan and the robot; ``posevox ros-node
+--grasp`` publishes the same on a real roscore (skipped where ROS 1 is not installed)."""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -73,15 +77,7 @@ def _messages(bag: Path) -> dict[str, list[tuple[Any, int]]]:
 @pytest.mark.parametrize("fmt", ["ros1", "mcap"])
 def test_run_grasp_writes_the_plan_to_the_bag(run_dir: Path, tmp_path: Path, fmt: str) -> None:
     xarm = load_robot("xarm6")
-    T_c2b = camera_T_c2b()
-    T_b2r = invert(cell_placement(xarm).T_r2b)
-    rng = np.random.default_rng(1)
-    clouds = [PointCloud(scene_points_c(rng, x, y, yaw, T_c2b), stamp_ns=T0 + k * 10**8)
-              for k, (x, y, yaw) in enumerate([(0.45, 0.2, 30.0), (0.6, 0.3, 200.0)])]
-    src = tmp_path / ("in.bag" if fmt == "ros1" else "in")
-    write_bag_clouds(src, TOPIC, clouds, fmt=fmt)
-    calib = tmp_path / "calib.yaml"
-    calib.write_text(yaml.safe_dump({"T_c2b": T_c2b.tolist(), "T_b2r": T_b2r.tolist()}))
+    src, calib, T_b2r = _bag_and_calib(tmp_path, fmt)
     out_bag = tmp_path / ("out.bag" if fmt == "ros1" else "out")
     lines = tmp_path / "lines.jsonl"
     assert main(["run", f"box={run_dir}", "--source", str(src), "--calib", str(calib),
@@ -114,3 +110,76 @@ def test_run_grasp_writes_the_plan_to_the_bag(run_dir: Path, tmp_path: Path, fmt
     # the Panda's own strategies are not these: the same command for it is refused
     assert main(["run", f"box={run_dir}", "--source", str(src), "--calib", str(calib),
                  "--grasp", "--quiet"]) == 2
+
+
+def _bag_and_calib(tmp_path: Path, fmt: str) -> tuple[Path, Path, np.ndarray]:
+    """A recording of two clouds of the box and a calibration with the xArm6's T_b2r."""
+    T_c2b = camera_T_c2b()
+    T_b2r = invert(cell_placement(load_robot("xarm6")).T_r2b)
+    rng = np.random.default_rng(1)
+    clouds = [PointCloud(scene_points_c(rng, x, y, yaw, T_c2b), stamp_ns=T0 + k * 10**8)
+              for k, (x, y, yaw) in enumerate([(0.45, 0.2, 30.0), (0.6, 0.3, 200.0)])]
+    src = tmp_path / ("in.bag" if fmt == "ros1" else "in")
+    write_bag_clouds(src, TOPIC, clouds, fmt=fmt)
+    calib = tmp_path / "calib.yaml"
+    calib.write_text(yaml.safe_dump({"T_c2b": T_c2b.tolist(), "T_b2r": T_b2r.tolist()}))
+    return src, calib, T_b2r
+
+
+def test_ros_node_publishes_the_plan(run_dir: Path, tmp_path: Path) -> None:
+    if shutil.which("roscore") is None:
+        pytest.skip("roscore is not installed (Debian: apt-get install ros-core)")
+    from posevox.errors import MissingExtraError
+    from posevox.runtime.ros1_node import import_rospy
+
+    try:
+        import_rospy()
+    except MissingExtraError as err:
+        pytest.skip(str(err))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
+    from test_ros1_node import _free_port, _wait_master
+
+    src, calib, _ = _bag_and_calib(tmp_path, "ros1")
+    lines = tmp_path / "lines.jsonl"  # what the chain plans offline on the same clouds
+    assert main(["run", f"box={run_dir}", "--source", str(src), "--calib", str(calib),
+                 "--grasp", "--robot", "xarm6", "--min-confidence", "0", "--out", str(lines),
+                 "--quiet"]) == 0
+    want = {r["stamp_ns"]: r["grasp"] for r in map(json.loads, lines.read_text().splitlines())}
+    port = _free_port()
+    uri = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "ROS_MASTER_URI": uri, "ROS_IP": "127.0.0.1",
+           "ROS_HOME": str(tmp_path / "ros"), "PYTHONPATH": os.pathsep.join(sys.path),
+           "PYTHONUNBUFFERED": "1"}
+    env.pop("ROS_HOSTNAME", None)
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        procs.append(subprocess.Popen(["roscore", "-p", str(port)], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        _wait_master(uri)
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "posevox", "ros-node", f"box={run_dir}", "--topic", "/cloud",
+             "--calib", str(calib), "--min-confidence", "0", "--grasp", "--robot", "xarm6"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        out = tmp_path / "got.json"
+        listener = subprocess.run(
+            [sys.executable, str(Path(__file__).with_name("ros1_grasp_listener.py")), str(src),
+             TOPIC, str(out), "box"], env=env, capture_output=True, text=True, timeout=3600)
+        assert listener.returncode == 0, listener.stderr[-3000:]
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=600)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    got = json.loads(out.read_text())
+    xarm = load_robot("xarm6")
+    assert set(map(int, got["poses"])) == set(want)
+    for stamp, g in want.items():
+        pose, js = got["poses"][str(stamp)], got["joints"][str(stamp)]
+        T_msg = T_from_Rt(Rotation.from_quat(pose["q_xyzw"]).as_matrix(), pose["xyz"])
+        np.testing.assert_allclose(T_msg, g["T_g2r"], atol=1e-6)
+        assert pose["frame_id"] == js["frame_id"] == "link_base"
+        assert js["name"] == list(xarm.arm_joints)
+        np.testing.assert_allclose(js["position"], g["q_grasp"], atol=1e-12)

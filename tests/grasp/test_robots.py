@@ -127,3 +127,29 @@ def test_the_xarm6_lifts_the_ring_in_the_cell(
     s = run_trials(cfg, tmp_path / "t", S, cell_cfg=cell_cfg, progress=False)
     assert s["successes"] == 1 and s["robot"] == "xarm6"
     assert s["gripper"] == "xarm6_parallel_tcp"
+
+
+def test_the_command_line_takes_a_robot(ring_mesh: Path, ring_strategies: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from posevox.cli.main import main
+
+    args = ["grasp-trials", str(tmp_path / "run"), "--object", str(ring_mesh), "--strategies",
+            str(ring_strategies), "--pose-noise", "0", "0", "--out", str(tmp_path / "g")]
+    assert main([*args, "--robot", "xarm6"]) == 2  # the Panda hand's strategies
+    err = capsys.readouterr().err.strip()
+    assert "not xarm6's 'xarm6_parallel_tcp'" in err and "\n" not in err
+    assert main([*args, "--robot", "ur5e"]) == 2
+    assert "packaged: franka_panda, kuka_iiwa, xarm6" in capsys.readouterr().err
+    # teaching with a robot file records the robot and its gripper
+    calib = tmp_path / "calib.yaml"
+    from posevox.calibration.io import Calibration, save_calibration
+
+    save_calibration(calib, Calibration(T_b2r=invert(cell_placement(load_robot("kuka_iiwa"))
+                                                     .T_r2b)))
+    out = tmp_path / "s.yaml"
+    assert main(["teach", "--object", str(ring_mesh), "--calib", str(calib), "--object-pose",
+                 "0.5", "0.25", "0", "--gripper-pose", "0.0", "-0.45", "0.1", "180", "0", "0",
+                 "--robot", "kuka_iiwa", "--out", str(out)]) == 0
+    assert "kuka_iiwa_parallel_tcp at" in capsys.readouterr().out
+    s = load_strategies(out)
+    assert (s.gripper, s.robot) == ("kuka_iiwa_parallel_tcp", "kuka_iiwa")
