@@ -31,11 +31,14 @@ one line naming it. A frame that cannot be read (a corrupt PLY in a folder, a me
 x/y/z fields, a truncated chunk) is yielded as a :class:`SourceFrame` with ``error`` set and no
 cloud, so that a live chain answers it as skipped and goes on.
 
-A half-written MCAP (what a killed recorder leaves: no summary, "File end magic is invalid") is
-read record by record with the ``mcap`` package where it is installed, up to the last whole
-message; without it the error says how to recover the file. An unindexed ROS 1 bag (``.bag.active``)
-needs ``rosbag reindex``, and a ROS 2 bag folder without ``metadata.yaml`` ``ros2 bag reindex``:
-the errors say so.
+A damaged recording is read for every cloud still in it (:mod:`posevox.sensing.recovery`): a ROS 1
+bag without its index (cut short: a killed ``rosbag record``, a full disk) chunk by chunk from its
+start, as ``rosbag reindex`` would; a half-written MCAP record by record with the ``mcap``
+package (without it the error says how to recover the file); a ROS 2 sqlite3 bag row by row. A
+chunk that does not decompress or parse, or a row that does not read, is skipped and reading
+goes on. The source's ``notes`` say each such thing once (where a file was cut, the skipped
+chunk's bag time span and message count), ``lost`` counts the clouds known lost and
+``damaged`` says that some were.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ import os
 import queue
 import re
 import threading
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +66,7 @@ from posevox.sensing.camera import Intrinsics
 from posevox.sensing.cloud import PointCloud
 from posevox.sensing.files import CLOUD_SUFFIXES, describe_error, read_cloud
 from posevox.sensing.images import read_rgbd_npz, read_rgbd_pair
+from posevox.sensing.recovery import BagMessage, RecoveredStream, open_stream
 
 __all__ = [
     "BagMessage",
@@ -77,24 +82,6 @@ __all__ = [
 
 _RGB_DIRS = ("rgb", "color", "colour")
 _IMAGE_SUFFIXES = (".png",)
-
-
-@dataclass(frozen=True)
-class BagMessage:
-    """One message of a recording as stored: what ``--out-bag`` copies unchanged.
-
-    Attributes:
-        topic, msgtype: the topic and its message type (``sensor_msgs/msg/PointCloud2``).
-        timestamp_ns: the recording's time of the message (bag time, not the header stamp).
-        rawdata: the serialised message (ROS 1 or CDR, as the recording holds it).
-        connection: the reader's connection (message definition, QoS), or None.
-    """
-
-    topic: str
-    msgtype: str
-    timestamp_ns: int
-    rawdata: bytes | memoryview
-    connection: Any = None
 
 
 @dataclass
@@ -135,7 +122,9 @@ class Source:
         passthrough: for recordings, called with every :class:`BagMessage` of the other topics,
             in recording order (``--out-bag`` sets it to copy them).
         notes: what the source had to work around, for the user (a half-written file read up to
-            its cut), filled while iterating.
+            its cut, a damaged chunk skipped), filled while iterating.
+        lost, damaged: frames known lost in damaged parts, and whether any part was (see the
+            properties).
     """
 
     kind = "source"
@@ -152,6 +141,16 @@ class Source:
     def __len__(self) -> int:
         """The number of frames where known in advance (0 where not)."""
         return 0
+
+    @property
+    def lost(self) -> int:
+        """Frames known lost in damaged parts of the source (a recording's skipped chunks)."""
+        return 0
+
+    @property
+    def damaged(self) -> bool:
+        """Whether a part of the source could not be read, its frames lost (counted or not)."""
+        return False
 
     def close(self) -> None:
         """Release files and readers (iterating again is not supported)."""
@@ -182,6 +181,13 @@ def _recovery_hint(path: Path, err: BaseException) -> str:
 class BagSource(Source):
     """The ``sensor_msgs/PointCloud2`` messages of one topic of a recording, in bag order.
 
+    ``rosbags`` reads the recording through its index. Where it cannot (a ROS 1 bag cut short,
+    a half-written MCAP, a ROS 2 bag folder without ``metadata.yaml``) or stops inside it (a
+    chunk that does not decompress, a damaged sqlite3 row), the source reads on without the
+    index (:mod:`posevox.sensing.recovery`): from the start, skipping what it has yielded
+    already, every message that is still there, with ``notes`` on what was cut or skipped and
+    ``lost`` / ``damaged`` for the clouds lost.
+
     Args:
         path: a ROS 1 ``.bag``, a ROS 2 bag folder (sqlite3 or MCAP) or a bare ``.mcap``.
         topic: the cloud topic; None takes the recording's only PointCloud2 topic.
@@ -199,33 +205,28 @@ class BagSource(Source):
         if not p.exists():
             raise InputError(f"{p}: no such recording")
         self._reader: Any = None
-        self._stream: _McapStream | None = None
+        self._stream: RecoveredStream | None = None
+        self._failed = False
         highlevel = require("rosbags.highlevel")
+        counts: dict[str, int] = {}
         try:
             reader = highlevel.AnyReader([p])
             reader.open()
             self._reader = reader
             topics = {c.topic: c.msgtype for c in reader.connections}
-            counts: dict[str, int] = {}
             for c in reader.connections:
                 counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount)
         except PoseVoxError:
             raise
         except Exception as err:  # corrupt files fail anywhere inside the third-party parser
-            mcaps = _mcap_files(p)
-            if mcaps and _looks_truncated(err):
-                self._stream = _McapStream(p, mcaps, err)
-                topics = self._stream.topics
-                counts = {}
-            else:
-                raise InputError(
-                    f"{p}: not a readable ROS 1 bag, ROS 2 bag or MCAP file "
-                    f"({_why(err)}){_recovery_hint(p, err)}"
-                ) from err
+            self._stream = self._recover(err, indexed=False)
+            topics, counts = self._stream.topics, self._stream.counts
+            self.notes = self._stream.notes
         if self._reader is not None:
             self.kind = "ros1" if not reader.is2 else _storage_of(p)
         else:
-            self.kind = "mcap"
+            assert self._stream is not None
+            self.kind = self._stream.kind
         self.topics = topics
         clouds = sorted(t for t, m in topics.items() if m == POINTCLOUD2)
         if topic is None:
@@ -245,17 +246,47 @@ class BagSource(Source):
         self.topic = topic
         self._count = counts.get(topic, 0)
 
+    def _recover(self, err: BaseException, *, indexed: bool) -> RecoveredStream:
+        """The stream that reads on where rosbags failed with ``err``, or the error saying so."""
+        p = self.path
+        try:
+            stream = open_stream(p, err, indexed=indexed)
+        except InputError as failed:
+            raise InputError(f"{failed}{_recovery_hint(p, err)}") from err
+        if stream is None:
+            raise InputError(
+                f"{p}: not a readable ROS 1 bag, ROS 2 bag or MCAP file "
+                f"({_why(err)}){_recovery_hint(p, err)}"
+            ) from err
+        return stream
+
     def __len__(self) -> int:
         return self._count
 
+    @property
+    def lost(self) -> int:
+        """Clouds of the topic known lost in damaged parts of the recording (so far)."""
+        return self._stream.lost.get(self.topic, 0) if self._stream is not None else 0
+
+    @property
+    def damaged(self) -> bool:
+        """Whether a part of the recording could not be read (clouds lost, counted or not)."""
+        return self._failed or (self._stream is not None and self._stream.damaged)
+
     def _messages(self) -> Iterator[BagMessage]:
         if self._stream is not None:
-            self.notes = self._stream.notes
             yield from self._stream.messages()
             return
-        for connection, timestamp, rawdata in self._reader.messages():
-            yield BagMessage(connection.topic, connection.msgtype, int(timestamp), rawdata,
-                             connection)
+        done: Counter[tuple[str, int]] = Counter()
+        try:
+            for connection, timestamp, rawdata in self._reader.messages():
+                done[(connection.topic, int(timestamp))] += 1
+                yield BagMessage(connection.topic, connection.msgtype, int(timestamp), rawdata,
+                                 connection)
+        except Exception as err:  # a chunk or row that does not read: read on without rosbags
+            self._stream = self._recover(err, indexed=True)
+            self.notes = self._stream.notes
+            yield from self._stream.messages(skip=done)
 
     def _deserialize(self, m: BagMessage) -> Any:
         if self._stream is not None:
@@ -270,9 +301,11 @@ class BagSource(Source):
             try:
                 m = next(messages, None)
             except PoseVoxError as err:
+                self._failed = True
                 yield SourceFrame(index, f"{self.topic} #{index}", None, error=str(err))
                 return
-            except Exception as err:  # a corrupt or truncated chunk ends what can be read
+            except Exception as err:  # what even reading without the index could not get past
+                self._failed = True
                 yield SourceFrame(
                     index, f"{self.topic} #{index}", None,
                     error=f"{where}: unreadable, the rest of the recording is lost ({_why(err)})",
@@ -307,7 +340,6 @@ class BagSource(Source):
             self._reader = None
         if self._stream is not None:
             self._stream.close()
-            self._stream = None
 
 
 def _header_stamp(m: BagMessage, src: BagSource) -> int | None:
@@ -323,113 +355,6 @@ def _storage_of(p: Path) -> str:
     if p.is_file():
         return "mcap"
     return "mcap" if any(p.glob("*.mcap")) else "sqlite3"
-
-
-def _mcap_files(p: Path) -> list[Path]:
-    if p.is_file() and p.suffix == ".mcap":
-        return [p]
-    if p.is_dir():
-        return sorted(p.glob("*.mcap"))
-    return []
-
-
-def _looks_truncated(err: BaseException) -> bool:
-    text = str(err).lower()
-    return any(
-        s in text
-        for s in ("end magic", "footer", "summary", "metadata", "unexpected end", "truncat")
-    )
-
-
-class _McapStream:
-    """The messages of MCAP files read record by record (no summary needed), for files a killed
-    recorder left without their end."""
-
-    def __init__(self, path: Path, files: list[Path], cause: BaseException) -> None:
-        try:
-            self._stream_reader = require("mcap.stream_reader")
-        except PoseVoxError as err:
-            raise InputError(
-                f"{path}: a half-written MCAP ({_why(cause)}); pip install mcap to read what it "
-                f"holds, or recover it with `mcap recover {files[0]} -o fixed.mcap`"
-            ) from err
-        self.path = path
-        self.files = files
-        self.cause = cause
-        stores = require("rosbags.typesys")
-        self.typestore = stores.get_typestore(stores.Stores.ROS2_HUMBLE)
-        self._channels: dict[int, tuple[str, str]] = {}
-        self._files: list[Any] = []
-        self.notes: list[str] = [
-            f"{path}: not a complete MCAP ({_why(cause)}; what a killed recorder leaves): "
-            "read record by record"
-        ]
-        self.topics = self._scan()
-
-    def _records(self, f: Path) -> Iterator[Any]:
-        fh = open(f, "rb")  # noqa: SIM115 - closed in close(), the generator may be abandoned
-        self._files.append(fh)
-        reader = self._stream_reader.StreamReader(fh, skip_magic=False)
-        yield from reader.records
-
-    def _scan(self) -> dict[str, str]:
-        """Topics and types from the Channel and Schema records (they precede the messages)."""
-        topics: dict[str, str] = {}
-        schemas: dict[int, str] = {}
-        records = self._records(self.files[0])
-        try:
-            for rec in records:
-                kind = type(rec).__name__
-                if kind == "Schema":
-                    schemas[rec.id] = rec.name
-                    self._register(rec)
-                elif kind == "Channel":
-                    msgtype = schemas.get(rec.schema_id, "")
-                    self._channels[rec.id] = (rec.topic, msgtype)
-                    topics[rec.topic] = msgtype
-                elif kind == "Message":
-                    break
-        except Exception as err:  # a file cut before its first message
-            raise InputError(
-                f"{self.path}: a half-written MCAP with no readable message ({_why(err)})"
-            ) from err
-        return topics
-
-    def _register(self, schema: Any) -> None:
-        if schema.name in self.typestore.types or schema.encoding != "ros2msg":
-            return
-        try:
-            stores = require("rosbags.typesys")
-            text = schema.data.decode("utf-8")
-            self.typestore.register(stores.get_types_from_msg(text.split("\n====")[0], schema.name))
-        except Exception:  # a definition rosbags cannot parse: its messages stay undecoded
-            return
-
-    def messages(self) -> Iterator[BagMessage]:
-        for f in self.files:
-            try:
-                for rec in self._records(f):
-                    kind = type(rec).__name__
-                    if kind == "Channel" and rec.id not in self._channels:
-                        self._channels[rec.id] = (rec.topic, "")
-                    elif kind == "Message":
-                        topic, msgtype = self._channels.get(rec.channel_id, ("", ""))
-                        yield BagMessage(topic, msgtype, int(rec.log_time), rec.data, None)
-            except Exception as err:  # the cut (EndOfFile, a short struct, a bad opcode)
-                # everything before the cut has been yielded; a record cut in two is lost
-                self.notes.append(
-                    f"{f}: cut at {f.stat().st_size} bytes ({_why(err)}): every whole message "
-                    "before the cut was read"
-                )
-                continue
-
-    def deserialize(self, m: BagMessage) -> Any:
-        return self.typestore.deserialize_cdr(bytes(m.rawdata), m.msgtype)
-
-    def close(self) -> None:
-        for fh in self._files:
-            fh.close()
-        self._files.clear()
 
 
 # ---------------------------------------------------------------- folders and files
