@@ -35,7 +35,8 @@ PREDICT_EXIT_STATUS = """\
 exit status (for scripts: 1 is an answer, not a failure):
   0  every answer confident
   1  some answer without a confident pose (below the threshold), none unreadable
-  2  some input could not be read (its error on stderr, or in --json)"""
+  2  some input could not be read (its error on stderr, or in --json), or a recording was
+     damaged: the clouds still in it answered, those lost in its damaged parts said on stderr"""
 
 
 class KeepLinesFormatter(argparse.HelpFormatter):
@@ -340,6 +341,7 @@ def _predict(args: argparse.Namespace) -> int:
     from posevox.data import Dataset, read_info
     from posevox.runtime import Estimator
     from posevox.runtime.inputs import dataset_frames, parse_samples, source_frames
+    from posevox.sensing.recovery import lost_clouds
     from posevox.viz.common import check_figure_path
 
     if not args.inputs and not args.sample:
@@ -379,10 +381,11 @@ def _predict(args: argparse.Namespace) -> int:
             depth_scale = info.depth_scale_m
     viewer = _predict_view(args, est, T)
     notes: list[str] = []
+    losses: dict[str, int | None] = {}
     frames = itertools.chain(
         dataset_frames(ds, samples) if ds is not None else (),
         source_frames(args.inputs, topic=args.topic, intrinsics=intrinsics,
-                      depth_scale_m=depth_scale, notes=notes),
+                      depth_scale_m=depth_scale, notes=notes, losses=losses),
     )
     single = args.draw is not None and _single_input(args, len(samples))
     out: list[dict[str, Any]] = []
@@ -437,8 +440,11 @@ def _predict(args: argparse.Namespace) -> int:
                   f"a confident pose, {counts['error']} unreadable", file=sys.stderr)
     for note in notes:  # on stderr with --json too: a cut recording is worth hearing
         print(f"posevox predict: note: {note}", file=sys.stderr)
+    for name, lost in losses.items():
+        print(f"posevox predict: {name}: a damaged recording, {lost_clouds(lost)} lost",
+              file=sys.stderr)
     finish_view(viewer)
-    if counts["error"]:
+    if counts["error"] or losses:
         return 2
     return 1 if counts["doubt"] else 0
 

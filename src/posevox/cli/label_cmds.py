@@ -182,9 +182,11 @@ def _label(args: argparse.Namespace) -> int:
         intrinsics=calib.intrinsics,
         overwrite=args.overwrite,
     )
+    # a damaged recording (clouds lost) exits with 2, its dataset written, so that a script sees
+    status = 0 if summary.lost == 0 else 2
     if args.json:
         print(json.dumps(summary.to_json()))
-        return 0
+        return status
     clock = summary.clock
     how = f"estimated, motion correlation {clock.score:.3f}" if clock.estimated else "given"
     print(f"clock offset {clock.offset_ns / 1e9:.4f} s ({how})")
@@ -195,7 +197,12 @@ def _label(args: argparse.Namespace) -> int:
         print(f"  (largest tilt {summary.max_tilt_deg:.1f} deg; the object must stand upright)")
     for note in summary.notes:
         print(f"  note: {note}")
-    return 0
+    if summary.lost != 0:
+        from posevox.sensing.recovery import lost_clouds
+
+        print(f"  damaged recording: {lost_clouds(summary.lost)} lost in the parts that could "
+              "not be read")
+    return status
 
 
 def _label_register(args: argparse.Namespace) -> int:

@@ -200,7 +200,9 @@ def _run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print_summary(summary)
     finish_view(viewer)
-    return 130 if summary.interrupted else 0
+    if summary.interrupted:
+        return 130
+    return 2 if summary.damaged else 0  # a damaged recording: clouds were lost
 
 
 def _view_sink(args: argparse.Namespace, chain: Any, calib: Any, sinks: list[Any]) -> Any:

@@ -90,7 +90,9 @@ class LabelSummary:
         labels: the per-cloud decisions and poses (MoCap-clock interpolation).
         max_tilt_deg: the largest tilt among the clouds that had a pose (NaN if none).
         notes: what the reader said about the recording (a half-written MCAP: where it was
-            cut, and that every whole message before the cut was read).
+            cut, and that every whole message before the cut was read; a damaged chunk skipped).
+        lost: clouds lost in damaged parts of the recording (0: none; None: some, how many the
+            recording no longer tells).
     """
 
     out: Path
@@ -102,6 +104,7 @@ class LabelSummary:
     labels: PoseLabels
     max_tilt_deg: float
     notes: list[str] = field(default_factory=list)
+    lost: int | None = 0
 
     def to_json(self) -> dict[str, Any]:
         """The ``--json`` object: ``kept``, ``dropped`` and what else a script may want."""
@@ -115,13 +118,15 @@ class LabelSummary:
             "clock_offset_score": None if np.isnan(self.clock.score) else self.clock.score,
             "max_tilt_deg": None if np.isnan(self.max_tilt_deg) else self.max_tilt_deg,
             "notes": list(self.notes),
+            "lost": self.lost,
         }
 
 
-def _clouds(path: Path, topic: str, notes: list[str]) -> Callable[[], Any]:
+def _clouds(path: Path, topic: str, notes: list[str], lost: list[int | None]) -> Callable[[], Any]:
     """The clouds of ``topic``, read afresh at each call, through the readers ``posevox run``
-    and ``predict`` use: a half-written MCAP (a killed recorder) is read up to its cut. What the
-    reader notes on the way (where the file was cut) is added to ``notes``, once."""
+    and ``predict`` use: a half-written recording (a killed recorder) is read up to its cut, a
+    damaged chunk skipped. What the reader notes on the way (where the file was cut) is added
+    to ``notes``, once; the clouds lost in damaged parts are set as ``lost[0]``."""
     from posevox.sensing.sources import BagSource
 
     def clouds() -> Iterator[PointCloud]:
@@ -134,6 +139,8 @@ def _clouds(path: Path, topic: str, notes: list[str]) -> Callable[[], Any]:
                 yield frame.cloud
         finally:
             notes.extend(n for n in source.notes if n not in notes)
+            if source.damaged:
+                lost[0] = source.lost or None
             source.close()
 
     return clouds
@@ -187,7 +194,8 @@ def label_recording(
         else read_mocap(mocap, fmt=cfg.mocap_format, rigid_body=cfg.rigid_body, up_axis=cfg.up_axis)
     )
     notes: list[str] = []
-    clouds = _clouds(rec, topic, notes)
+    lost: list[int | None] = [0]
+    clouds = _clouds(rec, topic, notes, lost)
     # pass 1: stamps and motion profile (the clouds are read again to write them)
     t, centroids, shape0 = _stamps_and_centroids(clouds, rec, topic, T_c2b, cfg)
     clock, labels = _label_stamps(track, t, centroids, rec, cfg)
@@ -203,6 +211,7 @@ def label_recording(
         "kept": int(kept.sum()),
         "dropped": labels.counts(),
         "notes": notes,
+        "lost": lost[0],
         "config": config_to_dict(cfg),
     }
     if intrinsics is not None and shape0 != (intrinsics.height, intrinsics.width):
@@ -228,6 +237,7 @@ def label_recording(
         labels=labels,
         max_tilt_deg=float(tilts.max()) if tilts.size else float("nan"),
         notes=notes,
+        lost=lost[0],
     )
 
 

@@ -140,6 +140,7 @@ def source_frames(
     intrinsics: Intrinsics | None = None,
     depth_scale_m: float | None = None,
     notes: list[str] | None = None,
+    losses: dict[str, int | None] | None = None,
 ) -> Iterator[InputFrame]:
     """Every frame of every input, in order, through the readers of ``posevox run``
     (:func:`open_input`).
@@ -153,6 +154,8 @@ def source_frames(
         intrinsics, depth_scale_m: for RGB-D PNG pairs (else read beside them; depth 1 mm).
         notes: where given, what the readers had to work around is added to it once each
             input is read (a half-written MCAP: where it was cut), for the user to hear.
+        losses: where given, each damaged input (a recording with a chunk that could not be
+            read) -> the clouds lost in it (None: how many, it no longer tells).
     """
     for spec in inputs:
         text = os.fspath(spec)
@@ -183,4 +186,6 @@ def source_frames(
         finally:
             if notes is not None:
                 notes.extend(n for n in source.notes if n not in notes)
+            if losses is not None and source.damaged:
+                losses[text] = source.lost or None
             source.close()

@@ -20,6 +20,7 @@ from typing import Any, TextIO
 
 from posevox.runtime.chain import Answer, Chain
 from posevox.runtime.sinks import Sink
+from posevox.sensing.recovery import lost_clouds
 from posevox.sensing.sources import Source, SourceFrame, prefetch
 
 __all__ = ["RunSummary", "run_source"]
@@ -35,7 +36,10 @@ class RunSummary:
         reasons: per run, skip reasons and their counts.
         seconds: wall time from the first frame to the last.
         interrupted: the run was ended by Ctrl-C.
-        notes: what the source worked around (a half-written file read to its cut).
+        notes: what the source worked around (a half-written file read to its cut, a
+            damaged chunk skipped).
+        lost: frames (clouds) known lost in damaged parts of the source.
+        damaged: a part of the source could not be read (``posevox run`` then exits with 2).
     """
 
     frames: int = 0
@@ -45,6 +49,8 @@ class RunSummary:
     seconds: float = 0.0
     interrupted: bool = False
     notes: list[str] = field(default_factory=list)
+    lost: int = 0
+    damaged: bool = False
 
     @property
     def frames_per_s(self) -> float:
@@ -62,6 +68,8 @@ class RunSummary:
             "frames_per_s": round(self.frames_per_s, 2),
             "interrupted": self.interrupted,
             "notes": self.notes,
+            "lost": self.lost,
+            "damaged": self.damaged,
         }
 
 
@@ -179,6 +187,7 @@ def run_source(
             except Exception as err:  # close every sink; report the first failure after
                 errors.append(err)
         summary.notes = list(source.notes)
+        summary.lost, summary.damaged = source.lost, source.damaged
         source.close()
         if errors:
             raise errors[0]
@@ -199,3 +208,6 @@ def print_summary(summary: RunSummary, out: TextIO = sys.stderr) -> None:
                   (f" ({why})" if why else "") + "\n")
     for note in summary.notes:
         out.write(f"  note: {note}\n")
+    if summary.damaged:
+        out.write(f"  damaged recording: {lost_clouds(summary.lost)} lost in the parts that "
+                  "could not be read\n")

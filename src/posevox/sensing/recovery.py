@@ -46,6 +46,7 @@ __all__ = [
     "RecoveredStream",
     "Ros1Stream",
     "Sqlite3Stream",
+    "lost_clouds",
     "open_stream",
 ]
 
@@ -106,6 +107,14 @@ def _how_many(counts: dict[str, int] | None) -> str:
     return f"{total} message{'s' if total != 1 else ''}: {per}"
 
 
+def lost_clouds(lost: int | None) -> str:
+    """How many clouds a damaged recording lost, for a summary line: ``"3 clouds"``, or words
+    saying the count is unknown (``lost`` 0 or None: the damaged parts no longer tell)."""
+    if not lost:
+        return "clouds (how many, the recording no longer tells)"
+    return f"{lost} cloud{'s' if lost != 1 else ''}"
+
+
 def _taken(skip: Counter[Key] | None, key: Key) -> bool:
     """Whether ``key`` was read already (before the source fell back), once for each time."""
     if skip is not None and skip[key] > 0:
@@ -159,15 +168,19 @@ class RecoveredStream:
 
 
 def _ros1_typestore(connections: list[ros1_recover.Connection]) -> Any:
-    """rosbags' ROS 1 (Noetic) types, replaced by the definitions the bag holds."""
+    """The types the bag's connections define (as rosbags' AnyReader builds them); rosbags'
+    ROS 1 (Noetic) types where a connection has no definition it can parse."""
     stores = require("rosbags.typesys")
-    typs = dict(stores.get_typestore(stores.Stores.ROS1_NOETIC).fielddefs)
+    typs: dict[str, Any] = {}
+    whole = True
     for c in connections:
-        if c.msgdef:
-            with contextlib.suppress(Exception):  # a definition rosbags cannot parse
-                typs.update(stores.get_types_from_msg(c.msgdef, c.msgtype))
-    typestore = stores.get_typestore(stores.Stores.EMPTY)
-    typestore.register(typs)
+        try:
+            typs.update(stores.get_types_from_msg(c.msgdef, c.msgtype))
+        except Exception:  # no definition, or one rosbags cannot parse
+            whole = False
+    typestore = stores.get_typestore(stores.Stores.EMPTY if whole else stores.Stores.ROS1_NOETIC)
+    with contextlib.suppress(Exception):  # a definition that clashes with Noetic's own
+        typestore.register(typs)
     return typestore
 
 
@@ -260,15 +273,16 @@ class Ros1Stream(RecoveredStream):
 
     def _end_note(self, end: ros1_recover.End, read: Counter[str], cut: Any) -> None:
         """The one note on how the bag was read: where it was cut, what came out."""
-        if self.indexed and cut is None:
-            return  # rosbags read its index: the losses said all
+        if cut is None and (self.indexed or end.index == "ok"):
+            return  # the index was whole: the notes on what was lost said all
         total = sum(read.values())
         what = f"{total} message{'s' if total != 1 else ''}" + (
             f" ({', '.join(f'{n} on {t}' for t, n in sorted(read.items()))})" if read else "")
         because = f"{_why(self.cause)}; " if self.cause is not None else ""
         how = "read chunk by chunk from its start, as `rosbag reindex` would"
         if cut is not None:
-            inside = f"inside chunk {cut.chunk}" if cut.chunk is not None else "after its chunks"
+            inside = (f"inside chunk {cut.chunk}" if cut.chunk is not None
+                      else "between two chunks")
             self.notes.append(
                 f"{self.path}: cut short at {cut.size} bytes, {inside}, its index lost "
                 f"({because}what a killed `rosbag record` or a full disk leaves): {how}: every "

@@ -452,6 +452,7 @@ class _Walk:
         self.span_read: list[dict[int, int]] = [{} for _ in self.spans]
         self.span_why: list[str | None] = [None] * len(self.spans)
         self.reported = 0
+        self.settled: set[int] = set()
         self.chunks = 0
         self.messages = 0
         self.seen: set[int] = set()
@@ -496,6 +497,8 @@ class _Walk:
             if pos is not None and (i + 1 >= len(self.spans) or pos < self.starts[i + 1]):
                 return
             self.reported += 1
+            if i in self.settled:
+                continue  # its loss was said where the chunk was read
             c, read = self.spans[i], self.span_read[i]
             counts = {k: n - read.get(k, 0) for k, n in c.counts.items() if n > read.get(k, 0)}
             if counts:
@@ -503,8 +506,9 @@ class _Walk:
                 yield Loss(c.pos, i, counts, c.start_ns, c.end_ns, why)
 
     def chunk(self, rec: _Record) -> Iterator[Item]:
-        """The records of a chunk, and a :class:`Cut` where the file ends inside it; sets
-        ``self.resume`` to where reading goes on (None after a cut)."""
+        """The records of a chunk, its :class:`Loss` where it is damaged (said where the damage
+        lies, before the messages after it) and a :class:`Cut` where the file ends inside it;
+        sets ``self.resume`` to where reading goes on (None after a cut)."""
         number = self.span(rec.pos) if self.spans else self.chunks
         self.chunks += 1
         usize = _u32(rec.header["size"])
@@ -518,26 +522,69 @@ class _Walk:
         compression = rec.header["compression"].decode("latin-1")
         out, why = decompress_chunk(compression, self.buf[rec.data_pos : stop],
                                     None if cut else usize)
-        self.pending = None if self.spans else _Pending(number, rec.pos, "")
-        read = 0
-        for item in _chunk_items(out, number):
-            if isinstance(item, str):
-                if not (cut and item.startswith("a record cut")):  # a cut is said by its Cut
-                    why = why or item
-                continue
-            read += isinstance(item, Message)
-            yield from self.emit(item, rec.pos)
+        items = [i for i in _chunk_items(out, number)
+                 if not (cut and isinstance(i, str) and i.startswith("a record cut"))]
+        marks = [k for k, i in enumerate(items) if isinstance(i, str)]
+        why = why or (str(items[marks[0]]) if marks else None)
+        read: dict[int, int] = {}
+        times: list[int] = []
+        for i in items:
+            if isinstance(i, Message):
+                read[i.conn] = read.get(i.conn, 0) + 1
+                times.append(i.time_ns)
+        loss = None if cut or why is None else self.chunk_loss(rec, number, read, times, why)
+        at = marks[0] if marks else len(items)
+        for k, item in enumerate(items):
+            if k == at and loss is not None:
+                yield loss
+            if not isinstance(item, str):
+                yield from self.emit(item, rec.pos)
+        if loss is not None and at == len(items):
+            yield loss
         if cut:
-            self.pending = None
-            yield Cut(self.size, rec.pos, number, read)
+            yield Cut(self.size, rec.pos, number, sum(read.values()))
             return
-        if why is not None and self.spans:
-            self.damaged(rec.pos, rec.pos + 1, why)
-        elif why is not None and self.pending is not None:
-            self.pending.why = why
+        self.after_chunk = sum(read.values())
+
+    def chunk_loss(self, rec: _Record, number: int, read: dict[int, int], times: list[int],
+                   why: str) -> Loss | None:
+        """The loss of a damaged chunk whose header read: its counts from the index (then its
+        chunk is settled there) or the index data right after it, less what came out."""
+        i = self.span(rec.pos)
+        if self.spans and i >= 0 and self.starts[i] == rec.pos:
+            info = self.spans[i]
+            self.settled.add(i)
+            total = info.counts
+            start: int | None = info.start_ns
+            end: int | None = info.end_ns
+        elif self.spans:
+            self.damaged(rec.pos, rec.pos + 1, why)  # not the index's chunk: counted by span
+            return None
         else:
-            self.pending = None
-        self.after_chunk = read
+            total, stamps = self.index_after(rec.end)
+            start, end = (min(stamps), max(stamps)) if stamps else (None, None)
+        if start is None and times:
+            start, end = min(times), max(times)
+        counts = None
+        if total:
+            counts = {c: n - read.get(c, 0) for c, n in total.items() if n > read.get(c, 0)}
+            if not counts:
+                return None  # every message of the chunk came out before the damage
+        return Loss(rec.pos, number, counts, start, end, why)
+
+    def index_after(self, pos: int) -> tuple[dict[int, int], list[int]]:
+        """The counts per connection and the times of the index data records at ``pos``."""
+        counts: dict[int, int] = {}
+        stamps: list[int] = []
+        while True:
+            r = _record_at(self.buf, pos, self.size)
+            if isinstance(r, str) or r.op != OP_INDEX_DATA or r.end > self.size:
+                return counts, stamps
+            n = _u32(r.header["count"])
+            counts[_u32(r.header["conn"])] = n
+            data = self.buf[r.data_pos : r.end]
+            stamps += [_time_ns(data[12 * k : 12 * k + 8]) for k in range(min(n, len(data) // 12))]
+            pos = r.end
 
     def index_data(self, rec: _Record) -> None:
         """Without the index: the counts and times of the damaged chunk before."""

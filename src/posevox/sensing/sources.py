@@ -294,18 +294,20 @@ class BagSource(Source):
         return self._reader.deserialize(m.rawdata, m.msgtype)
 
     def __iter__(self) -> Iterator[SourceFrame]:
-        index = 0
+        yielded = 0
         messages = self._messages()
         while True:
-            where = f"{self.path}: {self.topic} message {index}"
             try:
                 m = next(messages, None)
             except PoseVoxError as err:
                 self._failed = True
+                index = yielded + self.lost
                 yield SourceFrame(index, f"{self.topic} #{index}", None, error=str(err))
                 return
             except Exception as err:  # what even reading without the index could not get past
                 self._failed = True
+                index = yielded + self.lost
+                where = f"{self.path}: {self.topic} message {index}"
                 yield SourceFrame(
                     index, f"{self.topic} #{index}", None,
                     error=f"{where}: unreadable, the rest of the recording is lost ({_why(err)})",
@@ -317,6 +319,9 @@ class BagSource(Source):
                 if self.passthrough is not None:
                     self.passthrough(m)
                 continue
+            # the position in the recording: the clouds lost in damaged parts before count too
+            index = yielded + self.lost
+            where = f"{self.path}: {self.topic} message {index}"
             name = f"{self.topic} #{index}"
             try:
                 msg = self._deserialize(m)
@@ -330,7 +335,7 @@ class BagSource(Source):
                 frame_id = str(getattr(getattr(msg, "header", None), "frame_id", "") or "")
                 yield SourceFrame(index, name, cloud.stamp_ns, cloud=cloud, message=m,
                                   frame_id=frame_id or None)
-            index += 1
+            yielded += 1
 
     def close(self) -> None:
         if self._reader is not None:
