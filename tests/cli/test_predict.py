@@ -225,3 +225,42 @@ def test_export_cloud_then_predict(
     assert np.all(pts[ok, 2] > -0.05)  # base frame: the bench at z = 0, nothing below it
     assert main(["export-cloud", str(data), "--sample", "99", "--out", str(base)]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+def test_a_damaged_bag_answers_every_cloud_left_and_exits_2(
+    run_and_data: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("rosbags")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sensing"))
+    from damaged_recordings import corrupt_ros1_chunk, rechunk_ros1, ros1_chunks
+
+    from posevox.sensing.bags import write_bag_clouds
+
+    run, data = run_and_data
+    T = camera_T_c2b()
+    rng = np.random.default_rng(7)
+    clouds = [PointCloud(scene_points_c(rng, 0.3 + 0.04 * k, 0.25, 10.0 * k, T),
+                         stamp_ns=1_700_000_000_000_000_000 + k) for k in range(8)]
+    write_bag_clouds(tmp_path / "src.bag", "/cam/points", clouds)
+    bag = tmp_path / "rec.bag"
+    rechunk_ros1(tmp_path / "src.bag", bag, "lz4", chunk_bytes=150_000)  # 2 clouds a chunk
+    chunks = ros1_chunks(bag, "lz4")
+    assert [len(c.stamps) for c in chunks] == [2, 2, 2, 2]
+    whole = bag.read_bytes()
+    # cut short (a killed recorder): every whole cloud before the cut answered, exit 0
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(whole[: (chunks[2].data_pos + chunks[2].data_end) // 2])
+    rc, out = _predict_json(capsys, str(run), str(cut), "--dataset", str(data),
+                            "--min-confidence", "0")
+    assert rc == 0 and [e["frame"] for e in out] == [0, 1, 2, 3]
+    assert all("error" not in e for e in out)
+    # one chunk corrupted: its two clouds lost, the others answered, exit 2, said on stderr
+    corrupt_ros1_chunk(bag, chunks[1], "lz4")
+    rc = main(["predict", str(run), str(bag), "--dataset", str(data), "--min-confidence", "0",
+               "--json"])
+    printed = capsys.readouterr()
+    out = json.loads(printed.out)
+    assert rc == 2 and [e["frame"] for e in out] == [0, 1, 4, 5, 6, 7]
+    assert all("error" not in e for e in out)
+    assert f"posevox predict: note: {bag}: chunk 1 at byte {chunks[1].pos}" in printed.err
+    assert f"posevox predict: {bag}: a damaged recording, 2 clouds lost" in printed.err

@@ -211,6 +211,43 @@ def test_given_offset_gives_the_same_labels(
     assert errs["max_mm"] < 1.0 and errs["max_deg"] < 0.5
 
 
+def test_label_a_damaged_or_cut_bag(
+    session: tuple[Path, dict[str, Any]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shutil
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sensing"))
+    from damaged_recordings import corrupt_ros1_chunk, ros1_chunks
+
+    root, truth = session
+    calib = tmp_path / "calib.yaml"
+    save_calibration(calib, Calibration(T_c2b=np.array(truth["T_c2b"])))
+    bag = tmp_path / "clouds.bag"
+    shutil.copy(root / "clouds.bag", bag)
+    chunks = ros1_chunks(bag, "none")
+    n = sum(len(c.stamps) for c in chunks)
+    corrupt_ros1_chunk(bag, chunks[1], "none")  # its second cloud's record: that cloud lost
+    argv = ["label", "--mocap", str(root / "mocap.csv"), "--clouds", str(bag), "--topic",
+            truth["topic"], "--calib", str(calib), "--object", "mug", "--out",
+            str(tmp_path / "ds")]
+    assert main(argv) == 2  # a damaged recording: the dataset written, the status says so
+    printed = capsys.readouterr().out
+    assert f"note: {bag}: chunk 1 at byte {chunks[1].pos}" in printed
+    assert "damaged recording: 1 cloud lost" in printed
+    info = json.loads((tmp_path / "ds" / "dataset.json").read_text())["labelling"]
+    assert info["n_clouds"] == n - 1 and info["lost"] == 1
+    assert chunks[1].stamps[1] not in {s.stamp_ns for s in Dataset.open(tmp_path / "ds").samples}
+    cut = tmp_path / "cut.bag"  # what a killed rosbag record leaves: every whole cloud labelled
+    cut.write_bytes((root / "clouds.bag").read_bytes()[: chunks[-2].record_ends[0] + 10])
+    argv[argv.index("--clouds") + 1], argv[-1] = str(cut), str(tmp_path / "ds_cut")
+    assert main(argv) == 0
+    assert "cut short at" in capsys.readouterr().out
+    info = json.loads((tmp_path / "ds_cut" / "dataset.json").read_text())["labelling"]
+    assert info["n_clouds"] == sum(len(c.stamps) for c in chunks[:-2]) + 1
+    assert info["lost"] == 0
+
+
 def test_bad_input_leaves_nothing_behind(
     session: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:

@@ -220,6 +220,33 @@ def test_csv_and_one_line_errors(
     assert "nothing.bag: no such file" in capsys.readouterr().err
 
 
+def test_run_on_a_damaged_bag_counts_the_lost_clouds_and_exits_2(
+    run_dir: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sensing"))
+    from damaged_recordings import corrupt_ros1_chunk, rechunk_ros1, ros1_chunks
+
+    _bag(tmp_path / "src.bag", "ros1", 8)
+    bag = tmp_path / "rec.bag"
+    rechunk_ros1(tmp_path / "src.bag", bag, "bz2", chunk_bytes=150_000)  # 2 clouds a chunk
+    chunks = ros1_chunks(bag, "bz2")
+    corrupt_ros1_chunk(bag, chunks[2], "bz2")
+    lines = tmp_path / "p.jsonl"
+    argv = ["run", str(run_dir), "--source", str(bag), "--calib", str(_calib(tmp_path)),
+            "--out", str(lines), "--min-confidence", "0"]
+    assert main(argv) == 2
+    err = capfd.readouterr().err
+    assert [json.loads(s)["frame"] for s in lines.read_text().splitlines()] == [0, 1, 2, 3, 6, 7]
+    assert "done: 6 frames" in err and f"note: {bag}: chunk 2 at byte {chunks[2].pos}" in err
+    assert "damaged recording: 2 clouds lost in the parts that could not be read" in err
+    cut = tmp_path / "cut.bag"  # cut short: what is there answered, exit 0
+    cut.write_bytes(bag.read_bytes()[: chunks[2].pos + 3])
+    argv[argv.index("--source") + 1] = str(cut)
+    argv[argv.index("--out") + 1] = str(tmp_path / "c.jsonl")
+    assert main(argv) == 0
+    assert "cut short at" in capfd.readouterr().err
+
+
 def test_ctrl_c_leaves_every_line_intact(run_dir: Path, tmp_path: Path) -> None:
     src = tmp_path / "long.bag"
     _bag(src, "ros1", 120)
