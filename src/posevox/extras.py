@@ -16,6 +16,7 @@ _EXTRA_OF = {
     "pybullet_utils": "grasp",
     "coacd": "grasp",
     "mcap": "ros",
+    "lz4": "ros",
     "onnx": "onnx",
     "onnxruntime": "onnx",
     "rerun": "view",

@@ -136,6 +136,9 @@ def iter_bag_clouds(
 
     Raises:
         InputError: the recording is unreadable, has no such topic, or the topic is not PointCloud2.
+            This reader is strict: it reads through rosbags' index and stops at the first damage
+            (a bag cut short, a corrupt chunk); :class:`posevox.sensing.sources.BagSource`, what
+            ``posevox run``, ``predict`` and ``label`` read with, reads every cloud left.
         CloudError: a message lacks x/y/z fields or its data is shorter than its layout says; the
             message names the 0-based index of the message on the topic.
     """
