@@ -35,8 +35,7 @@ PREDICT_EXIT_STATUS = """\
 exit status (for scripts: 1 is an answer, not a failure):
   0  every answer confident
   1  some answer without a confident pose (below the threshold), none unreadable
-  2  some input could not be read (its error on stderr, or in --json), or a recording was
-     damaged: the clouds still in it answered, those lost in its damaged parts said on stderr"""
+  2  some input could not be read (its error on stderr, or in --json) or lost clouds (damaged)"""
 
 
 class KeepLinesFormatter(argparse.HelpFormatter):

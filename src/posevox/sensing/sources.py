@@ -253,6 +253,11 @@ class BagSource(Source):
             stream = open_stream(p, err, indexed=indexed)
         except InputError as failed:
             raise InputError(f"{failed}{_recovery_hint(p, err)}") from err
+        except Exception as failed:  # a damage the readers without the index did not foresee
+            raise InputError(
+                f"{p}: not a readable ROS 1 bag, ROS 2 bag or MCAP file ({_why(err)}; read "
+                f"without its index: {_why(failed)}){_recovery_hint(p, err)}"
+            ) from failed
         if stream is None:
             raise InputError(
                 f"{p}: not a readable ROS 1 bag, ROS 2 bag or MCAP file "
