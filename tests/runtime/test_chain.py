@@ -221,7 +221,7 @@ def test_csv_and_one_line_errors(
 
 
 def test_run_on_a_damaged_bag_counts_the_lost_clouds_and_exits_2(
-    run_dir: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+    run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sensing"))
     from damaged_recordings import corrupt_ros1_chunk, rechunk_ros1, ros1_chunks
@@ -235,7 +235,7 @@ def test_run_on_a_damaged_bag_counts_the_lost_clouds_and_exits_2(
     argv = ["run", str(run_dir), "--source", str(bag), "--calib", str(_calib(tmp_path)),
             "--out", str(lines), "--min-confidence", "0"]
     assert main(argv) == 2
-    err = capfd.readouterr().err
+    err = capsys.readouterr().err
     assert [json.loads(s)["frame"] for s in lines.read_text().splitlines()] == [0, 1, 2, 3, 6, 7]
     assert "done: 6 frames" in err and f"note: {bag}: chunk 2 at byte {chunks[2].pos}" in err
     assert "damaged recording: 2 clouds lost in the parts that could not be read" in err
@@ -244,7 +244,7 @@ def test_run_on_a_damaged_bag_counts_the_lost_clouds_and_exits_2(
     argv[argv.index("--source") + 1] = str(cut)
     argv[argv.index("--out") + 1] = str(tmp_path / "c.jsonl")
     assert main(argv) == 0
-    assert "cut short at" in capfd.readouterr().err
+    assert "cut short at" in capsys.readouterr().err
 
 
 def test_ctrl_c_leaves_every_line_intact(run_dir: Path, tmp_path: Path) -> None:

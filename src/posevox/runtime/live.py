@@ -194,8 +194,10 @@ def run_source(
     return summary
 
 
-def print_summary(summary: RunSummary, out: TextIO = sys.stderr) -> None:
-    """A short report: frames, rate, skipped per run with the commonest reasons, notes."""
+def print_summary(summary: RunSummary, out: TextIO | None = None) -> None:
+    """A short report: frames, rate, skipped per run with the commonest reasons, notes, the
+    clouds a damaged recording lost; on ``out`` (None: ``sys.stderr`` as it is at the call)."""
+    out = sys.stderr if out is None else out
     head = "interrupted after" if summary.interrupted else "done:"
     out.write(
         f"{head} {summary.frames} frames in {summary.seconds:.1f} s "

@@ -230,6 +230,7 @@ class Ros1Stream(RecoveredStream):
 
     def messages(self, skip: Counter[Key] | None = None) -> Iterator[BagMessage]:
         read: Counter[str] = Counter()
+        cut: ros1_recover.Cut | None = None
         for item in ros1_recover.walk(self.path):
             if isinstance(item, ros1_recover.Message):
                 c = self._conns.get(item.conn)
@@ -246,9 +247,9 @@ class Ros1Stream(RecoveredStream):
             elif isinstance(item, ros1_recover.Loss):
                 self._loss_note(item)
             elif isinstance(item, ros1_recover.Cut):
-                self._cut = item
+                cut = item
             elif isinstance(item, ros1_recover.End):
-                self._end_note(item, read, getattr(self, "_cut", None))
+                self._end_note(item, read, cut)
 
     def _topic_counts(self, counts: dict[int, int] | None) -> dict[str, int] | None:
         if counts is None:
@@ -271,7 +272,8 @@ class Ros1Stream(RecoveredStream):
             f"{_how_many(counts)}) unreadable: {loss.why}; skipped, reading went on after it"
         )
 
-    def _end_note(self, end: ros1_recover.End, read: Counter[str], cut: Any) -> None:
+    def _end_note(self, end: ros1_recover.End, read: Counter[str],
+                  cut: ros1_recover.Cut | None) -> None:
         """The one note on how the bag was read: where it was cut, what came out."""
         if cut is None and (self.indexed or end.index == "ok"):
             return  # the index was whole: the notes on what was lost said all
