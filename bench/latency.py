@@ -287,12 +287,13 @@ def cloud_sizes(clouds: list[tuple[Any, Any]], T: Any, run: str) -> dict[str, fl
         sp = None if shape is None else ray_spans(P, shape, T, *box)
         W, _ = est.level_frame(Pb)
         g, _ = est.workspace_input([W])
-        out1 = est.net1.forward_cells(g)  # type: ignore[operator]
+        assert not isinstance(g, np.ndarray)
+        out1 = est.net1.forward_cells(g)
         xy, conf = est.net1.decode_peaks_np(arrays(out1), est.stage1_peaks)
         crops, _ = crop_cells([W], np.asarray(xy[0, :1], np.float64), cfg.voxel.crop_box_m,
                               cfg.workspace.min_m[2], cfg.voxel.crop_shape_xyz,
                               cfg.voxel.count_mode)
-        c2 = est.net2.decode_np(arrays(est.net2.forward_cells(crops)),  # type: ignore[operator]
+        c2 = est.net2.decode_np(arrays(est.net2.forward_cells(crops)),
                                 np.float64)["confidence"]
         cand = 1 + len(_rivals(np.asarray(conf[0], np.float64), c2, est.stage1_peaks))
         passes = max(1, cfg.refine_passes) if est.net2.refines else 1

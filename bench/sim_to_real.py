@@ -527,6 +527,7 @@ def peaks_analyse(run: Path, datas: list[Path], split: str, k: int) -> dict[str,
     import torch
 
     from posevox.data import Dataset
+    from posevox.nets.stage import arrays
     from posevox.runtime import Estimator
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import run_nets, to_base
@@ -548,8 +549,9 @@ def peaks_analyse(run: Path, datas: list[Path], split: str, k: int) -> dict[str,
             Pb, corr = est.level_frame(Pb)
             grid, n_ws = est.workspace_voxels([Pb])
             with torch.no_grad():
-                xy_t, mass_t = est.net1.decode_peaks(est.net1(torch.from_numpy(grid)), k)
-            xy, mass = xy_t[0].double().numpy(), mass_t[0].double().numpy()
+                xy_k, mass_k = est.net1.decode_peaks_np(
+                    arrays(est.net1(torch.from_numpy(grid))), k)
+            xy, mass = xy_k[0].astype(np.float64), mass_k[0].astype(np.float64)
             truth = np.array([s.x_m, s.y_m])
             res = run_nets(est.net1, est.net2, np.repeat(grid, len(xy), 0),
                            np.repeat(n_ws, len(xy)), [Pb] * len(xy), workspace=cfg.workspace,

@@ -223,6 +223,19 @@ def test_functions_fit_a_screen() -> None:
     assert too_long == [], f"over {SIZE_MAX} lines:\n" + "\n".join(too_long)
 
 
+def type_ignores(root: Path) -> list[str]:
+    """``path:line`` of every ``type: ignore`` comment under ``root``."""
+    return [f"{_shown(path)}:{i}" for path in sorted(root.rglob("*.py"))
+            for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+            if "type: ignore" in line]
+
+
+def test_the_runtime_needs_no_type_ignore() -> None:
+    # the nets and engines meet through the protocols of posevox.nets.stage: a net the
+    # checker cannot follow is a net the next reader cannot follow either
+    found = type_ignores(SRC / "posevox" / "runtime")
+    assert found == [], "\n".join(found)
+
 
 # --------------------------------------------------------------------------- the checks' own
 

@@ -4,6 +4,8 @@ dense grid, to float rounding."""
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 import pytest
 import torch
@@ -44,7 +46,10 @@ def test_the_cells_are_the_dense_grid_to_the_bit(mode: str) -> None:
         voxelise_sparse(P[:, :4], spec, mode)
 
 
-def _perturbed(net: torch.nn.Module, seed: int) -> torch.nn.Module:
+N = TypeVar("N", bound=torch.nn.Module)
+
+
+def _perturbed(net: N, seed: int) -> N:
     """Weights and BatchNorm statistics far from their initial values (biases that are not
     zero, so that an empty patch gives a vector of its own)."""
     g = torch.Generator().manual_seed(seed)

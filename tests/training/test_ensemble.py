@@ -19,6 +19,7 @@ from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
 
 from posevox.cli.main import main
 from posevox.errors import RunError
+from posevox.nets.stage import EngineStage1Net, EngineStage2Net
 from posevox.runs import RunFolder
 from posevox.runtime import Estimator
 from posevox.runtime.ensemble import MeanNet
@@ -54,7 +55,8 @@ def test_the_ensemble_is_the_mean_of_its_runs(two_runs: tuple[Path, Path, Path],
     assert run.stats["ensemble"]["members"] == [str(run0), str(run1)]
     assert 0.0 < run.threshold <= 1.0 and run.stats["verdict"]["level"]
     est = Estimator.load(out, backend="torch", device="cpu")
-    assert isinstance(est.net1, MeanNet) and est.backend == "torch"
+    assert isinstance(est.net1, EngineStage1Net) and isinstance(est.net1.engine, MeanNet)
+    assert est.backend == "torch"
     assert abs(est.threshold - run.stats["confidence_threshold"]) < 1e-9
     # each stage's output is the members' mean, on the same input
     m = [Estimator.load(r, backend="torch", device="cpu") for r in (run0, run1)]
@@ -146,7 +148,8 @@ def test_export_writes_each_members_graphs(two_runs: tuple[Path, Path, Path],
     for m in members:
         assert (m / "onnx" / "stage1.onnx").is_file() and str(m) in buf.getvalue()
     est = Estimator.load(tmp_path / "ens", backend="onnx")
-    assert est.backend == "onnx" and isinstance(est.net2, MeanNet)
+    assert est.backend == "onnx" and isinstance(est.net2, EngineStage2Net)
+    assert isinstance(est.net2.engine, MeanNet)
     ref = Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
     for P in _clouds(2):
         a, b = est.predict(P, camera_T_c2b()), ref.predict(P, camera_T_c2b())

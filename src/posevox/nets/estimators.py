@@ -21,8 +21,7 @@ rival window at least 30 degrees away. A flat heatmap (nothing there), a spread 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -41,7 +40,9 @@ from posevox.nets.decode import (
     softmax,
     yaw_terms,
 )
+from posevox.nets.stage import Arrays, Heatmap, Outputs, Stage1Net, Stage2Net, arrays
 from posevox.voxels import N_FEATURES, GridSpec
+from posevox.voxels.sparse import SparseGrid
 
 __all__ = [
     "FastRotationNet",
@@ -57,31 +58,10 @@ __all__ = [
     "yaw_modes",
 ]
 
-Outputs = dict[str, torch.Tensor]
-Arrays = dict[str, NDArray[Any]]
-"""A net's outputs as NumPy arrays (ONNX Runtime's, or :func:`arrays` of the torch ones)."""
-
-
-def arrays(out: Outputs) -> Arrays:
-    """The outputs as NumPy arrays on the CPU (no copy for CPU tensors)."""
-    return {k: v.detach().cpu().numpy() for k, v in out.items()}
-
-
 def _tensors(like: torch.Tensor, *xs: NDArray[np.floating]) -> tuple[torch.Tensor, ...]:
     """``xs`` as tensors of ``like``'s dtype and device."""
     return tuple(torch.from_numpy(np.ascontiguousarray(x)).to(like.device, like.dtype)
                  for x in xs)
-
-
-@dataclass(frozen=True)
-class Heatmap:
-    """Stage 1's heatmap on a batch: ``probs`` (B, H, W) softmax probabilities (each map sums
-    to 1); cell (row v, column u) covers x from ``min_xy_m[0] + u * cell_m[0]`` and y from
-    ``min_xy_m[1] + v * cell_m[1]`` (metres, the frame of the grid: the base frame)."""
-
-    probs: torch.Tensor
-    min_xy_m: tuple[float, float]
-    cell_m: tuple[float, float]
 
 
 def _dhw(spec_shape_xyz: tuple[int, int, int]) -> tuple[int, int, int]:
@@ -89,8 +69,16 @@ def _dhw(spec_shape_xyz: tuple[int, int, int]) -> tuple[int, int, int]:
     return (nz, ny, nx)
 
 
-class TranslationNet(nn.Module):
-    """Stage 1: a workspace grid batch -> the object's (x, y) in metres, base frame."""
+def _device(net: nn.Module) -> torch.device:
+    """Where a net's weights are (its first parameter's or buffer's device)."""
+    for t in (*net.parameters(), *net.buffers()):
+        return t.device
+    return torch.device("cpu")
+
+
+class TranslationNet(nn.Module, Stage1Net):
+    """Stage 1: a workspace grid batch -> the object's (x, y) in metres, base frame
+    (a :class:`~posevox.nets.stage.Stage1Net` run by torch)."""
 
     def __init__(self, spec: GridSpec) -> None:
         super().__init__()
@@ -99,6 +87,18 @@ class TranslationNet(nn.Module):
 
     has_null = False
     """Whether the net can answer "the object is not here" (:meth:`absent_prob`)."""
+
+    takes_cells = False
+    """:meth:`forward_cells` reads grids as their occupied cells (the inference forms)."""
+
+    @property
+    def device(self) -> torch.device:
+        """Where the net's weights are."""
+        return _device(self)
+
+    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
+        """Only the inference forms read cells (:attr:`takes_cells`)."""
+        raise TypeError(f"{type(self).__name__} reads dense grids only")
 
     def loss(
         self, out: Outputs, xy_m: torch.Tensor, present: torch.Tensor | None = None
@@ -140,15 +140,27 @@ class TranslationNet(nn.Module):
         return None
 
 
-class RotationNet(nn.Module):
+class RotationNet(nn.Module, Stage2Net):
     """Stage 2: a crop grid batch -> yaw (degrees) and, where the net refines, the residual
-    (x, y) of the object from the crop centre (metres)."""
+    (x, y) of the object from the crop centre (metres) (a :class:`~posevox.nets.stage.Stage2Net`
+    run by torch)."""
 
     refines = False
+    takes_cells = False
+    """:meth:`forward_cells` reads crops as their occupied cells (the inference forms)."""
 
     def __init__(self, shape_xyz: tuple[int, int, int]) -> None:
         super().__init__()
         self.dhw = _dhw(shape_xyz)
+
+    @property
+    def device(self) -> torch.device:
+        """Where the net's weights are."""
+        return _device(self)
+
+    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
+        """Only the inference forms read cells (:attr:`takes_cells`)."""
+        raise TypeError(f"{type(self).__name__} reads dense grids only")
 
     def loss(
         self, out: Outputs, yaw_deg: torch.Tensor, dxy_m: torch.Tensor

@@ -19,7 +19,7 @@ Other nets (the ``paper`` preset) are returned unchanged.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import torch
@@ -296,13 +296,27 @@ def _fused_2d(body: nn.Sequential) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def for_inference(net: Any) -> Any:
+@overload
+def for_inference(net: FastTranslationNet) -> FusedTranslationNet: ...
+
+
+@overload
+def for_inference(net: FastRotationNet) -> FusedRotationNet: ...
+
+
+@overload
+def for_inference(net: TranslationNet) -> TranslationNet: ...
+
+
+@overload
+def for_inference(net: RotationNet) -> RotationNet: ...
+
+
+def for_inference(net: TranslationNet | RotationNet) -> TranslationNet | RotationNet:
     """The inference form of a stage net (see the module docstring), in eval mode on the net's
     device; nets other than the ``fast`` ones come back as they are."""
     if isinstance(net, FastTranslationNet):
-        dev = next(net.parameters()).device
-        return FusedTranslationNet(net.eval()).to(dev).eval()
+        return FusedTranslationNet(net.eval()).to(net.device).eval()
     if isinstance(net, FastRotationNet):
-        dev = next(net.parameters()).device
-        return FusedRotationNet(net.eval()).to(dev).eval()
+        return FusedRotationNet(net.eval()).to(net.device).eval()
     return net

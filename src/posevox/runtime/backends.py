@@ -19,6 +19,7 @@ import json
 import os
 import sys
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +31,21 @@ from posevox._io import atomic_path, atomic_write_json
 from posevox.errors import MissingExtraError, RunError
 from posevox.extras import require
 from posevox.nets import RotationNet, TranslationNet
-from posevox.nets.estimators import Arrays, Outputs
-from posevox.nets.inference import for_inference
+from posevox.nets.inference import FusedRotationNet, FusedTranslationNet, for_inference
+from posevox.nets.stage import (
+    EngineStage1Net,
+    EngineStage2Net,
+    Outputs,
+    Stage1Net,
+    Stage2Net,
+    StageNet,
+)
 from posevox.runs import RunFolder
 from posevox.runs.weights import weights_sha256
+from posevox.voxels.sparse import SparseGrid
 
-__all__ = ["BACKENDS", "INT8_GRAPHS", "export_onnx", "int8_current", "int8_served", "load_nets",
-           "onnx_current"]
+__all__ = ["BACKENDS", "INT8_GRAPHS", "OrtEngine", "export_onnx", "int8_current", "int8_served",
+           "load_nets", "onnx_current"]
 
 BACKENDS = ("auto", "torch", "onnx", "onnx-int8")
 
@@ -52,9 +61,11 @@ form still serve; ``auto`` exports a writable run's again, once."""
 _OUTPUTS = {1: ("heat", "offset"), 2: ("logits", "offset", "dxy_cm")}
 
 
-def _outputs(k: int, net: Any) -> tuple[str, ...]:
-    """The graph outputs of stage ``k``'s net: stage 1 adds its null answer where it has one."""
-    return (*_OUTPUTS[k], "null") if k == 1 and getattr(net, "has_null", False) else _OUTPUTS[k]
+def _outputs(net: TranslationNet | RotationNet) -> tuple[str, ...]:
+    """The graph outputs of a stage's net: stage 1 adds its null answer where it has one."""
+    if isinstance(net, TranslationNet):
+        return (*_OUTPUTS[1], "null") if net.has_null else _OUTPUTS[1]
+    return _OUTPUTS[2]
 
 
 def _weights_digest(run: RunFolder) -> dict[str, str]:
@@ -91,10 +102,10 @@ _REST = {1: ("stage1_map.onnx", "forward_map", ("map",)),
          2: ("stage2_patches.onnx", "forward_patches", ("patches", "top"))}
 
 
-def _rest_inputs(k: int, fused: Any) -> tuple[torch.Tensor, ...]:
-    """Example inputs of stage ``k``'s rest graph (batch 1)."""
+def _rest_inputs(fused: FusedTranslationNet | FusedRotationNet) -> tuple[torch.Tensor, ...]:
+    """Example inputs of a stage's rest graph (batch 1)."""
     _, h, w = fused.dhw
-    if k == 1:
+    if isinstance(fused, FusedTranslationNet):
         return (torch.zeros(1, fused.w_col.shape[0], h, w),)
     _, kh, kw = fused.k1
     return (torch.zeros(1, fused.w_patch.shape[0], h // kh, w // kw),
@@ -134,17 +145,18 @@ def export_onnx(run_dir: str | Path, opset: int = 17) -> list[Path]:
     out_dir = run.root / "onnx"
     out_dir.mkdir(exist_ok=True)
     written = []
-    for k, net in ((1, net1), (2, net2)):
+    nets: tuple[tuple[int, TranslationNet | RotationNet], ...] = ((1, net1), (2, net2))
+    for k, net in nets:
         fused = for_inference(net)
-        keys = _outputs(k, net)
+        keys = _outputs(net)
         d, h, w = fused.dhw
         target = out_dir / f"stage{k}.onnx"
         _export_graph(_Outputs(fused, keys), (torch.zeros(1, 4, d, h, w),), target, ("grid",),
                       keys, opset)
         written.append(target)
-        if hasattr(fused, "forward_cells"):
+        if isinstance(fused, FusedTranslationNet | FusedRotationNet):
             name, method, inputs = _REST[k]
-            _export_graph(_Outputs(fused, keys, method), _rest_inputs(k, fused),
+            _export_graph(_Outputs(fused, keys, method), _rest_inputs(fused),
                           out_dir / name, inputs, keys, opset)
             written.append(out_dir / name)
     digest = _weights_digest(run)
@@ -234,68 +246,50 @@ def _session(path: Path, num_threads: int) -> Any:
         raise RunError(f"{path}: not a readable ONNX graph ({err})") from err
 
 
-class _OrtNet:
-    """An ONNX Runtime session standing in for a stage net: called with a (B, 4, D, H, W)
-    tensor, it returns the net's output dict; ``decode`` is the torch net's. Where the run has
-    the rest graph of a fast net, ``forward_cells`` runs the first layers on the grids'
-    occupied cells (the inference form's ``front_cells``) and the rest in ONNX Runtime."""
+class OrtEngine(StageNet):
+    """ONNX Runtime's sessions running a stage net exported from ``net`` (its inference form):
+    called with a (B, 4, D, H, W) tensor, the full graph (``RUN/onnx/stage{k}.onnx``); where
+    ``rest`` gives the graph of the net after its first layers and the inference form that
+    computes those layers (a fast net's), :meth:`forward_cells` runs the first layers on the
+    grids' occupied cells (``front_cells``) and the rest in ONNX Runtime. The stage's net is
+    this engine with ``net``'s decoders (:class:`~posevox.nets.stage.EngineStage1Net`)."""
 
-    def __init__(self, path: Path, net: Any, keys: tuple[str, ...], num_threads: int,
-                 rest: tuple[Path, Any] | None = None) -> None:
+    def __init__(self, path: Path, net: TranslationNet | RotationNet, keys: tuple[str, ...],
+                 num_threads: int,
+                 rest: tuple[Path, FusedTranslationNet | FusedRotationNet] | None = None) -> None:
         self.session = _session(path, num_threads)
-        self.net = net
         self.keys = keys
-        self.refines = getattr(net, "refines", False)
         self.dhw = net.dhw
         self.takes_cells = rest is not None  # else the runtime takes the dense path
+        self.rest: Any = None
+        self.fused: FusedTranslationNet | FusedRotationNet | None = None
         if rest is not None:
             self.rest = _session(rest[0], num_threads)
             self.fused = rest[1]
             self.rest_inputs = [i.name for i in self.rest.get_inputs()]
+
+    @property
+    def device(self) -> torch.device:
+        """ONNX Runtime runs on the CPU here."""
+        return torch.device("cpu")
 
     def __call__(self, x: torch.Tensor) -> Outputs:
         arr = np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)
         outs = self.session.run(list(self.keys), {"grid": arr})
         return {k: torch.from_numpy(v) for k, v in zip(self.keys, outs)}
 
-    def forward_cells(self, grids: Any) -> Outputs:
+    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
+        if self.fused is None:
+            raise TypeError("no rest graph: this engine reads dense grids only")
         front = self.fused.front_cells(grids)
         arrs = front if isinstance(front, tuple) else (front,)
         outs = self.rest.run(list(self.keys), dict(zip(self.rest_inputs, arrs)))
         return {k: torch.from_numpy(v) for k, v in zip(self.keys, outs)}
 
-    def decode(self, out: Outputs) -> Any:
-        return self.net.decode(out)
-
-    def decode_np(self, out: Arrays, dtype: Any = None) -> Arrays:
-        return self.net.decode_np(out, dtype)
-
-    def decode_peaks_np(self, out: Arrays, k: int) -> Any:
-        return self.net.decode_peaks_np(out, k)
-
-    def absent_prob_np(self, out: Arrays) -> Any:
-        return self.net.absent_prob_np(out)
-
-    def absent_prob(self, out: Outputs) -> Any:
-        return self.net.absent_prob(out)
-
-    def decode_peaks(self, out: Outputs, k: int) -> Any:
-        return self.net.decode_peaks(out, k)
-
-    def heatmap(self, out: Outputs) -> Any:
-        return self.net.heatmap(out)
-
-    @property
-    def has_null(self) -> bool:
-        return bool(getattr(self.net, "has_null", False))
-
-    def parameters(self) -> Any:
-        return self.net.parameters()
-
 
 def load_nets(
     run: RunFolder, device: torch.device, backend: str = "auto", num_threads: int = 1
-) -> tuple[TranslationNet, RotationNet, str]:
+) -> tuple[Stage1Net, Stage2Net, str]:
     """A run's two nets for inference on ``backend`` and the backend chosen.
 
     ``"torch"``: the inference form of the nets (:func:`posevox.nets.inference.for_inference`)
@@ -338,27 +332,34 @@ def load_nets(
                 f"{run.root}: no ONNX graphs of the current weights; run `posevox export "
                 f"{run.root} --onnx`"
             )
-        nets = []
-        for k, net in ((1, net1), (2, net2)):
-            fused = for_inference(net)
-            rest_path = run.root / "onnx" / (
-                INT8_GRAPHS[k] if backend == "onnx-int8" else _REST[k][0])
-            rest = (rest_path, fused) if hasattr(fused, "forward_cells") and rest_path.is_file() \
-                else None
-            nets.append(_OrtNet(run.root / "onnx" / f"stage{k}.onnx", net, _outputs(k, net),
-                                num_threads, rest))
-        return nets[0], nets[1], backend  # type: ignore[return-value]
+        e1, e2 = (_ort_engine(run, k, net, backend, num_threads)
+                  for k, net in ((1, net1), (2, net2)))
+        return EngineStage1Net(e1, net1), EngineStage2Net(e2, net2), backend
     return for_inference(net1), for_inference(net2), "torch"
+
+
+def _ort_engine(run: RunFolder, k: int, net: TranslationNet | RotationNet, backend: str,
+                num_threads: int) -> OrtEngine:
+    """Stage ``k``'s :class:`OrtEngine` on the run's graphs (``backend`` ``"onnx"`` or
+    ``"onnx-int8"``: the float or the INT8 rest graph)."""
+    fused = for_inference(net)
+    rest_path = run.root / "onnx" / (INT8_GRAPHS[k] if backend == "onnx-int8" else _REST[k][0])
+    rest = None
+    if isinstance(fused, FusedTranslationNet | FusedRotationNet) and rest_path.is_file():
+        rest = (rest_path, fused)
+    return OrtEngine(run.root / "onnx" / f"stage{k}.onnx", net, _outputs(net), num_threads, rest)
 
 
 def _load_ensemble(
     run: RunFolder, device: torch.device, backend: str, num_threads: int
-) -> tuple[TranslationNet, RotationNet, str]:
+) -> tuple[Stage1Net, Stage2Net, str]:
     """:func:`load_nets` of an ensemble folder: its members', averaged."""
     from posevox.runs.ensemble import member_folders
     from posevox.runtime.ensemble import MeanNet
 
     loaded = [load_nets(m, device, backend, num_threads) for m in member_folders(run)]
     names = list(dict.fromkeys(b for _, _, b in loaded))
-    return (MeanNet([n1 for n1, _, _ in loaded]), MeanNet([n2 for _, n2, _ in loaded]),  # type: ignore[return-value]
+    s1, s2 = [n1 for n1, _, _ in loaded], [n2 for _, n2, _ in loaded]
+    # decoded as the first member: the members share every field decoding reads
+    return (EngineStage1Net(MeanNet(s1), s1[0]), EngineStage2Net(MeanNet(s2), s2[0]),
             "+".join(names))

@@ -6,33 +6,42 @@ in-cell offsets, the null logit; stage 2: the yaw sectors' logits, the in-sector
 position's correction), so the ensemble's is the members' mean: its heatmap and its yaw
 sectors are the members' geometric mean after the softmax, and the decoding that follows is
 the first member's (the members share every field that decoding reads,
-:data:`posevox.runs.ensemble.RUNTIME_FIELDS`). Each member may run on its own backend (torch,
-ONNX Runtime, INT8 graphs that passed their check): they all take the same grids or cells.
+:data:`posevox.runs.ensemble.RUNTIME_FIELDS`; :func:`posevox.runtime.backends.load_nets` wraps
+the mean with it). Each member may run on its own backend (torch, ONNX Runtime, INT8 graphs
+that passed their check): they all take the same grids or cells.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import torch
 
-from posevox.nets.estimators import Outputs
+from posevox.errors import ConfigError
+from posevox.nets.stage import Outputs, StageNet
+from posevox.voxels.sparse import SparseGrid
 
 __all__ = ["MeanNet"]
 
 
-class MeanNet:
-    """The members' mean output; anything else (decoding, shapes) is the first member's.
+class MeanNet(StageNet):
+    """The members' mean output (an engine, :class:`~posevox.nets.stage.StageNet`).
 
-    ``takes_cells`` where every member reads the grids as their occupied cells.
+    ``takes_cells`` where every member reads the grids as their occupied cells; the grids'
+    shape and the device are the first member's.
     """
 
-    def __init__(self, members: Sequence[Any]) -> None:
+    def __init__(self, members: Sequence[StageNet]) -> None:
         if len(members) < 2:
-            raise ValueError("MeanNet needs at least two members")
+            raise ConfigError("an ensemble's mean needs at least two members")
         self.members = list(members)
-        self.takes_cells = all(bool(getattr(m, "takes_cells", False)) for m in self.members)
+        self.dhw = self.members[0].dhw
+        self.takes_cells = all(m.takes_cells for m in self.members)
+
+    @property
+    def device(self) -> torch.device:
+        """The first member's (every member gets the same dense batch)."""
+        return self.members[0].device
 
     @staticmethod
     def _mean(outs: list[Outputs]) -> Outputs:
@@ -41,14 +50,7 @@ class MeanNet:
     def __call__(self, x: torch.Tensor) -> Outputs:
         return self._mean([m(x) for m in self.members])
 
-    def forward_cells(self, grids: Any) -> Outputs:
+    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
         if not self.takes_cells:
             raise TypeError("not every member reads cells")
         return self._mean([m.forward_cells(grids) for m in self.members])
-
-    def __getattr__(self, name: str) -> Any:
-        # decode, decode_np, decode_peaks_np, heatmap, absent_prob_np, refines, has_null, dhw,
-        # parameters (the device): the first member's
-        if name.startswith("__") or name == "members":
-            raise AttributeError(name)
-        return getattr(self.members[0], name)

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from posevox.errors import ConfigError, InputError, PoseVoxError, RunError
 from posevox.frames import angle_diff_deg, check_T
 from posevox.geometry.reference import read_reference
-from posevox.nets import RotationNet, TranslationNet, yaw_modes
+from posevox.nets import Stage1Net, Stage2Net, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
 from posevox.runs.config import LevelConfig
 from posevox.runtime.level import LevelCorrection, level_box, level_frame
@@ -25,7 +25,6 @@ from posevox.runtime.pipeline import (
     StageMaps,
     run_nets,
     stage_timer,
-    takes_cells,
     to_base,
     workspace_batch,
     workspace_cells,
@@ -263,8 +262,8 @@ class Estimator:
     def __init__(
         self,
         run: RunFolder,
-        net1: TranslationNet,
-        net2: RotationNet,
+        net1: Stage1Net,
+        net2: Stage2Net,
         *,
         min_confidence: float | None = None,
         refine: bool = False,
@@ -290,7 +289,7 @@ class Estimator:
         self.run = run
         self.net1 = net1
         self.net2 = net2
-        self.device = next(net1.parameters()).device
+        self.device = net1.device
         self.threshold = run.threshold if min_confidence is None else float(min_confidence)
         self.backend = "torch"
         self.median_crop_points = float(run.stats.get("median_crop_points", 0.0))
@@ -488,7 +487,7 @@ class Estimator:
         """Both nets read grids as their occupied cells (the fast nets' inference forms) and
         :attr:`cells` is on: :meth:`workspace_input` gives cells, and the dense grids are never
         made."""
-        return self.cells and takes_cells(self.net1) and takes_cells(self.net2)
+        return self.cells and self.net1.takes_cells and self.net2.takes_cells
 
     def workspace_input(
         self,

@@ -18,8 +18,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from posevox.nets import Heatmap, RotationNet, TranslationNet
-from posevox.nets.estimators import arrays
+from posevox.nets.stage import Heatmap, Stage1Net, Stage2Net, arrays
 from posevox.voxels import GridSpec, crop_grid, points_to_base_in_box, voxelise, workspace_grid
 from posevox.voxels.sparse import SparseGrid, voxelise_sparse
 from posevox.workspace import Workspace
@@ -35,7 +34,6 @@ __all__ = [
     "run_chain",
     "run_nets",
     "stage_timer",
-    "takes_cells",
     "to_base",
     "workspace_batch",
     "workspace_cells",
@@ -114,11 +112,6 @@ def dense_grids(grids: Grids) -> NDArray[np.float32]:
     if isinstance(grids, np.ndarray):
         return grids
     return np.stack([g.dense() for g in grids]) if len(grids) else np.zeros((0,), np.float32)
-
-
-def takes_cells(net: object) -> bool:
-    """Whether a stage net reads grids as their occupied cells (``forward_cells``)."""
-    return bool(getattr(net, "takes_cells", False))
 
 
 def crop_batch(
@@ -226,8 +219,8 @@ def to_base(
 
 @torch.no_grad()
 def run_chain(
-    net1: TranslationNet,
-    net2: RotationNet,
+    net1: Stage1Net,
+    net2: Stage2Net,
     points_b: Sequence[NDArray[np.float32]],
     *,
     workspace: Workspace,
@@ -269,8 +262,8 @@ def run_chain(
 
 @torch.no_grad()
 def run_nets(
-    net1: TranslationNet,
-    net2: RotationNet,
+    net1: Stage1Net,
+    net2: Stage2Net,
     grid: Grids,
     n_ws: NDArray[np.int64],
     points_b: Sequence[NDArray[np.float32]],
@@ -351,12 +344,12 @@ def run_nets(
 
 
 def _stage1(
-    net1: TranslationNet, grid: Grids, peaks: int, device: torch.device, cells: bool | None
+    net1: Stage1Net, grid: Grids, peaks: int, device: torch.device, cells: bool | None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, Any]:
     """Stage 1 on B grids: the (B * k, 2) candidates, their (B * k,) confidences, stage 1's
     (B,) null answer (or None) and the net's outputs."""
-    if cells is not False and takes_cells(net1) and not isinstance(grid, np.ndarray):
-        out1 = net1.forward_cells(grid)  # type: ignore[operator]
+    if cells is not False and net1.takes_cells and not isinstance(grid, np.ndarray):
+        out1 = net1.forward_cells(grid)
     else:
         out1 = net1(torch.from_numpy(dense_grids(grid)).to(device))
     o1 = arrays(out1)
@@ -415,19 +408,19 @@ class _Pass:
 
 
 def _pass(
-    net2: RotationNet, points_b: Sequence[NDArray[np.float32]], centre: NDArray[np.float64],
+    net2: Stage2Net, points_b: Sequence[NDArray[np.float32]], centre: NDArray[np.float64],
     z0: float, crop_box_m: tuple[float, float, float], crop_shape_xyz: tuple[int, int, int],
     count_mode: str, device: torch.device, times_ms: dict[str, float] | None, cells: bool,
 ) -> _Pass:
     """Stage 2 on one batch of crops, each of ``points_b[i]`` centred on ``centre[i]``."""
+    args = (points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
     with stage_timer(times_ms, "crop_voxels"):
-        make = crop_cells if cells else crop_batch
-        crops, n_crop = make(points_b, centre, crop_box_m, z0, crop_shape_xyz, count_mode)
+        crops, n_crop = crop_cells(*args) if cells else crop_batch(*args)
     with stage_timer(times_ms, "stage2"):
-        if cells:
-            out2 = net2.forward_cells(crops)  # type: ignore[operator]
-        else:
+        if isinstance(crops, np.ndarray):
             out2 = net2(torch.from_numpy(crops).to(device))
+        else:
+            out2 = net2.forward_cells(crops)
         o2 = arrays(out2)
         r = net2.decode_np(o2, np.float64)  # in float64: the yaw terms are differences
         return _Pass(
@@ -439,7 +432,7 @@ def _pass(
 
 
 def _stage2(
-    net2: RotationNet, points_b: Sequence[NDArray[np.float32]], xy1: NDArray[np.float64],
+    net2: Stage2Net, points_b: Sequence[NDArray[np.float32]], xy1: NDArray[np.float64],
     conf1: NDArray[np.float64], k: int, z0: float, crop_box_m: tuple[float, float, float],
     crop_shape_xyz: tuple[int, int, int], count_mode: str, refine_passes: int,
     device: torch.device, times_ms: dict[str, float] | None, cells: bool | None,
@@ -461,7 +454,7 @@ def _stage2(
     rows = np.arange(len(xy1))
     if k > 1:  # stage 2 at the first peak of each cloud, then at the others that could win
         rows = np.arange(0, len(xy1), k)
-    cells = cells is not False and takes_cells(net2)
+    cells = cells is not False and net2.takes_cells
     args = (z0, crop_box_m, crop_shape_xyz, count_mode, device, times_ms, cells)
     centre = xy1[rows].copy()
     last = _pass(net2, [points_b[int(r) // k] for r in rows], centre, *args)

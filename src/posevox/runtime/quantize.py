@@ -37,7 +37,7 @@ from posevox._io import atomic_path, atomic_write_json
 from posevox.data import Dataset
 from posevox.errors import ConfigError, RunError
 from posevox.extras import require
-from posevox.nets.inference import for_inference
+from posevox.nets.inference import FusedRotationNet, FusedTranslationNet, for_inference
 from posevox.runs import RunFolder
 from posevox.runtime.backends import (
     _REST,
@@ -86,7 +86,7 @@ def calibration_inputs(
     cfg = run.config
     net1, net2 = run.load_nets(torch.device("cpu"))
     f1, f2 = for_inference(net1), for_inference(net2)
-    if not (hasattr(f1, "front_cells") and hasattr(f2, "front_cells")):
+    if not (isinstance(f1, FusedTranslationNet) and isinstance(f2, FusedRotationNet)):
         raise RunError(f"{run.root}: only the fast nets have INT8 graphs")
     assert cfg.voxel.crop_box_m is not None
     spec = workspace_grid(cfg.workspace, cfg.voxel.workspace_shape_xyz)
