@@ -68,7 +68,7 @@ from posevox.geometry import read_reference, write_reference
 from posevox.lab import DistractorLayout, Lab, LabConfig, NoiseConfig
 from posevox.lab.render import Body
 from posevox.runs import RunFolder
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 from posevox.training import fuse_reference
 from posevox.training.evaluate import metrics
 from posevox.voxels import points_to_base_in_box
@@ -638,7 +638,7 @@ def main() -> None:
             obj["reference"] = ensure_reference(out, key, run, data)
             if set(NEED_RUN) & set(names):
                 methods["posevox"] = Estimator.load(run)
-                methods["posevox_refine"] = Estimator.load(run, refine=True)
+                methods["posevox_refine"] = Estimator.load(run, InferenceConfig(refine=True))
             folder = RunFolder.open(run)
             nets = [_stamp(run / "stage1.safetensors"), _stamp(run / "stage2.safetensors"),
                     _stamp(data / "labels.csv")]

@@ -23,7 +23,6 @@ the level stage and of the whole call (ms).
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import sys
@@ -89,17 +88,13 @@ def moved_label(E: np.ndarray, x_m: float, y_m: float, yaw_deg: float
 
 def _load(run: Path, level: bool | None, options: dict[str, Any] | None = None) -> Any:
     """The Estimator with levelling on / off (None: the run's default) and ``options`` (other
-    LevelConfig fields); None where this posevox has no re-levelling and ``level`` asks for
-    it."""
+    LevelConfig fields)."""
     from posevox.runtime import Estimator
 
-    if "level" not in inspect.signature(Estimator.load).parameters:
-        return Estimator.load(run) if not level else None
     est = Estimator.load(run)
     if level is None:
         return est
-    est.level = replace(est.config.level, enabled=level, **(options or {}))
-    return est
+    return est.with_options(level=replace(est.config.level, enabled=level, **(options or {})))
 
 
 def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40,
@@ -120,9 +115,6 @@ def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40
                            "split": split, "n": len(idx), "cases": []}
     for level in levels:
         est = _load(Path(run), level, level_options if level else None)
-        if est is None:
-            out.setdefault("skipped", []).append("re-levelling on: not in this posevox")
-            continue
         ws = est.workspace
         centre = (0.5 * (ws.min_m[0] + ws.max_m[0]), 0.5 * (ws.min_m[1] + ws.max_m[1]))
         est.predict(clouds[0], T0)  # warm-up (numba, first-call allocations)

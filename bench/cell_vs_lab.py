@@ -152,9 +152,9 @@ def run(run_dir: Path, *, obj: str | None, placements: int, seed: int, raise_mm:
     from posevox.grasp.trials import training_lab_config
     from posevox.lab.physics import CellConfig, RobotCell
     from posevox.lab.scene import footprint_xy, sample_upright_pose
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
 
-    est = Estimator.load(run_dir, check_turn=check_turn)
+    est = Estimator.load(run_dir, InferenceConfig(check_turn=check_turn))
     trained, camera_from = training_lab_config(run_dir)
     if trained is None:
         raise RunError(f"{run_dir}: its training data were not made by the lab (or are "

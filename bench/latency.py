@@ -131,31 +131,30 @@ def _load_chain(runs: list[str], variant: dict[str, Any], T: Any, threads: int,
     import torch
 
     from posevox.runs import RunFolder
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
     from posevox.runtime.chain import Chain
 
+    names = [f"{Path(r).name}#{i}" for i, r in enumerate(runs)]
+    if old_src:  # the tree before the levers: its load took the backend alone
+        old_load: Any = Estimator.load
+        return Chain(list(zip(names, [old_load(r, device="cpu", num_threads=threads,
+                                               backend=variant["backend"]) for r in runs])), T)
+    from posevox.runtime.level_reuse import LevelReuse
+
+    cfg = InferenceConfig(
+        backend="torch" if variant["backend"] == "eager" else variant["backend"],
+        cells=variant["cells"], rule_out=bool(variant.get("rule_out", False)),
+        level_reuse=None if variant["reuse"] is None else LevelReuse(every=variant["reuse"]),
+        ray_cut=bool(variant.get("rays", False)))
     ests = []
     for r in runs:
         if variant["backend"] == "eager":
             run = RunFolder.open(r)
             n1, n2 = run.load_nets(torch.device("cpu"))
-            e = Estimator(run, n1, n2)
-            e.backend = "eager"
+            ests.append(Estimator(run, n1, n2, cfg, backend="eager"))
         else:
-            kw: dict[str, Any] = {} if old_src else {"cells": variant["cells"]}
-            e = Estimator.load(r, device="cpu", num_threads=threads, backend=variant["backend"],
-                               **kw)
-            if not old_src:
-                e.rule_out = bool(variant.get("rule_out", False))
-        ests.append(e)
-    names = [f"{Path(r).name}#{i}" for i, r in enumerate(runs)]
-    if old_src:
-        return Chain(list(zip(names, ests)), T)
-    from posevox.runtime.level_reuse import LevelReuse
-
-    reuse = None if variant["reuse"] is None else LevelReuse(every=variant["reuse"])
-    return Chain(list(zip(names, ests)), T, level_reuse=reuse,
-                 ray_cut=bool(variant.get("rays", False)))
+            ests.append(Estimator.load(r, cfg, device="cpu", num_threads=threads))
+    return Chain(list(zip(names, ests)), T)
 
 
 def child(args: argparse.Namespace) -> dict[str, Any]:
@@ -272,12 +271,12 @@ def cloud_sizes(clouds: list[tuple[Any, Any]], T: Any, run: str) -> dict[str, fl
     still be chosen, ``pipeline._rivals``; the refining passes at the chosen one: candidates +
     passes - 1)."""
     from posevox.nets.estimators import arrays
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import _rivals, crop_cells, to_base
     from posevox.voxels.rays import ray_spans
 
-    est = Estimator.load(run, backend="onnx")
+    est = Estimator.load(run, InferenceConfig(backend="onnx"))
     box = level_box(est.workspace, est.level)
     cfg = est.config
     assert cfg.voxel.crop_box_m is not None

@@ -605,11 +605,12 @@ def evaluate_case(work: Path, recipe: str, run: Path, frames: list[RealFrame], *
     its gate on the move ``refine_shift_cm`` (default ``RefineConfig``'s)."""
     name = name or recipe
     from posevox.lab.objects import load_mesh
-    from posevox.runtime import Estimator, RefineConfig
+    from posevox.runtime import Estimator, InferenceConfig, RefineConfig
 
-    cfg = None if refine_shift_cm is None else RefineConfig(max_shift_m=refine_shift_cm / 100)
-    est = Estimator.load(run, backend=backend, check_turn=check_turn, refine=refine,
-                         refine_config=cfg)
+    gates = RefineConfig() if refine_shift_cm is None else RefineConfig(
+        max_shift_m=refine_shift_cm / 100)
+    est = Estimator.load(run, InferenceConfig(backend=backend, check_turn=check_turn,
+                                              refine=refine, refinement=gates))
     out = []
     for frame in frames:
         mesh = load_mesh(scan_path(scans, frame.obj))
@@ -815,6 +816,7 @@ def lab_check(work: Path, case_names: list[str], recipes: list[str] | None = Non
     above the run's threshold, and the share declined. ``recipes``: only these recipes' runs
     (and ensembles, by their folder's name; default all); ``refine``: as ``posevox evaluate
     --refine``."""
+    from posevox.runtime import InferenceConfig
     from posevox.training.evaluate import evaluate
 
     rows = []
@@ -826,7 +828,8 @@ def lab_check(work: Path, case_names: list[str], recipes: list[str] | None = Non
             for data in sets:
                 out = work / "lab" / case / f"{run.parent.name}_on_{data.parent.name}"
                 _log(f"lab: {run.parent.name} run on the {data.parent.name} test split of {case}")
-                r = evaluate(run, data, "test", out_dir=out, progress=False, refine=refine)
+                r = evaluate(run, data, "test", out_dir=out, progress=False,
+                             config=InferenceConfig(refine=refine))
                 rows.append({"case": case, "run": run.parent.name + ("+refine" if refine else ""),
                              "data": data.parent.name,
                              "n": r["n"], "e_x_cm": r["e_x_cm"], "e_y_cm": r["e_y_cm"],

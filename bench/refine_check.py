@@ -88,7 +88,7 @@ def case_samples(run: Path, data: Path, n: int | None) -> list[dict[str, Any]]:
     ICP on 4x the points, all in the levelled base frame where the refinement works, with the
     truth taken there too."""
     from posevox.data import Dataset
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import to_base
     from posevox.runtime.refine import RefineConfig, Refiner
@@ -96,8 +96,9 @@ def case_samples(run: Path, data: Path, n: int | None) -> list[dict[str, Any]]:
     ds = Dataset.open(data)
     test = [int(i) for i in ds.split_indices("test")][:n]
     labels = ds.labels()
-    est = Estimator.load(run, refine=True)
+    est = Estimator.load(run, InferenceConfig(refine=True))
     assert est.refiner is not None
+    plain = est.with_options(refine=False)
     base = RefineConfig()
     refiners = {g: Refiner(est.refiner.reference, replace(base, **kw), est.refiner.camera_b)
                 for g, kw in GATES.items() if kw is not None}
@@ -109,8 +110,7 @@ def case_samples(run: Path, data: Path, n: int | None) -> list[dict[str, Any]]:
         P = ds.load_cloud(i).points
         Pb, corr = est.level_frame(to_base(P, T, *level_box(est.workspace, est.level)))
         cam = corr.T[:3, :3] @ T[:3, 3] + corr.T[:3, 3]
-        est.refiner = None
-        p = est.predict_base([Pb], camera_b=cam)[0]
+        p = plain.predict_base([Pb], camera_b=cam)[0]
         if not p.found:
             continue
         truth = corr.from_base(*(float(v) for v in labels[i][:3]))

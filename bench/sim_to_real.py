@@ -336,23 +336,17 @@ def train_variant(work: Path, obj: str, tag: str, sets: list[str], *, epochs: in
 def _estimator(run: Path, level: bool | None, peaks: int | None = None,
                refine: bool = False) -> Any:
     """The run's Estimator with re-levelling on / off (None: the run's default), ``peaks``
-    stage-1 candidates (None: the posevox's default) and ICP on its reference (``refine``);
-    None where the posevox in use has no re-levelling and ``level`` is True."""
-    import inspect
+    stage-1 candidates (None: the posevox's default) and ICP on its reference (``refine``)."""
     from dataclasses import replace
 
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
 
-    est = Estimator.load(run, refine=True) if refine else Estimator.load(run)
+    cfg = InferenceConfig(refine=refine)
     if peaks is not None:
-        if not hasattr(est, "stage1_peaks"):
-            raise SystemExit("--peaks: this posevox has no stage1_peaks")
-        est.stage1_peaks = peaks
-    if "level" not in inspect.signature(Estimator.load).parameters:
-        return None if level else est
+        cfg = replace(cfg, stage1_peaks=peaks)
     if level is not None:
-        est.level = replace(est.config.level, enabled=level)
-    return est
+        cfg = replace(cfg, level="on" if level else "off")
+    return Estimator.load(run, cfg)
 
 
 def evaluate_case(est: Any, parts: list[Path]) -> dict[str, Any]:
@@ -434,9 +428,6 @@ def evaluate_variant(work: Path, obj: str, tag: str, levels: list[str],
                            "peaks": peaks, "refine": refine, "cases": {}}
     for lv in levels:
         est = _estimator(run, {"off": False, "on": True, "run": None}[lv], peaks, refine)
-        if est is None:
-            res["cases"][lv] = "re-levelling not in this posevox"
-            continue
         res["cases"][lv] = {}
         for kind in TEST_KINDS:
             parts = test_parts(work / f"test_{obj}_{kind}")
@@ -528,11 +519,11 @@ def peaks_analyse(run: Path, datas: list[Path], split: str, k: int) -> dict[str,
 
     from posevox.data import Dataset
     from posevox.nets.stage import arrays
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
     from posevox.runtime.level import level_box
     from posevox.runtime.pipeline import run_nets, to_base
 
-    est = Estimator.load(run, backend="torch")
+    est = Estimator.load(run, InferenceConfig(backend="torch"))
     cfg = est.config
     box = cfg.voxel.crop_box_m
     assert box is not None  # a trained run's config has its crop box
@@ -597,9 +588,9 @@ def peaks_latency(run: Path, datas: list[Path], k: int, reps: int = 2) -> dict[s
     import time
 
     from posevox.data import Dataset
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
 
-    ests = {n: Estimator.load(run, stage1_peaks=n) for n in (1, k)}
+    ests = {n: Estimator.load(run, InferenceConfig(stage1_peaks=n)) for n in (1, k)}
     frames = []
     for data in datas:
         ds = Dataset.open(data)

@@ -36,7 +36,7 @@ from posevox._io import atomic_write_json
 from posevox.data import Dataset, DatasetWriter
 from posevox.lab.generate import GenerateConfig, dataset_info
 from posevox.lab.lab import Lab, LabConfig
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 from posevox.training import evaluate, preset_config, train
 from posevox.training.evaluate import PAPER_TABLE1
 from posevox.training.verdict import TARGET_PRECISION, THRESHOLD_FLOOR, judge_run
@@ -217,7 +217,8 @@ def calibration_of(work: Path, obj: str, out_dir: Path) -> dict[str, Any]:
     va = np.asarray(ds.split_indices("val"), np.int64)
     judged = judge_run(est, [ds], [tr], [va])
     t = judged["confidence_threshold"]
-    res = evaluate(run, data, "test", out_dir=out_dir / obj, progress=False, min_confidence=t)
+    res = evaluate(run, data, "test", out_dir=out_dir / obj, progress=False,
+                   config=InferenceConfig(min_confidence=t))
     cal = res["calibration"]
     # the same test answers at the old fixed threshold 0.5, for comparison
     conf = np.asarray(res["per_sample"]["confidence"])

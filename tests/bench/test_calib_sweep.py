@@ -53,9 +53,7 @@ def test_relevelled_answer_stays_put_under_a_wrong_calibration(
     assert abs(float(angle_diff_deg(p.yaw_deg, yaw))) < 1.0
     assert p.confidence == pytest.approx(ref.confidence, abs=0.05)
     # without re-levelling the run sees another scene: its slice above the floor moved
-    off = replace(est.level, enabled=False)
-    est.level = off
-    q = est.predict(P, E @ T)
+    q = est.with_options(level=replace(est.level, enabled=False)).predict(P, E @ T)
     assert q.level is not None and not q.level.applied and q.level.reason == "off"
 
 

@@ -19,7 +19,7 @@ from posevox.cli.main import main
 from posevox.errors import RunError
 from posevox.nets.inference import FusedRotationNet, FusedTranslationNet, for_inference
 from posevox.runs import RunFolder
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +56,10 @@ def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
     pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     with pytest.raises(RunError, match="posevox export"):
-        Estimator.load(run_dir, backend="onnx")
+        Estimator.load(run_dir, InferenceConfig(backend="onnx"))
     assert main(["export", str(run_dir), "--onnx"]) == 0
-    t = Estimator.load(run_dir, backend="torch")
-    o = Estimator.load(run_dir, backend="onnx")
+    t = Estimator.load(run_dir, InferenceConfig(backend="torch"))
+    o = Estimator.load(run_dir, InferenceConfig(backend="onnx"))
     assert o.backend == "onnx" and Estimator.load(run_dir).backend == "onnx"
     T = camera_T_c2b()
     rng = np.random.default_rng(1)
@@ -81,7 +81,7 @@ def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
     sd[key] = sd[key] * 1.01
     save_file(sd, str(w))
     with pytest.raises(RunError, match="no ONNX graphs of the current weights"):
-        Estimator.load(run_dir, backend="onnx")
+        Estimator.load(run_dir, InferenceConfig(backend="onnx"))
     # auto exports the new weights once (a writable run), a read-only run falls back to torch
     run_dir.chmod(0o555)
     try:
@@ -92,7 +92,7 @@ def test_torch_and_onnx_give_the_same_poses(run_dir: Path) -> None:
     fresh = Estimator.load(run_dir)
     assert fresh.backend == "onnx"
     p = fresh.predict(P, T)
-    q = Estimator.load(run_dir, backend="torch").predict(P, T)
+    q = Estimator.load(run_dir, InferenceConfig(backend="torch")).predict(P, T)
     assert abs(p.x_m - q.x_m) < 1e-5 and abs(p.confidence - q.confidence) < 1e-4
 
 
@@ -104,7 +104,7 @@ def test_the_nets_read_the_occupied_cells_as_the_dense_grids(run_dir: Path) -> N
     assert main(["export", str(run_dir), "--onnx"]) == 0
     assert (run_dir / "onnx" / "stage1_map.onnx").is_file()
     assert (run_dir / "onnx" / "stage2_patches.onnx").is_file()
-    ests = {(b, c): Estimator.load(run_dir, backend=b, cells=c)
+    ests = {(b, c): Estimator.load(run_dir, InferenceConfig(backend=b, cells=c))
             for b in ("torch", "onnx") for c in (True, False)}
     assert ests["onnx", True].takes_cells and not ests["onnx", False].takes_cells
     assert ests["torch", True].takes_cells
@@ -135,7 +135,7 @@ def test_int8_graphs_agree_with_the_float_ones(run_dir: Path,
     monkeypatch.setattr(quantize, "FC_INT8_MIN_BYTES", 0)
     assert main(["export", str(run_dir), "--onnx"]) == 0
     with pytest.raises(RunError, match="--int8"):
-        Estimator.load(run_dir, backend="onnx-int8")
+        Estimator.load(run_dir, InferenceConfig(backend="onnx-int8"))
     # unchecked (auto serves them): a 1-epoch run's answers jump between far peaks, and the
     # check's error medians with them (tests/training/test_int8.py checks the check)
     assert main(["export", str(run_dir), "--onnx", "--int8", "--calib-samples", "8",
@@ -145,7 +145,7 @@ def test_int8_graphs_agree_with_the_float_ones(run_dir: Path,
     assert "Gemm" not in ops and "MatMulInteger" in ops and "QuantizeLinear" in ops, ops
     q = Estimator.load(run_dir)
     assert q.backend == "onnx-int8" and q.takes_cells
-    f = Estimator.load(run_dir, backend="onnx")
+    f = Estimator.load(run_dir, InferenceConfig(backend="onnx"))
     T = camera_T_c2b()
     rng = np.random.default_rng(4)
     from posevox.runtime.level import level_box
@@ -197,7 +197,8 @@ def test_auto_exports_graphs_of_an_older_exporter_again(run_dir: Path,
     old["int8"] = {"weights_sha256": meta["weights_sha256"], "n": 0}
     meta_path.write_text(json.dumps(old))
     capsys.readouterr()
-    assert Estimator.load(run_dir, backend="onnx").backend == "onnx"  # served as they are
+    served = Estimator.load(run_dir, InferenceConfig(backend="onnx")).backend
+    assert served == "onnx"  # served as they are
     assert "exporting" not in capsys.readouterr().err
     # onnx-int8 where an earlier test left INT8 graph files: the record says they are current
     assert Estimator.load(run_dir).backend in ("onnx", "onnx-int8")

@@ -23,7 +23,7 @@ from synthetic_scenes import camera_T_c2b, organised_scene_c, scene_points_c, wr
 
 from posevox.cli.main import main
 from posevox.runs import RunFolder, build_nets, load_weights
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 from posevox.runtime.chain import Chain
 from posevox.sensing.bags import BAG_FORMATS, write_bag_clouds
 from posevox.sensing.cloud import PointCloud
@@ -291,7 +291,7 @@ def test_answer_stages_and_the_grasp_planner(run_dir: Path, tmp_path: Path) -> N
             raise ValueError("broken")
         return {"x_cm": round(a.prediction.x_m * 100, 1)}
 
-    chain = Chain.load([f"a={run_dir}", f"b={run_dir}"], T, min_confidence=0.0,
+    chain = Chain.load([f"a={run_dir}", f"b={run_dir}"], T, InferenceConfig(min_confidence=0.0),
                        answer_stages=[("probe", stage)])
     a, b = chain.process(SourceFrame(0, "f", T0, cloud=PointCloud(P)))
     assert seen == ["a", "b"] and list(a.ms)[-2:] == ["probe", "total"]
@@ -347,7 +347,8 @@ def test_the_chain_reuses_the_bench_fit_and_says_so(run_dir: Path) -> None:
 
     T = camera_T_c2b()
     alone = Estimator.load(run_dir)
-    chain = Chain([("a", Estimator.load(run_dir))], T, level_reuse=LevelReuse(every=3))
+    reuse = InferenceConfig(level_reuse=LevelReuse(every=3))
+    chain = Chain([("a", Estimator.load(run_dir, reuse))], T)
     P = scene_points_c(np.random.default_rng(4), 0.45, 0.2, 40.0, T)
     lines = []
     for k in range(4):
@@ -366,8 +367,8 @@ def test_no_stage_2_where_stage_1_rules_out_a_trusted_answer(run_dir: Path) -> N
     clouds = [scene_points_c(rng, float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.15, 0.35)),
                              float(rng.uniform(0, 360)), T) for _ in range(3)]
     for thr in (0.0, 0.3, 1.0):
-        full = Estimator.load(run_dir, min_confidence=thr)
-        chain = Chain.load([f"m={run_dir}"], T, min_confidence=thr, rule_out=True)
+        full = Estimator.load(run_dir, InferenceConfig(min_confidence=thr))
+        chain = Chain.load([f"m={run_dir}"], T, InferenceConfig(min_confidence=thr, rule_out=True))
         for k, P in enumerate(clouds):
             want = full.predict(P, T)
             got = chain.process(SourceFrame(k, f"f{k}", None, cloud=PointCloud(P)))[0]
@@ -392,7 +393,7 @@ def test_the_ray_cut_reads_fewer_pixels_and_answers_the_same(run_dir: Path) -> N
     T = camera_T_c2b()
     K = Intrinsics(width=200, height=150, fx=150.0, fy=150.0, cx=99.5, cy=74.5)
     whole = Chain([("a", Estimator.load(run_dir))], T)
-    cut = Chain([("a", Estimator.load(run_dir))], T, ray_cut=True)
+    cut = Chain([("a", Estimator.load(run_dir, InferenceConfig(ray_cut=True)))], T)
     for k in range(3):
         P = organised_scene_c(T, K, seed=k)
         f = SourceFrame(k, f"f{k}", T0 + k, cloud=PointCloud(P, shape=(K.height, K.width)))

@@ -17,7 +17,7 @@ from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
 
 from posevox.cli.main import main
 from posevox.errors import CloudError, ConfigError, InputError, RunError
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 from posevox.runtime.pipeline import STAGES, run_nets
 from posevox.sensing.files import write_ply
 
@@ -54,8 +54,9 @@ def test_stage1_peaks_choose_the_candidate_stage2_is_surest_of(
 ) -> None:
     run, _ = run_and_data
     with pytest.raises(ConfigError, match="stage1_peaks"):
-        Estimator.load(run, stage1_peaks=0)
-    one, three = Estimator.load(run, stage1_peaks=1), Estimator.load(run, stage1_peaks=3)
+        Estimator.load(run, InferenceConfig(stage1_peaks=0))
+    one = Estimator.load(run, InferenceConfig(stage1_peaks=1))
+    three = Estimator.load(run, InferenceConfig(stage1_peaks=3))
     T = camera_T_c2b()
     rng = np.random.default_rng(4)
     clouds = [scene_points_c(rng, x, 0.25, 40.0, T, distractor_xy=(d, 0.3))
@@ -94,7 +95,7 @@ def test_stage2_skips_the_peaks_that_cannot_be_chosen(
     assert pipeline._rivals(conf1, np.array([0.5, 0.01]), 3).tolist() == [1]
     assert pipeline._rivals(conf1, np.array([0.4, 0.0]), 3).tolist() == [1, 2]
     run, _ = run_and_data
-    est = Estimator.load(run, stage1_peaks=3)
+    est = Estimator.load(run, InferenceConfig(stage1_peaks=3))
     cfg = est.config
     assert cfg.voxel.crop_box_m is not None
     T = camera_T_c2b()
@@ -132,7 +133,7 @@ def test_refining_passes_run_at_the_chosen_candidate_and_stop_when_still(
     from posevox.runtime import pipeline
 
     run, _ = run_and_data
-    est = Estimator.load(run, stage1_peaks=3)
+    est = Estimator.load(run, InferenceConfig(stage1_peaks=3))
     cfg = est.config
     assert cfg.voxel.crop_box_m is not None and est.net2.refines
     T = camera_T_c2b()
@@ -269,13 +270,13 @@ def test_prediction_carries_threshold_ok_candidates_and_stage_times(
     js = p.to_json()
     assert js["ok"] == p.ok and js["threshold"] == round(chosen, 4)
     assert len(js["yaw_candidates_deg"]) >= 1
-    strict = Estimator.load(run, min_confidence=1.0).predict(P, T)
-    lax = Estimator.load(run, min_confidence=0.0).predict(P, T)
+    strict = Estimator.load(run, InferenceConfig(min_confidence=1.0)).predict(P, T)
+    lax = Estimator.load(run, InferenceConfig(min_confidence=0.0)).predict(P, T)
     assert not strict.ok and lax.ok and strict.confidence == lax.confidence
     nothing = est.predict(np.full((10, 6), np.nan, np.float32), T)
     assert not nothing.ok and not nothing.found and nothing.to_json()["yaw_candidates_deg"] == []
     with pytest.raises(InputError, match="min_confidence"):
-        Estimator.load(run, min_confidence=1.5)
+        Estimator.load(run, InferenceConfig(min_confidence=1.5))
 
 
 def test_run_threshold_comes_from_stats(run_and_data: tuple[Path, Path], tmp_path: Path) -> None:
@@ -337,7 +338,7 @@ def test_kept_maps_are_what_the_stages_saw(run_and_data: tuple[Path, Path]) -> N
     from posevox.runtime.pipeline import crop_batch
 
     run, _ = run_and_data
-    plain, kept = Estimator.load(run), Estimator.load(run, keep_maps=True)
+    plain, kept = Estimator.load(run), Estimator.load(run, InferenceConfig(keep_maps=True))
     T = camera_T_c2b()
     P = scene_points_c(np.random.default_rng(6), 0.35, 0.2, 70.0, T, distractor_xy=(0.7, 0.3))
     Pb = P[np.isfinite(P[:, 0])].copy()

@@ -20,7 +20,7 @@ from posevox.cli.main import main
 from posevox.errors import RunError
 from posevox.geometry import read_reference
 from posevox.runs import RunFolder
-from posevox.runtime import Estimator, RefineConfig
+from posevox.runtime import Estimator, InferenceConfig, RefineConfig
 from posevox.runtime.pipeline import STAGES
 from posevox.sensing.files import write_ply
 
@@ -52,7 +52,7 @@ def test_refined_predictions_say_so(run_and_data: tuple[Path, Path]) -> None:
     P = scene_points_c(np.random.default_rng(2), 0.45, 0.25, 70.0, T)
     plain = Estimator.load(run).predict(P, T)
     assert not plain.refined and plain.refine_note == "" and "refine" not in plain.ms
-    p = Estimator.load(run, refine=True).predict(P, T)
+    p = Estimator.load(run, InferenceConfig(refine=True)).predict(P, T)
     assert p.refine_note and "refine" in p.ms and list(p.ms) == [s for s in STAGES if s in p.ms]
     if p.refined:
         moved = math.hypot(p.x_m - plain.x_m, p.y_m - plain.y_m)
@@ -73,16 +73,16 @@ def test_a_run_without_reference_gets_a_one_line_error(
     (old / "reference.ply").unlink()
     Estimator.load(old)  # without refinement an old run loads as before
     with pytest.raises(RunError, match=r"no reference\.ply.*posevox reference"):
-        Estimator.load(old, refine=True)
+        Estimator.load(old, InferenceConfig(refine=True))
     assert main(["evaluate", str(old), str(data), "--refine", "--json"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "posevox reference" in err
     # the command the error names adds the reference (from the datasets stats.json names)
     assert main(["reference", str(old)]) == 0
-    assert Estimator.load(old, refine=True).refiner is not None
+    assert Estimator.load(old, InferenceConfig(refine=True)).refiner is not None
     (old / "reference.ply").write_bytes(b"ply\nbroken")
     with pytest.raises(RunError, match=r"reference\.ply"):
-        Estimator.load(old, refine=True)
+        Estimator.load(old, InferenceConfig(refine=True))
 
 
 def test_evaluate_and_predict_with_refine(
@@ -130,4 +130,4 @@ def test_an_object_below_the_workspace_floor_gets_no_reference(
     stats["reference"] = info
     (flat / "stats.json").write_text(json.dumps(stats))
     with pytest.raises(RunError, match="training could not fuse one: fuse_views: no point"):
-        Estimator.load(flat, refine=True)
+        Estimator.load(flat, InferenceConfig(refine=True))

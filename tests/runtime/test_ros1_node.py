@@ -31,6 +31,7 @@ from synthetic_scenes import camera_T_c2b, scene_points_c, write_dataset
 
 from posevox.cli.main import main
 from posevox.errors import MissingExtraError
+from posevox.runtime import InferenceConfig
 from posevox.runtime.chain import Chain
 from posevox.runtime.ros1_node import Ros1Node
 from posevox.sensing.bags import write_bag_clouds
@@ -104,7 +105,7 @@ def test_node_publishes_the_chains_poses(run_dir: Path, tmp_path: Path) -> None:
     calib = tmp_path / "calib.yaml"
     calib.write_text(yaml.safe_dump({"T_c2b": T.tolist()}))
     # what the chain answers offline on the same clouds
-    chain = Chain.load([str(run)], T, min_confidence=0.0)
+    chain = Chain.load([str(run)], T, InferenceConfig(min_confidence=0.0))
     expected: dict[int, tuple[float, float, float]] = {}
     with open_source(bag) as src:
         for f in src:

@@ -21,7 +21,7 @@ from posevox.cli.main import main
 from posevox.errors import RunError
 from posevox.nets.stage import EngineStage1Net, EngineStage2Net
 from posevox.runs import RunFolder
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 from posevox.runtime.ensemble import MeanNet
 from posevox.training.ensemble import make_ensemble
 
@@ -54,12 +54,12 @@ def test_the_ensemble_is_the_mean_of_its_runs(two_runs: tuple[Path, Path, Path],
     assert run.is_ensemble and not (out / "stage1.safetensors").exists()
     assert run.stats["ensemble"]["members"] == [str(run0), str(run1)]
     assert 0.0 < run.threshold <= 1.0 and run.stats["verdict"]["level"]
-    est = Estimator.load(out, backend="torch", device="cpu")
+    est = Estimator.load(out, InferenceConfig(backend="torch"), device="cpu")
     assert isinstance(est.net1, EngineStage1Net) and isinstance(est.net1.engine, MeanNet)
     assert est.backend == "torch"
     assert abs(est.threshold - run.stats["confidence_threshold"]) < 1e-9
     # each stage's output is the members' mean, on the same input
-    m = [Estimator.load(r, backend="torch", device="cpu") for r in (run0, run1)]
+    m = [Estimator.load(r, InferenceConfig(backend="torch"), device="cpu") for r in (run0, run1)]
     d, h, w = m[0].net1.dhw
     x = torch.rand(1, 4, d, h, w)
     mine, theirs = est.net1(x), [e.net1(x) for e in m]
@@ -74,8 +74,8 @@ def test_a_run_with_itself_answers_as_the_run(two_runs: tuple[Path, Path, Path],
                                               tmp_path: Path) -> None:
     run0, _, _ = two_runs
     make_ensemble(tmp_path / "twice", [run0, run0])
-    ens = Estimator.load(tmp_path / "twice", backend="torch", device="cpu")
-    one = Estimator.load(run0, backend="torch", device="cpu")
+    ens = Estimator.load(tmp_path / "twice", InferenceConfig(backend="torch"), device="cpu")
+    one = Estimator.load(run0, InferenceConfig(backend="torch"), device="cpu")
     for P in _clouds():
         a, b = ens.predict(P, camera_T_c2b()), one.predict(P, camera_T_c2b())
         assert abs(a.x_m - b.x_m) < 1e-6 and abs(a.y_m - b.y_m) < 1e-6
@@ -122,15 +122,15 @@ def test_a_member_trained_again_is_refused(two_runs: tuple[Path, Path, Path],
     copy = tmp_path / "copy"
     shutil.copytree(run1, copy)
     make_ensemble(tmp_path / "ens", [run0, copy])
-    Estimator.load(tmp_path / "ens", backend="torch", device="cpu")  # fine as made
+    Estimator.load(tmp_path / "ens", InferenceConfig(backend="torch"), device="cpu")  # fine as made
     shutil.copy(run0 / "stage2.safetensors", copy / "stage2.safetensors")
     with pytest.raises(RunError, match="trained again since the ensemble was made"):
-        Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
+        Estimator.load(tmp_path / "ens", InferenceConfig(backend="torch"), device="cpu")
     with pytest.raises(RunError, match="no weights of its own"):
         RunFolder.open(tmp_path / "ens").load_nets(torch.device("cpu"))
     shutil.rmtree(copy)  # a member gone: the error names the ensemble's file and the member
     with pytest.raises(RunError, match=r"ensemble\.json: member .*copy: .*no such run folder"):
-        Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
+        Estimator.load(tmp_path / "ens", InferenceConfig(backend="torch"), device="cpu")
 
 
 def test_export_writes_each_members_graphs(two_runs: tuple[Path, Path, Path],
@@ -147,10 +147,10 @@ def test_export_writes_each_members_graphs(two_runs: tuple[Path, Path, Path],
         assert main(["export", str(tmp_path / "ens"), "--onnx"]) == 0
     for m in members:
         assert (m / "onnx" / "stage1.onnx").is_file() and str(m) in buf.getvalue()
-    est = Estimator.load(tmp_path / "ens", backend="onnx")
+    est = Estimator.load(tmp_path / "ens", InferenceConfig(backend="onnx"))
     assert est.backend == "onnx" and isinstance(est.net2, EngineStage2Net)
     assert isinstance(est.net2.engine, MeanNet)
-    ref = Estimator.load(tmp_path / "ens", backend="torch", device="cpu")
+    ref = Estimator.load(tmp_path / "ens", InferenceConfig(backend="torch"), device="cpu")
     for P in _clouds(2):
         a, b = est.predict(P, camera_T_c2b()), ref.predict(P, camera_T_c2b())
         assert abs(a.x_m - b.x_m) < 1e-3 and abs(a.y_m - b.y_m) < 1e-3
@@ -163,9 +163,9 @@ def test_the_live_chain_takes_an_ensemble_beside_a_run(two_runs: tuple[Path, Pat
     run0, run1, _ = two_runs
     make_ensemble(tmp_path / "ens", [run0, run1])
     T = camera_T_c2b()
-    chain = Chain.load([f"both={tmp_path / 'ens'}", f"one={run0}"], T, backend="torch",
-                       device="cpu", refine=True)
-    alone = Estimator.load(tmp_path / "ens", backend="torch", device="cpu", refine=True)
+    cfg = InferenceConfig(backend="torch", refine=True)
+    chain = Chain.load([f"both={tmp_path / 'ens'}", f"one={run0}"], T, cfg, device="cpu")
+    alone = Estimator.load(tmp_path / "ens", cfg, device="cpu")
     for P in _clouds(2):
         both, one = chain.predict(P.astype(np.float32), T)
         ref = alone.predict(P, T)

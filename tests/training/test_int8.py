@@ -18,7 +18,7 @@ from synthetic_scenes import write_dataset
 
 from posevox.cli.main import main
 from posevox.runs import RunFolder
-from posevox.runtime import Estimator
+from posevox.runtime import Estimator, InferenceConfig
 from posevox.training import int8
 
 
@@ -67,7 +67,8 @@ def test_a_failed_check_is_not_served(trained: tuple[Path, str],
     res = int8.make_int8(run, n=8)
     assert res["check"]["passed"] is False and "failed" in res["line"]
     assert Estimator.load(run).backend == "onnx"
-    assert Estimator.load(run, backend="onnx-int8").backend == "onnx-int8"  # forced: served
+    forced = Estimator.load(run, InferenceConfig(backend="onnx-int8"))
+    assert forced.backend == "onnx-int8"  # forced: served
     monkeypatch.undo()
     assert main(["export", str(run), "--onnx", "--int8", "--calib-samples", "8",
                  "--no-check"]) == 0

@@ -89,7 +89,7 @@ def test_a_run_trained_on_a_can_finds_its_axis(tmp_path: Path) -> None:
     from the axis and the yaw, and evaluate scores the axis."""
     from posevox.lab.generate import GenerateConfig, generate_dataset
     from posevox.lab.lab import LabConfig
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
     from posevox.training import train
     from posevox.training.evaluate import evaluate
 
@@ -115,7 +115,7 @@ def test_a_run_trained_on_a_can_finds_its_axis(tmp_path: Path) -> None:
     assert p.centre_xy_m[0] == pytest.approx(p.x_m + math.cos(a) * ax - math.sin(a) * ay)
     assert p.centre_xy_m[1] == pytest.approx(p.y_m + math.sin(a) * ax + math.cos(a) * ay)
     # the shape check of the yaw runs on the run's reference and says what it compared
-    checked = Estimator.load(run, check_turn=True).predict(ds.load_cloud(0).points,
+    checked = Estimator.load(run, InferenceConfig(check_turn=True)).predict(ds.load_cloud(0).points,
                                                            ds.info.T_c2b)
     assert checked.turn_note and checked.x_m == pytest.approx(p.x_m)
     res = evaluate(run, data, "test", progress=False)

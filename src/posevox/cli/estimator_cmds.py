@@ -12,23 +12,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from posevox.cli.inference_opts import add_inference_options, inference_config
 from posevox.cli.view_opts import add_view_argument, finish_view, open_view
 from posevox.errors import InputError
 
 __all__ = ["register"]
-
-_REFINE_HELP = (
-    "refine each pose by upright ICP against the run's reference cloud (kept where it fits "
-    "better within 2.5 cm and 10 deg of the networks')"
-)
-
-
-def add_peaks_argument(p: argparse.ArgumentParser) -> None:
-    """``--peaks N``: the Estimator's ``stage1_peaks``."""
-    p.add_argument("--peaks", type=int, default=None, metavar="N",
-                   help="stage 1's highest heatmap peaks that stage 2 checks, the answer the one "
-                   "it is surest of (1-16; default 3; 1: the highest peak alone). Finds the "
-                   "object where another one took stage 1's highest peak")
 
 
 PREDICT_EXIT_STATUS = """\
@@ -155,17 +143,10 @@ def _register_evaluate(sub: Any) -> None:
                    help="a labelled posevox-dataset/1 folder of the same object and workspace")
     p.add_argument("--split", choices=("train", "val", "test"), default="test",
                    help="which split (default test; the split column, else the seeded split)")
-    p.add_argument("--min-confidence", type=float, default=None, metavar="C",
-                   help="the threshold of the calibration figures (default: the run's)")
     p.add_argument("--force", action="store_true",
                    help="evaluate although DATA names another object than the run was trained on")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
-    p.add_argument("--backend", choices=("auto", "torch", "onnx", "onnx-int8"), default="auto",
-                   help="the nets' backend (default auto, as posevox run: ONNX Runtime where "
-                   "installed, the run's INT8 graphs where they passed their check); e.g. onnx "
-                   "and onnx-int8 to compare the two on the same samples")
-    add_peaks_argument(p)
+    add_inference_options(p)
     add_view_argument(p, "each sample's cloud, pose and label (errors as scalars)")
     p.set_defaults(func=_evaluate)
 
@@ -203,8 +184,6 @@ def _register_predict(sub: Any) -> None:
     p.add_argument("--depth-scale", type=float, default=None, metavar="M",
                    help="metres per unit of depth PNGs (default: the folder's, else 0.001; "
                    "YCB-Video's 16-bit PNGs: 0.0001)")
-    p.add_argument("--min-confidence", type=float, default=None, metavar="C",
-                   help="trust answers from this confidence on (default: the run's threshold)")
     p.add_argument("--force", action="store_true",
                    help="predict although --dataset names another object than the run's")
     p.add_argument("--draw", type=Path, default=None, metavar="PICTURE",
@@ -214,13 +193,7 @@ def _register_predict(sub: Any) -> None:
     p.add_argument("--json", action="store_true",
                    help="print a JSON list on stdout: per frame the pose, ok, confidence, "
                    "threshold, reason (and label), or an error field")
-    p.add_argument("--refine", action="store_true", help=_REFINE_HELP)
-    p.add_argument("--no-turn-check", action="store_true",
-                   help="do not check each yaw against the run's reference cloud (by default, "
-                   "an answer whose pose turned 180 deg about the body fits the points clearly "
-                   "better is not trusted: 'turn_note' says what was compared; about 15-40 ms "
-                   "an answer)")
-    add_peaks_argument(p)
+    add_inference_options(p)
     add_view_argument(p, "each frame's cloud, the stages' maps, the pose and the label")
     p.set_defaults(func=_predict)
 
@@ -287,8 +260,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     viewer, on_sample = _evaluate_view(args)
     try:
         res = evaluate(args.run, args.data, args.split, progress=not args.json,
-                       refine=args.refine, min_confidence=args.min_confidence, force=args.force,
-                       stage1_peaks=args.peaks, on_sample=on_sample, backend=args.backend)
+                       config=inference_config(args), force=args.force, on_sample=on_sample)
     finally:
         if viewer is not None:
             viewer.close()
@@ -353,8 +325,7 @@ def _predict(args: argparse.Namespace) -> int:
     if args.draw is not None:
         check_figure_path(args.draw)
         check_writable(args.draw, "--draw")
-    est = Estimator.load(args.run, refine=args.refine, min_confidence=args.min_confidence,
-                         stage1_peaks=args.peaks, check_turn=not args.no_turn_check)
+    est = Estimator.load(args.run, inference_config(args, keep_maps=args.view is not None))
     T = None
     intrinsics = None
     depth_scale = args.depth_scale
@@ -454,7 +425,6 @@ def _predict_view(args: argparse.Namespace, est: Any, T: Any) -> Any:
         return None
     from posevox.viz.viewer import eye_from_camera
 
-    est.keep_maps = True
     viewer = open_view(args, eye=None if T is None else eye_from_camera(T, est.workspace))
     viewer.scene({_name(est): est.workspace})
     return viewer

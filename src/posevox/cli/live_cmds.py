@@ -7,13 +7,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from posevox.cli.estimator_cmds import add_peaks_argument
 from posevox.cli.grasp_cmds import add_robot_argument
+from posevox.cli.inference_opts import add_inference_options, inference_config
 from posevox.cli.view_opts import add_view_argument, finish_view, open_view
 from posevox.errors import InputError
-
-# posevox.runtime.backends.BACKENDS, not imported here: the CLI starts without torch
-BACKENDS = ("auto", "torch", "onnx", "onnx-int8")
 
 __all__ = ["register"]
 
@@ -48,17 +45,8 @@ def register(sub: Any) -> None:
     n.add_argument("--topic", required=True, help="the sensor_msgs/PointCloud2 topic")
     n.add_argument("--calib", type=Path, required=True, help="calibration YAML with T_c2b")
     n.add_argument("--name", default="posevox", help="the ROS node name")
-    n.add_argument("--min-confidence", type=float, default=None, metavar="C",
-                   help="answers below this are not published (default: each run's threshold)")
     n.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    n.add_argument("--backend", choices=BACKENDS, default="auto",
-                   help="auto: ONNX Runtime where installed and the run is exported (its INT8 "
-                   "graphs where posevox train or export --int8 made them and they passed "
-                   "their check), else torch")
-    n.add_argument("--refine", action="store_true", help="as posevox run --refine")
-    add_peaks_argument(n)
-    add_level_refit_argument(n)
-    add_all_stages_argument(n)
+    add_inference_options(n, live=True)
     n.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer, as posevox run --grasp, and "
                    "publish it: /posevox/OBJECT/grasp_pose (PoseStamped, T_g2r in the robot's "
@@ -85,7 +73,8 @@ def register(sub: Any) -> None:
     p.add_argument("--calib", type=Path,
                    help="calibration YAML with T_c2b (and intrinsics for RGB-D pairs); not "
                    "needed for sim: or a dataset folder")
-    p.add_argument("--out", type=Path, help="write the lines here instead of stdout")
+    p.add_argument("--out", type=Path, help="write the lines here instead of stdout (and the "
+                   "inference options beside them, OUT.inference.json: --config reads it back)")
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl",
                    help="jsonl: one JSON object per frame and run (default); csv: one row each")
     p.add_argument("--out-bag", type=Path,
@@ -93,20 +82,9 @@ def register(sub: Any) -> None:
                    "PoseStamped per object and TF (base -> posevox/OBJECT)")
     p.add_argument("--frames", type=int, default=None,
                    help="stop after N frames (sim: the lab gives N frames, default 100)")
-    p.add_argument("--min-confidence", type=float, default=None,
-                   help="answers below this are skipped (default: each run's threshold)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    p.add_argument("--backend", choices=BACKENDS, default="auto",
-                   help="auto: ONNX Runtime where installed and the run is exported (its INT8 "
-                   "graphs where posevox train or export --int8 made them and they passed "
-                   "their check), else torch")
     p.add_argument("--seed", type=int, default=0, help="the lab's seed (sim:)")
-    p.add_argument("--refine", action="store_true",
-                   help="refine each pose by model-free ICP against the run's reference cloud "
-                   "(kept only where it fits better; needs RUN/reference.ply)")
-    add_peaks_argument(p)
-    add_level_refit_argument(p)
-    add_all_stages_argument(p)
+    add_inference_options(p, live=True)
     p.add_argument("--grasp", action="store_true",
                    help="plan a grasp for every trusted answer (the paper's last stage): each "
                    "run's taught strategies (RUN/grasp_strategies.yaml or the built-in "
@@ -117,31 +95,6 @@ def register(sub: Any) -> None:
     add_view_argument(p, "every frame (the cloud, the workspace, stage 1's heatmap and peaks, "
                       "the crop, the poses, the grasp, confidences and stage times) live")
     p.set_defaults(func=_run)
-
-
-def add_level_refit_argument(p: Any) -> None:
-    """``--level-refit N``: how often the chain fits the bench plane afresh."""
-    p.add_argument("--level-refit", type=int, default=30, metavar="N",
-                   help="fit the bench plane afresh at least every N frames and whenever the "
-                   "kept plane no longer fits the frame (moved by 1 mm or 0.1 deg, its inliers' "
-                   "spread or share changed); the line's level.reuse says which (default 30; "
-                   "1: every frame, each run answering exactly as posevox predict does)")
-
-
-def add_all_stages_argument(p: Any) -> None:
-    """``--all-stages``: stage 2 on every frame, also where stage 1 rules the object out."""
-    p.add_argument("--all-stages", action="store_true",
-                   help="run stage 2 on every frame; by default a frame where stage 1's peaks "
-                   "hold less than the run's threshold (no answer there can be trusted) gets "
-                   "stage 1's position, no yaw and the reason")
-
-
-def _level_reuse(args: argparse.Namespace) -> Any:
-    from posevox.runtime.level_reuse import LevelReuse
-
-    if args.level_refit < 1:
-        raise InputError(f"--level-refit must be >= 1, got {args.level_refit}")
-    return None if args.level_refit == 1 else LevelReuse(every=args.level_refit)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -169,10 +122,10 @@ def _run(args: argparse.Namespace) -> int:
         T = calib.T_c2b if calib is not None else source.T_c2b
         if T is None:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
-        chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
-                           backend=args.backend, refine=args.refine,
-                           stage1_peaks=args.peaks, level_reuse=_level_reuse(args),
-                           rule_out=not args.all_stages)
+        config = inference_config(args, live=True, keep_maps=args.view is not None)
+        chain = Chain.load(runs, T, config, num_threads=args.threads)
+        if args.out is not None:  # the options beside the answers, for --config to read back
+            config.save_beside(args.out)
         if args.grasp:
             if calib is None or calib.T_b2r is None:
                 raise InputError(
@@ -252,10 +205,7 @@ def _ros_node(args: argparse.Namespace) -> int:
         raise InputError("ros-node: give at least one RUN (or --run NAME=RUN)")
     import_rospy()  # fail before loading the runs where ROS 1 is missing
     T = load_T_c2b(args.calib)
-    chain = Chain.load(runs, T, num_threads=args.threads, min_confidence=args.min_confidence,
-                       backend=args.backend, refine=args.refine,
-                       stage1_peaks=args.peaks, level_reuse=_level_reuse(args),
-                       rule_out=not args.all_stages)
+    chain = Chain.load(runs, T, inference_config(args, live=True), num_threads=args.threads)
     if args.grasp:
         from posevox.calibration import load_calibration
 

@@ -510,9 +510,9 @@ def _estimator(cfg: TrialsConfig, run_dir: str | os.PathLike[str] | None) -> Any
         return None
     if run_dir is None:
         raise RunError("grasp trials need a trained run (or pose_noise for the true pose)")
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
 
-    estimator = Estimator.load(Path(run_dir), check_turn=cfg.check_turn)
+    estimator = Estimator.load(Path(run_dir), InferenceConfig(check_turn=cfg.check_turn))
     trained = estimator.run.object
     names = trained if isinstance(trained, list) else [trained]
     if trained is not None and object_key(cfg.object) not in {object_key(str(n))

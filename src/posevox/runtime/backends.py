@@ -42,12 +42,12 @@ from posevox.nets.stage import (
 )
 from posevox.runs import RunFolder
 from posevox.runs.weights import weights_sha256
+from posevox.runtime.config import BACKENDS
 from posevox.voxels.sparse import SparseGrid
 
 __all__ = ["BACKENDS", "INT8_GRAPHS", "OrtEngine", "export_onnx", "int8_current", "int8_served",
            "load_nets", "onnx_current"]
 
-BACKENDS = ("auto", "torch", "onnx", "onnx-int8")
 
 INT8_GRAPHS = {1: "stage1_map.int8.onnx", 2: "stage2_patches.int8.onnx"}
 """The INT8 graph of each stage's rest (after the first layers), in ``RUN/onnx``

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from posevox.errors import ConfigError, InputError, PoseVoxError
 from posevox.frames import angle_diff_deg, check_T
+from posevox.runtime.config import InferenceConfig
 from posevox.runtime.estimator import NO_VALID_POINT, Estimator, Prediction
 from posevox.runtime.level import level_box
 from posevox.runtime.level_reuse import LevelReuse, LevelTracker
@@ -141,25 +142,30 @@ class Chain:
             (:data:`BaseStage`).
         answer_stages: stages on each trusted answer after stage 2, in order
             (:data:`AnswerStage`), e.g. the grasp planner.
-        level_reuse: reuse each group's bench-plane fit over the frames while the camera and
-            the bench stay put (:class:`~posevox.runtime.level_reuse.LevelTracker`; the line's
-            ``level.reuse`` says which); None fits every frame afresh, so that every run
-            answers exactly as :meth:`Estimator.predict` does alone. With one group (the
-            runs share their workspace and re-levelling) a frame the kept fit serves goes from
-            the camera frame to the levelled frame in one pass
-            (:meth:`~posevox.runtime.level_reuse.LevelTracker.from_camera`: ``to_base`` times
-            that pass, ``level`` the check), reading every pixel.
-        ray_cut: on an organised cloud at the chain's own ``T_c2b``, ``to_base`` reads only
-            the pixels whose rays can meet the box (:mod:`posevox.voxels.rays`: a span of
-            columns per row, found once per camera and calibration, each frame checked
-            against it); the points are those of the whole frame, point for point. A cloud
-            that is not a pinhole back-projection, or a per-frame ``T_c2b``, reads every
-            pixel (:attr:`rays_note` says why). Off by default: at the Table I viewpoint 77 %
-            of a Kinect v2 frame's rays meet the box with its bench band, and the chain
-            measured no gain (``bench/latency.py``, docs/live.md).
+
+    The runs' options (:attr:`Estimator.inference`) say what the chain does for all of them,
+    and must agree there:
+
+    * ``level_reuse``: reuse each group's bench-plane fit over the frames while the camera and
+      the bench stay put (:class:`~posevox.runtime.level_reuse.LevelTracker`; the line's
+      ``level.reuse`` says which); None fits every frame afresh, so that every run answers
+      exactly as :meth:`Estimator.predict` does alone. With one group (the runs share their
+      workspace and re-levelling) a frame the kept fit serves goes from the camera frame to
+      the levelled frame in one pass
+      (:meth:`~posevox.runtime.level_reuse.LevelTracker.from_camera`: ``to_base`` times that
+      pass, ``level`` the check), reading every pixel.
+    * ``ray_cut``: on an organised cloud at the chain's own ``T_c2b``, ``to_base`` reads only
+      the pixels whose rays can meet the box (:mod:`posevox.voxels.rays`: a span of columns
+      per row, found once per camera and calibration, each frame checked against it); the
+      points are those of the whole frame, point for point. A cloud that is not a pinhole
+      back-projection, or a per-frame ``T_c2b``, reads every pixel (:attr:`rays_note` says
+      why). Off by default: at the Table I viewpoint 77 % of a Kinect v2 frame's rays meet
+      the box with its bench band, and the chain measured no gain (``bench/latency.py``,
+      docs/live.md).
 
     Raises:
-        ConfigError: no run, or two runs of one name.
+        ConfigError: no run, two runs of one name, or runs whose ``level_reuse`` or
+            ``ray_cut`` differ.
     """
 
     def __init__(
@@ -169,8 +175,6 @@ class Chain:
         *,
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
-        level_reuse: LevelReuse | None = None,
-        ray_cut: bool = False,
     ) -> None:
         if not runs:
             raise ConfigError("chain: at least one run")
@@ -194,15 +198,16 @@ class Chain:
         self.groups: dict[tuple[Any, ...], list[int]] = {}
         for i, (_, est) in enumerate(runs):
             self.groups.setdefault((est.level_key, est.grid_key), []).append(i)
-        self.level_reuse = level_reuse
+        self.level_reuse: LevelReuse | None = _chain_option(
+            self.runs, "level_reuse", lambda c: c.level_reuse)
         self.trackers: dict[tuple[Any, ...], LevelTracker] = {}
-        if level_reuse is not None:
+        if self.level_reuse is not None:
             for key, members in self.groups.items():
                 first = self.runs[members[0]][1]
-                self.trackers[key] = LevelTracker(first.workspace, first.level, level_reuse)
-        self.ray_cut = ray_cut
+                self.trackers[key] = LevelTracker(first.workspace, first.level, self.level_reuse)
+        self.ray_cut = bool(_chain_option(self.runs, "ray_cut", lambda c: c.ray_cut))
         self.rays: RaySpans | None = None
-        self.rays_note = "" if ray_cut else "off"
+        self.rays_note = "" if self.ray_cut else "off"
         self._rays_refused: tuple[Any, ...] | None = None
 
     @classmethod
@@ -210,37 +215,28 @@ class Chain:
         cls,
         runs: Sequence[str | tuple[str | None, str | os.PathLike[str]]],
         T_c2b: NDArray[np.floating] | None = None,
+        config: InferenceConfig | None = None,
         *,
+        device: str | None = None,
         num_threads: int = 1,
-        min_confidence: float | None = None,
         base_stages: Sequence[BaseStage] = (),
         answer_stages: Sequence[AnswerStage] = (),
-        level_reuse: LevelReuse | None = None,
-        rule_out: bool = False,
-        ray_cut: bool = False,
-        **load_kwargs: Any,
     ) -> Chain:
-        """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs; a run without a
-        name answers as its object (``stats.json``), else as its folder's name.
-        ``level_reuse``, ``ray_cut``: see the class. ``rule_out``: no stage-2 pass where stage 1
-        already rules out a trusted answer (:attr:`Estimator.rule_out`).
-
-        ``num_threads``: torch threads (one: see :meth:`Estimator.load`); ``load_kwargs`` go to
-        :meth:`Estimator.load`.
+        """Load runs given as ``"NAME=RUN"``, ``"RUN"`` or (name, path) pairs, each answering
+        as ``config`` says (:class:`~posevox.runtime.config.InferenceConfig`, default its
+        defaults; :meth:`Estimator.load`); a run without a name answers as its object
+        (``stats.json``), else as its folder's name. ``device``, ``num_threads``: torch's (one
+        thread: see :meth:`Estimator.load`).
         """
         pairs: list[tuple[str, Estimator]] = []
         for r in runs:
             name, path = parse_run_arg(r) if isinstance(r, str) else (r[0], Path(r[1]))
-            est = Estimator.load(
-                path, num_threads=num_threads, min_confidence=min_confidence, **load_kwargs
-            )
+            est = Estimator.load(path, config, device=device, num_threads=num_threads)
             if name is None:
                 obj = est.run.object
                 name = obj if isinstance(obj, str) and obj else Path(path).name
-            est.rule_out = rule_out
             pairs.append((name, est))
-        return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages,
-                   level_reuse=level_reuse, ray_cut=ray_cut)
+        return cls(pairs, T_c2b, base_stages=base_stages, answer_stages=answer_stages)
 
     @property
     def names(self) -> list[str]:
@@ -428,6 +424,17 @@ class Chain:
         self.rays = sp
         self.rays_note = f"on: {sp.share * 100:.0f} % of the pixels read"
         return sp
+
+
+def _chain_option(runs: Sequence[tuple[str, Estimator]], name: str,
+                  of: Callable[[InferenceConfig], Any]) -> Any:
+    """An option the chain applies to every run (``level_reuse``, ``ray_cut``): the runs'
+    own (``of`` their config), which must agree."""
+    values = [of(e.inference) for _, e in runs]
+    if any(v != values[0] for v in values):
+        raise ConfigError(f"chain: the runs' {name} differ ({', '.join(map(repr, values))}): "
+                          "one chain reads the frames once for all of them")
+    return values[0]
 
 
 def _nan_prediction(est: Estimator) -> Prediction:

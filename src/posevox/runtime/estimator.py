@@ -17,7 +17,7 @@ from posevox.frames import angle_diff_deg, check_T
 from posevox.geometry.reference import read_reference
 from posevox.nets import Stage1Net, Stage2Net, yaw_modes
 from posevox.runs import DEFAULT_THRESHOLD, REFERENCE_FILE, RunFolder, TrainConfig
-from posevox.runs.config import LevelConfig
+from posevox.runtime.config import InferenceConfig
 from posevox.runtime.level import LevelCorrection, level_box, level_frame
 from posevox.runtime.pipeline import (
     ChainResult,
@@ -171,15 +171,11 @@ NO_VALID_POINT = "no valid point: every coordinate is NaN or infinite"
 NO_POINT_IN_WORKSPACE = "no point in the workspace"
 
 
-# Stage-1 candidates that stage 2 checks (bench/sim_to_real.py peaks, docs/sim-to-real.md).
-DEFAULT_STAGE1_PEAKS = 3
-
-
 def _none(reason: str, n: int = 0, threshold: float = DEFAULT_THRESHOLD) -> Prediction:
     return Prediction(math.nan, math.nan, math.nan, 0.0, reason, n, threshold)
 
 
-def _refiner(run: RunFolder, cfg: RefineConfig | None) -> Refiner:
+def _refiner(run: RunFolder, cfg: RefineConfig) -> Refiner:
     """A :class:`Refiner` on the run's reference cloud, with the training camera for the normal
     check where a caller gives none."""
     sets = run.stats.get("datasets")
@@ -221,41 +217,15 @@ class Estimator:
 
     Args:
         run: the run folder (config, stats).
-        net1, net2: its two networks, in eval mode, on ``device``.
-        min_confidence: the threshold under which an answer is not trusted (``Prediction.ok``);
-            None takes the run's (:attr:`posevox.runs.RunFolder.threshold`).
-        refine: refine each pose by upright ICP against the run's reference cloud
-            (:mod:`posevox.runtime.refine`); the refined pose is kept only where it fits better
-            and stays within the networks' uncertainty (``Prediction.refined``, ``refine_note``).
-        refine_config: the refinement's settings (default :class:`RefineConfig`).
-        level: re-levelling of each frame in :meth:`predict`; None takes the run's
-            (``config.level``), ``LevelConfig(enabled=False)`` turns it off.
-        stage1_peaks: stage 1's highest heatmap peaks that stage 2 is run at (1 to 16); the
-            answer is the one stage 2 is surest of, weighed by the peak (see
-            :func:`posevox.runtime.pipeline.run_nets`). 1: stage 1's highest peak alone (the
-            paper's chain); None: :data:`DEFAULT_STAGE1_PEAKS`. Where another object takes
-            stage 1's highest peak, stage 2 tells them apart.
-        keep_maps: keep what the stages looked at in each prediction (``Prediction.maps``:
-            the heatmap, the peaks, the crop) for a viewer; off by default, at no cost. It may
-            be set on a loaded estimator (:attr:`keep_maps`).
-        cells: where both nets can (:attr:`takes_cells`), they read the grids as their occupied
-            cells and the dense grids are never made (:mod:`posevox.nets.fronts`; the same
-            answers to float rounding); False: the dense grids always. It may be set on a loaded
-            estimator (:attr:`cells`).
-        check_turn: check each answer's yaw against the run's reference cloud
-            (:meth:`~posevox.runtime.refine.Refiner.check_turned`): where the pose turned 180
-            degrees about the body's centre fits the points clearly better, the yaw is not
-            trusted (confidence 0, the reason says why, the turned yaw is a candidate). A run
-            without a reference is not checked (``turn_note`` says so). It costs two small ICP
-            fits per answer.
-        rule_out: no stage-2 pass where stage 1 already rules out a trusted answer (its peaks'
-            summed mass, the most the confidence can be, below the threshold): such an answer
-            has stage 1's position, no yaw, confidence 0 and the reason; every trusted answer
-            is the same as without. Off by default (an evaluation wants every yaw); the live
-            chain (``posevox run``) turns it on. It may be set on a loaded estimator.
+        net1, net2: its two networks, in eval mode, on the same device (any engine:
+            :class:`~posevox.nets.stage.Stage1Net`, :class:`~posevox.nets.stage.Stage2Net`).
+        config: how it answers (:class:`~posevox.runtime.config.InferenceConfig`: the peaks,
+            the refinement and its gates, the turn check, the re-levelling, the rule-out, the
+            threshold, ...); its ``backend`` is :meth:`load`'s, the nets here are given.
+        backend: what runs the nets, for the record (:attr:`backend`).
 
     Raises:
-        RunError: ``refine`` on a run without ``reference.ply`` (trained before the
+        RunError: ``config.refine`` on a run without ``reference.ply`` (trained before the
             refinement existed): the message names the command that adds one.
     """
 
@@ -264,37 +234,27 @@ class Estimator:
         run: RunFolder,
         net1: Stage1Net,
         net2: Stage2Net,
+        config: InferenceConfig | None = None,
         *,
-        min_confidence: float | None = None,
-        refine: bool = False,
-        refine_config: RefineConfig | None = None,
-        level: LevelConfig | None = None,
-        stage1_peaks: int | None = None,
-        keep_maps: bool = False,
-        cells: bool = True,
-        rule_out: bool = False,
-        check_turn: bool = False,
+        backend: str = "torch",
     ) -> None:
-        self.keep_maps = bool(keep_maps)
-        self.cells = bool(cells)
-        self.rule_out = bool(rule_out)
-        self.check_turn = bool(check_turn)
-        if min_confidence is not None and not 0.0 <= min_confidence <= 1.0:
-            raise ConfigError(f"min_confidence must be in [0, 1], got {min_confidence}")
-        if stage1_peaks is None:
-            stage1_peaks = DEFAULT_STAGE1_PEAKS
-        if int(stage1_peaks) != stage1_peaks or not 1 <= stage1_peaks <= 16:
-            raise ConfigError(f"stage1_peaks must be an integer in [1, 16], got {stage1_peaks}")
-        self.stage1_peaks = int(stage1_peaks)
         self.run = run
         self.net1 = net1
         self.net2 = net2
         self.device = net1.device
-        self.threshold = run.threshold if min_confidence is None else float(min_confidence)
-        self.backend = "torch"
+        self.backend = backend
         self.median_crop_points = float(run.stats.get("median_crop_points", 0.0))
+        self._configure(InferenceConfig() if config is None else config)
+
+    def _configure(self, cfg: InferenceConfig) -> None:
+        """Everything the options decide: the threshold, the re-levelling, the refiner and the
+        turn checker (the reference cloud read once for both)."""
+        run = self.run
+        self.inference = cfg
+        self.threshold = run.threshold if cfg.min_confidence is None else float(cfg.min_confidence)
+        self.level = cfg.level_of(run.config.level)
         self.refiner: Refiner | None = None
-        if refine:
+        if cfg.refine:
             path = run.reference_path
             if not path.exists():
                 info = run.stats.get("reference")
@@ -306,15 +266,55 @@ class Estimator:
                        f"posevox reference {run.root}")
                     + ")"
                 )
-            self.refiner = _refiner(run, refine_config)
+            self.refiner = _refiner(run, cfg.refinement)
         # the shape check of each answer's yaw: the refinement's reference, else its own where
         # the run has one (an older run has none: not checked)
         self.turn_checker: Refiner | None = None
-        if check_turn:
+        if cfg.check_turn:
             self.turn_checker = self.refiner if self.refiner is not None else (
-                _refiner(run, refine_config) if run.reference_path.exists() else None)
+                _refiner(run, cfg.refinement) if run.reference_path.exists() else None)
         self.centre_offset_o = _centre_offset(run, self.refiner)
-        self.level = run.config.level if level is None else level
+
+    def with_options(self, **changes: Any) -> Estimator:
+        """The same run and nets answering with other options (fields of
+        :class:`~posevox.runtime.config.InferenceConfig`, e.g. ``refine=True``,
+        ``level="off"``); the backend stays (another one is another :meth:`load`)."""
+        cfg = replace(self.inference, **changes)
+        if cfg.backend != self.inference.backend:
+            raise ConfigError("with_options: the nets are loaded; load the run again for "
+                              f"backend {cfg.backend!r}")
+        return Estimator(self.run, self.net1, self.net2, cfg, backend=self.backend)
+
+    @property
+    def stage1_peaks(self) -> int:
+        """Stage 1's candidates that stage 2 checks (``InferenceConfig.stage1_peaks``)."""
+        return self.inference.stage1_peaks
+
+    @property
+    def cells(self) -> bool:
+        """The nets read the grids' occupied cells where they can (``InferenceConfig.cells``)."""
+        return self.inference.cells
+
+    @property
+    def rule_out(self) -> bool:
+        """No stage-2 pass where stage 1 rules a trusted answer out
+        (``InferenceConfig.rule_out``)."""
+        return self.inference.rule_out
+
+    @property
+    def check_turn(self) -> bool:
+        """Each yaw checked against the reference cloud (``InferenceConfig.check_turn``)."""
+        return self.inference.check_turn
+
+    @property
+    def keep_maps(self) -> bool:
+        """Each prediction keeps what the stages looked at (``InferenceConfig.keep_maps``);
+        a viewer may switch it on a loaded estimator (the answers are the same)."""
+        return self.inference.keep_maps
+
+    @keep_maps.setter
+    def keep_maps(self, on: bool) -> None:
+        self.inference = replace(self.inference, keep_maps=bool(on))
 
     @property
     def run_dir(self) -> Path:
@@ -340,30 +340,21 @@ class Estimator:
     def load(
         cls,
         run_dir: str | Path,
+        config: InferenceConfig | None = None,
+        *,
         device: str | None = None,
         num_threads: int = 1,
-        *,
-        min_confidence: float | None = None,
-        backend: str = "auto",
-        refine: bool = False,
-        refine_config: RefineConfig | None = None,
-        level: LevelConfig | None = None,
-        stage1_peaks: int | None = None,
-        keep_maps: bool = False,
-        cells: bool = True,
-        check_turn: bool = False,
     ) -> Estimator:
-        """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run.
+        """Load ``config.json``, ``stats.json`` and both stages' safetensors weights from a run
+        (or an ensemble of runs), to answer as ``config`` says (default
+        :class:`~posevox.runtime.config.InferenceConfig`); ``config.backend`` chooses what
+        runs the nets (:func:`posevox.runtime.backends.load_nets`; :attr:`backend` says which
+        ran).
 
         ``num_threads``: torch (and ONNX Runtime) CPU threads for prediction. One by default: a
         batch of one through these small nets gains little from a second thread, and loses
         badly (10x measured) when another process holds a core (measured on a shared
-        2-core machine).
-        ``min_confidence``, ``refine``, ``refine_config``, ``level``, ``stage1_peaks``,
-        ``keep_maps``, ``cells``, ``check_turn``: see the class.
-        ``backend``: ``"torch"`` (the nets rewritten for inference, same weights), ``"onnx"``
-        (ONNX Runtime on graphs from ``posevox export RUN --onnx``) or ``"auto"`` (see
-        :func:`posevox.runtime.backends.load_nets`); :attr:`backend` says which ran.
+        2-core machine). ``device``: torch's (default: CUDA where there is one, else the CPU).
 
         Raises:
             RunError: the folder or a file is missing, unreadable, or the weights do not fit the
@@ -371,6 +362,7 @@ class Estimator:
         """
         from posevox.runtime.backends import load_nets
 
+        cfg = InferenceConfig() if config is None else config
         run = RunFolder.open(run_dir)
         torch.set_num_threads(num_threads)
         dev = (
@@ -378,14 +370,8 @@ class Estimator:
             if device
             else torch.device("cuda" if torch.cuda.is_available() else "cpu")
         )
-        net1, net2, chosen = load_nets(run, dev, backend, num_threads)
-        est = cls(
-            run, net1, net2, min_confidence=min_confidence, refine=refine,
-            refine_config=refine_config, level=level, stage1_peaks=stage1_peaks,
-            keep_maps=keep_maps, cells=cells, check_turn=check_turn,
-        )
-        est.backend = chosen
-        return est
+        net1, net2, chosen = load_nets(run, dev, cfg.backend, num_threads)
+        return cls(run, net1, net2, cfg, backend=chosen)
 
     def check_workspace(self, workspace: Workspace | None, where: str) -> None:
         """Raise :class:`RunError` if ``workspace`` (e.g. a dataset's) differs from the run's."""

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,7 +41,7 @@ from posevox.progress import tqdm
 from posevox.training.verdict import Answers, calibration, plot_reliability
 
 if TYPE_CHECKING:
-    from posevox.runtime import Prediction
+    from posevox.runtime import InferenceConfig, Prediction
 
 __all__ = ["evaluate", "format_table", "metrics"]
 
@@ -165,42 +165,41 @@ def evaluate(
     data_dir: str | Path,
     split: str = "test",
     *,
+    config: InferenceConfig | None = None,
     out_dir: str | Path | None = None,
     progress: bool = True,
-    refine: bool = False,
-    min_confidence: float | None = None,
     force: bool = False,
-    stage1_peaks: int | None = None,
     on_sample: Callable[[int, NDArray[np.float32], NDArray[np.float64], Prediction, Any], None]
     | None = None,
-    backend: str = "auto",
 ) -> dict[str, Any]:
     """Evaluate a trained run on a split of a dataset; writes ``eval_<dataset>_<split>.json``,
     ``.png`` (the paper's Fig. 5: error distributions) and ``_reliability.png`` (the confidence's
     reliability diagram) into ``out_dir`` (default: the run).
 
     Returns a dict with n, e_x_cm, e_y_cm, e_psi_deg, yaw_err_deg, within_1cm_5deg (fraction),
-    ms_per_sample, calibration and more (see the module docstring). ``refine``: refine each pose
-    against the run's reference cloud (:class:`posevox.runtime.Estimator`); the files are then
-    named ``eval_<dataset>_<split>_refine``. ``min_confidence``: the threshold of the
-    calibration figures (default: the run's). ``force``: evaluate although the dataset names
-    another object than the run's. ``stage1_peaks``: the Estimator's (None: its default).
-    ``on_sample``: called after each sample's prediction (outside its timing) with the sample's
-    index, its camera-frame cloud, ``T_c2b``, the :class:`Prediction` (with the stages' maps)
-    and its :class:`~posevox.data.SampleRecord`, e.g. to show it in a viewer. ``backend``: the
-    nets' (:func:`posevox.runtime.backends.load_nets`; ``result["backend"]`` says which ran).
+    ms_per_sample, calibration and more (see the module docstring), and under ``inference``
+    the options it answered with. ``config``: how the run answers
+    (:class:`~posevox.runtime.config.InferenceConfig`: e.g. ``refine``, whose files are then
+    named ``eval_<dataset>_<split>_refine``; ``min_confidence``, the threshold of the
+    calibration figures; ``backend``, ``result["backend"]`` saying which ran). ``force``:
+    evaluate although the dataset names another object than the run's. ``on_sample``: called
+    after each sample's prediction (outside its timing) with the sample's index, its
+    camera-frame cloud, ``T_c2b``, the :class:`Prediction` (with the stages' maps) and its
+    :class:`~posevox.data.SampleRecord`, e.g. to show it in a viewer.
 
     Raises:
         RunError: the run is incomplete, the dataset's workspace differs from the run's, its
             object does (without ``force``), or ``refine`` on a run without a reference cloud.
         DatasetError: the dataset is unreadable or the split empty.
     """
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
 
     run, data = Path(run_dir), Path(data_dir)
-    est = Estimator.load(run, refine=refine, min_confidence=min_confidence,
-                         stage1_peaks=stage1_peaks, keep_maps=on_sample is not None,
-                         backend=backend)
+    cfg = InferenceConfig() if config is None else config
+    if on_sample is not None:
+        cfg = replace(cfg, keep_maps=True)
+    refine = cfg.refine
+    est = Estimator.load(run, cfg)
     ds, idx, present = _split_samples(est, data, split, force)
     xy_true = np.array([[ds.samples[i].x_m, ds.samples[i].y_m] for i in idx])
     yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
@@ -212,7 +211,7 @@ def evaluate(
     idx, xy_true, yaw_true, pred = idx[present], xy_true[present], yaw_true[present], \
         pred.subset(present)
     result: dict[str, Any] = {
-        **_scores(xy_true, yaw_true, pred, bool(refine)),
+        **_scores(xy_true, yaw_true, pred, refine),
         **_centre_scores(est.centre_offset_o, xy_true, yaw_true, pred),
         "calibration": cal,
         "threshold": cal["threshold"],
@@ -227,6 +226,7 @@ def evaluate(
         "run": str(run.resolve()),
         "preset": est.config.preset,
         "backend": est.backend,
+        "inference": cfg.to_json(),
     }
     out = Path(out_dir) if out_dir is not None else run
     stem = f"eval_{data.name}_{split}" + ("_refine" if refine else "")

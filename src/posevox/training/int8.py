@@ -165,7 +165,7 @@ def check_int8(run_dir: str | Path, sets: Sequence[Dataset] | None = None,
         RunError: the graphs are missing or stale, or no dataset or validation sample to check
             on.
     """
-    from posevox.runtime import Estimator
+    from posevox.runtime import Estimator, InferenceConfig
 
     t0 = time.perf_counter()
     run = RunFolder.open(run_dir)
@@ -177,7 +177,7 @@ def check_int8(run_dir: str | Path, sets: Sequence[Dataset] | None = None,
     out: dict[str, Any] = {"threshold": round(float(threshold), 6)}
     got = {}
     for key, backend in (("float", "onnx"), ("int8", "onnx-int8")):
-        est = Estimator.load(run.root, backend=backend)
+        est = Estimator.load(run.root, InferenceConfig(backend=backend))
         got[key] = Answers.concat([answers_on(est, ds, idx) for ds, idx in zip(sets, val_indices)])
     both = np.isfinite(got["float"].e_xy_cm) & np.isfinite(got["int8"].e_xy_cm)
     for key, a in got.items():
