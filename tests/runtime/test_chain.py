@@ -25,6 +25,7 @@ from posevox.cli.main import main
 from posevox.runs import RunFolder, build_nets, load_weights
 from posevox.runtime import Estimator, InferenceConfig
 from posevox.runtime.chain import Chain
+from posevox.runtime.inputs import NO_CAMERA_POSE
 from posevox.sensing.bags import BAG_FORMATS, write_bag_clouds
 from posevox.sensing.cloud import PointCloud
 from posevox.sensing.sources import SourceFrame
@@ -115,7 +116,7 @@ def test_bad_frames_are_skipped_with_the_reason(run_dir: Path) -> None:
     for a in got:
         json.dumps(a.to_json(), allow_nan=False)  # every answer is a valid JSON line
     assert Chain.load([f"m={run_dir}"], None).process(frames[4])[0].skipped == (
-        "good: no T_c2b for this frame (give --calib)"
+        f"good: {NO_CAMERA_POSE}"
     )
 
 

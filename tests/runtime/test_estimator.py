@@ -265,7 +265,7 @@ def test_prediction_carries_threshold_ok_candidates_and_stage_times(
     assert p.yaw_candidates_deg and p.yaw_candidates_deg[0][0] == p.yaw_deg
     masses = [m for _, m in p.yaw_candidates_deg]
     assert masses[1:] == sorted(masses[1:], reverse=True) and all(0 < m <= 1 for m in masses)
-    assert set(p.ms) == set(STAGES) - {"refine"}  # no refinement asked for
+    assert set(p.ms) == set(STAGES) - {"refine", "turn_check"}  # neither asked for
     assert all(v >= 0 for v in p.ms.values())
     js = p.to_json()
     assert js["ok"] == p.ok and js["threshold"] == round(chosen, 4)

@@ -171,3 +171,72 @@ def test_the_live_chain_takes_an_ensemble_beside_a_run(two_runs: tuple[Path, Pat
         ref = alone.predict(P, T)
         assert abs(both.x_m - ref.x_m) < 1e-6 and abs(both.yaw_deg - ref.yaw_deg) < 1e-4
         assert np.isfinite(one.x_m)
+
+
+# ------------------------------------------------------------------ one way through the runtime
+
+YCBV = Path(__file__).resolve().parents[2] / ".." / "shared" / "real" / "ycbv_dev" / "0001_000001"
+SAME = ("x_m", "y_m", "yaw_deg", "confidence", "reason", "n_points", "yaw_candidates_deg",
+        "refined", "refine_note", "turn_note", "threshold")
+
+
+def _frame(kind: str, tmp_path: Path) -> tuple[Path, Path]:
+    """A folder holding one frame as a PLY, and its calibration file."""
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    if kind == "lab":
+        # another camera than the training one's (the refinement's normals face the frame's),
+        # the object where the tiny runs answer (so that the refinement has points to fit)
+        T = camera_T_c2b()
+        T[:3, 3] += [-0.25, 0.1, 0.1]
+        T[:3, :3] = _look_at(T[:3, 3], np.array([0.5, 0.25, 0.0]))
+        P = scene_points_c(np.random.default_rng(12), 0.46, 0.375, 220.0, T)
+        from posevox.sensing.files import write_ply
+
+        write_ply(folder / "scene.ply", P.astype(np.float32))
+        calib = tmp_path / "calib.yaml"
+        calib.write_text("T_c2b: " + json.dumps(T.tolist()) + "\n")
+        return folder, calib
+    if not YCBV.is_dir():
+        pytest.skip(f"{YCBV}: no real frame here (../shared/real/ycbv_dev is not in this clone)")
+    (folder / "scene.ply").symlink_to(YCBV.resolve() / "scene.ply")
+    return folder, YCBV / "calib.yaml"
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The rotation of a camera at ``eye`` looking at ``target`` (optical z forward, y down)."""
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+@pytest.mark.parametrize("kind", ["lab", "real"])
+def test_predict_and_run_give_a_frame_the_same_answer(
+        two_runs: tuple[Path, Path, Path], tmp_path: Path, kind: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """The same frame through ``posevox predict`` and ``posevox run`` on a folder, refined or
+    not, with a run and with an ensemble: the same answer (one pipeline, one config)."""
+    run0, run1, _ = two_runs
+    folder, calib = _frame(kind, tmp_path)
+    make_ensemble(tmp_path / "ens", [run0, run1])
+    # the same options for both (the live commands' own defaults add the rule-out and the
+    # reused bench fit, which change no trusted answer), read by both from one file
+    config = tmp_path / "inference.yaml"
+    config.write_text("backend: torch\nrule_out: false\nlevel_reuse: null\n")
+    for run in (run0, tmp_path / "ens"):
+        for refine in ("--no-refine", "--refine"):
+            opts = ["--calib", str(calib), "--config", str(config), refine]
+            assert main(["predict", str(run), str(folder / "scene.ply"), "--json", *opts]) in (0, 1)
+            (pred,) = json.loads(capsys.readouterr().out)
+            out = tmp_path / f"{run.name}{refine}.jsonl"
+            assert main(["run", str(run), "--source", str(folder), "--out", str(out),
+                         "--quiet", *opts]) == 0
+            (line,) = [json.loads(t) for t in out.read_text().splitlines()]
+            assert {k: pred[k] for k in SAME} == {k: line[k] for k in SAME}, (run, refine)
+            assert pred["refined"] in (True, False) and (refine == "--refine") == bool(
+                pred["refine_note"])
+            # the options are written beside the lines, and read back as they were
+            saved = json.loads(out.with_name(f"{out.stem}.inference.json").read_text())
+            assert saved["refine"] is (refine == "--refine") and saved["rule_out"] is False
+    capsys.readouterr()

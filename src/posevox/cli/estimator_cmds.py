@@ -9,6 +9,7 @@ import json
 import math
 import os
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -307,12 +308,30 @@ def _numbered(path: Path, k: int) -> Path:
 
 
 def _predict(args: argparse.Namespace) -> int:
+    """Parse, build the frames, answer them through the live chain's stages
+    (:func:`posevox.runtime.live.answer_frames`) and report each answer."""
+    from posevox.runtime.chain import Chain
+    from posevox.runtime.live import answer_frames
+
+    _check_predict_args(args)
+    where = _camera_of(args)
+    chain = Chain.load([(None, args.run)], where.T_c2b,
+                       inference_config(args, keep_maps=args.view is not None))
+    est = chain.runs[0][1]
+    if where.info is not None:
+        est.check_workspace(where.info.workspace, where.dataset_json)
+        if not args.force:
+            est.run.check_object(where.info.object, where.dataset_json)
+    notes: list[str] = []
+    losses: dict[str, int | None] = {}
+    report = _PredictReport(args, est, where.T_c2b, _single_input(args, len(where.samples)))
+    for frame, (answer,) in answer_frames(chain, _predict_frames(args, where, notes, losses)):
+        report.add(frame, answer)
+    return report.finish(notes, losses)
+
+
+def _check_predict_args(args: argparse.Namespace) -> None:
     from posevox._io import check_writable
-    from posevox.calibration import load_calibration
-    from posevox.data import Dataset, read_info
-    from posevox.runtime import Estimator
-    from posevox.runtime.inputs import dataset_frames, parse_samples, source_frames
-    from posevox.sensing.recovery import lost_clouds
     from posevox.viz.common import check_figure_path
 
     if not args.inputs and not args.sample:
@@ -325,102 +344,130 @@ def _predict(args: argparse.Namespace) -> int:
     if args.draw is not None:
         check_figure_path(args.draw)
         check_writable(args.draw, "--draw")
-    est = Estimator.load(args.run, inference_config(args, keep_maps=args.view is not None))
-    T = None
-    intrinsics = None
-    depth_scale = args.depth_scale
-    samples: list[int] = []
-    ds = None
+
+
+@dataclass
+class _Camera:
+    """What ``--calib`` or ``--dataset`` says of the frames: the camera pose, the intrinsics and
+    depth scale of RGB-D pairs, the dataset (its info and the samples asked for)."""
+
+    T_c2b: Any = None
+    intrinsics: Any = None
+    depth_scale_m: float | None = None
+    info: Any = None
+    dataset: Any = None
+    samples: list[int] = field(default_factory=list)
+    dataset_json: str = ""
+
+
+def _camera_of(args: argparse.Namespace) -> _Camera:
+    from posevox.calibration import load_calibration
+    from posevox.data import Dataset, read_info
+    from posevox.runtime.inputs import parse_samples
+
+    out = _Camera(depth_scale_m=args.depth_scale)
     if args.calib is not None:
         calib = load_calibration(args.calib)
-        T, intrinsics = calib.T_c2b, calib.intrinsics
+        out.T_c2b, out.intrinsics = calib.T_c2b, calib.intrinsics
     elif args.dataset is not None:
-        where = str(args.dataset / "dataset.json")
+        out.dataset_json = str(args.dataset / "dataset.json")
         if args.sample:
-            ds = Dataset.open(args.dataset)
-            info = ds.info
+            out.dataset = Dataset.open(args.dataset)
+            out.info = out.dataset.info
             for text in args.sample:
-                samples += parse_samples(text, len(ds))
+                out.samples += parse_samples(text, len(out.dataset))
         else:
-            info = read_info(args.dataset)
-        est.check_workspace(info.workspace, where)
-        if not args.force:
-            est.run.check_object(info.object, where)
-        T, intrinsics = info.T_c2b, info.intrinsics
-        if depth_scale is None and info.intrinsics is not None:
-            depth_scale = info.depth_scale_m
-    viewer = _predict_view(args, est, T)
-    notes: list[str] = []
-    losses: dict[str, int | None] = {}
-    frames = itertools.chain(
-        dataset_frames(ds, samples) if ds is not None else (),
-        source_frames(args.inputs, topic=args.topic, intrinsics=intrinsics,
-                      depth_scale_m=depth_scale, notes=notes, losses=losses),
+            out.info = read_info(args.dataset)
+        out.T_c2b, out.intrinsics = out.info.T_c2b, out.info.intrinsics
+        if out.depth_scale_m is None and out.info.intrinsics is not None:
+            out.depth_scale_m = out.info.depth_scale_m
+    return out
+
+
+def _predict_frames(args: argparse.Namespace, where: _Camera, notes: list[str],
+                    losses: dict[str, int | None]) -> Any:
+    """The frames to answer: the dataset samples asked for, then every frame of every input
+    (what the readers worked around added to ``notes``, damaged recordings to ``losses``)."""
+    from posevox.runtime.inputs import dataset_frames, source_frames
+
+    return itertools.chain(
+        dataset_frames(where.dataset, where.samples) if where.dataset is not None else (),
+        source_frames(args.inputs, topic=args.topic, intrinsics=where.intrinsics,
+                      depth_scale_m=where.depth_scale_m, notes=notes, losses=losses),
     )
-    single = args.draw is not None and _single_input(args, len(samples))
-    out: list[dict[str, Any]] = []
-    counts = {"ok": 0, "doubt": 0, "error": 0}
-    drawn: list[Path] = []
-    for f in frames:
+
+
+class _PredictReport:
+    """What ``predict`` says of each answer: a line (or the ``--json`` list), a drawing
+    (``--draw``), the viewer (``--view``), and the exit status from the counts."""
+
+    def __init__(self, args: argparse.Namespace, est: Any, T_c2b: Any, single: bool) -> None:
+        self.args, self.est, self.single, self.T_c2b = args, est, single, T_c2b
+        self.viewer = _predict_view(args, est, T_c2b)
+        self.out: list[dict[str, Any]] = []
+        self.counts = {"ok": 0, "doubt": 0, "error": 0}
+        self.drawn: list[Path] = []
+
+    def add(self, f: Any, a: Any) -> None:
+        """One frame's answer (its prediction, or why the frame could not be answered)."""
+        args, est = self.args, self.est
         entry: dict[str, Any] = {"input": f.name, "file": f.name, "frame": f.index}
         if f.label is not None:
             entry["label"] = {"x_m": f.label[0], "y_m": f.label[1], "yaw_deg": f.label[2]}
         elif f.present is False:
             entry["label"] = {"present": False}
-        T_f = T if T is not None else f.T_c2b
-        error = f.error
-        if error is None and T_f is None:
-            error = (f"{f.name}: no camera pose: give --calib FILE (with T_c2b) or --dataset DIR")
-        pred = None
-        if error is None:
-            assert f.cloud is not None and T_f is not None
-            try:
-                pred = est.predict(f.cloud.points, T_f)
-            except InputError as err:
-                error = str(err) if f.name in str(err) else f"{f.name}: {err}"
-        if error is not None or pred is None:
-            counts["error"] += 1
-            entry["error"] = error
-            out.append(entry)
-            _view(viewer, len(out) - 1, f, None, T_f, est, error)
+        from posevox.runtime.inputs import camera_T_c2b
+
+        p = a.prediction
+        T = camera_T_c2b(self.T_c2b, source=f.T_c2b)  # the pose it was answered in
+        self.out.append(entry)
+        if p is None:
+            self.counts["error"] += 1
+            entry["error"] = a.skipped
+            _view(self.viewer, len(self.out) - 1, f, None, T, est, a.skipped)
             if not args.json:
-                print(f"posevox predict: error: {error}", file=sys.stderr)
-            continue
-        counts["ok" if pred.ok else "doubt"] += 1
-        entry.update(pred.to_json())
-        out.append(entry)
-        _view(viewer, len(out) - 1, f, pred, T_f, est)
+                print(f"posevox predict: error: {a.skipped}", file=sys.stderr)
+            return
+        self.counts["ok" if p.ok else "doubt"] += 1
+        entry.update(p.to_json())
+        _view(self.viewer, len(self.out) - 1, f, p, T, est)
         if not args.json:
-            print(_line(f.name, pred, f.label, f.present))
+            print(_line(f.name, p, f.label, f.present))
         if args.draw is not None:
-            assert f.cloud is not None and T_f is not None
-            target = args.draw if single else _numbered(args.draw, len(drawn))
-            _draw(target, f, pred, T_f, est)
-            drawn.append(target)
+            target = args.draw if self.single else _numbered(args.draw, len(self.drawn))
+            _draw(target, f, p, T, est)
+            self.drawn.append(target)
             entry["drawing"] = str(target)
-    if args.json:
-        json.dump(out, sys.stdout)
-        print()
-    else:
-        if drawn:
-            print(f"drawn: {drawn[0]}" + (f" ... {drawn[-1]} ({len(drawn)})"
-                                           if len(drawn) > 1 else ""), file=sys.stderr)
-        if len(out) > 1:
-            print(f"{len(out)} frames: {counts['ok']} confident poses, {counts['doubt']} without "
-                  f"a confident pose, {counts['error']} unreadable", file=sys.stderr)
-    for note in notes:  # on stderr with --json too: a cut recording is worth hearing
-        print(f"posevox predict: note: {note}", file=sys.stderr)
-    for name, lost in losses.items():
-        print(f"posevox predict: {name}: a damaged recording, {lost_clouds(lost)} lost",
-              file=sys.stderr)
-    finish_view(viewer)
-    if counts["error"] or losses:
-        return 2
-    return 1 if counts["doubt"] else 0
+
+    def finish(self, notes: list[str], losses: dict[str, int | None]) -> int:
+        """The JSON list or the summary, the notes and the damaged recordings' losses, the
+        viewer closed; the exit status."""
+        from posevox.sensing.recovery import lost_clouds
+
+        out, counts, drawn = self.out, self.counts, self.drawn
+        if self.args.json:
+            json.dump(out, sys.stdout)
+            print()
+        else:
+            if drawn:
+                print(f"drawn: {drawn[0]}" + (f" ... {drawn[-1]} ({len(drawn)})"
+                                               if len(drawn) > 1 else ""), file=sys.stderr)
+            if len(out) > 1:
+                print(f"{len(out)} frames: {counts['ok']} confident poses, {counts['doubt']} "
+                      f"without a confident pose, {counts['error']} unreadable", file=sys.stderr)
+        for note in notes:  # on stderr with --json too: a cut recording is worth hearing
+            print(f"posevox predict: note: {note}", file=sys.stderr)
+        for name, lost in losses.items():
+            print(f"posevox predict: {name}: a damaged recording, {lost_clouds(lost)} lost",
+                  file=sys.stderr)
+        finish_view(self.viewer)
+        if counts["error"] or losses:
+            return 2
+        return 1 if counts["doubt"] else 0
 
 
 def _predict_view(args: argparse.Namespace, est: Any, T: Any) -> Any:
-    """With ``--view``: the viewer, the run's workspace logged and its maps kept."""
+    """With ``--view``: the viewer, the run's workspace logged (its maps kept: keep_maps)."""
     if args.view is None:
         return None
     from posevox.viz.viewer import eye_from_camera

@@ -100,7 +100,7 @@ def register(sub: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     from posevox.calibration import load_calibration
     from posevox.runtime.chain import Chain
-    from posevox.runtime.inputs import open_input
+    from posevox.runtime.inputs import camera_T_c2b, open_input
     from posevox.runtime.live import print_summary, run_source
     from posevox.runtime.sinks import BagSink, CsvSink, JsonlSink, Sink
 
@@ -119,7 +119,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     sinks: list[Sink] = []
     try:
-        T = calib.T_c2b if calib is not None else source.T_c2b
+        T = camera_T_c2b(None if calib is None else calib.T_c2b, source=source.T_c2b)
         if T is None:
             raise InputError(f"{args.source}: give --calib with T_c2b (the camera pose)")
         config = inference_config(args, live=True, keep_maps=args.view is not None)

@@ -2,16 +2,13 @@
 
 As the paper's ROS nodes, one job per stage (:data:`FRAME_STAGES` then the runs' own)::
 
-    source -> to_base -> [base-frame stages] -> workspace_voxels -> stage1 -> crop_voxels -> stage2
-              (shared by all runs)               (shared where       (per run)
-                                                  workspace, grid
-                                                  and count agree)
+    source -> to_base -> [base-frame stages] -> level -> workspace_voxels -> stage1 -> ...
+              (shared by all runs)             (shared where workspace,    (per run)
+                                                grid and count agree)
 
-:class:`Chain` holds several runs (each answering for its own object on every frame). The cloud
-goes to the base frame once, cut to the box that holds every run's workspace; runs whose
-workspace, stage-1 grid and count mode agree share one workspace grid; then each run's nets run
-through :meth:`Estimator.predict_grid`, the code :meth:`Estimator.predict` runs too, so a run
-in a chain answers exactly as it does alone.
+:class:`Chain` holds several runs (each answering for its own object on every frame) and is a
+:class:`~posevox.runtime.frame.FramePipeline` of them: the frame's stages written once, which
+:meth:`Estimator.predict` runs too, so that a run in a chain answers exactly as it does alone.
 
 A frame is never fatal. An unreadable frame, a cloud of the wrong shape, no valid point, no
 point in a workspace, or an answer below the run's confidence threshold gives an
@@ -34,20 +31,15 @@ from numpy.typing import NDArray
 from posevox.errors import ConfigError, InputError, PoseVoxError
 from posevox.frames import angle_diff_deg, check_T
 from posevox.runtime.config import InferenceConfig
-from posevox.runtime.estimator import NO_VALID_POINT, Estimator, Prediction
-from posevox.runtime.level import level_box
-from posevox.runtime.level_reuse import LevelReuse, LevelTracker
-from posevox.runtime.pipeline import STAGES, stage_timer, to_base
+from posevox.runtime.estimator import Estimator
+from posevox.runtime.frame import BaseStage, FramePipeline
+from posevox.runtime.inputs import NO_CAMERA_POSE
+from posevox.runtime.pipeline import STAGES, stage_timer
+from posevox.runtime.prediction import Prediction
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.sensing.sources import SourceFrame
-from posevox.voxels import select_in_box
-from posevox.voxels.rays import RaySpans, points_to_base_in_box_rows, ray_spans
 
 __all__ = ["FRAME_STAGES", "Answer", "AnswerStage", "BaseStage", "Chain", "parse_run_arg"]
-
-BaseStage = tuple[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]
-"""A shared stage on the base-frame cloud, between ``to_base`` and ``workspace_voxels`` (e.g.
-the bench re-levelling): a name (its key in ``ms``) and a pure function of the (N, 6) points."""
 
 AnswerStage = tuple[str, Callable[["Answer"], "dict[str, Any] | None"]]
 """A stage after a run's answer (e.g. the grasp planner, which lives a layer above and is
@@ -131,8 +123,10 @@ def parse_run_arg(text: str) -> tuple[str | None, Path]:
     return None, Path(text)
 
 
-class Chain:
-    """Several runs on one stream of frames from one camera.
+class Chain(FramePipeline):
+    """Several runs on one stream of frames from one camera: the frame's stages of
+    :class:`~posevox.runtime.frame.FramePipeline` (:meth:`predict`), each run's answer with
+    why it cannot be trusted (:meth:`process`), and stages after the answers.
 
     Args:
         runs: (name, estimator) pairs; names must differ (each is an ``object`` in the output).
@@ -143,25 +137,14 @@ class Chain:
         answer_stages: stages on each trusted answer after stage 2, in order
             (:data:`AnswerStage`), e.g. the grasp planner.
 
-    The runs' options (:attr:`Estimator.inference`) say what the chain does for all of them,
-    and must agree there:
-
-    * ``level_reuse``: reuse each group's bench-plane fit over the frames while the camera and
-      the bench stay put (:class:`~posevox.runtime.level_reuse.LevelTracker`; the line's
-      ``level.reuse`` says which); None fits every frame afresh, so that every run answers
-      exactly as :meth:`Estimator.predict` does alone. With one group (the runs share their
-      workspace and re-levelling) a frame the kept fit serves goes from the camera frame to
-      the levelled frame in one pass
-      (:meth:`~posevox.runtime.level_reuse.LevelTracker.from_camera`: ``to_base`` times that
-      pass, ``level`` the check), reading every pixel.
-    * ``ray_cut``: on an organised cloud at the chain's own ``T_c2b``, ``to_base`` reads only
-      the pixels whose rays can meet the box (:mod:`posevox.voxels.rays`: a span of columns
-      per row, found once per camera and calibration, each frame checked against it); the
-      points are those of the whole frame, point for point. A cloud that is not a pinhole
-      back-projection, or a per-frame ``T_c2b``, reads every pixel (:attr:`rays_note` says
-      why). Off by default: at the Table I viewpoint 77 % of a Kinect v2 frame's rays meet
-      the box with its bench band, and the chain measured no gain (``bench/latency.py``,
-      docs/live.md).
+    The runs' options (:attr:`Estimator.inference`) say what the chain does for all of them
+    and must agree there: ``level_reuse`` (a group's bench-plane fit reused over the frames;
+    the line's ``level.reuse`` says which; with one group, a frame the kept fit serves goes from
+    the camera frame to the levelled frame in one pass) and ``ray_cut`` (``to_base`` on the
+    pixels whose rays can meet the box, found once at the chain's own ``T_c2b``; off by default:
+    at the Table I viewpoint 77 % of a Kinect v2 frame's rays meet the box with its bench band,
+    and the chain measured no gain, ``bench/latency.py``, docs/live.md); see
+    :class:`~posevox.runtime.frame.FramePipeline`.
 
     Raises:
         ConfigError: no run, two runs of one name, or runs whose ``level_reuse`` or
@@ -184,31 +167,10 @@ class Chain:
             raise ConfigError(
                 f"chain: two runs answer for {dup[0]!r}; name them with --run NAME=RUN"
             )
+        T = None if T_c2b is None else check_T(T_c2b, "T_c2b")
+        super().__init__([e for _, e in runs], T, base_stages=base_stages)
         self.runs = list(runs)
-        self.T_c2b = None if T_c2b is None else check_T(T_c2b, "T_c2b")
-        self.base_stages = list(base_stages)
         self.answer_stages = list(answer_stages)
-        # the box holds every workspace and, where a run re-levels, the bench band below it
-        lo = np.min([level_box(e.workspace, e.level)[0] for _, e in runs], axis=0)
-        hi = np.max([e.workspace.max_m for _, e in runs], axis=0)
-        self.box_min_m = tuple(float(v) for v in lo)
-        self.box_max_m = tuple(float(v) for v in hi)
-        # runs grouped by what their re-levelling and workspace grid depend on: one levelled
-        # frame and one grid per group and frame
-        self.groups: dict[tuple[Any, ...], list[int]] = {}
-        for i, (_, est) in enumerate(runs):
-            self.groups.setdefault((est.level_key, est.grid_key), []).append(i)
-        self.level_reuse: LevelReuse | None = _chain_option(
-            self.runs, "level_reuse", lambda c: c.level_reuse)
-        self.trackers: dict[tuple[Any, ...], LevelTracker] = {}
-        if self.level_reuse is not None:
-            for key, members in self.groups.items():
-                first = self.runs[members[0]][1]
-                self.trackers[key] = LevelTracker(first.workspace, first.level, self.level_reuse)
-        self.ray_cut = bool(_chain_option(self.runs, "ray_cut", lambda c: c.ray_cut))
-        self.rays: RaySpans | None = None
-        self.rays_note = "" if self.ray_cut else "off"
-        self._rays_refused: tuple[Any, ...] | None = None
 
     @classmethod
     def load(
@@ -266,7 +228,8 @@ class Chain:
 
         Args:
             frame: from a source; its cloud is in the camera frame.
-            T_c2b: this frame's camera pose, else the chain's.
+            T_c2b: this frame's camera pose, else the chain's
+                (:func:`~posevox.runtime.inputs.camera_T_c2b` chooses it).
             read_ms: how long reading the frame took (reported as ``ms["read"]``).
         """
         t0 = time.perf_counter()
@@ -291,11 +254,12 @@ class Chain:
         T = self.T_c2b if T_c2b is None else T_c2b
         try:
             if T is None:
-                raise InputError(f"{frame.name}: no T_c2b for this frame (give --calib)")
+                raise InputError(f"{frame.name}: {NO_CAMERA_POSE}")
             T = check_T(T, "T_c2b")
             P = check_xyzrgb(frame.cloud.points, frame.name)
         except PoseVoxError as err:
-            return answers([None] * n, [str(err)] * n)
+            bad = str(err) if frame.name in str(err) else f"{frame.name}: {err}"
+            return answers([None] * n, [bad] * n)
         preds = self.predict(P, T, times_ms=shared, shape=frame.cloud.shape)
         skipped = [_skip_reason(p) for p in preds]
         if not self.answer_stages:
@@ -320,126 +284,6 @@ class Chain:
             total = a.ms.pop("total")  # the frame's time, answer stages included: kept last
             a.ms = {**a.ms, **ms, "total": total}
         return out
-
-    def predict(
-        self,
-        points_xyzrgb_c: NDArray[np.float32],
-        T_c2b: NDArray[np.float64],
-        *,
-        times_ms: dict[str, float] | None = None,
-        shape: tuple[int, int] | None = None,
-    ) -> list[Prediction]:
-        """Every run's :class:`Prediction` on one checked (N, 6) camera-frame cloud.
-
-        ``times_ms`` receives the shared stages' times; each prediction's ``ms`` holds them and
-        its own. ``shape``: (H, W) of an organised cloud (``PointCloud.shape``), for
-        ``ray_cut``.
-        """
-        shared = {} if times_ms is None else times_ms
-        # one group re-levelled by a kept fit: the camera's points go straight to the levelled
-        # frame in one pass (LevelTracker.from_camera), no base-frame cloud between
-        tracker = self.trackers.get(next(iter(self.groups))) if len(self.groups) == 1 \
-            and not self.base_stages else None
-        done = None if tracker is None else tracker.from_camera(points_xyzrgb_c, T_c2b,
-                                                                times_ms=shared)
-        Pb = np.zeros((0, 6), np.float32)
-        if done is None:
-            with stage_timer(shared, "to_base"):
-                spans = self._spans_for(points_xyzrgb_c, T_c2b, shape)
-                if spans is None:
-                    Pb = to_base(points_xyzrgb_c, T_c2b, self.box_min_m, self.box_max_m)
-                else:
-                    Pb = points_to_base_in_box_rows(points_xyzrgb_c, T_c2b, self.box_min_m,
-                                                    self.box_max_m, spans)
-            if len(Pb) == 0 and not np.isfinite(points_xyzrgb_c[:, :3]).any():
-                return [_nan_prediction(est) for _, est in self.runs]
-            for stage_name, fn in self.base_stages:
-                with stage_timer(shared, stage_name):
-                    Pb = fn(Pb)
-        out: list[Prediction | None] = [None] * len(self.runs)
-        for key, members in self.groups.items():
-            first = self.runs[members[0]][1]
-            group_times: dict[str, float] = {}
-            if done is not None:
-                mine, corr = done
-            else:
-                mine, corr = self._levelled(key, first, Pb, group_times)
-            if all(self.runs[i][1].takes_cells for i in members):
-                grid, n_ws = first.workspace_input([mine], times_ms=group_times)
-            else:
-                grid, n_ws = first.workspace_voxels([mine], times_ms=group_times)
-            for i in members:
-                own = {**shared, **group_times}
-                p = self.runs[i][1].predict_grid(grid, n_ws, [mine], times_ms=own)[0]
-                out[i] = first.unlevel(p, corr)
-        return [p for p in out if p is not None]
-
-    def _levelled(self, key: tuple[Any, ...], first: Estimator, Pb: NDArray[np.float32],
-                  group_times: dict[str, float]) -> tuple[NDArray[np.float32], Any]:
-        """A group's re-levelled points from the base-frame cloud of the chain's box, and the
-        correction (the group's tracker where it has one, else a fresh fit)."""
-        lo, hi = level_box(first.workspace, first.level)
-        mine = Pb
-        if tuple(lo) != self.box_min_m or tuple(hi) != self.box_max_m:
-            mine = select_in_box(Pb, lo, hi)
-        tracker = self.trackers.get(key)
-        if tracker is None:
-            return first.level_frame(mine, times_ms=group_times)
-        with stage_timer(group_times, "level"):
-            return tracker(mine)
-
-    def _spans_for(self, points_c: NDArray[np.float32], T_c2b: NDArray[np.float64],
-                   shape: tuple[int, int] | None) -> RaySpans | None:
-        """The ray spans this frame can be cut to, or None to read every pixel.
-
-        Spans are found once per camera (shape) at the chain's own ``T_c2b`` and checked on
-        every frame (:meth:`RaySpans.fits`). A frame they do not fit is read whole, and the
-        cut stays off for that shape and calibration: a cloud whose points leave their pixels'
-        rays once may do so anywhere, and a fresh fit costs tens of milliseconds.
-        """
-        if not self.ray_cut or shape is None or self.T_c2b is None:
-            return None
-        if not np.array_equal(T_c2b, self.T_c2b):
-            self.rays_note = "off: this frame has its own T_c2b"
-            return None
-        if points_c.shape[0] != int(shape[0]) * int(shape[1]):
-            return None
-        key = (tuple(int(v) for v in shape),)
-        if self._rays_refused == key:
-            return None
-        sp = self.rays
-        if sp is not None:
-            if sp.fits(points_c, shape, T_c2b, self.box_min_m, self.box_max_m):
-                return sp
-            self.rays, self._rays_refused = None, key
-            self.rays_note = "off: a frame's points left the rays the cut was fitted to"
-            return None
-        if np.count_nonzero(np.isfinite(points_c[:, 2])) < 1000:
-            return None  # a blank frame (a camera starting up): fit on a later one
-        sp = ray_spans(points_c, shape, T_c2b, self.box_min_m, self.box_max_m)
-        if sp is None:
-            self._rays_refused = key
-            self.rays_note = "off: the cloud is not a pinhole back-projection of its pixels"
-            return None
-        self.rays = sp
-        self.rays_note = f"on: {sp.share * 100:.0f} % of the pixels read"
-        return sp
-
-
-def _chain_option(runs: Sequence[tuple[str, Estimator]], name: str,
-                  of: Callable[[InferenceConfig], Any]) -> Any:
-    """An option the chain applies to every run (``level_reuse``, ``ray_cut``): the runs'
-    own (``of`` their config), which must agree."""
-    values = [of(e.inference) for _, e in runs]
-    if any(v != values[0] for v in values):
-        raise ConfigError(f"chain: the runs' {name} differ ({', '.join(map(repr, values))}): "
-                          "one chain reads the frames once for all of them")
-    return values[0]
-
-
-def _nan_prediction(est: Estimator) -> Prediction:
-    return Prediction(math.nan, math.nan, math.nan, 0.0, NO_VALID_POINT, 0, est.threshold)
-
 
 def _skip_reason(p: Prediction) -> str | None:
     if p.ok:

@@ -21,10 +21,10 @@ from numpy.typing import NDArray
 
 from posevox.errors import InputError, PoseVoxError
 from posevox.sensing.camera import Intrinsics
-from posevox.sensing.cloud import PointCloud
-from posevox.sensing.sources import Source, open_source
+from posevox.sensing.sources import Source, SourceFrame, open_source
 
-__all__ = ["InputFrame", "dataset_frames", "open_input", "parse_samples", "source_frames"]
+__all__ = ["NO_CAMERA_POSE", "InputFrame", "camera_T_c2b", "dataset_frames", "open_input",
+           "parse_samples", "source_frames"]
 
 
 def open_input(
@@ -65,30 +65,38 @@ def open_input(
 
 
 @dataclass
-class InputFrame:
-    """One cloud to answer, or why it could not be read.
+class InputFrame(SourceFrame):
+    """One frame a user named (:class:`~posevox.sensing.sources.SourceFrame`: ``name``, the
+    ``index`` in its input, ``stamp_ns``, the camera-frame ``cloud`` or why not, ``error``) with
+    what its input knows of it.
 
     Attributes:
-        name: what the user calls it (a file, ``BAG TOPIC #i``, ``DATASET sample I``).
         source: the input as given.
-        index: the frame's index in its input (0 for a single file).
-        cloud: the camera-frame cloud, or None where ``error`` says why not.
-        error: one line, or None.
-        T_c2b: the camera pose the input itself knows (a dataset's), else None.
+        T_c2b: the camera pose the input itself knows (its source's: a dataset's), else None.
         label: (x_m, y_m, yaw_deg) where known (a dataset sample with its object).
         present: False for a dataset sample known to hold no object, else None / True.
-        stamp_ns: the capture time where known.
     """
 
-    name: str
-    source: str
-    index: int
-    cloud: PointCloud | None = None
-    error: str | None = None
+    source: str = ""
     T_c2b: NDArray[np.float64] | None = None
     label: tuple[float, float, float] | None = None
     present: bool | None = None
-    stamp_ns: int | None = None
+
+
+def camera_T_c2b(calibration: NDArray[np.float64] | None = None,
+                 dataset: NDArray[np.float64] | None = None,
+                 source: NDArray[np.float64] | None = None) -> NDArray[np.float64] | None:
+    """The camera pose a frame is answered in, the first one known of: the user's calibration
+    (``--calib``), the dataset the user named (``predict --dataset``), the frame's own source's
+    (a dataset folder's ``dataset.json``, the lab's camera); None where none is."""
+    for T in (calibration, dataset, source):
+        if T is not None:
+            return T
+    return None
+
+
+NO_CAMERA_POSE = ("no camera pose (T_c2b) for this frame: give --calib FILE (predict: or "
+                  "--dataset DIR)")
 
 
 def parse_samples(text: str, n: int, where: str = "--sample") -> list[int]:
@@ -126,11 +134,11 @@ def dataset_frames(ds: Any, indices: Iterable[int]) -> Iterator[InputFrame]:
         try:
             cloud = ds.load_cloud(i)
         except PoseVoxError as err:
-            yield InputFrame(name, str(ds.root), i, error=str(err), T_c2b=ds.info.T_c2b,
-                             label=label, present=s.present, stamp_ns=s.stamp_ns)
+            yield InputFrame(i, name, s.stamp_ns, error=str(err), source=str(ds.root),
+                             T_c2b=ds.info.T_c2b, label=label, present=s.present)
             continue
-        yield InputFrame(name, str(ds.root), i, cloud=cloud, T_c2b=ds.info.T_c2b, label=label,
-                         present=s.present, stamp_ns=s.stamp_ns)
+        yield InputFrame(i, name, s.stamp_ns, cloud=cloud, source=str(ds.root),
+                         T_c2b=ds.info.T_c2b, label=label, present=s.present)
 
 
 def source_frames(
@@ -163,7 +171,7 @@ def source_frames(
             source = open_input(text, topic=topic, intrinsics=intrinsics,
                                  depth_scale_m=depth_scale_m)
         except PoseVoxError as err:
-            yield InputFrame(text, text, 0, error=str(err))
+            yield InputFrame(0, text, None, error=str(err), source=text)
             continue
         single = Path(text).is_file() and source.kind in ("clouds", "npz", "rgbd")
         try:
@@ -174,15 +182,13 @@ def source_frames(
                     name = str(Path(text) / frame.name)
                 else:
                     name = f"{text} {frame.name}"
-                if frame.error is not None or frame.cloud is None:
-                    yield InputFrame(name, text, frame.index,
-                                     error=frame.error or "unreadable frame",
-                                     T_c2b=source.T_c2b, stamp_ns=frame.stamp_ns)
-                else:
-                    yield InputFrame(name, text, frame.index, cloud=frame.cloud,
-                                     T_c2b=source.T_c2b, stamp_ns=frame.stamp_ns)
+                bad = frame.error is not None or frame.cloud is None
+                yield InputFrame(frame.index, name, frame.stamp_ns,
+                                 cloud=None if bad else frame.cloud,
+                                 error=(frame.error or "unreadable frame") if bad else None,
+                                 source=text, T_c2b=source.T_c2b)
         except PoseVoxError as err:
-            yield InputFrame(text, text, 0, error=str(err))
+            yield InputFrame(0, text, None, error=str(err), source=text)
         finally:
             if notes is not None:
                 notes.extend(n for n in source.notes if n not in notes)

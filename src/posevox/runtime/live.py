@@ -1,4 +1,6 @@
-"""``posevox run``: a source through a :class:`~posevox.runtime.chain.Chain` into sinks.
+"""``posevox run``: a source through a :class:`~posevox.runtime.chain.Chain` into sinks
+(:func:`run_source`); ``posevox predict``: the frames a user names through the same chain
+(:func:`answer_frames`).
 
 Frames are read one ahead in a background thread (:func:`posevox.sensing.sources.prefetch`), so
 that replaying a recording is limited by whichever is slower, reading or the chain, not by their
@@ -13,17 +15,18 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any, TextIO
 
 from posevox.runtime.chain import Answer, Chain
+from posevox.runtime.inputs import InputFrame, camera_T_c2b
 from posevox.runtime.sinks import Sink
 from posevox.sensing.recovery import lost_clouds
 from posevox.sensing.sources import Source, SourceFrame, prefetch
 
-__all__ = ["RunSummary", "run_source"]
+__all__ = ["RunSummary", "answer_frames", "print_summary", "run_source"]
 
 
 @dataclass
@@ -119,8 +122,8 @@ def run_source(
     """Run every frame of ``source`` through ``chain`` into ``sinks``; never stops on a frame.
 
     Args:
-        chain: the runs and the camera pose (a source that knows its own ``T_c2b`` fills it in
-            where the chain has none).
+        chain: the runs and the camera pose (where it has none, the source's own:
+            :func:`~posevox.runtime.inputs.camera_T_c2b`).
         source: the frames.
         sinks: where each frame's answers go (written and flushed frame by frame).
         max_frames: stop after this many frames.
@@ -133,8 +136,7 @@ def run_source(
     """
     summary = RunSummary(skipped=dict.fromkeys(chain.names, 0),
                          reasons={n: {} for n in chain.names})
-    if chain.T_c2b is None and source.T_c2b is not None:
-        chain.T_c2b = source.T_c2b
+    T = camera_T_c2b(chain.T_c2b, source=source.T_c2b)
     frames = iter(source) if prefetch_depth <= 0 else prefetch(source, prefetch_depth)
     t_start = time.perf_counter()
     t_report = t_start
@@ -148,7 +150,7 @@ def run_source(
                 if frame is None:
                     break
                 read_ms = (time.perf_counter() - t0) * 1e3
-                answers = chain.process(frame, read_ms=read_ms)
+                answers = chain.process(frame, T_c2b=T, read_ms=read_ms)
                 for s in sinks:
                     s.write(frame, answers)
                 if on_frame is not None:
@@ -192,6 +194,17 @@ def run_source(
         if errors:
             raise errors[0]
     return summary
+
+
+def answer_frames(chain: Chain, frames: Iterable[InputFrame]
+                  ) -> Iterator[tuple[InputFrame, list[Answer]]]:
+    """Each frame a user named through ``chain``, in turn (what ``posevox predict`` answers):
+    the frame and its answers, one per run, in the camera pose
+    :func:`~posevox.runtime.inputs.camera_T_c2b` chooses (the chain's, from ``--calib`` or
+    ``--dataset``, else the frame's own input's). A frame that cannot be answered (unreadable,
+    no camera pose) gets answers without a prediction, ``skipped`` saying why."""
+    for f in frames:
+        yield f, chain.process(f, T_c2b=camera_T_c2b(chain.T_c2b, source=f.T_c2b))
 
 
 def print_summary(summary: RunSummary, out: TextIO | None = None) -> None:

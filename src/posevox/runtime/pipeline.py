@@ -1,9 +1,11 @@
 """The two-stage chain on base-frame points: workspace grid -> stage 1 -> crop -> stage 2.
 
-Shared by training (stage-2 validation runs the real chain), evaluation and :class:`Estimator`,
-so that the numbers reported are those of the code that runs at prediction time. Each stage has
-one job, as the paper's ROS nodes had (:data:`STAGES`); :func:`run_chain` adds each one's time to
-a ``times_ms`` dict when given one.
+Shared by training (stage-2 validation runs the real chain), evaluation and the frame's stages
+(:class:`~posevox.runtime.frame.FramePipeline`), so that the numbers reported are those of the
+code that runs at prediction time. Each stage has one job, as the paper's ROS nodes had
+(:data:`STAGES`); :func:`run_chain` adds each one's time to a ``times_ms`` dict when given one.
+The grids are made here alone (:func:`workspace_batch`, :func:`workspace_cells`,
+:func:`crop_batch`, :func:`crop_cells`): a faster voxeliser goes in there.
 """
 
 from __future__ import annotations
@@ -44,13 +46,15 @@ Grids = NDArray[np.float32] | Sequence[SparseGrid]
 occupied cells (:func:`workspace_cells`), which nets with ``takes_cells`` read without the
 dense grid (:mod:`posevox.nets.fronts`)."""
 
-STAGES = ("to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine")
-"""The stages of one frame, in order: the cloud to the base frame and cut to the workspace
-(:class:`~posevox.runtime.Estimator`), the bench plane fitted and laid back on z = 0 and the
-points cut to the workspace (:func:`posevox.runtime.level.level_frame`), the workspace grid,
-the translation net, the crop grid (once per refining pass), the rotation net (once per pass),
-and where asked for (``Estimator(..., refine=True)``) the ICP refinement against the run's
-reference cloud (:mod:`posevox.runtime.refine`)."""
+STAGES = ("to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine",
+          "turn_check")
+"""The stages of one frame, in order (:class:`posevox.runtime.frame.FramePipeline`): the cloud
+to the base frame and cut to the box of the workspace, the bench plane fitted and laid back on
+z = 0 and the points cut to the workspace (:func:`posevox.runtime.level.level_frame`), the
+workspace grid, the translation net, the crop grid (once per refining pass), the rotation net
+(once per pass), and where asked for (``InferenceConfig.refine``, ``check_turn``) the ICP
+refinement against the run's reference cloud and the shape check of the yaw
+(:mod:`posevox.runtime.refine`)."""
 
 
 @contextmanager
