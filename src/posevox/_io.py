@@ -20,6 +20,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import yaml
+
 from posevox.errors import InputError, LockError
 
 __all__ = [
@@ -78,6 +80,18 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> None:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """Parse YAML (or JSON) ``text``; a syntax error is an :class:`InputError` of one line,
+    ``"{where}: line N: not valid YAML (problem)"``."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        line = f"line {mark.line + 1}: " if mark is not None else ""
+        why = " ".join(str(getattr(err, "problem", None) or err).split())
+        raise InputError(f"{where}: {line}not valid YAML ({why})") from err
 
 
 def read_text(

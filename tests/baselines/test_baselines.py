@@ -24,7 +24,8 @@ from posevox.baselines import (
 from posevox.data import Dataset
 from posevox.errors import DatasetError
 from posevox.frames import angle_diff_deg
-from posevox.geometry import SegmentConfig, fit_bench_plane
+from posevox.geometry import SegmentConfig, bench_plane
+from posevox.workspace import Workspace
 
 # easy views: the bar broadside to the camera (which looks along +y), the head at either end
 TEST_POSES = [(0.55, 0.27, 20.0), (0.35, 0.22, 165.0)]
@@ -56,7 +57,7 @@ def test_bench_plane_and_object_cluster(scene: Path) -> None:
     rng = np.random.default_rng(0)
     P = np.column_stack([rng.uniform(0, 1, 2000), rng.uniform(0, 0.5, 2000), np.zeros(2000)])
     P[:, 2] = 0.01 * P[:, 0]
-    plane = fit_bench_plane(P)
+    plane = bench_plane(P, Workspace((0.0, 0.0, 0.05), (1.0, 0.5, 0.4)))
     assert abs(plane.tilt_deg - np.degrees(np.arctan(0.01))) < 0.05
 
 

@@ -13,7 +13,7 @@ import yaml
 
 from posevox.cli import inference_opts
 from posevox.cli.main import build_parser
-from posevox.errors import ConfigError
+from posevox.errors import ConfigError, InputError
 from posevox.runs.config import LevelConfig
 from posevox.runtime.config import (
     BACKENDS,
@@ -68,7 +68,7 @@ def test_a_file_of_a_few_options_keeps_the_rest_of_its_base(tmp_path: Path) -> N
     for text, what in (("stage1_peaks: two\n", "stage1_peaks"), ("peaks: 2\n", "unknown"),
                        ("[1, 2]\n", "expected an object"), ("a: [\n", "not valid YAML")):
         f.write_text(text)
-        with pytest.raises(ConfigError, match=what) as err:
+        with pytest.raises(InputError, match=what) as err:
             read_inference_config(f)
         assert str(f) in str(err.value)
 

@@ -12,7 +12,7 @@ import pytest
 from posevox.errors import CloudError, ConfigError
 from posevox.frames import T_plane_to_xy, invert
 from posevox.runs.config import LevelConfig
-from posevox.runtime.level import fit_bench_plane, level_box, level_frame
+from posevox.runtime.level import bench_correction, level_box, level_frame
 from posevox.voxels import select_in_box
 from posevox.workspace import Workspace
 
@@ -90,7 +90,7 @@ def test_a_steep_or_high_bench_is_fitted_over_the_whole_footprint(
     cfg = LevelConfig()
     lo, hi = level_box(WS, cfg)
     assert lo[2] < -0.15  # the box reaches the lowest corner of a correctable bench
-    corr = fit_bench_plane(select_in_box(Q, lo, hi), WS, cfg)
+    corr = bench_correction(select_in_box(Q, lo, hi), WS, cfg)
     assert corr.applied, corr.reason
     assert corr.tilt_deg == pytest.approx(tilt, abs=0.05)
     # every bench point within the footprint took part (40k, less the box's and tray's feet)
@@ -98,7 +98,7 @@ def test_a_steep_or_high_bench_is_fitted_over_the_whole_footprint(
     narrow = replace(cfg, widen=False)
     lo_n, hi_n = level_box(WS, narrow)
     assert lo_n[2] == -cfg.band_m
-    corr_n = fit_bench_plane(select_in_box(Q, lo_n, hi_n), WS, narrow)
+    corr_n = bench_correction(select_in_box(Q, lo_n, hi_n), WS, narrow)
     # where the bench stays in the band, nothing changes; where it leaves, the band alone
     # holds only part of it
     assert (corr_n.n_band < 0.9 * corr.n_band) if leaves else (corr_n == corr)
@@ -108,7 +108,7 @@ def test_the_bound_itself_is_corrected() -> None:
     """8 degrees, the tilt issue 16 asks for, is inside the default bound (10)."""
     Q, _ = _tilted(_scene(np.random.default_rng(3)), 8.0, 45.0, (0.5, 0.25), 0.0)
     cfg = LevelConfig()
-    corr = fit_bench_plane(select_in_box(Q, *level_box(WS, cfg)), WS, cfg)
+    corr = bench_correction(select_in_box(Q, *level_box(WS, cfg)), WS, cfg)
     assert corr.applied and corr.tilt_deg == pytest.approx(8.0, abs=0.05)
 
 
@@ -120,16 +120,16 @@ def test_frames_without_enough_bench_are_refused() -> None:
     out, corr = level_frame(box, WS, cfg)
     assert not corr.applied and corr.reason
     assert len(out) == len(select_in_box(box, WS.min_m, WS.max_m))  # passed on as it is
-    corr = fit_bench_plane(P[P[:, 2] > 0.07], WS, cfg)
+    corr = bench_correction(P[P[:, 2] > 0.07], WS, cfg)
     assert not corr.applied and "no bench" in corr.reason and corr.n_band == 0
     strip = P[(np.abs(P[:, 2]) < 0.01) & (np.abs(P[:, 1] - 0.25) < 0.01)]  # a 2 cm strip
-    corr = fit_bench_plane(strip, WS, cfg)
+    corr = bench_correction(strip, WS, cfg)
     assert not corr.applied and "narrow" in corr.reason
     steep, _ = _tilted(P, 12.0, 0.0, (0.5, 0.25), 0.0)
-    corr = fit_bench_plane(steep, WS, cfg)
+    corr = bench_correction(steep, WS, cfg)
     assert not corr.applied and corr.reason
     raised, _ = _tilted(P, 0.0, 0.0, (0.5, 0.25), 0.045)  # in the band, beyond max_dz_m
-    corr = fit_bench_plane(raised, WS, LevelConfig(max_dz_m=0.03))
+    corr = bench_correction(raised, WS, LevelConfig(max_dz_m=0.03))
     assert not corr.applied and "correctable range" in corr.reason
     assert corr.to_base(0.4, 0.3, 10.0) == (0.4, 0.3, 10.0)  # nothing applied: identity
 
@@ -149,6 +149,6 @@ def test_level_off_and_bad_input() -> None:
 
 def test_the_same_frame_gives_the_same_correction() -> None:
     P, _ = _tilted(_scene(np.random.default_rng(3)), 2.0, 45.0, (0.3, 0.2), 0.005)
-    a = fit_bench_plane(P, WS, LevelConfig())
-    b = fit_bench_plane(P.copy(), WS, LevelConfig())
+    a = bench_correction(P, WS, LevelConfig())
+    b = bench_correction(P.copy(), WS, LevelConfig())
     assert a == b

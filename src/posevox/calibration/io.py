@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from posevox._io import atomic_write_text, read_text
+from posevox._io import atomic_write_text, parse_yaml, read_text
 from posevox.errors import InputError
 from posevox.frames import check_T
 from posevox.sensing.camera import Intrinsics
@@ -109,18 +109,6 @@ def _matrix(data: dict[str, Any], key: str, where: str) -> NDArray[np.float64] |
         return check_T(M, key)
     except InputError as err:
         raise InputError(f"{where}: {err}") from err
-
-
-def parse_yaml(text: str, where: str) -> Any:
-    """Parse YAML (or JSON) ``text``; a syntax error is an :class:`InputError` of one line,
-    ``"{where}: line N: not valid YAML (problem)"``."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        line = f"line {mark.line + 1}: " if mark is not None else ""
-        why = " ".join(str(getattr(err, "problem", None) or err).split())
-        raise InputError(f"{where}: {line}not valid YAML ({why})") from err
 
 
 def load_calibration(path: str | os.PathLike[str], *, need_T_c2b: bool = True) -> Calibration:

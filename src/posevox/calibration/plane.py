@@ -7,9 +7,10 @@ simulated copy of a real frame, 1 cm of height error moved stage 1 by 8.7 cm, a 
 points the user gives (``origin_c``, ``x_towards_c``: e.g. a bench corner and a point along its
 long edge, read off the cloud in any viewer), or from the documented default below.
 
-Method: Open3D's RANSAC ``segment_plane`` on the cloud (optionally cut to ``max_range_m``), then
-a least-squares refit (SVD) on its inliers, twice, the second time keeping the points within 3
-robust sigma of the bench's own noise; the normal is turned towards the camera, so base z is up.
+Method: RANSAC on the cloud (optionally cut to ``max_range_m``), then least-squares refits on its
+inliers, the last one on the points within 3 robust sigma of the table's own noise
+(:mod:`posevox.sensing.plane`, the plane fit of the bench's re-levelling too); the normal is
+turned towards the camera, so base z is up.
 
 Base frame:
 
@@ -34,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from posevox.errors import CalibrationError, InputError
 from posevox.frames import T_from_Rt, invert
 from posevox.sensing.camera import Intrinsics
+from posevox.sensing.plane import fit_plane
 from posevox.workspace import DEFAULT_WORKSPACE
 
 __all__ = [
@@ -87,14 +89,6 @@ class PlaneCalibrationResult:
         }
 
 
-def _lsq_plane(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    c = P.mean(axis=0)
-    D = P - c
-    _, vecs = np.linalg.eigh(D.T @ D)
-    n = vecs[:, 0]
-    return n, float(-n @ c)
-
-
 def fit_plane_ransac(
     points_c: ArrayLike,
     *,
@@ -103,13 +97,14 @@ def fit_plane_ransac(
     seed: int = 0,
     where: str = "cloud",
 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
-    """The dominant plane of a cloud: Open3D RANSAC, then least-squares refits on its inliers.
+    """The dominant plane of a cloud: RANSAC, then robust least-squares refits
+    (:func:`posevox.sensing.plane.fit_plane`, the plane fit of the bench's too).
 
     Args:
         points_c: (N, 3+) points (camera frame, metres); NaN rows are ignored.
         distance_m: RANSAC's inlier distance.
         iterations: RANSAC iterations.
-        seed: Open3D's random seed (the same cloud gives the same plane).
+        seed: RANSAC's random seed (the same cloud gives the same plane).
         where: names the input in errors.
 
     Returns:
@@ -119,8 +114,6 @@ def fit_plane_ransac(
     Raises:
         CalibrationError: fewer than 500 finite points, or no plane with that many inliers.
     """
-    import open3d as o3d
-
     P = np.asarray(points_c, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] < 3:
         raise InputError(f"{where}: expected (N, 3+) points, got shape {P.shape}")
@@ -132,31 +125,17 @@ def fit_plane_ransac(
         raise CalibrationError(f"{where}: {len(idx)} finite points; a plane fit needs at least "
                                f"{MIN_POINTS}")
     Q = P[idx, :3]
-    o3d.utility.random.seed(int(seed))
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Q))
-    model, inl = pc.segment_plane(distance_threshold=float(distance_m), ransac_n=3,
-                                  num_iterations=int(iterations))
-    if len(inl) < MIN_POINTS:
-        raise CalibrationError(f"{where}: the largest plane holds {len(inl)} points within "
+    fit = fit_plane(Q, inlier_m=float(distance_m), iterations=int(iterations), seed=int(seed),
+                    floor_m=1e-4)
+    n_in = 0 if fit is None else int(fit.inliers.sum())
+    if fit is None or n_in < MIN_POINTS:
+        raise CalibrationError(f"{where}: the largest plane holds {n_in} points within "
                                f"{distance_m * 1000:g} mm (fewer than {MIN_POINTS})")
-    n = np.asarray(model[:3], dtype=np.float64)
-    d = float(model[3]) / float(np.linalg.norm(n))
-    n /= np.linalg.norm(n)
-    inside = np.zeros(len(Q), dtype=bool)
-    inside[np.asarray(inl)] = True
-    thr = distance_m
-    for k in range(2):
-        n, d = _lsq_plane(Q[inside])
-        r = Q @ n + d
-        if k == 1:
-            sig = 1.4826 * float(np.median(np.abs(r[inside] - np.median(r[inside]))))
-            thr = min(distance_m, max(3.0 * sig, 1e-4))
-        inside = np.abs(r) <= thr
-    n, d = _lsq_plane(Q[inside])
+    n, d = fit.normal, fit.offset_m
     if d < 0:
         n, d = -n, -d
     mask = np.zeros(len(P), dtype=bool)
-    mask[idx[inside]] = True
+    mask[idx[fit.inliers]] = True
     return n, d, mask
 
 
@@ -250,7 +229,7 @@ def intrinsics_from_organised(
 def _pixel_on_plane(px: ArrayLike, intr: Intrinsics, n: NDArray[np.float64], d: float,
                     what: str, where: str) -> NDArray[np.float64]:
     u, v = (float(c) for c in np.asarray(px, dtype=np.float64).reshape(2))
-    ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+    ray = intr.rays_c(np.array([u]), np.array([v]))[0]
     denom = float(n @ ray)
     if denom >= -1e-9:
         raise CalibrationError(f"{where}: the ray of the {what} pixel ({u:g}, {v:g}) does not "

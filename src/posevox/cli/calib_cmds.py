@@ -162,27 +162,13 @@ def _register_plane(which: Any) -> None:
 
 
 def load_intrinsics(spec: str) -> Any:
-    """Intrinsics from ``"kinect_v2"`` or a JSON/YAML file (plain, nested, or ROS camera_info)."""
-    from posevox._io import read_text
-    from posevox.calibration.io import parse_yaml
-    from posevox.errors import InputError
-    from posevox.sensing.camera import KINECT_V2_DEPTH, Intrinsics
+    """Intrinsics from ``"kinect_v2"`` or a JSON/YAML file (plain, nested, or ROS camera_info:
+    :func:`posevox.sensing.camera.read_intrinsics`)."""
+    from posevox.sensing.camera import KINECT_V2_DEPTH, read_intrinsics
 
     if spec == "kinect_v2":
         return KINECT_V2_DEPTH
-    p = Path(spec)
-    data = parse_yaml(read_text(p, "intrinsics file"), str(p))
-    if isinstance(data, dict) and "camera_matrix" in data and "image_width" in data:
-        try:
-            K = [float(v) for v in data["camera_matrix"]["data"]]
-            return Intrinsics(
-                int(data["image_width"]), int(data["image_height"]), K[0], K[4], K[2], K[5]
-            )
-        except (KeyError, IndexError, TypeError, ValueError) as err:
-            raise InputError(f"{p}: camera_info: expected camera_matrix.data of 9 numbers") from err
-    if isinstance(data, dict) and isinstance(data.get("intrinsics"), dict):
-        data = data["intrinsics"]
-    return Intrinsics.from_json(data, where=str(p))
+    return read_intrinsics(Path(spec))[0]
 
 
 def _pattern(text: str) -> tuple[int, int]:

@@ -5,6 +5,7 @@ from posevox.geometry.bench import (
     BenchPlane,
     Segment,
     SegmentConfig,
+    bench_plane,
     fit_bench_plane,
     segment_object,
 )
@@ -15,6 +16,7 @@ __all__ = [
     "Reference",
     "Segment",
     "SegmentConfig",
+    "bench_plane",
     "fit_bench_plane",
     "fuse_views",
     "read_reference",

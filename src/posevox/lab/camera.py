@@ -157,7 +157,8 @@ def camera_pose(cfg: CameraConfig) -> NDArray[np.float64]:
 
 
 def pixel_directions_c(intrinsics: Intrinsics) -> NDArray[np.float64]:
-    """(H, W, 3) ray directions in the camera frame through each pixel centre, with z = 1.
+    """(H, W, 3) ray directions in the camera frame through each pixel centre, with z = 1
+    (:meth:`posevox.sensing.camera.Intrinsics.rays_c` of every pixel).
 
     Because z = 1, the ray parameter of a hit is the hit's depth (z in the camera frame).
     Pixel (u, v) = (column, row) has its centre at u, v (the Intrinsics convention).
@@ -165,8 +166,4 @@ def pixel_directions_c(intrinsics: Intrinsics) -> NDArray[np.float64]:
     u = np.arange(intrinsics.width, dtype=np.float64)
     v = np.arange(intrinsics.height, dtype=np.float64)
     uu, vv = np.meshgrid(u, v)
-    d = np.empty((intrinsics.height, intrinsics.width, 3))
-    d[..., 0] = (uu - intrinsics.cx) / intrinsics.fx
-    d[..., 1] = (vv - intrinsics.cy) / intrinsics.fy
-    d[..., 2] = 1.0
-    return d
+    return intrinsics.rays_c(uu, vv)

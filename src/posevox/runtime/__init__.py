@@ -4,7 +4,7 @@ the refinement against the run's reference cloud, :class:`RefineConfig`; ...).""
 
 from posevox.runtime.config import InferenceConfig
 from posevox.runtime.estimator import Estimator, Prediction
-from posevox.runtime.level import LevelCorrection, fit_bench_plane, level_box, level_frame
+from posevox.runtime.level import LevelCorrection, bench_correction, level_box, level_frame
 from posevox.runtime.pipeline import StageMaps
 from posevox.runtime.refine import RefineConfig, Refiner
 
@@ -16,7 +16,7 @@ __all__ = [
     "RefineConfig",
     "Refiner",
     "StageMaps",
-    "fit_bench_plane",
+    "bench_correction",
     "level_box",
     "level_frame",
 ]

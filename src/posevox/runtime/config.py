@@ -15,14 +15,11 @@ answer, and the bench-plane fit reused over the frames.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from posevox._io import atomic_write_json, read_text
+from posevox._io import atomic_write_json, parse_yaml, read_text
 from posevox.config import config_from_dict, config_to_dict
 from posevox.errors import ConfigError
 from posevox.runs.config import LevelConfig
@@ -140,16 +137,11 @@ def read_inference_config(path: str | Path, base: InferenceConfig | None = None
     that ``evaluate`` wrote (its options under ``"inference"``) is read as its options.
 
     Raises:
-        ConfigError: unreadable, not an object, an unknown key or a bad value (naming the file
-            and the key).
+        InputError: unreadable, or not JSON / YAML; ConfigError: not an object, an unknown key
+            or a bad value (each naming the file and the key).
     """
     p = Path(path)
-    text = read_text(p, "inference config")
-    try:
-        data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as err:
-        raise ConfigError(f"{p}: not valid {'JSON' if p.suffix == '.json' else 'YAML'} "
-                          f"({' '.join(str(err).split())})") from err
+    data = parse_yaml(read_text(p, "inference config", error=ConfigError), str(p))
     if isinstance(data, dict) and isinstance(data.get("inference"), dict):
         data = data["inference"]
     if not isinstance(data, dict):

@@ -13,7 +13,8 @@ frame can be corrected before voxelising:
    left out), the plane holding most points within ``inlier_m`` wins (Fischler and Bolles
    1981); objects and clutter stand above it and are not inliers;
 3. least-squares refits (the smallest principal axis of the inliers), the last one on the
-   points within 3 robust sigma of the plane;
+   points within 3 robust sigma of the plane (steps 1-3: the one bench fit,
+   :func:`posevox.geometry.bench.fit_bench_plane`);
 4. checks: enough inliers, spread over the footprint in both directions (a strip of bench
    cannot fix the tilt about its own axis), tilt and height within bounds; else the frame is
    left as it is, with the reason;
@@ -34,17 +35,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from posevox.errors import CloudError
 from posevox.frames import T_plane_to_xy
+from posevox.geometry.bench import fit_bench_plane
 from posevox.runs.config import LevelConfig
 from posevox.voxels import points_to_base_in_box, select_in_box
 from posevox.workspace import Workspace
 
-__all__ = ["LevelConfig", "LevelCorrection", "fit_bench_plane", "level_box", "level_frame"]
+__all__ = ["LevelConfig", "LevelCorrection", "bench_correction", "level_box", "level_frame"]
 
 _EYE = tuple(tuple(float(v) for v in r) for r in np.eye(4))
 
@@ -167,84 +168,11 @@ def _reach_m(workspace: Workspace, cfg: LevelConfig) -> float:
     return cfg.max_dz_m + math.tan(math.radians(cfg.max_tilt_deg)) * half_diag + cfg.inlier_m
 
 
-@numba.njit(cache=True, nogil=True)
-def _band_subsample_nb(
-    P: NDArray[np.floating], lo: NDArray[np.float64], hi: NDArray[np.float64], band: float,
-    max_points: int, plane: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], int]:
-    # the band is |n . p - d| <= band for plane = (n_x, n_y, n_z, d); (0, 0, 1, 0): |z| <= band
-    a, b, c, d = plane[0], plane[1], plane[2], plane[3]
-    n_band = 0
-    for i in range(P.shape[0]):
-        x, y, z = P[i, 0], P[i, 1], P[i, 2]
-        # NaN fails every comparison: no-return rows are skipped
-        if abs(a * x + b * y + c * z - d) <= band and x >= lo[0] and x < hi[0] \
-                and y >= lo[1] and y < hi[1]:
-            n_band += 1
-    stride = max(1, (n_band + max_points - 1) // max_points)
-    out = np.empty(((n_band + stride - 1) // stride, 3), np.float64)
-    k = 0
-    j = 0
-    for i in range(P.shape[0]):
-        x, y, z = P[i, 0], P[i, 1], P[i, 2]
-        if abs(a * x + b * y + c * z - d) <= band and x >= lo[0] and x < hi[0] \
-                and y >= lo[1] and y < hi[1]:
-            if k % stride == 0:
-                out[j, 0] = x
-                out[j, 1] = y
-                out[j, 2] = z
-                j += 1
-            k += 1
-    return out[:j], n_band
-
-
-def _plane_lsq(Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(normal with n_z >= 0, centroid) of the least-squares plane of (M, 3) points."""
-    c = Q.mean(axis=0)
-    D = Q - c
-    _, vecs = np.linalg.eigh(D.T @ D)
-    n = vecs[:, 0]
-    return (n if n[2] >= 0 else -n), c
-
-
-def _refit(
-    Q: NDArray[np.float64], normal: NDArray[np.float64], centre: NDArray[np.float64],
-    inlier_m: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """Least-squares refits of a plane hypothesis on its inliers among ``Q``: (normal, centre,
-    the last inliers)."""
-    inl = np.abs((Q - centre) @ normal) <= inlier_m
-    thr = inlier_m
-    for k in range(3):
-        if inl.sum() < 3:
-            break
-        normal, centre = _plane_lsq(Q[inl])
-        r = (Q - centre) @ normal
-        if k == 1:
-            # the last refit keeps 3 robust sigma of the bench's own noise (at most inlier_m):
-            # the bottoms of objects and flying pixels just above it no longer pull it up
-            sig = 1.4826 * float(np.median(np.abs(r[inl] - np.median(r[inl]))))
-            thr = min(inlier_m, max(0.001, 3.0 * sig))
-        inl = np.abs(r) <= thr
-    return normal, centre, inl
-
-
-def _leaves_band(normal: NDArray[np.float64], centre: NDArray[np.float64],
-                 lo: tuple[float, ...], hi: tuple[float, ...], band_m: float) -> bool:
-    """Whether the plane lies farther than ``band_m`` from z = 0 at a corner of the footprint."""
-    for x in (lo[0], hi[0]):
-        for y in (lo[1], hi[1]):
-            z = centre[2] - (normal[0] * (x - centre[0]) + normal[1] * (y - centre[1])) / normal[2]
-            if abs(z) > band_m:
-                return True
-    return False
-
-
 def _refuse(reason: str, n_band: int = 0, **kw: Any) -> LevelCorrection:
     return LevelCorrection(False, reason, n_band=n_band, **kw)
 
 
-def fit_bench_plane(
+def bench_correction(
     points_b: NDArray[np.floating], workspace: Workspace, cfg: LevelConfig
 ) -> LevelCorrection:
     """Fit the bench plane near z = 0 in a base-frame cloud and return the correction.
@@ -257,8 +185,9 @@ def fit_bench_plane(
         cfg: the options (:class:`~posevox.runs.config.LevelConfig`).
 
     Returns:
-        A :class:`LevelCorrection`; ``applied`` False with the reason where the frame shows
-        too little bench, or a plane beyond the bounds.
+        A :class:`LevelCorrection` of the plane of
+        :func:`posevox.geometry.bench.fit_bench_plane`; ``applied`` False with the reason where
+        the frame shows too little bench, or a plane beyond the bounds.
     """
     P = np.asarray(points_b)
     if P.ndim != 2 or P.shape[1] < 3:
@@ -266,46 +195,18 @@ def fit_bench_plane(
     if not cfg.enabled:
         return _refuse("off")
     lo, hi = workspace.min_m, workspace.max_m
-    P32 = np.ascontiguousarray(P, dtype=np.float32)
-    lo2, hi2 = np.asarray(lo[:2], np.float64), np.asarray(hi[:2], np.float64)
-    Q, n_band = _band_subsample_nb(P32, lo2, hi2, float(cfg.band_m), int(cfg.max_points),
-                                   np.array([0.0, 0.0, 1.0, 0.0]))
+    fit = fit_bench_plane(P, lo, hi, band_m=cfg.band_m, inlier_m=cfg.inlier_m,
+                          iterations=cfg.iterations, max_points=cfg.max_points,
+                          min_band=cfg.min_inliers, widen=cfg.widen, seed=0)
+    n_band = fit.n_band
     if n_band < cfg.min_inliers:
         return _refuse(
             f"no bench: {n_band} points within {cfg.band_m * 100:g} cm of z = 0 in the "
             f"workspace footprint (< {cfg.min_inliers})", n_band)
-    m = len(Q)
-    # RANSAC: plane hypotheses from point triples, scored by their inlier count
-    rng = np.random.default_rng(0)  # deterministic: the same frame gives the same correction
-    tri = rng.integers(0, m, (cfg.iterations, 3))
-    a, b, c = Q[tri[:, 0]], Q[tri[:, 1]], Q[tri[:, 2]]
-    nrm = np.cross(b - a, c - a)
-    ln = np.linalg.norm(nrm, axis=1)
-    ok = ln > 1e-9
-    nrm[ok] /= ln[ok, None]
-    nrm *= np.where(nrm[:, 2:3] < 0, -1.0, 1.0)
-    # Steep hypotheses are scored too (only walls and object sides, beyond 45 degrees, are
-    # not): a bench tilted beyond max_tilt_deg must win and be refused as such, not lose to a
-    # plane slicing through the band at a permitted angle.
-    ok &= nrm[:, 2] >= math.cos(math.radians(45.0))
-    if not ok.any():
+    if fit.plane is None:
         return _refuse("no level plane among the band's points (only walls and sides)", n_band)
-    nrm, a = nrm[ok], a[ok]
-    # hypotheses are scored on a fixed subset (every k-th of the subsample), the winner refit
-    # on all of it
-    S = Q[:: max(1, m // 500)]
-    dist = np.abs(S @ nrm.T - np.einsum("hd,hd->h", nrm, a)[None, :])
-    best = int((dist <= cfg.inlier_m).sum(axis=0).argmax())
-    normal, centre, inl = _refit(Q, nrm[best], a[best], cfg.inlier_m)
-    if cfg.widen and _leaves_band(normal, centre, lo, hi, cfg.band_m - cfg.inlier_m):
-        # a steep or high bench: look again around the plane found, over the whole footprint
-        plane = np.r_[normal, float(normal @ centre)]
-        Q2, n2 = _band_subsample_nb(P32, lo2, hi2, float(cfg.band_m), int(cfg.max_points),
-                                    plane)
-        if len(Q2) >= 3:
-            Q, n_band = Q2, n2
-            normal, centre, inl = _refit(Q, normal, centre, cfg.inlier_m)
-    stride = -(-n_band // cfg.max_points)
+    Q, normal, centre, inl = fit.points, fit.plane.normal, fit.plane.centre, fit.plane.inliers
+    stride = fit.stride
     m = len(Q)
     n_in = int((np.abs((Q - centre) @ normal) <= cfg.inlier_m).sum())
     r = (Q[inl] - centre) @ normal
@@ -358,7 +259,7 @@ def level_frame(
     P = np.asarray(points_b)
     if P.ndim != 2 or P.shape[1] != 6:
         raise CloudError(f"level: expected an (N, 6) XYZRGB array, got {P.shape}")
-    corr = fit_bench_plane(P, workspace, cfg)
+    corr = bench_correction(P, workspace, cfg)
     if not corr.applied:
         return select_in_box(P, workspace.min_m, workspace.max_m), corr
     return points_to_base_in_box(P, corr.T, workspace.min_m, workspace.max_m), corr

@@ -1,14 +1,19 @@
-"""Pinhole intrinsics, depth back-projection and the presets of real RGB-D cameras, shared by real
-sensors, the lab and calibration."""
+"""Pinhole intrinsics, depth back-projection (:meth:`Intrinsics.rays_c`, :func:`points_from_depth`),
+the one reader of intrinsics files (:func:`read_intrinsics`, ROS camera_info too) and the presets
+of real RGB-D cameras, shared by real sensors, the lab and calibration."""
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from posevox._io import parse_yaml, read_text
 from posevox.errors import ConfigError, InputError
 
 __all__ = [
@@ -22,6 +27,7 @@ __all__ = [
     "camera_preset",
     "camera_preset_names",
     "points_from_depth",
+    "read_intrinsics",
 ]
 
 
@@ -75,6 +81,14 @@ class Intrinsics:
         uv = np.where(ok[:, None], uv, 0.0).astype(np.int64)
         return uv[:, 0], uv[:, 1], ok
 
+    def rays_c(self, u: NDArray[np.floating], v: NDArray[np.floating]) -> NDArray[np.float64]:
+        """(N, 3) ray directions in the camera frame through pixels ``(u, v)`` (columns, rows;
+        (N,) each, the centre of pixel (0, 0) at 0.0), with z = 1: a point at depth z on the
+        ray is ``z * ray`` (the pinhole back-projection; :meth:`project` inverts it)."""
+        uu, vv = np.asarray(u, np.float64), np.asarray(v, np.float64)
+        return np.stack([(uu - self.cx) / self.fx, (vv - self.cy) / self.fy,
+                         np.ones_like(uu)], axis=-1)
+
     def scaled(self, factor: float) -> Intrinsics:
         """The same camera sampled ``factor`` times as finely (0.25: a quarter of the pixels per
         side; 3: a 3 x 3 supersampling grid).
@@ -122,6 +136,39 @@ class Intrinsics:
             raise InputError(f"{where}: missing key {err.args[0]!r}") from err
         except (TypeError, ValueError) as err:
             raise InputError(f"{where}: {err}") from err
+
+
+def read_intrinsics(path: str | os.PathLike[str]) -> tuple[Intrinsics, float | None]:
+    """The intrinsics of a JSON or YAML file and its depth scale (metres per unit) where it
+    gives one: the keys ``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy`` (bare, or under
+    ``intrinsics`` beside ``depth_scale_m``), or a ROS ``sensor_msgs/CameraInfo`` as
+    ``camera_calibration`` writes it (``image_width``, ``image_height``, ``camera_matrix.data``).
+
+    Raises:
+        InputError: unreadable, not JSON / YAML, or none of these layouts (naming the file and
+            the key).
+    """
+    p = Path(path)
+    text = read_text(p, "intrinsics file")
+    if p.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise InputError(f"{p}: unreadable ({err})") from err
+    else:
+        data = parse_yaml(text, str(p))
+    if isinstance(data, dict) and "camera_matrix" in data and "image_width" in data:
+        try:
+            K = [float(v) for v in data["camera_matrix"]["data"]]
+            return Intrinsics(int(data["image_width"]), int(data["image_height"]), K[0], K[4],
+                              K[2], K[5]), None
+        except (KeyError, IndexError, TypeError, ValueError) as err:
+            raise InputError(f"{p}: camera_info: expected camera_matrix.data of 9 numbers"
+                             ) from err
+    scale = data.get("depth_scale_m") if isinstance(data, dict) else None
+    if isinstance(data, dict) and isinstance(data.get("intrinsics"), dict):
+        data = data["intrinsics"]
+    return Intrinsics.from_json(data, where=str(p)), None if scale is None else float(scale)
 
 
 # Microsoft Kinect v2 depth camera (512 x 424, about 70.6 x 60 degrees field of view), with the

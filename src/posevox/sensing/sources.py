@@ -62,7 +62,7 @@ from posevox.errors import CloudError, InputError, PoseVoxError
 from posevox.extras import require
 from posevox.frames import check_T
 from posevox.sensing.bags import POINTCLOUD2, cloud_from_pointcloud2
-from posevox.sensing.camera import Intrinsics
+from posevox.sensing.camera import Intrinsics, read_intrinsics
 from posevox.sensing.cloud import PointCloud
 from posevox.sensing.files import CLOUD_SUFFIXES, describe_error, read_cloud
 from posevox.sensing.images import read_rgbd_npz, read_rgbd_pair
@@ -446,13 +446,7 @@ def _folder_intrinsics(folder: Path) -> tuple[Intrinsics | None, float | None]:
     for name in ("intrinsics.json", "camera.json"):
         f = folder / name
         if f.is_file():
-            try:
-                data = json.loads(f.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError) as err:
-                raise InputError(f"{f}: unreadable ({err})") from err
-            entry = data.get("intrinsics", data) if isinstance(data, dict) else data
-            scale = data.get("depth_scale_m") if isinstance(data, dict) else None
-            return Intrinsics.from_json(entry, where=str(f)), scale
+            return read_intrinsics(f)
     data = _dataset_json(folder)
     if data is not None and data.get("intrinsics") is not None:
         return (

@@ -228,7 +228,7 @@ def load_point_set(
                             arr["level_tilt_deg"] if lv else None)
         except (OSError, ValueError, KeyError):
             pass  # a damaged or older cache is rebuilt below
-    from posevox.runtime.level import fit_bench_plane
+    from posevox.runtime.level import bench_correction
 
     T0 = np.asarray(ds.info.T_c2b, np.float64)
     floor = workspace.min_m[2]
@@ -253,7 +253,7 @@ def load_point_set(
         T = T0
         x, y, a = s.x_m, s.y_m, s.yaw_deg
         if lv is not None:
-            corr = fit_bench_plane(P, workspace, lv)
+            corr = bench_correction(P, workspace, lv)
             if corr.applied:
                 P = points_to_base_in_box(P, corr.T, lo, hi)
                 T = corr.T @ T0
