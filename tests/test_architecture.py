@@ -6,6 +6,8 @@
 * Size: a function (in ``src``, ``bench`` or ``tests``) over 80 lines is listed as a warning,
   one over 120 fails: a function should fit a screen, and a long one reads better as named
   steps.
+* Interfaces: no package imports another one's private names (a leading underscore); the
+  runtime needs no ``type: ignore`` (its nets meet through :mod:`posevox.nets.stage`).
 """
 
 from __future__ import annotations
@@ -223,6 +225,45 @@ def test_functions_fit_a_screen() -> None:
     assert too_long == [], f"over {SIZE_MAX} lines:\n" + "\n".join(too_long)
 
 
+# a private name another package uses today, each with why it is still there
+PRIVATE_ALLOWED = {
+    # the grasp package is being reworked (robots, issue 31's neighbour): its pose parser is
+    # to become public there
+    ("posevox.cli.grasp_cmds", "posevox.grasp.strategies._pose"),
+}
+
+
+def private_imports(src: Path) -> list[tuple[str, str, str]]:
+    """(module, ``path:line``, what) of every import of another part's private name: a module or
+    a name with a leading underscore inside a part that is not the importer's own (a part is
+    what the layers block names: ``posevox._io`` is one, so its users are fine)."""
+    mods = modules(src)
+    out = []
+    for mod, path in mods.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names = [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for full in names:
+                parts = full.split(".")
+                if parts[0] != "posevox" or len(parts) < 3 or part_of(full) == part_of(mod):
+                    continue
+                if any(p.startswith("_") and not p.startswith("__") for p in parts[2:]):
+                    out.append((mod, f"{_shown(path)}:{node.lineno}", full))
+    return out
+
+
+def test_no_package_imports_another_ones_private_names() -> None:
+    found = [f"{where}: {mod} imports {what}" for mod, where, what in private_imports(SRC)
+             if (mod, what) not in PRIVATE_ALLOWED]
+    assert found == [], "\n".join(found)
+    stale = PRIVATE_ALLOWED - {(mod, what) for mod, _, what in private_imports(SRC)}
+    assert not stale, f"no longer imported, drop from PRIVATE_ALLOWED: {sorted(stale)}"
+
+
 def type_ignores(root: Path) -> list[str]:
     """``path:line`` of every ``type: ignore`` comment under ``root``."""
     return [f"{_shown(path)}:{i}" for path in sorted(root.rglob("*.py"))
@@ -274,6 +315,21 @@ def test_the_checks_find_an_upward_import_a_circle_and_a_long_function(tmp_path:
     assert circles(found) == [["posevox.lab.stream", "posevox.sensing.sources"]]
     assert long_functions([src], SIZE_MAX) == [(131, f"{src / 'posevox/lab/long.py'}:1: f")]
     assert long_functions([src], 200) == []
+
+
+def test_the_check_finds_a_private_name_of_another_package(tmp_path: Path) -> None:
+    src = _tree(tmp_path, {
+        "posevox/__init__.py": "__version__ = '1'\n",
+        "posevox/_io.py": "def write():\n    pass\n",
+        "posevox/lab/__init__.py": "",
+        "posevox/lab/render.py": "def _rays():\n    pass\n",
+        "posevox/lab/scene.py": "from posevox.lab.render import _rays\n",
+        "posevox/cli/__init__.py": "",
+        "posevox/cli/main.py": ("from posevox import __version__\nfrom posevox._io import write\n"
+                                "from posevox.lab.render import _rays\n"),
+    })
+    assert private_imports(src) == [
+        ("posevox.cli.main", f"{src / 'posevox/cli/main.py'}:3", "posevox.lab.render._rays")]
 
 
 def test_a_layer_block_naming_a_part_twice_is_refused(tmp_path: Path) -> None:
