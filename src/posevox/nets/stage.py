@@ -30,8 +30,8 @@ from numpy.typing import NDArray
 
 from posevox.voxels.sparse import SparseGrid
 
-__all__ = ["Arrays", "EngineStage1Net", "EngineStage2Net", "Heatmap", "Outputs", "Stage1Net",
-           "Stage2Net", "StageNet", "arrays"]
+__all__ = ["Arrays", "EngineNet", "EngineStage1Net", "EngineStage2Net", "Heatmap", "Outputs",
+           "Stage1Net", "Stage2Net", "StageNet", "arrays"]
 
 Outputs = dict[str, torch.Tensor]
 """A stage net's outputs (stage 1: ``heat``, ``offset`` and ``null`` where it has the null
@@ -126,16 +126,13 @@ class Stage2Net(StageNet, Protocol):
         ...
 
 
-class EngineStage1Net(Stage1Net):
-    """Stage 1 run by ``engine`` and decoded as ``decoder`` (the net whose weights the engine
-    runs, or an ensemble's first member: they share every field decoding reads)."""
+class EngineNet:
+    """What both stages' engine-run nets share: the call and the cells through ``engine``."""
 
-    def __init__(self, engine: StageNet, decoder: Stage1Net) -> None:
+    def __init__(self, engine: StageNet, dhw: tuple[int, int, int]) -> None:
         self.engine = engine
-        self.decoder = decoder
-        self.dhw = decoder.dhw
+        self.dhw = dhw
         self.takes_cells = engine.takes_cells
-        self.has_null = decoder.has_null
 
     @property
     def device(self) -> torch.device:
@@ -147,6 +144,16 @@ class EngineStage1Net(Stage1Net):
 
     def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
         return self.engine.forward_cells(grids)
+
+
+class EngineStage1Net(EngineNet, Stage1Net):
+    """Stage 1 run by ``engine`` and decoded as ``decoder`` (the net whose weights the engine
+    runs, or an ensemble's first member: they share every field decoding reads)."""
+
+    def __init__(self, engine: StageNet, decoder: Stage1Net) -> None:
+        super().__init__(engine, decoder.dhw)
+        self.decoder = decoder
+        self.has_null = decoder.has_null
 
     def decode_peaks_np(self, out: Arrays, k: int
                         ) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
@@ -159,26 +166,13 @@ class EngineStage1Net(Stage1Net):
         return self.decoder.heatmap(out)
 
 
-class EngineStage2Net(Stage2Net):
+class EngineStage2Net(EngineNet, Stage2Net):
     """Stage 2 run by ``engine`` and decoded as ``decoder`` (see :class:`EngineStage1Net`)."""
 
     def __init__(self, engine: StageNet, decoder: Stage2Net) -> None:
-        self.engine = engine
+        super().__init__(engine, decoder.dhw)
         self.decoder = decoder
-        self.dhw = decoder.dhw
-        self.takes_cells = engine.takes_cells
         self.refines = decoder.refines
-
-    @property
-    def device(self) -> torch.device:
-        """The engine's."""
-        return self.engine.device
-
-    def __call__(self, x: torch.Tensor) -> Outputs:
-        return self.engine(x)
-
-    def forward_cells(self, grids: Sequence[SparseGrid]) -> Outputs:
-        return self.engine.forward_cells(grids)
 
     def decode_np(self, out: Arrays, dtype: type[np.floating] | None = None) -> Arrays:
         return self.decoder.decode_np(out, dtype)

@@ -160,22 +160,6 @@ class Estimator(FrameRun):
         return self.inference.stage1_peaks
 
     @property
-    def cells(self) -> bool:
-        """The nets read the grids' occupied cells where they can (``InferenceConfig.cells``)."""
-        return self.inference.cells
-
-    @property
-    def rule_out(self) -> bool:
-        """No stage-2 pass where stage 1 rules a trusted answer out
-        (``InferenceConfig.rule_out``)."""
-        return self.inference.rule_out
-
-    @property
-    def check_turn(self) -> bool:
-        """Each yaw checked against the reference cloud (``InferenceConfig.check_turn``)."""
-        return self.inference.check_turn
-
-    @property
     def keep_maps(self) -> bool:
         """Each prediction keeps what the stages looked at (``InferenceConfig.keep_maps``);
         a viewer may switch it on a loaded estimator (the answers are the same)."""
@@ -317,7 +301,7 @@ class Estimator(FrameRun):
         """Both nets read grids as their occupied cells (the fast nets' inference forms) and
         :attr:`cells` is on: :meth:`workspace_input` gives cells, and the dense grids are never
         made."""
-        return self.cells and self.net1.takes_cells and self.net2.takes_cells
+        return self.inference.cells and self.net1.takes_cells and self.net2.takes_cells
 
     def workspace_input(
         self,
@@ -412,7 +396,7 @@ class Estimator(FrameRun):
                 peaks=self.stage1_peaks,
                 keep_maps=self.keep_maps,
                 cells=self.takes_cells,
-                rule_out_below=self.threshold if self.rule_out else None,
+                rule_out_below=self.threshold if self.inference.rule_out else None,
             )
             if cfg.position == "axis" and cfg.axis_o_m is not None:
                 res = _origin_from_axis(res, cfg.axis_o_m)
@@ -442,7 +426,7 @@ class Estimator(FrameRun):
                      ) -> list[TurnCheck | str | None]:
         """Each answer's shape check (:attr:`check_turn`): a :class:`TurnCheck`, a note why it
         was not checked, or None without the check."""
-        if self.turn_checker is None and not self.check_turn:
+        if self.turn_checker is None and not self.inference.check_turn:
             return [None] * len(todo)
         if self.turn_checker is None or self.centre_offset_o is None:
             return ["not checked: the run has no reference cloud "
