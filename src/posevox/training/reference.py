@@ -3,7 +3,7 @@
 ``posevox train`` writes it (``RUN/reference.ply``, :attr:`posevox.runs.RunFolder.reference_path`)
 from the same base-frame workspace points the networks were trained on; :func:`fuse_reference`
 adds one to a run trained before the refinement existed (``posevox reference RUN``), so that
-``Estimator.load(RUN, refine=True)`` can refine its poses.
+``Estimator.load(RUN, InferenceConfig(refine=True))`` can refine its poses.
 """
 
 from __future__ import annotations
