@@ -7,10 +7,10 @@ simulated copy of a real frame, 1 cm of height error moved stage 1 by 8.7 cm, a 
 points the user gives (``origin_c``, ``x_towards_c``: e.g. a bench corner and a point along its
 long edge, read off the cloud in any viewer), or from the documented default below.
 
-Method: RANSAC on the cloud (optionally cut to ``max_range_m``), then least-squares refits on its
-inliers, the last one on the points within 3 robust sigma of the table's own noise
-(:mod:`posevox.sensing.plane`, the plane fit of the bench's re-levelling too); the normal is
-turned towards the camera, so base z is up.
+Method: Open3D's RANSAC ``segment_plane`` on the cloud (optionally cut to ``max_range_m``), then
+a least-squares refit on its inliers (:func:`posevox.sensing.plane.plane_lsq`), twice, the second
+time keeping the points within 3 robust sigma of the table's own noise; the normal is turned
+towards the camera, so base z is up.
 
 Base frame:
 
@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from posevox.errors import CalibrationError, InputError
 from posevox.frames import T_from_Rt, invert
 from posevox.sensing.camera import Intrinsics
-from posevox.sensing.plane import fit_plane
+from posevox.sensing.plane import plane_lsq
 from posevox.workspace import DEFAULT_WORKSPACE
 
 __all__ = [
@@ -97,14 +97,20 @@ def fit_plane_ransac(
     seed: int = 0,
     where: str = "cloud",
 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
-    """The dominant plane of a cloud: RANSAC, then robust least-squares refits
-    (:func:`posevox.sensing.plane.fit_plane`, the plane fit of the bench's too).
+    """The dominant plane of a cloud: Open3D RANSAC, then least-squares refits on its inliers
+    (:func:`posevox.sensing.plane.plane_lsq`, the bench fit's too).
+
+    The table of a camera-frame cloud is found by Open3D's ``segment_plane`` rather than the
+    bench's :func:`posevox.sensing.plane.fit_plane`: the two find tables within 0.1 mm and
+    0.05 deg of each other, but a registration downstream of the table's base frame (the
+    references of ``bench/real_frames.py import-npz``) moved to another basin with the other
+    fit (issue 31), so the references made with this one stay.
 
     Args:
         points_c: (N, 3+) points (camera frame, metres); NaN rows are ignored.
         distance_m: RANSAC's inlier distance.
         iterations: RANSAC iterations.
-        seed: RANSAC's random seed (the same cloud gives the same plane).
+        seed: Open3D's random seed (the same cloud gives the same plane).
         where: names the input in errors.
 
     Returns:
@@ -114,6 +120,8 @@ def fit_plane_ransac(
     Raises:
         CalibrationError: fewer than 500 finite points, or no plane with that many inliers.
     """
+    import open3d as o3d
+
     P = np.asarray(points_c, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] < 3:
         raise InputError(f"{where}: expected (N, 3+) points, got shape {P.shape}")
@@ -125,17 +133,29 @@ def fit_plane_ransac(
         raise CalibrationError(f"{where}: {len(idx)} finite points; a plane fit needs at least "
                                f"{MIN_POINTS}")
     Q = P[idx, :3]
-    fit = fit_plane(Q, inlier_m=float(distance_m), iterations=int(iterations), seed=int(seed),
-                    floor_m=1e-4)
-    n_in = 0 if fit is None else int(fit.inliers.sum())
-    if fit is None or n_in < MIN_POINTS:
-        raise CalibrationError(f"{where}: the largest plane holds {n_in} points within "
+    o3d.utility.random.seed(int(seed))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(Q))
+    _model, inl = pc.segment_plane(distance_threshold=float(distance_m), ransac_n=3,
+                                   num_iterations=int(iterations))
+    if len(inl) < MIN_POINTS:
+        raise CalibrationError(f"{where}: the largest plane holds {len(inl)} points within "
                                f"{distance_m * 1000:g} mm (fewer than {MIN_POINTS})")
-    n, d = fit.normal, fit.offset_m
+    inside = np.zeros(len(Q), dtype=bool)
+    inside[np.asarray(inl)] = True
+    thr = distance_m
+    for k in range(2):
+        n, c = plane_lsq(Q[inside])
+        r = Q @ n - n @ c
+        if k == 1:
+            sig = 1.4826 * float(np.median(np.abs(r[inside] - np.median(r[inside]))))
+            thr = min(distance_m, max(3.0 * sig, 1e-4))
+        inside = np.abs(r) <= thr
+    n, c = plane_lsq(Q[inside])
+    d = float(-n @ c)
     if d < 0:
         n, d = -n, -d
     mask = np.zeros(len(P), dtype=bool)
-    mask[idx[fit.inliers]] = True
+    mask[idx[inside]] = True
     return n, d, mask
 
 

@@ -1,9 +1,10 @@
-"""The one plane fit of a cloud: RANSAC over point triples, then robust least-squares refits.
+"""The plane fit of a cloud: RANSAC over point triples, then robust least-squares refits.
 
-Used by every plane posevox looks for: the table that calibrates a camera
-(:func:`posevox.calibration.calibrate_plane`, in the camera frame), the bench near z = 0 of a
-base-frame cloud (:func:`posevox.geometry.bench.fit_bench_plane`: the classical segmentation,
-and the frame's re-levelling, :mod:`posevox.runtime.level`).
+The bench near z = 0 of a base-frame cloud is found with it
+(:func:`posevox.geometry.bench.fit_bench_plane`: the classical segmentation, and the frame's
+re-levelling, :mod:`posevox.runtime.level`); the table that calibrates a camera
+(:func:`posevox.calibration.calibrate_plane`) shares its least-squares plane
+(:func:`plane_lsq`) behind Open3D's RANSAC (why: :func:`posevox.calibration.fit_plane_ransac`).
 
 1. :func:`ransac_plane`: plane hypotheses from point triples (Fischler and Bolles 1981), drawn
    from a seeded generator (the same points give the same plane), scored on an evenly spread
