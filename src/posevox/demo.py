@@ -193,8 +193,8 @@ def _serve(cfg: DemoConfig, run: Path, lines: Path) -> dict[str, Any]:
     chain as the command builds it by default: ``auto`` backend, stage 1's rule-out, the bench
     fit kept for 30 frames); which backend served and the chain's median time a frame."""
     from posevox.runtime.chain import Chain
+    from posevox.runtime.config import LIVE_DEFAULTS
     from posevox.runtime.inputs import open_input
-    from posevox.runtime.level_reuse import LevelReuse
     from posevox.runtime.live import run_source
     from posevox.runtime.sinks import JsonlSink
 
@@ -202,8 +202,7 @@ def _serve(cfg: DemoConfig, run: Path, lines: Path) -> dict[str, Any]:
                f"--seed {cfg.seed + 2} --out {lines}")
     _say(f"6/6 the live chain on the lab's camera: {command}")
     source = open_input(f"sim:{cfg.object}", sim_frames=cfg.n_live, seed=cfg.seed + 2)
-    chain = Chain.load([str(run)], source.T_c2b, level_reuse=LevelReuse(every=30),
-                       rule_out=True)
+    chain = Chain.load([str(run)], source.T_c2b, LIVE_DEFAULTS)  # as posevox run
     ms: list[float] = []
     summary = run_source(chain, source, [JsonlSink(lines)], max_frames=cfg.n_live,
                          on_frame=lambda _f, answers: ms.extend(
