@@ -226,11 +226,7 @@ def test_functions_fit_a_screen() -> None:
 
 
 # a private name another package uses today, each with why it is still there
-PRIVATE_ALLOWED = {
-    # the grasp package is being reworked (robots, issue 31's neighbour): its pose parser is
-    # to become public there
-    ("posevox.cli.grasp_cmds", "posevox.grasp.strategies._pose"),
-}
+PRIVATE_ALLOWED: set[tuple[str, str]] = set()
 
 
 def private_imports(src: Path) -> list[tuple[str, str, str]]:

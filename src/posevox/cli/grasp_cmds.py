@@ -115,14 +115,14 @@ def parse_pose(values: list[str], where: str) -> NDArray[np.float64]:
     from posevox._io import read_text
     from posevox.calibration.io import parse_yaml
     from posevox.frames import T_from_Rt, check_T
-    from posevox.grasp.strategies import _pose
+    from posevox.grasp.strategies import pose_from_yaml
 
     if len(values) == 1 and not _is_number(values[0]):
         path = Path(values[0])
         data = parse_yaml(read_text(path, "pose file"), str(path))
         if isinstance(data, dict) and ("T_g2r" in data or "T" in data):
             data = data.get("T_g2r", data.get("T"))
-        return _pose(data, str(path))
+        return pose_from_yaml(data, str(path))
     v = _numbers(values, where)
     if len(v) == 16:
         return check_T(v.reshape(4, 4), where)

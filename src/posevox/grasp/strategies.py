@@ -76,6 +76,7 @@ __all__ = [
     "load_strategies",
     "object_key",
     "parse_yaw",
+    "pose_from_yaml",
     "save_strategies",
 ]
 
@@ -282,7 +283,13 @@ def object_key(obj: str) -> str:
     return p.stem if p.suffix else obj
 
 
-def _pose(value: Any, where: str) -> NDArray[np.float64]:
+def pose_from_yaml(value: Any, where: str) -> NDArray[np.float64]:
+    """(4, 4) a pose as strategy files write it: a 4x4 nested list (checked rigid) or
+    ``{xyz_m: [x, y, z], rpy_deg: [roll, pitch, yaw]}`` (``R = Rz Ry Rx``, fixed axes).
+
+    Raises:
+        InputError: naming ``where`` and the problem.
+    """
     if isinstance(value, dict):
         if set(value) - {"xyz_m", "rpy_deg"} or "xyz_m" not in value:
             raise InputError(f"{where}: expected a 4x4 list or {{xyz_m: [3], rpy_deg: [3]}}")
@@ -338,8 +345,8 @@ def load_strategies(path: str | os.PathLike[str]) -> StrategySet:
                 raise InputError(f"{p}: strategy {name!r}: missing {key}")
         out.append(GraspStrategy(
             name=name,
-            T_g2o=_pose(item["T_g2o"], f"{p}: strategy {name!r}: T_g2o"),
-            T_pre2o=_pose(item["T_pre2o"], f"{p}: strategy {name!r}: T_pre2o"),
+            T_g2o=pose_from_yaml(item["T_g2o"], f"{p}: strategy {name!r}: T_g2o"),
+            T_pre2o=pose_from_yaml(item["T_pre2o"], f"{p}: strategy {name!r}: T_pre2o"),
             note=str(item.get("note") or ""),
             yaw=parse_yaw(item.get("yaw"), f"{p}: strategy {name!r}: yaw"),
         ))
