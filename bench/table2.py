@@ -251,6 +251,44 @@ def test_split_errors(run: Path, work: Path, key: str) -> dict[str, Any] | None:
             "within_1cm_5deg": res["within_1cm_5deg"], "flip_share": res["flip_share"]}
 
 
+def reach_grid(robot: str, height_m: float, robot_y_m: float | None = None,
+               n: int = 5) -> dict[str, Any]:
+    """Where the robot's planner reaches a top-down grasp (fingers 10 cm above it first, any
+    turn of an order-2 grasp) at ``height_m`` over an n x n grid of the bench (x 0.1-0.9 m,
+    y 0.05-0.45 m), the robot at its cell placement (or moved to ``robot_y_m``); what makes
+    the trials place an object again."""
+    from dataclasses import replace as dc_replace
+
+    from posevox.frames import invert
+    from posevox.grasp.ik import RobotKinematics
+    from posevox.grasp.planning import plan_grasp_motion, upright_pose
+    from posevox.grasp.strategies import GraspStrategy, StrategySet, YawDependence
+    from posevox.lab.physics import cell_placement
+
+    model = load_robot(robot)
+    place = cell_placement(model)
+    if robot_y_m is not None:
+        x, _, z = place.robot_xyz_b
+        place = dc_replace(place, robot_xyz_b=(x, robot_y_m, z))
+    T_b2r = invert(place.T_r2b)
+    down = np.diag([1.0, -1.0, -1.0])
+    top = StrategySet("grid", (GraspStrategy(
+        "top", T_from_Rt(down, [0.0, 0.0, height_m]),
+        T_from_Rt(down, [0.0, 0.0, height_m + PRE_OFFSET_M]), yaw=YawDependence(2)),),
+        model.tool_name)
+    kin = RobotKinematics(model, T_b2r)
+    missed = []
+    for x in np.linspace(0.1, 0.9, n):
+        for y in np.linspace(0.05, 0.45, n):
+            res = plan_grasp_motion(top, upright_pose(x, y, 30.0), T_b2r, kin,
+                                    np.asarray(model.home_q_rad))
+            if res.plan is None:
+                missed.append([round(float(x), 3), round(float(y), 3)])
+    kin.close()
+    return {"robot": model.name, "robot_xyz_b": list(place.robot_xyz_b), "height_m": height_m,
+            "reached": n * n - len(missed), "points": n * n, "missed_xy_m": missed}
+
+
 def _zoo_run(runs: Path | None, work: Path, key: str) -> Path | str:
     """The object's zoo run: ``runs/KEY_run`` where ``--runs`` is given (or why it is not
     there), else built or reused under ``work/zoo``."""
@@ -279,8 +317,14 @@ def main() -> None:
                     "or a robot file; another than the Panda grasps the YCB scans only (the "
                     "built-in objects' packaged strategies are the Panda hand's) and each is "
                     "taught with it")
+    ap.add_argument("--reach", type=float, nargs="+", metavar=("HEIGHT_M", "ROBOT_Y_M"),
+                    help="only where --robot reaches a top-down grasp at HEIGHT_M over a 5 x 5 "
+                    "grid of the bench (optionally standing at ROBOT_Y_M): print it and stop")
     ap.add_argument("--out", type=Path, default=Path("out/bench/table2.json"))
     args = ap.parse_args()
+    if args.reach:
+        print(json.dumps(reach_grid(args.robot, *args.reach)))
+        return
     work = args.work
     work.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
