@@ -6,7 +6,8 @@ the median and mean position and yaw errors), each graph kind's time per call be
 Variants (``--variants``, :data:`VARIANTS`): the default (MinMax ranges from 64 training
 samples, every convolution in 8 bits, the large fully connected layer dynamically quantised),
 more calibration samples, other range methods, the fully connected layers in float, and each
-stage's layers in float one at a time (``--layers``: which 8-bit layer costs the position).
+stage's layers in float (``--stages``: all of one stage's; ``--layers``: one at a time) to tell
+which 8-bit layers cost the position.
 Each variant is made in a copy of the run under ``--work`` (the run itself is never written).
 
     nice -n 10 .venv/bin/python bench/int8_variants.py --runs RUN [RUN ...] \\
@@ -30,6 +31,7 @@ import numpy as np
 VARIANTS: dict[str, dict[str, Any]] = {
     "default": {},
     "n256": {"n": 256},
+    "n512": {"n": 512},
     "percentile": {"method": "percentile"},
     "entropy": {"method": "entropy"},
     "fc_float": {"dynamic_fc": False},
@@ -95,14 +97,38 @@ def measure(run: Path, work: Path, name: str, options: dict[str, Any]) -> dict[s
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
-def layer_variants(run: Path, work: Path) -> dict[str, dict[str, Any]]:
-    """Each convolution of each stage's rest graph kept in float alone (the layers read from a
+def layer_variants(run: Path, work: Path, stages: tuple[int, ...] = (1, 2)
+                   ) -> dict[str, dict[str, Any]]:
+    """Each convolution of the stages' rest graphs kept in float alone (the layers read from a
     copy of the run: its graphs are exported there where missing, never in the run)."""
     from posevox.runtime.quantize import rest_layers
 
     layers = rest_layers(copy_run(run, work / run.parent.name / run.name / "default"))
     return {f"float_s{k}{name.replace('/', '_')}": {"float_nodes": {k: [name]}}
-            for k, names in layers.items() for name in names}
+            for k, names in layers.items() if k in stages for name in names}
+
+
+def stage_variants(run: Path, work: Path) -> dict[str, dict[str, Any]]:
+    """One stage's convolutions all in float (the other stage's in 8 bits): which stage's
+    8-bit layers cost the pose."""
+    from posevox.runtime.quantize import rest_layers
+
+    layers = rest_layers(copy_run(run, work / run.parent.name / run.name / "default"))
+    return {f"stage{k}_float": {"float_nodes": {k: names}} for k, names in layers.items()}
+
+
+def combine(options: list[dict[str, Any]]) -> dict[str, Any]:
+    """Variants' options as one (their layers in float together)."""
+    out: dict[str, Any] = {}
+    for o in options:
+        for k, v in o.items():
+            if k == "float_nodes":
+                nodes = out.setdefault("float_nodes", {})
+                for stage, names in v.items():
+                    nodes[stage] = [*nodes.get(stage, []), *names]
+            else:
+                out[k] = v
+    return out
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -128,16 +154,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", nargs="+", type=Path, required=True)
     ap.add_argument("--work", type=Path, default=Path("out/bench/int8_variants"))
-    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    ap.add_argument("--layers", action="store_true",
-                    help="also each rest graph's convolutions in float, one at a time")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS),
+                    help=f"of {', '.join(VARIANTS)}, stageK_float, float_sK_LAYER (the layers' "
+                    "names with / as _), or several joined by + (e.g. n256+stage2_float)")
+    ap.add_argument("--layers", type=int, nargs="*", choices=[1, 2], metavar="STAGE",
+                    help="also each convolution of these stages' rest graphs (default both) "
+                    "in float, one at a time")
+    ap.add_argument("--stages", action="store_true",
+                    help="also each stage's convolutions all in float")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     rows = []
     for run in args.runs:
-        todo = {v: VARIANTS[v] for v in args.variants}
-        if args.layers:
-            todo.update(layer_variants(run, args.work))
+        known = {**VARIANTS, **stage_variants(run, args.work), **layer_variants(run, args.work)}
+        todo = {v: combine([known[p] for p in v.split("+")]) for v in args.variants}
+        if args.stages:
+            todo.update(stage_variants(run, args.work))
+        if args.layers is not None:
+            todo.update(layer_variants(run, args.work, tuple(args.layers or (1, 2))))
         for name, options in todo.items():
             _log(f"{run} {name}")
             rows.append(measure(run, args.work, name, options))
