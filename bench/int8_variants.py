@@ -117,6 +117,15 @@ def stage_variants(run: Path, work: Path) -> dict[str, dict[str, Any]]:
     return {f"stage{k}_float": {"float_nodes": {k: names}} for k, names in layers.items()}
 
 
+def _named(known: dict[str, dict[str, Any]], token: str) -> dict[str, Any]:
+    """A variant by name, or ``nodesK:NAME,NAME``: those nodes of stage K's rest graph in
+    float (any node, e.g. a Concat)."""
+    if token.startswith("nodes") and ":" in token:
+        head, names = token.split(":", 1)
+        return {"float_nodes": {int(head[5:]): names.split(",")}}
+    return known[token]
+
+
 def combine(options: list[dict[str, Any]]) -> dict[str, Any]:
     """Variants' options as one (their layers in float together)."""
     out: dict[str, Any] = {}
@@ -156,7 +165,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("out/bench/int8_variants"))
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS),
                     help=f"of {', '.join(VARIANTS)}, stageK_float, float_sK_LAYER (the layers' "
-                    "names with / as _), or several joined by + (e.g. n256+stage2_float)")
+                    "names with / as _), nodesK:NAME,NAME (any nodes of stage K's graph), or "
+                    "several joined by + (e.g. n256+stage2_float)")
     ap.add_argument("--layers", type=int, nargs="*", choices=[1, 2], metavar="STAGE",
                     help="also each convolution of these stages' rest graphs (default both) "
                     "in float, one at a time")
@@ -167,7 +177,7 @@ def main() -> None:
     rows = []
     for run in args.runs:
         known = {**VARIANTS, **stage_variants(run, args.work), **layer_variants(run, args.work)}
-        todo = {v: combine([known[p] for p in v.split("+")]) for v in args.variants}
+        todo = {v: combine([_named(known, p) for p in v.split("+")]) for v in args.variants}
         if args.stages:
             todo.update(stage_variants(run, args.work))
         if args.layers is not None:

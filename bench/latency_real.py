@@ -285,8 +285,8 @@ def run_child(spec: dict[str, Any], variant: str, clock: str, frames: int, work:
               src: Path | None, all_stages: bool, backend: str = "auto", prefetch: int = 0
               ) -> Any:
     """:func:`child` in a fresh interpreter (``src``: another tree's sources)."""
-    lines = work / "lines" / (f"{spec['source']}_{spec['config']}_{variant}_{clock}"
-                              f"{prefetch}.jsonl")
+    tag = variant.replace(" ", "_")
+    lines = work / "lines" / f"{spec['source']}_{spec['config']}_{tag}_{clock}{prefetch}.jsonl"
     lines.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, __file__, "--child", "--source-path", str(spec["path"]),
            "--source-name", spec["source"], "--calib", str(spec["calib"]), "--run-path",
@@ -450,8 +450,11 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--clock", nargs="+", default=["wall"], choices=["wall", "cpu"])
     ap.add_argument("--before-src", type=Path, metavar="DIR",
                     help="also measure with this src tree (the code before), side by side")
-    ap.add_argument("--backend", default="auto", choices=["auto", "onnx", "onnx-int8"],
-                    help="the nets' backend (default auto, as posevox run)")
+    ap.add_argument("--backend", nargs="+", default=["auto"],
+                    choices=["auto", "onnx", "onnx-int8"],
+                    help="the nets' backends, each a variant (default auto, as posevox run; "
+                    "e.g. auto onnx: the INT8 graphs that passed their check beside the float "
+                    "ones, this tree)")
     ap.add_argument("--prefetch", type=int, nargs="+", default=[0], metavar="N",
                     help="frames read ahead in a thread: 0 in turn (the read its own stage), 2 "
                     "as posevox run (the read overlaps the chain; in_all and all_cpu tell)")
@@ -471,21 +474,25 @@ def main() -> None:
     args = _parser().parse_args()
     if args.child:
         args.clock, args.prefetch = args.clock[0], args.prefetch[0]
+        args.backend = args.backend[0]
         args.source, args.run = args.source_path, args.run_path
         print(json.dumps(child(args)))
         return
     todo = specs(args)
     if not todo:
         raise SystemExit("nothing to measure: give --one / --cell (real frames) or --bag-one")
-    variants = [("after", None)] + ([("before", args.before_src)] if args.before_src else [])
+    variants = [("after", None, b) for b in args.backend] + (
+        [("before", args.before_src, args.backend[0])] if args.before_src else [])
     results = []
     for rnd in range(args.rounds):
         for clock, pre in [(c, p) for c in args.clock for p in args.prefetch]:
             for spec in todo:
                 # before and after alternate, their order swapped every round
-                for variant, src in (variants if rnd % 2 == 0 else variants[::-1]):
+                for name, src, backend in (variants if rnd % 2 == 0 else variants[::-1]):
+                    variant = name if len(args.backend) == 1 or src is not None \
+                        else f"{name} {backend}"
                     r = run_child(spec, variant, clock, args.frames, args.work, src,
-                                  args.all_stages, args.backend, pre)
+                                  args.all_stages, backend, pre)
                     r["round"] = rnd
                     results.append(r)
                     print(f"round {rnd} {r['clock']} {spec['source']} {spec['config']} {variant}: "

@@ -50,8 +50,8 @@ from posevox.runtime.level import level_box, level_frame
 from posevox.voxels import crop_grid, points_to_base_in_box, workspace_grid
 from posevox.voxels.sparse import voxelise_sparse
 
-__all__ = ["CALIBRATION_METHODS", "calibration_inputs", "quantize_run", "rest_layers",
-           "training_datasets"]
+__all__ = ["CALIBRATION_METHODS", "calibration_inputs", "front_nodes", "quantize_run",
+           "rest_layers", "training_datasets"]
 
 CALIBRATION_METHODS = ("minmax", "percentile", "entropy")
 """How :func:`quantize_run` takes the activations' ranges from the calibration samples."""
@@ -124,6 +124,20 @@ def rest_layers(run_dir: str | Path) -> dict[int, list[str]]:
         export_onnx(run.root)
     return {k: [n.name for n in onnx.load(str(run.root / "onnx" / _REST[k][0])).graph.node
                 if n.op_type == "Conv"] for k in (1, 2)}
+
+
+def front_nodes(graph: Any, top: str = "top") -> list[str]:
+    """The nodes of a stage-2 rest graph (in graph order, which ONNX keeps topological) up to
+    and including the first convolution that reads the concatenation with its ``top`` input
+    (the crop's top map joining the patch layers): the patches' path into the net. Empty for a
+    graph without that input (stage 1's)."""
+    joins = {o for n in graph.node if n.op_type == "Concat" and top in n.input for o in n.output}
+    out = []
+    for n in graph.node:
+        out.append(n.name)
+        if n.op_type == "Conv" and joins & set(n.input):
+            return out
+    return []
 
 
 FC_INT8_MIN_BYTES = 1 << 20
@@ -201,7 +215,7 @@ class _Reader:
 def quantize_run(
     run_dir: str | Path, data: list[str | Path] | None = None, n: int = 64, *,
     float_nodes: Mapping[int, Sequence[str]] | None = None, method: str = "minmax",
-    dynamic_fc: bool = True,
+    dynamic_fc: bool = True, float_front: bool = True,
 ) -> list[Path]:
     """Write the run's INT8 rest graphs (see the module docstring) beside its float graphs
     (``posevox export RUN --onnx`` first; they are exported here where missing or stale).
@@ -210,14 +224,22 @@ def quantize_run(
         run_dir: a run with the fast nets.
         data: the datasets to calibrate on (default: the run's training datasets).
         n: training samples to calibrate on.
-        float_nodes: per stage (1, 2), names of convolutions of its rest graph (as
-            :func:`rest_layers` lists them) kept in float: a layer whose 8-bit form costs the
-            pose (issue 30's check; ``bench/int8_variants.py`` measures which).
+        float_nodes: per stage (1, 2), names of nodes of its rest graph kept in float (its
+            convolutions as :func:`rest_layers` lists them, or any other node, e.g. a Concat
+            whose inputs would share one 8-bit scale): where the 8-bit form costs the pose
+            (issue 30's check; ``bench/int8_variants.py`` measures which).
         method: how the activations' ranges are taken from the calibration samples:
             :data:`CALIBRATION_METHODS` (ONNX Runtime's MinMax, Percentile at 99.999 % or
             Entropy).
         dynamic_fc: the large fully connected layers as dynamically quantised MatMul
             (:func:`_dynamic_fc`); False keeps them in float.
+        float_front: stage 2's graph in float up to its first convolution after the crop's
+            top map joins the patches (:func:`front_nodes`); False: every convolution in 8
+            bits, as before issue 30. On the README's real-cell runs (two seeds of the
+            mustard at a real Xtion's calibration) 8-bit patches and first layers moved the
+            median x, y error on validation from 0.242 to 0.375 cm and from 0.186 to 0.277 cm
+            (the patches' one 8-bit scale for 80 channels); with this front in float 0.234
+            and 0.189 cm (``bench/int8_variants.py``, docs/live.md).
 
     Returns:
         The files written, and ``RUN/onnx/export.json``.
@@ -262,17 +284,18 @@ def quantize_run(
             # e_psi 1.12 -> 1.31 deg; with them in float 98.8 % and 1.00 deg)
             graph = onnx.load(str(pre)).graph
             keep_float = [n.name for n in graph.node if n.op_type in ("Gemm", "MatMul")]
-            layers = [n.name for n in graph.node if n.op_type == "Conv"]
-            unknown = sorted(set(float_nodes.get(k, [])) - set(layers))
+            front = front_nodes(graph) if float_front and k == 2 else []
+            unknown = sorted(set(float_nodes.get(k, [])) - {n.name for n in graph.node})
             if unknown:
-                raise RunError(f"{run.root}: stage {k}'s rest graph has no layer "
+                layers = [n.name for n in graph.node if n.op_type == "Conv"]
+                raise RunError(f"{run.root}: stage {k}'s rest graph has no node "
                                f"{', '.join(unknown)} (its layers: {', '.join(layers)})")
             static = Path(tmp_dir) / f"stage{k}_static.onnx"
             with contextlib.redirect_stdout(io.StringIO()):  # the histograms' progress
                 quantize_static(str(pre), str(static), _Reader(inputs),
                                 quant_format=QuantFormat.QDQ, per_channel=True,
                                 activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                                nodes_to_exclude=keep_float + float_nodes.get(k, []),
+                                nodes_to_exclude=keep_float + front + float_nodes.get(k, []),
                                 calibrate_method=calib[0],
                                 extra_options={"CalibPercentile": calib[1]["percentile"]}
                                 if "percentile" in calib[1] else None)
@@ -287,12 +310,14 @@ def quantize_run(
     meta["int8"] = {"weights_sha256": _weights_digest(run), "samples": used, "n": len(used),
                     "method": method,
                     "float_nodes": {str(k): v for k, v in float_nodes.items() if v},
-                    "dynamic_fc": dynamic_fc,
+                    "dynamic_fc": dynamic_fc, "float_front": float_front,
                     "format": f"QDQ, per-channel QInt8 weights, QUInt8 activations ({method}); "
                               + (f"fully connected layers of at least {FC_INT8_MIN_BYTES} bytes "
                                  "of weights as dynamically quantised MatMul (per-channel QInt8 "
                                  "weights), the others (the heads) in float" if dynamic_fc else
                                  "fully connected layers in float")
+                              + ("; stage 2's front (the patches up to the first convolution "
+                                 "after the top map joins) in float" if float_front else "")
                               + ("; in float: " + ", ".join(
                                   f"stage {k} {n}" for k, v in sorted(float_nodes.items())
                                   for n in v) if any(float_nodes.values()) else "")}
