@@ -144,13 +144,8 @@ def test_int8_graphs_agree_with_the_float_ones(run_dir: Path,
     g2 = onnx.load(str(run_dir / "onnx" / INT8_GRAPHS[2])).graph
     ops = {n.op_type for n in g2.node}
     assert "Gemm" not in ops and "MatMulInteger" in ops and "QuantizeLinear" in ops, ops
-    # stage 2's front in float (issue 30): the patches and the top map are never quantised,
-    # its first body layer reads float, the next one 8 bits
-    quantised = {n.input[0] for n in g2.node if n.op_type == "QuantizeLinear"}
-    assert not quantised & {"patches", "top"}
-    conv_in = {n.name: n.input[0] for n in g2.node if n.op_type == "Conv"}
-    assert "DequantizeLinear" not in conv_in["/body/body.0/conv/Conv"]
-    assert "DequantizeLinear" in conv_in["/body/body.1/conv/Conv"]
+    # every convolution in 8 bits (the patches quantised at the graph's input)
+    assert {"patches", "top"} <= {n.input[0] for n in g2.node if n.op_type == "QuantizeLinear"}
     q = Estimator.load(run_dir)
     assert q.backend == "onnx-int8" and q.takes_cells
     f = Estimator.load(run_dir, InferenceConfig(backend="onnx"))

@@ -66,6 +66,19 @@ def test_a_failed_check_is_not_served(trained: tuple[Path, str],
     monkeypatch.setattr(int8, "MAX_RIGHT_LOSS_SAMPLES", -1)
     res = int8.make_int8(run, n=8)
     assert res["check"]["passed"] is False and "failed" in res["line"]
+    # the all-8-bit graphs failed, so graphs with stage 2's front in float were tried too:
+    # the patches and the crop's top map never quantised, its first body layer reads float
+    assert res["check"]["first"]["passed"] is False
+    assert "with stage 2's front in float" in res["line"]
+    import onnx
+
+    g2 = onnx.load(str(run / "onnx" / "stage2_patches.int8.onnx")).graph
+    assert not {"patches", "top"} & {n.input[0] for n in g2.node if n.op_type == "QuantizeLinear"}
+    conv_in = {n.name: n.input[0] for n in g2.node if n.op_type == "Conv"}
+    assert "DequantizeLinear" not in conv_in["/body/body.0/conv/Conv"]
+    assert "DequantizeLinear" in conv_in["/body/body.1/conv/Conv"]
+    meta = json.loads((run / "onnx" / "export.json").read_text())["int8"]
+    assert meta["float_front"] is True and meta["check"]["first"]["float_front"] is False
     assert Estimator.load(run).backend == "onnx"
     forced = Estimator.load(run, InferenceConfig(backend="onnx-int8"))
     assert forced.backend == "onnx-int8"  # forced: served

@@ -215,7 +215,7 @@ class _Reader:
 def quantize_run(
     run_dir: str | Path, data: list[str | Path] | None = None, n: int = 64, *,
     float_nodes: Mapping[int, Sequence[str]] | None = None, method: str = "minmax",
-    dynamic_fc: bool = True, float_front: bool = True,
+    dynamic_fc: bool = True, float_front: bool = False,
 ) -> list[Path]:
     """Write the run's INT8 rest graphs (see the module docstring) beside its float graphs
     (``posevox export RUN --onnx`` first; they are exported here where missing or stale).
@@ -235,7 +235,8 @@ def quantize_run(
             (:func:`_dynamic_fc`); False keeps them in float.
         float_front: stage 2's graph in float up to its first convolution after the crop's
             top map joins the patches (:func:`front_nodes`); False: every convolution in 8
-            bits, as before issue 30. On the README's real-cell runs (two seeds of the
+            bits. :func:`posevox.training.int8.make_int8` makes these where the all-8-bit
+            graphs fail their check. On the README's real-cell runs (two seeds of the
             mustard at a real Xtion's calibration) 8-bit patches and first layers moved the
             median x, y error on validation from 0.242 to 0.375 cm and from 0.186 to 0.277 cm
             (the patches' one 8-bit scale for 80 channels); with this front in float 0.234

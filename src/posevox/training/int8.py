@@ -219,6 +219,12 @@ def make_int8(run_dir: str | Path, data: list[str | Path] | None = None, n: int 
     samples of ``data``, default the run's datasets; ``quantize``: its other options) and, with
     ``check``, check the INT8 graphs on the run's validation split (:func:`check_int8`).
 
+    Graphs with every convolution in 8 bits come first; where they fail the check, graphs with
+    stage 2's front in float (``quantize_run(float_front=True)``: on the README's real-cell
+    runs the 8-bit patches cost the position, docs/live.md) are made and checked instead, and
+    the check records the first attempt (``first``). A caller that gives ``float_front`` gets
+    that one attempt.
+
     Returns:
         ``written`` (the files), ``check`` (:func:`check_int8`'s result, or None) and
         ``line``: one line saying what was made and whether ``auto`` serves it.
@@ -238,12 +244,14 @@ def make_int8(run_dir: str | Path, data: list[str | Path] | None = None, n: int 
     written = quantize_run(run_dir, data, n, **quantize)
     res = None
     if check:
-        try:
-            res = check_int8(run_dir, sets, val)
-        except Exception as err:
-            # graphs nobody could check are not served in place of the float ones
-            _record(RunFolder.open(run_dir), {"passed": False, "error": str(err)})
-            raise
+        res = _checked(run_dir, sets, val)
+        if not res["passed"] and "float_front" not in quantize:
+            first = res
+            written = quantize_run(run_dir, data, n, float_front=True, **quantize)
+            res = _checked(run_dir, sets, val)
+            res["first"] = {"float_front": False, "passed": False, "decided": first["decided"],
+                            "int8": first["int8"]}
+            _record(RunFolder.open(run_dir), res)
     secs = time.perf_counter() - t0
     if res is None:
         line = (f"INT8 graphs made in {secs:.0f} s, not checked: posevox run serves them "
@@ -257,8 +265,21 @@ def make_int8(run_dir: str | Path, data: list[str | Path] | None = None, n: int 
             f", median x, y error {q['median_e_xy_cm']:.3f} cm (float "
             f"{f['median_e_xy_cm']:.3f}), median yaw error {q['median_yaw_err_deg']:.2f} deg "
             f"(float {f['median_yaw_err_deg']:.2f})")
-        line = (f"INT8 graphs made and checked in {secs:.0f} s: on validation "
+        how = "" if "first" not in res else (
+            " (with stage 2's front in float: the all-8-bit graphs "
+            f"{res['first']['decided']})")
+        line = (f"INT8 graphs{how} made and checked in {secs:.0f} s: on validation "
                 f"{100 * q['share_right']:.1f} % within 1 cm & 5 deg (float "
                 f"{100 * f['share_right']:.1f} %), {q['trusted_wrong']} trusted wrong (float "
                 f"{f['trusted_wrong']}){errs}; {res['decided']}: {what}")
     return {"written": written, "check": res, "line": line}
+
+
+def _checked(run_dir: str | Path, sets: Any, val: Any) -> dict[str, Any]:
+    """:func:`check_int8`, recording a failure to check as a failed check (graphs nobody could
+    check are not served in place of the float ones)."""
+    try:
+        return check_int8(run_dir, sets, val)
+    except Exception as err:
+        _record(RunFolder.open(run_dir), {"passed": False, "error": str(err)})
+        raise
