@@ -8,6 +8,10 @@ is the object's point on the bench and its axis, moved by ``E``: the answer the 
 in the frame it is handed). Every perturbation is run with re-levelling off and on
 (:mod:`posevox.runtime.level`) where the installed posevox has it.
 
+Issue 29 added turns of the base frame about its own x and y axes at its origin
+(:data:`ORIGIN_CASES`, up to 8 degrees, and 12 beyond the correctable range: refused with the
+reason, column ``refused``).
+
 Issue 7 measured the demo run on 40 test clouds: 100 % within 1 cm and 5 deg unperturbed, 82 %
 with the base 1 cm low, 70 % tilted 2 deg, 10 % tilted 4 deg (up to 9.2 cm off, at confidence
 0.27). The default sweep reproduces those cases and adds others.
@@ -53,6 +57,36 @@ CASES: tuple[tuple[str, float, float, float], ...] = (
     ("2 cm low and tilted 6 deg", 0.02, 6.0, 225.0),
 )
 
+# issue 29: T_c2b' = R @ T_c2b with R turned about the base frame's x or y axis at its origin
+# (the workspace's corner, 0.5 m from its centre along x): the bench under the centre lies
+# 0.5 tan(a) off (y) or 0.25 tan(a) (x) besides the tilt. (name, angle about y, angle about x)
+ORIGIN_CASES: tuple[tuple[str, float, float], ...] = (
+    ("turned 4 deg about y at the origin", 4.0, 0.0),
+    ("turned 6 deg about y at the origin", 6.0, 0.0),
+    ("turned -6 deg about y at the origin", -6.0, 0.0),
+    ("turned 8 deg about y at the origin", 8.0, 0.0),
+    ("turned -8 deg about y at the origin", -8.0, 0.0),
+    ("turned 8 deg about x at the origin", 0.0, 8.0),
+    ("turned -8 deg about x at the origin", 0.0, -8.0),
+    ("turned 12 deg about y at the origin", 12.0, 0.0),
+)
+
+REFUSED = "T_c2b looks wrong"
+"""The start of the reason of a frame whose bench says the calibration is plainly wrong."""
+
+
+def turned_at_origin(about_y_deg: float, about_x_deg: float) -> np.ndarray:
+    """(4, 4) ``E = R_y R_x``: the base frame turned about its own y and x axes at its origin
+    (``T_c2b' = E @ T_c2b``, the truth re-expressed as ``E @ T_o2b``)."""
+    b, a = math.radians(about_y_deg), math.radians(about_x_deg)
+    Ry = np.array([[math.cos(b), 0.0, math.sin(b)], [0.0, 1.0, 0.0],
+                   [-math.sin(b), 0.0, math.cos(b)]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)],
+                   [0.0, math.sin(a), math.cos(a)]])
+    E = np.eye(4)
+    E[:3, :3] = Ry @ Rx
+    return E
+
 
 def perturbation(dz_m: float, tilt_deg: float, azimuth_deg: float,
                  centre_xy_m: tuple[float, float]) -> np.ndarray:
@@ -94,11 +128,13 @@ def _load(run: Path, level: bool | None, options: dict[str, Any] | None = None) 
     est = Estimator.load(run)
     if level is None:
         return est
-    return est.with_options(level=replace(est.config.level, enabled=level, **(options or {})))
+    # the run's re-levelling as the runtime applies it (its correctable range), switched
+    return est.with_options(level=replace(est.level, enabled=level, **(options or {})))
 
 
 def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40,
           cases: tuple[tuple[str, float, float, float], ...] = CASES,
+          origin_cases: tuple[tuple[str, float, float], ...] = ORIGIN_CASES,
           levels: tuple[bool, ...] = (False, True), progress: bool = False,
           level_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the sweep; returns the JSON-ready result (see the module doc)."""
@@ -118,10 +154,13 @@ def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40
         ws = est.workspace
         centre = (0.5 * (ws.min_m[0] + ws.max_m[0]), 0.5 * (ws.min_m[1] + ws.max_m[1]))
         est.predict(clouds[0], T0)  # warm-up (numba, first-call allocations)
-        for name, dz, tilt, az in cases:
-            E = perturbation(dz, tilt, az, centre)
+        todo = [(name, dz, tilt, az, perturbation(dz, tilt, az, centre))
+                for name, dz, tilt, az in cases]
+        todo += [(name, 0.0, math.hypot(ay, ax), math.nan, turned_at_origin(ay, ax))
+                 for name, ay, ax in origin_cases]
+        for name, dz, tilt, az, E in todo:
             T = E @ T0
-            e_xy, e_yaw, conf, ms, ms_level, corr = [], [], [], [], [], []
+            e_xy, e_yaw, conf, ms, ms_level, corr, refused = [], [], [], [], [], [], []
             for i, P in zip(idx, clouds):
                 s = ds.samples[i]
                 x, y, yaw = moved_label(E, s.x_m, s.y_m, s.yaw_deg)
@@ -139,6 +178,7 @@ def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40
                     e_xy.append((abs(p.x_m - x) * 100, abs(p.y_m - y) * 100))
                     e_yaw.append(float(abs(angle_diff_deg(p.yaw_deg, yaw))))
                 conf.append(p.confidence)
+                refused.append(p.reason.startswith(REFUSED))
             exy = np.array(e_xy)
             eyaw = np.array(e_yaw)
             c = np.array(conf)
@@ -153,6 +193,8 @@ def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40
                 "e_y_cm": float(exy[fin, 1].mean()) if fin.any() else None,
                 "yaw_err_deg": float(eyaw.mean()),
                 "within_1cm_5deg": float(ok.mean()),
+                "refused_calibration": int(np.sum(refused)),
+                "within_or_refused": float((ok | np.asarray(refused, bool)).mean()),
                 "max_err_cm": float(dist[fin].max()) if fin.any() else None,
                 "n_no_answer": int((~fin).sum()),
                 "n_wrong_2cm": int(wrong.sum()),
@@ -178,7 +220,8 @@ def sweep(run: str | Path, data: str | Path, *, split: str = "test", n: int = 40
 def table(res: dict[str, Any]) -> str:
     """A terminal table of a sweep."""
     head = (f"{'case':<28}{'level':>6}{'e_x cm':>8}{'e_y cm':>8}{'yaw':>7}{'<=1cm5d':>9}"
-            f"{'max cm':>8}{'>2cm':>6}{'conf>2cm':>9}{'dz mm':>7}{'tilt':>6}{'ms':>7}")
+            f"{'max cm':>8}{'>2cm':>6}{'conf>2cm':>9}{'dz mm':>7}{'tilt':>6}{'ms':>7}"
+            f"{'refused':>8}")
     lines = [f"{res['run']} on {res['data']} ({res['split']}, n = {res['n']})", head,
              "-" * len(head)]
     for r in res["cases"]:
@@ -190,7 +233,8 @@ def table(res: dict[str, Any]) -> str:
             f"{f(r['e_y_cm'], '8.2f')}{r['yaw_err_deg']:7.1f}{100 * r['within_1cm_5deg']:8.1f}%"
             f"{f(r['max_err_cm'], '8.2f')}{r['n_wrong_2cm']:6d}"
             f"{f(r['confidence_wrong_2cm_max'], '9.2f')}{f(dz, '7.1f')}"
-            f"{f(r['level_tilt_deg_mean'], '6.2f')}{r['ms_median']:7.1f}")
+            f"{f(r['level_tilt_deg_mean'], '6.2f')}{r['ms_median']:7.1f}"
+            f"{r.get('refused_calibration', 0):8d}")
     return "\n".join(lines)
 
 

@@ -63,10 +63,25 @@ def test_sweep_writes_table_and_json(run_and_data: tuple[Path, Path], tmp_path: 
     out = tmp_path / "sweep.json"
     assert cs.main([str(run), str(data), "--n", "2", "--out", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert res["n"] == 2 and len(res["cases"]) == 2 * len(cs.CASES)
+    assert res["n"] == 2 and len(res["cases"]) == 2 * (len(cs.CASES) + len(cs.ORIGIN_CASES))
     on = [r for r in res["cases"] if r["level"]]
-    assert all(r["level_applied"] == 2 for r in on)
+    names = {c[0] for c in cs.CASES}
+    assert all(r["level_applied"] == 2 for r in on if r["case"] in names)
+    turned = [r for r in res["cases"] if r["case"] not in names]
+    assert turned and all(0 <= r["refused_calibration"] <= 2 for r in turned)
+    assert all(r["within_or_refused"] >= r["within_1cm_5deg"] for r in res["cases"])
     tilted = next(r for r in on if r["case"] == "tilted 4 deg (about x)")
     assert tilted["level_tilt_deg_mean"] == pytest.approx(4.0, abs=0.1)
     assert math.isfinite(tilted["ms_median"])
     assert "tilted 4 deg (about x)" in capsys.readouterr().out  # the table
+
+
+def test_a_turn_at_the_origin_is_a_rotation_about_the_base_axes() -> None:
+    E = cs.turned_at_origin(8.0, 0.0)
+    p = E[:3, :3] @ [0.5, 0.25, 0.0] + E[:3, 3]
+    # about y: the bench under the workspace centre drops by 0.5 sin(8 deg), y stays
+    assert p == pytest.approx([0.5 * math.cos(math.radians(8)), 0.25,
+                               -0.5 * math.sin(math.radians(8))])
+    assert np.allclose(E[:3, 3], 0.0) and np.allclose(E[:3, :3] @ E[:3, :3].T, np.eye(3))
+    q = cs.turned_at_origin(0.0, 8.0)[:3, :3] @ [0.5, 0.25, 0.0]
+    assert q[0] == pytest.approx(0.5) and q[2] == pytest.approx(0.25 * math.sin(math.radians(8)))

@@ -265,7 +265,7 @@ def test_prediction_carries_threshold_ok_candidates_and_stage_times(
     assert p.yaw_candidates_deg and p.yaw_candidates_deg[0][0] == p.yaw_deg
     masses = [m for _, m in p.yaw_candidates_deg]
     assert masses[1:] == sorted(masses[1:], reverse=True) and all(0 < m <= 1 for m in masses)
-    assert set(p.ms) == set(STAGES) - {"refine", "turn_check"}  # neither asked for
+    assert set(p.ms) == set(STAGES) - {"refine", "turn_check", "verify"}  # none asked for
     assert all(v >= 0 for v in p.ms.values())
     js = p.to_json()
     assert js["ok"] == p.ok and js["threshold"] == round(chosen, 4)
@@ -380,3 +380,75 @@ def test_kept_maps_are_what_the_stages_saw(run_and_data: tuple[Path, Path]) -> N
     assert n_crop[0] == res.n_crop[0] > 0 and c.crop_z_min_m == ws.min_m[2]
     half = np.asarray(c.crop_box_m[:2]) / 2
     assert np.all(np.abs(res.xy_m[0] - c.crop_centre_xy_m) <= half)  # the answer is in it
+
+
+def test_a_plainly_wrong_calibration_gives_no_pose(run_and_data: tuple[Path, Path]) -> None:
+    """Issue 29: the frame seen through a T_c2b turned 12 deg about the base y axis at its
+    origin gets no pose, and the reason names the tilt found (not a wrong pose at a low
+    confidence)."""
+    run, _ = run_and_data
+    est = Estimator.load(run)
+    T = camera_T_c2b()
+    rng = np.random.default_rng(7)
+    # a bench as dense as a camera's (the scene's own 800 points lose to the object's sides
+    # once most of a steep bench leaves the search band)
+    bench_b = np.c_[rng.uniform([0, 0, 0], [1.0, 0.5, 0.0], (20_000, 3)), np.full((20_000, 3), 0.9)]
+    T_b2c = np.linalg.inv(T)
+    bench_c = np.c_[bench_b[:, :3] @ T_b2c[:3, :3].T + T_b2c[:3, 3], bench_b[:, 3:]]
+    P = np.vstack([scene_points_c(rng, 0.5, 0.25, 30.0, T), bench_c]).astype(np.float32)
+    c, s = math.cos(math.radians(12.0)), math.sin(math.radians(12.0))
+    R_y = np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1]])
+    p = est.predict(P, R_y @ T)
+    assert not p.found and not p.ok and p.confidence == 0.0
+    assert "T_c2b looks wrong" in p.reason and "tilted 12.0 deg" in p.reason
+    assert p.level is not None and p.level.calibration_off
+    assert est.predict(P, T).level is not None  # the right calibration still answers
+    assert est.predict(P, T).found
+
+
+def test_the_shape_trust_is_fitted_and_shares_the_confidence(
+        run_and_data: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 29: ``posevox trust`` fits when the reference vouches for a refined pose;
+    ``predict --refine`` then gives the confidence's parts and which one decided, and the
+    confidence is the larger of the nets' and the shape's on the one threshold."""
+    run, data = run_and_data
+    if not (run / "reference.ply").exists():
+        pytest.skip("the tiny run fused no reference cloud")
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    stats = json.loads((copy / "stats.json").read_text())
+    stats.pop("trust", None)
+    (copy / "stats.json").write_text(json.dumps(stats))
+    assert main(["trust", str(copy), str(data)]) == 0
+    out = capsys.readouterr().out
+    assert "shape trust written" in out and "flip" in out and "answer" in out
+    rec = json.loads((copy / "stats.json").read_text())["trust"]
+    assert 0.5 <= rec["threshold"] <= 1.0 and rec["model"]["features"][0] == "fit_mm"
+    est = Estimator.load(copy, InferenceConfig(refine=True))
+    assert est.shape_trust is not None and est.verifier is not None
+    T = camera_T_c2b()
+    p = est.predict(scene_points_c(np.random.default_rng(3), 0.45, 0.22, 70.0, T), T)
+    assert p.evidence is not None and math.isfinite(p.shape_confidence)
+    shape_scaled = est.shape_trust.on_scale_of(p.shape_confidence, p.threshold)
+    assert p.confidence == pytest.approx(max(p.nets_confidence, shape_scaled), abs=1e-9)
+    assert p.decided_by == ("" if not p.ok else "nets" if p.nets_confidence >= p.threshold
+                            else "shape")
+    js = p.to_json()
+    assert set(js["confidence_parts"]) == {"nets", "shape"} and "fit_mm" in js["evidence"]
+    assert "verify" in p.ms
+    # the threshold re-chosen on labelled "real" frames (the tiny set stands for them)
+    before = est.threshold
+    assert main(["trust", str(copy), "--real", str(data)]) == 0
+    said = capsys.readouterr().out
+    assert "real frames" in said and "prove" in said
+    st = json.loads((copy / "stats.json").read_text())
+    assert st["confidence_threshold_validation"] == pytest.approx(before)
+    assert st["confidence_threshold"] == st["real_threshold"]["threshold"]
+    again = Estimator.load(copy, InferenceConfig(refine=True))
+    assert again.threshold == pytest.approx(st["real_threshold"]["threshold"])
+    assert again.scale_threshold == pytest.approx(before)  # the shape's scale stays
+    plain = Estimator.load(copy)  # without the refinement the shape has no say
+    q = plain.predict(scene_points_c(np.random.default_rng(3), 0.45, 0.22, 70.0, T), T)
+    assert q.evidence is None and math.isnan(q.shape_confidence)
+    assert q.confidence == pytest.approx(q.nets_confidence)

@@ -152,3 +152,54 @@ def test_the_same_frame_gives_the_same_correction() -> None:
     a = bench_correction(P, WS, LevelConfig())
     b = bench_correction(P.copy(), WS, LevelConfig())
     assert a == b
+
+
+@pytest.mark.parametrize(("axis_az", "deg"), [(0.0, 6.0), (180.0, 8.0), (90.0, 8.0),
+                                              (270.0, 8.0)])
+def test_a_calibration_turned_at_the_base_origin_is_corrected(axis_az: float, deg: float
+                                                              ) -> None:
+    """Issue 29: ``T_c2b`` turned 6-8 degrees about the base frame's x or y axis at its origin
+    (the workspace's corner): under the workspace centre the bench lies 0.5 tan(8 deg) = 7 cm
+    off (y) or 3.5 cm (x), beyond the old 5 cm bound; it is found and undone."""
+    Q, T = _tilted(_scene(np.random.default_rng(4)), deg, axis_az, (0.0, 0.0), 0.0)
+    cfg = LevelConfig()
+    corr = bench_correction(select_in_box(Q, *level_box(WS, cfg)), WS, cfg)
+    assert corr.applied and not corr.calibration_off, corr.reason
+    assert corr.tilt_deg == pytest.approx(deg, abs=0.05)
+    reach = 0.5 if axis_az in (0.0, 180.0) else 0.25  # the centre's distance from the axis
+    assert abs(corr.dz_m) == pytest.approx(reach * math.tan(math.radians(deg)), abs=5e-4)
+    # the levelled frame is the true one moved sideways (the correction turns about the
+    # point under the workspace centre, the error about the origin): no tilt is left
+    M = corr.T @ T
+    assert np.abs(M[:3, :3] - np.eye(3)).max() < 1e-3 and abs(M[2, 3]) < 5e-4
+    # an object on the bench, found in the levelled frame, goes back where the turned
+    # calibration has it (the truth re-expressed in that frame)
+    q = T[:3, :3] @ [0.6, 0.3, 0.0] + T[:3, 3]
+    lv = corr.T[:3, :3] @ q + corr.T[:3, 3]
+    x, y, _ = corr.to_base(float(lv[0]), float(lv[1]), 0.0)
+    assert (x, y) == pytest.approx((q[0], q[1]), abs=3e-4)
+
+
+def test_a_plainly_wrong_calibration_is_refused_with_the_tilt_named() -> None:
+    Q, _ = _tilted(_scene(np.random.default_rng(5)), 12.0, 0.0, (0.0, 0.0), 0.0)
+    cfg = LevelConfig()
+    corr = bench_correction(select_in_box(Q, *level_box(WS, cfg)), WS, cfg)
+    assert not corr.applied and corr.calibration_off
+    assert corr.tilt_deg == pytest.approx(12.0, abs=0.1)
+    why = corr.refusal()
+    assert "T_c2b looks wrong" in why and "tilted 12.0 deg" in why and "calibrate" in why
+    assert corr.to_json()["calibration_off"] is True
+    # a frame refused for too little bench says nothing of the calibration
+    thin = bench_correction(Q[Q[:, 2] > 0.2], WS, cfg)
+    assert not thin.calibration_off and thin.refusal() == ""
+
+
+def test_a_run_of_the_old_bound_corrects_what_a_new_run_corrects() -> None:
+    from posevox.runtime.level import runtime_level
+
+    old = LevelConfig(max_dz_m=0.05, max_tilt_deg=8.0)
+    now = runtime_level(old)
+    assert now.max_dz_m == LevelConfig().max_dz_m and now.max_tilt_deg == 10.0
+    assert runtime_level(LevelConfig(max_dz_m=0.2)).max_dz_m == 0.2  # a wider one stays
+    off = LevelConfig(enabled=False)
+    assert runtime_level(off) is off

@@ -168,7 +168,9 @@ def test_share_lower_bound_is_clopper_pearson() -> None:
 
 def test_a_validation_without_wrong_answers_does_not_leave_the_threshold_at_the_floor() -> None:
     """200 right answers at 0.6-0.95: validation bounds nothing, so the threshold is where all
-    but 1 % of them are, not the floor; one wrong answer among them and the data choose."""
+    but 1 % of them are, not the floor; one wrong answer among them (99.5 % right at the floor)
+    bounds nothing either and gives the same (issue 29: it had put the threshold at the floor);
+    enough wrong ones and the data choose."""
     c = np.linspace(0.6, 0.95, 200)
     ch = choose_threshold(c, np.ones(200, bool))
     assert ch.rule == "unseen" and ch.reached
@@ -177,5 +179,8 @@ def test_a_validation_without_wrong_answers_does_not_leave_the_threshold_at_the_
     assert "unlike what validation checked" in ch.describe()
     r = np.ones(200, bool)
     r[50] = False
+    one = choose_threshold(c, r)
+    assert one.rule == "unseen" and one.threshold == pytest.approx(ch.threshold)
+    r[:8] = False  # the 8 least sure wrong: 96 % right at the floor, the target is above them
     ch = choose_threshold(c, r)
-    assert ch.rule == "target" and ch.threshold == pytest.approx(0.3)
+    assert ch.rule == "target" and ch.threshold == pytest.approx(c[8])

@@ -234,9 +234,30 @@ def _train(args: argparse.Namespace) -> int:
         restart=args.restart,
     )
     print(f"run written to {run}")
-    if not args.no_int8 and int(os.environ.get("RANK", "0")) == 0:
-        _train_int8(run)
+    if int(os.environ.get("RANK", "0")) == 0:
+        _train_trust(run)
+        if not args.no_int8:
+            _train_int8(run)
     return 0
+
+
+def _train_trust(run: Path) -> None:
+    """The run's shape trust, fitted on its validation split (posevox.training.trust), or the
+    line saying why not; a failure here never loses the run."""
+    from posevox.errors import PoseVoxError
+    from posevox.training.trust import trust_run
+
+    if not (run / "reference.ply").exists():
+        print("no shape trust: the run has no reference cloud (answers are trusted on the "
+              "networks' confidence alone)")
+        return
+    try:
+        res = trust_run(run)
+    except PoseVoxError as err:
+        print(f"no shape trust: {err} (the run is complete; answers are trusted on the "
+              "networks' confidence alone)")
+        return
+    print(f"shape trust: {res['info']['text']} ({res['seconds']:.0f} s; posevox trust)")
 
 
 def _train_int8(run: Path) -> None:
@@ -497,6 +518,9 @@ def _line(name: str, p: Any, label: Any, present: bool | None) -> str:
         pose = f"x {p.x_m:.4f} m  y {p.y_m:.4f} m  yaw {p.yaw_deg:.1f} deg"
         if p.ok:
             text = f"{name}: {pose}  confidence {p.confidence:.2f}"
+            if p.decided_by == "shape":  # the nets alone were not sure: say who vouched
+                text += (f" (the shape vouches: {p.shape_confidence:.2f}; nets "
+                         f"{p.nets_confidence:.2f})")
         else:
             text = (f"{name}: no confident pose (confidence {p.confidence:.2f} < "
                     f"{p.threshold:.2f}{': ' + p.reason if p.reason else ''}); best guess {pose}")

@@ -287,8 +287,13 @@ class LevelConfig:
         inlier_m: a point within this distance of a plane is one of its inliers (a few sigma
             of the depth noise on the bench).
         max_tilt_deg, max_dz_m: a plane tilted or raised more is not corrected (the
-            calibration is wrong by more than re-levelling should hide). 10 degrees: a camera
-            mount measured by hand can be 8 degrees off (issue 16).
+            calibration is wrong by more than re-levelling should hide) and the frame gets no
+            pose (:attr:`posevox.runtime.level.LevelCorrection.calibration_off`). 10 degrees:
+            a camera mount measured by hand can be 8 degrees off (issue 16). 10 cm (5 before
+            issue 29): a ``T_c2b`` turned 6 degrees about the base frame's y axis at its origin
+            puts the bench 5.3 cm off under the workspace centre (0.5 m away), 8 degrees 7 cm;
+            the fit recovers both to 0.1 mm. At run time the larger of the run's bounds and
+            these defaults hold (:func:`posevox.runtime.level.runtime_level`).
         widen: where the plane found leaves the band inside the footprint (a steep or high
             bench), it is fitted again on the points within ``band_m`` of that plane, so that
             the bench's far end takes part (with only the band around z = 0, a 6 degree tilt
@@ -304,7 +309,7 @@ class LevelConfig:
     band_m: float = 0.06
     inlier_m: float = 0.006
     max_tilt_deg: float = 10.0
-    max_dz_m: float = 0.05
+    max_dz_m: float = 0.10
     max_points: int = 3000
     iterations: int = 64
     min_inliers: int = 300

@@ -74,6 +74,9 @@ class InferenceConfig:
         ray_cut: the live chain reads only the pixels of an organised cloud whose rays can meet
             the workspace (at the chain's own ``T_c2b``; the same points).
         keep_maps: keep what the stages looked at in each prediction (for a viewer).
+        verify: with ``refine``, measure each answer's evidence (the shape trust's features,
+            :mod:`posevox.runtime.verify`) although the run has no shape trust yet (what
+            ``posevox trust`` fits one on); a run with a shape trust measures it anyway.
     """
 
     backend: str = "auto"
@@ -88,6 +91,7 @@ class InferenceConfig:
     min_confidence: float | None = None
     ray_cut: bool = False
     keep_maps: bool = False
+    verify: bool = False
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:

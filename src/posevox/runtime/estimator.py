@@ -19,7 +19,7 @@ from posevox.nets import Stage1Net, Stage2Net, yaw_modes
 from posevox.runs import REFERENCE_FILE, RunFolder, TrainConfig
 from posevox.runtime.config import InferenceConfig
 from posevox.runtime.frame import FramePipeline, FrameRun
-from posevox.runtime.level import LevelCorrection, level_frame
+from posevox.runtime.level import LevelCorrection, level_frame, runtime_level
 from posevox.runtime.pipeline import (
     ChainResult,
     Grids,
@@ -34,11 +34,23 @@ from posevox.runtime.prediction import (
     no_prediction,
 )
 from posevox.runtime.refine import RefineConfig, Refiner, RefineResult, TurnCheck
+from posevox.runtime.verify import Evidence, ShapeTrust, Verifier, yaw_odds
 from posevox.sensing.cloud import check_xyzrgb
 from posevox.voxels import workspace_grid
 from posevox.workspace import Workspace
 
 __all__ = ["Estimator", "Prediction"]
+
+
+def _shape_reason(p: float, threshold: float, ev: Evidence) -> str:
+    """Why the shape does not vouch for a pose: its probability and what the frame said."""
+    bits = [f"fit {ev.fit_mm:.1f} mm" if math.isfinite(ev.fit_mm) else "no fit",
+            f"{100 * ev.see_through:.0f} % seen past" if math.isfinite(ev.see_through) else "",
+            f"yaw margin {ev.yaw_margin_mm:+.1f} mm" if math.isfinite(ev.yaw_margin_mm) else "",
+            f"colour margin {ev.colour_margin:+.2f}" if math.isfinite(ev.colour_margin) else "",
+            f"yaw odds {ev.yaw_odds:+.1f}" if math.isfinite(ev.yaw_odds) else ""]
+    return (f"the shape does not confirm it ({p:.2f} < {threshold:.2f}: "
+            + ", ".join(b for b in bits if b) + ")")
 
 
 def _refiner(run: RunFolder, cfg: RefineConfig) -> Refiner:
@@ -118,7 +130,8 @@ class Estimator(FrameRun):
         run = self.run
         self.inference = cfg
         self.threshold = run.threshold if cfg.min_confidence is None else float(cfg.min_confidence)
-        self.level = cfg.level_of(run.config.level)
+        # the run's re-levelling with the runtime's correctable range (issue 29)
+        self.level = cfg.level_of(runtime_level(run.config.level))
         self.refiner: Refiner | None = None
         if cfg.refine:
             path = run.reference_path
@@ -140,6 +153,20 @@ class Estimator(FrameRun):
             self.turn_checker = self.refiner if self.refiner is not None else (
                 _refiner(run, cfg.refinement) if run.reference_path.exists() else None)
         self.centre_offset_o = _centre_offset(run, self.refiner)
+        # a run that finds the axis of a body of revolution (TrainConfig.position): its yaw is
+        # not seen, so it neither counts in the confidence nor is a reason to decline
+        self.yaw_free = run.config.position == "axis"
+        # the shape's say in the confidence: refined answers of a run that has a shape trust
+        # (or, with ``verify``, the evidence alone, to fit one on)
+        self.shape_trust = ShapeTrust.from_stats(run.stats, str(run.root / "stats.json"))
+        self.verifier: Verifier | None = None
+        if self.refiner is not None and (self.shape_trust is not None or cfg.verify):
+            self.verifier = Verifier(self.refiner.reference, refiner=self.refiner)
+        # the shape's probability is put on the scale of the networks' confidence at the
+        # threshold validation chose, whatever threshold decides (a user's, or one chosen on
+        # real frames: posevox trust --real), so that a confidence means the same under both
+        v = run.stats.get("confidence_threshold_validation")
+        self.scale_threshold = float(v) if isinstance(v, (int, float)) else run.threshold
         # the frame's stages with this run alone (a kept bench fit, with level_reuse, is this
         # estimator's over the frames it is given)
         self.frames = FramePipeline([self])
@@ -414,8 +441,10 @@ class Estimator(FrameRun):
                             camera_b,
                         )
             turns = self._check_turns(res, todo, refs, points_b, camera_b, times)
+            evs = self._evidence(res, todo, refs, points_b, camera_b, times)
             for j, i in enumerate(todo):
-                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j], turns[j])
+                out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j], turns[j],
+                                          evs[j])
         for p in out:
             if p is not None and not p.ms:
                 p.ms.update(times)
@@ -441,6 +470,25 @@ class Estimator(FrameRun):
                     continue
                 out[j] = self.turn_checker.check_turned(points_b[i], x, y, yaw,
                                                         self.centre_offset_o, camera_b)
+        return out
+
+    def _evidence(self, res: ChainResult, todo: list[int], refs: list[RefineResult | None],
+                  points_b: Any, camera_b: Any, times: dict[str, float]
+                  ) -> list[Evidence | None]:
+        """Each refined answer's evidence (:attr:`verifier`), None elsewhere."""
+        out: list[Evidence | None] = [None] * len(todo)
+        if self.verifier is None:
+            return out
+        cam = camera_b if camera_b is not None else self.verifier.refiner.camera_b
+        with stage_timer(times, "verify"):
+            for j, i in enumerate(todo):
+                ref = refs[j]
+                if ref is None or not math.isfinite(ref.yaw_deg):
+                    continue
+                ev = self.verifier.evidence(points_b[i], ref.x_m, ref.y_m, ref.yaw_deg, cam)
+                if res.yaw_probs is not None:
+                    ev = replace(ev, yaw_odds=yaw_odds(res.yaw_probs[j], ref.yaw_deg))
+                out[j] = ev
         return out
 
     def _ruled_out(self, res: ChainResult, j: int, n_points: int, ms: dict[str, float]
@@ -480,6 +528,7 @@ class Estimator(FrameRun):
         ms: dict[str, float],
         refined: RefineResult | None = None,
         turn: TurnCheck | str | None = None,
+        ev: Evidence | None = None,
     ) -> Prediction:
         if res.ruled_out is not None and res.ruled_out[j]:
             return self._ruled_out(res, j, n_points, ms)
@@ -491,7 +540,14 @@ class Estimator(FrameRun):
         n_crop = int(res.n_crop[j])
         ref = 0.25 * self.median_crop_points
         c3 = 1.0 if ref <= 0 else min(1.0, n_crop / ref)
-        conf = float(np.clip(c1 * c2 * c3, 0.0, 1.0))
+        # a body of revolution's yaw is not seen: its answer is the axis, trusted on its own
+        nets = float(np.clip(c1 * (1.0 if self.yaw_free else c2) * c3, 0.0, 1.0))
+        shape = math.nan
+        conf = nets
+        if ev is not None and self.shape_trust is not None and not turned:
+            shape = self.shape_trust.probability(ev)
+            conf = max(nets, self.shape_trust.on_scale_of(shape, self.scale_threshold))
+        decided = "" if conf < self.threshold else ("nets" if nets >= self.threshold else "shape")
         reason = ""
         if conf < self.threshold:
             parts = []
@@ -508,8 +564,10 @@ class Estimator(FrameRun):
             if turned:
                 assert isinstance(turn, TurnCheck)
                 parts.append(f"yaw contradicted by the shape: the {turn.note}")
-            elif c2 < 0.7:
+            elif c2 < 0.7 and not self.yaw_free:
                 parts.append(self._yaw_reason(res, j, c2))
+            if ev is not None and self.shape_trust is not None and not turned:
+                parts.append(_shape_reason(shape, self.shape_trust.threshold, ev))
             reason = "; ".join(parts) or f"low confidence {conf:.2f}"
         x, y, yaw = float(res.xy_m[j, 0]), float(res.xy_m[j, 1]), float(res.yaw_deg[j])
         if refined is not None:
@@ -541,4 +599,9 @@ class Estimator(FrameRun):
             centre_offset_o=self.centre_offset_o,
             turn_note="" if turn is None else turn if isinstance(turn, str) else turn.note,
             yaw_probs=() if res.yaw_probs is None else tuple(float(v) for v in res.yaw_probs[j]),
+            nets_confidence=nets,
+            shape_confidence=shape,
+            decided_by=decided,
+            evidence=ev,
+            yaw_free=self.yaw_free,
         )

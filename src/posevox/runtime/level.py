@@ -32,7 +32,7 @@ chain calls it once per frame and shares its output between runs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -45,7 +45,8 @@ from posevox.runs.config import LevelConfig
 from posevox.voxels import points_to_base_in_box, select_in_box
 from posevox.workspace import Workspace
 
-__all__ = ["LevelConfig", "LevelCorrection", "bench_correction", "level_box", "level_frame"]
+__all__ = ["LevelConfig", "LevelCorrection", "bench_correction", "level_box", "level_frame",
+           "runtime_level"]
 
 _EYE = tuple(tuple(float(v) for v in r) for r in np.eye(4))
 
@@ -69,6 +70,10 @@ class LevelCorrection:
         reuse: where a :class:`~posevox.runtime.level_reuse.LevelTracker` levelled the frame,
             whether the kept fit was reused (and its check) or the frame fitted afresh (and
             why); empty where the frame was fitted alone.
+        calibration_off: the bench was found, but tilted or raised beyond the correctable
+            range (``LevelConfig.max_tilt_deg``, ``max_dz_m``): ``T_c2b`` is plainly wrong, and
+            a pose found on such a frame is not given (:meth:`refusal` says why). Uncorrected,
+            a ``T_c2b`` turned 6 degrees about y put a lab run's answers 19 cm off (issue 29).
     """
 
     applied: bool
@@ -82,6 +87,18 @@ class LevelCorrection:
     residual_mm: float = math.nan
     T_fix: tuple[tuple[float, ...], ...] = field(default=_EYE, repr=False)
     reuse: str = ""
+    calibration_off: bool = False
+
+    def refusal(self) -> str:
+        """Why a frame levelled so gets no pose (empty where it gets one): the fitted plane's
+        tilt and height against the base frame, and what to do."""
+        if not self.calibration_off:
+            return ""
+        return (f"T_c2b looks wrong: the bench plane was found tilted {self.tilt_deg:.1f} deg "
+                f"(rising {self.slope_x_deg:+.1f} deg along x, {self.slope_y_deg:+.1f} deg along "
+                f"y) and {self.dz_m * 100:+.1f} cm off z = 0 under the workspace centre, beyond "
+                "what re-levelling corrects; calibrate the camera again (posevox calibrate "
+                "plane or camera)")
 
     @property
     def T(self) -> NDArray[np.float64]:
@@ -141,9 +158,24 @@ class LevelCorrection:
         }
         if self.reuse:
             out["reuse"] = self.reuse
+        if self.calibration_off:
+            out["calibration_off"] = True
         if self.applied:
             out["T_fix"] = [[round(v, 9) for v in r] for r in self.T_fix]
         return out
+
+
+def runtime_level(cfg: LevelConfig) -> LevelConfig:
+    """A run's re-levelling as the runtime applies it: its options, with the correctable range
+    (``max_tilt_deg``, ``max_dz_m``) at least :class:`LevelConfig`'s defaults. The range is a
+    check of the calibration, not a property of the training: a run trained while the bound
+    was 5 cm corrects what a new run corrects (a bench 5.3 cm off under a ``T_c2b`` turned 6
+    degrees about y, issue 29) and refuses the same frames."""
+    if not cfg.enabled:
+        return cfg
+    d = LevelConfig()
+    return replace(cfg, max_tilt_deg=max(cfg.max_tilt_deg, d.max_tilt_deg),
+                   max_dz_m=max(cfg.max_dz_m, d.max_dz_m))
 
 
 def level_box(
@@ -234,7 +266,8 @@ def bench_correction(
     if tilt > cfg.max_tilt_deg or abs(dz) > cfg.max_dz_m:
         return _refuse(f"bench plane beyond the correctable range (height {dz * 100:+.1f} cm, "
                        f"tilt {tilt:.1f} deg; at most {cfg.max_dz_m * 100:g} cm, "
-                       f"{cfg.max_tilt_deg:g} deg): check the calibration", n_band, **stats)
+                       f"{cfg.max_tilt_deg:g} deg): check the calibration", n_band,
+                       calibration_off=True, **stats)
     T = T_plane_to_xy(normal, (cx, cy, dz))
     return LevelCorrection(True, "", n_band=n_band,
                            T_fix=tuple(tuple(float(v) for v in row) for row in T), **stats)

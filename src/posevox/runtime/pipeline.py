@@ -47,14 +47,15 @@ occupied cells (:func:`workspace_cells`), which nets with ``takes_cells`` read w
 dense grid (:mod:`posevox.nets.fronts`)."""
 
 STAGES = ("to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2", "refine",
-          "turn_check")
+          "turn_check", "verify")
 """The stages of one frame, in order (:class:`posevox.runtime.frame.FramePipeline`): the cloud
 to the base frame and cut to the box of the workspace, the bench plane fitted and laid back on
 z = 0 and the points cut to the workspace (:func:`posevox.runtime.level.level_frame`), the
 workspace grid, the translation net, the crop grid (once per refining pass), the rotation net
 (once per pass), and where asked for (``InferenceConfig.refine``, ``check_turn``) the ICP
 refinement against the run's reference cloud and the shape check of the yaw
-(:mod:`posevox.runtime.refine`)."""
+(:mod:`posevox.runtime.refine`), and the refined pose's evidence where the run has a shape
+trust (:mod:`posevox.runtime.verify`)."""
 
 
 @contextmanager

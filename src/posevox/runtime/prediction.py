@@ -13,6 +13,7 @@ from posevox.frames import angle_diff_deg
 from posevox.runs import DEFAULT_THRESHOLD
 from posevox.runtime.level import LevelCorrection
 from posevox.runtime.pipeline import StageMaps
+from posevox.runtime.verify import Evidence
 
 __all__ = ["NO_POINT_IN_WORKSPACE", "NO_VALID_POINT", "Prediction", "no_prediction", "unlevel"]
 
@@ -62,6 +63,22 @@ class Prediction:
         centre_offset_o: (x, y) of the object's body centre in its own frame (metres; the
             run's reference cloud, :attr:`posevox.geometry.reference.Reference.centre_xy_o`),
             where the run has one: :attr:`centre_xy_m` is then where the body stands.
+        nets_confidence: the networks' own confidence (the product above); ``confidence``
+            is the larger of it and the shape's, each against the one threshold.
+        shape_confidence: where the answer was refined and the run has a shape trust
+            (:class:`~posevox.runtime.verify.ShapeTrust`: ``posevox trust RUN``), the
+            probability that the pose is right from how the run's reference cloud explains
+            the frame there (:attr:`evidence`), fitted on validation answers and on answers
+            started from wrong poses; NaN without.
+        decided_by: which part made the answer trusted: ``"nets"``, ``"shape"``, or empty
+            where it is not trusted.
+        evidence: what the frame says of the pose (:class:`~posevox.runtime.verify.Evidence`)
+            where it was measured, else None.
+        yaw_free: the run finds the vertical axis of a body of revolution (a can:
+            ``TrainConfig.position`` ``"axis"``), whose yaw no camera sees: the answer is
+            :attr:`centre_xy_m`, trusted on the position alone (the yaw does not count in
+            ``confidence``); ``x_m``, ``y_m`` and ``yaw_deg`` are the networks' guess of the
+            object frame.
     """
 
     x_m: float
@@ -82,6 +99,11 @@ class Prediction:
     level: LevelCorrection | None = field(default=None, compare=False)
     maps: StageMaps | None = field(default=None, compare=False, repr=False)
     centre_offset_o: tuple[float, float] | None = None
+    nets_confidence: float = math.nan
+    shape_confidence: float = math.nan
+    decided_by: str = ""
+    evidence: Evidence | None = field(default=None, compare=False)
+    yaw_free: bool = False
 
     @property
     def centre_xy_m(self) -> tuple[float, float] | None:
@@ -144,7 +166,16 @@ class Prediction:
             "centre_xy_m": None if (c := self.centre_xy_m) is None else [
                 round(c[0], 6), round(c[1], 6)],
             "level": None if self.level is None else self.level.to_json(),
+            "confidence_parts": {"nets": _rounded(self.nets_confidence),
+                                 "shape": _rounded(self.shape_confidence)},
+            "decided_by": self.decided_by,
+            "yaw_free": self.yaw_free,
+            "evidence": None if self.evidence is None else self.evidence.to_json(),
         }
+
+
+def _rounded(v: float) -> float | None:
+    return None if math.isnan(v) else round(float(v), 4)
 
 
 NO_VALID_POINT = "no valid point: every coordinate is NaN or infinite"
@@ -159,7 +190,12 @@ def no_prediction(reason: str, n_points: int = 0, threshold: float = DEFAULT_THR
 
 def unlevel(p: Prediction, corr: LevelCorrection) -> Prediction:
     """A prediction made on a levelled frame, in the caller's base frame (the object on the
-    fitted bench: :meth:`LevelCorrection.to_base`), carrying ``corr``."""
+    fitted bench: :meth:`LevelCorrection.to_base`), carrying ``corr``; no pose where the bench
+    says that ``T_c2b`` is plainly wrong (:attr:`LevelCorrection.calibration_off`: the reason
+    names the tilt and height found)."""
+    if corr.calibration_off:
+        return replace(no_prediction(corr.refusal(), p.n_points, p.threshold), ms=p.ms,
+                       level=corr)
     if not corr.applied:
         return replace(p, level=corr)
     x, y, yaw = corr.to_base(p.x_m, p.y_m, p.yaw_deg)

@@ -284,6 +284,22 @@ def _residuals2(
     return r2
 
 
+def _query_grid_facing(
+    grid: NearestGrid, po: NDArray[np.float64], bound: float, ref_n: NDArray[np.float64],
+    cam_o: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """:func:`_query_facing` by table look-up: the nearest reference point within ``bound``
+    (about one grid cell from the exact one), dropped where its normal faces away from the
+    camera instead of searching the next nearest."""
+    dist, j = grid.query(po, distance_upper_bound=bound)
+    if cam_o is not None:
+        k = np.flatnonzero(np.isfinite(dist))
+        away = np.einsum("ij,ij->i", ref_n[j[k]], cam_o - po[k]) <= 0.0
+        dist[k[away]] = np.inf
+        j[k[away]] = len(ref_n)
+    return dist, j
+
+
 def _cost(
     po: NDArray[np.float64],
     tree: cKDTree,
@@ -291,8 +307,10 @@ def _cost(
     ref_n: NDArray[np.float64],
     tau: float,
     cam_o: NDArray[np.float64] | None = None,
+    grid: NearestGrid | None = None,
 ) -> tuple[float, int]:
-    dist, j = _query_facing(tree, po, tau, ref_n, cam_o)
+    dist, j = (_query_facing(tree, po, tau, ref_n, cam_o) if grid is None
+               else _query_grid_facing(grid, po, tau, ref_n, cam_o))
     ok = np.isfinite(dist)
     r = np.einsum("ij,ij->i", ref_n[j[ok]], po[ok] - ref_p[j[ok]])
     tot = np.minimum(r * r, tau * tau).sum() + (len(po) - ok.sum()) * tau * tau
@@ -324,7 +342,9 @@ def upright_icp(
         scale_m: metres per radian of yaw when judging which directions are constrained (the
             object's radius).
         grid: a :class:`NearestGrid` of ``ref_points_o`` for the first iterations (look-ups
-            instead of tree searches); None: the tree throughout.
+            instead of tree searches); None: the tree throughout. With
+            ``cfg.exact_iterations`` 0 the costs are looked up in it too (no tree search at
+            all: a few quick steps, as :class:`~posevox.runtime.verify.Verifier` takes).
         camera_b: (3,) the camera's position (base frame): the exact steps and the cost match
             each point to the nearest reference point whose normal faces it; None: the
             nearest point.
@@ -337,8 +357,9 @@ def upright_icp(
     x, y, a = float(start[0]), float(start[1]), math.radians(float(start[2]))
     tau = cfg.end_corr_m
     cam = None if camera_b is None else np.asarray(camera_b, np.float64).reshape(3)
+    cost_grid = grid if cfg.exact_iterations == 0 else None
     cost0, m0 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau,
-                      _cam_o(cam, x, y, a))
+                      _cam_o(cam, x, y, a), cost_grid)
     S = np.diag([1.0, 1.0, 1.0 / scale_m])  # step in (m, m, m of arc) units
     fixed = 0
     it = 0
@@ -349,12 +370,7 @@ def upright_icp(
         if grid is None or it > cfg.iterations - cfg.exact_iterations:
             dist, j = _query_facing(tree, po, corr, ref_normals_o, _cam_o(cam, x, y, a))
         else:  # coarse steps: the nearest point by look-up, dropped where it faces away
-            dist, j = grid.query(po, distance_upper_bound=corr)
-            c_o = _cam_o(cam, x, y, a)
-            if c_o is not None:
-                k = np.flatnonzero(np.isfinite(dist))
-                away = np.einsum("ij,ij->i", ref_normals_o[j[k]], c_o - po[k]) <= 0.0
-                dist[k[away]] = np.inf
+            dist, j = _query_grid_facing(grid, po, corr, ref_normals_o, _cam_o(cam, x, y, a))
         ok = np.isfinite(dist)
         if ok.sum() < 3:
             break
@@ -383,7 +399,7 @@ def upright_icp(
         if abs(step[0]) + abs(step[1]) < 1e-6 and abs(step[2]) < 1e-5 and f >= 1.0:
             break
     cost1, m1 = _cost(_to_object(P, x, y, a), tree, ref_points_o, ref_normals_o, tau,
-                      _cam_o(cam, x, y, a))
+                      _cam_o(cam, x, y, a), cost_grid)
     return IcpResult(
         x, y, math.degrees(a) % 360.0, cost0, cost1, m0, m1, it, fixed
     )
@@ -555,6 +571,22 @@ class Refiner:
         note = (f"pose turned 180 deg fits the held-out points {1e3 * h_turned:.2f} mm against "
                 f"{1e3 * h_answer:.2f} mm at the answer (z {z:+.1f})")
         return TurnCheck(contradicted, h_answer, h_turned, z, poses[1][2], note)
+
+    @property
+    def grid(self) -> NearestGrid:
+        """The reference's nearest-point table (shared with :mod:`posevox.runtime.verify`)."""
+        return self._grid
+
+    @property
+    def tree(self) -> cKDTree:
+        """A KD-tree of the reference's points (object frame)."""
+        return self._tree
+
+    def split(
+        self, P: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """The points a fit uses and the held-out ones (:meth:`_split`)."""
+        return self._split(P)
 
     def _split(
         self, P: NDArray[np.float64]

@@ -205,6 +205,14 @@ def evaluate(
     yaw_true = np.array([ds.samples[i].yaw_deg for i in idx])
     pred = _predict_split(est, ds, idx, split, progress, on_sample)
     answers = Answers.from_predictions(pred.xy, pred.yaw, pred.conf, xy_true, yaw_true, present)
+    if est.yaw_free and est.centre_offset_o is not None and pred.centre is not None:
+        # a body of revolution's answer is its axis: trusted and judged on it alone
+        from posevox.training.position import axis_labels
+
+        axis = axis_labels(xy_true, yaw_true, est.centre_offset_o)
+        answers = Answers.from_predictions(pred.centre, pred.yaw, pred.conf, axis,
+                                           np.where(np.isfinite(pred.yaw), pred.yaw, 0.0),
+                                           present)
     cal = calibration(answers.confidence, answers.right, est.threshold)
     absent = _absent(pred.conf[~present], est.threshold)
     # the Table I metrics are of scenes with the object

@@ -160,16 +160,23 @@ def answers_on(est: Any, ds: Any, indices: Sequence[int] | NDArray[np.int64]) ->
     xy_p = np.full((len(idx), 2), np.nan)
     yaw_p = np.full(len(idx), np.nan)
     conf = np.zeros(len(idx))
+    # a run that answers a body of revolution's axis (yaw unseen) is right where the axis is:
+    # the axis against the label's, the yaw not judged
+    free = bool(est.yaw_free) and est.centre_offset_o is not None
     for j, i in enumerate(idx):
         p = est.predict(ds.load_cloud(int(i)).points, ds.info.T_c2b)
         if p.found:
-            xy_p[j], yaw_p[j] = (p.x_m, p.y_m), p.yaw_deg
+            xy_p[j], yaw_p[j] = (p.centre_xy_m if free else (p.x_m, p.y_m)), p.yaw_deg
             conf[j] = p.confidence
     s = [ds.samples[int(i)] for i in idx]
-    return Answers.from_predictions(
-        xy_p, yaw_p, conf, [[r.x_m, r.y_m] for r in s], [r.yaw_deg for r in s],
-        [r.present for r in s],
-    )
+    xy_t = np.array([[r.x_m, r.y_m] for r in s], np.float64).reshape(-1, 2)
+    yaw_t = np.array([r.yaw_deg for r in s], np.float64)
+    if free:
+        from posevox.training.position import axis_labels
+
+        xy_t = axis_labels(xy_t, yaw_t, est.centre_offset_o)
+        yaw_t = np.where(np.isfinite(yaw_p), yaw_p, yaw_t)
+    return Answers.from_predictions(xy_p, yaw_p, conf, xy_t, yaw_t, [r.present for r in s])
 
 
 # ------------------------------------------------------------------------------ threshold
@@ -229,9 +236,10 @@ class ThresholdChoice:
                 f"{100 * self.share_declined:.1f} % declined"
             )
         if self.rule == "unseen":
-            head += (f" (no validation answer above {self.floor:.2f} was wrong, so it is where "
-                     f"all but {100 * (1 - self.target):.0f} % of them are: an answer less "
-                     "sure than that is unlike what validation checked)")
+            head += (f" (validation reaches the target already at the floor {self.floor:.2f}, "
+                     f"so it bounds nothing above it: the threshold is where all but "
+                     f"{100 * (1 - self.target):.0f} % of the answers are; an answer less sure "
+                     "than that is unlike what validation checked)")
         if self.reached:
             return head
         return head + f" (the target {100 * self.target:.0f} % is not reached at any threshold)"
@@ -312,10 +320,14 @@ def choose_threshold(
 
     if ok.any():
         i = int(np.flatnonzero(ok)[0])
-        if cands[i] == floor and share[i] == 1.0:
-            # Validation holds no wrong answer above the floor: it bounds nothing, and a wrong
-            # answer it never showed (a flip in a scene unlike its own) would pass at the floor.
-            # Take the confidence all but 1 - target of those answers reach instead.
+        if cands[i] == floor:
+            # The target is reached at the floor: validation bounds nothing above it, and a
+            # wrong answer it never showed (a flip in a scene unlike its own) would pass there.
+            # Take the confidence all but 1 - target of those answers reach instead. Whether
+            # validation held no wrong answer above the floor or one (199 of 200 right is
+            # 99.5 %) makes no difference: before issue 29 one wrong answer put the threshold
+            # at the floor where none put it at that quantile (the YCB pitcher's and bleach
+            # bottle's ensembles at 0.30).
             q = float(np.quantile(c[c >= floor], 1.0 - target, method="lower"))
             j = int(np.searchsorted(cands, q, side="left"))
             if j < len(cands) and cands[j] > floor and n_acc[j] >= need:

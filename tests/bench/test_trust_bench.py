@@ -1,0 +1,53 @@
+"""bench/trust.py on tiny data: the real frames and lab test samples of a one-epoch run of
+bench/real_frames.py's tiny case, each answer scored before and after the shape's say, and the
+reliability table."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_real_frames import tiny  # noqa: F401  (the fixture: two lab-made "real" frames)
+
+import real_frames as rf
+import trust as tb
+
+
+def test_eval_scores_every_answer_before_and_after(tiny: Path,  # noqa: F811
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    work = tiny / "trust_work"
+    args = ["--work", str(work), "--frames", str(tiny / "frames"), "--scans",
+            str(tiny / "scans"), "--n", "16", "--epochs", "1"]
+    assert rf.main(["train", *args]) == 0
+    out = work / "trust.json"
+    assert tb.main(["eval", "--work", str(work), "--frames", str(tiny / "frames"),
+                    "--runs", "baseline", "nothing_here", "--lab-n", "3",
+                    "--out", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    real = [r for r in rep["rows"] if r["source"] == "real"]
+    lab = [r for r in rep["rows"] if r["source"] == "lab"]
+    assert len(real) == 2 and 1 <= len(lab) <= 3
+    for r in rep["rows"]:
+        assert r["run"] == "baseline" and 0.0 <= r["confidence"] <= 1.0
+        assert r["right"] is not r["wrong"] or not r["right"]  # never both
+        # after: the larger of the nets' part and the shape's; before: the nets' alone
+        assert r["confidence"] >= r["nets"] - 1e-6
+        assert r["trusted_before"] == (r["err_xy_cm"] is not None and r["nets"] >= r["threshold"])
+    rel = {(e["source"], e["run"]): e for e in rep["reliability"]}
+    assert rel[("real", "baseline")]["n"] == 2
+    for e in rel.values():
+        for when in ("before", "after"):
+            w = e[when]
+            assert w["trusted_right"] + w["trusted_wrong"] <= w["trusted"] <= e["n"]
+        assert e["after"]["trusted"] >= e["before"]["trusted"]  # the shape only adds trust
+    printed = capsys.readouterr().out
+    assert "| real | baseline | 2 |" in printed and "s_box s_000001" in printed
+    assert tb.main(["table", str(out)]) == 0
+    assert tb.main(["eval", "--work", str(work), "--frames", str(tiny / "frames"),
+                    "--runs", "nothing_here", "--out", str(work / "none.json")]) == 2
