@@ -3,11 +3,14 @@ answer above it, as many right ones as allowed, and how little a handful of fram
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from posevox.errors import InputError
-from posevox.training.trust import real_threshold
+from posevox.errors import ConfigError, InputError
+from posevox.runtime.verify import FEATURES, Evidence, ShapeTrust, TrustModel, trust_features
+from posevox.training.trust import TrustRows, fit_shape_trust, real_threshold
 
 
 def test_the_real_threshold_trusts_no_wrong_answer_and_says_what_it_proves() -> None:
@@ -29,3 +32,55 @@ def test_the_real_threshold_trusts_no_wrong_answer_and_says_what_it_proves() -> 
         real_threshold([], [], 0.7)
     with pytest.raises(InputError):
         real_threshold(np.ones(3), np.ones(2, bool), 0.7)
+
+
+def _rows(n: int, seed: int = 0) -> TrustRows:
+    """Synthetic rows: right answers and near starts that fit well, flips that fit as well
+    but whose print and nets disagree, shifted starts that fit badly."""
+    rng = np.random.default_rng(seed)
+    X, err_cm, err_deg, kind, nets = [], [], [], [], []
+    for _ in range(n):
+        for k, e_cm, e_deg, fit, colour, odds, conf in (
+                ("answer", 0.3, 1.0, 1.4, 0.2, 4.5, float(rng.uniform(0.3, 0.9))),
+                ("near", 0.3, 1.5, 1.5, 0.2, 4.5, math.nan),
+                ("flip", 0.4, 180.0, 1.5, -0.2, -4.5, math.nan),
+                ("shift", 2.6, 0.5, 5.0, 0.0, 4.5, math.nan)):
+            ev = Evidence(fit_mm=fit + float(rng.normal(0, 0.2)), explained=0.95,
+                          supported=0.9, see_through=0.1, yaw_margin_mm=0.0,
+                          colour_margin=colour + float(rng.normal(0, 0.05)), yaw_odds=odds)
+            X.append(trust_features(ev))
+            err_cm.append(e_cm)
+            err_deg.append(e_deg)
+            kind.append(k)
+            nets.append(conf)
+    return TrustRows(np.asarray(X), np.asarray(err_cm), np.asarray(err_deg),
+                     np.asarray(kind), np.asarray(nets))
+
+
+def test_the_shape_vouches_for_right_poses_and_keeps_off_the_wrong_ones() -> None:
+    rows = _rows(60)
+    assert rows.right.sum() == 120 and rows.wrong.sum() == 120
+    st = fit_shape_trust(rows, nets_threshold=0.7)
+    assert 0.5 <= st.threshold < 1.0
+    assert st.info["false_vouch"] <= 0.01
+    k = st.info["by_kind"]
+    assert k["flip"]["vouched"] == 0 and k["shift"]["vouched"] == 0
+    assert k["answer"]["vouched"] > 50  # the answers the nets alone declined, too
+    assert st.info["answers_trusted_either"] > st.info["answers_trusted_nets"]
+    assert "vouches for a refined pose" in st.info["text"]
+    # where nothing tells right from wrong, the shape vouches for nothing
+    same = TrustRows(np.zeros_like(rows.X) + rows.X.mean(0), rows.err_cm, rows.err_deg,
+                     rows.kind, rows.nets)
+    assert fit_shape_trust(same, 0.7).threshold == 1.0
+
+
+def test_a_model_of_fewer_features_reads_them_by_name() -> None:
+    rows = _rows(30, seed=1)
+    names = ("fit_mm", "colour_margin")
+    cols = [FEATURES.index(n) for n in names]
+    m = TrustModel.fit(rows.X[:, cols], rows.right, features=names)
+    ev = Evidence(fit_mm=1.4, colour_margin=0.2, yaw_odds=-4.0)
+    st = ShapeTrust(m, 0.9)
+    assert st.probability(ev) == pytest.approx(float(m.prob(trust_features(ev, names))[0]))
+    with pytest.raises(ConfigError, match="unknown features"):
+        TrustModel((1.0,), (0.0,), (1.0,), 0.0, ("no_such",))

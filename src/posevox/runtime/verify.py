@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from posevox.errors import ConfigError, InputError
 from posevox.geometry.reference import Reference
-from posevox.runtime.refine import RefineConfig, Refiner, upright_icp
+from posevox.runtime.refine import RefineConfig, Refiner, _query_facing, upright_icp
 
 __all__ = ["TRUST_KEY", "Evidence", "ShapeTrust", "TrustModel", "Verifier", "VerifyConfig",
            "trust_features", "yaw_odds"]
@@ -71,6 +71,10 @@ class VerifyConfig:
         alternatives_deg: the other yaws tried, as turns about the body's centre (degrees).
         icp_iterations: the ICP steps each alternative (and the answer) is fitted with before
             they are compared (grid look-ups only: about 0.2 ms a step).
+        exact: the residuals against the exact nearest reference point that faces the camera
+            (a KD-tree), not the 2 mm table's (which blurs a 1 cm shift's misfit into the
+            table's own: on the lab mustard's validation scenes the table's fit was 2.0 mm at
+            the truth and 2.35 mm 1-2 cm off).
     """
 
     tau_m: float = 0.006
@@ -80,6 +84,7 @@ class VerifyConfig:
     max_points: int = 600
     max_reference: int = 1500
     max_ray_points: int = 5000
+    exact: bool = True
     alternatives_deg: tuple[float, ...] = (180.0,)
     icp_iterations: int = 2
 
@@ -425,6 +430,18 @@ class Verifier:
         a = math.radians(yaw)
         cam = np.zeros(3) if camera_b is None else _to_object(
             np.asarray(camera_b, np.float64).reshape(1, 3), x, y, yaw)[0]
+        if self.cfg.exact:
+            tau = self.cfg.tau_m
+            po = _to_object(B[:, :3], x, y, yaw)
+            dist, j = _query_facing(self.refiner.tree, po, tau, self._n,
+                                    None if camera_b is None else cam)
+            ok = np.isfinite(dist)
+            r2 = np.full(len(po), tau * tau)
+            r = np.einsum("ij,ij->i", self._n[j[ok]], po[ok] - self._p[j[ok]])
+            r2[ok] = np.minimum(r * r, tau * tau)
+            match = np.where(ok, j, -1).astype(np.int64)
+            return (1e3 * math.sqrt(float(r2.mean())),
+                    float((r2 < tau * tau - 1e-15).mean()), match)
         ms, share, match = _fit_nb(np.ascontiguousarray(B[:, :3]), x, y, math.cos(a),
                                    math.sin(a), g.origin, g.cell_m, g.table, self._p, self._n,
                                    cam, camera_b is not None, self.cfg.tau_m)
@@ -518,11 +535,11 @@ _RANGE = {"fit_mm": (0.0, 6.0), "yaw_margin_mm": (-3.0, 3.0), "colour_margin": (
           "yaw_odds": (-4.7, 4.7)}
 
 
-def trust_features(ev: Evidence) -> NDArray[np.float64]:
-    """The :data:`FEATURES` of one answer's evidence, each clipped to its useful range; one
-    not measured counts against the pose."""
+def trust_features(ev: Evidence, features: Sequence[str] = FEATURES) -> NDArray[np.float64]:
+    """The ``features`` (default :data:`FEATURES`) of one answer's evidence, each clipped to
+    its useful range; one not measured counts against the pose."""
     out = []
-    for k in FEATURES:
+    for k in features:
         v = float(getattr(ev, k))
         if not math.isfinite(v):
             v = _MISSING[k]
@@ -555,12 +572,18 @@ class TrustModel:
         if not (len(self.weights) == len(self.mean) == len(self.scale) == n):
             raise ConfigError(f"trust model: {n} features, {len(self.weights)} weights, "
                               f"{len(self.mean)} means, {len(self.scale)} scales")
+        unknown = sorted(set(self.features) - set(FEATURES))
+        if unknown:
+            raise ConfigError(f"trust model: unknown features {unknown} (known: "
+                              f"{list(FEATURES)}); fit it again with posevox trust")
 
     def prob(self, X: ArrayLike) -> NDArray[np.float64]:
         """(n,) probabilities of (n, F) feature rows."""
         Z = (np.atleast_2d(np.asarray(X, np.float64)) - np.asarray(self.mean)) / np.asarray(
             self.scale)
-        return 1.0 / (1.0 + np.exp(-(Z @ np.asarray(self.weights) + self.bias)))
+        # below 1 always: a threshold of 1 is "never" (ShapeTrust)
+        return np.clip(1.0 / (1.0 + np.exp(-(Z @ np.asarray(self.weights) + self.bias))),
+                       0.0, 1.0 - 1e-9)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict (what ``stats.json`` holds)."""
@@ -630,7 +653,8 @@ class ShapeTrust:
 
     Attributes:
         model: the probability that a pose is right from its evidence.
-        threshold: the model's probability at or above which the shape vouches for the pose.
+        threshold: the model's probability at or above which the shape vouches for the pose
+            (1: never, the model's probabilities stay below it).
         info: how the threshold was chosen (its :class:`~posevox.training.verdict.
             ThresholdChoice` and the rows it was chosen on).
     """
@@ -645,7 +669,7 @@ class ShapeTrust:
 
     def probability(self, ev: Evidence) -> float:
         """The model's probability that the pose of this evidence is right."""
-        return float(self.model.prob(trust_features(ev)[None, :])[0])
+        return float(self.model.prob(trust_features(ev, self.model.features)[None, :])[0])
 
     def on_scale_of(self, p: float, threshold: float) -> float:
         """The probability ``p`` on the scale of the networks' confidence, whose threshold is

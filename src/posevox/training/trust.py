@@ -5,13 +5,13 @@ On a run's own validation split nearly every answer is right, so the answers alo
 what a wrong pose looks like to the verifier. Each validation scene is therefore also started
 from poses the networks could have given wrongly (:data:`STARTS`: turned half way about the
 body's centre, a quarter turn, 15-45 degrees off, 2.5 cm off, elsewhere on the bench) and from
-one near the truth, each
-refined as an answer is and measured (:class:`~posevox.runtime.verify.Verifier`); a start the
-refinement brings back within 1 cm and 5 degrees counts as right, as it would at run time. A
-logistic model of the evidence (:class:`~posevox.runtime.verify.TrustModel`) is fitted on all of
-them, and its threshold is the lowest at which 99 % of the rows above it are right
-(:func:`posevox.training.verdict.choose_threshold`), over the answers and the starts together:
-five wrong starts a scene make the threshold stricter than the answers alone would.
+one near the truth, each refined as an answer is and measured
+(:class:`~posevox.runtime.verify.Verifier`), and labelled by where the refinement left it:
+right within 1 cm and 5 degrees, wrong beyond 2 cm or 20 degrees (:data:`WRONG_CM`), neither
+between. A logistic model of the evidence (:class:`~posevox.runtime.verify.TrustModel`) is
+fitted on the right and the wrong rows, and its threshold (:func:`fit_shape_trust`) keeps the
+shape off all but 1 % of the wrong poses while the answers trusted by the networks or by the
+shape stay as right as validation asks.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from posevox.runtime.config import InferenceConfig
 from posevox.runtime.level import level_box
 from posevox.runtime.pipeline import to_base
 from posevox.runtime.verify import TRUST_KEY, ShapeTrust, TrustModel, trust_features, yaw_odds
-from posevox.training.verdict import RIGHT_CM, RIGHT_DEG, choose_threshold
+from posevox.training.verdict import RIGHT_CM, RIGHT_DEG
 
 __all__ = ["STARTS", "TrustRows", "fit_shape_trust", "shape_trust_rows", "trust_run"]
 
@@ -47,20 +47,45 @@ SHAPE_FLOOR = 0.5
 """The shape's threshold is never below this probability."""
 
 
+WRONG_CM, WRONG_DEG = 2.0, 20.0
+"""A pose farther off than this (cm, or degrees) is wrong: no grasp holds it (the grasp budget
+of docs/grasping.md) and the shape must never vouch for it; between right and wrong a pose is
+neither, and left out of the fit."""
+
+
 @dataclass
 class TrustRows:
-    """Evidence rows: (n, F) features, (n,) right, (n,) kind ("answer" or a :data:`STARTS`)."""
+    """Evidence rows, one per pose measured.
+
+    Attributes:
+        X: (n, F) features (:data:`~posevox.runtime.verify.FEATURES`).
+        err_cm, err_deg: (n,) the pose's position and yaw error (inf: no object there).
+        kind: (n,) "answer" (the run's own, refined) or one of :data:`STARTS`.
+        nets: (n,) the networks' confidence of an answer (NaN for a start).
+    """
 
     X: NDArray[np.float64]
-    right: NDArray[np.bool_]
+    err_cm: NDArray[np.float64]
+    err_deg: NDArray[np.float64]
     kind: NDArray[np.str_]
+    nets: NDArray[np.float64]
+
+    @property
+    def right(self) -> NDArray[np.bool_]:
+        """(n,) within 1 cm and 5 degrees, as training judges."""
+        return (self.err_cm <= RIGHT_CM) & (self.err_deg <= RIGHT_DEG)
+
+    @property
+    def wrong(self) -> NDArray[np.bool_]:
+        """(n,) beyond :data:`WRONG_CM` or :data:`WRONG_DEG`."""
+        return (self.err_cm > WRONG_CM) | (self.err_deg > WRONG_DEG)
 
     @classmethod
     def concat(cls, parts: Sequence[TrustRows]) -> TrustRows:
         """The rows of several sets, one after another."""
         return cls(np.concatenate([p.X for p in parts]).reshape(-1, len(_feature_names())),
-                   np.concatenate([p.right for p in parts]),
-                   np.concatenate([p.kind for p in parts]))
+                   *(np.concatenate([getattr(p, k) for p in parts])
+                     for k in ("err_cm", "err_deg", "kind", "nets")))
 
 
 def _feature_names() -> tuple[str, ...]:
@@ -69,9 +94,13 @@ def _feature_names() -> tuple[str, ...]:
     return FEATURES
 
 
-def _right(x: float, y: float, yaw: float, truth: tuple[float, float, float]) -> bool:
-    return (math.hypot(x - truth[0], y - truth[1]) * 100.0 <= RIGHT_CM
-            and abs(float(angle_diff_deg(yaw, truth[2]))) <= RIGHT_DEG)
+def _errors(x: float, y: float, yaw: float, truth: tuple[float, float, float] | None
+            ) -> tuple[float, float]:
+    """(cm, deg) of a pose against the truth; inf where there is none or no pose."""
+    if truth is None or not (math.isfinite(x) and math.isfinite(yaw)):
+        return math.inf, math.inf
+    return (math.hypot(x - truth[0], y - truth[1]) * 100.0,
+            abs(float(angle_diff_deg(yaw, truth[2]))))
 
 
 def _starts(truth: tuple[float, float, float], centre_o: tuple[float, float],
@@ -122,8 +151,9 @@ def shape_trust_rows(est: Any, ds: Any, indices: Sequence[int] | NDArray[np.int6
     ws = est.workspace
     centre = est.verifier.reference.centre_xy_o
     X: list[NDArray[np.float64]] = []
-    right: list[bool] = []
+    errs: list[tuple[float, float]] = []
     kind: list[str] = []
+    nets: list[float] = []
     idx = [int(i) for i in indices]
     for k, i in enumerate(idx):
         s = ds.samples[i]
@@ -131,9 +161,10 @@ def shape_trust_rows(est: Any, ds: Any, indices: Sequence[int] | NDArray[np.int6
         p = est.predict(P, T)
         if p.evidence is not None:
             X.append(trust_features(p.evidence))
-            right.append(bool(s.present) and p.found
-                         and _right(p.x_m, p.y_m, p.yaw_deg, (s.x_m, s.y_m, s.yaw_deg)))
+            errs.append(_errors(p.x_m, p.y_m, p.yaw_deg,
+                                (s.x_m, s.y_m, s.yaw_deg) if s.present else None))
             kind.append("answer")
+            nets.append(float(p.nets_confidence))
         if s.present:
             # the frame as the networks saw it (levelled), the truth and the camera with it
             Pb = to_base(P, T, *level_box(ws, est.level))
@@ -146,41 +177,84 @@ def shape_trust_rows(est: Any, ds: Any, indices: Sequence[int] | NDArray[np.int6
                 # the networks' posterior of this frame, read at the start's yaw
                 ev = replace(ev, yaw_odds=yaw_odds(p.yaw_probs, r.yaw_deg))
                 X.append(trust_features(ev))
-                right.append(_right(r.x_m, r.y_m, r.yaw_deg, truth))
+                errs.append(_errors(r.x_m, r.y_m, r.yaw_deg, truth))
                 kind.append(name)
+                nets.append(math.nan)
         if progress is not None:
             progress(k + 1, len(idx))
     F = len(_feature_names())
-    return TrustRows(np.asarray(X, np.float64).reshape(-1, F), np.asarray(right, bool),
-                     np.asarray(kind, dtype=str))
+    e = np.asarray(errs, np.float64).reshape(-1, 2)
+    return TrustRows(np.asarray(X, np.float64).reshape(-1, F), e[:, 0], e[:, 1],
+                     np.asarray(kind, dtype=str), np.asarray(nets, np.float64))
 
 
-def fit_shape_trust(rows: TrustRows) -> ShapeTrust:
-    """The logistic model of the rows and its threshold (see the module docstring).
+MAX_FALSE_VOUCH = 0.01
+"""The share of wrong poses (:attr:`TrustRows.wrong`, answers and starts) the shape may vouch
+for on validation."""
+
+
+def fit_shape_trust(rows: TrustRows, nets_threshold: float) -> ShapeTrust:
+    """The logistic model of the rows and its threshold.
+
+    The model is fitted on the right and the wrong rows (those between are left out). Its
+    threshold is the lowest probability at which (a) the shape vouches for at most
+    :data:`MAX_FALSE_VOUCH` of the wrong poses, answers and starts together, and (b) the
+    validation answers trusted by either part (the networks at ``nets_threshold``, or the
+    shape) are right as often as :data:`~posevox.training.verdict.TARGET_PRECISION` asks, or
+    as often as the networks' alone where those fall short of it; 1 (never) where none is.
 
     Raises:
-        InputError: the rows hold only right or only wrong poses.
+        InputError: the rows hold no right or no wrong pose.
     """
+    from posevox.training.verdict import TARGET_PRECISION
+
+    right, wrong = rows.right, rows.wrong
     answers = rows.kind == "answer"
-    model = TrustModel.fit(rows.X, rows.right, info={
-        "rows": len(rows.right), "right": int(rows.right.sum()),
+    use = right | wrong
+    model = TrustModel.fit(rows.X[use], right[use], info={
+        "rows": int(use.sum()), "right": int(right.sum()), "wrong": int(wrong.sum()),
         "answers": int(answers.sum()), "starts": list(STARTS)})
     p = model.prob(rows.X)
-    choice = choose_threshold(p, rows.right, floor=SHAPE_FLOOR)
-    above = p >= choice.threshold
+    by_nets = answers & (np.nan_to_num(rows.nets, nan=0.0) >= nets_threshold)
+
+    def precision(trusted: NDArray[np.bool_]) -> float:
+        return float(right[trusted].mean()) if trusted.any() else 1.0
+
+    need = min(TARGET_PRECISION, precision(by_nets))
+    n_wrong = max(int(wrong.sum()), 1)
+    t = 1.0
+    for cand in np.unique(p[p >= SHAPE_FLOOR]):
+        vouched = p >= cand
+        if (vouched & wrong).sum() / n_wrong > MAX_FALSE_VOUCH:
+            continue
+        if precision(by_nets | (answers & vouched)) >= need - 1e-12:
+            t = float(cand)
+            break
+    above = p >= t
     by_kind = {str(k): {"n": int((rows.kind == k).sum()),
-                        "right": int((rows.right & (rows.kind == k)).sum()),
+                        "right": int((right & (rows.kind == k)).sum()),
+                        "wrong": int((wrong & (rows.kind == k)).sum()),
                         "vouched": int((above & (rows.kind == k)).sum()),
-                        "vouched_wrong": int((above & ~rows.right & (rows.kind == k)).sum())}
+                        "vouched_wrong": int((above & wrong & (rows.kind == k)).sum())}
                for k in np.unique(rows.kind)}
     ans = by_kind.get("answer", {"n": 0, "vouched": 0})
-    text = (f"the shape vouches for a refined pose from a probability of {choice.threshold:.2f}"
-            + ("" if choice.share_right is None else
-               f": {100 * choice.share_right:.1f} % of the {choice.n_accepted} validation rows "
-               f"above it right (answers and wrong starts)")
-            + f"; it vouches for {ans['vouched']} of {ans['n']} validation answers")
-    return ShapeTrust(model, choice.threshold, {"choice": choice.to_json(), "by_kind": by_kind,
-                                                "text": text})
+    both = by_nets | (answers & above)
+    stats = {"nets_threshold": round(float(nets_threshold), 6),
+             "false_vouch": round(float((above & wrong).sum() / n_wrong), 5),
+             "answers_trusted_nets": int(by_nets.sum()),
+             "answers_trusted_either": int(both.sum()),
+             "precision_nets": round(precision(by_nets), 5),
+             "precision_either": round(precision(both), 5)}
+    text = (f"the shape vouches for a refined pose from a probability of {t:.2f} (for "
+            f"{100 * stats['false_vouch']:.1f} % of the {n_wrong} wrong poses on validation); "
+            f"with it {stats['answers_trusted_either']} of {ans['n']} validation answers are "
+            f"trusted, {100 * stats['precision_either']:.1f} % of them right (the networks "
+            f"alone: {stats['answers_trusted_nets']}, {100 * stats['precision_nets']:.1f} %)")
+    if t >= 1.0:
+        text = ("the shape vouches for no pose: no probability keeps it off the wrong poses "
+                f"and the trusted answers right (the networks alone: "
+                f"{stats['answers_trusted_nets']} of {ans['n']} validation answers trusted)")
+    return ShapeTrust(model, t, {"by_kind": by_kind, "text": text, **stats})
 
 
 MAX_SCENES = 200
@@ -231,7 +305,7 @@ def trust_run(run_dir: str | Path, data: Sequence[str | Path] | None = None, *,
             say(f"{root}: {len(val)} validation samples, each with {len(STARTS)} starts")
         parts.append(shape_trust_rows(est, ds, val, rng))
     rows = TrustRows.concat(parts)
-    trust = fit_shape_trust(rows)
+    trust = fit_shape_trust(rows, est.threshold)
     record = trust.to_json()
     stats = dict(run.stats)
     stats[TRUST_KEY] = record
