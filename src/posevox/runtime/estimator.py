@@ -18,7 +18,7 @@ from posevox.geometry.reference import read_reference
 from posevox.nets import Stage1Net, Stage2Net, yaw_modes
 from posevox.runs import REFERENCE_FILE, RunFolder, TrainConfig
 from posevox.runtime.config import InferenceConfig
-from posevox.runtime.frame import FramePipeline, FrameRun
+from posevox.runtime.frame import Frame, FramePipeline, FrameRun
 from posevox.runtime.level import LevelCorrection, level_frame, runtime_level
 from posevox.runtime.pipeline import (
     ChainResult,
@@ -372,6 +372,7 @@ class Estimator(FrameRun):
         *,
         times_ms: dict[str, float] | None = None,
         camera_b: ArrayLike | None = None,
+        frames: list[Frame] | None = None,
     ) -> list[Prediction]:
         """Stages 1 and 2 on workspace grids already made (:meth:`workspace_voxels`, or another
         run's with the same :attr:`grid_key`): what several runs on one frame share.
@@ -382,6 +383,8 @@ class Estimator(FrameRun):
             n_ws: (B,) the points in each grid (fewer than ``min_points``: no prediction).
             points_b: the B base-frame clouds, for the crops.
             times_ms, camera_b: as :meth:`predict_base`.
+            frames: each cloud's whole frame (:data:`~posevox.runtime.frame.Frame`), for the
+                evidence's rays (None: ``points_b``, without the bench).
         """
         if len(points_b) != len(grid) or len(n_ws) != len(grid):
             raise InputError(
@@ -441,7 +444,8 @@ class Estimator(FrameRun):
                             camera_b,
                         )
             turns = self._check_turns(res, todo, refs, points_b, camera_b, times)
-            evs = self._evidence(res, todo, refs, points_b, camera_b, times)
+            evs = self._evidence(res, todo, refs, points_b, camera_b, times,
+                                 None if frames is None else [frames[i] for i in todo])
             for j, i in enumerate(todo):
                 out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j], turns[j],
                                           evs[j])
@@ -473,8 +477,8 @@ class Estimator(FrameRun):
         return out
 
     def _evidence(self, res: ChainResult, todo: list[int], refs: list[RefineResult | None],
-                  points_b: Any, camera_b: Any, times: dict[str, float]
-                  ) -> list[Evidence | None]:
+                  points_b: Any, camera_b: Any, times: dict[str, float],
+                  frames: list[Frame] | None = None) -> list[Evidence | None]:
         """Each refined answer's evidence (:attr:`verifier`), None elsewhere."""
         out: list[Evidence | None] = [None] * len(todo)
         if self.verifier is None:
@@ -485,7 +489,8 @@ class Estimator(FrameRun):
                 ref = refs[j]
                 if ref is None or not math.isfinite(ref.yaw_deg):
                     continue
-                ev = self.verifier.evidence(points_b[i], ref.x_m, ref.y_m, ref.yaw_deg, cam)
+                ev = self.verifier.evidence(points_b[i], ref.x_m, ref.y_m, ref.yaw_deg, cam,
+                                            frame=None if frames is None else frames[j])
                 if res.yaw_probs is not None:
                     ev = replace(ev, yaw_odds=yaw_odds(res.yaw_probs[j], ref.yaw_deg))
                 out[j] = ev

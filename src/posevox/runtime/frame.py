@@ -46,7 +46,12 @@ from posevox.voxels import select_in_box
 from posevox.voxels.rays import RaySpans, points_to_base_in_box_rows, ray_spans
 from posevox.workspace import Workspace
 
-__all__ = ["BaseStage", "FramePipeline", "FrameRun"]
+__all__ = ["BaseStage", "Frame", "FramePipeline", "FrameRun"]
+
+Frame = tuple[NDArray[np.floating], NDArray[np.float64]]
+"""One cloud's whole frame: its (N, 3+) camera-frame points and the (4, 4) transform into the
+frame the run answers in (``T_c2b``, levelled): what the evidence looks along its rays in
+(:meth:`posevox.runtime.verify.Verifier.evidence`), the bench and the occluders included."""
 
 BaseStage = tuple[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]]
 """A shared stage on the base-frame cloud, between ``to_base`` and ``level`` (e.g. a filter): a
@@ -100,8 +105,11 @@ class FrameRun(Protocol):
     def predict_grid(self, grid: Grids, n_ws: NDArray[np.int64],
                      points_b: list[NDArray[np.float32]], *,
                      times_ms: dict[str, float] | None = None,
-                     camera_b: NDArray[np.float64] | None = None) -> list[Prediction]:
-        """The run's own stages (the nets, the refinement, the turn check) on its grids."""
+                     camera_b: NDArray[np.float64] | None = None,
+                     frames: list[Frame] | None = None) -> list[Prediction]:
+        """The run's own stages (the nets, the refinement, the turn check, the evidence) on
+        its grids; ``frames``: each cloud's whole frame (:data:`Frame`) for the evidence's
+        rays."""
         ...
 
 
@@ -205,7 +213,8 @@ class FramePipeline:
             for i in members:
                 own = {**shared, **group_times}
                 p = self.frame_runs[i].predict_grid(grid, n_ws, [mine], times_ms=own,
-                                                    camera_b=cam_b)[0]
+                                                    camera_b=cam_b,
+                                                    frames=[(P, corr.T @ T_c2b)])[0]
                 out[i] = unlevel(p, corr)
         answers = [p for p in out if p is not None]
         if any(_missed(p) for p in answers):

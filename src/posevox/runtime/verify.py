@@ -66,8 +66,6 @@ class VerifyConfig:
         max_points: the frame's points near the body are thinned to this many (evenly).
         max_reference: the reference's camera-facing points checked along their rays, at
             most (evenly thinned).
-        max_ray_points: the frame's points near the body (the bench included) that make the
-            z-buffer, at most (evenly thinned; a pixel needs only one).
         alternatives_deg: the other yaws tried, as turns about the body's centre (degrees).
         icp_iterations: the ICP steps each alternative (and the answer) is fitted with before
             they are compared (grid look-ups only: about 0.2 ms a step).
@@ -83,7 +81,6 @@ class VerifyConfig:
     margin_m: float = 0.01
     max_points: int = 600
     max_reference: int = 1500
-    max_ray_points: int = 5000
     exact: bool = True
     alternatives_deg: tuple[float, ...] = (180.0,)
     icp_iterations: int = 2
@@ -91,7 +88,6 @@ class VerifyConfig:
     def __post_init__(self) -> None:
         if not (self.tau_m > 0 and self.depth_tol_m > 0 and self.pixel_m > 0
                 and self.margin_m >= 0 and self.max_points >= 20 and self.max_reference >= 20
-                and self.max_ray_points >= 20
                 and self.icp_iterations >= 1
                 and all(0 < a < 360 for a in self.alternatives_deg)):
             raise ConfigError(f"verify: need positive sizes and turns in (0, 360): {self}")
@@ -105,15 +101,17 @@ class Evidence:
         fit_mm: RMS of the truncated point-to-plane residual of the frame's points near the
             body (millimetres).
         explained: share of those points within ``tau_m`` of the reference.
-        supported: of the reference's camera-facing points not hidden behind something
-            nearer, the share the frame has a point at (within ``depth_tol_m`` along the ray).
-        see_through: of the same, the share the frame sees past (a point farther along the
-            ray); the rest have no point along their ray (see past onto a bench cut away
-            below the workspace's floor, or a hole in the depth).
+        supported: of the reference's camera-facing points whose ray the frame has a return
+            on, not hidden behind something nearer, the share the frame has a point at
+            (within ``depth_tol_m`` along the ray).
+        see_through: of the same, the share the frame sees past (its point farther along the
+            ray: the object is not there); ``1 - supported``.
         hidden: of all camera-facing points, the share hidden behind something nearer
             (another object, the body's own parts).
+        unseen: of the camera-facing points not hidden, the share whose ray has no return at
+            all (a hole in the depth; not counted either way).
         n_points: the frame's points near the body.
-        n_rays: the camera-facing reference points not hidden.
+        n_rays: the camera-facing reference points seen at or past.
         yaw_margin_mm: the best other yaw's held-out RMS minus the answer's (millimetres;
             larger: the shape tells the answer's yaw from the others).
         colour_margin: the answer's colour agreement minus the best other yaw's (in [-2, 2]).
@@ -130,6 +128,7 @@ class Evidence:
     supported: float = math.nan
     see_through: float = math.nan
     hidden: float = math.nan
+    unseen: float = math.nan
     n_points: int = 0
     n_rays: int = 0
     yaw_margin_mm: float = math.nan
@@ -145,7 +144,7 @@ class Evidence:
 
         return {"fit_mm": num(self.fit_mm, 3), "explained": num(self.explained),
                 "supported": num(self.supported), "see_through": num(self.see_through),
-                "hidden": num(self.hidden),
+                "hidden": num(self.hidden), "unseen": num(self.unseen),
                 "n_points": self.n_points, "n_rays": self.n_rays,
                 "yaw_margin_mm": num(self.yaw_margin_mm, 3),
                 "colour_margin": num(self.colour_margin),
@@ -209,14 +208,19 @@ def _fit_nb(B: NDArray[np.float64], x: float, y: float, c: float, s: float,
 
 
 @numba.njit(cache=True, nogil=True)
-def _zbuffer_nb(Q: NDArray[np.float64], cam: NDArray[np.float64], w: NDArray[np.float64],
-                u: NDArray[np.float64], v: NDArray[np.float64], f: float, half: int
-                ) -> NDArray[np.float64]:
-    """The nearest range per pixel of (N, 3) points (see :class:`_ZBuffer`)."""
+def _zbuffer_nb(Q: NDArray[np.floating], M: NDArray[np.float64], cam: NDArray[np.float64],
+                w: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64],
+                f: float, half: int) -> NDArray[np.float64]:
+    """The nearest range per pixel of (N, 3+) points moved by the (4, 4) ``M`` (see
+    :class:`_ZBuffer`; NaN rows fall off the image)."""
     side = 2 * half + 1
     buf = np.full(side * side, np.inf)
     for i in range(Q.shape[0]):
-        k, r = _pixel_nb(Q[i, 0], Q[i, 1], Q[i, 2], cam, w, u, v, f, half)
+        a, b, c = Q[i, 0], Q[i, 1], Q[i, 2]
+        px = M[0, 0] * a + M[0, 1] * b + M[0, 2] * c + M[0, 3]
+        py = M[1, 0] * a + M[1, 1] * b + M[1, 2] * c + M[1, 3]
+        pz = M[2, 0] * a + M[2, 1] * b + M[2, 2] * c + M[2, 3]
+        k, r = _pixel_nb(px, py, pz, cam, w, u, v, f, half)
         if k >= 0 and r < buf[k]:
             buf[k] = r
     return buf
@@ -229,7 +233,7 @@ def _pixel_nb(px: float, py: float, pz: float, cam: NDArray[np.float64],
     dx, dy, dz = px - cam[0], py - cam[1], pz - cam[2]
     t = dx * w[0] + dy * w[1] + dz * w[2]
     r = np.sqrt(dx * dx + dy * dy + dz * dz)
-    if t <= 1e-3:
+    if not t > 1e-3:  # behind the camera, or a NaN row
         return -1, r
     side = 2 * half + 1
     iu = int(np.floor(f * (dx * u[0] + dy * u[1] + dz * u[2]) / t + 0.5)) + half
@@ -243,9 +247,10 @@ def _pixel_nb(px: float, py: float, pz: float, cam: NDArray[np.float64],
 def _rays_nb(ref_o: NDArray[np.float64], nrm_o: NDArray[np.float64], x: float, y: float,
              c: float, s: float, buf: NDArray[np.float64], cam: NDArray[np.float64],
              w: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64], f: float,
-             half: int, tol: float) -> tuple[int, int, int, int]:
-    """The reference at the pose against the z-buffer: (facing, hidden, at, past) counts."""
-    facing = hidden = at = past = 0
+             half: int, tol: float) -> tuple[int, int, int, int, int]:
+    """The reference at the pose against the z-buffer: (facing, hidden, at, past, empty)
+    counts."""
+    facing = hidden = at = past = empty = 0
     for i in range(ref_o.shape[0]):
         px = c * ref_o[i, 0] - s * ref_o[i, 1] + x
         py = s * ref_o[i, 0] + c * ref_o[i, 1] + y
@@ -257,13 +262,15 @@ def _rays_nb(ref_o: NDArray[np.float64], nrm_o: NDArray[np.float64], x: float, y
         facing += 1
         k, r = _pixel_nb(px, py, pz, cam, w, u, v, f, half)
         gap = np.inf if k < 0 else buf[k] - r
-        if gap < -tol:
+        if gap == np.inf:
+            empty += 1
+        elif gap < -tol:
             hidden += 1
         elif gap <= tol:
             at += 1
-        elif gap > tol:
+        else:
             past += 1
-    return facing, hidden, at, past
+    return facing, hidden, at, past, empty
 
 
 ODDS_WINDOW_DEG = 15.0
@@ -299,10 +306,13 @@ def _basis(w: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.floa
 
 class _ZBuffer:
     """The nearest range per pixel of points seen from ``camera_b``, on a small pinhole image
-    around the direction of ``centre_b`` (pixel ``pixel_m`` at its distance)."""
+    around the direction of ``centre_b`` (pixel ``pixel_m`` at its distance): ``points``
+    (N, 3+) moved into the base frame by ``M`` (e.g. the camera's whole frame and
+    ``T_c2b``)."""
 
-    def __init__(self, points_b: NDArray[np.float64], camera_b: NDArray[np.float64],
-                 centre_b: NDArray[np.float64], reach_m: float, pixel_m: float) -> None:
+    def __init__(self, points: NDArray[np.floating], M: NDArray[np.float64],
+                 camera_b: NDArray[np.float64], centre_b: NDArray[np.float64], reach_m: float,
+                 pixel_m: float) -> None:
         self.c = np.ascontiguousarray(camera_b, np.float64)
         d0 = centre_b - camera_b
         dist = float(np.linalg.norm(d0))
@@ -310,7 +320,8 @@ class _ZBuffer:
         self.u, self.v = _basis(self.w)
         self.f = dist / pixel_m  # pixels per unit of the image plane at depth 1
         self.half = math.ceil(reach_m / pixel_m) + 1
-        self.buf = _zbuffer_nb(points_b, self.c, self.w, self.u, self.v, self.f, self.half)
+        self.buf = _zbuffer_nb(points, np.ascontiguousarray(M, np.float64), self.c, self.w,
+                               self.u, self.v, self.f, self.half)
 
 
 def _to_object(P: NDArray[np.float64], x: float, y: float, yaw_deg: float
@@ -379,7 +390,9 @@ class Verifier:
                 y_m + math.sin(a) * cx + math.cos(a) * cy)
 
     def evidence(self, points_b: ArrayLike, x_m: float, y_m: float, yaw_deg: float,
-                 camera_b: ArrayLike | None, *, turns: bool = True) -> Evidence:
+                 camera_b: ArrayLike | None, *, turns: bool = True,
+                 frame: tuple[NDArray[np.floating], NDArray[np.float64]] | None = None
+                 ) -> Evidence:
         """What the frame says of the pose (x_m, y_m, yaw_deg) (base frame).
 
         Args:
@@ -390,6 +403,10 @@ class Verifier:
             camera_b: (3,) where the camera that saw the points is (base frame); None: no
                 ray test (``supported``, ``see_through`` NaN).
             turns: also fit and compare the other yaws (``yaw_margin_mm``, ``colour_margin``).
+            frame: the whole frame the rays are looked up in: (N, 3+) points and the (4, 4)
+                transform into the base frame of ``points_b`` (the camera's cloud and its
+                ``T_c2b``, levelled): the bench below the workspace's floor, behind the body,
+                and what stands between it and the camera far from it. None: ``points_b``.
 
         Returns:
             An :class:`Evidence`; NaN fields where too few points were near the body.
@@ -411,8 +428,10 @@ class Verifier:
             if turns:
                 out.update(self._turns(B, x_m, y_m, yaw_deg, camera_b))
         if camera_b is not None and len(near) >= 20:
-            Q = P[_thin(near, cfg.max_ray_points), :3].astype(np.float64)
-            out.update(self._rays(Q, x_m, y_m, yaw_deg,
+            # every point of the frame makes the z-buffer, not the body's alone: the bench
+            # behind it (below the workspace's floor), and what hides it, often far from it
+            Q, M = (P, np.eye(4)) if frame is None else frame
+            out.update(self._rays(np.ascontiguousarray(Q), M, x_m, y_m, yaw_deg,
                                   np.asarray(camera_b, np.float64).reshape(3)))
         return Evidence(**out)
 
@@ -495,26 +514,28 @@ class Verifier:
             out["colour_margin"] = colours[0] - max(others)
         return out
 
-    def _rays(self, Q: NDArray[np.float64], x: float, y: float, yaw: float,
-              cam: NDArray[np.float64]) -> dict[str, float]:
+    def _rays(self, Q: NDArray[np.floating], M: NDArray[np.float64], x: float, y: float,
+              yaw: float, cam: NDArray[np.float64]) -> dict[str, float]:
+        """The reference at the pose looked up along its rays in a z-buffer of ``Q`` (N, 3+)
+        (see :class:`Evidence`: supported, see_through, hidden)."""
         cfg = self.cfg
         a = math.radians(yaw)
         bx, by = self.body_centre_b(x, y, yaw)
         centre = np.array([bx, by, 0.5 * self._height])
-        zb = _ZBuffer(np.ascontiguousarray(Q[:, :3]), cam, centre,
+        zb = _ZBuffer(Q, M, cam, centre,
                       self._reach + self._height + cfg.margin_m, cfg.pixel_m)
-        facing, hidden, at, past = _rays_nb(self._ray_p, self._ray_n, x, y, math.cos(a),
-                                            math.sin(a), zb.buf, zb.c, zb.w, zb.u, zb.v, zb.f,
-                                            zb.half, cfg.depth_tol_m)
+        facing, hidden, at, past, empty = _rays_nb(
+            self._ray_p, self._ray_n, x, y, math.cos(a), math.sin(a), zb.buf, zb.c, zb.w, zb.u,
+            zb.v, zb.f, zb.half, cfg.depth_tol_m)
         if facing < 20:
             return {}
-        n = facing - hidden
-        if n == 0:
-            return {"n_rays": 0}
-        # farther along the ray, or nothing at all there: the frame cut below the workspace's
-        # floor holds no bench, and a ray past the body meets the bench (or nothing)
-        return {"n_rays": n, "supported": at / n, "see_through": past / n,
-                "hidden": hidden / facing}
+        out = {"n_rays": at + past, "hidden": hidden / facing,
+               "unseen": empty / max(facing - hidden, 1)}
+        # a ray with no return at all says nothing (a real sensor's holes on dark, shiny or
+        # steep surfaces): only one seen at the surface or seen past counts
+        if at + past:
+            out.update(supported=at / (at + past), see_through=past / (at + past))
+        return out
 
 
 # ------------------------------------------------------------------------------ trust

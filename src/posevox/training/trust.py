@@ -173,7 +173,8 @@ def shape_trust_rows(est: Any, ds: Any, indices: Sequence[int] | NDArray[np.int6
             truth = corr.from_base(s.x_m, s.y_m, s.yaw_deg)
             for name, start in _starts(truth, centre, rng):
                 r = est.refiner.refine(L, *start, cam)
-                ev = est.verifier.evidence(L, r.x_m, r.y_m, r.yaw_deg, cam)
+                ev = est.verifier.evidence(L, r.x_m, r.y_m, r.yaw_deg, cam,
+                                           frame=(P, corr.T @ T))
                 # the networks' posterior of this frame, read at the start's yaw
                 ev = replace(ev, yaw_odds=yaw_odds(p.yaw_probs, r.yaw_deg))
                 X.append(trust_features(ev))
