@@ -51,3 +51,17 @@ def test_eval_scores_every_answer_before_and_after(tiny: Path,  # noqa: F811
     assert tb.main(["table", str(out)]) == 0
     assert tb.main(["eval", "--work", str(work), "--frames", str(tiny / "frames"),
                     "--runs", "nothing_here", "--out", str(work / "none.json")]) == 2
+    # a shape trust an older posevox fitted on other features: the run still answers (on
+    # the networks' confidence, said once) and posevox trust fits it again
+    from posevox.runs import RunFolder
+    from posevox.runtime import Estimator
+    from posevox.training.trust import trust_run
+
+    run = work / "runs" / "baseline" / rep["rows"][0]["case"]
+    stats = json.loads((run / "stats.json").read_text())
+    stats["trust"]["model"]["features"][0] = "supported_before_stop_36"
+    (run / "stats.json").write_text(json.dumps(stats))
+    with pytest.warns(UserWarning, match="unknown features.*networks' confidence alone"):
+        assert Estimator.load(run).shape_trust is None
+    trust_run(run, max_scenes=4)
+    assert RunFolder.open(run).stats["trust"]["model"]["features"][0] == "fit_mm"

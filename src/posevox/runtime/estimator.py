@@ -4,6 +4,7 @@ call."""
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -158,7 +159,14 @@ class Estimator(FrameRun):
         self.yaw_free = run.config.position == "axis"
         # the shape's say in the confidence: refined answers of a run that has a shape trust
         # (or, with ``verify``, the evidence alone, to fit one on)
-        self.shape_trust = ShapeTrust.from_stats(run.stats, str(run.root / "stats.json"))
+        # (one an older posevox fitted on other features is set aside, said once: the answers
+        # go on, on the networks' confidence alone, until posevox trust fits it again)
+        try:
+            self.shape_trust = ShapeTrust.from_stats(run.stats, str(run.root / "stats.json"))
+        except ConfigError as err:
+            warnings.warn(f"{err}; until then its answers are trusted on the networks' "
+                          "confidence alone", stacklevel=2)
+            self.shape_trust = None
         self.verifier: Verifier | None = None
         if self.refiner is not None and (self.shape_trust is not None or cfg.verify):
             self.verifier = Verifier(self.refiner.reference, refiner=self.refiner)

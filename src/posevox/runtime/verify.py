@@ -61,6 +61,13 @@ class VerifyConfig:
             than this hides it, one farther by more than this sees through it (metres).
         pixel_m: the z-buffer's pixel at the body's distance (metres): coarser than the
             camera's point spacing there, so that the body's own surface leaves no holes.
+        slack_m: a ray that sees past (or has no return) but passes within this of a frame
+            point at the surface (in the image, at the body's distance) counts as at it: the
+            silhouette of a pose right within 1 cm is that much off the object's, and a real
+            sensor loses the returns along depth edges. On the real Xtion mustard frames
+            (``../shared/real/ycbv_dev``, answers 0.7 cm off) about 20 % of the rays saw past,
+            at grazing incidence near the cap, two thirds of them within 8 mm of the surface;
+            on the lab's 1-7 %.
         margin_m: frame points within the reference's radius plus this of the body's centre
             are the body's (metres).
         max_points: the frame's points near the body are thinned to this many (evenly).
@@ -78,6 +85,7 @@ class VerifyConfig:
     tau_m: float = 0.006
     depth_tol_m: float = 0.012
     pixel_m: float = 0.004
+    slack_m: float = 0.008
     margin_m: float = 0.01
     max_points: int = 600
     max_reference: int = 1500
@@ -87,6 +95,7 @@ class VerifyConfig:
 
     def __post_init__(self) -> None:
         if not (self.tau_m > 0 and self.depth_tol_m > 0 and self.pixel_m > 0
+                and self.slack_m >= 0
                 and self.margin_m >= 0 and self.max_points >= 20 and self.max_reference >= 20
                 and self.icp_iterations >= 1
                 and all(0 < a < 360 for a in self.alternatives_deg)):
@@ -247,9 +256,11 @@ def _pixel_nb(px: float, py: float, pz: float, cam: NDArray[np.float64],
 def _rays_nb(ref_o: NDArray[np.float64], nrm_o: NDArray[np.float64], x: float, y: float,
              c: float, s: float, buf: NDArray[np.float64], cam: NDArray[np.float64],
              w: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64], f: float,
-             half: int, tol: float) -> tuple[int, int, int, int, int]:
+             half: int, tol: float, slack: int) -> tuple[int, int, int, int, int]:
     """The reference at the pose against the z-buffer: (facing, hidden, at, past, empty)
-    counts."""
+    counts; a ray past or empty is at the surface where a pixel within ``slack`` of its own
+    is."""
+    side = 2 * half + 1
     facing = hidden = at = past = empty = 0
     for i in range(ref_o.shape[0]):
         px = c * ref_o[i, 0] - s * ref_o[i, 1] + x
@@ -262,12 +273,23 @@ def _rays_nb(ref_o: NDArray[np.float64], nrm_o: NDArray[np.float64], x: float, y
         facing += 1
         k, r = _pixel_nb(px, py, pz, cam, w, u, v, f, half)
         gap = np.inf if k < 0 else buf[k] - r
-        if gap == np.inf:
-            empty += 1
-        elif gap < -tol:
+        if gap < -tol:
             hidden += 1
-        elif gap <= tol:
+            continue
+        if gap <= tol:
             at += 1
+            continue
+        near = False
+        if k >= 0 and slack > 0:
+            iv, iu = k // side, k % side
+            for jv in range(max(iv - slack, 0), min(iv + slack + 1, side)):
+                for ju in range(max(iu - slack, 0), min(iu + slack + 1, side)):
+                    if abs(buf[jv * side + ju] - r) <= tol:
+                        near = True
+        if near:
+            at += 1
+        elif gap == np.inf:
+            empty += 1
         else:
             past += 1
     return facing, hidden, at, past, empty
@@ -526,7 +548,7 @@ class Verifier:
                       self._reach + self._height + cfg.margin_m, cfg.pixel_m)
         facing, hidden, at, past, empty = _rays_nb(
             self._ray_p, self._ray_n, x, y, math.cos(a), math.sin(a), zb.buf, zb.c, zb.w, zb.u,
-            zb.v, zb.f, zb.half, cfg.depth_tol_m)
+            zb.v, zb.f, zb.half, cfg.depth_tol_m, math.ceil(cfg.slack_m / cfg.pixel_m - 1e-9))
         if facing < 20:
             return {}
         out = {"n_rays": at + past, "hidden": hidden / facing,
@@ -541,8 +563,8 @@ class Verifier:
 # ------------------------------------------------------------------------------ trust
 
 
-FEATURES = ("fit_mm", "explained", "supported", "see_through", "yaw_margin_mm",
-            "colour_margin", "yaw_odds")
+FEATURES = ("fit_mm", "explained", "see_through", "yaw_margin_mm", "colour_margin",
+            "yaw_odds")
 """The inputs of a :class:`TrustModel`, in order (see :func:`trust_features`): the evidence,
 and of the networks only which of a yaw and its half turn their posterior prefers
 (``yaw_odds``), not how sure they are: their doubts on a frame unlike their training pull
@@ -550,7 +572,7 @@ the networks' confidence down where the answer is still right (issue 29)."""
 
 # a feature that was not measured takes the value that says least for the pose; each is clipped
 # to the range where it still says something
-_MISSING = {"fit_mm": 6.0, "explained": 0.0, "supported": 0.0, "see_through": 1.0,
+_MISSING = {"fit_mm": 6.0, "explained": 0.0, "see_through": 1.0,
             "yaw_margin_mm": 0.0, "colour_margin": 0.0, "yaw_odds": 0.0}
 _RANGE = {"fit_mm": (0.0, 6.0), "yaw_margin_mm": (-3.0, 3.0), "colour_margin": (-1.0, 1.0),
           "yaw_odds": (-4.7, 4.7)}

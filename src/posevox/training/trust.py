@@ -33,7 +33,14 @@ from posevox.runs import RunFolder
 from posevox.runtime.config import InferenceConfig
 from posevox.runtime.level import level_box
 from posevox.runtime.pipeline import to_base
-from posevox.runtime.verify import TRUST_KEY, ShapeTrust, TrustModel, trust_features, yaw_odds
+from posevox.runtime.verify import (
+    FEATURES,
+    TRUST_KEY,
+    ShapeTrust,
+    TrustModel,
+    trust_features,
+    yaw_odds,
+)
 from posevox.training.verdict import RIGHT_CM, RIGHT_DEG
 
 __all__ = ["STARTS", "TrustRows", "fit_shape_trust", "shape_trust_rows", "trust_run"]
@@ -194,8 +201,10 @@ MAX_FALSE_VOUCH = 0.01
 for on validation."""
 
 
-def fit_shape_trust(rows: TrustRows, nets_threshold: float) -> ShapeTrust:
-    """The logistic model of the rows and its threshold.
+def fit_shape_trust(rows: TrustRows, nets_threshold: float,
+                    features: Sequence[str] | None = None) -> ShapeTrust:
+    """The logistic model of the rows and its threshold (``features``: the names of the rows'
+    columns, default :data:`~posevox.runtime.verify.FEATURES`).
 
     The model is fitted on the right and the wrong rows (those between are left out). Its
     threshold is the lowest probability at which (a) the shape vouches for at most
@@ -212,7 +221,7 @@ def fit_shape_trust(rows: TrustRows, nets_threshold: float) -> ShapeTrust:
     right, wrong = rows.right, rows.wrong
     answers = rows.kind == "answer"
     use = right | wrong
-    model = TrustModel.fit(rows.X[use], right[use], info={
+    model = TrustModel.fit(rows.X[use], right[use], features=features or FEATURES, info={
         "rows": int(use.sum()), "right": int(right.sum()), "wrong": int(wrong.sum()),
         "answers": int(answers.sum()), "starts": list(STARTS)})
     p = model.prob(rows.X)
