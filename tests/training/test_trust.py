@@ -14,18 +14,27 @@ from posevox.training.trust import TrustRows, fit_shape_trust, real_threshold
 
 
 def test_the_real_threshold_trusts_no_wrong_answer_and_says_what_it_proves() -> None:
-    # the mustard's case: right answers at 0.42-0.60 below a validation threshold of 0.71
+    # the mustard's case: right answers at 0.42-0.60 below a validation threshold of 0.71;
+    # five right answers prove only 55 %: the threshold stays
     conf = [0.42, 0.55, 0.60, 0.48, 0.20, 0.35]
     right = [True, True, True, True, False, True]
     rec = real_threshold(conf, right, 0.71)
-    assert rec["threshold"] == pytest.approx(0.3)  # the floor: the wrong answer is below it
-    assert rec["trusted_right"] == 5 and rec["trusted"] == 5 and rec["trusted_before"] == 0
+    assert rec["threshold"] == pytest.approx(0.71) and not rec["lowered"]
+    assert rec["lowest_safe"] == pytest.approx(0.3)  # the floor: the wrong answer is below it
+    assert rec["trusted_right"] == 0 and rec["trusted"] == 0 and rec["trusted_before"] == 0
     assert rec["proven_share"] == pytest.approx(0.05 ** (1 / 5), abs=1e-4)
     assert (rec["frames_for_95"], rec["frames_for_99"]) == (59, 299)
-    # a wrong answer at 0.8 raises it above the validation's
+    # 59 right answers above 0.5 and the wrong ones below: lowered to the wrong ones' top
+    rng = np.random.default_rng(0)
+    conf = np.r_[rng.uniform(0.5, 0.7, 59), [0.45, 0.2]]
+    right = np.r_[np.ones(59, bool), [False, False]]
+    rec = real_threshold(conf, right, 0.71)
+    assert rec["lowered"] and rec["threshold"] == pytest.approx(0.45, abs=1e-5)
+    assert rec["trusted_right"] == rec["trusted"] == 59 and rec["proven_share"] >= 0.95
+    # a wrong answer at 0.8 raises it above the validation's, however few the frames
     rec = real_threshold([0.8, 0.9, 0.95], [False, True, True], 0.71)
     assert 0.8 < rec["threshold"] <= 0.9 and rec["trusted_wrong_before"] == 1
-    assert rec["trusted"] == rec["trusted_right"] == 2
+    assert rec["trusted"] == rec["trusted_right"] == 2 and not rec["lowered"]
     # nothing right: nothing proven
     assert real_threshold([0.5], [False], 0.7)["proven_share"] == 0.0
     with pytest.raises(InputError, match="right flags"):

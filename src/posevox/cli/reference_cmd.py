@@ -68,12 +68,16 @@ def _trust(args: argparse.Namespace) -> int:
 
     if args.real:
         rec = rechoose_on_real(args.run, args.real, refine=not args.no_refine)
+        how = ("lowered: they prove it" if rec["lowered"] else
+               "raised above a wrong real answer" if rec["threshold"] > rec["was"] else
+               f"kept: lowering it to {rec['lowest_safe']:.2f} needs {rec['frames_for_95']} "
+               "right answers above it, none wrong")
         print(f"{args.run}: threshold {rec['was']:.2f} -> {rec['threshold']:.2f} on {rec['n']} "
-              f"real frames ({rec['right']} right): {rec['trusted_right']} right answers "
+              f"real frames ({rec['right']} right; {how}): {rec['trusted_right']} right answers "
               f"trusted (before: {rec['trusted_before']}, {rec['trusted_wrong_before']} of them "
-              f"not right); they prove {100 * rec['proven_share']:.1f} % right with 95 % "
-              f"confidence ({rec['frames_for_95']} right answers prove 95 %, "
-              f"{rec['frames_for_99']} prove 99 %)")
+              f"not right); the right answers above {rec['lowest_safe']:.2f} prove "
+              f"{100 * rec['proven_share']:.1f} % right with 95 % confidence "
+              f"({rec['frames_for_99']} prove 99 %)")
         return 0
 
     res = trust_run(args.run, args.data or None, seed=args.seed,

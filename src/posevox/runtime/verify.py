@@ -221,17 +221,34 @@ def _zbuffer_nb(Q: NDArray[np.floating], M: NDArray[np.float64], cam: NDArray[np
                 w: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64],
                 f: float, half: int) -> NDArray[np.float64]:
     """The nearest range per pixel of (N, 3+) points moved by the (4, 4) ``M`` (see
-    :class:`_ZBuffer`; NaN rows fall off the image)."""
+    :class:`_ZBuffer`; NaN rows fall off the image): each point straight into the image's
+    axes (``M`` and the axes composed once), its range only where it lands on the image."""
     side = 2 * half + 1
     buf = np.full(side * side, np.inf)
+    A = np.empty((3, 4))
+    for r, ax in enumerate((u, v, w)):
+        for c in range(3):
+            A[r, c] = ax[0] * M[0, c] + ax[1] * M[1, c] + ax[2] * M[2, c]
+        A[r, 3] = (ax[0] * (M[0, 3] - cam[0]) + ax[1] * (M[1, 3] - cam[1])
+                   + ax[2] * (M[2, 3] - cam[2]))
+    lim = half + 0.5
     for i in range(Q.shape[0]):
         a, b, c = Q[i, 0], Q[i, 1], Q[i, 2]
-        px = M[0, 0] * a + M[0, 1] * b + M[0, 2] * c + M[0, 3]
-        py = M[1, 0] * a + M[1, 1] * b + M[1, 2] * c + M[1, 3]
-        pz = M[2, 0] * a + M[2, 1] * b + M[2, 2] * c + M[2, 3]
-        k, r = _pixel_nb(px, py, pz, cam, w, u, v, f, half)
-        if k >= 0 and r < buf[k]:
-            buf[k] = r
+        t = A[2, 0] * a + A[2, 1] * b + A[2, 2] * c + A[2, 3]
+        if not t > 1e-3:  # behind the camera, or a NaN row
+            continue
+        x = A[0, 0] * a + A[0, 1] * b + A[0, 2] * c + A[0, 3]
+        e = lim * t  # on the image: |f x / t| < lim, without the division
+        if not -e <= f * x < e:
+            continue
+        y = A[1, 0] * a + A[1, 1] * b + A[1, 2] * c + A[1, 3]
+        if not -e <= f * y < e:
+            continue
+        k = ((int(np.floor(f * y / t + 0.5)) + half) * side
+             + int(np.floor(f * x / t + 0.5)) + half)
+        rng = np.sqrt(x * x + y * y + t * t)
+        if rng < buf[k]:
+            buf[k] = rng
     return buf
 
 
@@ -239,17 +256,20 @@ def _zbuffer_nb(Q: NDArray[np.floating], M: NDArray[np.float64], cam: NDArray[np
 def _pixel_nb(px: float, py: float, pz: float, cam: NDArray[np.float64],
               w: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64], f: float,
               half: int) -> tuple[int, float]:
+    """The pixel (-1: off the image, behind the camera, or a NaN point) and the range of a
+    point (the range only where it is on the image)."""
     dx, dy, dz = px - cam[0], py - cam[1], pz - cam[2]
     t = dx * w[0] + dy * w[1] + dz * w[2]
-    r = np.sqrt(dx * dx + dy * dy + dz * dz)
     if not t > 1e-3:  # behind the camera, or a NaN row
-        return -1, r
+        return -1, np.inf
     side = 2 * half + 1
     iu = int(np.floor(f * (dx * u[0] + dy * u[1] + dz * u[2]) / t + 0.5)) + half
+    if iu < 0 or iu >= side:
+        return -1, np.inf
     iv = int(np.floor(f * (dx * v[0] + dy * v[1] + dz * v[2]) / t + 0.5)) + half
-    if iu < 0 or iu >= side or iv < 0 or iv >= side:
-        return -1, r
-    return iv * side + iu, r
+    if iv < 0 or iv >= side:
+        return -1, np.inf
+    return iv * side + iu, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -488,20 +508,20 @@ class Verifier:
                                    cam, camera_b is not None, self.cfg.tau_m)
         return 1e3 * math.sqrt(ms), share, match
 
-    def _colour(self, B: NDArray[np.float64], x: float, y: float, yaw: float,
-                camera_b: ArrayLike | None) -> float:
+    def _colour(self, B: NDArray[np.float64], match: NDArray[np.int64]) -> float:
+        """The colour agreement of the points ``B`` (N, 6) with their matched reference points
+        (``match``, -1: none; :meth:`_match`); NaN without colour."""
         if B.shape[1] < 6:
             return math.nan
-        j = self._match(B, x, y, yaw, camera_b)[2]
-        ok = j >= 0
-        return _corr(B[ok, 3:6], self._rgb[j[ok]])
+        ok = match >= 0
+        return _corr(B[ok, 3:6], self._rgb[match[ok]])
 
     def _turns(self, B: NDArray[np.float64], x: float, y: float, yaw: float,
                camera_b: ArrayLike | None) -> dict[str, float]:
         """The answer against the other yaws: each fitted by a few ICP steps on half of the
         points and compared on the other half (as the refinement's gate)."""
         cfg = self.cfg
-        fit_p, held = self.refiner.split(B[:, :3])
+        fit_p, held = self.refiner.split(B)  # the rows, colour kept
         if held is None:
             return {}
         icp_cfg = RefineConfig(iterations=cfg.icp_iterations, exact_iterations=0,
@@ -518,19 +538,21 @@ class Verifier:
                            by - math.sin(a) * cx - math.cos(a) * cy, t))
         cam = None if camera_b is None else np.asarray(camera_b, np.float64).reshape(3)
         scale = max(self._radius, 0.03)
-        poses, fits = [], []
+        poses, fits, colours = [], [], []
         for k, s in enumerate(starts):
             if k == 0:
                 pose = s  # the answer as given: it is what is judged
             else:
-                icp = upright_icp(fit_p, self.refiner.tree, self._p, self._n, s, icp_cfg,
+                icp = upright_icp(fit_p[:, :3], self.refiner.tree, self._p, self._n, s, icp_cfg,
                                   scale_m=scale, grid=self.refiner.grid, camera_b=cam)
                 pose = (icp.x_m, icp.y_m, icp.yaw_deg)
             poses.append(pose)
-            fits.append(self._fit(held, *pose, camera_b)[0])
+            # the held-out points tell both: their fit, and their colours at the matches
+            rms, _, match = self._match(held, *pose, camera_b)
+            fits.append(rms)
+            colours.append(self._colour(held, match))
         best = 1 + int(np.argmin(fits[1:]))
         out = {"yaw_margin_mm": fits[best] - fits[0], "alternative_yaw_deg": poses[best][2]}
-        colours = [self._colour(B, *p, camera_b) for p in poses]
         others = [c for c in colours[1:] if math.isfinite(c)]
         if math.isfinite(colours[0]) and others:
             out["colour_margin"] = colours[0] - max(others)

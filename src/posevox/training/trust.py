@@ -329,23 +329,30 @@ REAL_RIGHT = (1.0, 10.0)
 """A real answer is right within 1 cm and 10 degrees: what a grasp needs (issue 29)."""
 
 
-def real_threshold(confidence: ArrayLike, right: ArrayLike, current: float,
-                   *, floor: float = 0.3) -> dict[str, Any]:
-    """The threshold re-chosen on a user's labelled real frames: the lowest at which every
-    real answer at or above it is right, so that no wrong real answer is trusted and as many
-    right ones as the frames allow are; never below ``floor``.
+REAL_PROOF = 0.95
+"""The share right that a user's real frames must prove (with 95 % confidence) before the
+threshold is lowered on them: 59 right answers above it, none wrong."""
 
-    A handful of frames proves little, and the record says how little: ``proven_share`` is
-    the share right that the ``k`` right answers above the threshold prove with 95 %
-    confidence (a one-sided Clopper-Pearson bound: all ``k`` right proves ``0.05 ** (1 / k)``),
-    and ``frames_for_99`` / ``frames_for_95`` how many right answers above it, none wrong,
-    prove 99 % and 95 % (299 and 59).
+
+def real_threshold(confidence: ArrayLike, right: ArrayLike, current: float,
+                   *, floor: float = 0.3, proof: float = REAL_PROOF) -> dict[str, Any]:
+    """The threshold re-chosen on a user's labelled real frames.
+
+    Raised above every wrong real answer whenever one is trusted (a wrong answer above the
+    threshold is never kept); lowered to the lowest at which every real answer at or above it
+    is right (never below ``floor``) only where the right answers there prove ``proof`` (a
+    one-sided Clopper-Pearson bound at 95 % confidence: ``k`` right and none wrong prove
+    ``0.05 ** (1 / k)``, so 59 right prove 95 %); else kept. A handful of frames proves
+    little, and the record says how little: ``proven_share`` (what the right answers above the
+    lowest such threshold prove), ``lowered`` and ``frames_for_95`` / ``frames_for_99`` (59 and
+    299).
 
     Args:
         confidence: (n,) the answers' confidences (0 where none was found).
         right: (n,) each answer right (within :data:`REAL_RIGHT` of its label).
         current: the run's threshold now (chosen on its validation split).
         floor: the lowest threshold allowed.
+        proof: the share the frames must prove before the threshold goes down.
 
     Raises:
         InputError: no answer, or lengths that differ.
@@ -359,15 +366,20 @@ def real_threshold(confidence: ArrayLike, right: ArrayLike, current: float,
         raise InputError(f"real threshold: need answers and as many right flags, got {len(c)} "
                          f"and {len(r)}")
     wrong_top = float(c[~r].max()) if (~r).any() else -1.0
-    t = max(floor, wrong_top + 1e-6) if wrong_top >= 0 else floor  # 1e-6: above it when rounded
-    t = min(t, 1.0)
-    k = int(((c >= t) & r).sum())
+    low = max(floor, wrong_top + 1e-6) if wrong_top >= 0 else floor  # 1e-6: above it rounded
+    low = min(low, 1.0)
+    k = int(((c >= low) & r).sum())
+    proven = share_lower_bound(k, k)
+    lowered = proven >= proof and low < current
+    t = low if (lowered or low > current) else float(current)
     return {"threshold": round(float(t), 6), "was": round(float(current), 6), "n": len(c),
-            "right": int(r.sum()), "trusted": int((c >= t).sum()), "trusted_right": k,
+            "right": int(r.sum()), "trusted": int((c >= t).sum()),
+            "trusted_right": int(((c >= t) & r).sum()),
             "trusted_before": int((c >= current).sum()),
             "trusted_wrong_before": int(((c >= current) & ~r).sum()),
-            "proven_share": round(share_lower_bound(k, k), 4),
-            "frames_for_99": _frames_to_prove(0.99), "frames_for_95": _frames_to_prove(0.95)}
+            "lowest_safe": round(float(low), 6), "lowered": bool(lowered),
+            "proven_share": round(proven, 4),
+            "frames_for_99": _frames_to_prove(0.99), "frames_for_95": _frames_to_prove(proof)}
 
 
 def _frames_to_prove(share: float, confidence: float = 0.95) -> int:
