@@ -127,6 +127,7 @@ def _ensemble(args: argparse.Namespace) -> int:
           + ("-" if val is None else f"{100 * val:.1f} %")
           + f" within 1 cm & 5 deg (the runs alone: {members}); confidence threshold "
           f"{res['confidence_threshold']:.2f}")
+    _train_trust(Path(args.out))  # the ensemble's own answers, as train does for a run
     return 0
 
 
