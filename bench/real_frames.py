@@ -31,6 +31,12 @@ Stages (each reused when its output is complete, so a killed job resumes):
     python bench/real_frames.py train --work W [--recipe R] [--seed S]  # fast runs on them
     python bench/real_frames.py eval  --work W [--recipe R] [--seed S]  # W/report_R[_seedS].json
     python bench/real_frames.py table --work W                       # every recipe's report
+    python bench/real_frames.py several --work W --runs NAME --refine   # W/several.json
+
+``several`` (issue 32): every object of each frame that has a run named NAME
+(``W/runs/NAME/CASE``) answered together in one ``posevox run`` pass (the CLI, each frame read
+``--repeats`` times at its own calibration) and each alone: errors, trusted or not, each
+object's own milliseconds (its lines' ``total`` less the stages runs share) and the frame's.
 
 ``--frames DIR`` (default ``../shared/real/ycbv_dev``) takes any folder of such frames.
 """
@@ -40,6 +46,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -874,7 +881,8 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("stage", choices=("data", "train", "eval", "lab", "table", "import-npz"))
+    ap.add_argument("stage", choices=("data", "train", "eval", "lab", "table", "import-npz",
+                                      "several"))
     ap.add_argument("--work", type=Path, required=True, help="datasets, runs and reports")
     ap.add_argument("--frames", type=Path, default=FRAMES, help="folder of real frames")
     ap.add_argument("--scans", type=Path, default=SCANS, help="folder of the objects' scans")
@@ -909,7 +917,133 @@ def _parser() -> argparse.ArgumentParser:
                     help="eval: the runs' backend (default torch; auto serves INT8 graphs that "
                     "passed their check, as posevox predict does)")
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--repeats", type=int, default=6,
+                    help="several: each frame read this many times in one posevox run pass "
+                         "(the first answer scored, the later ones timed)")
     return ap
+
+
+# ---------------------------------------------------------------- several objects in one pass
+
+
+def score_line(line: dict[str, Any], frame: RealFrame) -> dict[str, Any]:
+    """One ``posevox run`` JSON line against the frame's ground truth (as :func:`score`)."""
+    out: dict[str, Any] = {"confidence": line.get("confidence"), "ok": bool(line.get("ok")),
+                           "threshold": line.get("threshold"),
+                           "decided_by": line.get("decided_by", ""),
+                           "reason": line.get("reason", "")}
+    x, y, yaw = line.get("x_m"), line.get("y_m"), line.get("yaw_deg")
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (x, y, yaw)):
+        return {**out, "err_xy_cm": None, "err_yaw_deg": None, "within": False}
+    gx, gy, gyaw = frame.gt
+    exy = 100 * math.hypot(x - gx, y - gy)
+    e_yaw = _wrap(yaw - gyaw, frame.yaw_period_deg)
+    return {**out, "err_xy_cm": round(exy, 2), "err_yaw_deg": round(e_yaw, 2),
+            "within": bool(exy <= 1.0 and e_yaw <= 10.0)}
+
+
+SHARED_STAGES = ("read", "to_base", "level", "workspace_voxels")
+"""The stages of a frame that runs of one workspace share (made once a frame, and in each
+run's line)."""
+
+
+def _run_pass(work: Path, folder: Path, runs: list[tuple[str, Path]], *, refine: bool,
+              backend: str, repeats: int) -> tuple[list[dict[str, Any]], float]:
+    """One ``posevox run`` pass (the CLI, in this process) of ``runs`` (object, run) over a
+    folder of ``repeats`` links to one real frame at its own calibration: the JSON lines and
+    the pass's wall time (s)."""
+    from posevox.cli.main import main as posevox
+
+    links = work / "several" / f"{folder.name}_{repeats}"
+    if not links.is_dir():
+        tmp = links.with_name(links.name + ".partial")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for k in range(repeats):
+            (tmp / f"{k:06d}.ply").symlink_to((folder / "scene.ply").resolve())
+        tmp.replace(links)
+    tag = "+".join(o for o, _ in runs)
+    out = work / "several" / f"{folder.name}_{tag}.jsonl"
+    argv = ["run", "--source", str(links), "--calib", str(folder / "calib.yaml"),
+            "--out", str(out), "--backend", backend, "--quiet",
+            "--refine" if refine else "--no-refine"]
+    for obj, run in runs:
+        argv += ["--run", f"{obj}={run}"]
+    t0 = time.perf_counter()
+    rc = posevox(argv)
+    wall = time.perf_counter() - t0
+    if rc not in (0, 2):
+        raise RuntimeError(f"posevox {' '.join(argv)}: exit status {rc}")
+    return [json.loads(s) for s in out.read_text().splitlines() if s.strip()], wall
+
+
+def several_objects(work: Path, by_case: dict[str, list[RealFrame]], name: str, *,
+                    refine: bool, backend: str = "torch", repeats: int = 6
+                    ) -> list[dict[str, Any]]:
+    """Every object of each real frame that has a finished run named ``name``
+    (``WORK/runs/NAME/CASE``: e.g. the ensemble of the README's recipe) answered together in
+    one ``posevox run`` pass and
+    each alone: a row per (frame, object, together or alone) with its errors, its lines'
+    median times after the first (``ms``: the line's stages, its ``total`` the frame's with
+    every run; ``own_ms``: the object's own stages, those runs do not share) and the
+    pass's."""
+    by_frame: dict[Path, list[tuple[RealFrame, Path]]] = {}
+    for case, frames in by_case.items():
+        run = work / "runs" / name / case
+        if not (run / "stats.json").exists():
+            _log(f"{run}: no such run, skipped")
+            continue
+        for f in frames:
+            by_frame.setdefault(f.folder, []).append((f, run))
+    rows: list[dict[str, Any]] = []
+    for folder, items in sorted(by_frame.items()):
+        passes = [("together", items)] if len(items) > 1 else []
+        passes += [("alone", [it]) for it in items]
+        for mode, its in passes:
+            lines, wall = _run_pass(work, folder, [(f.obj, run) for f, run in its],
+                                    refine=refine, backend=backend, repeats=repeats)
+            for f, _run in its:
+                mine = [ln for ln in lines if ln.get("object") == f.obj]
+                if not mine:
+                    continue
+                later = mine[1:] or mine
+                ms = {k: float(np.median([ln["ms"].get(k, 0.0) for ln in later]))
+                      for k in later[0].get("ms", {})}
+                own = sum(v for k, v in ms.items() if k not in (*SHARED_STAGES, "total"))
+                rows.append({"frame": folder.name, "object": f.obj, "mode": mode,
+                             "objects": [g.obj for g, _ in its], "run": name,
+                             **score_line(mine[0], f),
+                             "ms": {k: round(v, 2) for k, v in ms.items()},
+                             "own_ms": round(own, 2),
+                             "pass_s": round(wall, 2), "frames": len(mine)})
+                r = rows[-1]
+                _log(f"{folder.name} {f.obj} {mode}: {r['err_xy_cm']} cm {r['err_yaw_deg']} "
+                     f"deg, {'trusted' if r['ok'] else 'declined'}, own {own:.1f} ms")
+    return rows
+
+
+def several_table(rows: list[dict[str, Any]]) -> str:
+    """Markdown: each object together and alone, and each frame's time."""
+    out = ["| frame | object | together: error | alone: error | trusted together / alone "
+           "| own ms together / alone | frame ms together |", "|---|---|---|---|---|---|---|"]
+
+    def err(r: dict[str, Any] | None) -> str:
+        if r is None or r["err_xy_cm"] is None:
+            return "-"
+        s = f"{r['err_xy_cm']:.2f} cm {r['err_yaw_deg']:.1f} deg"
+        return f"**{s}**" if r["within"] else s
+
+    for (frame, obj) in sorted({(r["frame"], r["object"]) for r in rows}):
+        tog = next((r for r in rows if (r["frame"], r["object"], r["mode"]) ==
+                    (frame, obj, "together")), None)
+        alone = next((r for r in rows if (r["frame"], r["object"], r["mode"]) ==
+                      (frame, obj, "alone")), None)
+        total = None if tog is None else tog["ms"].get("total")  # the frame's, every run
+        yn = "/".join("-" if r is None else ("yes" if r["ok"] else "no") for r in (tog, alone))
+        own = " / ".join("-" if r is None else f"{r['own_ms']:.1f}" for r in (tog, alone))
+        out.append(f"| {frame} | {obj} | {err(tog)} | {err(alone)} | {yn} | {own} | "
+                   f"{'-' if total is None else f'{total:.1f}'} |")
+    return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -929,6 +1063,18 @@ def main(argv: list[str] | None = None) -> int:
     by_case = cases(find_frames(a.frames))
     if a.cases:
         by_case = {k: v for k, v in by_case.items() if k in a.cases}
+    if a.stage == "several":  # every object of each real frame in one posevox run pass
+        name = a.runs[0] if a.runs else run_name(
+            a.recipe, (a.seeds or [a.seed])[0], a.seeds if a.seeds and len(a.seeds) > 1 else None)
+        rows = several_objects(a.work, by_case, name, refine=a.refine, backend=a.backend,
+                               repeats=a.repeats)
+        if not rows:
+            print(f"{a.work}: no finished run of these cases (train them first)",
+                  file=sys.stderr)
+            return 2
+        _write_json(a.out or a.work / "several.json", {"rows": rows, "commit": _commit()})
+        print(several_table(rows))
+        return 0
     if a.stage == "lab":  # every finished run on every lab set's test split, per case
         lab_rows = lab_check(a.work, list(by_case), a.runs, refine=a.refine)
         if not lab_rows:

@@ -65,3 +65,37 @@ def test_eval_scores_every_answer_before_and_after(tiny: Path,  # noqa: F811
         assert Estimator.load(run).shape_trust is None
     trust_run(run, max_scenes=4)
     assert RunFolder.open(run).stats["trust"]["model"]["features"][0] == "fit_mm"
+
+
+def test_several_objects_answer_in_one_run_pass(tiny: Path,  # noqa: F811
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """bench/real_frames.py several: two objects of each frame (here the box twice, under two
+    names, one run each) answered together in one posevox run pass and each alone."""
+    import shutil
+
+    work = tiny / "trust_work"
+    args = ["--work", str(work), "--frames", str(tiny / "frames"), "--scans",
+            str(tiny / "scans"), "--n", "16", "--epochs", "1"]
+    assert rf.main(["train", *args]) == 0  # made once: the other test's run where it ran
+    frames = tiny / "frames_two"
+    if not frames.exists():
+        shutil.copytree(tiny / "frames", frames)
+        for f in frames.iterdir():
+            d = json.loads((f / "gt_box.json").read_text())
+            (f / "gt_box2.json").write_text(json.dumps({**d, "object": "box2"}))
+        (work / "runs" / "baseline" / "s_box2").symlink_to(work / "runs" / "baseline" / "s_box")
+    out = work / "several.json"
+    assert rf.main(["several", "--work", str(work), "--frames", str(frames), "--runs",
+                    "baseline", "--refine", "--repeats", "2", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert {(r["frame"], r["object"], r["mode"]) for r in rows} == {
+        (f, o, m) for f in ("s_000001", "s_000002") for o in ("box", "box2")
+        for m in ("together", "alone")}
+    for r in rows:
+        assert r["frames"] == 2 and r["own_ms"] > 0 and r["ms"]["total"] >= r["own_ms"]
+        twin = next(q for q in rows if (q["frame"], q["object"]) == (r["frame"], r["object"])
+                    and q["mode"] != r["mode"])
+        assert r["err_xy_cm"] == twin["err_xy_cm"]  # the other object changes no answer
+    assert "| s_000001 | box2 |" in capsys.readouterr().out
+    assert rf.main(["several", "--work", str(work), "--frames", str(frames), "--runs",
+                    "nothing_here"]) == 2
