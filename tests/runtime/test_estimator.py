@@ -448,6 +448,11 @@ def test_the_shape_trust_is_fitted_and_shares_the_confidence(
     again = Estimator.load(copy, InferenceConfig(refine=True))
     assert again.threshold == pytest.approx(st["real_threshold"]["threshold"])
     assert again.scale_threshold == pytest.approx(before)  # the shape's scale stays
+    quick = Estimator.load(copy, InferenceConfig(refine=True, shape=False))  # --no-shape
+    assert quick.shape_trust is None and quick.verifier is None
+    r = quick.predict(scene_points_c(np.random.default_rng(3), 0.45, 0.22, 70.0, T), T)
+    assert r.evidence is None and r.confidence == pytest.approx(r.nets_confidence)
+    assert "verify" not in r.ms
     plain = Estimator.load(copy)  # without the refinement the shape has no say
     q = plain.predict(scene_points_c(np.random.default_rng(3), 0.45, 0.22, 70.0, T), T)
     assert q.evidence is None and math.isnan(q.shape_confidence)

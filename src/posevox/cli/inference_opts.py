@@ -52,6 +52,11 @@ def add_inference_options(p: argparse.ArgumentParser, *, live: bool = False) -> 
                    "chosen on validation)")
     g.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
                    help=_REFINE_HELP + " (default off)")
+    g.add_argument("--shape", action=argparse.BooleanOptionalAction, default=None,
+                   help="with --refine, the answer's shape against the run's reference cloud has "
+                   "its say in the confidence where the run has a shape trust (posevox trust; "
+                   "default on); --no-shape: the nets' confidence alone, without the shape "
+                   "check's cost (about 10 ms a real frame)")
     g.add_argument("--turn-check", action=argparse.BooleanOptionalAction, default=None,
                    help="check each yaw against the run's reference cloud: an answer whose pose "
                    "turned 180 deg about the body fits the points clearly better is not trusted "
@@ -81,7 +86,7 @@ def add_inference_options(p: argparse.ArgumentParser, *, live: bool = False) -> 
 # option dest -> InferenceConfig field
 _FIELDS = {"backend": "backend", "peaks": "stage1_peaks", "min_confidence": "min_confidence",
            "refine": "refine", "turn_check": "check_turn", "level": "level",
-           "rule_out": "rule_out", "cells": "cells", "ray_cut": "ray_cut"}
+           "rule_out": "rule_out", "cells": "cells", "ray_cut": "ray_cut", "shape": "shape"}
 
 
 def inference_config(args: argparse.Namespace, *, live: bool = False, **fixed: Any) -> Any:

@@ -77,6 +77,9 @@ class InferenceConfig:
         verify: with ``refine``, measure each answer's evidence (the shape trust's features,
             :mod:`posevox.runtime.verify`) although the run has no shape trust yet (what
             ``posevox trust`` fits one on); a run with a shape trust measures it anyway.
+        shape: with ``refine``, a run's shape trust has its say in the confidence (the
+            evidence costs about 10 ms a real Xtion frame, docs/sim-to-real.md); False: the
+            networks' confidence alone, and no evidence measured (unless ``verify``).
     """
 
     backend: str = "auto"
@@ -92,6 +95,7 @@ class InferenceConfig:
     ray_cut: bool = False
     keep_maps: bool = False
     verify: bool = False
+    shape: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:

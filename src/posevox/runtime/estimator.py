@@ -168,6 +168,8 @@ class Estimator(FrameRun):
                           "confidence alone", stacklevel=2)
             self.shape_trust = None
         self.verifier: Verifier | None = None
+        if not cfg.shape:
+            self.shape_trust = None
         if self.refiner is not None and (self.shape_trust is not None or cfg.verify):
             self.verifier = Verifier(self.refiner.reference, refiner=self.refiner)
         # the shape's probability is put on the scale of the networks' confidence at the
