@@ -158,18 +158,18 @@ class Estimator(FrameRun):
         # not seen, so it neither counts in the confidence nor is a reason to decline
         self.yaw_free = run.config.position == "axis"
         # the shape's say in the confidence: refined answers of a run that has a shape trust
-        # (or, with ``verify``, the evidence alone, to fit one on)
-        # (one an older posevox fitted on other features is set aside, said once: the answers
-        # go on, on the networks' confidence alone, until posevox trust fits it again)
-        try:
-            self.shape_trust = ShapeTrust.from_stats(run.stats, str(run.root / "stats.json"))
-        except ConfigError as err:
-            warnings.warn(f"{err}; until then its answers are trusted on the networks' "
-                          "confidence alone", stacklevel=2)
-            self.shape_trust = None
+        # (or, with ``verify``, the evidence alone, to fit one on; ``shape`` off: none)
+        self.shape_trust: ShapeTrust | None = None
+        if cfg.shape:
+            # one an older posevox fitted on other features is set aside, said once: the
+            # answers go on, on the networks' confidence alone, until posevox trust refits it
+            try:
+                self.shape_trust = ShapeTrust.from_stats(run.stats,
+                                                         str(run.root / "stats.json"))
+            except ConfigError as err:
+                warnings.warn(f"{err}; until then its answers are trusted on the networks' "
+                              "confidence alone", stacklevel=2)
         self.verifier: Verifier | None = None
-        if not cfg.shape:
-            self.shape_trust = None
         if self.refiner is not None and (self.shape_trust is not None or cfg.verify):
             self.verifier = Verifier(self.refiner.reference, refiner=self.refiner)
         # the shape's probability is put on the scale of the networks' confidence at the

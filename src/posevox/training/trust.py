@@ -300,8 +300,9 @@ def trust_run(run_dir: str | Path, data: Sequence[str | Path] | None = None, *,
     if not run.reference_path.exists():
         raise RunError(f"{run.root}: no reference cloud, so no shape trust; add one with: "
                        f"posevox reference {run.root}")
-    est = Estimator.load(run.root, InferenceConfig(backend="torch", refine=True, verify=True))
-    est.shape_trust = None  # measured afresh: an older trust must not decide what is fitted
+    # measured afresh: an older trust (shape off) must not decide what is fitted
+    est = Estimator.load(run.root, InferenceConfig(backend="torch", refine=True, verify=True,
+                                                   shape=False))
     rng = np.random.default_rng(seed)
     parts = []
     roots = training_datasets(run, list(data) if data else None)
