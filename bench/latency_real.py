@@ -24,7 +24,8 @@ stage named, the read and the sinks included, for one run and for the README's r
   written by its ``JsonlSink`` into ``--work``.
 * **Per frame** (each measurement a cold process, ``run_source`` with the frames read in turn
   so that the read is a stage of its own): the JSON line's ``ms`` (read, to_base, level,
-  workspace_voxels, stage1, crop_voxels, stage2, refine), ``unnamed``: the line's ``total``
+  workspace_voxels, stage1, crop_voxels, stage2, refine, verify: the shape's evidence where
+  the run has a shape trust), ``unnamed``: the line's ``total``
   less the stages it names, ``sinks``: the sinks' writes, ``chain``: ``total`` less the read,
   and ``in_all``: the loop's time from one frame to the next (read, chain, sinks and
   ``run_source``'s own), in wall time and (``--clock cpu``) in the thread's CPU time, and
@@ -71,9 +72,9 @@ REALSENSE = SHARED / "real" / "realsense_tabletop"
 BAG_TOPIC = "/kinect2/sd/points"
 SOURCES = ("ycbv", "realsense", "bag")
 STAGES = ("read", "to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2",
-          "refine", "unnamed", "sinks", "chain", "in_all", "all_cpu")
+          "refine", "verify", "unnamed", "sinks", "chain", "in_all", "all_cpu")
 NAMED = ("read", "to_base", "level", "workspace_voxels", "stage1", "crop_voxels", "stage2",
-         "refine", "turn_check")
+         "refine", "verify", "turn_check")
 
 
 # ------------------------------------------------------------------------------------------
