@@ -236,7 +236,6 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
         time.perf_counter = time.thread_time  # every stage timer in this thread's CPU time
     t_start = time.perf_counter()
     from posevox.calibration import load_calibration
-    from posevox.runtime import InferenceConfig
     from posevox.runtime.chain import Chain
     from posevox.runtime.inputs import open_input
     from posevox.runtime.level_reuse import LevelReuse
@@ -245,9 +244,16 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
 
     calib = load_calibration(args.calib)
     source = open_input(args.source, topic=args.topic, intrinsics=calib.intrinsics)
-    chain = Chain.load([args.run], calib.T_c2b, InferenceConfig(
-        backend=args.backend, refine=args.refine, level_reuse=LevelReuse(every=30),
-        rule_out=not args.all_stages), num_threads=1)
+    reuse = LevelReuse(every=30)
+    try:
+        from posevox.runtime import InferenceConfig
+    except ImportError:  # a tree from before issue 31 (--before-src): the options as kwargs
+        chain = Chain.load([args.run], calib.T_c2b, backend=args.backend, refine=args.refine,
+                           level_reuse=reuse, rule_out=not args.all_stages, num_threads=1)
+    else:
+        chain = Chain.load([args.run], calib.T_c2b, InferenceConfig(
+            backend=args.backend, refine=args.refine, level_reuse=reuse,
+            rule_out=not args.all_stages), num_threads=1)
     t_loaded = time.perf_counter()
     sink: Any = _TimedSink(JsonlSink(args.lines))  # a Sink by its methods
     rows: list[dict[str, float]] = []
