@@ -248,8 +248,9 @@ def child(args: argparse.Namespace) -> dict[str, Any]:
     try:
         from posevox.runtime import InferenceConfig
     except ImportError:  # a tree from before issue 31 (--before-src): the options as kwargs
-        chain = Chain.load([args.run], calib.T_c2b, backend=args.backend, refine=args.refine,
-                           level_reuse=reuse, rule_out=not args.all_stages, num_threads=1)
+        old_load: Any = Chain.load  # that tree's signature, not this one's
+        chain = old_load([args.run], calib.T_c2b, backend=args.backend, refine=args.refine,
+                         level_reuse=reuse, rule_out=not args.all_stages, num_threads=1)
     else:
         chain = Chain.load([args.run], calib.T_c2b, InferenceConfig(
             backend=args.backend, refine=args.refine, level_reuse=reuse,

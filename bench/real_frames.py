@@ -932,9 +932,11 @@ def score_line(line: dict[str, Any], frame: RealFrame) -> dict[str, Any]:
                            "threshold": line.get("threshold"),
                            "decided_by": line.get("decided_by", ""),
                            "reason": line.get("reason", "")}
-    x, y, yaw = line.get("x_m"), line.get("y_m"), line.get("yaw_deg")
-    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (x, y, yaw)):
+    vals = [v for v in (line.get(k) for k in ("x_m", "y_m", "yaw_deg"))
+            if isinstance(v, (int, float)) and math.isfinite(v)]
+    if len(vals) < 3:
         return {**out, "err_xy_cm": None, "err_yaw_deg": None, "within": False}
+    x, y, yaw = (float(v) for v in vals)
     gx, gy, gyaw = frame.gt
     exy = 100 * math.hypot(x - gx, y - gy)
     e_yaw = _wrap(yaw - gyaw, frame.yaw_period_deg)
@@ -1066,14 +1068,14 @@ def main(argv: list[str] | None = None) -> int:
     if a.stage == "several":  # every object of each real frame in one posevox run pass
         name = a.runs[0] if a.runs else run_name(
             a.recipe, (a.seeds or [a.seed])[0], a.seeds if a.seeds and len(a.seeds) > 1 else None)
-        rows = several_objects(a.work, by_case, name, refine=a.refine, backend=a.backend,
-                               repeats=a.repeats)
-        if not rows:
+        answered = several_objects(a.work, by_case, name, refine=a.refine,
+                                   backend=a.backend, repeats=a.repeats)
+        if not answered:
             print(f"{a.work}: no finished run of these cases (train them first)",
                   file=sys.stderr)
             return 2
-        _write_json(a.out or a.work / "several.json", {"rows": rows, "commit": _commit()})
-        print(several_table(rows))
+        _write_json(a.out or a.work / "several.json", {"rows": answered, "commit": _commit()})
+        print(several_table(answered))
         return 0
     if a.stage == "lab":  # every finished run on every lab set's test split, per case
         lab_rows = lab_check(a.work, list(by_case), a.runs, refine=a.refine)
