@@ -428,7 +428,14 @@ def test_the_shape_trust_is_fitted_and_shares_the_confidence(
     est = Estimator.load(copy, InferenceConfig(refine=True))
     assert est.shape_trust is not None and est.verifier is not None
     T = camera_T_c2b()
-    p = est.predict(scene_points_c(np.random.default_rng(3), 0.45, 0.22, 70.0, T), T)
+    cloud = scene_points_c(np.random.default_rng(3), 0.45, 0.22, 70.0, T)
+    p = est.predict(cloud, T)
+    # the shape is asked only where the nets alone decline (it cannot change a trust)
+    assert (p.evidence is None) == (p.nets_confidence >= p.threshold)
+    if p.evidence is None:
+        assert p.decided_by == "nets" and p.confidence == p.nets_confidence
+        est = Estimator.load(copy, InferenceConfig(refine=True, verify=True))  # everywhere
+        p = est.predict(cloud, T)
     assert p.evidence is not None and math.isfinite(p.shape_confidence)
     shape_scaled = est.shape_trust.on_scale_of(p.shape_confidence, p.threshold)
     assert p.confidence == pytest.approx(max(p.nets_confidence, shape_scaled), abs=1e-9)

@@ -455,7 +455,7 @@ class Estimator(FrameRun):
                         )
             turns = self._check_turns(res, todo, refs, points_b, camera_b, times)
             evs = self._evidence(res, todo, refs, points_b, camera_b, times,
-                                 None if frames is None else [frames[i] for i in todo])
+                                 None if frames is None else [frames[i] for i in todo], turns)
             for j, i in enumerate(todo):
                 out[i] = self._prediction(res, j, int(n_ws[i]), dict(times), refs[j], turns[j],
                                           evs[j])
@@ -488,8 +488,12 @@ class Estimator(FrameRun):
 
     def _evidence(self, res: ChainResult, todo: list[int], refs: list[RefineResult | None],
                   points_b: Any, camera_b: Any, times: dict[str, float],
-                  frames: list[Frame] | None = None) -> list[Evidence | None]:
-        """Each refined answer's evidence (:attr:`verifier`), None elsewhere."""
+                  frames: list[Frame] | None = None,
+                  turns: list[TurnCheck | str | None] | None = None) -> list[Evidence | None]:
+        """Each refined answer's evidence (:attr:`verifier`), None elsewhere: not measured
+        where the networks alone already trust the answer (the confidence is the larger of
+        the two parts, so the shape cannot change that decision; about 8 ms a real frame
+        saved), unless ``InferenceConfig.verify`` asks for it everywhere."""
         out: list[Evidence | None] = [None] * len(todo)
         if self.verifier is None:
             return out
@@ -498,6 +502,10 @@ class Estimator(FrameRun):
             for j, i in enumerate(todo):
                 ref = refs[j]
                 if ref is None or not math.isfinite(ref.yaw_deg):
+                    continue
+                turn = None if turns is None else turns[j]
+                if not self.inference.verify and \
+                        self._nets_confidence(res, j, turn)[3] >= self.threshold:
                     continue
                 ev = self.verifier.evidence(points_b[i], ref.x_m, ref.y_m, ref.yaw_deg, cam,
                                             frame=None if frames is None else frames[j])
@@ -535,6 +543,20 @@ class Estimator(FrameRun):
             )
         return f"yaw ambiguous, spread over sectors (yaw confidence {c2:.2f})"
 
+    def _nets_confidence(self, res: ChainResult, j: int, turn: TurnCheck | str | None = None
+                         ) -> tuple[float, float, float, float]:
+        """The networks' part of answer ``j``'s confidence: (position, yaw, crop, their
+        product; a turn check that contradicts the yaw zeroes the yaw's)."""
+        c1 = float(res.conf1[j])
+        c2 = float(res.conf2[j])
+        if isinstance(turn, TurnCheck) and turn.turned_fits_better:
+            c2 = 0.0  # the shape contradicts the yaw: however sure the network is
+        ref = 0.25 * self.median_crop_points
+        c3 = 1.0 if ref <= 0 else min(1.0, int(res.n_crop[j]) / ref)
+        # a body of revolution's yaw is not seen: its answer is the axis, trusted on its own
+        nets = float(np.clip(c1 * (1.0 if self.yaw_free else c2) * c3, 0.0, 1.0))
+        return c1, c2, c3, nets
+
     def _prediction(
         self,
         res: ChainResult,
@@ -547,16 +569,9 @@ class Estimator(FrameRun):
     ) -> Prediction:
         if res.ruled_out is not None and res.ruled_out[j]:
             return self._ruled_out(res, j, n_points, ms)
-        c1 = float(res.conf1[j])
-        c2 = float(res.conf2[j])
+        c1, c2, c3, nets = self._nets_confidence(res, j, turn)
         turned = isinstance(turn, TurnCheck) and turn.turned_fits_better
-        if turned:
-            c2 = 0.0  # the shape contradicts the yaw: however sure the network is
         n_crop = int(res.n_crop[j])
-        ref = 0.25 * self.median_crop_points
-        c3 = 1.0 if ref <= 0 else min(1.0, n_crop / ref)
-        # a body of revolution's yaw is not seen: its answer is the axis, trusted on its own
-        nets = float(np.clip(c1 * (1.0 if self.yaw_free else c2) * c3, 0.0, 1.0))
         shape = math.nan
         conf = nets
         if ev is not None and self.shape_trust is not None and not turned:
