@@ -437,6 +437,7 @@ def test_the_shape_trust_is_fitted_and_shares_the_confidence(
         est = Estimator.load(copy, InferenceConfig(refine=True, verify=True))  # everywhere
         p = est.predict(cloud, T)
     assert p.evidence is not None and math.isfinite(p.shape_confidence)
+    assert est.shape_trust is not None
     shape_scaled = est.shape_trust.on_scale_of(p.shape_confidence, p.threshold)
     assert p.confidence == pytest.approx(max(p.nets_confidence, shape_scaled), abs=1e-9)
     assert p.decided_by == ("" if not p.ok else "nets" if p.nets_confidence >= p.threshold
