@@ -209,9 +209,9 @@ def fit_shape_trust(rows: TrustRows, nets_threshold: float,
     The model is fitted on the right and the wrong rows (those between are left out). Its
     threshold is the lowest probability at which (a) the shape vouches for at most
     :data:`MAX_FALSE_VOUCH` of the wrong poses, answers and starts together, and (b) the
-    validation answers trusted by either part (the networks at ``nets_threshold``, or the
-    shape) are right as often as :data:`~posevox.training.verdict.TARGET_PRECISION` asks, or
-    as often as the networks' alone where those fall short of it; 1 (never) where none is.
+    validation answers it adds to the networks' (those the networks at ``nets_threshold``
+    decline) are right as often as :data:`~posevox.training.verdict.TARGET_PRECISION` asks,
+    or as often as the networks' own where those fall short of it; 1 (never) where none is.
 
     Raises:
         InputError: the rows hold no right or no wrong pose.
@@ -237,7 +237,10 @@ def fit_shape_trust(rows: TrustRows, nets_threshold: float,
         vouched = p >= cand
         if (vouched & wrong).sum() / n_wrong > MAX_FALSE_VOUCH:
             continue
-        if precision(by_nets | (answers & vouched)) >= need - 1e-12:
+        # the answers the shape adds must be as right on their own: in the union the nets'
+        # many right answers hid a few the shape added 5-9 deg off (the RealSense mustard's
+        # lab test split: 94 % of the trusted right by 1 cm & 5 deg, the nets alone 100 %)
+        if precision(answers & vouched & ~by_nets) >= need - 1e-12:
             t = float(cand)
             break
     above = p >= t
@@ -254,12 +257,16 @@ def fit_shape_trust(rows: TrustRows, nets_threshold: float,
              "answers_trusted_nets": int(by_nets.sum()),
              "answers_trusted_either": int(both.sum()),
              "precision_nets": round(precision(by_nets), 5),
-             "precision_either": round(precision(both), 5)}
+             "precision_either": round(precision(both), 5),
+             "answers_added": int((answers & above & ~by_nets).sum()),
+             "precision_added": round(precision(answers & above & ~by_nets), 5)}
     text = (f"the shape vouches for a refined pose from a probability of {t:.2f} (for "
             f"{100 * stats['false_vouch']:.1f} % of the {n_wrong} wrong poses on validation); "
             f"with it {stats['answers_trusted_either']} of {ans['n']} validation answers are "
             f"trusted, {100 * stats['precision_either']:.1f} % of them right (the networks "
-            f"alone: {stats['answers_trusted_nets']}, {100 * stats['precision_nets']:.1f} %)")
+            f"alone: {stats['answers_trusted_nets']}, {100 * stats['precision_nets']:.1f} %; "
+            f"the {stats['answers_added']} the shape adds: "
+            f"{100 * stats['precision_added']:.1f} %)")
     if t >= 1.0:
         text = ("the shape vouches for no pose: no probability keeps it off the wrong poses "
                 f"and the trusted answers right (the networks alone: "
