@@ -19,7 +19,8 @@ from typing import Any
 from posevox.runtime.ros1_node import import_rospy
 from posevox.runtime.sinks import grasp_joints_topic, grasp_pose_topic
 
-WAIT_S = 1200.0
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
+from ros1_player import WAIT_S, wait_for  # the ROS 1 node test's own wait
 
 
 def main() -> None:
@@ -49,14 +50,6 @@ def main() -> None:
     subs = [rospy.Subscriber(grasp_pose_topic(obj), gm.PoseStamped, on_pose),
             rospy.Subscriber(grasp_joints_topic(obj), sm.JointState, on_joints)]
     pub = rospy.Publisher("/cloud", sm.PointCloud2, queue_size=10)
-
-    def wait_for(done: Any, limit_s: float = WAIT_S) -> bool:
-        t0 = time.monotonic()
-        while not done():
-            if time.monotonic() - t0 > limit_s:
-                return False
-            time.sleep(0.02)
-        return True
 
     if not wait_for(lambda: pub.get_num_connections() >= 1
                     and all(s.get_num_connections() >= 1 for s in subs)):

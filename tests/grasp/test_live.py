@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -127,17 +126,10 @@ def _bag_and_calib(tmp_path: Path, fmt: str) -> tuple[Path, Path, np.ndarray]:
 
 
 def test_ros_node_publishes_the_plan(run_dir: Path, tmp_path: Path) -> None:
-    if shutil.which("roscore") is None:
-        pytest.skip("roscore is not installed (Debian: apt-get install ros-core)")
-    from posevox.errors import MissingExtraError
-    from posevox.runtime.ros1_node import import_rospy
-
-    try:
-        import_rospy()
-    except MissingExtraError as err:
-        pytest.skip(str(err))
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
-    from test_ros1_node import _free_port, _wait_master
+    from test_ros1_node import _free_port, _ros_or_skip, _wait_master
+
+    _ros_or_skip()
 
     src, calib, _ = _bag_and_calib(tmp_path, "ros1")
     lines = tmp_path / "lines.jsonl"  # what the chain plans offline on the same clouds

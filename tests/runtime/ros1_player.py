@@ -33,6 +33,16 @@ from posevox.runtime.sinks import pose_topic
 WAIT_S = 1200.0
 
 
+def wait_for(done: Any, limit_s: float = WAIT_S) -> bool:
+    """Poll ``done`` until it is true (True) or ``limit_s`` pass (False: a hang)."""
+    t0 = time.monotonic()
+    while not done():
+        if time.monotonic() - t0 > limit_s:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def main() -> None:
     bag, topic, out, burst = sys.argv[1:5]
     objects = sys.argv[5:]
@@ -60,14 +70,6 @@ def main() -> None:
         {"child": t.child_frame_id, "stamp_ns": t.header.stamp.to_nsec()}
         for t in msg.transforms))
     pub = rospy.Publisher("/cloud", sm.PointCloud2, queue_size=100)
-
-    def wait_for(done: Any, limit_s: float = WAIT_S) -> bool:
-        t0 = time.monotonic()
-        while not done():
-            if time.monotonic() - t0 > limit_s:
-                return False
-            time.sleep(0.02)
-        return True
 
     def send(raw: bytes, shift_s: float = 0.0) -> int:
         msg = sm.PointCloud2()
