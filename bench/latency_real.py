@@ -64,6 +64,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import latency as lat
+import real_frames as rf
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT / ".." / "shared"
@@ -82,23 +83,11 @@ NAMED = ("read", "to_base", "level", "workspace_voxels", "stage1", "crop_voxels"
 # ------------------------------------------------------------------------------------------
 
 
-def _links(folder: Path, files: list[Path], n: int) -> Path:
-    """``folder`` holding ``n`` numbered links to ``files`` in turn (made once)."""
-    suffix = files[0].suffix
-    if not (folder / f"{n - 1:06d}{suffix}").exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        for k in range(n):
-            link = folder / f"{k:06d}{suffix}"
-            if not link.exists():
-                link.symlink_to(files[k % len(files)].resolve())
-    return folder
-
-
 def ycbv_source(work: Path, frame: Path, n: int) -> tuple[Path, Path]:
     """A folder of ``n`` links to ``frame``'s ``scene.ply`` and its calibration file."""
     if not (frame / "scene.ply").is_file() or not (frame / "calib.yaml").is_file():
         raise FileNotFoundError(f"{frame}: no scene.ply and calib.yaml (see ../shared)")
-    folder = _links(work / f"ycbv_{frame.name}_{n}", [frame / "scene.ply"], n)
+    folder = rf.frame_links(work / f"ycbv_{frame.name}_{n}", [frame / "scene.ply"], n)
     calib = work / f"ycbv_{frame.name}.yaml"
     if not calib.exists():
         shutil.copyfile(frame / "calib.yaml", calib)
@@ -115,7 +104,7 @@ def realsense_source(work: Path, captures: Path, n: int, which: str = "mustard"
     files = sorted(captures.glob("*.npz") if which == "all" else captures.glob(f"{which}.npz"))
     if not files:
         raise FileNotFoundError(f"{captures}: no capture {which}.npz (see ../shared)")
-    folder = _links(work / f"realsense_{which}_{n}", files, n)
+    folder = rf.frame_links(work / f"realsense_{which}_{n}", files, n)
     calib = work / f"realsense_{files[0].stem}.yaml"
     if not calib.exists():
         z = np.load(files[0])

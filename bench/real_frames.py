@@ -46,7 +46,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -926,6 +925,19 @@ def _parser() -> argparse.ArgumentParser:
 # ---------------------------------------------------------------- several objects in one pass
 
 
+def frame_links(folder: Path, files: list[Path], n: int) -> Path:
+    """``folder`` holding ``n`` numbered links to ``files`` in turn (made once; links missing
+    after an interrupted run are added): a "recording" of real frames for ``posevox run``."""
+    suffix = files[0].suffix
+    if not (folder / f"{n - 1:06d}{suffix}").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        for k in range(n):
+            link = folder / f"{k:06d}{suffix}"
+            if not link.exists():
+                link.symlink_to(files[k % len(files)].resolve())
+    return folder
+
+
 def score_line(line: dict[str, Any], frame: RealFrame) -> dict[str, Any]:
     """One ``posevox run`` JSON line against the frame's ground truth (as :func:`score`)."""
     out: dict[str, Any] = {"confidence": line.get("confidence"), "ok": bool(line.get("ok")),
@@ -956,14 +968,8 @@ def _run_pass(work: Path, folder: Path, runs: list[tuple[str, Path]], *, refine:
     the pass's wall time (s)."""
     from posevox.cli.main import main as posevox
 
-    links = work / "several" / f"{folder.name}_{repeats}"
-    if not links.is_dir():
-        tmp = links.with_name(links.name + ".partial")
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        for k in range(repeats):
-            (tmp / f"{k:06d}.ply").symlink_to((folder / "scene.ply").resolve())
-        tmp.replace(links)
+    links = frame_links(work / "several" / f"{folder.name}_{repeats}", [folder / "scene.ply"],
+                        repeats)
     tag = "+".join(o for o, _ in runs)
     out = work / "several" / f"{folder.name}_{tag}.jsonl"
     argv = ["run", "--source", str(links), "--calib", str(folder / "calib.yaml"),
