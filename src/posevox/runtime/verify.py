@@ -227,25 +227,18 @@ def _zbuffer_nb(Q: NDArray[np.floating], M: NDArray[np.float64], cam: NDArray[np
     buf = np.full(side * side, np.inf)
     A = np.empty((3, 4))
     for r, ax in enumerate((u, v, w)):
-        for c in range(3):
-            A[r, c] = ax[0] * M[0, c] + ax[1] * M[1, c] + ax[2] * M[2, c]
+        for j in range(3):
+            A[r, j] = ax[0] * M[0, j] + ax[1] * M[1, j] + ax[2] * M[2, j]
         A[r, 3] = (ax[0] * (M[0, 3] - cam[0]) + ax[1] * (M[1, 3] - cam[1])
                    + ax[2] * (M[2, 3] - cam[2]))
-    lim = half + 0.5
     for i in range(Q.shape[0]):
         a, b, c = Q[i, 0], Q[i, 1], Q[i, 2]
         t = A[2, 0] * a + A[2, 1] * b + A[2, 2] * c + A[2, 3]
-        if not t > 1e-3:  # behind the camera, or a NaN row
-            continue
         x = A[0, 0] * a + A[0, 1] * b + A[0, 2] * c + A[0, 3]
-        e = lim * t  # on the image: |f x / t| < lim, without the division
-        if not -e <= f * x < e:
-            continue
         y = A[1, 0] * a + A[1, 1] * b + A[1, 2] * c + A[1, 3]
-        if not -e <= f * y < e:
+        k = _image_pixel_nb(x, y, t, f, half)
+        if k < 0:
             continue
-        k = ((int(np.floor(f * y / t + 0.5)) + half) * side
-             + int(np.floor(f * x / t + 0.5)) + half)
         rng = np.sqrt(x * x + y * y + t * t)
         if rng < buf[k]:
             buf[k] = rng
@@ -253,23 +246,30 @@ def _zbuffer_nb(Q: NDArray[np.floating], M: NDArray[np.float64], cam: NDArray[np
 
 
 @numba.njit(cache=True, nogil=True)
+def _image_pixel_nb(x: float, y: float, t: float, f: float, half: int) -> int:
+    """The pixel of a point at (x, y, t) in the image's axes (t along the view), -1 off the
+    image, behind the camera or NaN: the one projection of the z-buffer and of the rays."""
+    if not t > 1e-3:  # behind the camera, or a NaN row
+        return -1
+    e = (half + 0.5) * t  # on the image: |f x / t| < half + 0.5, without the division
+    if not (-e <= f * x < e and -e <= f * y < e):
+        return -1
+    return ((int(np.floor(f * y / t + 0.5)) + half) * (2 * half + 1)
+            + int(np.floor(f * x / t + 0.5)) + half)
+
+
+@numba.njit(cache=True, nogil=True)
 def _pixel_nb(px: float, py: float, pz: float, cam: NDArray[np.float64],
               w: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64], f: float,
               half: int) -> tuple[int, float]:
     """The pixel (-1: off the image, behind the camera, or a NaN point) and the range of a
-    point (the range only where it is on the image)."""
+    base-frame point (the range only where it is on the image)."""
     dx, dy, dz = px - cam[0], py - cam[1], pz - cam[2]
-    t = dx * w[0] + dy * w[1] + dz * w[2]
-    if not t > 1e-3:  # behind the camera, or a NaN row
+    k = _image_pixel_nb(dx * u[0] + dy * u[1] + dz * u[2], dx * v[0] + dy * v[1] + dz * v[2],
+                        dx * w[0] + dy * w[1] + dz * w[2], f, half)
+    if k < 0:
         return -1, np.inf
-    side = 2 * half + 1
-    iu = int(np.floor(f * (dx * u[0] + dy * u[1] + dz * u[2]) / t + 0.5)) + half
-    if iu < 0 or iu >= side:
-        return -1, np.inf
-    iv = int(np.floor(f * (dx * v[0] + dy * v[1] + dz * v[2]) / t + 0.5)) + half
-    if iv < 0 or iv >= side:
-        return -1, np.inf
-    return iv * side + iu, np.sqrt(dx * dx + dy * dy + dz * dz)
+    return k, np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @numba.njit(cache=True, nogil=True)
